@@ -1,0 +1,184 @@
+"""Replay buffers: transitions for the world model, corrections for the policy.
+
+Frames are stored as uint8 (64x64 = 4 KiB each) and returned as float32 in [0, 1].
+
+    SequenceBuffer  every step's (frame, action), tagged by episode; samples length-tau windows
+                    that never cross an episode boundary -> SequenceBatch
+    FeedbackBuffer  each correction with its raw history (last tau frames and actions and the
+                    current frame), so s_t is recomputed with the current world model
+                    -> FeedbackBatch
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+
+def _to_uint8(obs: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(np.asarray(obs) * 255.0), 0, 255).astype(np.uint8)
+
+
+def _to_float(frames: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(frames.astype(np.float32) / 255.0)
+
+
+class SequenceBatch(NamedTuple):
+    frames: torch.Tensor  # (B, T+1, 64, 64) o_k..o_{k+T}
+    actions: torch.Tensor  # (B, T, A) a_k..a_{k+T-1}
+
+
+class FeedbackBatch(NamedTuple):
+    frames: torch.Tensor  # (B, T+1, 64, 64) history frames, the current frame last
+    actions: torch.Tensor  # (B, T, A) history actions
+    valid: torch.Tensor  # (B, T) 1 where the history step is inside the episode
+    targets: torch.Tensor  # (B, A) the label, in normalised action units
+
+
+class History:
+    """The current episode's last tau frames and actions, for building feedback samples.
+
+    ``push_frame(o_t)`` at each observation; ``push_action(a_t)`` once a_t was executed.
+    """
+
+    def __init__(self, length: int, action_dim: int, image_size: int = 64) -> None:
+        self.length = length
+        self.frames = np.zeros((length + 1, image_size, image_size), dtype=np.uint8)
+        self.actions = np.zeros((length, action_dim), dtype=np.float32)
+        self.valid = np.zeros(length, dtype=np.float32)
+
+    def reset(self, obs: np.ndarray) -> None:
+        self.frames[:] = 0
+        self.actions[:] = 0
+        self.valid[:] = 0
+        self.frames[-1] = _to_uint8(obs)
+
+    def push(self, action: np.ndarray, next_obs: np.ndarray) -> None:
+        """Record that a_t was executed and o_{t+1} observed."""
+        self.frames = np.roll(self.frames, -1, axis=0)
+        self.actions = np.roll(self.actions, -1, axis=0)
+        self.valid = np.roll(self.valid, -1)
+        self.actions[-1] = action
+        self.valid[-1] = 1.0
+        self.frames[-1] = _to_uint8(next_obs)
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.frames.copy(), self.actions.copy(), self.valid.copy()
+
+
+class SequenceBuffer:
+    """Ring buffer of transitions for world-model training.
+
+    Record j holds frame o_j and the action a_j executed from it (NaN-free zeros for an
+    episode's last frame, flagged by ``has_action``). A window k..k+T is valid when all its
+    records belong to one episode and records k..k+T-1 have actions.
+
+    Args:
+        capacity: records kept; the oldest are overwritten.
+        action_dim: action dimensions.
+        rng: the generator that samples windows.
+    """
+
+    def __init__(self, capacity: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64) -> None:
+        self.capacity = capacity
+        self.rng = rng
+        self.frames = np.zeros((capacity, image_size, image_size), dtype=np.uint8)
+        self.actions = np.zeros((capacity, action_dim), dtype=np.float32)
+        self.has_action = np.zeros(capacity, dtype=bool)
+        self.episode = np.full(capacity, -1, dtype=np.int64)
+        self.total = 0  # records ever written
+        self._episode = -1
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    def start_episode(self, obs: np.ndarray) -> None:
+        self._episode += 1
+        self._write(obs)
+
+    def add(self, action: np.ndarray, next_obs: np.ndarray) -> None:
+        """a_t was executed from the last written frame and o_{t+1} observed."""
+        self.actions[(self.total - 1) % self.capacity] = action
+        self.has_action[(self.total - 1) % self.capacity] = True
+        self._write(next_obs)
+
+    def _write(self, obs: np.ndarray) -> None:
+        i = self.total % self.capacity
+        self.frames[i] = _to_uint8(obs)
+        self.actions[i] = 0.0
+        self.has_action[i] = False
+        self.episode[i] = self._episode
+        self.total += 1
+
+    def _valid_starts(self, candidates: np.ndarray, length: int) -> np.ndarray:
+        """Which absolute start indices k have a valid window k..k+length."""
+        idx = (candidates[:, None] + np.arange(length + 1)[None, :]) % self.capacity
+        same_episode = np.all(self.episode[idx] == self.episode[idx[:, :1]], axis=1)
+        acted = np.all(self.has_action[idx[:, :-1]], axis=1)
+        return same_episode & acted
+
+    def can_sample(self, length: int) -> bool:
+        return len(self) > length
+
+    def sample(self, batch: int, length: int) -> SequenceBatch | None:
+        """``batch`` windows of ``length`` steps, uniformly over valid starts; None if none exist."""
+        oldest = max(0, self.total - self.capacity)
+        newest_start = self.total - 1 - length
+        if newest_start < oldest:
+            return None
+        chosen: list[np.ndarray] = []
+        have = 0
+        for _ in range(20):  # rejection sampling; almost every start is valid in long episodes
+            candidates = self.rng.integers(oldest, newest_start + 1, size=batch * 2)
+            good = candidates[self._valid_starts(candidates, length)]
+            chosen.append(good)
+            have += len(good)
+            if have >= batch:
+                break
+        starts = np.concatenate(chosen)[:batch]
+        if len(starts) == 0:
+            return None
+        idx = (starts[:, None] + np.arange(length + 1)[None, :]) % self.capacity
+        return SequenceBatch(_to_float(self.frames[idx]), torch.from_numpy(self.actions[idx[:, :-1]]))
+
+
+class FeedbackBuffer:
+    """The corrections a policy learns from, each with the raw history it was given in.
+
+    Args:
+        capacity: samples kept (oldest overwritten).
+        history: tau.
+        action_dim: action dimensions.
+        rng: the generator that samples mini-batches.
+    """
+
+    def __init__(self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64) -> None:
+        self.capacity = capacity
+        self.rng = rng
+        self.frames = np.zeros((capacity, history + 1, image_size, image_size), dtype=np.uint8)
+        self.actions = np.zeros((capacity, history, action_dim), dtype=np.float32)
+        self.valid = np.zeros((capacity, history), dtype=np.float32)
+        self.targets = np.zeros((capacity, action_dim), dtype=np.float32)
+        self.total = 0
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    def add(self, frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, target: np.ndarray) -> int:
+        i = self.total % self.capacity
+        self.frames[i], self.actions[i], self.valid[i], self.targets[i] = frames, actions, valid, target
+        self.total += 1
+        return i
+
+    def batch(self, indices: np.ndarray) -> FeedbackBatch:
+        return FeedbackBatch(
+            _to_float(self.frames[indices]),
+            torch.from_numpy(self.actions[indices]),
+            torch.from_numpy(self.valid[indices]),
+            torch.from_numpy(self.targets[indices]),
+        )
+
+    def sample(self, batch: int) -> FeedbackBatch:
+        return self.batch(self.rng.integers(0, len(self), size=batch))

@@ -1,0 +1,130 @@
+"""The `studio` command: one entry point, one subcommand per job.
+
+Bad input (unknown env, wrong flag value) prints ``studio: error: ...`` and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from studio.errors import StudioError
+
+
+def _simulate_parser(sub) -> None:
+    from studio.config import ARCHS, METHODS, WM_SCHEDULES, WorldModelConfig
+
+    p = sub.add_parser(
+        "simulate",
+        help="train with a simulated teacher, headless; write curves and a summary",
+        description=(
+            "Train the agent from pixels with a simulated (oracle) teacher, as fast as the CPU allows, "
+            "for several seeds. Every --eval-every steps the policy is evaluated alone on fixed "
+            "evaluation seeds. Writes OUT/summary.json, OUT/curves.csv and OUT/curves.png."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, or any gymnasium id (module:EnvName-v0 too)")
+    p.add_argument("--method", default="dcoach", choices=METHODS, help="learning rule")
+    p.add_argument("--arch", default="full", choices=ARCHS, help="full LSTM world model, mless (memoryless) or dpl (no world-model training)")
+    p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
+    p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
+    p.add_argument("--first-seed", type=int, default=0, help="the first seed")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--eval-every", type=int, default=500, help="steps between evaluations")
+    p.add_argument("--eval-episodes", type=int, default=3, help="episodes per evaluation")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (one torch thread each)")
+    p.add_argument("--oracle", default=None, help="teacher's oracle: a task name or module:function(env) -> action in env units")
+    p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's, 400 for pendulum and mountaincar)")
+    wm = p.add_argument_group("world model")
+    wm.add_argument("--wm-updates-per-step", type=float, default=WorldModelConfig.updates_per_step,
+                    help="world-model iterations per env step; the default is what studio serve's learner thread achieves in real time")
+    wm.add_argument("--wm-schedule", default="continuous", choices=WM_SCHEDULES,
+                    help="continuous (spread over steps) or episode_end (the reference: a burst after each episode)")
+    wm.add_argument("--wm-episode-end-iterations", type=int, default=500, help="iterations per burst with --wm-schedule episode_end")
+    wm.add_argument("--wm-loss", default="last", choices=("last", "all"), help="loss on the last step of each sequence, or all steps")
+    dc = p.add_argument_group("D-COACH")
+    dc.add_argument("--error-magnitude", type=float, default=1.0, help="e: size of one correction in normalised action units")
+    dc.add_argument("--policy-lr", type=float, default=0.003, help="SGD learning rate of the policy")
+    t = p.add_argument_group("simulated teacher")
+    t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default per task)")
+    t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t) (default per task)")
+    t.add_argument("--deadband", type=float, default=0.1, help="no feedback when |a_teacher - a_agent| <= deadband")
+    t.add_argument("--error-prob", type=float, default=0.0, help="probability that a feedback sign is flipped")
+    t.add_argument("--delay", type=int, default=0, help="reaction delay in steps (humans: 4-6 at 20 Hz)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_simulate)
+
+
+def _run_simulate(args) -> int:
+    from studio.config import TEACHER_DEFAULTS, DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig
+    from studio.envs import make_env
+    from studio.simulate import run, write_outputs
+    from studio.teachers import load_oracle
+
+    if args.seeds < 1:
+        raise StudioError(f"--seeds must be >= 1, got {args.seeds}")
+    defaults = TEACHER_DEFAULTS.get(args.env, TeacherConfig())
+    config = SimulateConfig(
+        env=args.env,
+        method=args.method,
+        steps=args.steps,
+        seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
+        eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes,
+        workers=args.workers,
+        oracle=args.oracle,
+        episode_steps=args.episode_steps,
+        model=ModelConfig(arch=args.arch),
+        world_model=WorldModelConfig(
+            updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
+            episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,
+        ),
+        dcoach=DCoachConfig(error_magnitude=args.error_magnitude, learning_rate=args.policy_lr),
+        teacher=TeacherConfig(
+            alpha=defaults.alpha if args.alpha is None else args.alpha,
+            decay=defaults.decay if args.decay is None else args.decay,
+            deadband=args.deadband, error_prob=args.error_prob, delay=args.delay,
+        ),
+    )
+    make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
+    load_oracle(config.oracle, config.env)
+    summary, results = run(config, show_progress=not args.quiet)
+    write_outputs(args.out, summary, results)
+    print(json.dumps({k: summary[k] for k in ("env", "method", "arch", "final_normalized_mean", "feedback_steps_mean",
+                                              "wm_updates_per_step", "steps_per_second", "wall_seconds")}))
+    print(f"wrote {args.out / 'summary.json'}, {args.out / 'curves.csv'}, {args.out / 'curves.png'}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="studio",
+        description="Teach an agent to control a system from camera frames by correcting it now and then "
+        "(D-COACH with an LSTM world model, Perez-Dattari et al. 2020).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    _simulate_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("XDG_RUNTIME_DIR", "/tmp")  # pygame warns without it on a headless machine
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except StudioError as exc:
+        print(f"studio: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("studio: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""Typed, frozen configuration for every part of studio.
+
+Each field's docstring is the help text the CLI shows. Defaults are the paper's (PAPER.md;
+*ref* values come from the authors' config files) unless a comment says why studio differs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+from studio.errors import StudioError
+
+ARCHS = ("full", "mless", "dpl")
+METHODS = ("dcoach",)
+WM_SCHEDULES = ("continuous", "episode_end")
+
+# World-model iterations per environment step that a background learner thread achieves while a
+# 20 Hz control loop runs on this 2-core machine (benchmarks/wm_throughput.py, BENCHMARKS.md).
+# `studio simulate` uses it so that a simulated run gets the training a human session would.
+REALTIME_WM_UPDATES_PER_STEP = 0.45
+
+
+def _check(condition: bool, message: str) -> None:
+    if not condition:
+        raise StudioError(message)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The network of PAPER.md section 2."""
+
+    arch: str = "full"
+    """full (LSTM world model), mless (memoryless autoencoder) or dpl (no world-model training)."""
+    image_size: int = 64
+    """Side of the square grayscale observation."""
+    lstm_units: int = 150
+    """LSTM hidden units."""
+    state_units: int = 1000
+    """Units of the state representation FC3 that the policy reads."""
+    policy_units: int = 1000
+    """Units of each of the policy's two hidden layers."""
+
+    def __post_init__(self) -> None:
+        _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
+        _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")
+
+
+@dataclass(frozen=True)
+class WorldModelConfig:
+    """Online temporal feature learning (Algorithm 3): how the world model is trained."""
+
+    sequence_length: int = 10
+    """tau: steps per training sequence; sequences never cross an episode boundary."""
+    batch_sequences: int = 20
+    """Sequences per world-model iteration."""
+    learning_rate: float = 5e-4
+    """Adam learning rate of the world model."""
+    loss_steps: str = "last"
+    """'last': loss on the last step of each sequence (ref); 'all': every step (~2x the compute)."""
+    updates_per_step: float = REALTIME_WM_UPDATES_PER_STEP
+    """World-model iterations per environment step (fractions accumulate). The default is what a
+    background learner thread achieves in real time on a 2-core CPU."""
+    schedule: str = "continuous"
+    """'continuous': spread the budget over every step (as studio serve does); 'episode_end': the
+    reference regime, a burst of `episode_end_iterations` after each training episode."""
+    episode_end_iterations: int = 500
+    """Iterations of each end-of-episode burst in the 'episode_end' schedule (ref: 500)."""
+    buffer_capacity: int = 50_000
+    """Transitions kept for world-model training (the reference's grew without bound)."""
+    min_transitions: int = 100
+    """Training starts once this many transitions are stored."""
+
+    def __post_init__(self) -> None:
+        _check(self.sequence_length >= 1, "sequence_length must be >= 1")
+        _check(self.batch_sequences >= 1, "batch_sequences must be >= 1")
+        _check(self.loss_steps in ("last", "all"), "loss_steps must be 'last' or 'all'")
+        _check(
+            math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
+            f"--wm-updates-per-step must be a number >= 0, got {self.updates_per_step}",
+        )
+        _check(
+            self.schedule in WM_SCHEDULES,
+            f"unknown --wm-schedule {self.schedule!r}: choose one of {', '.join(WM_SCHEDULES)}",
+        )
+        _check(self.buffer_capacity > self.sequence_length, "buffer_capacity must exceed sequence_length")
+
+
+@dataclass(frozen=True)
+class DCoachConfig:
+    """D-COACH (Algorithm 2), *ref* values."""
+
+    error_magnitude: float = 1.0
+    """e: how far one correction moves the target action, in normalised action units."""
+    learning_rate: float = 0.003
+    """Plain SGD learning rate of the policy."""
+    buffer_capacity: int = 1000
+    """Corrections kept for replay."""
+    replay_start: int = 20
+    """Replay begins once the buffer holds this many corrections."""
+    replay_batch: int = 8
+    """Corrections per replay mini-batch."""
+    replay_every: int = 10
+    """b: one more replay mini-batch every b steps."""
+
+    def __post_init__(self) -> None:
+        _check(self.error_magnitude > 0, "error_magnitude must be > 0")
+        _check(self.learning_rate > 0, "learning_rate must be > 0")
+        _check(self.replay_batch >= 1 and self.replay_every >= 1, "replay_batch and replay_every must be >= 1")
+
+
+@dataclass(frozen=True)
+class TeacherConfig:
+    """The simulated D-COACH teacher (PAPER.md section 5)."""
+
+    alpha: float = 0.6
+    """Feedback probability at t = 0."""
+    decay: float = 3e-4
+    """lambda: the probability decays as alpha * exp(-lambda * t), t in total steps."""
+    deadband: float = 0.1
+    """theta: no feedback where |a_teacher - a_agent| <= theta (normalised units)."""
+    error_prob: float = 0.0
+    """Probability that each feedback sign is flipped (a mistaken teacher)."""
+    delay: int = 0
+    """Reaction delay in steps: the feedback is computed on what the teacher saw `delay` steps ago
+    (human teachers answer 200-300 ms late, 4-6 steps at 20 Hz)."""
+
+    def __post_init__(self) -> None:
+        _check(0 <= self.alpha <= 1, f"--alpha must be in [0, 1], got {self.alpha}")
+        _check(self.decay >= 0, f"--lambda must be >= 0, got {self.decay}")
+        _check(self.deadband >= 0, f"--deadband must be >= 0, got {self.deadband}")
+        _check(0 <= self.error_prob <= 1, f"--error-prob must be in [0, 1], got {self.error_prob}")
+        _check(self.delay >= 0, f"--delay must be >= 0 steps, got {self.delay}")
+
+
+# Per-task teacher defaults: lambda as in the authors' short tasks (3e-4..7e-4).
+TEACHER_DEFAULTS = {
+    "pendulum": TeacherConfig(alpha=0.6, decay=3e-4),
+    "mountaincar": TeacherConfig(alpha=0.6, decay=7e-4),
+}
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """`studio simulate`: a simulated teacher trains several seeds headless."""
+
+    env: str = "pendulum"
+    method: str = "dcoach"
+    steps: int = 7000
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    eval_every: int = 500
+    eval_episodes: int = 3
+    workers: int = 1
+    oracle: str | None = None
+    episode_steps: int | None = None
+    model: ModelConfig = field(default_factory=ModelConfig)
+    world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
+    dcoach: DCoachConfig = field(default_factory=DCoachConfig)
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+
+    def __post_init__(self) -> None:
+        _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")
+        _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
+        _check(len(self.seeds) >= 1, "--seeds must be >= 1")
+        _check(self.eval_every >= 1, f"--eval-every must be >= 1, got {self.eval_every}")
+        _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
+        _check(self.workers >= 1, f"--workers must be >= 1, got {self.workers}")
+        _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)

@@ -1,0 +1,177 @@
+"""The paper's task variants under short names, and `make_env` for any gymnasium id.
+
+| name        | env                                          | episode | frame                    |
+|-------------|----------------------------------------------|---------|--------------------------|
+| pendulum    | Pendulum-v1, starts hanging (PAPER.md s. 4)  | 400     | 500x500                  |
+| mountaincar | MountainCarContinuous-v0, car drawn 2x size  | 400     | 400x600, cols 80:-80     |
+
+Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
+from gymnasium.envs.classic_control.pendulum import PendulumEnv
+
+from studio.envs.wrappers import ImageObservation
+from studio.errors import StudioError
+
+EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400}
+TASKS = tuple(EPISODE_STEPS)
+
+
+class SwingUpPendulum(PendulumEnv):
+    """Pendulum-v1 that starts hanging down: theta = pi + N(0, 0.1), theta_dot ~ U(-1, 1).
+
+    Drawn with cv2 as gymnasium draws it (500x500, red rod, black axle, an arc for the last
+    torque) but without gymnasium's per-frame image loading, about 10x faster.
+    """
+
+    rod_color = (204, 77, 77)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        theta = math.pi + self.np_random.normal(0.0, 0.1)
+        self.state = np.array([theta, self.np_random.uniform(-1.0, 1.0)])
+        return self._get_obs(), {}
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return super().render()
+        size = self.screen_dim
+        scale = size / 4.4
+        center = np.array([size / 2, size / 2])
+        frame = np.full((size, size, 3), 255, dtype=np.uint8)
+        theta = float(self.state[0])
+        tip = center + scale * np.array([-math.sin(theta), -math.cos(theta)])
+        half_width = int(0.1 * scale)
+        p0, p1 = tuple(np.round(center).astype(int)), tuple(np.round(tip).astype(int))
+        cv2.line(frame, p0, p1, self.rod_color, 2 * half_width, cv2.LINE_AA)
+        cv2.circle(frame, p0, half_width, self.rod_color, -1, cv2.LINE_AA)
+        cv2.circle(frame, p1, half_width, self.rod_color, -1, cv2.LINE_AA)
+        if self.last_u is not None and abs(float(self.last_u)) > 1e-3:
+            u = float(self.last_u)
+            radius = int(scale * 0.45)
+            sweep = 150.0 * min(abs(u) / self.max_torque, 1.0)
+            # positive torque turns counter-clockwise on screen; cv2 angles run clockwise
+            start, end = (-90.0, -90.0 - sweep) if u > 0 else (-90.0, -90.0 + sweep)
+            cv2.ellipse(frame, p0, (radius, radius), 0.0, start, end, (40, 40, 40), 6, cv2.LINE_AA)
+            tip_angle = math.radians(end)
+            arrow_tip = center + radius * np.array([math.cos(tip_angle), math.sin(tip_angle)])
+            cv2.circle(frame, tuple(np.round(arrow_tip).astype(int)), 9, (40, 40, 40), -1, cv2.LINE_AA)
+        cv2.circle(frame, p0, int(0.05 * scale), (0, 0, 0), -1, cv2.LINE_AA)
+        return frame
+
+
+class BigCarMountainCar(Continuous_MountainCarEnv):
+    """MountainCarContinuous-v0 drawn with cv2, the car twice the stock size (80x40 px), so that it
+    stays visible after cropping to columns 80:-80 and resizing to 64x64."""
+
+    width, height = 600, 400
+    car_width, car_height, clearance = 80, 40, 20
+
+    def __init__(self, render_mode: str | None = None, goal_velocity: float = 0.0):
+        super().__init__(render_mode=render_mode, goal_velocity=goal_velocity)
+        self._scale = self.width / (self.max_position - self.min_position)
+        xs = np.linspace(self.min_position, self.max_position, 200)
+        track = np.stack([(xs - self.min_position) * self._scale, self._y(xs)], axis=1)
+        ground = np.concatenate([track, [[self.width, self.height], [0, self.height]]])
+        self._background = np.full((self.height, self.width, 3), 255, dtype=np.uint8)
+        cv2.fillPoly(self._background, [ground.astype(np.int32)], (200, 200, 200))
+        cv2.polylines(self._background, [track.astype(np.int32)], False, (0, 0, 0), 3)
+        flag_x = int((self.goal_position - self.min_position) * self._scale)
+        flag_y = int(self._y(self.goal_position))
+        cv2.line(self._background, (flag_x, flag_y), (flag_x, flag_y - 60), (0, 0, 0), 3)
+        flag = np.array([[flag_x, flag_y - 60], [flag_x, flag_y - 40], [flag_x + 30, flag_y - 50]])
+        cv2.fillPoly(self._background, [flag.astype(np.int32)], (0, 160, 230))
+
+    def _y(self, x):
+        """Screen row of the track at position x (row 0 is the top)."""
+        return self.height - self._height(x) * self._scale
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return super().render()
+        frame = self._background.copy()
+        pos = float(self.state[0])
+        angle = math.cos(3 * pos)
+        rotation = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+        base = np.array([(pos - self.min_position) * self._scale, self._height(pos) * self._scale])
+        w, h, c = self.car_width, self.car_height, self.clearance
+
+        def to_screen(points):
+            world = np.asarray(points, dtype=np.float64) @ rotation.T + base
+            return np.stack([world[:, 0], self.height - world[:, 1]], axis=1)
+
+        body = to_screen([[-w / 2, c], [-w / 2, c + h], [w / 2, c + h], [w / 2, c]])
+        cv2.fillPoly(frame, [np.round(body).astype(np.int32)], (40, 40, 40))
+        for wheel in to_screen([[w / 4, c], [-w / 4, c]]):
+            cv2.circle(frame, tuple(np.round(wheel).astype(int)), int(h / 2.5), (90, 90, 90), -1)
+        return frame
+
+
+def _crop_mountaincar(frame: np.ndarray) -> np.ndarray:
+    return frame[:, 80:-80]
+
+
+gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum)
+gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar)
+
+
+def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation:
+    """Build the image-observation env for a task name or any gymnasium id.
+
+    Raises:
+        StudioError: unknown id, no ``rgb_array`` rendering, or a non-Box action space.
+    """
+    if name == "pendulum":
+        env = gym.make("studio/SwingUpPendulum-v0", render_mode="rgb_array",
+                       max_episode_steps=episode_steps or EPISODE_STEPS[name])
+        return ImageObservation(env)
+    if name == "mountaincar":
+        env = gym.make("studio/BigCarMountainCar-v0", render_mode="rgb_array",
+                       max_episode_steps=episode_steps or EPISODE_STEPS[name])
+        return ImageObservation(env, frame_transform=_crop_mountaincar)
+    try:
+        spec = gym.spec(name)
+    except (gym.error.Error, ModuleNotFoundError, ImportError) as exc:
+        raise StudioError(
+            f"unknown env {name!r}: use one of {', '.join(TASKS)} or a gymnasium id "
+            f"(e.g. Pendulum-v1, or module:EnvName-v0) ({exc})"
+        ) from None
+    modes = _render_modes(spec)
+    if modes is not None and "rgb_array" not in modes:
+        raise StudioError(f"env {name!r} does not render 'rgb_array' frames (it offers {modes}); studio learns from pixels")
+    kwargs = {"max_episode_steps": episode_steps} if episode_steps else {}
+    try:
+        env = gym.make(name, render_mode="rgb_array", **kwargs)
+    except (gym.error.Error, TypeError, ValueError) as exc:
+        raise StudioError(f"could not make env {name!r} with render_mode='rgb_array': {exc}") from None
+    try:
+        return ImageObservation(env)
+    except StudioError:
+        env.close()
+        raise
+
+
+def _render_modes(spec) -> list | None:
+    """The render modes an env class declares, or None where it cannot be told without making it."""
+    entry = spec.entry_point
+    if callable(entry):
+        cls = entry
+    else:
+        try:
+            from gymnasium.envs.registration import load_env_creator
+
+            cls = load_env_creator(entry)
+        except Exception:
+            return None
+    metadata = getattr(cls, "metadata", None)
+    if not isinstance(metadata, dict):
+        return None
+    return list(metadata.get("render_modes", []))

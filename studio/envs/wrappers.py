@@ -1,0 +1,96 @@
+"""The image-observation wrapper: any gymnasium env with `rgb_array` rendering and a Box action
+space, seen as 64x64 grayscale frames and driven by actions normalised to [-1, 1].
+
+    agent action a in [-1, 1]^d --scale--> env action in [low, high]
+    env.step -> env.render() (the state *after* the step) -> frame_transform -> gray -> 64x64
+
+The true (unoccluded) state goes into ``info["state"]`` for teachers; the last full-colour frame
+is ``wrapper.last_frame`` for the UI.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+from studio.errors import StudioError
+
+FrameTransform = Callable[[np.ndarray], np.ndarray]
+
+
+def to_observation(frame: np.ndarray, size: int = 64) -> np.ndarray:
+    """RGB uint8 (H, W, 3) -> grayscale float32 (size, size) in [0, 1].
+
+    Grayscale is the mean of the channels and the resize is cv2's INTER_AREA (as the reference).
+    Both are linear, so the colour frame is resized first (about 5x faster on 500x500 frames).
+    """
+    small = cv2.resize(np.ascontiguousarray(frame), (size, size), interpolation=cv2.INTER_AREA)
+    return (small.astype(np.float32).mean(axis=2) / 255.0).astype(np.float32)
+
+
+class ImageObservation(gym.Wrapper):
+    """Pixels in, normalised actions out.
+
+    Args:
+        env: an env made with ``render_mode="rgb_array"`` whose action space is a bounded Box.
+        size: side of the square observation.
+        frame_transform: applied to the rendered RGB frame before the resize (crop, occlusion).
+    """
+
+    def __init__(self, env: gym.Env, *, size: int = 64, frame_transform: FrameTransform | None = None):
+        super().__init__(env)
+        name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise StudioError(
+                f"env {name!r} has a {type(space).__name__} action space; studio needs a continuous "
+                "Box action space (D-COACH corrects actions by a magnitude)"
+            )
+        if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+            raise StudioError(f"env {name!r} has an unbounded action space; studio needs finite bounds")
+        if env.render_mode != "rgb_array":
+            raise StudioError(f"env {name!r} does not render 'rgb_array' frames; studio learns from pixels")
+        self.size = size
+        self.frame_transform = frame_transform
+        self._low = space.low.astype(np.float64)
+        self._high = space.high.astype(np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=space.shape, dtype=np.float32)
+        self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(size, size), dtype=np.float32)
+        self.last_frame: np.ndarray | None = None
+
+    @property
+    def action_dim(self) -> int:
+        return int(np.prod(self.action_space.shape))
+
+    def scale_action(self, action: np.ndarray) -> np.ndarray:
+        """Normalised [-1, 1] -> the env's own units."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(self._low.shape), -1.0, 1.0)
+        return (self._low + (a + 1.0) * 0.5 * (self._high - self._low)).astype(self.env.action_space.dtype)
+
+    def normalize_action(self, env_action: np.ndarray) -> np.ndarray:
+        """The env's own units -> normalised [-1, 1] (clipped)."""
+        a = np.asarray(env_action, dtype=np.float64).reshape(self._low.shape)
+        return np.clip(2.0 * (a - self._low) / (self._high - self._low) - 1.0, -1.0, 1.0).astype(np.float32)
+
+    def _observe(self, state: Any, info: dict) -> tuple[np.ndarray, dict]:
+        frame = self.env.render()
+        if frame is None:
+            raise StudioError("env.render() returned None; studio needs render_mode='rgb_array'")
+        self.last_frame = frame
+        if self.frame_transform is not None:
+            frame = self.frame_transform(frame)
+        info = dict(info)
+        info["state"] = np.asarray(state, dtype=np.float64).copy()
+        return to_observation(frame, self.size), info
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        state, info = self.env.reset(seed=seed, options=options)
+        return self._observe(state, info)
+
+    def step(self, action):
+        state, reward, terminated, truncated, info = self.env.step(self.scale_action(action))
+        obs, info = self._observe(state, info)
+        return obs, float(reward), bool(terminated), bool(truncated), info

@@ -1,0 +1,7 @@
+"""Learning rules on one small interface, and the world-model trainer they share."""
+
+from studio.learners.base import Learner as Learner
+from studio.learners.base import PolicyStep as PolicyStep
+from studio.learners.dcoach import DCoach as DCoach
+from studio.learners.dcoach import corrected_action as corrected_action
+from studio.learners.world_model import WorldModelTrainer as WorldModelTrainer

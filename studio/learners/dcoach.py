@@ -1,0 +1,61 @@
+"""D-COACH (PAPER.md section 3, Algorithm 2): learning from relative corrections.
+
+On a step with feedback h: a_target = clip(a + h * e, -1, 1); one SGD update on that sample;
+store (history, a_target); one update on a replay mini-batch. Every b steps: one more replay
+mini-batch. Loss 0.5 * MSE(pi(s_t), a_target), s_t recomputed from the stored raw history.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from studio.buffers import FeedbackBatch, FeedbackBuffer
+from studio.config import DCoachConfig
+from studio.learners.base import Learner, PolicyStep
+from studio.model import Network
+
+
+def corrected_action(action: np.ndarray, feedback: np.ndarray, error_magnitude: float) -> np.ndarray:
+    """The D-COACH label: the action moved by e in the direction of h, kept in [-1, 1]."""
+    return np.clip(np.asarray(action, dtype=np.float32) + np.asarray(feedback, dtype=np.float32) * error_magnitude, -1.0, 1.0)
+
+
+class DCoach(Learner):
+    """D-COACH on top of a (separately trained) world model.
+
+    Args:
+        network: the shared network; only ``network.policy_parameters()`` are trained here.
+        config: e, SGD learning rate, buffer and replay schedule.
+        history: tau, the raw history stored with each correction.
+        rng: samples replay mini-batches.
+    """
+
+    def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator) -> None:
+        super().__init__(network=network)
+        self.config = config
+        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng)
+        self.optimizer = torch.optim.SGD(network.policy_parameters(), lr=config.learning_rate)
+
+    def _fit(self, batch: FeedbackBatch) -> float:
+        prediction = self.network.policy(self.policy_states(batch))
+        loss = 0.5 * torch.mean((prediction - batch.targets) ** 2)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.updates += 1
+        self.last_loss = loss.item()
+        return self.last_loss
+
+    def _replay(self) -> None:
+        if len(self.buffer) >= self.config.replay_start:
+            self._fit(self.buffer.sample(self.config.replay_batch))
+
+    def _update(self, step: PolicyStep) -> None:
+        if np.any(step.feedback != 0):
+            target = corrected_action(step.agent_action, step.feedback, self.config.error_magnitude)
+            index = self.buffer.add(step.frames, step.actions, step.valid, target)
+            self._fit(self.buffer.batch(np.array([index])))
+            self._replay()
+        if step.step % self.config.replay_every == 0:
+            self._replay()

@@ -1,0 +1,61 @@
+"""Online temporal feature learning (Algorithm 3): the world model trained on random sequences.
+
+The trainer owns the sequence buffer and the world model's Adam optimiser. Whoever runs it
+(`studio simulate` inline, the learner thread in `studio serve`) decides how many iterations
+to spend per environment step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from studio.buffers import SequenceBuffer
+from studio.config import WorldModelConfig
+from studio.model import Network
+
+
+class WorldModelTrainer:
+    """Trains the transition model of ``network`` from ``buffer``.
+
+    Args:
+        network: the shared network (its world-model parameters are trained).
+        config: sequence length, batch, learning rate, loss steps, buffer size.
+        rng: samples the sequences.
+    """
+
+    def __init__(self, *, network: Network, config: WorldModelConfig, rng: np.random.Generator) -> None:
+        self.network = network
+        self.config = config
+        self.buffer = SequenceBuffer(config.buffer_capacity, network.action_dim, rng=rng)
+        self.optimizer = torch.optim.Adam(network.world_model_parameters(), lr=config.learning_rate)
+        self.iterations = 0
+        self.last_loss = float("nan")
+
+    @property
+    def enabled(self) -> bool:
+        """DPL never trains the transition model."""
+        return self.network.config.arch != "dpl"
+
+    def ready(self) -> bool:
+        return self.enabled and len(self.buffer) >= self.config.min_transitions
+
+    def train(self, iterations: int = 1) -> float | None:
+        """Run up to ``iterations`` updates; returns the mean loss, or None if nothing ran."""
+        if not self.ready():
+            return None
+        losses = []
+        for _ in range(iterations):
+            batch = self.buffer.sample(self.config.batch_sequences, self.config.sequence_length)
+            if batch is None:
+                break
+            loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            losses.append(loss.item())
+            self.iterations += 1
+        if not losses:
+            return None
+        self.last_loss = float(np.mean(losses))
+        return self.last_loss

@@ -1,0 +1,229 @@
+"""The network of PAPER.md section 2: a world model that learns temporal features from frames,
+and a policy head that reads its state representation.
+
+    o_t --Encoder--> z_t (256) ----------------------------+
+                       |                                   |
+                     FC2 tanh (256) --+                    v
+    a_t --FC1 tanh (256)--------------+--> LSTMCell(150) -> h_t
+                                                           |
+    s_t = FC3 tanh([h_{t-1}, z_t]) (1000) --> Policy --> a_t        (what the policy acts on)
+    p_t = Dec(FC4 tanh(FC3([h_t, z_t])))  --> predicted o_{t+1}      (what the world model learns)
+
+``arch="mless"`` drops the recurrence: s_t = FC3(z_t) and the decoder reconstructs o_t.
+``arch="dpl"`` keeps the Full network but never trains the transition model; the policy's loss
+then trains encoder, LSTM and FC3 (see ``Network.policy_parameters``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from studio.config import ModelConfig
+
+ENCODING = 4 * 8 * 8  # C3's 4 channels at 8x8
+
+
+class LSTMState(NamedTuple):
+    h: torch.Tensor  # (B, lstm_units)
+    c: torch.Tensor  # (B, lstm_units)
+
+
+class Encoder(nn.Module):
+    """(B, 64, 64) in [0, 1] -> (B, 256): C1 16, C2 8 (ReLU + LayerNorm), C3 4 (sigmoid)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.layers = nn.Sequential(
+            nn.Conv2d(1, 16, 3, stride=2, padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
+            nn.Conv2d(16, 8, 3, stride=2, padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
+            nn.Conv2d(8, 4, 3, stride=2, padding=1), nn.Sigmoid(),
+        )
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.layers(obs.unsqueeze(1)).flatten(1)
+
+
+class Decoder(nn.Module):
+    """(B, state_units) -> (B, 64, 64): FC4 256 tanh, DC1 8, DC2 16 (ReLU + LayerNorm), DC3 1 sigmoid."""
+
+    def __init__(self, state_units: int) -> None:
+        super().__init__()
+        self.fc = nn.Sequential(nn.Linear(state_units, ENCODING), nn.Tanh())
+        self.layers = nn.Sequential(
+            nn.ConvTranspose2d(4, 8, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
+            nn.ConvTranspose2d(8, 16, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
+            nn.ConvTranspose2d(16, 1, 3, stride=2, padding=1, output_padding=1), nn.Sigmoid(),
+        )
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.layers(self.fc(state).view(-1, 4, 8, 8)).squeeze(1)
+
+
+class PolicyHead(nn.Module):
+    """(B, state_units) -> (B, action_dim) in [-1, 1]: LayerNorm, FC5 ReLU, FC6 ReLU, FC7 tanh."""
+
+    def __init__(self, state_units: int, hidden: int, action_dim: int) -> None:
+        super().__init__()
+        self.layers = nn.Sequential(
+            nn.LayerNorm(state_units),
+            nn.Linear(state_units, hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, action_dim), nn.Tanh(),
+        )
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.layers(state)
+
+
+class Network(nn.Module):
+    """World model and policy in one module (so one state_dict is one snapshot).
+
+    Args:
+        config: the architecture.
+        action_dim: action dimensions (normalised to [-1, 1]).
+    """
+
+    def __init__(self, config: ModelConfig, action_dim: int) -> None:
+        super().__init__()
+        self.config = config
+        self.action_dim = action_dim
+        self.recurrent = config.arch != "mless"
+        self.encoder = Encoder()
+        if self.recurrent:
+            self.fc_action = nn.Sequential(nn.Linear(action_dim, 256), nn.Tanh())  # FC1
+            self.fc_obs = nn.Sequential(nn.Linear(ENCODING, 256), nn.Tanh())  # FC2
+            self.lstm = nn.LSTMCell(512, config.lstm_units)
+            self.fc_state = nn.Sequential(nn.Linear(config.lstm_units + ENCODING, config.state_units), nn.Tanh())  # FC3
+        else:
+            self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
+        self.decoder = Decoder(config.state_units)
+        self.policy = PolicyHead(config.state_units, config.policy_units, action_dim)
+
+    # -- parameter groups ------------------------------------------------------------------
+    def world_model_parameters(self) -> list[nn.Parameter]:
+        """What the world-model loss trains (everything but the policy head)."""
+        return [p for name, p in self.named_parameters() if not name.startswith("policy.")]
+
+    def policy_parameters(self) -> list[nn.Parameter]:
+        """What the policy loss trains: the head, plus encoder/LSTM/FC3 for DPL."""
+        if self.config.arch == "dpl":
+            return [p for name, p in self.named_parameters() if not name.startswith("decoder.")]
+        return list(self.policy.parameters())
+
+    @property
+    def policy_reaches_world_model(self) -> bool:
+        return self.config.arch == "dpl"
+
+    # -- one step (the actor's path) -------------------------------------------------------
+    def initial_state(self, batch: int = 1) -> LSTMState:
+        zeros = torch.zeros(batch, self.config.lstm_units)
+        return LSTMState(zeros, zeros.clone())
+
+    def represent(self, z: torch.Tensor, h: torch.Tensor | None) -> torch.Tensor:
+        """State representation FC3([h, z]) (FC3(z) without recurrence)."""
+        if not self.recurrent:
+            return self.fc_state(z)
+        return self.fc_state(torch.cat([h, z], dim=1))
+
+    def advance(self, z: torch.Tensor, action: torch.Tensor, state: LSTMState) -> LSTMState:
+        """h_t = LSTM(FC1(a_t), FC2(z_t), h_{t-1})."""
+        if not self.recurrent:
+            return state
+        h, c = self.lstm(torch.cat([self.fc_action(action), self.fc_obs(z)], dim=1), state)
+        return LSTMState(h, c)
+
+    def predict_frame(self, z: torch.Tensor, state: LSTMState) -> torch.Tensor:
+        """The world model's output for this step: the next frame (Full) or this frame (M-less)."""
+        return self.decoder(self.represent(z, state.h))
+
+    # -- sequences (training) --------------------------------------------------------------
+    def _unroll(self, z: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor | None) -> list[torch.Tensor]:
+        """LSTM from a zero state over T steps; returns h after each step.
+
+        Args:
+            z: (B, T, 256) encodings. actions: (B, T, A). valid: (B, T) 1 for real steps, 0 for
+            front padding (the state stays zero through padding, as at an episode start).
+        """
+        batch, steps = z.shape[:2]
+        inputs = torch.cat([self.fc_action(actions), self.fc_obs(z)], dim=2)
+        state = self.initial_state(batch)
+        hs = []
+        for t in range(steps):
+            h, c = self.lstm(inputs[:, t], state)
+            if valid is not None:
+                m = valid[:, t : t + 1]
+                h, c = m * h + (1 - m) * state.h, m * c + (1 - m) * state.c
+            state = LSTMState(h, c)
+            hs.append(h)
+        return hs
+
+    def _encode_sequence(self, frames: torch.Tensor) -> torch.Tensor:
+        batch, steps = frames.shape[:2]
+        return self.encoder(frames.reshape(batch * steps, *frames.shape[2:])).view(batch, steps, ENCODING)
+
+    def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last") -> torch.Tensor:
+        """MSE of the predicted next frames.
+
+        Args:
+            frames: (B, T+1, 64, 64) o_0..o_T from one episode. actions: (B, T, A) a_0..a_{T-1}.
+            loss_steps: 'last' (predict o_T only) or 'all' (predict o_1..o_T).
+        """
+        if not self.recurrent:  # memoryless autoencoder: reconstruct the frames themselves
+            target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
+            return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
+        z = self._encode_sequence(frames[:, :-1])
+        hs = self._unroll(z, actions, None)
+        steps = [len(hs) - 1] if loss_steps == "last" else range(len(hs))
+        s = torch.cat([self.represent(z[:, t], hs[t]) for t in steps])
+        target = torch.cat([frames[:, t + 1] for t in steps])
+        return torch.mean((self.decoder(s) - target) ** 2)
+
+    def policy_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Recompute s_T = FC3([h_{T-1}, z_T]) from a stored raw history, with today's weights.
+
+        Args:
+            frames: (B, T+1, 64, 64) the last T frames and the current one. actions: (B, T, A).
+            valid: (B, T) which history steps are real (0 = before the episode started).
+        """
+        if not self.recurrent:
+            return self.fc_state(self.encoder(frames[:, -1]))
+        z = self._encode_sequence(frames)
+        if actions.shape[1] == 0:
+            return self.represent(z[:, -1], self.initial_state(frames.shape[0]).h)
+        hs = self._unroll(z[:, :-1], actions, valid)
+        return self.represent(z[:, -1], hs[-1])
+
+
+class Actor:
+    """The one-step path the control loop runs: LSTMCell, batch 1, no gradients.
+
+    Call ``reset()`` at every episode start, ``act(obs)`` for the agent's action, then
+    ``commit(executed_action)`` to advance the LSTM with what was really executed.
+    """
+
+    def __init__(self, network: Network) -> None:
+        self.network = network
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = self.network.initial_state(1)
+        self._z: torch.Tensor | None = None
+
+    @torch.inference_mode()
+    def act(self, obs) -> "torch.Tensor":
+        """obs (64, 64) float in [0, 1] -> the agent's action (A,) in [-1, 1] as numpy."""
+        self._z = self.network.encoder(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+        s = self.network.represent(self._z, self.state.h)
+        return self.network.policy(s)[0].numpy().copy()
+
+    @torch.inference_mode()
+    def commit(self, action, *, predict: bool = False):
+        """Advance h with the executed action; return the predicted next frame (64, 64) if asked."""
+        a = torch.as_tensor(action, dtype=torch.float32).reshape(1, -1)
+        self.state = self.network.advance(self._z, a, self.state)
+        if predict:
+            return self.network.predict_frame(self._z, self.state)[0].numpy().copy()
+        return None

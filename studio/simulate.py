@@ -1,0 +1,295 @@
+"""`studio simulate`: a simulated teacher trains the agent from pixels, headless, for N seeds.
+
+One seed, one process, one torch thread, no sleeping:
+
+    obs --Actor--> a_t --SimulatedTeacher--> h_t --D-COACH update (history, a_t, h_t)
+     |                                                   |
+     +-- env.step(a_t) -> o_{t+1} -> SequenceBuffer -> WorldModelTrainer (budget per step)
+    every eval_every steps: the policy alone on fixed evaluation seeds (no teacher, no learning)
+
+Outputs (``write_outputs``)::
+
+    OUT/summary.json   aggregate curve and run figures (fields named in the README)
+    OUT/curves.csv     one row per (seed, evaluation point)
+    OUT/curves.png     mean with a min-max band across seeds, oracle and random lines
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import csv
+import json
+import multiprocessing
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from studio.buffers import History
+from studio.config import SimulateConfig
+from studio.envs import ImageObservation, make_env
+from studio.learners import DCoach, PolicyStep, WorldModelTrainer
+from studio.model import Actor, Network
+from studio.teachers import SimulatedTeacher, load_oracle
+
+EVAL_SEED_BASE = 1_000_000  # evaluation episodes use env seeds EVAL_SEED_BASE + k, for every run
+CONTROL_HZ = 20.0
+PROGRESS_EVERY = 50
+
+Progress = Callable[[int], None]
+
+
+def _episode_return(env: ImageObservation, seed: int, choose: Callable[[np.ndarray], np.ndarray], after=None) -> float:
+    obs, _ = env.reset(seed=seed)
+    total, done = 0.0, False
+    while not done:
+        action = choose(obs)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        if after is not None:
+            after(action)
+        total += reward
+        done = terminated or truncated
+    return total
+
+
+def evaluate_policy(network: Network, env: ImageObservation, episodes: int) -> list[float]:
+    """Returns of the policy acting alone (fresh LSTM state each episode) on the fixed seeds."""
+    actor = Actor(network)
+    returns = []
+    for k in range(episodes):
+        actor.reset()
+        returns.append(_episode_return(env, EVAL_SEED_BASE + k, actor.act, actor.commit))
+    return returns
+
+
+def reference_returns(config: SimulateConfig) -> dict:
+    """Oracle and uniform-random returns on the evaluation seeds (the normalisation's 1 and 0)."""
+    env = make_env(config.env, episode_steps=config.episode_steps)
+    oracle = load_oracle(config.oracle, config.env)
+    oracle_returns, random_returns = [], []
+    for k in range(config.eval_episodes):
+        oracle_returns.append(_episode_return(env, EVAL_SEED_BASE + k, lambda _: env.normalize_action(oracle(env.env))))
+        rng = np.random.default_rng(k)
+        random_returns.append(
+            _episode_return(env, EVAL_SEED_BASE + k, lambda _: rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+        )
+    env.close()
+    return {"oracle_return": float(np.mean(oracle_returns)), "random_return": float(np.mean(random_returns))}
+
+
+def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None) -> dict:
+    """Train one seed; returns its evaluation curve and counters."""
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    started = time.perf_counter()
+    env = make_env(config.env, episode_steps=config.episode_steps)
+    eval_env = make_env(config.env, episode_steps=config.episode_steps)
+    network = Network(config.model, env.action_dim)
+    wm_config = config.world_model
+    trainer = WorldModelTrainer(network=network, config=wm_config, rng=np.random.default_rng([seed, 1]))
+    learner = DCoach(network=network, config=config.dcoach, history=wm_config.sequence_length,
+                     rng=np.random.default_rng([seed, 2]))
+    teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
+                               rng=np.random.default_rng([seed, 3]))
+    actor = Actor(network)
+    history = History(wm_config.sequence_length, env.action_dim)
+
+    def start_episode(reset_seed: int | None) -> np.ndarray:
+        obs, _ = env.reset(seed=reset_seed)
+        actor.reset()
+        teacher.reset()
+        history.reset(obs)
+        trainer.buffer.start_episode(obs)
+        return obs
+
+    curve = [{"step": 0, "returns": evaluate_policy(network, eval_env, config.eval_episodes)}]
+    episodes: list[dict] = []
+    episode_return, episode_feedback, budget = 0.0, 0, 0.0
+    continuous = wm_config.schedule == "continuous"
+    obs = start_episode(seed)
+    for step in range(1, config.steps + 1):
+        action = actor.act(obs)
+        feedback = teacher.feedback(env, action, step - 1)
+        frames, actions, valid = history.snapshot()
+        learner.update(PolicyStep(frames, actions, valid, action, feedback, step))
+        episode_feedback += int(np.any(feedback != 0))
+        obs, reward, terminated, truncated, _ = env.step(action)
+        actor.commit(action)
+        history.push(action, obs)
+        trainer.buffer.add(action, obs)
+        episode_return += reward
+        if continuous:
+            budget += wm_config.updates_per_step
+            if budget >= 1.0:
+                trainer.train(int(budget))
+                budget -= int(budget)
+        if terminated or truncated:
+            episodes.append({"step": step, "return": episode_return, "feedback_steps": episode_feedback})
+            if not continuous:
+                trainer.train(wm_config.episode_end_iterations)
+            episode_return, episode_feedback = 0.0, 0
+            obs = start_episode(None)
+        if step % config.eval_every == 0 or step == config.steps:
+            curve.append({"step": step, "returns": evaluate_policy(network, eval_env, config.eval_episodes)})
+        if progress is not None and (step % PROGRESS_EVERY == 0 or step == config.steps):
+            progress(PROGRESS_EVERY if step % PROGRESS_EVERY == 0 else step % PROGRESS_EVERY)
+    env.close()
+    eval_env.close()
+    wall = time.perf_counter() - started
+    return {
+        "seed": seed,
+        "curve": curve,
+        "episodes": episodes,
+        "feedback_steps": learner.feedback_steps,
+        "policy_updates": learner.updates,
+        "wm_updates": trainer.iterations,
+        "wm_last_loss": trainer.last_loss,
+        "wall_seconds": wall,
+    }
+
+
+# -- running many seeds ----------------------------------------------------------------------
+
+_progress_queue = None
+
+
+def _init_worker(queue) -> None:
+    global _progress_queue
+    _progress_queue = queue
+    torch.set_num_threads(1)
+
+
+def _run_seed_in_worker(config: SimulateConfig, seed: int) -> dict:
+    return run_seed(config, seed, progress=_progress_queue.put)
+
+
+def _references_in_worker(config: SimulateConfig) -> dict:
+    torch.set_num_threads(1)
+    return reference_returns(config)
+
+
+def run(config: SimulateConfig, *, show_progress: bool = True) -> tuple[dict, list[dict]]:
+    """Run every seed (in ``config.workers`` processes) and the reference policies."""
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    total = config.steps * len(config.seeds)
+    bar = tqdm(total=total, unit="step", desc=f"simulate {config.env} {config.method}/{config.model.arch}",
+               disable=not show_progress, file=sys.stderr, smoothing=0.05)
+    if config.workers == 1:
+        references = reference_returns(config)
+        results = [run_seed(config, seed, progress=bar.update) for seed in config.seeds]
+    else:
+        context = multiprocessing.get_context("spawn")
+        queue = context.Manager().Queue()
+        with concurrent.futures.ProcessPoolExecutor(
+            max_workers=config.workers, mp_context=context, initializer=_init_worker, initargs=(queue,)
+        ) as pool:
+            ref_future = pool.submit(_references_in_worker, config)
+            futures = [pool.submit(_run_seed_in_worker, config, seed) for seed in config.seeds]
+            pending = set(futures) | {ref_future}
+            while pending:
+                done, pending = concurrent.futures.wait(pending, timeout=0.2)
+                while not queue.empty():
+                    bar.update(queue.get())
+                for future in done:
+                    future.result()  # raise a worker's error here, not later
+            while not queue.empty():
+                bar.update(queue.get())
+            references = ref_future.result()
+            results = [f.result() for f in futures]
+    bar.close()
+    summary = summarize(config, references, results, time.perf_counter() - started)
+    return summary, results
+
+
+def summarize(config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float) -> dict:
+    oracle, random = references["oracle_return"], references["random_return"]
+    scale = oracle - random if abs(oracle - random) > 1e-9 else 1.0
+
+    def normalize(value: float) -> float:
+        return (value - random) / scale
+
+    curve = []
+    for i, point in enumerate(results[0]["curve"]):
+        per_seed = np.array([float(np.mean(r["curve"][i]["returns"])) for r in results])
+        curve.append({
+            "step": point["step"],
+            "return_mean": float(per_seed.mean()),
+            "return_min": float(per_seed.min()),
+            "return_max": float(per_seed.max()),
+            "normalized_mean": float(normalize(per_seed.mean())),
+            "normalized_min": float(normalize(per_seed.min())),
+            "normalized_max": float(normalize(per_seed.max())),
+        })
+    total_steps = config.steps * len(results)
+    seed_seconds = sum(r["wall_seconds"] for r in results)
+    return {
+        "env": config.env,
+        "method": config.method,
+        "arch": config.model.arch,
+        "seeds": list(config.seeds),
+        "steps": config.steps,
+        "oracle_return": oracle,
+        "random_return": random,
+        "curve": curve,
+        "final_normalized_mean": curve[-1]["normalized_mean"],
+        "final_return_mean": curve[-1]["return_mean"],
+        "feedback_steps_mean": float(np.mean([r["feedback_steps"] for r in results])),
+        "wm_updates_per_step": float(sum(r["wm_updates"] for r in results) / total_steps),
+        "wall_seconds": wall_seconds,
+        "steps_per_second": float(total_steps / seed_seconds),
+        "eval_episodes": config.eval_episodes,
+        "eval_every": config.eval_every,
+        "workers": config.workers,
+        "config": config.to_dict(),
+        "torch": torch.__version__,
+    }
+
+
+def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
+    """summary.json, curves.csv (one row per seed and evaluation point) and curves.png."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    oracle, random = summary["oracle_return"], summary["random_return"]
+    scale = oracle - random if abs(oracle - random) > 1e-9 else 1.0
+    with open(out / "curves.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["seed", "step", "minutes_at_20hz", "return", "normalized", "eval_returns"])
+        for r in results:
+            for point in r["curve"]:
+                value = float(np.mean(point["returns"]))
+                writer.writerow([r["seed"], point["step"], round(point["step"] / CONTROL_HZ / 60, 4), round(value, 4),
+                                 round((value - random) / scale, 4), " ".join(f"{x:.3f}" for x in point["returns"])])
+    plot_curves(out / "curves.png", [summary])
+
+
+def plot_curves(path: Path, summaries: list[dict], title: str | None = None) -> None:
+    """Mean return with a min-max band across seeds, per run; oracle and random as lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    for summary in summaries:
+        steps = [p["step"] for p in summary["curve"]]
+        label = f"{summary['method']} / {summary['arch']} ({len(summary['seeds'])} seeds)"
+        ax.plot(steps, [p["return_mean"] for p in summary["curve"]], lw=2, label=label)
+        ax.fill_between(steps, [p["return_min"] for p in summary["curve"]], [p["return_max"] for p in summary["curve"]], alpha=0.25)
+    first = summaries[0]
+    ax.axhline(first["oracle_return"], color="tab:green", ls="--", lw=1.2, label="oracle teacher")
+    ax.axhline(first["random_return"], color="tab:gray", ls=":", lw=1.2, label="random policy")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(title or f"{first['env']}: learning from pixels with a simulated teacher")
+    minutes = ax.secondary_xaxis("top", functions=(lambda s: s / CONTROL_HZ / 60, lambda m: m * CONTROL_HZ * 60))
+    minutes.set_xlabel("minutes of teaching at 20 Hz")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,115 @@
+"""The image-observation wrapper and the task variants."""
+
+import math
+
+import numpy as np
+import pytest
+
+from studio.envs import make_env, to_observation
+from studio.errors import StudioError
+
+
+def test_pendulum_starts_hanging_and_runs_400_steps():
+    env = make_env("pendulum")
+    thetas = []
+    for seed in range(5):
+        _, info = env.reset(seed=seed)
+        theta = math.atan2(info["state"][1], info["state"][0])  # state = (cos, sin, theta_dot)
+        thetas.append(abs(abs(theta) - math.pi))
+        assert -1.0 <= info["state"][2] <= 1.0
+    assert max(thetas) < 0.4  # within 4 sigma of hanging straight down
+    steps, done = 0, False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(np.zeros(1, np.float32))
+        steps += 1
+        done = terminated or truncated
+    assert steps == 400
+
+
+def test_observation_is_64x64_gray_in_unit_range():
+    for name in ("pendulum", "mountaincar"):
+        env = make_env(name)
+        obs, _ = env.reset(seed=0)
+        assert obs.shape == (64, 64) and obs.dtype == np.float32
+        assert 0.0 <= obs.min() and obs.max() <= 1.0 and obs.min() < 0.9  # something is drawn
+
+
+def test_frame_shows_the_state_after_the_step():
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    env.unwrapped.state = np.array([0.3, 0.0])  # near upright, falling to the right
+    before = env.unwrapped.state.copy()
+    obs, _, _, _, info = env.step(np.array([1.0], np.float32))
+    after = env.unwrapped.state.copy()
+    assert not np.allclose(before, after)
+    # render the post-step state from scratch: it must equal the observation
+    probe = make_env("pendulum")
+    probe.reset(seed=0)
+    probe.unwrapped.state = after
+    probe.unwrapped.last_u = env.unwrapped.last_u
+    expected = to_observation(probe.unwrapped.render())
+    np.testing.assert_allclose(obs, expected, atol=1e-6)
+    np.testing.assert_allclose(info["state"][2], after[1])
+
+
+def test_action_scaling_reaches_the_env_bounds():
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    np.testing.assert_allclose(env.scale_action(np.array([-1.0])), [-2.0])
+    np.testing.assert_allclose(env.scale_action(np.array([1.0])), [2.0])
+    np.testing.assert_allclose(env.scale_action(np.array([0.25])), [0.5])
+    np.testing.assert_allclose(env.scale_action(np.array([7.0])), [2.0])  # clipped
+    env.step(np.array([0.5], np.float32))
+    assert env.unwrapped.last_u == pytest.approx(1.0)
+    np.testing.assert_allclose(env.normalize_action(np.array([1.0])), [0.5])
+    assert env.action_space.low[0] == -1.0 and env.action_space.high[0] == 1.0
+
+
+def test_mountaincar_crop_resize_and_the_car_is_visible():
+    env = make_env("mountaincar")
+    obs, _ = env.reset(seed=0)
+    frame = env.last_frame
+    assert frame.shape == (400, 600, 3)
+    np.testing.assert_allclose(obs, to_observation(frame[:, 80:-80]), atol=1e-6)
+
+    def car_column(position: float) -> float:
+        env.unwrapped.state = np.array([position, 0.0])
+        image = to_observation(env.unwrapped.render()[:, 80:-80])
+        dark = np.argwhere(image < 0.3)  # the car body is the only dark blob
+        assert len(dark) >= 12, "the car should cover a dozen or more dark pixels at 64x64"
+        return dark[:, 1].mean()
+
+    columns = [car_column(p) for p in (-0.9, -0.5, -0.1, 0.3)]
+    assert all(b > a + 4 for a, b in zip(columns, columns[1:]))  # the car moves right on screen
+
+
+def test_any_gymnasium_id_with_rgb_array_and_box_actions():
+    env = make_env("MountainCarContinuous-v0")
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (64, 64) and "state" in info
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("NoSuchEnv-v0", "unknown env"),
+        ("nosuchmodule:Thing-v0", "unknown env"),
+        ("CartPole-v1", "Discrete action space"),
+    ],
+)
+def test_bad_env_ids_say_what_is_wrong(name, message):
+    with pytest.raises(StudioError, match=message):
+        make_env(name)
+
+
+def test_an_env_without_rgb_array_is_refused():
+    import gymnasium as gym
+
+    class NoPixels(gym.Env):
+        metadata = {"render_modes": ["human"]}
+        action_space = gym.spaces.Box(-1, 1, (1,))
+        observation_space = gym.spaces.Box(-1, 1, (1,))
+
+    gym.register("studio_test/NoPixels-v0", entry_point=NoPixels)
+    with pytest.raises(StudioError, match="rgb_array"):
+        make_env("studio_test/NoPixels-v0")
