@@ -30,6 +30,9 @@ import torch
 os.environ.setdefault("XDG_RUNTIME_DIR", "/tmp")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from record import append_row  # noqa: E402
 
 from studio.buffers import History  # noqa: E402
 from studio.config import DCoachConfig, ModelConfig, WorldModelConfig  # noqa: E402
@@ -153,10 +156,12 @@ def main() -> None:
     )
     print(figures)
     if not args.no_record:
-        row = (f"| {datetime.now(timezone.utc):%Y-%m-%d} | `python benchmarks/wm_throughput.py --seconds {args.seconds:g}` "
-               f"| {platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__} | {figures} |\n")
-        with open(ROOT / "BENCHMARKS.md", "a") as f:
-            f.write(row)
+        append_row(
+            "World-model throughput (`benchmarks/wm_throughput.py`)",
+            ["date", "command", "machine", "figures"],
+            [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`python benchmarks/wm_throughput.py --seconds {args.seconds:g}`",
+             f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}", figures],
+        )
 
 
 if __name__ == "__main__":

@@ -122,10 +122,16 @@ class SequenceBuffer:
     def can_sample(self, length: int) -> bool:
         return len(self) > length
 
-    def sample(self, batch: int, length: int) -> SequenceBatch | None:
-        """``batch`` windows of ``length`` steps, uniformly over valid starts; None if none exist."""
-        oldest = max(0, self.total - self.capacity)
-        newest_start = self.total - 1 - length
+    def sample(self, batch: int, length: int, *, upto: int | None = None, margin: int = 0) -> SequenceBatch | None:
+        """``batch`` windows of ``length`` steps, uniformly over valid starts; None if none exist.
+
+        ``upto`` limits sampling to the records written before that total and ``margin`` skips
+        the oldest records that up to ``margin`` later writes may overwrite, so a reader in
+        another thread sees only records that stay fixed while it reads.
+        """
+        total = self.total if upto is None else upto
+        oldest = max(0, total + margin - self.capacity)
+        newest_start = total - 1 - length
         if newest_start < oldest:
             return None
         chosen: list[np.ndarray] = []

@@ -1,11 +1,17 @@
 """`studio simulate`: a simulated teacher trains the agent from pixels, headless, for N seeds.
 
-One seed, one process, one torch thread, no sleeping:
+One seed, one process, one torch thread per Python thread, no sleeping:
 
-    obs --Actor--> a_t --SimulatedTeacher--> h_t --D-COACH update (history, a_t, h_t)
-     |                                                   |
-     +-- env.step(a_t) -> o_{t+1} -> SequenceBuffer -> WorldModelTrainer (budget per step)
-    every eval_every steps: the policy alone on fixed evaluation seeds (no teacher, no learning)
+    main thread        obs --Actor--> a_t --SimulatedTeacher--> h_t --D-COACH update (history, a_t, h_t)
+                        +-- env.step(a_t) -> o_{t+1} -> SequenceBuffer
+                        every eval_every steps: the policy alone on fixed evaluation seeds
+    world-model thread  trains a private copy of the world model, CHUNK steps' budget at a time,
+                        on the records that existed when the chunk began; at each chunk boundary
+                        the main thread waits for it and takes its weights
+
+The two threads meet only at chunk boundaries, so a run is deterministic, and the world model's
+weights reach the actor half a second late at most, as in `studio serve` where the learner thread
+publishes snapshots.
 
 Outputs (``write_outputs``)::
 
@@ -17,10 +23,13 @@ Outputs (``write_outputs``)::
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import csv
 import json
 import multiprocessing
+import queue
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Callable
@@ -29,7 +38,7 @@ import numpy as np
 import torch
 
 from studio.buffers import History
-from studio.config import SimulateConfig
+from studio.config import SimulateConfig, WorldModelConfig
 from studio.envs import ImageObservation, make_env
 from studio.learners import DCoach, PolicyStep, WorldModelTrainer
 from studio.model import Actor, Network
@@ -38,6 +47,7 @@ from studio.teachers import SimulatedTeacher, load_oracle
 EVAL_SEED_BASE = 1_000_000  # evaluation episodes use env seeds EVAL_SEED_BASE + k, for every run
 CONTROL_HZ = 20.0
 PROGRESS_EVERY = 50
+CHUNK = 10  # steps between world-model weight hand-overs (0.5 s at 20 Hz)
 
 Progress = Callable[[int], None]
 
@@ -80,6 +90,61 @@ def reference_returns(config: SimulateConfig) -> dict:
     return {"oracle_return": float(np.mean(oracle_returns)), "random_return": float(np.mean(random_returns))}
 
 
+class BackgroundWorldModel:
+    """The world model trained in a second thread, in lockstep chunks, deterministically.
+
+    The caller acts with ``network``; the trainer trains a private copy. ``submit()`` starts a
+    chunk of iterations on the records stored so far; ``sync()`` waits for it and copies the
+    copy's world-model weights into ``network``.
+
+    Args:
+        network: the acting network (its world-model weights are overwritten at each sync).
+        config: the world model's training settings.
+        rng: samples the training sequences.
+    """
+
+    def __init__(self, *, network: Network, config: WorldModelConfig, rng: np.random.Generator) -> None:
+        self.network = network
+        self.shadow = copy.deepcopy(network)
+        self.trainer = WorldModelTrainer(network=self.shadow, config=config, rng=rng)
+        self.buffer = self.trainer.buffer
+        self._jobs: queue.Queue = queue.Queue()
+        self._results: queue.Queue = queue.Queue()
+        self._pending = False
+        self._thread = threading.Thread(target=self._work, name="world-model", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            try:
+                iterations, upto, margin = job
+                self._results.put(self.trainer.train(iterations, upto=upto, margin=margin))
+            except BaseException as exc:  # handed to the main thread at the next sync
+                self._results.put(exc)
+
+    def submit(self, iterations: int, *, margin: int) -> None:
+        """Train ``iterations`` while the caller goes on writing at most ``margin`` records."""
+        if iterations > 0 and self.trainer.enabled:
+            self._jobs.put((iterations, self.buffer.total, margin))
+            self._pending = True
+
+    def sync(self) -> None:
+        if not self._pending:
+            return
+        self._pending = False
+        result = self._results.get()
+        if isinstance(result, BaseException):
+            raise result
+        if result is not None:
+            with torch.no_grad():
+                for acting, trained in zip(self.network.world_model_parameters(), self.shadow.world_model_parameters()):
+                    acting.copy_(trained)
+
+    def close(self) -> None:
+        self._jobs.put(None)
+        self._thread.join()
+
+
 def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None) -> dict:
     """Train one seed; returns its evaluation curve and counters."""
     torch.set_num_threads(1)
@@ -89,7 +154,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
     eval_env = make_env(config.env, episode_steps=config.episode_steps)
     network = Network(config.model, env.action_dim)
     wm_config = config.world_model
-    trainer = WorldModelTrainer(network=network, config=wm_config, rng=np.random.default_rng([seed, 1]))
+    world_model = BackgroundWorldModel(network=network, config=wm_config, rng=np.random.default_rng([seed, 1]))
     learner = DCoach(network=network, config=config.dcoach, history=wm_config.sequence_length,
                      rng=np.random.default_rng([seed, 2]))
     teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
@@ -102,7 +167,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         actor.reset()
         teacher.reset()
         history.reset(obs)
-        trainer.buffer.start_episode(obs)
+        world_model.buffer.start_episode(obs)
         return obs
 
     curve = [{"step": 0, "returns": evaluate_policy(network, eval_env, config.eval_episodes)}]
@@ -111,6 +176,11 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
     continuous = wm_config.schedule == "continuous"
     obs = start_episode(seed)
     for step in range(1, config.steps + 1):
+        if continuous and (step - 1) % CHUNK == 0:
+            world_model.sync()
+            budget += CHUNK * wm_config.updates_per_step
+            world_model.submit(int(budget), margin=CHUNK)
+            budget -= int(budget)
         action = actor.act(obs)
         feedback = teacher.feedback(env, action, step - 1)
         frames, actions, valid = history.snapshot()
@@ -119,23 +189,21 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         obs, reward, terminated, truncated, _ = env.step(action)
         actor.commit(action)
         history.push(action, obs)
-        trainer.buffer.add(action, obs)
+        world_model.buffer.add(action, obs)
         episode_return += reward
-        if continuous:
-            budget += wm_config.updates_per_step
-            if budget >= 1.0:
-                trainer.train(int(budget))
-                budget -= int(budget)
         if terminated or truncated:
             episodes.append({"step": step, "return": episode_return, "feedback_steps": episode_feedback})
             if not continuous:
-                trainer.train(wm_config.episode_end_iterations)
+                world_model.submit(wm_config.episode_end_iterations, margin=0)
+                world_model.sync()
             episode_return, episode_feedback = 0.0, 0
             obs = start_episode(None)
         if step % config.eval_every == 0 or step == config.steps:
             curve.append({"step": step, "returns": evaluate_policy(network, eval_env, config.eval_episodes)})
         if progress is not None and (step % PROGRESS_EVERY == 0 or step == config.steps):
             progress(PROGRESS_EVERY if step % PROGRESS_EVERY == 0 else step % PROGRESS_EVERY)
+    world_model.sync()
+    world_model.close()
     env.close()
     eval_env.close()
     wall = time.perf_counter() - started
@@ -145,8 +213,8 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         "episodes": episodes,
         "feedback_steps": learner.feedback_steps,
         "policy_updates": learner.updates,
-        "wm_updates": trainer.iterations,
-        "wm_last_loss": trainer.last_loss,
+        "wm_updates": world_model.trainer.iterations,
+        "wm_last_loss": world_model.trainer.last_loss,
         "wall_seconds": wall,
     }
 

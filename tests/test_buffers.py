@@ -17,7 +17,7 @@ def test_sequences_stay_inside_one_episode_and_keep_order(rng):
         for _ in range(length):
             value += 1
             buffer.add(np.array([value], np.float32), _frame(value))
-        value += 100
+        value += 3  # a jump between episodes: a window across the boundary would show it
     batch = buffer.sample(200, 10)
     frames = np.rint(batch.frames.numpy()[:, :, 0, 0] * 255)
     actions = batch.actions.numpy()[:, :, 0]

@@ -37,16 +37,21 @@ class WorldModelTrainer:
         """DPL never trains the transition model."""
         return self.network.config.arch != "dpl"
 
-    def ready(self) -> bool:
-        return self.enabled and len(self.buffer) >= self.config.min_transitions
+    def ready(self, upto: int | None = None) -> bool:
+        stored = min(self.buffer.total if upto is None else upto, self.buffer.capacity)
+        return self.enabled and stored >= self.config.min_transitions
 
-    def train(self, iterations: int = 1) -> float | None:
-        """Run up to ``iterations`` updates; returns the mean loss, or None if nothing ran."""
-        if not self.ready():
+    def train(self, iterations: int = 1, *, upto: int | None = None, margin: int = 0) -> float | None:
+        """Run up to ``iterations`` updates; returns the mean loss, or None if nothing ran.
+
+        ``upto`` and ``margin``: train only on records that stay fixed while another thread
+        keeps writing (see ``SequenceBuffer.sample``).
+        """
+        if not self.ready(upto):
             return None
         losses = []
         for _ in range(iterations):
-            batch = self.buffer.sample(self.config.batch_sequences, self.config.sequence_length)
+            batch = self.buffer.sample(self.config.batch_sequences, self.config.sequence_length, upto=upto, margin=margin)
             if batch is None:
                 break
             loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps)

@@ -78,6 +78,24 @@ class PolicyHead(nn.Module):
         return self.layers(state)
 
 
+def _reference_init(module: nn.Module) -> None:
+    """TensorFlow 1's defaults, which the paper's hyperparameters were tuned with: Glorot-uniform
+    weights, zero biases, LSTM forget-gate bias 1. (PyTorch's defaults give the 1000-unit policy
+    layers about half the scale, and plain SGD at lr 0.003 then learns much more slowly.)"""
+    if isinstance(module, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)):
+        nn.init.xavier_uniform_(module.weight)
+        nn.init.zeros_(module.bias)
+    elif isinstance(module, nn.LSTMCell):
+        for weight in (module.weight_ih, module.weight_hh):
+            for gate in weight.chunk(4, dim=0):  # i, f, g, o: one Glorot matrix per gate
+                nn.init.xavier_uniform_(gate)
+        nn.init.zeros_(module.bias_ih)
+        nn.init.zeros_(module.bias_hh)
+        with torch.no_grad():
+            hidden = module.hidden_size
+            module.bias_ih[hidden : 2 * hidden] = 1.0
+
+
 class Network(nn.Module):
     """World model and policy in one module (so one state_dict is one snapshot).
 
@@ -101,6 +119,8 @@ class Network(nn.Module):
             self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
         self.decoder = Decoder(config.state_units)
         self.policy = PolicyHead(config.state_units, config.policy_units, action_dim)
+        self.apply(_reference_init)
+
 
     # -- parameter groups ------------------------------------------------------------------
     def world_model_parameters(self) -> list[nn.Parameter]:

@@ -1,0 +1,91 @@
+"""The D-COACH rule: a correction moves the policy's action by the expected amount in h's direction."""
+
+import numpy as np
+import torch
+
+from studio.buffers import History
+from studio.config import DCoachConfig, ModelConfig
+from studio.learners import DCoach, PolicyStep, corrected_action
+from studio.model import Actor, Network
+
+
+def test_label_is_the_action_moved_by_e_and_clipped():
+    np.testing.assert_allclose(corrected_action(np.array([0.2, -0.5]), np.array([1, 0]), 0.5), [0.7, -0.5])
+    np.testing.assert_allclose(corrected_action(np.array([0.8, -0.9]), np.array([1, -1]), 1.0), [1.0, -1.0])
+
+
+def _setup(arch="full", **config):
+    torch.manual_seed(0)
+    net = Network(ModelConfig(arch=arch), action_dim=2)
+    learner = DCoach(network=net, config=DCoachConfig(**config), history=4, rng=np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    history = History(4, 2)
+    history.reset(rng.random((64, 64)).astype(np.float32))
+    for _ in range(4):
+        history.push(rng.uniform(-1, 1, 2).astype(np.float32), rng.random((64, 64)).astype(np.float32))
+    return net, learner, history
+
+
+def _action(net, history) -> np.ndarray:
+    frames, actions, valid = history.snapshot()
+    with torch.no_grad():
+        s = net.policy_state(torch.from_numpy(frames / 255.0).float()[None], torch.from_numpy(actions)[None],
+                             torch.from_numpy(valid)[None])
+        return net.policy(s)[0].numpy()
+
+
+def test_a_correction_moves_the_action_in_the_direction_of_h():
+    net, learner, history = _setup()
+    before = _action(net, history)
+    frames, actions, valid = history.snapshot()
+    h = np.array([1.0, -1.0], np.float32)
+    learner.update(PolicyStep(frames, actions, valid, before, h, step=1))
+    after = _action(net, history)
+    moved = after - before
+    assert moved[0] > 0.05 and moved[1] < -0.05
+    # one SGD step (lr 0.003, the reference's Glorot init) moves a large part of the way to the label
+    target = corrected_action(before, h, 1.0)
+    assert np.all(np.abs(after - target) < np.abs(before - target))
+    assert learner.feedback_steps == 1 and len(learner.buffer) == 1
+
+
+def test_repeated_corrections_reach_the_label():
+    net, learner, history = _setup(replay_start=1000, error_magnitude=0.3)
+    start = _action(net, history)
+    h = np.array([1.0, -1.0], np.float32)
+    target = corrected_action(start, h, 0.3)
+    frames, actions, valid = history.snapshot()
+    for step in range(30):  # the same correction of the same action, again and again
+        learner.update(PolicyStep(frames, actions, valid, start, h, step=step + 1))
+    np.testing.assert_allclose(_action(net, history), target, atol=0.05)
+
+
+def test_no_feedback_means_no_change_until_replay():
+    net, learner, history = _setup()
+    before = _action(net, history)
+    frames, actions, valid = history.snapshot()
+    learner.update(PolicyStep(frames, actions, valid, before, np.zeros(2, np.float32), step=10))
+    np.testing.assert_allclose(_action(net, history), before)
+    assert learner.updates == 0
+
+
+def test_replay_recomputes_the_state_with_the_current_world_model():
+    net, learner, history = _setup(replay_start=1)
+    frames, actions, valid = history.snapshot()
+    learner.update(PolicyStep(frames, actions, valid, _action(net, history), np.ones(2, np.float32), step=1))
+    batch = learner.buffer.batch(np.array([0]))
+    s_before = learner.policy_states(batch)
+    with torch.no_grad():  # the world model changes (as its own trainer would change it)
+        net.encoder.layers[0].weight.add_(0.1)
+    assert not torch.allclose(learner.policy_states(batch), s_before)
+
+
+def test_actor_sees_updates_immediately():
+    net, learner, history = _setup()
+    actor = Actor(net)
+    obs = np.random.default_rng(3).random((64, 64)).astype(np.float32)
+    a0 = actor.act(obs)
+    frames, actions, valid = history.snapshot()
+    learner.update(PolicyStep(frames, actions, valid, a0, np.ones(2, np.float32), step=1))
+    actor.reset()
+    assert not np.allclose(actor.act(obs), a0)

@@ -1,0 +1,100 @@
+"""`studio simulate` end to end: files, fields, reproducibility, learning direction, bad input."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from studio.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
+from studio.simulate import run, run_seed
+
+TINY = dict(env="pendulum", steps=60, eval_every=30, eval_episodes=1, episode_steps=30,
+            world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20))
+
+
+def test_cli_writes_valid_files(tmp_path):
+    out = tmp_path / "run"
+    result = subprocess.run(
+        [sys.executable, "-m", "studio.cli", "simulate", "--env", "pendulum", "--steps", "40", "--seeds", "2",
+         "--eval-every", "20", "--eval-episodes", "1", "--episode-steps", "20", "--out", str(out), "--quiet"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("env", "method", "arch", "seeds", "steps", "oracle_return", "random_return", "curve",
+                "final_normalized_mean", "feedback_steps_mean", "wm_updates_per_step", "wall_seconds",
+                "steps_per_second"):
+        assert key in summary, key
+    assert summary["seeds"] == [0, 1] and summary["steps"] == 40 and summary["arch"] == "full"
+    assert [p["step"] for p in summary["curve"]] == [0, 20, 40]
+    point = summary["curve"][-1]
+    assert point["return_min"] <= point["return_mean"] <= point["return_max"]
+    expected = (point["return_mean"] - summary["random_return"]) / (summary["oracle_return"] - summary["random_return"])
+    assert abs(point["normalized_mean"] - expected) < 1e-9
+    assert summary["oracle_return"] > summary["random_return"]
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    assert len(rows) == 2 * 3 and {r["seed"] for r in rows} == {"0", "1"}
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_same_seed_same_curve():
+    config = SimulateConfig(seeds=(3,), **TINY)
+    a, b = run_seed(config, 3), run_seed(config, 3)
+    assert a["curve"] == b["curve"] and a["feedback_steps"] == b["feedback_steps"]
+    assert a["wm_updates"] == b["wm_updates"] > 0
+    c = run_seed(config, 4)
+    assert c["curve"] != a["curve"]
+
+
+def test_parallel_workers_match_sequential_runs():
+    config = SimulateConfig(seeds=(0, 1), **TINY)
+    sequential, _ = run(config, show_progress=False)
+    parallel, _ = run(SimulateConfig(seeds=(0, 1), workers=2, **TINY), show_progress=False)
+    assert sequential["curve"] == parallel["curve"]
+
+
+def steady_oracle(env):
+    """A teacher who always wants 60 % of the maximum torque: learnable from any features."""
+    return np.array([1.2], dtype=np.float32)
+
+
+def test_corrections_bring_the_agent_towards_the_teacher():
+    """With a teacher that always speaks, feedback becomes rarer as the policy reaches its dead band."""
+    config = SimulateConfig(
+        env="pendulum", steps=400, eval_every=400, eval_episodes=1, episode_steps=50,
+        oracle="test_simulate:steady_oracle", teacher=TeacherConfig(alpha=1.0, decay=0.0),
+        world_model=WorldModelConfig(updates_per_step=0.0),
+    )
+    result = run_seed(config, 0)
+    feedback = np.array([e["feedback_steps"] for e in result["episodes"]])
+    assert feedback[0] > 40  # at first the teacher disagrees almost every step
+    assert feedback[-2:].mean() < 0.3 * feedback[0], feedback
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
+    cases = [
+        (["simulate", "--env", "NoSuchEnv-v0", "--out", str(tmp_path)], "unknown env"),
+        (["simulate", "--env", "CartPole-v1", "--out", str(tmp_path)], "Discrete action space"),
+        (["simulate", "--arch", "huge", "--out", str(tmp_path)], "invalid choice"),
+        (["simulate", "--steps", "0", "--out", str(tmp_path)], "--steps must be >= 1"),
+        (["simulate", "--alpha", "2", "--out", str(tmp_path)], "--alpha must be in [0, 1]"),
+        (["simulate", "--env", "Pendulum-v1", "--out", str(tmp_path)], "no oracle"),
+        (["simulate", "--bogus-flag", "--out", str(tmp_path)], "unrecognized arguments"),
+    ]
+    for args, message in cases:
+        result = _cli(*args)
+        assert result.returncode == 2, (args, result.stderr)
+        assert message in result.stderr, (args, result.stderr)
+        assert "Traceback" not in result.stderr
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_help_explains():
+    result = _cli("simulate", "--help")
+    assert result.returncode == 0 and "summary.json" in result.stdout and "--wm-updates-per-step" in result.stdout

@@ -1,0 +1,89 @@
+"""Oracles solve their tasks from the true state; the simulated teacher's feedback statistics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from studio.config import TeacherConfig
+from studio.envs import make_env
+from studio.errors import StudioError
+from studio.teachers import ORACLES, SimulatedTeacher, load_oracle
+
+
+def _run_oracle(name: str, seed: int):
+    env = make_env(name)
+    env.reset(seed=seed)
+    oracle = ORACLES[name]
+    total, done, steps = 0.0, False, 0
+    while not done:
+        _, reward, terminated, truncated, _ = env.step(env.normalize_action(oracle(env.env)))
+        total += reward
+        steps += 1
+        done = terminated or truncated
+    return env, total, terminated, steps
+
+
+def test_pendulum_oracle_swings_up_and_balances():
+    for seed in range(3):
+        env, total, _, _ = _run_oracle("pendulum", seed)
+        theta, theta_dot = env.unwrapped.state
+        angle = (theta + math.pi) % (2 * math.pi) - math.pi
+        assert abs(angle) < 0.1 and abs(theta_dot) < 0.5  # upright and still at the end
+        assert total > -500  # hanging still would be about -3950, random about -3200
+
+
+def test_mountaincar_oracle_reaches_the_goal():
+    for seed in range(3):
+        _, total, reached, steps = _run_oracle("mountaincar", seed)
+        assert reached and steps < 200 and total > 80
+
+
+def _teacher(**kwargs) -> SimulatedTeacher:
+    return SimulatedTeacher(oracle=ORACLES["pendulum"], config=TeacherConfig(**kwargs), rng=np.random.default_rng(0))
+
+
+def test_feedback_points_from_the_agent_to_the_teacher():
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    teacher = _teacher(alpha=1.0, decay=0.0)
+    wanted = teacher.teacher_action(env)
+    h = teacher.feedback(env, wanted - 0.5, step=0)
+    assert h[0] == 1.0
+    h = teacher.feedback(env, wanted + 0.5, step=1)
+    assert h[0] == -1.0
+    assert teacher.feedback(env, wanted + 0.05, step=2)[0] == 0.0  # inside the dead band
+
+
+def test_feedback_probability_decays_and_errors_flip_signs():
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    teacher = _teacher(alpha=0.8, decay=1e-3)
+    wanted = teacher.teacher_action(env)
+    early = np.mean([teacher.feedback(env, wanted - 0.5, 0)[0] != 0 for _ in range(2000)])
+    late = np.mean([teacher.feedback(env, wanted - 0.5, 2000)[0] != 0 for _ in range(2000)])
+    assert early == pytest.approx(0.8, abs=0.04)
+    assert late == pytest.approx(0.8 * math.exp(-2.0), abs=0.03)
+    liar = _teacher(alpha=1.0, decay=0.0, error_prob=1.0)
+    assert liar.feedback(env, wanted - 0.5, 0)[0] == -1.0
+
+
+def test_delay_judges_what_the_teacher_saw_earlier():
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    teacher = _teacher(alpha=1.0, decay=0.0, delay=2)
+    wanted = teacher.teacher_action(env)
+    answers = [teacher.feedback(env, wanted + offset, t)[0] for t, offset in enumerate([-0.5, 0.5, 0.0, 0.0])]
+    assert answers == [0.0, 0.0, 1.0, -1.0]  # silent while reacting, then about steps 0 and 1
+    teacher.reset()
+    assert teacher.feedback(env, wanted - 0.5, 5)[0] == 0.0  # a new episode starts a new delay
+
+
+def test_custom_oracle_by_module_path():
+    assert load_oracle("studio.teachers.oracles:pendulum_oracle", "Pendulum-v1") is ORACLES["pendulum"]
+    with pytest.raises(StudioError, match="no oracle"):
+        load_oracle(None, "Pendulum-v1")
+    with pytest.raises(StudioError, match="cannot import"):
+        load_oracle("no_such_module:f", "pendulum")
+    with pytest.raises(StudioError, match="no function"):
+        load_oracle("studio.teachers.oracles:nothing", "pendulum")
