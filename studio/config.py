@@ -41,9 +41,13 @@ class ModelConfig:
     """Units of the state representation FC3 that the policy reads."""
     policy_units: int = 1000
     """Units of each of the policy's two hidden layers."""
+    actor_memory: str = "episode"
+    """'episode': the actor's LSTM state runs from the episode start (the paper); 'window': it is
+    recomputed each step over the last tau steps, as in training."""
 
     def __post_init__(self) -> None:
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
+        _check(self.actor_memory in ("episode", "window"), "--actor-memory must be 'episode' or 'window'")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")
 
 

@@ -18,6 +18,8 @@ Outputs (``write_outputs``)::
     OUT/summary.json   aggregate curve and run figures (fields named in the README)
     OUT/curves.csv     one row per (seed, evaluation point)
     OUT/curves.png     mean with a min-max band across seeds, oracle and random lines
+    OUT/predictions.png  the first seed's world model at the end: real next frames above, its
+                       predictions below, along an evaluation episode
 """
 
 from __future__ import annotations
@@ -65,14 +67,40 @@ def _episode_return(env: ImageObservation, seed: int, choose: Callable[[np.ndarr
     return total
 
 
-def evaluate_policy(network: Network, env: ImageObservation, episodes: int) -> list[float]:
+def make_actor(network: Network, config: SimulateConfig) -> Actor:
+    return Actor(network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
+
+
+def evaluate_policy(network: Network, env: ImageObservation, episodes: int, config: SimulateConfig) -> list[float]:
     """Returns of the policy acting alone (fresh LSTM state each episode) on the fixed seeds."""
-    actor = Actor(network)
+    actor = make_actor(network, config)
     returns = []
     for k in range(episodes):
         actor.reset()
         returns.append(_episode_return(env, EVAL_SEED_BASE + k, actor.act, actor.commit))
     return returns
+
+
+def preview_predictions(network: Network, env: ImageObservation, config: SimulateConfig, frames: int = 8,
+                        every: int = 6) -> np.ndarray:
+    """Real next frames and the world model's predictions of them along an evaluation episode.
+
+    Returns:
+        (2, frames, 64, 64) uint8: row 0 what happened, row 1 what the model expected.
+    """
+    actor = make_actor(network, config)
+    obs, _ = env.reset(seed=EVAL_SEED_BASE)
+    real, predicted = [], []
+    for t in range(frames * every):
+        action = actor.act(obs)
+        guess = actor.commit(action, predict=True)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if t % every == every - 1:
+            real.append(obs)
+            predicted.append(guess)
+        if terminated or truncated:
+            break
+    return (np.clip(np.stack([real, predicted]), 0, 1) * 255).astype(np.uint8)
 
 
 def reference_returns(config: SimulateConfig) -> dict:
@@ -159,7 +187,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
                      rng=np.random.default_rng([seed, 2]))
     teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
                                rng=np.random.default_rng([seed, 3]))
-    actor = Actor(network)
+    actor = make_actor(network, config)
     history = History(wm_config.sequence_length, env.action_dim)
 
     def start_episode(reset_seed: int | None) -> np.ndarray:
@@ -170,7 +198,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         world_model.buffer.start_episode(obs)
         return obs
 
-    curve = [{"step": 0, "returns": evaluate_policy(network, eval_env, config.eval_episodes)}]
+    curve = [{"step": 0, "returns": evaluate_policy(network, eval_env, config.eval_episodes, config)}]
     episodes: list[dict] = []
     episode_return, episode_feedback, budget = 0.0, 0, 0.0
     continuous = wm_config.schedule == "continuous"
@@ -199,11 +227,12 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
             episode_return, episode_feedback = 0.0, 0
             obs = start_episode(None)
         if step % config.eval_every == 0 or step == config.steps:
-            curve.append({"step": step, "returns": evaluate_policy(network, eval_env, config.eval_episodes)})
+            curve.append({"step": step, "returns": evaluate_policy(network, eval_env, config.eval_episodes, config)})
         if progress is not None and (step % PROGRESS_EVERY == 0 or step == config.steps):
             progress(PROGRESS_EVERY if step % PROGRESS_EVERY == 0 else step % PROGRESS_EVERY)
     world_model.sync()
     world_model.close()
+    preview = preview_predictions(network, eval_env, config)
     env.close()
     eval_env.close()
     wall = time.perf_counter() - started
@@ -216,6 +245,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         "wm_updates": world_model.trainer.iterations,
         "wm_last_loss": world_model.trainer.last_loss,
         "wall_seconds": wall,
+        "preview": preview,
     }
 
 
@@ -333,6 +363,19 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
                 writer.writerow([r["seed"], point["step"], round(point["step"] / CONTROL_HZ / 60, 4), round(value, 4),
                                  round((value - random) / scale, 4), " ".join(f"{x:.3f}" for x in point["returns"])])
     plot_curves(out / "curves.png", [summary])
+    write_preview(out / "predictions.png", results[0]["preview"])
+
+
+def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:
+    """Two rows of frames (real, predicted), upscaled, with a gap between them."""
+    import cv2
+
+    rows, count, size = preview.shape[:3]
+    canvas = np.full((rows * (size + 4), count * (size + 4)), 255, dtype=np.uint8)
+    for r in range(rows):
+        for c in range(count):
+            canvas[r * (size + 4) : r * (size + 4) + size, c * (size + 4) : c * (size + 4) + size] = preview[r, c]
+    cv2.imwrite(str(path), cv2.resize(canvas, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
 
 
 def plot_curves(path: Path, summaries: list[dict], title: str | None = None) -> None:

@@ -79,6 +79,27 @@ def test_actor_one_step_path_equals_the_sequence_path():
     torch.testing.assert_close(s_padded, s_fresh, rtol=1e-5, atol=1e-5)
 
 
+def test_window_actor_sees_what_replayed_corrections_see():
+    torch.manual_seed(0)
+    net = Network(ModelConfig(), action_dim=1)
+    rng = np.random.default_rng(0)
+    frames = rng.random((7, 64, 64)).astype(np.float32)
+    actions = rng.uniform(-1, 1, (6, 1)).astype(np.float32)
+    actor = Actor(net, memory="window", window=3)
+    for t in range(6):
+        actor.act(frames[t])
+        actor.commit(actions[t], predict=(t % 2 == 0))
+    acted = actor.act(frames[6])
+    with torch.no_grad():  # the last 3 transitions and the current frame, from a zero state
+        s = net.policy_state(torch.from_numpy(frames[3:])[None], torch.from_numpy(actions[3:])[None], torch.ones(1, 3))
+        expected = net.policy(s)[0].numpy()
+    np.testing.assert_allclose(acted, expected, rtol=1e-5, atol=1e-6)
+    actor.reset()  # a new episode: no history at all
+    with torch.no_grad():
+        fresh = net.policy(net.represent(net.encoder(torch.from_numpy(frames[:1])), net.initial_state(1).h))[0].numpy()
+    np.testing.assert_allclose(actor.act(frames[0]), fresh, rtol=1e-5, atol=1e-6)
+
+
 def _moving_dot_batch(rng: np.random.Generator, batch: int, steps: int) -> torch.Tensor:
     """A dot moving left or right at a constant speed; one frame alone does not show which way."""
     frames = np.zeros((batch, steps, 64, 64), dtype=np.float32)

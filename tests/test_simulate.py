@@ -37,6 +37,7 @@ def test_cli_writes_valid_files(tmp_path):
     rows = list(csv.DictReader(open(out / "curves.csv")))
     assert len(rows) == 2 * 3 and {r["seed"] for r in rows} == {"0", "1"}
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "predictions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_same_seed_same_curve():
@@ -56,21 +57,23 @@ def test_parallel_workers_match_sequential_runs():
 
 
 def steady_oracle(env):
-    """A teacher who always wants 60 % of the maximum torque: learnable from any features."""
-    return np.array([1.2], dtype=np.float32)
+    """A teacher who always wants 70 % of the maximum torque to the right: learnable from any features."""
+    return np.array([-1.4], dtype=np.float32)
 
 
-def test_corrections_bring_the_agent_towards_the_teacher():
-    """With a teacher that always speaks, feedback becomes rarer as the policy reaches its dead band."""
-    config = SimulateConfig(
-        env="pendulum", steps=400, eval_every=400, eval_episodes=1, episode_steps=50,
+def test_corrections_bring_the_agent_to_the_teacher():
+    """With a teacher that always speaks, corrections stop once the agent does what it wants;
+    an agent that cannot learn (learning rate ~0) keeps being corrected."""
+    config = dict(
+        env="pendulum", steps=200, eval_every=200, eval_episodes=1, episode_steps=50,
         oracle="test_simulate:steady_oracle", teacher=TeacherConfig(alpha=1.0, decay=0.0),
         world_model=WorldModelConfig(updates_per_step=0.0),
     )
-    result = run_seed(config, 0)
-    feedback = np.array([e["feedback_steps"] for e in result["episodes"]])
-    assert feedback[0] > 40  # at first the teacher disagrees almost every step
-    assert feedback[-2:].mean() < 0.3 * feedback[0], feedback
+    learning = run_seed(SimulateConfig(dcoach=DCoachConfig(error_magnitude=0.2), **config), 0)
+    frozen = run_seed(SimulateConfig(dcoach=DCoachConfig(error_magnitude=0.2, learning_rate=1e-12), **config), 0)
+    assert frozen["feedback_steps"] > 150  # the untrained agent is off on (nearly) every step
+    assert 1 <= learning["feedback_steps"] <= 10
+    assert learning["episodes"][-1]["feedback_steps"] == 0
 
 
 def _cli(*args):

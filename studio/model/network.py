@@ -160,24 +160,18 @@ class Network(nn.Module):
         return self.decoder(self.represent(z, state.h))
 
     # -- sequences (training) --------------------------------------------------------------
-    def _unroll(self, z: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor | None) -> list[torch.Tensor]:
+    def _unroll(self, z: torch.Tensor, actions: torch.Tensor) -> list[torch.Tensor]:
         """LSTM from a zero state over T steps; returns h after each step.
 
         Args:
-            z: (B, T, 256) encodings. actions: (B, T, A). valid: (B, T) 1 for real steps, 0 for
-            front padding (the state stays zero through padding, as at an episode start).
+            z: (B, T, 256) encodings. actions: (B, T, A).
         """
-        batch, steps = z.shape[:2]
         inputs = torch.cat([self.fc_action(actions), self.fc_obs(z)], dim=2)
-        state = self.initial_state(batch)
+        state = self.initial_state(z.shape[0])
         hs = []
-        for t in range(steps):
-            h, c = self.lstm(inputs[:, t], state)
-            if valid is not None:
-                m = valid[:, t : t + 1]
-                h, c = m * h + (1 - m) * state.h, m * c + (1 - m) * state.c
-            state = LSTMState(h, c)
-            hs.append(h)
+        for t in range(z.shape[1]):
+            state = LSTMState(*self.lstm(inputs[:, t], state))
+            hs.append(state.h)
         return hs
 
     def _encode_sequence(self, frames: torch.Tensor) -> torch.Tensor:
@@ -195,47 +189,84 @@ class Network(nn.Module):
             target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
         z = self._encode_sequence(frames[:, :-1])
-        hs = self._unroll(z, actions, None)
+        hs = self._unroll(z, actions)
         steps = [len(hs) - 1] if loss_steps == "last" else range(len(hs))
         s = torch.cat([self.represent(z[:, t], hs[t]) for t in steps])
         target = torch.cat([frames[:, t + 1] for t in steps])
         return torch.mean((self.decoder(s) - target) ** 2)
 
-    def policy_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-        """Recompute s_T = FC3([h_{T-1}, z_T]) from a stored raw history, with today's weights.
+    def window_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
+        """Encode a raw history and run the LSTM over it from a zero state.
 
         Args:
             frames: (B, T+1, 64, 64) the last T frames and the current one. actions: (B, T, A).
             valid: (B, T) which history steps are real (0 = before the episode started).
+
+        Returns:
+            z of the current frame (B, 256) and the LSTM state after the T history steps.
         """
+        batch = frames.shape[0]
         if not self.recurrent:
-            return self.fc_state(self.encoder(frames[:, -1]))
+            return self.encoder(frames[:, -1]), self.initial_state(batch)
         z = self._encode_sequence(frames)
         if actions.shape[1] == 0:
-            return self.represent(z[:, -1], self.initial_state(frames.shape[0]).h)
-        hs = self._unroll(z[:, :-1], actions, valid)
-        return self.represent(z[:, -1], hs[-1])
+            return z[:, -1], self.initial_state(batch)
+        inputs = torch.cat([self.fc_action(actions), self.fc_obs(z[:, :-1])], dim=2)
+        state = self.initial_state(batch)
+        for t in range(actions.shape[1]):
+            h, c = self.lstm(inputs[:, t], state)
+            m = valid[:, t : t + 1]
+            state = LSTMState(m * h + (1 - m) * state.h, m * c + (1 - m) * state.c)
+        return z[:, -1], state
+
+    def policy_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Recompute s_T = FC3([h_{T-1}, z_T]) from a stored raw history, with today's weights
+        (shapes as in ``window_state``)."""
+        z, state = self.window_state(frames, actions, valid)
+        return self.represent(z, state.h)
 
 
 class Actor:
-    """The one-step path the control loop runs: LSTMCell, batch 1, no gradients.
+    """The one-step path the control loop runs: batch 1, no gradients.
 
     Call ``reset()`` at every episode start, ``act(obs)`` for the agent's action, then
     ``commit(executed_action)`` to advance the LSTM with what was really executed.
+
+    Args:
+        network: the network to act with (read at every call, so weight updates apply at once).
+        memory: 'episode': one LSTMCell step per control step, the state carried from the episode
+            start (the paper's run-time path). 'window': the state recomputed each step from a zero
+            state over the last ``window`` steps, exactly as the world model is trained and as
+            replayed corrections are seen.
+        window: tau, for ``memory='window'``.
     """
 
-    def __init__(self, network: Network) -> None:
+    def __init__(self, network: Network, *, memory: str = "episode", window: int = 10) -> None:
+        if memory not in ("episode", "window"):
+            raise ValueError(f"memory must be 'episode' or 'window', got {memory!r}")
         self.network = network
+        self.memory = memory
+        self.window = window
         self.reset()
 
     def reset(self) -> None:
         self.state = self.network.initial_state(1)
         self._z: torch.Tensor | None = None
+        self._frames: list[torch.Tensor] = []
+        self._actions: list[torch.Tensor] = []
 
     @torch.inference_mode()
-    def act(self, obs) -> "torch.Tensor":
+    def act(self, obs) -> "np.ndarray":
         """obs (64, 64) float in [0, 1] -> the agent's action (A,) in [-1, 1] as numpy."""
-        self._z = self.network.encoder(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
+        frame = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+        if self.memory == "episode":
+            self._z = self.network.encoder(frame)
+        else:
+            self._frames = (self._frames + [frame])[-(self.window + 1):]
+            history = len(self._actions)
+            frames = torch.cat(self._frames).unsqueeze(0)
+            actions = torch.cat(self._actions).unsqueeze(0) if history else torch.zeros(1, 0, self.network.action_dim)
+            self._z, self.state = self.network.window_state(frames, actions, torch.ones(1, history))
         s = self.network.represent(self._z, self.state.h)
         return self.network.policy(s)[0].numpy().copy()
 
@@ -243,7 +274,10 @@ class Actor:
     def commit(self, action, *, predict: bool = False):
         """Advance h with the executed action; return the predicted next frame (64, 64) if asked."""
         a = torch.as_tensor(action, dtype=torch.float32).reshape(1, -1)
-        self.state = self.network.advance(self._z, a, self.state)
+        if self.memory == "window":
+            self._actions = (self._actions + [a])[-self.window:]
+        if self.memory == "episode" or predict:
+            self.state = self.network.advance(self._z, a, self.state)
         if predict:
             return self.network.predict_frame(self._z, self.state)[0].numpy().copy()
         return None
