@@ -51,6 +51,9 @@ def _simulate_parser(sub) -> None:
     dc = p.add_argument_group("D-COACH")
     dc.add_argument("--error-magnitude", type=float, default=1.0, help="e: size of one correction in normalised action units")
     dc.add_argument("--policy-lr", type=float, default=0.003, help="SGD learning rate of the policy")
+    dc.add_argument("--feedback-buffer", type=int, default=1000, help="corrections kept for replay")
+    dc.add_argument("--replay-batch", type=int, default=8, help="corrections per replay mini-batch")
+    dc.add_argument("--replay-every", type=int, default=10, help="b: one more replay mini-batch every b steps")
     t = p.add_argument_group("simulated teacher")
     t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default per task)")
     t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t) (default per task)")
@@ -85,7 +88,9 @@ def _run_simulate(args) -> int:
             updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
             episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,
         ),
-        dcoach=DCoachConfig(error_magnitude=args.error_magnitude, learning_rate=args.policy_lr),
+        dcoach=DCoachConfig(error_magnitude=args.error_magnitude, learning_rate=args.policy_lr,
+                            buffer_capacity=args.feedback_buffer, replay_batch=args.replay_batch,
+                            replay_every=args.replay_every),
         teacher=TeacherConfig(
             alpha=defaults.alpha if args.alpha is None else args.alpha,
             decay=defaults.decay if args.decay is None else args.decay,

@@ -111,7 +111,9 @@ class DCoachConfig:
     def __post_init__(self) -> None:
         _check(self.error_magnitude > 0, "error_magnitude must be > 0")
         _check(self.learning_rate > 0, "learning_rate must be > 0")
-        _check(self.replay_batch >= 1 and self.replay_every >= 1, "replay_batch and replay_every must be >= 1")
+        _check(self.buffer_capacity >= 1, f"--feedback-buffer must be >= 1, got {self.buffer_capacity}")
+        _check(self.replay_batch >= 1, f"--replay-batch must be >= 1, got {self.replay_batch}")
+        _check(self.replay_every >= 1, f"--replay-every must be >= 1, got {self.replay_every}")
 
 
 @dataclass(frozen=True)

@@ -101,3 +101,21 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
 def test_help_explains():
     result = _cli("simulate", "--help")
     assert result.returncode == 0 and "summary.json" in result.stdout and "--wm-updates-per-step" in result.stdout
+
+
+def test_every_architecture_and_schedule_runs_and_trains_what_it_should():
+    import dataclasses
+
+    from studio.config import ModelConfig
+
+    for arch, schedule in (("mless", "continuous"), ("dpl", "continuous"), ("full", "episode_end")):
+        world_model = WorldModelConfig(updates_per_step=0.5, min_transitions=20, schedule=schedule, episode_end_iterations=5)
+        config = dataclasses.replace(SimulateConfig(seeds=(0,), **TINY), model=ModelConfig(arch=arch), world_model=world_model)
+        result = run_seed(config, 0)
+        assert len(result["curve"]) == 3
+        if arch == "dpl":
+            assert result["wm_updates"] == 0  # DPL never trains the transition model
+        elif schedule == "episode_end":
+            assert result["wm_updates"] == 5 * len(result["episodes"])  # one burst after each episode
+        else:
+            assert result["wm_updates"] > 0
