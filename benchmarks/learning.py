@@ -31,7 +31,10 @@ RESULTS = ROOT / "benchmarks" / "results"
 CASES = {
     "pendulum": ["--env", "pendulum", "--method", "dcoach", "--arch", "full", "--steps", "7000", "--eval-every", "500"],
     "mountaincar": ["--env", "mountaincar", "--method", "dcoach", "--arch", "full", "--steps", "2000", "--eval-every", "250"],
+    # one process alone on the machine: does simulate keep up with real time (>= 20 steps/s)?
+    "speed": ["--env", "pendulum", "--method", "dcoach", "--arch", "full", "--steps", "3500", "--eval-every", "500"],
 }
+FIXED_SEEDS = {"speed": (1, 1)}  # (seeds, workers)
 
 
 def studio_command() -> list[str]:
@@ -40,6 +43,7 @@ def studio_command() -> list[str]:
 
 
 def run_case(name: str, seeds: int, workers: int, extra: list[str]) -> tuple[str, dict, float]:
+    seeds, workers = FIXED_SEEDS.get(name, (seeds, workers))
     out = RESULTS / name
     args = ["simulate", *CASES[name], "--seeds", str(seeds), "--workers", str(workers), *extra, "--out", str(out.relative_to(ROOT))]
     started = time.perf_counter()
@@ -73,7 +77,8 @@ def describe(name: str, summary: dict) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--case", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--case", nargs="+", default=["pendulum", "mountaincar"], choices=list(CASES),
+                        help="pendulum and mountaincar: the learning targets; speed: one seed alone, for steps/s")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--no-record", action="store_true")

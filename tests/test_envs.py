@@ -84,9 +84,10 @@ def test_mountaincar_crop_resize_and_the_car_is_visible():
 
 
 def test_any_gymnasium_id_with_rgb_array_and_box_actions():
-    env = make_env("MountainCarContinuous-v0")
-    obs, info = env.reset(seed=0)
-    assert obs.shape == (64, 64) and "state" in info
+    for name in ("MountainCarContinuous-v0", "studio.envs.tasks:studio/SwingUpPendulum-v0"):
+        env = make_env(name)
+        obs, info = env.reset(seed=0)
+        assert obs.shape == (64, 64) and "state" in info
 
 
 @pytest.mark.parametrize(

@@ -119,3 +119,11 @@ def test_every_architecture_and_schedule_runs_and_trains_what_it_should():
             assert result["wm_updates"] == 5 * len(result["episodes"])  # one burst after each episode
         else:
             assert result["wm_updates"] > 0
+
+
+def test_a_custom_env_with_its_own_oracle():
+    config = SimulateConfig(env="Pendulum-v1", oracle="studio.teachers.oracles:pendulum_oracle", steps=20,
+                            eval_every=20, eval_episodes=1, episode_steps=20, seeds=(0,))
+    summary, _ = run(config, show_progress=False)
+    assert summary["oracle_return"] > summary["random_return"]
+    assert summary["feedback_steps_mean"] > 0

@@ -10,6 +10,7 @@ Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 
 from __future__ import annotations
 
+import importlib
 import math
 
 import cv2
@@ -137,6 +138,13 @@ def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation
         env = gym.make("studio/BigCarMountainCar-v0", render_mode="rgb_array",
                        max_episode_steps=episode_steps or EPISODE_STEPS[name])
         return ImageObservation(env, frame_transform=_crop_mountaincar)
+    if ":" in name:  # module:EnvName-v0 -- importing the module registers the env
+        module, _, env_id = name.partition(":")
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise StudioError(f"unknown env {name!r}: cannot import module {module!r} ({exc})") from None
+        name = env_id
     try:
         spec = gym.spec(name)
     except (gym.error.Error, ModuleNotFoundError, ImportError) as exc:
