@@ -49,30 +49,33 @@ def _simulate_parser(sub) -> None:
     wm.add_argument("--wm-episode-end-iterations", type=int, default=500, help="iterations per burst with --wm-schedule episode_end")
     wm.add_argument("--wm-loss", default="last", choices=("last", "all"), help="loss on the last step of each sequence, or all steps")
     dc = p.add_argument_group("D-COACH")
-    dc.add_argument("--error-magnitude", type=float, default=1.0, help="e: size of one correction in normalised action units")
-    dc.add_argument("--policy-lr", type=float, default=0.003, help="SGD learning rate of the policy")
-    dc.add_argument("--feedback-buffer", type=int, default=1000, help="corrections kept for replay")
-    dc.add_argument("--replay-batch", type=int, default=8, help="corrections per replay mini-batch")
-    dc.add_argument("--replay-every", type=int, default=10, help="b: one more replay mini-batch every b steps")
+    dc.add_argument("--error-magnitude", type=float, default=None,
+                    help="e: size of one correction in normalised action units (default per task: pendulum 0.5, else 1)")
+    dc.add_argument("--policy-lr", type=float, default=None, help="SGD learning rate of the policy (default 0.003)")
+    dc.add_argument("--feedback-buffer", type=int, default=None,
+                    help="corrections kept for replay (default per task: pendulum 5000, else 1000)")
+    dc.add_argument("--replay-batch", type=int, default=None, help="corrections per replay mini-batch (default 8)")
+    dc.add_argument("--replay-every", type=int, default=None, help="b: one more replay mini-batch every b steps (default 10)")
     t = p.add_argument_group("simulated teacher")
-    t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default per task)")
-    t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t) (default per task)")
-    t.add_argument("--deadband", type=float, default=0.1, help="no feedback when |a_teacher - a_agent| <= deadband")
-    t.add_argument("--error-prob", type=float, default=0.0, help="probability that a feedback sign is flipped")
-    t.add_argument("--delay", type=int, default=0, help="reaction delay in steps (humans: 4-6 at 20 Hz)")
+    t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default 0.6)")
+    t.add_argument("--lambda", dest="decay", type=float, default=None,
+                   help="decay of the probability alpha*exp(-lambda*t) (default per task: pendulum 3e-4, mountaincar 7e-4)")
+    t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband (default 0.1)")
+    t.add_argument("--error-prob", type=float, default=None, help="probability that a feedback sign is flipped (default 0)")
+    t.add_argument("--delay", type=int, default=None, help="reaction delay in steps (default 0; humans: 4-6 at 20 Hz)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_simulate)
 
 
 def _run_simulate(args) -> int:
-    from studio.config import TEACHER_DEFAULTS, DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig
+    from studio.config import ModelConfig, SimulateConfig, WorldModelConfig, override, task_defaults
     from studio.envs import make_env
     from studio.simulate import run, write_outputs
     from studio.teachers import load_oracle
 
     if args.seeds < 1:
         raise StudioError(f"--seeds must be >= 1, got {args.seeds}")
-    defaults = TEACHER_DEFAULTS.get(args.env, TeacherConfig())
+    defaults = task_defaults(args.env)
     config = SimulateConfig(
         env=args.env,
         method=args.method,
@@ -88,14 +91,11 @@ def _run_simulate(args) -> int:
             updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
             episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,
         ),
-        dcoach=DCoachConfig(error_magnitude=args.error_magnitude, learning_rate=args.policy_lr,
-                            buffer_capacity=args.feedback_buffer, replay_batch=args.replay_batch,
-                            replay_every=args.replay_every),
-        teacher=TeacherConfig(
-            alpha=defaults.alpha if args.alpha is None else args.alpha,
-            decay=defaults.decay if args.decay is None else args.decay,
-            deadband=args.deadband, error_prob=args.error_prob, delay=args.delay,
-        ),
+        dcoach=override(defaults.dcoach, error_magnitude=args.error_magnitude, learning_rate=args.policy_lr,
+                        buffer_capacity=args.feedback_buffer, replay_batch=args.replay_batch,
+                        replay_every=args.replay_every),
+        teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
+                         error_prob=args.error_prob, delay=args.delay),
     )
     make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
     load_oracle(config.oracle, config.env)

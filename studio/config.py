@@ -140,11 +140,31 @@ class TeacherConfig:
         _check(self.delay >= 0, f"--delay must be >= 0 steps, got {self.delay}")
 
 
-# Per-task teacher defaults: lambda as in the authors' short tasks (3e-4..7e-4).
-TEACHER_DEFAULTS = {
-    "pendulum": TeacherConfig(alpha=0.6, decay=3e-4),
-    "mountaincar": TeacherConfig(alpha=0.6, decay=7e-4),
+@dataclass(frozen=True)
+class TaskDefaults:
+    """The settings a task starts from; any flag given on the command line overrides them."""
+
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    dcoach: DCoachConfig = field(default_factory=DCoachConfig)
+
+
+# lambda as in the authors' short tasks (3e-4..7e-4). Pendulum: e = 0.5 and a 5000-sample
+# feedback buffer instead of the reference's 1 and 1000 -- with e = 1 a single correction of a
+# balancing pendulum saturates the torque, and at ~1400 corrections per 7000 steps a 1000-sample
+# buffer forgets the swing-up (BENCHMARKS.md has the runs that compare them).
+TASK_DEFAULTS = {
+    "pendulum": TaskDefaults(TeacherConfig(alpha=0.6, decay=3e-4), DCoachConfig(error_magnitude=0.5, buffer_capacity=5000)),
+    "mountaincar": TaskDefaults(TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig()),
 }
+
+
+def task_defaults(env: str) -> TaskDefaults:
+    return TASK_DEFAULTS.get(env, TaskDefaults())
+
+
+def override(config, **values):
+    """``config`` with the fields in ``values`` that are not None replaced."""
+    return dataclasses.replace(config, **{k: v for k, v in values.items() if v is not None})
 
 
 @dataclass(frozen=True)
