@@ -55,7 +55,7 @@ def _simulate_parser(sub) -> None:
     dc.add_argument("--feedback-buffer", type=int, default=None,
                     help="corrections kept for replay (default per task: pendulum 5000, else 1000)")
     dc.add_argument("--replay-batch", type=int, default=None, help="corrections per replay mini-batch (default 8)")
-    dc.add_argument("--replay-every", type=int, default=None, help="b: one more replay mini-batch every b steps (default 10)")
+    dc.add_argument("--replay-every", type=int, default=None, help="b: one more replay mini-batch every b steps (default per task: pendulum 1, else 10)")
     t = p.add_argument_group("simulated teacher")
     t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default 0.6)")
     t.add_argument("--lambda", dest="decay", type=float, default=None,

@@ -148,12 +148,15 @@ class TaskDefaults:
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
 
 
-# lambda as in the authors' short tasks (3e-4..7e-4). Pendulum: e = 0.5 and a 5000-sample
-# feedback buffer instead of the reference's 1 and 1000 -- with e = 1 a single correction of a
-# balancing pendulum saturates the torque, and at ~1400 corrections per 7000 steps a 1000-sample
-# buffer forgets the swing-up (BENCHMARKS.md has the runs that compare them).
+# lambda as in the authors' short tasks (3e-4..7e-4). Pendulum departs from the reference's
+# D-COACH values (e 1, buffer 1000, replay every 10 steps): e = 0.5, because with e = 1 a single
+# correction of a balancing pendulum saturates the torque; a 5000-sample buffer, because ~1400
+# corrections in 7000 steps overflow 1000 and the swing-up is forgotten; and a replay batch every
+# step, so the policy keeps up with the world model's changing features. BENCHMARKS.md has the
+# runs that compare them (late-phase normalised return 0.72 -> 0.88).
 TASK_DEFAULTS = {
-    "pendulum": TaskDefaults(TeacherConfig(alpha=0.6, decay=3e-4), DCoachConfig(error_magnitude=0.5, buffer_capacity=5000)),
+    "pendulum": TaskDefaults(TeacherConfig(alpha=0.6, decay=3e-4),
+                             DCoachConfig(error_magnitude=0.5, buffer_capacity=5000, replay_every=1)),
     "mountaincar": TaskDefaults(TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig()),
 }
 
