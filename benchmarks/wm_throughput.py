@@ -8,8 +8,9 @@ session of the same length would get from `studio serve`'s learner thread.
 
 The control loop here does what serve's does each step (actor act + commit with the predicted
 frame, env step with render, a JPEG encode of the two images for the browser); the learner
-thread trains the world model back to back and a D-COACH update on every 4th step (the early
-feedback rate of the simulated teacher). Appends a row to BENCHMARKS.md.
+thread runs the pendulum's D-COACH settings on every step (a correction on every 4th step, the
+early feedback rate of the simulated teacher; replay as configured) and trains the world model
+with all the time that is left. Appends a row to BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from record import append_row  # noqa: E402
 
 from studio.buffers import History  # noqa: E402
-from studio.config import DCoachConfig, ModelConfig, WorldModelConfig  # noqa: E402
+from studio.config import ModelConfig, WorldModelConfig, task_defaults  # noqa: E402
 from studio.envs import make_env  # noqa: E402
 from studio.learners import DCoach, PolicyStep, WorldModelTrainer  # noqa: E402
 from studio.model import Actor, Network  # noqa: E402
@@ -67,13 +68,14 @@ def standalone(trainer: WorldModelTrainer, seconds: float, loss_steps: str) -> f
 def realtime(network: Network, trainer: WorldModelTrainer, seconds: float) -> dict:
     """A 20 Hz control loop thread and a learner thread, as in studio serve."""
     env = make_env("pendulum")
-    learner = DCoach(network=network, config=DCoachConfig(), history=10, rng=np.random.default_rng(1))
+    learner = DCoach(network=network, config=task_defaults("pendulum").dcoach, history=10, rng=np.random.default_rng(1))
     history = History(10, env.action_dim)
     steps_queue: list[PolicyStep] = []
     lock = threading.Lock()
     stop = threading.Event()
     periods: list[float] = []
     wm_iterations = [0]
+    policy_updates = [0]
 
     def control_loop() -> None:
         actor = Actor(network)
@@ -92,10 +94,10 @@ def realtime(network: Network, trainer: WorldModelTrainer, seconds: float) -> di
             cv2.imencode(".jpg", env.last_frame)
             cv2.imencode(".jpg", cv2.resize((predicted * 255).astype(np.uint8), (256, 256)))
             step += 1
-            if step % 4 == 0:
-                frames, actions, valid = history.snapshot()
-                with lock:
-                    steps_queue.append(PolicyStep(frames, actions, valid, action, np.ones(1, np.float32), step))
+            frames, actions, valid = history.snapshot()
+            feedback = np.full(1, 1.0 if step % 4 == 0 else 0.0, dtype=np.float32)
+            with lock:
+                steps_queue.append(PolicyStep(frames, actions, valid, action, feedback, step))
             history.push(action, obs)
             if terminated or truncated:
                 obs, _ = env.reset()
@@ -113,6 +115,7 @@ def realtime(network: Network, trainer: WorldModelTrainer, seconds: float) -> di
                 learner.update(item)
             trainer.train(1)
             wm_iterations[0] += 1
+        policy_updates[0] = learner.updates
 
     threads = [threading.Thread(target=control_loop), threading.Thread(target=learner_loop)]
     start = time.perf_counter()
@@ -127,6 +130,7 @@ def realtime(network: Network, trainer: WorldModelTrainer, seconds: float) -> di
     return {
         "wm_per_second": wm_iterations[0] / elapsed,
         "wm_per_step": wm_iterations[0] / elapsed / 20.0,
+        "policy_updates_per_second": policy_updates[0] / elapsed,
         "period_p50_ms": float(np.percentile(p, 50)),
         "period_p99_ms": float(np.percentile(p, 99)),
         "period_max_ms": float(p.max()),
@@ -151,7 +155,7 @@ def main() -> None:
     rt = realtime(network, trainer, args.seconds)
     figures = (
         f"alone: {alone_last:.2f} it/s = {alone_last * 20:.0f} seq/s (last-step loss), {alone_all:.2f} it/s (all-step loss); "
-        f"beside the 20 Hz loop: {rt['wm_per_second']:.2f} it/s = {rt['wm_per_step']:.3f} per step; "
+        f"beside the 20 Hz loop and {rt['policy_updates_per_second']:.1f} D-COACH updates/s: {rt['wm_per_second']:.2f} it/s = {rt['wm_per_step']:.3f} per step; "
         f"loop period p50/p99/max {rt['period_p50_ms']:.1f}/{rt['period_p99_ms']:.1f}/{rt['period_max_ms']:.1f} ms"
     )
     print(figures)

@@ -17,9 +17,10 @@ METHODS = ("dcoach",)
 WM_SCHEDULES = ("continuous", "episode_end")
 
 # World-model iterations per environment step that a background learner thread achieves while a
-# 20 Hz control loop runs on this 2-core machine (benchmarks/wm_throughput.py, BENCHMARKS.md).
-# `studio simulate` uses it so that a simulated run gets the training a human session would.
-REALTIME_WM_UPDATES_PER_STEP = 0.45
+# 20 Hz control loop runs on this 2-core machine and the same thread does the pendulum's D-COACH
+# updates (benchmarks/wm_throughput.py: 0.416 measured, BENCHMARKS.md). `studio simulate` uses it
+# so that a simulated run gets the training a human session of the same length would get.
+REALTIME_WM_UPDATES_PER_STEP = 0.4
 
 
 def _check(condition: bool, message: str) -> None:
