@@ -71,7 +71,7 @@ def _run_simulate(args) -> int:
     from studio.config import ModelConfig, SimulateConfig, WorldModelConfig, override, task_defaults
     from studio.envs import make_env
     from studio.simulate import run, write_outputs
-    from studio.teachers import load_oracle
+    from studio.teachers import check_oracle, load_oracle
 
     if args.seeds < 1:
         raise StudioError(f"--seeds must be >= 1, got {args.seeds}")
@@ -97,14 +97,29 @@ def _run_simulate(args) -> int:
         teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
                          error_prob=args.error_prob, delay=args.delay),
     )
-    make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
-    load_oracle(config.oracle, config.env)
+    env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle or --out
+    check_oracle(load_oracle(config.oracle, config.env), env, config.oracle or config.env)
+    env.close()
+    _check_output_folder(args.out)
     summary, results = run(config, show_progress=not args.quiet)
     write_outputs(args.out, summary, results)
     print(json.dumps({k: summary[k] for k in ("env", "method", "arch", "final_normalized_mean", "feedback_steps_mean",
                                               "wm_updates_per_step", "steps_per_second", "wall_seconds")}))
     print(f"wrote {args.out / 'summary.json'}, {args.out / 'curves.csv'}, {args.out / 'curves.png'}")
     return 0
+
+
+def _check_output_folder(out: Path) -> None:
+    """Create ``out`` (or accept it) now, not after a long run."""
+    if out.exists() and not out.is_dir():
+        raise StudioError(f"--out {out} is a file; give a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".studio-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise StudioError(f"--out {out} is not writable: {exc.strerror}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

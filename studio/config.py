@@ -90,6 +90,7 @@ class WorldModelConfig:
             f"unknown --wm-schedule {self.schedule!r}: choose one of {', '.join(WM_SCHEDULES)}",
         )
         _check(self.buffer_capacity > self.sequence_length, "buffer_capacity must exceed sequence_length")
+        _check(self.episode_end_iterations >= 0, f"--wm-episode-end-iterations must be >= 0, got {self.episode_end_iterations}")
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,7 @@ class SimulateConfig:
         _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")
         _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
         _check(len(self.seeds) >= 1, "--seeds must be >= 1")
+        _check(all(seed >= 0 for seed in self.seeds), f"seeds must be >= 0 (got --first-seed {min(self.seeds)})")
         _check(self.eval_every >= 1, f"--eval-every must be >= 1, got {self.eval_every}")
         _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
         _check(self.workers >= 1, f"--workers must be >= 1, got {self.workers}")

@@ -90,7 +90,7 @@ def preview_predictions(network: Network, env: ImageObservation, config: Simulat
     """
     actor = make_actor(network, config)
     obs, _ = env.reset(seed=EVAL_SEED_BASE)
-    real, predicted = [], []
+    real, predicted = [obs], [obs]  # the first column: the start frame, twice
     for t in range(frames * every):
         action = actor.act(obs)
         guess = actor.commit(action, predict=True)
@@ -207,7 +207,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         if continuous and (step - 1) % CHUNK == 0:
             world_model.sync()
             budget += CHUNK * wm_config.updates_per_step
-            world_model.submit(int(budget), margin=CHUNK)
+            world_model.submit(int(budget), margin=2 * CHUNK)  # a chunk may also start an episode
             budget -= int(budget)
         action = actor.act(obs)
         feedback = teacher.feedback(env, action, step - 1)

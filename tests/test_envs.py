@@ -111,6 +111,17 @@ def test_an_env_without_rgb_array_is_refused():
         action_space = gym.spaces.Box(-1, 1, (1,))
         observation_space = gym.spaces.Box(-1, 1, (1,))
 
-    gym.register("studio_test/NoPixels-v0", entry_point=NoPixels)
+    gym.register("studio_test/NoPixels-v0", entry_point=NoPixels, max_episode_steps=10)
     with pytest.raises(StudioError, match="rgb_array"):
         make_env("studio_test/NoPixels-v0")
+
+
+def test_an_env_without_a_time_limit_needs_episode_steps():
+    import gymnasium as gym
+
+    gym.register("studio_test/Endless-v0", entry_point="studio.envs.tasks:SwingUpPendulum")
+    with pytest.raises(StudioError, match="--episode-steps"):
+        make_env("studio_test/Endless-v0")
+    env = make_env("studio_test/Endless-v0", episode_steps=5)
+    env.reset(seed=0)
+    assert [env.step(np.zeros(1, np.float32))[3] for _ in range(5)][-1]  # truncated at 5

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import os
 import subprocess
 import sys
 
@@ -77,7 +78,8 @@ def test_corrections_bring_the_agent_to_the_teacher():
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=120)
+    env = {**os.environ, "PYTHONPATH": os.path.dirname(__file__)}  # so that test_simulate:... oracles import
+    return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=120, env=env)
 
 
 def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
@@ -89,6 +91,10 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
         (["simulate", "--alpha", "2", "--out", str(tmp_path)], "--alpha must be in [0, 1]"),
         (["simulate", "--env", "Pendulum-v1", "--out", str(tmp_path)], "no oracle"),
         (["simulate", "--bogus-flag", "--out", str(tmp_path)], "unrecognized arguments"),
+        (["simulate", "--first-seed", "-3", "--out", str(tmp_path)], "seeds must be >= 0"),
+        (["simulate", "--env", "studio.envs.tasks:studio/SwingUpPendulum-v0", "--out", str(tmp_path)], "no oracle"),
+        (["simulate", "--oracle", "test_simulate:broken_oracle", "--out", str(tmp_path)], "1 finite number"),
+        (["simulate", "--oracle", "test_simulate:failing_oracle", "--out", str(tmp_path)], "ZeroDivisionError"),
     ]
     for args, message in cases:
         result = _cli(*args)
@@ -96,6 +102,18 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
         assert message in result.stderr, (args, result.stderr)
         assert "Traceback" not in result.stderr
     assert not any(tmp_path.iterdir())  # nothing written
+    a_file = tmp_path / "taken"
+    a_file.write_text("x")
+    result = _cli("simulate", "--steps", "5", "--out", str(a_file))
+    assert result.returncode == 2 and "is a file" in result.stderr and a_file.read_text() == "x"
+
+
+def broken_oracle(env):
+    return np.zeros(2)  # the pendulum has one action dimension
+
+
+def failing_oracle(env):
+    return 1 / 0
 
 
 def test_help_explains():

@@ -120,8 +120,8 @@ def _crop_mountaincar(frame: np.ndarray) -> np.ndarray:
     return frame[:, 80:-80]
 
 
-gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum)
-gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar)
+gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum, max_episode_steps=EPISODE_STEPS["pendulum"])
+gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar, max_episode_steps=EPISODE_STEPS["mountaincar"])
 
 
 def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation:
@@ -142,7 +142,7 @@ def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation
         module, _, env_id = name.partition(":")
         try:
             importlib.import_module(module)
-        except ImportError as exc:
+        except Exception as exc:  # user code: any error in it is bad input, not a crash
             raise StudioError(f"unknown env {name!r}: cannot import module {module!r} ({exc})") from None
         name = env_id
     try:
@@ -155,11 +155,13 @@ def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation
     modes = _render_modes(spec)
     if modes is not None and "rgb_array" not in modes:
         raise StudioError(f"env {name!r} does not render 'rgb_array' frames (it offers {modes}); studio learns from pixels")
+    if not episode_steps and spec.max_episode_steps is None:
+        raise StudioError(f"env {name!r} has no time limit: pass --episode-steps N so that episodes end")
     kwargs = {"max_episode_steps": episode_steps} if episode_steps else {}
     try:
         env = gym.make(name, render_mode="rgb_array", **kwargs)
-    except (gym.error.Error, TypeError, ValueError) as exc:
-        raise StudioError(f"could not make env {name!r} with render_mode='rgb_array': {exc}") from None
+    except Exception as exc:  # user code: any error in it is bad input, not a crash
+        raise StudioError(f"could not make env {name!r} with render_mode='rgb_array': {type(exc).__name__}: {exc}") from None
     try:
         return ImageObservation(env)
     except StudioError:

@@ -71,9 +71,9 @@ class ImageObservation(gym.Wrapper):
         return (self._low + (a + 1.0) * 0.5 * (self._high - self._low)).astype(self.env.action_space.dtype)
 
     def normalize_action(self, env_action: np.ndarray) -> np.ndarray:
-        """The env's own units -> normalised [-1, 1] (clipped)."""
+        """The env's own units -> normalised [-1, 1] (clipped), flat (A,)."""
         a = np.asarray(env_action, dtype=np.float64).reshape(self._low.shape)
-        return np.clip(2.0 * (a - self._low) / (self._high - self._low) - 1.0, -1.0, 1.0).astype(np.float32)
+        return np.clip(2.0 * (a - self._low) / (self._high - self._low) - 1.0, -1.0, 1.0).astype(np.float32).ravel()
 
     def _observe(self, state: Any, info: dict) -> tuple[np.ndarray, dict]:
         frame = self.env.render()

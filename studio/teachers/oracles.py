@@ -49,7 +49,7 @@ def load_oracle(name: str | None, env_name: str) -> Oracle:
     key = name or env_name
     if key in ORACLES:
         return ORACLES[key]
-    if ":" not in key:
+    if name is None or ":" not in key:
         raise StudioError(
             f"no oracle for env {env_name!r}: pass --oracle module:function (a function(env) that "
             f"returns the teacher's action in the env's units) or one of {', '.join(ORACLES)}"
@@ -57,9 +57,24 @@ def load_oracle(name: str | None, env_name: str) -> Oracle:
     module_name, _, attr = key.partition(":")
     try:
         module = importlib.import_module(module_name)
-    except ImportError as exc:
+    except Exception as exc:  # user code: any error in it is bad input, not a crash
         raise StudioError(f"--oracle {key!r}: cannot import module {module_name!r} ({exc})") from None
     function = getattr(module, attr, None)
     if not callable(function):
         raise StudioError(f"--oracle {key!r}: module {module_name!r} has no function {attr!r}")
     return function
+
+
+def check_oracle(oracle: Oracle, env, name: str) -> None:
+    """Call the oracle once on a freshly reset env: it must return one finite value per action dimension."""
+    env.reset(seed=0)
+    try:
+        action = np.asarray(oracle(env.env), dtype=np.float64)
+    except Exception as exc:
+        raise StudioError(f"oracle {name!r} failed on a freshly reset env: {type(exc).__name__}: {exc}") from None
+    expected = int(np.prod(env.env.action_space.shape))
+    if action.size != expected or not np.all(np.isfinite(action)):
+        raise StudioError(
+            f"oracle {name!r} returned {action.tolist()!r}; it must return {expected} finite number(s) "
+            "in the env's own action units"
+        )
