@@ -228,8 +228,10 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
             obs = start_episode(None)
         if step % config.eval_every == 0 or step == config.steps:
             curve.append({"step": step, "returns": evaluate_policy(network, eval_env, config.eval_episodes, config)})
-        if progress is not None and (step % PROGRESS_EVERY == 0 or step == config.steps):
-            progress(PROGRESS_EVERY if step % PROGRESS_EVERY == 0 else step % PROGRESS_EVERY)
+        if progress is not None and step % PROGRESS_EVERY == 0:
+            progress(PROGRESS_EVERY)
+    if progress is not None and config.steps % PROGRESS_EVERY:
+        progress(config.steps % PROGRESS_EVERY)
     world_model.sync()
     world_model.close()
     preview = preview_predictions(network, eval_env, config)
