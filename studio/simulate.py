@@ -306,12 +306,14 @@ def run(config: SimulateConfig, *, show_progress: bool = True) -> tuple[dict, li
     return summary, results
 
 
+def normalize(value: float, references: dict) -> float:
+    """(R - R_random) / (R_oracle - R_random): 0 is the random policy, 1 the teacher."""
+    oracle, random = references["oracle_return"], references["random_return"]
+    return (value - random) / (oracle - random if abs(oracle - random) > 1e-9 else 1.0)
+
+
 def summarize(config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float) -> dict:
     oracle, random = references["oracle_return"], references["random_return"]
-    scale = oracle - random if abs(oracle - random) > 1e-9 else 1.0
-
-    def normalize(value: float) -> float:
-        return (value - random) / scale
 
     curve = []
     for i, point in enumerate(results[0]["curve"]):
@@ -321,9 +323,9 @@ def summarize(config: SimulateConfig, references: dict, results: list[dict], wal
             "return_mean": float(per_seed.mean()),
             "return_min": float(per_seed.min()),
             "return_max": float(per_seed.max()),
-            "normalized_mean": float(normalize(per_seed.mean())),
-            "normalized_min": float(normalize(per_seed.min())),
-            "normalized_max": float(normalize(per_seed.max())),
+            "normalized_mean": float(normalize(per_seed.mean(), references)),
+            "normalized_min": float(normalize(per_seed.min(), references)),
+            "normalized_max": float(normalize(per_seed.max(), references)),
         })
     total_steps = config.steps * len(results)
     seed_seconds = sum(r["wall_seconds"] for r in results)
@@ -354,8 +356,6 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
     """summary.json, curves.csv (one row per seed and evaluation point) and curves.png."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    oracle, random = summary["oracle_return"], summary["random_return"]
-    scale = oracle - random if abs(oracle - random) > 1e-9 else 1.0
     with open(out / "curves.csv", "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["seed", "step", "minutes_at_20hz", "return", "normalized", "eval_returns"])
@@ -363,7 +363,7 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
             for point in r["curve"]:
                 value = float(np.mean(point["returns"]))
                 writer.writerow([r["seed"], point["step"], round(point["step"] / CONTROL_HZ / 60, 4), round(value, 4),
-                                 round((value - random) / scale, 4), " ".join(f"{x:.3f}" for x in point["returns"])])
+                                 round(normalize(value, summary), 4), " ".join(f"{x:.3f}" for x in point["returns"])])
     plot_curves(out / "curves.png", [summary])
     write_preview(out / "predictions.png", results[0]["preview"])
 

@@ -160,19 +160,24 @@ class Network(nn.Module):
         return self.decoder(self.represent(z, state.h))
 
     # -- sequences (training) --------------------------------------------------------------
-    def _unroll(self, z: torch.Tensor, actions: torch.Tensor) -> list[torch.Tensor]:
-        """LSTM from a zero state over T steps; returns h after each step.
+    def _unroll(self, z: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor | None = None) -> list[LSTMState]:
+        """LSTM from a zero state over T steps; returns the state after each step.
 
         Args:
-            z: (B, T, 256) encodings. actions: (B, T, A).
+            z: (B, T, 256) encodings. actions: (B, T, A). valid: (B, T), 0 for front padding
+            (the state stays zero through it, as before an episode starts); None = all real.
         """
         inputs = torch.cat([self.fc_action(actions), self.fc_obs(z)], dim=2)
         state = self.initial_state(z.shape[0])
-        hs = []
+        states = []
         for t in range(z.shape[1]):
-            state = LSTMState(*self.lstm(inputs[:, t], state))
-            hs.append(state.h)
-        return hs
+            h, c = self.lstm(inputs[:, t], state)
+            if valid is not None:
+                m = valid[:, t : t + 1]
+                h, c = m * h + (1 - m) * state.h, m * c + (1 - m) * state.c
+            state = LSTMState(h, c)
+            states.append(state)
+        return states
 
     def _encode_sequence(self, frames: torch.Tensor) -> torch.Tensor:
         batch, steps = frames.shape[:2]
@@ -189,9 +194,9 @@ class Network(nn.Module):
             target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
         z = self._encode_sequence(frames[:, :-1])
-        hs = self._unroll(z, actions)
-        steps = [len(hs) - 1] if loss_steps == "last" else range(len(hs))
-        s = torch.cat([self.represent(z[:, t], hs[t]) for t in steps])
+        states = self._unroll(z, actions)
+        steps = [len(states) - 1] if loss_steps == "last" else range(len(states))
+        s = torch.cat([self.represent(z[:, t], states[t].h) for t in steps])
         target = torch.cat([frames[:, t + 1] for t in steps])
         return torch.mean((self.decoder(s) - target) ** 2)
 
@@ -211,13 +216,7 @@ class Network(nn.Module):
         z = self._encode_sequence(frames)
         if actions.shape[1] == 0:
             return z[:, -1], self.initial_state(batch)
-        inputs = torch.cat([self.fc_action(actions), self.fc_obs(z[:, :-1])], dim=2)
-        state = self.initial_state(batch)
-        for t in range(actions.shape[1]):
-            h, c = self.lstm(inputs[:, t], state)
-            m = valid[:, t : t + 1]
-            state = LSTMState(m * h + (1 - m) * state.h, m * c + (1 - m) * state.c)
-        return z[:, -1], state
+        return z[:, -1], self._unroll(z[:, :-1], actions, valid)[-1]
 
     def policy_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Recompute s_T = FC3([h_{T-1}, z_T]) from a stored raw history, with today's weights
