@@ -125,3 +125,42 @@ def test_an_env_without_a_time_limit_needs_episode_steps():
     env = make_env("studio_test/Endless-v0", episode_steps=5)
     env.reset(seed=0)
     assert [env.step(np.zeros(1, np.float32))[3] for _ in range(5)][-1]  # truncated at 5
+
+
+def test_carracing_hides_the_bottom_half_of_every_frame():
+    env = make_env("carracing")
+    obs, info = env.reset(seed=0)
+    assert env.unwrapped.t >= 1.0  # the first frame is already at the driving zoom
+    observations = [obs]
+    for _ in range(6):
+        obs, _, _, _, info = env.step(np.array([0.3, 1.0, -1.0], np.float32))
+        observations.append(obs)
+    for obs in observations:
+        assert obs.shape == (64, 64)
+        np.testing.assert_allclose(obs[32:], 127 / 255, atol=1e-6)  # rows 48: of 96
+        assert obs[:32].std() > 0.02  # track and grass stay visible
+    frame = env.last_frame  # the teacher's view: full colour, not occluded, the post-step frame
+    assert frame.shape == (96, 96, 3) and frame is env.unwrapped.state
+    car_red = (frame[48:, :, 0] > 150) & (frame[48:, :, 1] < 60)
+    assert car_red.sum() >= 10
+    occluded = frame.copy()
+    occluded[48:] = 127
+    np.testing.assert_allclose(obs, to_observation(occluded), atol=1e-6)
+    hull = env.unwrapped.car.hull
+    assert info["state"].shape == (8,)
+    np.testing.assert_allclose(info["state"][:3], [hull.position[0], hull.position[1], hull.angle])
+
+
+def test_carracing_actions_reach_the_car_scaled():
+    env = make_env("carracing", episode_steps=3)
+    env.reset(seed=0)
+    np.testing.assert_allclose(env.scale_action(np.array([0.0, -1.0, -1.0])), [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(env.scale_action(np.array([-1.0, 1.0, 0.0])), [-1.0, 1.0, 0.5])
+    car = env.unwrapped.car
+    env.step(np.array([0.5, -1.0, -1.0], np.float32))  # normalised -1 gas and brake: none
+    assert [w.gas for w in car.wheels] == [0.0] * 4 and [w.brake for w in car.wheels] == [0.0] * 4
+    assert car.wheels[0].steer == pytest.approx(-0.5)  # CarRacing steers the wheels by -steer
+    _, _, _, truncated, _ = env.step(np.array([0.0, 1.0, 0.0], np.float32))
+    assert car.wheels[2].gas == pytest.approx(0.1)  # full gas, which CarRacing ramps up by 0.1 a step
+    assert car.wheels[0].brake == pytest.approx(0.5) and not truncated
+    assert env.step(np.zeros(3, np.float32))[3]  # episode_steps=3 ends the episode

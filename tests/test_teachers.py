@@ -11,10 +11,10 @@ from studio.errors import StudioError
 from studio.teachers import ORACLES, SimulatedTeacher, load_oracle
 
 
-def _run_oracle(name: str, seed: int):
-    env = make_env(name)
+def _run_oracle(name: str, seed: int, *, episode_steps: int | None = None, oracle=None):
+    env = make_env(name, episode_steps=episode_steps)
     env.reset(seed=seed)
-    oracle = ORACLES[name]
+    oracle = oracle or ORACLES[name]
     total, done, steps = 0.0, False, 0
     while not done:
         _, reward, terminated, truncated, _ = env.step(env.normalize_action(oracle(env.env)))
@@ -37,6 +37,39 @@ def test_mountaincar_oracle_reaches_the_goal():
     for seed in range(3):
         _, total, reached, steps = _run_oracle("mountaincar", seed)
         assert reached and steps < 200 and total > 80
+
+
+def test_carracing_oracle_drives_round_the_track():
+    for seed in range(2):
+        env, total, _, steps = _run_oracle("carracing", seed, episode_steps=250)
+        assert steps == 250 and total > 200  # 240-330 on seeds 0-9, a lap (about 920) takes 600-900 steps
+        assert env.unwrapped.tile_visited_count > 0.2 * len(env.unwrapped.track)
+        assert all(wheel.tiles for wheel in env.unwrapped.car.wheels)  # still on the road
+    _, standing, _, _ = _run_oracle("carracing", 0, episode_steps=100, oracle=lambda _: np.zeros(3))
+    assert standing < 0  # only the start tile, then -0.1 a step
+
+
+def test_carracing_oracle_is_deterministic_and_fast():
+    import time
+
+    env = make_env("carracing")
+    env.reset(seed=3)
+    for _ in range(60):
+        env.step(env.normalize_action(ORACLES["carracing"](env.env)))
+    first = ORACLES["carracing"](env.env)
+    start = time.perf_counter()
+    for _ in range(200):
+        again = ORACLES["carracing"](env.env)
+    assert (time.perf_counter() - start) / 200 < 1e-3
+    np.testing.assert_array_equal(first, again)
+    assert first.shape == (3,) and -1 <= first[0] <= 1 and 0 <= first[1] <= 1 and 0 <= first[2] <= 1
+
+
+@pytest.mark.slow
+def test_carracing_oracle_solves_full_episodes():
+    for seed in range(3):
+        _, total, finished, _ = _run_oracle("carracing", seed)
+        assert finished and total > 900  # CarRacing counts 900 as solved
 
 
 def _teacher(**kwargs) -> SimulatedTeacher:

@@ -4,6 +4,7 @@
 |-------------|----------------------------------------------|---------|--------------------------|
 | pendulum    | Pendulum-v1, starts hanging (PAPER.md s. 4)  | 400     | 500x500                  |
 | mountaincar | MountainCarContinuous-v0, car drawn 2x size  | 400     | 400x600, cols 80:-80     |
+| carracing   | CarRacing-v3, no zoom-in at the start        | 1000    | 96x96, rows 48: gray 127 |
 
 Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 """
@@ -19,10 +20,11 @@ import numpy as np
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
+from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
 from studio.envs.wrappers import ImageObservation
 from studio.errors import StudioError
 
-EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400}
+EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000}
 TASKS = tuple(EPISODE_STEPS)
 
 
@@ -30,7 +32,8 @@ class SwingUpPendulum(PendulumEnv):
     """Pendulum-v1 that starts hanging down: theta = pi + N(0, 0.1), theta_dot ~ U(-1, 1).
 
     Drawn with cv2 as gymnasium draws it (500x500, red rod, black axle, an arc for the last
-    torque) but without gymnasium's per-frame image loading, about 10x faster.
+    torque) but without gymnasium's per-frame image loading, about 10x faster, and mirrored left
+    to right, so that a positive torque (the right arrow key) pushes the upright rod to the right.
     """
 
     rod_color = (204, 77, 77)
@@ -49,7 +52,7 @@ class SwingUpPendulum(PendulumEnv):
         center = np.array([size / 2, size / 2])
         frame = np.full((size, size, 3), 255, dtype=np.uint8)
         theta = float(self.state[0])
-        tip = center + scale * np.array([-math.sin(theta), -math.cos(theta)])
+        tip = center + scale * np.array([math.sin(theta), -math.cos(theta)])
         half_width = int(0.1 * scale)
         p0, p1 = tuple(np.round(center).astype(int)), tuple(np.round(tip).astype(int))
         cv2.line(frame, p0, p1, self.rod_color, 2 * half_width, cv2.LINE_AA)
@@ -59,8 +62,9 @@ class SwingUpPendulum(PendulumEnv):
             u = float(self.last_u)
             radius = int(scale * 0.45)
             sweep = 150.0 * min(abs(u) / self.max_torque, 1.0)
-            # positive torque turns counter-clockwise on screen; cv2 angles run clockwise
-            start, end = (-90.0, -90.0 - sweep) if u > 0 else (-90.0, -90.0 + sweep)
+            # positive torque turns clockwise on screen (the picture is mirrored: see the class doc);
+            # cv2 angles run clockwise
+            start, end = (-90.0, -90.0 + sweep) if u > 0 else (-90.0, -90.0 - sweep)
             cv2.ellipse(frame, p0, (radius, radius), 0.0, start, end, (40, 40, 40), 6, cv2.LINE_AA)
             tip_angle = math.radians(end)
             arrow_tip = center + radius * np.array([math.cos(tip_angle), math.sin(tip_angle)])
@@ -122,6 +126,15 @@ def _crop_mountaincar(frame: np.ndarray) -> np.ndarray:
 
 gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum, max_episode_steps=EPISODE_STEPS["pendulum"])
 gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar, max_episode_steps=EPISODE_STEPS["mountaincar"])
+gym.register("studio/FixedZoomCarRacing-v0", entry_point=FixedZoomCarRacing, max_episode_steps=EPISODE_STEPS["carracing"])
+
+# task name -> (registered id, ImageObservation keywords)
+_VARIANTS = {
+    "pendulum": ("studio/SwingUpPendulum-v0", {}),
+    "mountaincar": ("studio/BigCarMountainCar-v0", {"frame_transform": _crop_mountaincar}),
+    "carracing": ("studio/FixedZoomCarRacing-v0",
+                  {"frame_source": "obs", "frame_transform": occlude_bottom_half, "true_state": car_state}),
+}
 
 
 def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation:
@@ -130,14 +143,10 @@ def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation
     Raises:
         StudioError: unknown id, no ``rgb_array`` rendering, or a non-Box action space.
     """
-    if name == "pendulum":
-        env = gym.make("studio/SwingUpPendulum-v0", render_mode="rgb_array",
-                       max_episode_steps=episode_steps or EPISODE_STEPS[name])
-        return ImageObservation(env)
-    if name == "mountaincar":
-        env = gym.make("studio/BigCarMountainCar-v0", render_mode="rgb_array",
-                       max_episode_steps=episode_steps or EPISODE_STEPS[name])
-        return ImageObservation(env, frame_transform=_crop_mountaincar)
+    if name in _VARIANTS:
+        env_id, wrapper_options = _VARIANTS[name]
+        env = gym.make(env_id, render_mode="rgb_array", max_episode_steps=episode_steps or EPISODE_STEPS[name])
+        return ImageObservation(env, **wrapper_options)
     if ":" in name:  # module:EnvName-v0 -- importing the module registers the env
         module, _, env_id = name.partition(":")
         try:

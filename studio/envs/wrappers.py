@@ -3,9 +3,10 @@ space, seen as 64x64 grayscale frames and driven by actions normalised to [-1, 1
 
     agent action a in [-1, 1]^d --scale--> env action in [low, high]
     env.step -> env.render() (the state *after* the step) -> frame_transform -> gray -> 64x64
+                (or, with frame_source="obs", the env's own image observation)
 
-The true (unoccluded) state goes into ``info["state"]`` for teachers; the last full-colour frame
-is ``wrapper.last_frame`` for the UI.
+The true (unoccluded) state goes into ``info["state"]`` for teachers; the last full-colour frame,
+before the frame transform, is ``wrapper.last_frame`` for the UI.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ import numpy as np
 from studio.errors import StudioError
 
 FrameTransform = Callable[[np.ndarray], np.ndarray]
+TrueState = Callable[[gym.Env], np.ndarray]
+FRAME_SOURCES = ("render", "obs")
 
 
 def to_observation(frame: np.ndarray, size: int = 64) -> np.ndarray:
@@ -37,10 +40,21 @@ class ImageObservation(gym.Wrapper):
     Args:
         env: an env made with ``render_mode="rgb_array"`` whose action space is a bounded Box.
         size: side of the square observation.
-        frame_transform: applied to the rendered RGB frame before the resize (crop, occlusion).
+        frame_transform: applied to the rendered RGB frame before the resize (crop, occlusion);
+            it must not change the frame in place (``last_frame`` keeps it unchanged).
+        frame_source: ``"render"`` draws the frame with ``env.render()`` after every step;
+            ``"obs"`` takes the env's own observation as the frame, for envs whose observation
+            already is an RGB image (CarRacing), which saves drawing every frame twice.
+        true_state: ``function(env) -> vector`` for ``info["state"]``; by default the env's
+            observation. Needed with ``frame_source="obs"``, where the observation is the image.
     """
 
-    def __init__(self, env: gym.Env, *, size: int = 64, frame_transform: FrameTransform | None = None):
+    def __init__(self, env: gym.Env, *, size: int = 64, frame_transform: FrameTransform | None = None,
+                 frame_source: str = "render", true_state: TrueState | None = None):
+        if frame_source not in FRAME_SOURCES:
+            raise ValueError(f"frame_source must be one of {FRAME_SOURCES}, not {frame_source!r}")
+        if frame_source == "obs" and true_state is None:
+            raise ValueError("frame_source='obs' makes the observation the image: pass true_state for info['state']")
         super().__init__(env)
         name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
         space = env.action_space
@@ -55,6 +69,8 @@ class ImageObservation(gym.Wrapper):
             raise StudioError(f"env {name!r} does not render 'rgb_array' frames; studio learns from pixels")
         self.size = size
         self.frame_transform = frame_transform
+        self.frame_source = frame_source
+        self.true_state = true_state
         self._low = space.low.astype(np.float64)
         self._high = space.high.astype(np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=space.shape, dtype=np.float32)
@@ -76,12 +92,14 @@ class ImageObservation(gym.Wrapper):
         return np.clip(2.0 * (a - self._low) / (self._high - self._low) - 1.0, -1.0, 1.0).astype(np.float32).ravel()
 
     def _observe(self, state: Any, info: dict) -> tuple[np.ndarray, dict]:
-        frame = self.env.render()
+        frame = state if self.frame_source == "obs" else self.env.render()
         if frame is None:
             raise StudioError("env.render() returned None; studio needs render_mode='rgb_array'")
         self.last_frame = frame
         if self.frame_transform is not None:
             frame = self.frame_transform(frame)
+        if self.true_state is not None:
+            state = self.true_state(self.env)
         info = dict(info)
         info["state"] = np.asarray(state, dtype=np.float64).copy()
         return to_observation(frame, self.size), info

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import importlib
 import math
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 
+from studio.envs.carracing import WHEELBASE
 from studio.errors import StudioError
 
 Oracle = Callable[[object], np.ndarray]
@@ -41,7 +42,86 @@ def mountaincar_oracle(env) -> np.ndarray:
     return np.array([1.0 if velocity >= 0 else -1.0], dtype=np.float32)
 
 
-ORACLES: dict[str, Oracle] = {"pendulum": pendulum_oracle, "mountaincar": mountaincar_oracle}
+class TrackPlan(NamedTuple):
+    """A CarRacing track prepared for driving, one row per track point (N of them)."""
+
+    centre: np.ndarray  # (N, 2) centre-line points
+    lengths: np.ndarray  # (N,) distance from each point to the next
+    speeds: np.ndarray  # (N,) the speed to drive at each point
+
+
+LATERAL_ACCEL = 150.0  # world units / s^2 the car may turn with; found by trying 60..300 on 100 tracks
+BRAKE_DECEL = 120.0  # world units / s^2 planned when slowing for a turn; brake 0.6 gives about that
+# CarRacing aims the front wheels at -steer radians, up to the 0.4 rad lock, with a slow motor;
+# 2.5x the pure-pursuit angle turns in sooner (1.0 runs wide on some tracks, 4.0 spins the car)
+STEER_GAIN = 2.5
+SLIP_SPEED = 4.0  # sideways speed (world units / s) above which the gas is cut: no power oversteer
+_plans: dict[int, tuple[list, TrackPlan]] = {}
+
+
+def plan_track(track: list) -> TrackPlan:
+    """Speeds along the centre line: sqrt(LATERAL_ACCEL / curvature), lowered so that every turn
+    can be reached by braking at BRAKE_DECEL (a backward pass, twice round the closed loop)."""
+    centre = np.array([(x, y) for _, _, x, y in track], dtype=np.float64)
+    step = np.roll(centre, -1, axis=0) - centre
+    lengths = np.hypot(step[:, 0], step[:, 1])
+    direction = np.arctan2(step[:, 1], step[:, 0])
+    turn = np.abs((np.roll(direction, -1) - direction + math.pi) % (2 * math.pi) - math.pi)
+    curvature = sum(np.roll(turn / lengths, shift) for shift in range(-2, 3)) / 5  # over 5 points
+    speeds = np.sqrt(LATERAL_ACCEL / np.maximum(curvature, 1e-6))
+    count = len(centre)
+    for i in [*range(count - 1, -1, -1)] * 2:
+        following = speeds[(i + 1) % count]
+        speeds[i] = min(speeds[i], math.sqrt(following**2 + 2 * BRAKE_DECEL * lengths[i]))
+    return TrackPlan(centre, lengths, speeds)
+
+
+def _track_plan(track: list) -> TrackPlan:
+    """``plan_track`` once per track object (the env makes a new list at every reset)."""
+    cached = _plans.get(id(track))
+    if cached is None or cached[0] is not track:  # an id can be reused once a track is gone
+        if len(_plans) >= 8:
+            _plans.pop(next(iter(_plans)))
+        cached = _plans[id(track)] = (track, plan_track(track))
+    return cached[1]
+
+
+def carracing_oracle(env) -> np.ndarray:
+    """Pure pursuit of the track's centre line, at the planned speed, with traction control.
+
+    Steers at the centre-line point 6 + 0.2 v ahead of the nearest one; gas or brakes in
+    proportion to the gap to the planned speed two points ahead; no gas while the car slides
+    sideways. Deterministic given the env's state; about 0.05 ms a call.
+    Returns (steer, gas, brake) in CarRacing's units.
+    """
+    racing = env.unwrapped
+    plan = _track_plan(racing.track)
+    hull = racing.car.hull
+    position = np.array(hull.position, dtype=np.float64)
+    angle = float(hull.angle)
+    facing = np.array([-math.sin(angle), math.cos(angle)])  # the car drives along its local +y
+    velocity = np.array(hull.linearVelocity, dtype=np.float64)
+    speed = float(velocity @ facing)
+    sideways = float(velocity[0] * facing[1] - velocity[1] * facing[0])
+    count = len(plan.centre)
+    nearest = int(np.argmin(((plan.centre - position) ** 2).sum(axis=1)))
+    ahead, travelled = nearest, 0.0
+    while travelled < 6.0 + 0.2 * abs(speed):
+        travelled += plan.lengths[ahead]
+        ahead = (ahead + 1) % count
+    target = plan.centre[ahead] - position
+    bearing = (math.atan2(target[1], target[0]) - angle - math.pi / 2 + math.pi) % (2 * math.pi) - math.pi
+    wheel_angle = math.atan(2 * WHEELBASE * math.sin(bearing) / math.hypot(target[0], target[1]))
+    speed_gap = plan.speeds[(nearest + 2) % count] - speed
+    gas = 0.0 if abs(sideways) > SLIP_SPEED else min(max(0.2 * speed_gap, 0.0), 1.0)
+    brake = min(max(-0.1 * speed_gap, 0.0), 0.8)  # below 0.9, which locks the wheels
+    steer = min(max(-STEER_GAIN * wheel_angle, -1.0), 1.0)  # CarRacing turns left for steer < 0
+    return np.array([steer, gas, brake], dtype=np.float32)
+
+
+ORACLES: dict[str, Oracle] = {
+    "pendulum": pendulum_oracle, "mountaincar": mountaincar_oracle, "carracing": carracing_oracle,
+}
 
 
 def load_oracle(name: str | None, env_name: str) -> Oracle:
