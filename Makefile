@@ -4,7 +4,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: test install simulate clean
+CHROMIUM := /usr/bin/chromium
+
+.PHONY: test install serve simulate chromium clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -18,8 +20,22 @@ $(STAMP): $(BIN)/python pyproject.toml
 
 install: $(STAMP)
 
-test: $(STAMP)
+# The browser tests drive Debian's Chromium through Playwright (never a browser download).
+chromium:
+	@if [ ! -x $(CHROMIUM) ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Debian's chromium for the browser tests"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; \
+	  else \
+	    echo "chromium is missing at $(CHROMIUM): run 'sudo apt-get install chromium' (the browser tests need it)"; \
+	  fi; \
+	fi
+
+test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q
+
+serve: $(STAMP)
+	$(BIN)/studio serve
 
 simulate: $(STAMP)
 	$(BIN)/studio simulate --env pendulum --method dcoach --steps 7000 --seeds 5 --workers 2 --out runs/pendulum_dcoach

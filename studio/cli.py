@@ -27,8 +27,8 @@ def _simulate_parser(sub) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, or any gymnasium id (module:EnvName-v0 too)")
-    p.add_argument("--method", default="dcoach", choices=METHODS, help="learning rule")
+    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id (module:EnvName-v0 too)")
+    p.add_argument("--method", default="dcoach", choices=METHODS, help="learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger (the teacher labels every step)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="full LSTM world model, mless (memoryless) or dpl (no world-model training)")
     p.add_argument("--actor-memory", default="episode", choices=("episode", "window"),
                    help="episode: the actor's LSTM state runs from the episode start (the paper); window: recomputed over the last 10 steps, as in training")
@@ -56,6 +56,19 @@ def _simulate_parser(sub) -> None:
                     help="corrections kept for replay (default per task: pendulum 5000, else 1000)")
     dc.add_argument("--replay-batch", type=int, default=None, help="corrections per replay mini-batch (default 8)")
     dc.add_argument("--replay-every", type=int, default=None, help="b: one more replay mini-batch every b steps (default per task: pendulum 1, else 10)")
+    im = p.add_argument_group("HG-DAgger and DAgger")
+    im.add_argument("--imitation-optimizer", default=None, choices=("sgd", "adam"),
+                    help="optimiser of the policy (default sgd, as D-COACH; the reference used adam at 5e-4)")
+    im.add_argument("--imitation-lr", type=float, default=None, help="learning rate of the policy (default 0.003)")
+    im.add_argument("--imitation-buffer", type=int, default=None,
+                    help="labelled samples kept in the dataset D (default per task: 1000, carracing 2000)")
+    im.add_argument("--imitation-batch", type=int, default=None, help="samples per mini-batch (default per task: pendulum 8, else 20)")
+    im.add_argument("--imitation-iterations", type=int, default=None,
+                    help="mini-batch updates after each episode (default per task: pendulum 500, mountaincar 300, carracing 1000)")
+    im.add_argument("--imitation-updates-per-step", type=float, default=None,
+                    help="mini-batch updates per step during episodes too (default 0: only at episode ends, as the reference)")
+    im.add_argument("--beta-decay", type=float, default=None,
+                    help="DAgger: the teacher's action is executed with probability exp(-beta_decay*t) (default: the task's lambda)")
     t = p.add_argument_group("simulated teacher")
     t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default 0.6)")
     t.add_argument("--lambda", dest="decay", type=float, default=None,
@@ -63,6 +76,8 @@ def _simulate_parser(sub) -> None:
     t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband (default 0.1)")
     t.add_argument("--error-prob", type=float, default=None, help="probability that a feedback sign is flipped (default 0)")
     t.add_argument("--delay", type=int, default=None, help="reaction delay in steps (default 0; humans: 4-6 at 20 Hz)")
+    t.add_argument("--takeover-threshold", type=float, default=None,
+                   help="HG-DAgger: the teacher takes over where its action differs from the agent's by more than this (default 0.2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_simulate)
 
@@ -94,8 +109,11 @@ def _run_simulate(args) -> int:
         dcoach=override(defaults.dcoach, error_magnitude=args.error_magnitude, learning_rate=args.policy_lr,
                         buffer_capacity=args.feedback_buffer, replay_batch=args.replay_batch,
                         replay_every=args.replay_every),
+        imitation=override(defaults.imitation, optimizer=args.imitation_optimizer, learning_rate=args.imitation_lr, buffer_capacity=args.imitation_buffer,
+                           batch=args.imitation_batch, episode_end_iterations=args.imitation_iterations,
+                           updates_per_step=args.imitation_updates_per_step, beta_decay=args.beta_decay),
         teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
-                         error_prob=args.error_prob, delay=args.delay),
+                         error_prob=args.error_prob, delay=args.delay, takeover_threshold=args.takeover_threshold),
     )
     env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle or --out
     check_oracle(load_oracle(config.oracle, config.env), env, config.oracle or config.env)
@@ -122,6 +140,90 @@ def _check_output_folder(out: Path) -> None:
         raise StudioError(f"--out {out} is not writable: {exc.strerror}") from None
 
 
+def _serve_parser(sub) -> None:
+    from studio.config import ARCHS, SERVE_METHODS
+
+    p = sub.add_parser(
+        "serve",
+        help="the teaching studio in the browser (http://127.0.0.1:8080)",
+        description=(
+            "Serve the teaching studio: the agent acts at 20 Hz from camera frames; you correct it with the "
+            "arrow keys or the on-screen buttons (hold = keep correcting). The world model and the policy learn "
+            "in a background thread. Every session is recorded under --sessions. Stop with Ctrl-C."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id")
+    p.add_argument("--method", default="dcoach", choices=SERVE_METHODS,
+                   help="dcoach: keys push the action; hg_dagger: keys take over and drive")
+    p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
+    p.add_argument("--seed", type=int, default=0, help="seed of the network, the learners and the episodes")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (loopback only for now)")
+    p.add_argument("--port", type=int, default=8080, help="port of the browser UI")
+    p.add_argument("--api-port", type=int, default=8081, help="port of the API (the page's key channel)")
+    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="folder that receives the session folders")
+    p.add_argument("--participant", default=None, help="pseudonymous participant id recorded with the session")
+    p.add_argument("--hz", type=float, default=20.0, help="control-loop rate")
+    p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
+    p.set_defaults(run=_run_serve)
+
+
+def _run_serve(args) -> int:
+    import re
+
+    from studio.config import ModelConfig, serve_config
+    from studio.envs import make_env
+    from studio.serve import serve
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        raise StudioError(f"--host {args.host}: studio serve binds to loopback only (127.0.0.1) until the API has tokens")
+    for flag, port in (("--port", args.port), ("--api-port", args.api_port)):
+        if not 1 <= port <= 65535:
+            raise StudioError(f"{flag} must be in 1..65535, got {port}")
+    if args.port == args.api_port:
+        raise StudioError("--port and --api-port must differ")
+    if args.participant is not None and not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", args.participant):
+        raise StudioError(f"--participant {args.participant!r}: use 1-32 letters, digits, '_' or '-' (a pseudonymous id, e.g. P03)")
+    make_env(args.env, episode_steps=args.episode_steps).close()  # fail fast on a bad env id
+    _check_output_folder(args.sessions)
+    config = serve_config(env=args.env, method=args.method, seed=args.seed, hz=args.hz, episode_steps=args.episode_steps,
+                          sessions_dir=str(args.sessions), participant=args.participant, model=ModelConfig(arch=args.arch))
+    serve(config, host=args.host, port=args.port, api_port=args.api_port)
+    return 0
+
+
+def _report_parser(sub) -> None:
+    p = sub.add_parser(
+        "report",
+        help="compare simulate runs: one plot of all curves, one table of their figures",
+        description=(
+            "Put several `studio simulate` runs of one env side by side. Writes FOLDER/curves.png (every run's "
+            "mean return with its min-max band), FOLDER/table.md, FOLDER/table.csv and FOLDER/report.json: "
+            "per run the final normalised return (mean, min and max over seeds), final return, feedback steps, "
+            "steps to a normalised mean of 0.9 and wall time; with --normalize-to, the final return as "
+            "(R - R_random) / (R_ref - R_random), as the paper's Table I does with DAgger-Full."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR", help="folders written by `studio simulate --out`")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--title", default=None, help="title of the plot and the table (default: the env and the number of runs)")
+    p.add_argument("--normalize-to", type=Path, default=None, metavar="RUN_DIR",
+                   help="the run whose final return scores 1 in the vs-reference column (e.g. the dagger/full run)")
+    p.set_defaults(run=_run_report)
+
+
+def _run_report(args) -> int:
+    from studio.report import load_runs, write_report
+
+    runs, reference = load_runs(args.runs, args.normalize_to)
+    _check_output_folder(args.out)
+    write_report(args.out, runs, reference=reference, title=args.title)
+    print((args.out / "table.md").read_text(), end="")
+    print(f"wrote {args.out / 'table.md'}, {args.out / 'table.csv'}, {args.out / 'report.json'}, {args.out / 'curves.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="studio",
@@ -131,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _simulate_parser(sub)
+    _report_parser(sub)
+    _serve_parser(sub)
     return parser
 
 

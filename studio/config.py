@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from studio.errors import StudioError
 
 ARCHS = ("full", "mless", "dpl")
-METHODS = ("dcoach",)
+METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 
 # World-model iterations per environment step that a background learner thread achieves while a
@@ -119,6 +119,42 @@ class DCoachConfig:
 
 
 @dataclass(frozen=True)
+class ImitationConfig:
+    """HG-DAgger and DAgger: supervised learning of the teacher's actions (*ref* HG-DAgger values)."""
+
+    optimizer: str = "sgd"
+    """'sgd' (D-COACH's optimiser) or 'adam' (the reference's, lr 5e-4: on this 1000-unit head it
+    drives the tanh output into saturation within a few updates; tests/test_imitation.py)."""
+    learning_rate: float = 0.003
+    """Learning rate of the policy's optimiser."""
+    buffer_capacity: int = 1000
+    """Labelled samples kept in the aggregated dataset D (the oldest are overwritten)."""
+    replay_start: int = 20
+    """Training begins once D holds this many samples."""
+    batch: int = 20
+    """Samples per training mini-batch."""
+    episode_end_iterations: int = 500
+    """Mini-batch updates after each training episode (ref: 500 pendulum, 300 mountain car,
+    1000 car racing)."""
+    updates_per_step: float = 0.0
+    """Mini-batch updates per step during the episode as well (fractions accumulate); 0 trains
+    only at episode ends, as the reference does."""
+    beta_decay: float = 3e-4
+    """DAgger: the teacher's action is executed with probability beta = exp(-beta_decay * t)."""
+
+    def __post_init__(self) -> None:
+        _check(self.optimizer in ("sgd", "adam"), f"--imitation-optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
+        _check(self.learning_rate > 0, "the imitation learning rate must be > 0")
+        _check(self.buffer_capacity >= 1, f"--imitation-buffer must be >= 1, got {self.buffer_capacity}")
+        _check(self.replay_start >= 1, "replay_start must be >= 1")
+        _check(self.batch >= 1, f"--imitation-batch must be >= 1, got {self.batch}")
+        _check(self.episode_end_iterations >= 0, f"--imitation-iterations must be >= 0, got {self.episode_end_iterations}")
+        _check(math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
+               f"--imitation-updates-per-step must be a number >= 0, got {self.updates_per_step}")
+        _check(math.isfinite(self.beta_decay) and self.beta_decay >= 0, f"--beta-decay must be >= 0, got {self.beta_decay}")
+
+
+@dataclass(frozen=True)
 class TeacherConfig:
     """The simulated D-COACH teacher (PAPER.md section 5)."""
 
@@ -133,6 +169,9 @@ class TeacherConfig:
     delay: int = 0
     """Reaction delay in steps: the feedback is computed on what the teacher saw `delay` steps ago
     (human teachers answer 200-300 ms late, 4-6 steps at 20 Hz)."""
+    takeover_threshold: float = 0.2
+    """HG-DAgger: the teacher takes over (with probability P(t)) where its action differs from the
+    agent's by more than this in some dimension (normalised units)."""
 
     def __post_init__(self) -> None:
         _check(0 <= self.alpha <= 1, f"--alpha must be in [0, 1], got {self.alpha}")
@@ -140,6 +179,7 @@ class TeacherConfig:
         _check(self.deadband >= 0, f"--deadband must be >= 0, got {self.deadband}")
         _check(0 <= self.error_prob <= 1, f"--error-prob must be in [0, 1], got {self.error_prob}")
         _check(self.delay >= 0, f"--delay must be >= 0 steps, got {self.delay}")
+        _check(self.takeover_threshold >= 0, f"--takeover-threshold must be >= 0, got {self.takeover_threshold}")
 
 
 @dataclass(frozen=True)
@@ -148,6 +188,7 @@ class TaskDefaults:
 
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
 
 
 # lambda as in the authors' short tasks (3e-4..7e-4). Pendulum departs from the reference's
@@ -158,8 +199,12 @@ class TaskDefaults:
 # runs that compare them (late-phase normalised return 0.72 -> 0.88).
 TASK_DEFAULTS = {
     "pendulum": TaskDefaults(TeacherConfig(alpha=0.6, decay=3e-4),
-                             DCoachConfig(error_magnitude=0.5, buffer_capacity=5000, replay_every=1)),
-    "mountaincar": TaskDefaults(TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig()),
+                             DCoachConfig(error_magnitude=0.5, buffer_capacity=5000, replay_every=1),
+                             ImitationConfig(batch=8, episode_end_iterations=500, beta_decay=3e-4)),
+    "mountaincar": TaskDefaults(TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig(),
+                                ImitationConfig(episode_end_iterations=300, beta_decay=7e-4)),
+    "carracing": TaskDefaults(TeacherConfig(alpha=0.6, decay=1e-5), DCoachConfig(buffer_capacity=2000),
+                              ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4)),
 }
 
 
@@ -188,6 +233,7 @@ class SimulateConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
 
     def __post_init__(self) -> None:
@@ -202,3 +248,42 @@ class SimulateConfig:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """`studio serve`: one teaching session at a time, driven from the browser."""
+
+    env: str = "pendulum"
+    method: str = "dcoach"
+    seed: int = 0
+    hz: float = 20.0
+    """Control-loop rate (the paper's 0.05 s steps)."""
+    episode_steps: int | None = None
+    sessions_dir: str = "sessions"
+    participant: str | None = None
+    model: ModelConfig = field(default_factory=ModelConfig)
+    world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
+    dcoach: DCoachConfig = field(default_factory=DCoachConfig)
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
+    record_predictions: bool = True
+    """Store the predicted frame of every step in the session folder (for replay)."""
+
+    def __post_init__(self) -> None:
+        _check(self.method in SERVE_METHODS,
+               f"unknown --method {self.method!r} for serve: choose one of {', '.join(SERVE_METHODS)} "
+               "(DAgger needs a teacher who answers every step: use studio simulate)")
+        _check(0 < self.hz <= 100, f"--hz must be in (0, 100], got {self.hz}")
+        _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+SERVE_METHODS = ("dcoach", "hg_dagger")
+
+
+def serve_config(env: str = "pendulum", method: str = "dcoach", **values) -> ServeConfig:
+    """A ServeConfig with the task's defaults for the learning rules."""
+    defaults = task_defaults(env)
+    return ServeConfig(env=env, method=method, dcoach=defaults.dcoach, imitation=defaults.imitation, **values)

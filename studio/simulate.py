@@ -2,8 +2,10 @@
 
 One seed, one process, one torch thread per Python thread, no sleeping:
 
-    main thread        obs --Actor--> a_t --SimulatedTeacher--> h_t --D-COACH update (history, a_t, h_t)
-                        +-- env.step(a_t) -> o_{t+1} -> SequenceBuffer
+    main thread        obs --Actor--> a_t --SimulatedTeacher--> h_t or a_teacher --learner update
+                        +-- env.step(executed action) -> o_{t+1} -> SequenceBuffer
+                        (the executed action is the teacher's while HG-DAgger's teacher intervenes,
+                        and DAgger's with probability beta; else the agent's)
                         every eval_every steps: the policy alone on fixed evaluation seeds
     world-model thread  trains a private copy of the world model, CHUNK steps' budget at a time,
                         on the records that existed when the chunk began; at each chunk boundary
@@ -42,7 +44,7 @@ import torch
 from studio.buffers import History
 from studio.config import SimulateConfig, WorldModelConfig
 from studio.envs import ImageObservation, make_env
-from studio.learners import DCoach, PolicyStep, WorldModelTrainer
+from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.model import Actor, Network
 from studio.teachers import SimulatedTeacher, load_oracle
 
@@ -183,10 +185,10 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
     network = Network(config.model, env.action_dim)
     wm_config = config.world_model
     world_model = BackgroundWorldModel(network=network, config=wm_config, rng=np.random.default_rng([seed, 1]))
-    learner = DCoach(network=network, config=config.dcoach, history=wm_config.sequence_length,
-                     rng=np.random.default_rng([seed, 2]))
+    learner = make_learner(config.method, network=network, dcoach=config.dcoach, imitation=config.imitation,
+                           history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]))
     teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
-                               rng=np.random.default_rng([seed, 3]))
+                               rng=np.random.default_rng([seed, 3]), method=config.method)
     actor = make_actor(network, config)
     history = History(wm_config.sequence_length, env.action_dim)
 
@@ -209,11 +211,12 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
             budget += CHUNK * wm_config.updates_per_step
             world_model.submit(int(budget), margin=2 * CHUNK)  # a chunk may also start an episode
             budget -= int(budget)
-        action = actor.act(obs)
-        feedback = teacher.feedback(env, action, step - 1)
+        agent_action = actor.act(obs)
+        correction = teacher.correct(env, agent_action, step - 1)
+        action = learner.executed_action(agent_action, correction.action, step - 1)
         frames, actions, valid = history.snapshot()
-        learner.update(PolicyStep(frames, actions, valid, action, feedback, step))
-        episode_feedback += int(np.any(feedback != 0))
+        learner.update(PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action))
+        episode_feedback += int(correction.action is not None or np.any(correction.h != 0))
         obs, reward, terminated, truncated, _ = env.step(action)
         actor.commit(action)
         history.push(action, obs)
@@ -221,6 +224,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
         episode_return += reward
         if terminated or truncated:
             episodes.append({"step": step, "return": episode_return, "feedback_steps": episode_feedback})
+            learner.end_episode()
             if not continuous:
                 world_model.submit(wm_config.episode_end_iterations, margin=0)
                 world_model.sync()

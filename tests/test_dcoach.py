@@ -2,8 +2,8 @@
 
 import numpy as np
 import torch
+from helpers import filled_history, policy_action
 
-from studio.buffers import History
 from studio.config import DCoachConfig, ModelConfig
 from studio.learners import DCoach, PolicyStep, corrected_action
 from studio.model import Actor, Network
@@ -18,20 +18,10 @@ def _setup(arch="full", **config):
     torch.manual_seed(0)
     net = Network(ModelConfig(arch=arch), action_dim=2)
     learner = DCoach(network=net, config=DCoachConfig(**config), history=4, rng=np.random.default_rng(0))
-    rng = np.random.default_rng(1)
-    history = History(4, 2)
-    history.reset(rng.random((64, 64)).astype(np.float32))
-    for _ in range(4):
-        history.push(rng.uniform(-1, 1, 2).astype(np.float32), rng.random((64, 64)).astype(np.float32))
-    return net, learner, history
+    return net, learner, filled_history()
 
 
-def _action(net, history) -> np.ndarray:
-    frames, actions, valid = history.snapshot()
-    with torch.no_grad():
-        s = net.policy_state(torch.from_numpy(frames / 255.0).float()[None], torch.from_numpy(actions)[None],
-                             torch.from_numpy(valid)[None])
-        return net.policy(s)[0].numpy()
+_action = policy_action
 
 
 def test_a_correction_moves_the_action_in_the_direction_of_h():

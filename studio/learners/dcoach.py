@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from studio.buffers import FeedbackBatch, FeedbackBuffer
+from studio.buffers import FeedbackBuffer
 from studio.config import DCoachConfig
 from studio.learners.base import Learner, PolicyStep
 from studio.model import Network
@@ -36,16 +36,6 @@ class DCoach(Learner):
         self.config = config
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng)
         self.optimizer = torch.optim.SGD(network.policy_parameters(), lr=config.learning_rate)
-
-    def _fit(self, batch: FeedbackBatch) -> float:
-        prediction = self.network.policy(self.policy_states(batch))
-        loss = 0.5 * torch.mean((prediction - batch.targets) ** 2)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.updates += 1
-        self.last_loss = loss.item()
-        return self.last_loss
 
     def _replay(self) -> None:
         if len(self.buffer) >= self.config.replay_start:

@@ -1,0 +1,20 @@
+"""One constructor for every learning rule, by name."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from studio.config import DCoachConfig, ImitationConfig
+from studio.learners.base import Learner
+from studio.learners.dagger import DAgger
+from studio.learners.dcoach import DCoach
+from studio.learners.hg_dagger import HGDAgger
+from studio.model import Network
+
+
+def make_learner(method: str, *, network: Network, dcoach: DCoachConfig, imitation: ImitationConfig,
+                 history: int, rng: np.random.Generator) -> Learner:
+    if method == "dcoach":
+        return DCoach(network=network, config=dcoach, history=history, rng=rng)
+    rule = {"hg_dagger": HGDAgger, "dagger": DAgger}[method]
+    return rule(network=network, config=imitation, history=history, rng=rng)

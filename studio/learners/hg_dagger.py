@@ -1,0 +1,60 @@
+"""HG-DAgger (PAPER.md section 3, Algorithm 1): learning from the teacher's interventions.
+
+While the teacher intervenes its action is executed, and (history, a_teacher) is aggregated into
+D; steps without an intervention teach nothing. The policy fits D by Adam on 0.5 * MSE, in
+mini-batches after each episode (the reference) and, optionally, a few per step. Labels are in
+the policy's normalised action space, the same [-1, 1] as its tanh output.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from studio.buffers import FeedbackBuffer
+from studio.config import ImitationConfig
+from studio.learners.base import Learner, PolicyStep
+from studio.model import Network
+
+
+class HGDAgger(Learner):
+    """Aggregates the teacher's interventions and imitates them.
+
+    Args:
+        network: the shared network; only ``network.policy_parameters()`` are trained here.
+        config: learning rate, dataset size, batch and training schedule.
+        history: tau, the raw history stored with each sample.
+        rng: samples mini-batches.
+    """
+
+    def __init__(self, *, network: Network, config: ImitationConfig, history: int, rng: np.random.Generator) -> None:
+        super().__init__(network=network)
+        self.config = config
+        self.rng = rng
+        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng)
+        optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
+        self.optimizer = optimizer(network.policy_parameters(), lr=config.learning_rate)
+        self._budget = 0.0
+
+    def label(self, step: PolicyStep) -> np.ndarray | None:
+        """The label this step adds to D: the teacher's action where it intervened."""
+        return step.teacher_action
+
+    def train(self, iterations: int) -> None:
+        if len(self.buffer) < self.config.replay_start:
+            return
+        for _ in range(iterations):
+            self._fit(self.buffer.sample(self.config.batch))
+
+    def _update(self, step: PolicyStep) -> None:
+        label = self.label(step)
+        if label is not None:
+            target = np.clip(np.asarray(label, dtype=np.float32), -1.0, 1.0)
+            self.buffer.add(step.frames, step.actions, step.valid, target)
+        self._budget += self.config.updates_per_step
+        if self._budget >= 1.0:
+            self.train(int(self._budget))
+            self._budget -= int(self._budget)
+
+    def end_episode(self) -> None:
+        self.train(self.config.episode_end_iterations)

@@ -1,0 +1,120 @@
+"""The feedback channel: corrections from any thread, taken by the control loop once per step.
+
+Browser keys and on-screen buttons *hold*: a press keeps giving the same feedback on every step
+until its release, and the last control pressed wins while several are held. A press released
+before the control loop took it (a tap shorter than a step) still counts once. A scripted teacher
+answers a given step with ``submit``. Every method is O(1) and never blocks on learning, so UI
+and network callbacks can call it directly.
+
+What a correction carries is the learning rule's business: D-COACH's h in {-1, 0, 1}^A, or a
+teacher action in [-1, 1]^A for HG-DAgger (see ``studio.runtime.keys``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import threading
+import time
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Feedback:
+    """One correction as the control loop applied it.
+
+    h: (A,) in {-1, 0, 1} or None; action: (A,) in [-1, 1] or None. source: keyboard, button or
+    scripted; client: who sent it (a browser tab's id, a websocket client). t_client: the sender's
+    event time (ms since the epoch, where it gave one); t_server: when the server received it
+    (time.time(), seconds); step: the step it was applied to.
+    """
+
+    h: np.ndarray | None
+    action: np.ndarray | None
+    source: str
+    client: str
+    control: str
+    t_client: float | None
+    t_server: float
+    step: int = -1
+
+
+@dataclasses.dataclass
+class _Hold:
+    feedback: Feedback
+    order: int
+    taken: bool = False
+    released: bool = False
+
+
+class FeedbackChannel:
+    """Thread-safe holds and one-shot answers; ``take(step)`` gives the feedback for a step."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._holds: dict[tuple[str, str], _Hold] = {}
+        self._answers: dict[int, Feedback] = {}
+        self._order = itertools.count()
+
+    def press(self, *, client: str, control: str, source: str, h: np.ndarray | None = None,
+              action: np.ndarray | None = None, t_client: float | None = None) -> None:
+        """``control`` of ``client`` is down: its feedback applies every step until ``release``."""
+        feedback = Feedback(_vector(h), _vector(action), source, client, control, t_client, time.time())
+        with self._lock:
+            held = self._holds.get((client, control))
+            if held is not None and not held.released:
+                return  # key auto-repeat: the hold is already running
+            self._holds[(client, control)] = _Hold(feedback, next(self._order))
+
+    def release(self, *, client: str, control: str) -> None:
+        with self._lock:
+            held = self._holds.get((client, control))
+            if held is None:
+                return
+            if held.taken:
+                del self._holds[(client, control)]
+            else:
+                held.released = True  # a tap: it still applies to the next step, once
+
+    def release_client(self, client: str) -> None:
+        """A tab closed or a connection dropped: everything it held is released."""
+        with self._lock:
+            for key in [k for k in self._holds if k[0] == client]:
+                self._holds.pop(key)
+
+    def release_all(self) -> None:
+        with self._lock:
+            self._holds.clear()
+            self._answers.clear()
+
+    def submit(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
+               action: np.ndarray | None = None, t_client: float | None = None) -> None:
+        """A one-shot answer for ``step`` (a scripted teacher's)."""
+        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
+        with self._lock:
+            self._answers[step] = feedback
+
+    def held(self) -> list[str]:
+        with self._lock:
+            return [f"{c}:{k}" for (c, k), hold in self._holds.items() if not hold.released]
+
+    def take(self, step: int) -> Feedback | None:
+        """The feedback for ``step``: its scripted answer, else the most recently pressed hold."""
+        with self._lock:
+            for old in [s for s in self._answers if s < step]:
+                del self._answers[old]
+            answer = self._answers.pop(step, None)
+            if answer is not None:
+                return dataclasses.replace(answer, step=step)
+            if not self._holds:
+                return None
+            key, hold = max(self._holds.items(), key=lambda item: item[1].order)
+            hold.taken = True
+            if hold.released:
+                del self._holds[key]
+            return dataclasses.replace(hold.feedback, step=step)
+
+
+def _vector(value) -> np.ndarray | None:
+    return None if value is None else np.asarray(value, dtype=np.float32).ravel().copy()

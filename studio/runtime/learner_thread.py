@@ -1,0 +1,177 @@
+"""The learner thread of `studio serve`: owns the training network and its optimisers.
+
+It drains the control loop's step records (each one a world-model transition and, in training
+episodes, a PolicyStep for the learning rule), trains the world model continuously in between,
+and publishes weight snapshots that the control loop's actor picks up between steps. If training
+raises (a NaN loss, say), the thread records the error, stops learning and keeps draining, so the
+control loop and the recorder go on.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import queue
+import threading
+import time
+import traceback
+from collections import deque
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
+from studio.learners import PolicyStep, WorldModelTrainer, make_learner
+from studio.model import Network
+
+PUBLISH_SECONDS = 0.1  # at most 10 weight snapshots a second reach the actor
+LOSS_EVERY = 10  # world-model iterations per point of the loss curve
+
+
+class LearnerError(RuntimeError):
+    pass
+
+
+class StepMessage(NamedTuple):
+    policy_step: PolicyStep | None  # None: nothing for the learning rule (evaluation episodes)
+    action: np.ndarray  # the executed action
+    next_obs: np.ndarray
+
+
+class EpisodeStart(NamedTuple):
+    obs: np.ndarray
+
+
+class EpisodeEnd(NamedTuple):
+    train: bool
+
+
+class LearnerThread:
+    """Trains a private copy of ``network``; ``snapshot()`` gives the latest published weights.
+
+    Args:
+        network: the acting network; the thread trains a deep copy of it.
+        method: the learning rule's name.
+        world_model, dcoach, imitation: their configs.
+        seed: seeds the samplers.
+    """
+
+    def __init__(self, *, network: Network, method: str, world_model: WorldModelConfig, dcoach: DCoachConfig,
+                 imitation: ImitationConfig, seed: int) -> None:
+        self.network = copy.deepcopy(network)
+        self.trainer = WorldModelTrainer(network=self.network, config=world_model, rng=np.random.default_rng([seed, 1]))
+        self.learner = make_learner(method, network=self.network, dcoach=dcoach, imitation=imitation,
+                                    history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]))
+        self.inbox: queue.Queue = queue.Queue()
+        self.error: str | None = None
+        self.loss_curve: list[tuple[int, float]] = []  # (world-model iteration, mean loss)
+        self.received: deque = deque(maxlen=100_000)  # (step, h, teacher action) of each policy step with feedback
+        self._loss_sum, self._loss_count = 0.0, 0
+        self._lock = threading.Lock()
+        self._snapshot: tuple[int, dict] | None = None
+        self._version = 0
+        self._dirty = False
+        self._last_publish = 0.0
+        self._stop = threading.Event()
+        self.learning = threading.Event()
+        self.learning.set()
+        self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
+
+    @property
+    def wm_iterations(self) -> int:
+        return self.trainer.iterations
+
+    def snapshot(self, since: int) -> tuple[int, dict] | None:
+        """The latest published weights if newer than version ``since``."""
+        with self._lock:
+            if self._snapshot is None or self._snapshot[0] <= since:
+                return None
+            return self._snapshot
+
+    # -- the thread ----------------------------------------------------------------------
+    def _run(self) -> None:
+        torch.set_num_threads(1)
+        while not self._stop.is_set():
+            try:
+                handled = self._drain(block=not self._can_train())
+                if self.error is None and self.learning.is_set() and self._can_train():
+                    self._train_world_model()
+                elif not handled:
+                    continue
+                self._publish()
+            except Exception as exc:  # shown in the UI; the control loop and recorder go on
+                self.error = f"{type(exc).__name__}: {exc}"
+                traceback.print_exc()
+
+    def _can_train(self) -> bool:
+        return self.error is None and self.learning.is_set() and self.trainer.ready()
+
+    def _drain(self, *, block: bool) -> bool:
+        handled = False
+        while True:
+            try:
+                message = self.inbox.get(timeout=0.02) if block and not handled else self.inbox.get_nowait()
+            except queue.Empty:
+                return handled
+            handled = True
+            self._handle(message)
+
+    def _handle(self, message) -> None:
+        if isinstance(message, EpisodeStart):
+            self.trainer.buffer.start_episode(message.obs)
+            return
+        if isinstance(message, EpisodeEnd):
+            if message.train and self.error is None:
+                updates = self.learner.updates
+                self.learner.end_episode()
+                if self.learner.updates != updates:
+                    self._check(self.learner.last_loss, "policy")
+                    self._dirty = True
+            return
+        self.trainer.buffer.add(message.action, message.next_obs)
+        step = message.policy_step
+        if step is not None and (step.teacher_action is not None or np.any(step.feedback != 0)):
+            self.received.append((step.step, step.feedback.copy(), step.teacher_action))
+        if message.policy_step is not None and self.error is None:
+            updates = self.learner.updates
+            self.learner.update(message.policy_step)
+            if self.learner.updates != updates:
+                self._check(self.learner.last_loss, "policy")
+                self._dirty = True
+
+    def _train_world_model(self) -> None:
+        loss = self.trainer.train(1)
+        if loss is None:
+            return
+        self._check(loss, "world-model")
+        self._dirty = True
+        self._loss_sum += loss
+        self._loss_count += 1
+        if self._loss_count == LOSS_EVERY:
+            self.loss_curve.append((self.trainer.iterations, self._loss_sum / self._loss_count))
+            self._loss_sum, self._loss_count = 0.0, 0
+
+    @staticmethod
+    def _check(loss: float, what: str) -> None:
+        if not math.isfinite(loss):
+            raise LearnerError(f"the {what} loss is {loss}; learning stopped (the session goes on and is recorded)")
+
+    def _publish(self) -> None:
+        now = time.monotonic()
+        if not self._dirty or now - self._last_publish < PUBLISH_SECONDS:
+            return
+        with torch.no_grad():
+            state = {k: v.detach().clone() for k, v in self.network.state_dict().items()}
+        with self._lock:
+            self._version += 1
+            self._snapshot = (self._version, state)
+        self._dirty = False
+        self._last_publish = now

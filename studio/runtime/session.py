@@ -1,0 +1,279 @@
+"""One teaching session of `studio serve`: env, actor, control loop, learner thread and recorder.
+
+    FeedbackChannel --take(step)--> control loop (fixed-rate clock; owns env + the actor's network)
+        act -> (D-COACH h | HG-DAgger takeover) -> predicted frame -> env.step -> publish a View
+        -> StepMessage to the learner thread, a step record to the recorder
+    learner thread -> weight snapshots -> loaded by the control loop between steps
+
+The control loop never waits for learning. ``View`` is what the UI reads: the latest frames,
+counters and curves, replaced (never mutated) every step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from studio.buffers import History
+from studio.config import ServeConfig
+from studio.envs import make_env
+from studio.model import Actor, Network
+from studio.runtime.feedback import Feedback, FeedbackChannel
+from studio.runtime.learner_thread import EpisodeEnd, EpisodeStart, LearnerThread, StepMessage
+from studio.learners import PolicyStep
+from studio.sessions import Recorder, new_session_id
+
+PERIODS_KEPT = 20 * 60 * 15  # control-loop periods kept for the benchmark (15 minutes at 20 Hz)
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    """What the UI shows, as of one step."""
+
+    step: int
+    episode: int
+    episode_step: int
+    evaluating: bool
+    running: bool
+    scene: np.ndarray  # the env's colour frame (H, W, 3) uint8
+    obs: np.ndarray  # the network's input (64, 64) float in [0, 1]
+    predicted: np.ndarray | None  # the world model's predicted next frame (64, 64)
+    agent_action: np.ndarray
+    executed_action: np.ndarray
+    feedback: Feedback | None
+    taught_seconds: float
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSummary:
+    episode: int
+    evaluation: bool
+    ret: float
+    length: int
+    feedback_steps: int
+    end_step: int
+
+
+class TeachingSession:
+    """A session from creation to ``close()``.
+
+    Args:
+        config: env, method, seed, rate, model and learning configs.
+        channel: where corrections come from (shared with the UI and the teacher API).
+        sessions_dir: the session folder is created inside it.
+    """
+
+    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True) -> None:
+        self.config = config
+        self.channel = channel or FeedbackChannel()
+        torch.manual_seed(config.seed)
+        self.env = make_env(config.env, episode_steps=config.episode_steps)
+        self.action_dim = self.env.action_dim
+        self.network = Network(config.model, self.action_dim)
+        self.actor = Actor(self.network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
+        self.learner = LearnerThread(network=self.network, method=config.method, world_model=config.world_model,
+                                     dcoach=config.dcoach, imitation=config.imitation, seed=config.seed)
+        self.history = History(config.world_model.sequence_length, self.action_dim)
+        self.id = new_session_id(config.env, config.method)
+        self.folder = Path(config.sessions_dir) / self.id
+        self.recorder = Recorder(self.folder, {
+            "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
+            "config": config.to_dict(), "versions": _versions(),
+        })
+        self.episodes: list[EpisodeSummary] = []
+        self.periods: deque = deque(maxlen=PERIODS_KEPT)
+        self.applied: deque = deque(maxlen=10_000)  # (t_client ms, t_server s, t_applied s, step) per applied event
+        self.step = 0
+        self.episode = 0
+        self._snapshot_version = 0
+        self._running = threading.Event()
+        if start_running:
+            self._running.set()
+        self._stop = threading.Event()
+        self._evaluate_next = False
+        self._reset_requested = False
+        self._lock = threading.Lock()
+        self._taught = 0.0
+        self._start_episode(evaluating=False)
+        self.learner.start()
+        self._thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
+        self._thread.start()
+
+    # -- controls (any thread; O(1)) --------------------------------------------------------
+    @property
+    def running(self) -> bool:
+        return self._running.is_set()
+
+    def set_running(self, running: bool) -> None:
+        (self._running.set if running else self._running.clear)()
+        self.recorder.event({"type": "run" if running else "pause", "wall": time.time(), "step": self.step})
+
+    def reset_episode(self) -> None:
+        self._reset_requested = True
+
+    def evaluate(self) -> None:
+        """End this episode; the next one is the policy alone (nothing learns)."""
+        self._evaluate_next = True
+        self._reset_requested = True
+
+    @property
+    def error(self) -> str | None:
+        return self.learner.error or self.recorder.error
+
+    def close(self, status: str = "complete") -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self.learner.stop()
+        self.recorder.close(status)
+        self.env.close()
+
+    # -- the control loop ------------------------------------------------------------------
+    def _loop(self) -> None:
+        torch.set_num_threads(1)
+        period = 1.0 / self.config.hz
+        deadline = time.monotonic()
+        last_tick = None
+        while not self._stop.is_set():
+            deadline += period
+            now = time.monotonic()
+            if self._running.is_set():
+                if last_tick is not None:
+                    self.periods.append(now - last_tick)
+                last_tick = now
+                try:
+                    self._tick()
+                except Exception as exc:  # the env itself failed: stop stepping, keep what is recorded
+                    self.learner.error = f"control loop stopped: {type(exc).__name__}: {exc}"
+                    self._running.clear()
+            else:
+                last_tick = None
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:  # far behind (a stall): start a fresh schedule, never burst
+                deadline = time.monotonic()
+
+    def _start_episode(self, *, evaluating: bool) -> None:
+        obs, info = self.env.reset(seed=self.config.seed * 100_003 + self.episode)
+        self.episode += 1
+        self.evaluating = evaluating
+        self.actor.reset()
+        self.history.reset(obs)
+        self.obs = obs
+        self.state = info["state"]
+        self.episode_return, self.episode_step, self.episode_feedback = 0.0, 0, 0
+        self.episode_started = time.time()
+        if not evaluating:
+            self.learner.inbox.put(EpisodeStart(obs))
+        self.view = View(self.step, self.episode, 0, evaluating, self.running, self.env.last_frame, obs, None,
+                         np.zeros(self.action_dim, np.float32), np.zeros(self.action_dim, np.float32), None, self._taught)
+
+    def _end_episode(self) -> None:
+        summary = EpisodeSummary(self.episode, self.evaluating, self.episode_return, self.episode_step,
+                                 self.episode_feedback, self.step)
+        self.episodes.append(summary)
+        self.learner.inbox.put(EpisodeEnd(train=not self.evaluating))
+        self.recorder.episode({
+            "episode": summary.episode, "eval": int(summary.evaluation), "return": round(summary.ret, 4),
+            "length": summary.length, "feedback_steps": summary.feedback_steps,
+            "first_step": self.step - summary.length + 1, "duration_s": round(time.time() - self.episode_started, 3),
+            "wall_end": round(time.time(), 3),
+        })
+
+    def _load_snapshot(self) -> None:
+        published = self.learner.snapshot(self._snapshot_version)
+        if published is not None:
+            self._snapshot_version, state = published
+            self.network.load_state_dict(state)
+
+    def _tick(self) -> None:
+        if self._reset_requested:
+            self._reset_requested = False
+            if self.episode_step > 0:
+                self._end_episode()
+            evaluating, self._evaluate_next = self._evaluate_next, False
+            self._start_episode(evaluating=evaluating)
+        self._load_snapshot()
+        self.step += 1
+        t_wall = time.time()
+        obs, scene = self.obs, self.env.last_frame
+        agent_action = self.actor.act(obs)
+        feedback = self.channel.take(self.step)
+        if self.evaluating:
+            feedback = None  # the policy acts alone
+        h, teacher_action = self._interpret(feedback)
+        executed = self.learner.learner.executed_action(agent_action, teacher_action, self.step)
+        frames, actions, valid = self.history.snapshot()
+        predicted = self.actor.commit(executed, predict=True)
+        next_obs, reward, terminated, truncated, info = self.env.step(executed)
+        t_applied = time.time()
+        self.history.push(executed, next_obs)
+        gave = teacher_action is not None or bool(np.any(h != 0))
+        policy_step = None
+        if not self.evaluating:
+            policy_step = PolicyStep(frames, actions, valid, agent_action, h, self.step, teacher_action)
+            self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
+            self._taught += 1.0 / self.config.hz
+        if feedback is not None:
+            self.applied.append((feedback.t_client, feedback.t_server, t_applied, self.step))
+            self.recorder.event({"type": "applied", "step": self.step, "source": feedback.source,
+                                 "client": feedback.client, "control": feedback.control,
+                                 "t_client": feedback.t_client, "t_server": feedback.t_server,
+                                 "t_applied": t_applied, "used": gave})
+        self.recorder.step({
+            "step": self.step, "episode": self.episode, "t": self.episode_step, "wall": t_wall,
+            "eval": self.evaluating, "obs": _to_uint8(obs),
+            "predicted": _to_uint8(predicted) if self.config.record_predictions and predicted is not None
+            else np.zeros((1, 1), np.uint8),
+            "agent_action": agent_action, "executed_action": np.asarray(executed, np.float32),
+            "h": h, "teacher_action": teacher_action if teacher_action is not None else np.full(self.action_dim, np.nan, np.float32),
+            "source": feedback.source if feedback is not None and gave else "",
+            "client": feedback.client if feedback is not None and gave else "",
+            "reward": reward, "state": self.state,
+        })
+        self.state = info["state"]
+        self.episode_step += 1
+        self.episode_return += reward
+        self.episode_feedback += int(gave)
+        self.obs = next_obs
+        self.view = View(self.step, self.episode, self.episode_step, self.evaluating, True, scene, obs, predicted,
+                         agent_action, np.asarray(executed, np.float32), feedback if gave else None, self._taught)
+        if terminated or truncated:
+            self._end_episode()
+            self._start_episode(evaluating=False)
+
+    def _interpret(self, feedback: Feedback | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """D-COACH reads h, HG-DAgger an action; anything else (or the wrong size) is ignored."""
+        h = np.zeros(self.action_dim, np.float32)
+        if feedback is None:
+            return h, None
+        if self.config.method == "dcoach" and feedback.h is not None and feedback.h.shape == (self.action_dim,):
+            return np.clip(np.sign(feedback.h), -1, 1).astype(np.float32), None
+        if self.config.method != "dcoach" and feedback.action is not None and feedback.action.shape == (self.action_dim,):
+            return h, np.clip(feedback.action, -1, 1).astype(np.float32)
+        return h, None
+
+
+def _to_uint8(frame: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(np.asarray(frame) * 255.0), 0, 255).astype(np.uint8)
+
+
+def _versions() -> dict:
+    import gymnasium
+    import viser
+
+    import studio
+
+    return {"studio": getattr(studio, "__version__", "0"), "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__, "viser": viser.__version__, "numpy": np.__version__}
+
+
+def finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None

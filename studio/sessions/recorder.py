@@ -1,0 +1,151 @@
+"""The recorder: owns one session folder and writes it while the session runs, from its own thread.
+
+    sessions/<id>/
+      session.json    metadata and config; status running -> complete (atomic rewrite)
+      steps/NNNNNN.npz  the steps of about one second each (obs, actions, feedback, reward,
+                      true state, predicted frame, times), written to a temporary name and renamed
+      episodes.csv    one row per episode, appended and flushed
+      events.jsonl    key/button/client events with latency timestamps, appended and flushed
+
+Everything is append-only, so a crash loses at most the last second of steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime
+import json
+import os
+import queue
+import secrets
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+FLUSH_SECONDS = 1.0
+EPISODE_FIELDS = ("episode", "eval", "return", "length", "feedback_steps", "first_step", "duration_s", "wall_end")
+
+
+def new_session_id(env: str, method: str) -> str:
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return f"{stamp}-{env}-{method}-{secrets.token_hex(2)}"
+
+
+def _git_sha() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=_jsonable))
+    os.replace(tmp, path)
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+class Recorder:
+    """Writes a session folder from a background thread; ``step``/``episode``/``event`` never block.
+
+    Args:
+        folder: the session folder (created).
+        metadata: what session.json holds besides status and times.
+    """
+
+    def __init__(self, folder: Path, metadata: dict) -> None:
+        self.folder = Path(folder)
+        (self.folder / "steps").mkdir(parents=True, exist_ok=False)
+        self.metadata = dict(metadata, started=time.time(), status="running", git_sha=_git_sha())
+        write_json_atomic(self.folder / "session.json", self.metadata)
+        self._queue: queue.Queue = queue.Queue()
+        self._rows: list[dict] = []
+        self._chunk = 0
+        self.steps_written = 0
+        self.error: str | None = None
+        self._episodes = open(self.folder / "episodes.csv", "w", newline="")
+        self._episode_writer = csv.DictWriter(self._episodes, fieldnames=EPISODE_FIELDS)
+        self._episode_writer.writeheader()
+        self._episodes.flush()
+        self._events = open(self.folder / "events.jsonl", "a")
+        self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
+        self._thread.start()
+
+    # -- called from any thread ------------------------------------------------------------
+    def step(self, record: dict) -> None:
+        self._queue.put(("step", record))
+
+    def episode(self, row: dict) -> None:
+        self._queue.put(("episode", row))
+
+    def event(self, event: dict) -> None:
+        self._queue.put(("event", event))
+
+    def close(self, status: str = "complete") -> None:
+        self._queue.put(("close", status))
+        self._thread.join(timeout=30)
+
+    # -- the recorder thread -------------------------------------------------------------
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            try:
+                kind, payload = self._queue.get(timeout=FLUSH_SECONDS / 4)
+            except queue.Empty:
+                kind, payload = None, None
+            try:
+                if kind == "step":
+                    self._rows.append(payload)
+                elif kind == "episode":
+                    self._episode_writer.writerow({k: payload.get(k) for k in EPISODE_FIELDS})
+                    self._episodes.flush()
+                elif kind == "event":
+                    self._events.write(json.dumps(payload, default=_jsonable) + "\n")
+                    self._events.flush()
+                elif kind == "close":
+                    self._flush_steps()
+                    self._episodes.close()
+                    self._events.close()
+                    self.metadata.update(status=payload, ended=time.time(), steps=self.steps_written)
+                    write_json_atomic(self.folder / "session.json", self.metadata)
+                    return
+                if time.monotonic() - last_flush >= FLUSH_SECONDS:
+                    self._flush_steps()
+                    last_flush = time.monotonic()
+            except Exception as exc:  # a full disk must not stop the session; say so in the UI
+                self.error = f"recording failed: {type(exc).__name__}: {exc}"
+
+    def _flush_steps(self) -> None:
+        if not self._rows:
+            return
+        rows, self._rows = self._rows, []
+        arrays = {key: np.stack([np.asarray(row[key]) for row in rows]) for key in rows[0]}
+        self._chunk += 1
+        path = self.folder / "steps" / f"{self._chunk:06d}.npz"
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, path)
+        self.steps_written += len(rows)
+
+
+def read_steps(folder: Path) -> dict[str, np.ndarray]:
+    """All recorded steps of a session folder, concatenated (closed chunks only)."""
+    chunks = sorted(p for p in (Path(folder) / "steps").glob("*.npz") if ".tmp" not in p.name)
+    loaded = [dict(np.load(p)) for p in chunks]
+    if not loaded:
+        return {}
+    return {key: np.concatenate([c[key] for c in loaded]) for key in loaded[0]}

@@ -1,0 +1,1 @@
+"""The browser UI of `studio serve` (viser): panels, plots, keys and buttons; no learning code."""

@@ -1,0 +1,250 @@
+"""The browser studio: a viser page over the current TeachingSession. No learning code here.
+
+    left   three large frames side by side: the scene as the teacher sees it, the network's 64x64
+           input, the world model's predicted next frame (web_assets/studio.js lays them out)
+    right  status line, help for the chosen method, correction buttons (held = corrects every
+           step), run controls, env/method for a new session, live curves
+
+Keys and button holds travel from the page's script (web_assets/studio.js) over the API
+server's /ws/browser websocket into the FeedbackChannel, with press *and* release, so a held key
+corrects every step until it is released; the script also stops the arrow keys from moving
+viser's camera. UI callbacks only flip flags or write to the channel (O(1)).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from importlib import resources
+
+import cv2
+import numpy as np
+import viser
+import viser.uplot
+from viser import _messages
+
+from studio.config import SERVE_METHODS, ServeConfig
+from studio.envs import TASKS
+from studio.runtime.keys import controls, help_text
+from studio.runtime.session import TeachingSession
+
+SCENE_LABEL = "Scene (what you see)"
+INPUT_LABEL = "Agent's input (64x64)"
+PREDICTED_LABEL = "Predicted next frame"
+IMAGE_SIDE = 320
+METHOD_NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger"}
+STATUS_SECONDS = 0.25
+_NOT_TIME = {"x": {"time": False}}
+LOSS_SECONDS = 1.0
+
+
+def web_asset(name: str) -> str:
+    """A file of the package's web_assets (installed with the wheel, or the checkout's)."""
+    return resources.files("studio").joinpath("web_assets", name).read_text(encoding="utf-8")
+
+
+def _upscale(frame: np.ndarray, side: int = IMAGE_SIDE) -> np.ndarray:
+    """A 64x64 float frame as a crisp grayscale RGB image side x side (nearest neighbour)."""
+    gray = np.clip(np.asarray(frame) * 255.0, 0, 255).astype(np.uint8)
+    big = cv2.resize(gray, (side, side), interpolation=cv2.INTER_NEAREST)
+    return np.repeat(big[:, :, None], 3, axis=2)
+
+
+def _fit(frame: np.ndarray, side: int = IMAGE_SIDE) -> np.ndarray:
+    h, w = frame.shape[:2]
+    scale = side / max(h, w)
+    interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_NEAREST
+    return cv2.resize(np.ascontiguousarray(frame), (max(1, round(w * scale)), max(1, round(h * scale))),
+                      interpolation=interpolation)
+
+
+class StudioApp:
+    """The viser server, its panels, and the thread that publishes the session's View.
+
+    Args:
+        session_factory: builds a TeachingSession for a ServeConfig (a new session on env/method change).
+        config: the first session's config.
+        host, port: where viser listens.
+        api_port: the API server's port, for the page's key script.
+    """
+
+    def __init__(self, *, session_factory, config: ServeConfig, host: str = "127.0.0.1", port: int = 8080,
+                 api_port: int = 8081) -> None:
+        self._factory = session_factory
+        self.api_port = api_port
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
+                                        titlebar_content=None)
+        self.session: TeachingSession = session_factory(config)
+        self._switching = threading.Lock()
+        self._stop = threading.Event()
+        self._build()
+        self._inject_script()
+        self._thread = threading.Thread(target=self._publish_loop, name="ui-publisher", daemon=True)
+        self._thread.start()
+
+    # -- layout --------------------------------------------------------------------------
+    def _build(self) -> None:
+        gui = self.server.gui
+        self.banner = gui.add_markdown("", visible=False)
+        self.status = gui.add_markdown("starting ...")
+        # the page script shows these three large, side by side, left of the panel
+        blank = np.zeros((IMAGE_SIDE, IMAGE_SIDE, 3), np.uint8)
+        self.scene_image = gui.add_image(blank, label=SCENE_LABEL, format="jpeg", jpeg_quality=80)
+        self.input_image = gui.add_image(blank, label=INPUT_LABEL, format="jpeg", jpeg_quality=90)
+        self.predicted_image = gui.add_image(blank, label=PREDICTED_LABEL, format="jpeg", jpeg_quality=90)
+        with gui.add_folder("Teach"):
+            self.help = gui.add_markdown("")
+            self._buttons_folder = gui.add_folder("Corrections (hold)")
+            self._correction_buttons: list = []
+        with gui.add_folder("Run"):
+            self.run_button = gui.add_button("Pause", hint="Stop or resume the control loop")
+            self.reset_button = gui.add_button("Reset episode", hint="End this episode and start a new one")
+            self.eval_button = gui.add_button("Evaluate", hint="Next episode: the policy acts alone, nothing learns")
+            self.run_button.on_click(lambda _: self._toggle_run())
+            self.reset_button.on_click(lambda _: self.session.reset_episode())
+            self.eval_button.on_click(lambda _: self.session.evaluate())
+        with gui.add_folder("New session"):
+            self.env_dropdown = gui.add_dropdown("Env", list(TASKS), initial_value=self.session.config.env
+                                                 if self.session.config.env in TASKS else TASKS[0])
+            self.method_dropdown = gui.add_dropdown("Method", list(SERVE_METHODS), initial_value=self.session.config.method)
+            self.new_button = gui.add_button("Start new session", hint="Close this session (it stays recorded) and start another")
+            self.new_button.on_click(lambda _: threading.Thread(target=self._new_session, daemon=True).start())
+        with gui.add_folder("Curves"):
+            self.return_plot = gui.add_uplot(
+                data=(np.zeros(0), np.zeros(0), np.zeros(0)),
+                series=({"label": "episode"}, {"label": "training", "stroke": "#1c7ed6", "width": 2},
+                        {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}}),
+                title="Return per episode", aspect=1.6, scales=_NOT_TIME)
+            self.feedback_plot = gui.add_uplot(
+                data=(np.zeros(0), np.zeros(0)),
+                series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2}),
+                title="Feedback rate (% of steps corrected)", aspect=1.6, scales=_NOT_TIME)
+            self.loss_plot = gui.add_uplot(
+                data=(np.zeros(0), np.zeros(0)),
+                series=({"label": "iteration"}, {"label": "loss", "stroke": "#862e9c", "width": 2}),
+                title="World-model loss (next-frame MSE)", aspect=1.6, scales=_NOT_TIME)
+        self._rebuild_controls()
+
+    def _rebuild_controls(self) -> None:
+        for button in self._correction_buttons:
+            button.remove()
+        session = self.session
+        self._controls = controls(session.config.env, session.action_dim)
+        with self._buttons_folder:
+            self._correction_buttons = [self.server.gui.add_button(c.label) for c in self._controls]
+        self.help.content = help_text(session.config.method, session.config.env, session.action_dim)
+
+    def _inject_script(self) -> None:
+        """Send the page script (keys, button holds, layout) to every client, current and future."""
+        config = {
+            "apiPort": self.api_port,
+            "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
+        }
+        source = web_asset("studio.js").replace("__STUDIO_CONFIG__", json.dumps(config))
+        source = source.replace("__STUDIO_CSS__", json.dumps(web_asset("studio.css")))
+        self.server._websock_server.queue_message(_messages.RunJavascriptMessage(source=source))
+
+    def control_map(self) -> dict:
+        """key code -> Control of the current session."""
+        return {c.key: c for c in self._controls}
+
+    def controls_for_page(self) -> dict:
+        """key code -> control and button label -> key code, for the page script (via the API)."""
+        return {"keys": {c.key: c.label for c in self._controls}, "buttons": {c.label: c.key for c in self._controls},
+                "method": self.session.config.method}
+
+    # -- callbacks -------------------------------------------------------------------------
+    def _toggle_run(self) -> None:
+        self.session.set_running(not self.session.running)
+
+    def _new_session(self) -> None:
+        if not self._switching.acquire(blocking=False):
+            return
+        try:
+            old = self.session
+            config = _replace_task(old.config, self.env_dropdown.value, self.method_dropdown.value)
+            self.status.content = f"starting a new session: {config.env}, {METHOD_NAMES[config.method]} ..."
+            old.channel.release_all()
+            old.close()
+            self.session = self._factory(config)
+            self._rebuild_controls()
+            self._last_episodes = -1
+        finally:
+            self._switching.release()
+
+    # -- publishing ------------------------------------------------------------------------
+    def _publish_loop(self) -> None:
+        last_step, last_status, last_loss = -1, 0.0, 0.0
+        self._last_episodes = -1
+        while not self._stop.is_set():
+            started = time.monotonic()
+            session = self.session
+            view = session.view
+            try:
+                if view.step != last_step:
+                    last_step = view.step
+                    with self.server.atomic():
+                        self.scene_image.image = _fit(view.scene)
+                        self.input_image.image = _upscale(view.obs)
+                        if view.predicted is not None:
+                            self.predicted_image.image = _upscale(view.predicted)
+                if started - last_status >= STATUS_SECONDS:
+                    last_status = started
+                    self._publish_status(session, view)
+                if len(session.episodes) != self._last_episodes:
+                    self._last_episodes = len(session.episodes)
+                    self._publish_episodes(session)
+                if started - last_loss >= LOSS_SECONDS:
+                    last_loss = started
+                    curve = list(session.learner.loss_curve)
+                    if curve:
+                        x, y = zip(*curve[-2000:])
+                        self.loss_plot.data = (np.array(x, np.float64), np.array(y, np.float64))
+            except Exception as exc:  # a UI glitch must never stop the session
+                self.banner.content = f"**UI error:** {type(exc).__name__}: {exc}"
+                self.banner.visible = True
+            time.sleep(max(0.0, 1.0 / session.config.hz - (time.monotonic() - started)))
+
+    def _publish_status(self, session: TeachingSession, view) -> None:
+        config = session.config
+        taught = int(view.taught_seconds)
+        mode = "evaluating (the policy alone)" if view.evaluating else ("teaching" if session.running else "paused")
+        learner = session.learner
+        loss = f", loss {learner.loss_curve[-1][1]:.4f}" if learner.loss_curve else ""
+        self.status.content = (
+            f"**{config.env}** \u00b7 **{METHOD_NAMES[config.method]}** \u00b7 {mode}  \n"
+            f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
+            f"time taught {taught // 60}:{taught % 60:02d}  \n"
+            f"world model: {learner.wm_iterations} iterations{loss} \u00b7 policy updates {learner.learner.updates}"
+        )
+        self.run_button.label = "Start" if not session.running else "Pause"
+        error = session.error
+        self.banner.visible = error is not None
+        if error is not None:
+            self.banner.content = f"<span style='color:#c92a2a'>**Learning stopped:** {error}</span>"
+
+    def _publish_episodes(self, session: TeachingSession) -> None:
+        episodes = list(session.episodes)
+        x = np.array([e.episode for e in episodes], np.float64)
+        train = np.array([e.ret if not e.evaluation else math.nan for e in episodes], np.float64)
+        evaluation = np.array([e.ret if e.evaluation else math.nan for e in episodes], np.float64)
+        self.return_plot.data = (x, train, evaluation)
+        trained = [e for e in episodes if not e.evaluation]
+        self.feedback_plot.data = (np.array([e.episode for e in trained], np.float64),
+                                   np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.session.close()
+        self.server.stop()
+
+
+def _replace_task(config: ServeConfig, env: str, method: str) -> ServeConfig:
+    from studio.config import serve_config
+
+    keep = {k: getattr(config, k) for k in ("seed", "hz", "sessions_dir", "participant", "record_predictions")}
+    return serve_config(env=env, method=method, model=config.model, world_model=config.world_model, **keep)

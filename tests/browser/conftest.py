@@ -1,0 +1,69 @@
+"""A real studio server and a real headless Chromium (Debian's, driven by Playwright)."""
+
+import os
+import shutil
+import socket
+import tempfile
+
+import pytest
+
+from studio.config import serve_config
+from studio.serve import StudioServer
+
+CHROMIUM = os.environ.get("STUDIO_CHROMIUM", "/usr/bin/chromium")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def browser_context():
+    if not os.path.exists(CHROMIUM):
+        pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium (apt-get install chromium)")
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="studio-chromium-")
+    with sync_playwright() as playwright:
+        context = playwright.chromium.launch_persistent_context(
+            profile, executable_path=CHROMIUM, headless=True, args=FLAGS, viewport={"width": 1600, "height": 1000})
+        yield context
+        context.close()
+    shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture
+def make_server(tmp_path):
+    servers = []
+
+    def make(**values):
+        values.setdefault("episode_steps", 60)
+        config = serve_config(sessions_dir=str(tmp_path / "sessions"), **values)
+        server = StudioServer(config, port=free_port(), api_port=free_port()).start()
+        servers.append(server)
+        return server
+
+    yield make
+    for server in servers:
+        server.stop()
+
+
+@pytest.fixture
+def open_page(browser_context):
+    pages = []
+
+    def open_(server):
+        page = browser_context.new_page()
+        pages.append(page)
+        page.goto(server.url)
+        page.wait_for_function("window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
+                               timeout=30_000)
+        return page
+
+    yield open_
+    for page in pages:
+        page.close()

@@ -1,0 +1,89 @@
+"""The studio in a real browser: frames stream, held keys and buttons correct every step, the
+camera stays put, the return curve grows."""
+
+import time
+
+import numpy as np
+
+
+def _steps_with_feedback(session, since_step):
+    return [(step, h.tolist()) for step, h, _ in list(session.learner.received) if step > since_step]
+
+
+def _wait(predicate, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _camera(server):
+    clients = list(server.ui.server.get_clients().values())
+    return [tuple(np.round(c.camera.position, 6)) + tuple(np.round(c.camera.wxyz, 6)) for c in clients]
+
+
+def test_frames_stream_and_a_held_key_corrects_every_step_until_release(make_server, open_page):
+    server = make_server()
+    page = open_page(server)
+    session = server.session
+    # the frames change over time
+    first = page.evaluate("({...window.__studio.frames})")
+    time.sleep(1.5)
+    later = page.evaluate("({...window.__studio.frames})")
+    assert all(later[slot] > first[slot] + 5 for slot in ("scene", "input", "predicted")), (first, later)
+    src_a = page.get_attribute("#studio-scene", "src")
+    time.sleep(0.3)
+    assert page.get_attribute("#studio-scene", "src") != src_a
+    camera_before = _camera(server)
+
+    # hold ArrowRight for about a second
+    page.keyboard.down("ArrowRight")
+    assert _wait(lambda: len(session.channel.held()) == 1, 5)
+    pressed_at = session.step
+    time.sleep(1.0)
+    page.keyboard.up("ArrowRight")
+    assert _wait(lambda: not session.channel.held(), 5)
+    released_at = session.step
+    time.sleep(1.0)
+    received = _steps_with_feedback(session, pressed_at - 5)
+    steps = [step for step, _ in received]
+    assert all(h == [1.0] for _, h in received)
+    assert 15 <= len(received) <= 25, received  # ~1 s at 20 Hz
+    assert steps == list(range(steps[0], steps[-1] + 1))  # every step of the hold, no gap
+    assert pressed_at - 1 <= steps[0] <= pressed_at + 1 and released_at - 1 <= steps[-1] <= released_at
+    assert not _steps_with_feedback(session, released_at)  # none after release
+    assert _camera(server) == camera_before  # the arrow keys did not move viser's camera
+
+
+def test_the_on_screen_button_holds_too(make_server, open_page):
+    server = make_server()
+    page = open_page(server)
+    session = server.session
+    button = page.get_by_role("button", name="torque right")
+    box = button.bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.mouse.down()
+    assert _wait(lambda: len(session.channel.held()) == 1, 5)
+    pressed_at = session.step
+    time.sleep(1.0)
+    page.mouse.up()
+    assert _wait(lambda: not session.channel.held(), 5)
+    released_at = session.step
+    time.sleep(0.8)
+    received = _steps_with_feedback(session, pressed_at - 5)
+    steps = [step for step, _ in received]
+    assert all(h == [1.0] for _, h in received) and 15 <= len(received) <= 25, received
+    assert steps == list(range(steps[0], steps[-1] + 1))
+    assert not _steps_with_feedback(session, released_at)
+
+
+def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page):
+    server = make_server(episode_steps=30)
+    page = open_page(server)
+    before = len(server.ui.return_plot.data[0])
+    assert _wait(lambda: len(server.session.episodes) >= 1, 10)
+    assert _wait(lambda: len(server.ui.return_plot.data[0]) > before, 5)
+    # the page's plot received it too: uPlot draws into a canvas inside the panel
+    assert page.locator("text=Return per episode").count() >= 1

@@ -1,0 +1,25 @@
+"""Shared test helpers: a filled raw history and the policy's action on it."""
+
+import numpy as np
+import torch
+
+from studio.buffers import History
+
+
+def filled_history(length: int = 4, action_dim: int = 2, seed: int = 1) -> History:
+    """A history of random frames and actions, every step inside the episode."""
+    rng = np.random.default_rng(seed)
+    history = History(length, action_dim)
+    history.reset(rng.random((64, 64)).astype(np.float32))
+    for _ in range(length):
+        history.push(rng.uniform(-1, 1, action_dim).astype(np.float32), rng.random((64, 64)).astype(np.float32))
+    return history
+
+
+def policy_action(net, history: History) -> np.ndarray:
+    """What the policy outputs for the history's current frame, s_t recomputed as in training."""
+    frames, actions, valid = history.snapshot()
+    with torch.no_grad():
+        s = net.policy_state(torch.from_numpy(frames / 255.0).float()[None], torch.from_numpy(actions)[None],
+                             torch.from_numpy(valid)[None])
+        return net.policy(s)[0].numpy()
