@@ -89,7 +89,7 @@ class TeachingSession:
         })
         self.episodes: list[EpisodeSummary] = []
         self.periods: deque = deque(maxlen=PERIODS_KEPT)
-        self.applied: deque = deque(maxlen=10_000)  # (t_client ms, t_server s, t_applied s, step) per applied event
+        self.applied: deque = deque(maxlen=100_000)  # (t_client ms, t_server s, t_step s, step) per applied feedback
         self.step = 0
         self.episode = 0
         self._snapshot_version = 0
@@ -222,11 +222,11 @@ class TeachingSession:
             self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
             self._taught += 1.0 / self.config.hz
         if feedback is not None:
-            self.applied.append((feedback.t_client, feedback.t_server, t_applied, self.step))
+            self.applied.append((feedback.t_client, feedback.t_server, t_wall, self.step))
             self.recorder.event({"type": "applied", "step": self.step, "source": feedback.source,
                                  "client": feedback.client, "control": feedback.control,
                                  "t_client": feedback.t_client, "t_server": feedback.t_server,
-                                 "t_applied": t_applied, "used": gave})
+                                 "t_step": t_wall, "t_frame": t_applied, "used": gave})
         self.recorder.step({
             "step": self.step, "episode": self.episode, "t": self.episode_step, "wall": t_wall,
             "eval": self.evaluating, "obs": _to_uint8(obs),

@@ -2,23 +2,13 @@
 
 import os
 import shutil
-import socket
 import tempfile
 
 import pytest
+from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
 
 from studio.config import serve_config
 from studio.serve import StudioServer
-
-CHROMIUM = os.environ.get("STUDIO_CHROMIUM", "/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="session")
@@ -30,7 +20,7 @@ def browser_context():
     profile = tempfile.mkdtemp(prefix="studio-chromium-")
     with sync_playwright() as playwright:
         context = playwright.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=FLAGS, viewport={"width": 1600, "height": 1000})
+            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000})
         yield context
         context.close()
     shutil.rmtree(profile, ignore_errors=True)

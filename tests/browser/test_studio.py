@@ -87,3 +87,37 @@ def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page)
     assert _wait(lambda: len(server.ui.return_plot.data[0]) > before, 5)
     # the page's plot received it too: uPlot draws into a canvas inside the panel
     assert page.locator("text=Return per episode").count() >= 1
+
+
+def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open_page):
+    import json
+
+    server = make_server()
+    first, second = open_page(server), open_page(server)
+    session = server.session
+    counts = [page.evaluate("window.__studio.frames.scene") for page in (first, second)]
+    time.sleep(1.0)
+    assert all(page.evaluate("window.__studio.frames.scene") > count + 5 for page, count in zip((first, second), counts))
+    for page, key in ((first, "ArrowLeft"), (second, "ArrowRight")):
+        page.keyboard.down(key)
+        time.sleep(0.4)
+        page.keyboard.up(key)
+        assert _wait(lambda: not session.channel.held(), 5)
+    time.sleep(0.6)  # the recorder flushes events at once, steps within a second
+    events = [json.loads(line) for line in (session.folder / "events.jsonl").read_text().splitlines()]
+    applied = [e for e in events if e["type"] == "applied"]
+    clients = {e["client"] for e in applied}
+    assert len(clients) == 2 and all(c.startswith("browser:tab-") for c in clients)
+    assert {tuple(h) for _, h, _ in [(s, h.tolist(), a) for s, h, a in session.learner.received]} == {(-1.0,), (1.0,)}
+    tabs = {page.evaluate("window.__studio.tab") for page in (first, second)}
+    assert clients == {f"browser:{tab}" for tab in tabs}
+
+    # closing a tab and opening a new one continues the same session
+    step_before = session.step
+    first.close()
+    third = open_page(server)
+    assert server.session is session
+    assert _wait(lambda: third.evaluate("window.__studio.frames.scene") > 3, 5)
+    assert session.step > step_before
+    status = third.locator("text=total steps").first.inner_text()
+    assert "total steps" in status

@@ -1,0 +1,136 @@
+"""The serve runtime without a browser: hold/release semantics, HG-DAgger takeover, learner errors."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from studio.config import serve_config
+from studio.runtime.feedback import FeedbackChannel
+from studio.runtime.session import TeachingSession
+from studio.sessions.recorder import read_steps
+
+
+def test_a_hold_gives_feedback_every_step_until_release():
+    channel = FeedbackChannel()
+    assert channel.take(1) is None
+    channel.press(client="a", control="ArrowRight", source="keyboard", h=[1.0], t_client=123.0)
+    taken = [channel.take(step) for step in range(2, 6)]
+    assert all(f is not None and f.h.tolist() == [1.0] and f.step == s for f, s in zip(taken, range(2, 6)))
+    assert taken[0].t_client == 123.0 and taken[0].client == "a" and taken[0].source == "keyboard"
+    channel.press(client="a", control="ArrowRight", source="keyboard", h=[1.0])  # auto-repeat: same hold
+    channel.release(client="a", control="ArrowRight")
+    assert channel.take(6) is None and channel.take(7) is None
+
+
+def test_a_tap_shorter_than_a_step_still_counts_once():
+    channel = FeedbackChannel()
+    channel.press(client="a", control="ArrowLeft", source="keyboard", h=[-1.0])
+    channel.release(client="a", control="ArrowLeft")
+    assert channel.take(1).h.tolist() == [-1.0]
+    assert channel.take(2) is None
+
+
+def test_the_last_control_pressed_wins_and_a_closed_tab_releases_its_keys():
+    channel = FeedbackChannel()
+    channel.press(client="a", control="ArrowLeft", source="keyboard", h=[-1.0])
+    channel.press(client="b", control="ArrowRight", source="button", h=[1.0])
+    first = channel.take(1)
+    assert first.h.tolist() == [1.0] and first.client == "b"
+    channel.release_client("b")
+    assert channel.take(2).client == "a"
+    channel.release_client("a")
+    assert channel.take(3) is None
+
+
+def test_a_scripted_answer_applies_to_its_step_only():
+    channel = FeedbackChannel()
+    channel.submit(5, client="bot", source="scripted", h=[1.0])
+    assert channel.take(4) is None
+    assert channel.take(5).source == "scripted"
+    assert channel.take(6) is None
+
+
+def _session(tmp_path, **values):
+    values.setdefault("episode_steps", 40)
+    return TeachingSession(serve_config(sessions_dir=str(tmp_path), **values))
+
+
+def _wait(predicate, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not predicate():
+        time.sleep(0.02)
+    return predicate()
+
+
+def test_hg_dagger_takeover_executes_and_aggregates_the_held_command(tmp_path):
+    session = _session(tmp_path, method="hg_dagger")
+    try:
+        assert _wait(lambda: session.step >= 5)
+        session.channel.press(client="t", control="ArrowLeft", source="keyboard", action=[-1.0])
+        assert _wait(lambda: session.step >= 20)
+        pressed_from = session.step
+        time.sleep(0.5)
+        session.channel.release(client="t", control="ArrowLeft")
+        released_at = session.step
+        time.sleep(0.4)
+    finally:
+        session.close()
+    steps = read_steps(session.folder)
+    held = (steps["step"] > pressed_from) & (steps["step"] <= released_at - 1)
+    assert held.sum() >= 5
+    np.testing.assert_array_equal(steps["executed_action"][held], -1.0)  # the teacher drives
+    assert set(steps["source"][held]) == {"keyboard"}
+    after = steps["step"] > released_at + 1
+    np.testing.assert_allclose(steps["executed_action"][after], steps["agent_action"][after])  # handed back
+    assert np.isnan(steps["teacher_action"][after]).all()
+    assert session.learner.learner.buffer.total == len(session.learner.received) >= held.sum()  # aggregated
+    assert np.all(session.learner.learner.buffer.targets[: session.learner.learner.buffer.total] == -1.0)
+
+
+def test_a_learner_failure_shows_an_error_and_the_session_goes_on(tmp_path):
+    session = _session(tmp_path)
+    try:
+        assert _wait(lambda: session.step >= 5)
+
+        def broken(*_):
+            raise FloatingPointError("the world-model loss is nan")
+
+        session.learner.trainer.ready = lambda *_: True
+        session.learner.trainer.train = broken
+        assert _wait(lambda: session.error is not None)
+        at_error = session.step
+        assert _wait(lambda: session.step >= at_error + 20)  # the control loop keeps stepping
+    finally:
+        session.close()
+    assert "nan" in session.error
+    meta = json.loads((session.folder / "session.json").read_text())
+    assert meta["status"] == "complete"
+    steps = read_steps(session.folder)
+    assert steps["step"].tolist() == list(range(1, len(steps["step"]) + 1))  # nothing recorded is lost
+    assert len(steps["step"]) >= at_error + 20
+
+
+def test_evaluation_episodes_teach_nothing(tmp_path):
+    session = _session(tmp_path, episode_steps=20)
+    try:
+        session.channel.press(client="t", control="ArrowRight", source="keyboard", h=[1.0])  # held throughout
+        session.evaluate()
+        assert _wait(lambda: any(e.evaluation for e in session.episodes), 10)
+        time.sleep(0.3)
+    finally:
+        session.close()
+    steps = read_steps(session.folder)
+    evaluation = steps["eval"].astype(bool)
+    assert evaluation.sum() == 20 and not np.any(steps["h"][evaluation])
+    assert np.all(steps["h"][~evaluation][-3:] == 1.0)  # training resumed, the held key applies again
+    received = {s for s, _, _ in session.learner.received}
+    assert not received & set(steps["step"][evaluation].tolist())
+
+
+def test_bad_serve_config_is_refused():
+    from studio.errors import StudioError
+
+    with pytest.raises(StudioError, match="DAgger"):
+        serve_config(method="dagger")
