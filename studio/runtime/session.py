@@ -206,6 +206,7 @@ class TeachingSession:
         obs, scene = self.obs, self.env.last_frame
         agent_action = self.actor.act(obs)
         feedback = self.channel.take(self.step)
+        t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:
             feedback = None  # the policy acts alone
         h, teacher_action = self._interpret(feedback)
@@ -222,11 +223,11 @@ class TeachingSession:
             self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
             self._taught += 1.0 / self.config.hz
         if feedback is not None:
-            self.applied.append((feedback.t_client, feedback.t_server, t_wall, self.step))
+            self.applied.append((feedback.t_client, feedback.t_server, t_take, self.step))
             self.recorder.event({"type": "applied", "step": self.step, "source": feedback.source,
                                  "client": feedback.client, "control": feedback.control,
                                  "t_client": feedback.t_client, "t_server": feedback.t_server,
-                                 "t_step": t_wall, "t_frame": t_applied, "used": gave})
+                                 "t_step": t_take, "t_frame": t_applied, "used": gave})
         self.recorder.step({
             "step": self.step, "episode": self.episode, "t": self.episode_step, "wall": t_wall,
             "eval": self.evaluating, "obs": _to_uint8(obs),

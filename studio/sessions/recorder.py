@@ -101,6 +101,9 @@ class Recorder:
 
     # -- the recorder thread -------------------------------------------------------------
     def _run(self) -> None:
+        from studio.runtime.learner_thread import lower_thread_priority
+
+        lower_thread_priority(5)  # compression must not delay the control loop
         last_flush = time.monotonic()
         while True:
             try:

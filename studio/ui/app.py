@@ -33,7 +33,7 @@ from studio.runtime.session import TeachingSession
 SCENE_LABEL = "Scene (what you see)"
 INPUT_LABEL = "Agent's input (64x64)"
 PREDICTED_LABEL = "Predicted next frame"
-IMAGE_SIDE = 320
+IMAGE_SIDE = 256  # the scene's longer side in pixels; the page scales every frame to its slot
 METHOD_NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger"}
 STATUS_SECONDS = 0.25
 _NOT_TIME = {"x": {"time": False}}
@@ -45,11 +45,14 @@ def web_asset(name: str) -> str:
     return resources.files("studio").joinpath("web_assets", name).read_text(encoding="utf-8")
 
 
-def _upscale(frame: np.ndarray, side: int = IMAGE_SIDE) -> np.ndarray:
-    """A 64x64 float frame as a crisp grayscale RGB image side x side (nearest neighbour)."""
-    gray = np.clip(np.asarray(frame) * 255.0, 0, 255).astype(np.uint8)
-    big = cv2.resize(gray, (side, side), interpolation=cv2.INTER_NEAREST)
-    return np.repeat(big[:, :, None], 3, axis=2)
+def _gray(frame: np.ndarray) -> np.ndarray:
+    """A 64x64 float frame as a grayscale RGB image, exactly the network's pixels.
+
+    Sent as a 64x64 PNG (lossless, ~3 KB) and upscaled by the browser with pixelated rendering
+    (web_assets/studio.css): a fraction of the encoding, bytes and decoding of a big JPEG.
+    """
+    gray = np.clip(np.rint(np.asarray(frame) * 255.0), 0, 255).astype(np.uint8)
+    return np.repeat(gray[:, :, None], 3, axis=2)
 
 
 def _fit(frame: np.ndarray, side: int = IMAGE_SIDE) -> np.ndarray:
@@ -92,9 +95,10 @@ class StudioApp:
         self.status = gui.add_markdown("starting ...")
         # the page script shows these three large, side by side, left of the panel
         blank = np.zeros((IMAGE_SIDE, IMAGE_SIDE, 3), np.uint8)
-        self.scene_image = gui.add_image(blank, label=SCENE_LABEL, format="jpeg", jpeg_quality=80)
-        self.input_image = gui.add_image(blank, label=INPUT_LABEL, format="jpeg", jpeg_quality=90)
-        self.predicted_image = gui.add_image(blank, label=PREDICTED_LABEL, format="jpeg", jpeg_quality=90)
+        self.scene_image = gui.add_image(blank, label=SCENE_LABEL, format="jpeg", jpeg_quality=75)
+        small = np.zeros((64, 64, 3), np.uint8)
+        self.input_image = gui.add_image(small, label=INPUT_LABEL, format="png")
+        self.predicted_image = gui.add_image(small, label=PREDICTED_LABEL, format="png")
         with gui.add_folder("Teach"):
             self.help = gui.add_markdown("")
             self._buttons_folder = gui.add_folder("Corrections (hold)")
@@ -188,9 +192,9 @@ class StudioApp:
                     last_step = view.step
                     with self.server.atomic():
                         self.scene_image.image = _fit(view.scene)
-                        self.input_image.image = _upscale(view.obs)
+                        self.input_image.image = _gray(view.obs)
                         if view.predicted is not None:
-                            self.predicted_image.image = _upscale(view.predicted)
+                            self.predicted_image.image = _gray(view.predicted)
                 if started - last_status >= STATUS_SECONDS:
                     last_status = started
                     self._publish_status(session, view)
@@ -220,11 +224,11 @@ class StudioApp:
             f"time taught {taught // 60}:{taught % 60:02d}  \n"
             f"world model: {learner.wm_iterations} iterations{loss} \u00b7 policy updates {learner.learner.updates}"
         )
-        self.run_button.label = "Start" if not session.running else "Pause"
+        _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
         error = session.error
-        self.banner.visible = error is not None
+        _set(self.banner, "visible", error is not None)
         if error is not None:
-            self.banner.content = f"<span style='color:#c92a2a'>**Learning stopped:** {error}</span>"
+            _set(self.banner, "content", f"<span style='color:#c92a2a'>**Learning stopped:** {error}</span>")
 
     def _publish_episodes(self, session: TeachingSession) -> None:
         episodes = list(session.episodes)
@@ -241,6 +245,11 @@ class StudioApp:
         self._thread.join(timeout=5)
         self.session.close()
         self.server.stop()
+
+
+def _set(handle, attribute: str, value) -> None:
+    if getattr(handle, attribute) != value:
+        setattr(handle, attribute, value)
 
 
 def _replace_task(config: ServeConfig, env: str, method: str) -> ServeConfig:

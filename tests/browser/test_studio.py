@@ -121,3 +121,25 @@ def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open
     assert session.step > step_before
     status = third.locator("text=total steps").first.inner_text()
     assert "total steps" in status
+
+
+def test_a_new_session_with_hg_dagger_makes_a_held_key_drive(make_server, open_page):
+    server = make_server()
+    page = open_page(server)
+    old = server.session
+    server.ui.env_dropdown.value = "mountaincar"
+    server.ui.method_dropdown.value = "hg_dagger"
+    page.get_by_role("button", name="Start new session").click()
+    assert _wait(lambda: server.session is not old and server.session.step > 5, 20)
+    session = server.session
+    assert session.config.env == "mountaincar" and session.config.method == "hg_dagger"
+    assert old.recorder.metadata["status"] == "complete"  # the old session was closed and kept
+    page.wait_for_function("window.__studio.controls.method === 'hg_dagger'", timeout=10_000)
+    assert "take over" in server.ui.help.content
+    page.keyboard.down("ArrowLeft")
+    assert _wait(lambda: len(session.channel.held()) == 1, 5)
+    time.sleep(0.6)
+    page.keyboard.up("ArrowLeft")
+    assert _wait(lambda: not session.channel.held(), 5)
+    taken = [(step, action) for step, _, action in list(session.learner.received)]
+    assert len(taken) >= 8 and all(action is not None and action.tolist() == [-1.0] for _, action in taken)
