@@ -1,7 +1,7 @@
 """Real-time figures of `studio serve` with a real browser: control-loop period, key latency,
 frames and bytes per second in the browser, world-model iterations while serving, peak memory.
 
-    python benchmarks/realtime.py [--seconds 120] [--memory-seconds 600] [--env pendulum] [--no-record]
+    python benchmarks/realtime.py [--seconds 120] [--memory-seconds 600] [--floor-seconds 30] [--env pendulum] [--no-record]
 
 `studio serve` runs as its own process, exactly as a user starts it; a headless Chromium opens
 the page and holds ArrowRight for 0.5 s every 2 s, so D-COACH learns while the world model trains.
@@ -53,14 +53,37 @@ def peak_memory_mb(pid: int) -> float:
     return float("nan")
 
 
+def bare_loop_periods(seconds: float, hz: float = 20.0) -> np.ndarray:
+    """The machine's own floor: a loop that does nothing but keep a 20 Hz clock, with nothing else running.
+
+    On a shared VM a plain ``time.sleep`` can overshoot by tens of milliseconds; the server's period is
+    compared with this floor measured in the same run.
+    """
+    period, periods, last = 1.0 / hz, [], None
+    deadline = start = time.monotonic()
+    while time.monotonic() - start < seconds:
+        deadline += period
+        now = time.monotonic()
+        if last is not None:
+            periods.append(now - last)
+        last = now
+        delay = deadline - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    return np.array(periods) * 1000.0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=120.0, help="the measured teaching session")
     parser.add_argument("--memory-seconds", type=float, default=600.0, help="total session length for the peak memory")
     parser.add_argument("--env", default="pendulum")
     parser.add_argument("--method", default="dcoach")
+    parser.add_argument("--floor-seconds", type=float, default=30.0,
+                        help="seconds of a bare 20 Hz loop first, the machine's own jitter (0 skips it)")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
+    floor = bare_loop_periods(args.floor_seconds) if args.floor_seconds > 0 else np.array([])
 
     from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
     from playwright.sync_api import sync_playwright
@@ -128,8 +151,10 @@ def main() -> None:
     wm_iterations, step_count = end["wm_iterations"] - start["wm_iterations"], end["step"] - start["step"]
 
     p50, p99, pmax = percentiles(periods_ms)
+    f50, f99, fmax = percentiles(floor)
     l50, l99, lmax = percentiles(latencies)
-    text = (f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55); "
+    text = (f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
+            f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
             f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50); "
             f"browser {frames / elapsed:.1f} frames/s (target >= 19), {stream_bytes / elapsed / 1024:.0f} KiB/s; "
             f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "

@@ -16,11 +16,13 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 
-# World-model iterations per environment step that a background learner thread achieves while a
-# 20 Hz control loop runs on this 2-core machine and the same thread does the pendulum's D-COACH
-# updates (benchmarks/wm_throughput.py: 0.416 measured, BENCHMARKS.md). `studio simulate` uses it
-# so that a simulated run gets the training a human session of the same length would get.
-REALTIME_WM_UPDATES_PER_STEP = 0.4
+# World-model iterations per environment step that `studio serve`'s learner thread achieves in
+# real time on this 2-core machine with the page open in a browser on the same machine
+# (benchmarks/realtime.py: 0.06-0.26 over five 1-2 minute sessions, median 0.12; BENCHMARKS.md).
+# `studio simulate` uses it so that a simulated run gets the world-model training a human session
+# of the same length gets. Without the browser and viser beside it the thread manages about 0.4
+# (benchmarks/wm_throughput.py), the default before the studio existed.
+REALTIME_WM_UPDATES_PER_STEP = 0.15
 
 
 def _check(condition: bool, message: str) -> None:

@@ -33,6 +33,10 @@ from studio.runtime.session import TeachingSession
 SCENE_LABEL = "Scene (what you see)"
 INPUT_LABEL = "Agent's input (64x64)"
 PREDICTED_LABEL = "Predicted next frame"
+RETURN_TITLE = "Return per episode"
+RETURN_LEGEND = "line: training episodes \u00b7 dots: evaluation episodes"
+FEEDBACK_TITLE = "Feedback rate (% of steps corrected)"
+LOSS_TITLE = "World-model loss (next-frame MSE)"
 IMAGE_SIDE = 256  # the scene's longer side in pixels; the page scales every frame to its slot
 METHOD_NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger"}
 STATUS_SECONDS = 0.25
@@ -121,15 +125,15 @@ class StudioApp:
                 data=(np.zeros(0), np.zeros(0), np.zeros(0)),
                 series=({"label": "episode"}, {"label": "training", "stroke": "#1c7ed6", "width": 2},
                         {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}}),
-                title="Return per episode", aspect=1.6, scales=_NOT_TIME)
+                title=RETURN_TITLE, aspect=1.6, scales=_NOT_TIME)
             self.feedback_plot = gui.add_uplot(
                 data=(np.zeros(0), np.zeros(0)),
                 series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2}),
-                title="Feedback rate (% of steps corrected)", aspect=1.6, scales=_NOT_TIME)
+                title=FEEDBACK_TITLE, aspect=1.6, scales=_NOT_TIME)
             self.loss_plot = gui.add_uplot(
                 data=(np.zeros(0), np.zeros(0)),
                 series=({"label": "iteration"}, {"label": "loss", "stroke": "#862e9c", "width": 2}),
-                title="World-model loss (next-frame MSE)", aspect=1.6, scales=_NOT_TIME)
+                title=LOSS_TITLE, aspect=1.6, scales=_NOT_TIME)
         self._rebuild_controls()
 
     def _rebuild_controls(self) -> None:
@@ -146,6 +150,7 @@ class StudioApp:
         config = {
             "apiPort": self.api_port,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
+            "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: ""},
         }
         source = web_asset("studio.js").replace("__STUDIO_CONFIG__", json.dumps(config))
         source = source.replace("__STUDIO_CSS__", json.dumps(web_asset("studio.css")))
@@ -236,6 +241,8 @@ class StudioApp:
         train = np.array([e.ret if not e.evaluation else math.nan for e in episodes], np.float64)
         evaluation = np.array([e.ret if e.evaluation else math.nan for e in episodes], np.float64)
         self.return_plot.data = (x, train, evaluation)
+        # uPlot takes NaN (our gaps) for a value when it ranges a scale itself, so the range is ours
+        _set(self.return_plot, "scales", {**_NOT_TIME, "y": {"auto": False, "range": _padded_range(train, evaluation)}})
         trained = [e for e in episodes if not e.evaluation]
         self.feedback_plot.data = (np.array([e.episode for e in trained], np.float64),
                                    np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64))
@@ -245,6 +252,16 @@ class StudioApp:
         self._thread.join(timeout=5)
         self.session.close()
         self.server.stop()
+
+
+def _padded_range(*series: np.ndarray) -> list[float]:
+    values = np.concatenate([np.asarray(v, np.float64) for v in series]) if series else np.zeros(0)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return [0.0, 1.0]
+    low, high = float(values.min()), float(values.max())
+    pad = max(1e-3, 0.05 * (high - low), 0.05 * abs(high))
+    return [low - pad, high + pad]
 
 
 def _set(handle, attribute: str, value) -> None:

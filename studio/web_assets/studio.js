@@ -3,7 +3,8 @@
 //    websocket, stamped with the browser's event time, so a held key corrects every step until
 //    it is released. Arrow keys are swallowed here so that they never move viser's 3D camera.
 // 2. Layout: the three frames (scene, input, prediction) shown large, side by side, in the
-//    otherwise empty 3D area, mirrored from viser's own image elements.
+//    otherwise empty 3D area, mirrored from viser's own image elements; below them the live
+//    curves, copied from viser's uPlot canvases in the panel.
 (function () {
   if (window.__studio) return;
   const CONFIG = __STUDIO_CONFIG__;
@@ -124,6 +125,39 @@
       }
     }
   }
+  // the curves: viser's uPlot canvases (in the panel) copied twice a second into the stage
+  const curves = document.createElement("div");
+  curves.id = "studio-curves";
+  stage.appendChild(curves);
+  const curveSlots = {};
+  for (const [title, legend] of Object.entries(CONFIG.curves || {})) {
+    const figure = document.createElement("figure");
+    const canvas = document.createElement("canvas");
+    canvas.setAttribute("aria-label", title);
+    const caption = document.createElement("figcaption");
+    caption.textContent = legend ? `${title} (${legend})` : title;
+    figure.append(canvas, caption);
+    curves.appendChild(figure);
+    curveSlots[title] = canvas;
+  }
+  studio.curves = 0;
+  function mirrorCurves() {
+    for (const plot of document.querySelectorAll(".uplot")) {
+      const title = plot.querySelector(".u-title");
+      const target = title && curveSlots[title.textContent];
+      const source = plot.querySelector("canvas");
+      if (!target || !source || !source.width || !source.height) continue;
+      if (target.width !== source.width || target.height !== source.height) {
+        target.width = source.width;
+        target.height = source.height;
+      }
+      const context = target.getContext("2d");
+      context.clearRect(0, 0, target.width, target.height);
+      context.drawImage(source, 0, 0);
+      studio.curves += 1;
+    }
+  }
+  setInterval(mirrorCurves, 500);
   new MutationObserver(mirror).observe(document.body, { subtree: true, childList: true, attributes: true, attributeFilter: ["src"] });
   connect();
 })();
