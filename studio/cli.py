@@ -67,6 +67,9 @@ def _simulate_parser(sub) -> None:
                     help="mini-batch updates after each episode (default per task: pendulum 500, mountaincar 300, carracing 1000)")
     im.add_argument("--imitation-updates-per-step", type=float, default=None,
                     help="mini-batch updates per step during episodes too (default 0: only at episode ends, as the reference)")
+    im.add_argument("--imitation-loss", default=None, choices=("action", "preactivation"),
+                    help="action: MSE on the tanh output (the paper's, default); preactivation: MSE before the tanh "
+                         "against atanh of the label clipped to +-0.95 (no vanishing gradient when saturated)")
     im.add_argument("--beta-decay", type=float, default=None,
                     help="DAgger: the teacher's action is executed with probability exp(-beta_decay*t) (default: the task's lambda)")
     t = p.add_argument_group("simulated teacher")
@@ -111,7 +114,8 @@ def _run_simulate(args) -> int:
                         replay_every=args.replay_every),
         imitation=override(defaults.imitation, optimizer=args.imitation_optimizer, learning_rate=args.imitation_lr, buffer_capacity=args.imitation_buffer,
                            batch=args.imitation_batch, episode_end_iterations=args.imitation_iterations,
-                           updates_per_step=args.imitation_updates_per_step, beta_decay=args.beta_decay),
+                           updates_per_step=args.imitation_updates_per_step, loss=args.imitation_loss,
+                           beta_decay=args.beta_decay),
         teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
                          error_prob=args.error_prob, delay=args.delay, takeover_threshold=args.takeover_threshold),
     )

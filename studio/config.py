@@ -141,6 +141,9 @@ class ImitationConfig:
     updates_per_step: float = 0.0
     """Mini-batch updates per step during the episode as well (fractions accumulate); 0 trains
     only at episode ends, as the reference does."""
+    loss: str = "action"
+    """'action': 0.5 * MSE on the policy's tanh output (the paper's); 'preactivation': 0.5 * MSE
+    before the tanh, against atanh of the label clipped to +-0.95."""
     beta_decay: float = 3e-4
     """DAgger: the teacher's action is executed with probability beta = exp(-beta_decay * t)."""
 
@@ -153,6 +156,7 @@ class ImitationConfig:
         _check(self.episode_end_iterations >= 0, f"--imitation-iterations must be >= 0, got {self.episode_end_iterations}")
         _check(math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
                f"--imitation-updates-per-step must be a number >= 0, got {self.updates_per_step}")
+        _check(self.loss in ("action", "preactivation"), f"--imitation-loss must be 'action' or 'preactivation', got {self.loss!r}")
         _check(math.isfinite(self.beta_decay) and self.beta_decay >= 0, f"--beta-decay must be >= 0, got {self.beta_decay}")
 
 

@@ -147,3 +147,26 @@ def test_the_references_adam_saturates_this_head_where_sgd_fits():
         learner.end_episode()
         error = np.abs(_action(net, history) - teacher).max()
         assert (error < 0.05) == fits, (optimizer, error)
+
+
+def test_the_preactivation_loss_pulls_a_saturated_output_back():
+    """A head saturated on the wrong side (output -1 for a label of +0.6): the paper's action loss
+    has no gradient left there, the preactivation loss does."""
+    label = np.array([0.6, 0.6], np.float32)
+    outputs = {}
+    for loss in ("action", "preactivation"):
+        net, learner, history = _setup(replay_start=1, batch=4, episode_end_iterations=200, optimizer="adam",
+                                       learning_rate=1e-4, loss=loss)
+        with torch.no_grad():
+            net.policy.layers[-2].bias.fill_(-20.0)  # FC7: tanh(-20) = -1
+        assert np.all(_action(net, history) < -0.999)
+        learner.update(_step(history, _action(net, history), label))
+        learner.end_episode()
+        outputs[loss] = _action(net, history)
+    assert np.all(outputs["action"] < -0.999)  # stuck
+    np.testing.assert_allclose(outputs["preactivation"], label, atol=0.05)
+
+
+def test_an_unknown_imitation_loss_is_refused():
+    with pytest.raises(Exception, match="imitation-loss"):
+        ImitationConfig(loss="hinge")

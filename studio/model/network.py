@@ -77,6 +77,10 @@ class PolicyHead(nn.Module):
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return self.layers(state)
 
+    def preactivation(self, state: torch.Tensor) -> torch.Tensor:
+        """FC7's output before the tanh: atanh of the action."""
+        return self.layers[:-1](state)
+
 
 def _reference_init(module: nn.Module) -> None:
     """TensorFlow 1's defaults, which the paper's hyperparameters were tuned with: Glorot-uniform
