@@ -211,7 +211,9 @@ class StudioApp:
                     curve = list(session.learner.loss_curve)
                     if curve:
                         x, y = zip(*curve[-2000:])
-                        self.loss_plot.data = (np.array(x, np.float64), np.array(y, np.float64))
+                        x, y = np.array(x, np.float64), np.array(y, np.float64)
+                        self.loss_plot.data = (x, y)
+                        _set(self.loss_plot, "scales", _scales(x, y))
             except Exception as exc:  # a UI glitch must never stop the session
                 self.banner.content = f"**UI error:** {type(exc).__name__}: {exc}"
                 self.banner.visible = True
@@ -241,17 +243,27 @@ class StudioApp:
         train = np.array([e.ret if not e.evaluation else math.nan for e in episodes], np.float64)
         evaluation = np.array([e.ret if e.evaluation else math.nan for e in episodes], np.float64)
         self.return_plot.data = (x, train, evaluation)
-        # uPlot takes NaN (our gaps) for a value when it ranges a scale itself, so the range is ours
-        _set(self.return_plot, "scales", {**_NOT_TIME, "y": {"auto": False, "range": _padded_range(train, evaluation)}})
+        _set(self.return_plot, "scales", _scales(x, train, evaluation))
         trained = [e for e in episodes if not e.evaluation]
-        self.feedback_plot.data = (np.array([e.episode for e in trained], np.float64),
-                                   np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64))
+        feedback_x = np.array([e.episode for e in trained], np.float64)
+        feedback_y = np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64)
+        self.feedback_plot.data = (feedback_x, feedback_y)
+        _set(self.feedback_plot, "scales", _scales(feedback_x, feedback_y))
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
         self.session.close()
         self.server.stop()
+
+
+def _scales(x: np.ndarray, *ys: np.ndarray) -> dict:
+    """Both axes' ranges, set by the server: uPlot in viser keeps the x range it found in the data a
+    plot was created with (empty, here) and takes NaN (our gaps) for a value when it ranges y itself."""
+    x_range = _padded_range(x)
+    if x.size:
+        x_range = [float(np.min(x)) - 0.5, float(np.max(x)) + 0.5]
+    return {"x": {"time": False, "auto": False, "range": x_range}, "y": {"auto": False, "range": _padded_range(*ys)}}
 
 
 def _padded_range(*series: np.ndarray) -> list[float]:

@@ -85,8 +85,19 @@ def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page)
     before = len(server.ui.return_plot.data[0])
     assert _wait(lambda: len(server.session.episodes) >= 1, 10)
     assert _wait(lambda: len(server.ui.return_plot.data[0]) > before, 5)
-    # the page's plot received it too: uPlot draws into a canvas inside the panel
-    assert page.locator("text=Return per episode").count() >= 1
+    # the page draws it: the return curve below the frames has pixels in the training line's colour
+    assert _wait(lambda: len(server.session.episodes) >= 2, 10)
+    blue = """() => {
+      const canvas = document.querySelector('#studio-curves canvas[aria-label="Return per episode"]');
+      if (!canvas || !canvas.width) return 0;
+      const pixels = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+      let count = 0;
+      for (let i = 0; i < pixels.length; i += 4)
+        if (Math.abs(pixels[i] - 0x1c) < 40 && Math.abs(pixels[i + 1] - 0x7e) < 40 && Math.abs(pixels[i + 2] - 0xd6) < 40
+            && pixels[i + 3] > 200) count++;
+      return count;
+    }"""
+    page.wait_for_function(f"({blue})() > 20", timeout=10_000)
 
 
 def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open_page):
