@@ -72,3 +72,68 @@ def test_a_bad_message_gets_an_error_and_changes_nothing(server, message, compla
 def test_a_bad_client_id_is_refused(server):
     with connect(f"ws://127.0.0.1:{server.api_port}/ws/browser?client=../x", open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "error"
+
+
+def _get(server, path: str) -> tuple[int, bytes]:
+    """A raw GET, the path sent exactly as written (no client-side normalisation of '..' or '%2F')."""
+    import http.client
+
+    connection = http.client.HTTPConnection("127.0.0.1", server.api_port, timeout=10)
+    try:
+        connection.putrequest("GET", path, skip_accept_encoding=True)
+        connection.endheaders()
+        response = connection.getresponse()
+        return response.status, response.read()
+    finally:
+        connection.close()
+
+
+def test_sessions_are_listed_described_and_downloadable(server):
+    session = server.session
+    status, body = _get(server, "/api/sessions")
+    assert status == 200
+    rows = json.loads(body)
+    row = next(r for r in rows if r["id"] == session.id)
+    assert row["env"] == "pendulum" and row["method"] == "dcoach" and row["status"] == "running"
+    status, body = _get(server, f"/api/sessions/{session.id}")
+    detail = json.loads(body)
+    assert status == 200 and detail["metadata"]["id"] == session.id and "session.json" in detail["files"]
+    status, body = _get(server, f"/api/sessions/{session.id}/files/session.json")
+    assert status == 200 and json.loads(body)["id"] == session.id
+    assert body == (session.folder / "session.json").read_bytes()
+
+
+@pytest.mark.parametrize("path", [
+    "/api/sessions/..%2F..%2Fetc/files/passwd",
+    "/api/sessions/{id}/files/..%2Fsession.json",
+    "/api/sessions/{id}/files/../../secret.txt",
+    "/api/sessions/{id}/files/%2Fetc%2Fpasswd",
+    "/api/sessions/{id}/files//etc/passwd",
+    "/api/sessions/{id}/files/steps/..%2F..%2Fsecret.txt",
+    "/api/sessions/{id}/files/..%5Csecret.txt",
+    "/api/sessions/{id}/files/link.txt",
+    "/api/sessions/no-such-session",
+    "/api/sessions/{id}/files/missing.csv",
+])
+def test_downloads_cannot_escape_the_session_folder(server, path):
+    sessions = server.session.folder.parent
+    (sessions.parent / "secret.txt").write_text("TOP-SECRET-CONTENT")
+    link = server.session.folder / "link.txt"
+    if not link.exists():
+        link.symlink_to(sessions.parent / "secret.txt")
+    status, body = _get(server, path.replace("{id}", server.session.id))
+    assert status in (400, 404), (path, status)
+    assert b"TOP-SECRET-CONTENT" not in body and b"root:" not in body
+    detail = json.loads(body)["detail"]
+    assert isinstance(detail, str) and detail
+
+
+def test_an_unreadable_session_is_listed_with_its_reason(server):
+    broken = server.session.folder.parent / "20990101-000000-pendulum-dcoach-bad0"
+    broken.mkdir(exist_ok=True)
+    (broken / "session.json").write_text("{ not json")
+    rows = json.loads(_get(server, "/api/sessions")[1])
+    row = next(r for r in rows if r["id"] == broken.name)
+    assert row["status"] == "unreadable" and "cannot be read" in row["error"]
+    status, body = _get(server, f"/api/sessions/{broken.name}")
+    assert status == 400 and "cannot be read" in json.loads(body)["detail"]

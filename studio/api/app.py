@@ -1,4 +1,6 @@
-"""FastAPI app: ``GET /api/status`` and ``WS /ws/browser`` (the page script's keys and buttons).
+"""FastAPI app: ``GET /api/status``, the recorded sessions (``GET /api/sessions``,
+``/api/sessions/{id}``, ``/api/sessions/{id}/files/{name}``; read-only, names validated) and
+``WS /ws/browser`` (the page script's keys and buttons).
 
 Browser messages (JSON): ``{"type": "press"|"release", "control": "ArrowRight", "source":
 "keyboard"|"button", "t": <event time, ms since the epoch>}``. The server answers a connection
@@ -16,8 +18,14 @@ import re
 import threading
 import time
 
+from pathlib import Path
+
 import uvicorn
-from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+from fastapi import FastAPI, HTTPException, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse
+
+from studio.errors import StudioError
+from studio.sessions.catalog import SessionNotFound, list_files, list_sessions, read_metadata, session_file, session_folder
 
 CLIENT_ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 MAX_MESSAGE = 4096
@@ -25,7 +33,7 @@ MAX_MESSAGE = 4096
 
 def create_app(studio) -> FastAPI:
     """``studio``: the running StudioApp (its ``session`` and ``controls_for_page()``)."""
-    app = FastAPI(title="studio API", description="Status of the teaching studio and the browser's key channel.")
+    app = FastAPI(title="studio API", description="Status of the teaching studio, its recorded sessions (read-only) and the browser's key channel.")
     app.state.browsers = set()
 
     @app.get("/api/status")
@@ -37,6 +45,27 @@ def create_app(studio) -> FastAPI:
                 "step": view.step, "episode": view.episode, "running": session.running,
                 "evaluating": view.evaluating, "error": session.error,
                 "browsers": sorted(app.state.browsers), "wm_iterations": session.learner.wm_iterations}
+
+    def sessions_root() -> Path:
+        return Path(studio.session.config.sessions_dir)
+
+    @app.get("/api/sessions")
+    def sessions() -> list[dict]:
+        """Every recorded session (id, participant, env, method, steps, status, times), oldest first."""
+        return list_sessions(sessions_root())
+
+    @app.get("/api/sessions/{session_id}")
+    def session_detail(session_id: str) -> dict:
+        """One session's session.json and the names of its files."""
+        folder = _or_http_error(lambda: session_folder(sessions_root(), session_id))
+        metadata = _or_http_error(lambda: read_metadata(folder))
+        return {"id": session_id, "metadata": metadata, "files": list_files(folder)}
+
+    @app.get("/api/sessions/{session_id}/files/{name:path}")
+    def session_download(session_id: str, name: str) -> FileResponse:
+        """Download one file of a session, e.g. episodes.csv or steps/000000.npz (read-only)."""
+        path = _or_http_error(lambda: session_file(sessions_root(), session_id, name))
+        return FileResponse(path, filename=path.name)
 
     @app.websocket("/ws/browser")
     async def browser(websocket: WebSocket, client: str = "") -> None:
@@ -70,6 +99,16 @@ def create_app(studio) -> FastAPI:
             studio.session.recorder.event({"type": "disconnect", "client": client_id, "wall": time.time()})
 
     return app
+
+
+def _or_http_error(read):
+    """Run a catalog read; a missing session or file is 404, a bad name 400, with the message."""
+    try:
+        return read()
+    except SessionNotFound as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
+    except StudioError as exc:
+        raise HTTPException(status_code=400, detail=str(exc)) from None
 
 
 def _handle_browser(studio, client_id: str, text: str) -> str | None:

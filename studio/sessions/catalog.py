@@ -1,0 +1,94 @@
+"""Reading the sessions folder: which sessions exist, what each one is, and its files (read-only).
+
+Everything a caller names (a session id, a file inside a session) is validated before it touches
+the file system: an id is one folder name of safe characters, a file name is a relative path of
+safe parts with no ``..``, and the resolved path must stay inside the session's folder.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from studio.errors import StudioError
+
+SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
+FILE_PART = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
+SUMMARY_FIELDS = ("id", "participant", "env", "method", "steps", "status", "started", "ended")
+
+
+class SessionNotFound(StudioError):
+    pass
+
+
+def check_session_id(session_id: str) -> str:
+    if not isinstance(session_id, str) or not SESSION_ID.match(session_id) or ".." in session_id:
+        raise StudioError(f"bad session id {session_id!r}: 1-128 of A-Z a-z 0-9 _ . - (no '..'), starting with a letter or digit")
+    return session_id
+
+
+def session_folder(root: Path | str, session_id: str) -> Path:
+    """The folder of an existing session (SessionNotFound if there is none)."""
+    folder = Path(root) / check_session_id(session_id)
+    if not (folder / "session.json").is_file():
+        raise SessionNotFound(f"no session {session_id!r} in {root}")
+    return folder
+
+
+def read_metadata(folder: Path) -> dict:
+    """session.json of a session folder; a clear StudioError when it is missing or corrupt."""
+    path = Path(folder) / "session.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise SessionNotFound(f"{path} is missing") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise StudioError(f"{path} cannot be read: {exc}") from None
+    if not isinstance(data, dict):
+        raise StudioError(f"{path} does not hold a JSON object")
+    return data
+
+
+def list_sessions(root: Path | str) -> list[dict]:
+    """One summary per session folder under ``root``, oldest first; an unreadable session.json gives
+    a row with status 'unreadable' and the reason, never an exception."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    rows = []
+    for folder in sorted(p for p in root.iterdir() if p.is_dir() and SESSION_ID.match(p.name)):
+        if not (folder / "session.json").exists():
+            continue
+        try:
+            metadata = read_metadata(folder)
+        except StudioError as exc:
+            rows.append({"id": folder.name, "status": "unreadable", "error": str(exc)})
+            continue
+        row = {field: metadata.get(field) for field in SUMMARY_FIELDS}
+        row["id"] = folder.name
+        rows.append(row)
+    return rows
+
+
+def list_files(folder: Path) -> list[str]:
+    """The files of a session folder, as relative paths with '/'."""
+    folder = Path(folder)
+    return sorted(str(p.relative_to(folder)).replace("\\", "/") for p in folder.rglob("*") if p.is_file())
+
+
+def session_file(root: Path | str, session_id: str, name: str) -> Path:
+    """A file inside a session's folder, for download. Refuses absolute paths, '..', odd characters
+    and anything (links included) that resolves outside the folder."""
+    folder = session_folder(root, session_id)
+    parts = name.split("/") if isinstance(name, str) else []
+    if not parts or len(parts) > 4 or any(not FILE_PART.match(part) or ".." in part for part in parts):
+        raise StudioError(f"bad file name {name!r}: a path inside the session folder, e.g. 'episodes.csv' or 'steps/000000.npz'")
+    path = folder.joinpath(*parts)
+    try:
+        inside = path.resolve(strict=True).is_relative_to(folder.resolve(strict=True))
+    except (OSError, RuntimeError):
+        inside = False
+    if not inside or not path.is_file():
+        raise SessionNotFound(f"no file {name!r} in session {session_id!r}")
+    return path
