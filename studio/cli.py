@@ -162,7 +162,11 @@ def _serve_parser(sub) -> None:
                    help="dcoach: keys push the action; hg_dagger: keys take over and drive")
     p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
     p.add_argument("--seed", type=int, default=0, help="seed of the network, the learners and the episodes")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (loopback only for now)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the API listens on; anything but loopback needs --token (the browser UI stays on 127.0.0.1)")
+    p.add_argument("--token", default=None,
+                   help="a secret every API request and websocket must present (Authorization: Bearer TOKEN or ?token=TOKEN); "
+                        "default: the STUDIO_TOKEN environment variable, if set"),
     p.add_argument("--port", type=int, default=8080, help="port of the browser UI")
     p.add_argument("--api-port", type=int, default=8081, help="port of the API (the page's key channel)")
     p.add_argument("--sessions", type=Path, default=Path("sessions"), help="folder that receives the session folders")
@@ -179,8 +183,16 @@ def _run_serve(args) -> int:
     from studio.envs import make_env
     from studio.serve import serve
 
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
-        raise StudioError(f"--host {args.host}: studio serve binds to loopback only (127.0.0.1) until the API has tokens")
+    import os
+
+    from studio.serve import is_loopback
+
+    token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
+    if token is not None and not re.fullmatch(r"[A-Za-z0-9_.~-]{16,256}", token):
+        raise StudioError("--token must be 16-256 of A-Z a-z 0-9 _ . ~ - (e.g. python -c 'import secrets; print(secrets.token_urlsafe(24))')")
+    if not is_loopback(args.host) and token is None:
+        raise StudioError(f"--host {args.host}: listening beyond this machine needs --token (or STUDIO_TOKEN), "
+                          "e.g. --token $(python -c 'import secrets; print(secrets.token_urlsafe(24))')")
     for flag, port in (("--port", args.port), ("--api-port", args.api_port)):
         if not 1 <= port <= 65535:
             raise StudioError(f"{flag} must be in 1..65535, got {port}")
@@ -192,7 +204,7 @@ def _run_serve(args) -> int:
     _check_output_folder(args.sessions)
     config = serve_config(env=args.env, method=args.method, seed=args.seed, hz=args.hz, episode_steps=args.episode_steps,
                           sessions_dir=str(args.sessions), participant=args.participant, model=ModelConfig(arch=args.arch))
-    serve(config, host=args.host, port=args.port, api_port=args.api_port)
+    serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token)
     return 0
 
 

@@ -137,3 +137,56 @@ def test_an_unreadable_session_is_listed_with_its_reason(server):
     assert row["status"] == "unreadable" and "cannot be read" in row["error"]
     status, body = _get(server, f"/api/sessions/{broken.name}")
     assert status == 400 and "cannot be read" in json.loads(body)["detail"]
+
+
+TOKEN = "test-token-0123456789abcdef"
+
+
+@pytest.fixture(scope="module")
+def guarded(tmp_path_factory):
+    config = serve_config(sessions_dir=str(tmp_path_factory.mktemp("guarded")), episode_steps=50)
+    with StudioServer(config, port=free_port(), api_port=free_port(), token=TOKEN) as running:
+        yield running
+
+
+@pytest.mark.parametrize("path", ["/api/status", "/api/sessions", "/openapi.json"])
+def test_with_a_token_every_request_must_present_it(guarded, path):
+    import http.client
+
+    def get(headers):
+        connection = http.client.HTTPConnection("127.0.0.1", guarded.api_port, timeout=10)
+        try:
+            connection.request("GET", path, headers=headers)
+            response = connection.getresponse()
+            return response.status, response.read()
+        finally:
+            connection.close()
+
+    assert get({})[0] == 401
+    assert get({"Authorization": "Bearer wrong-token-0123456789"})[0] == 401
+    status, body = get({"Authorization": f"Bearer {TOKEN}"})
+    assert status == 200 and body
+    assert _get(guarded, f"{path}?token={TOKEN}")[0] == 200
+    assert _get(guarded, f"{path}?token=nope")[0] == 401
+
+
+def test_with_a_token_the_websocket_is_refused_without_it(guarded):
+    from websockets.exceptions import InvalidStatus
+
+    with pytest.raises(InvalidStatus):
+        with connect(f"ws://127.0.0.1:{guarded.api_port}/ws/browser?client=tab-x", open_timeout=10):
+            pass
+    with connect(f"ws://127.0.0.1:{guarded.api_port}/ws/browser?client=tab-x&token={TOKEN}", open_timeout=10) as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "controls"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["serve", "--host", "0.0.0.0"], "needs --token"),
+    (["serve", "--token", "short"], "--token must be"),
+])
+def test_serve_refuses_an_open_bind_without_a_token(argv, message, capsys, monkeypatch):
+    from studio.cli import main
+
+    monkeypatch.delenv("STUDIO_TOKEN", raising=False)
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err

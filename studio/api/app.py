@@ -12,6 +12,7 @@ changes nothing. A closed connection releases everything that client held.
 from __future__ import annotations
 
 import asyncio
+import hmac
 import json
 import math
 import re
@@ -21,8 +22,8 @@ import time
 from pathlib import Path
 
 import uvicorn
-from fastapi import FastAPI, HTTPException, WebSocket, WebSocketDisconnect
-from fastapi.responses import FileResponse
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse
 
 from studio.errors import StudioError
 from studio.sessions.catalog import SessionNotFound, list_files, list_sessions, read_metadata, session_file, session_folder
@@ -31,10 +32,30 @@ CLIENT_ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 MAX_MESSAGE = 4096
 
 
-def create_app(studio) -> FastAPI:
-    """``studio``: the running StudioApp (its ``session`` and ``controls_for_page()``)."""
+def token_matches(token: str | None, headers, query) -> bool:
+    """No token configured: everything is allowed. Else ``Authorization: Bearer <token>`` or
+    ``?token=<token>`` must match (compared in constant time)."""
+    if token is None:
+        return True
+    offered = query.get("token")
+    authorization = headers.get("authorization", "")
+    if authorization.lower().startswith("bearer "):
+        offered = authorization[7:].strip()
+    return offered is not None and hmac.compare_digest(offered.encode(), token.encode())
+
+
+def create_app(studio, token: str | None = None) -> FastAPI:
+    """``studio``: the running StudioApp (its ``session`` and ``controls_for_page()``). With a
+    ``token``, every HTTP request and websocket must present it (401 / close code 1008)."""
     app = FastAPI(title="studio API", description="Status of the teaching studio, its recorded sessions (read-only) and the browser's key channel.")
     app.state.browsers = set()
+
+    @app.middleware("http")
+    async def require_token(request: Request, call_next):
+        if not token_matches(token, request.headers, request.query_params):
+            return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>' or ?token=<token>"},
+                                status_code=401, headers={"WWW-Authenticate": "Bearer"})
+        return await call_next(request)
 
     @app.get("/api/status")
     def status() -> dict:
@@ -69,6 +90,9 @@ def create_app(studio) -> FastAPI:
 
     @app.websocket("/ws/browser")
     async def browser(websocket: WebSocket, client: str = "") -> None:
+        if not token_matches(token, websocket.headers, websocket.query_params):
+            await websocket.close(code=1008)  # before accept: the handshake is refused (403)
+            return
         await websocket.accept()
         if not CLIENT_ID.match(client):
             await websocket.send_json({"type": "error", "message": "the client query parameter must be 1-64 of A-Z a-z 0-9 _ . : -"})

@@ -75,12 +75,13 @@ class StudioApp:
         config: the first session's config.
         host, port: where viser listens.
         api_port: the API server's port, for the page's key script.
+        api_token: the API's token where it has one (the page script presents it).
     """
 
     def __init__(self, *, session_factory, config: ServeConfig, host: str = "127.0.0.1", port: int = 8080,
-                 api_port: int = 8081) -> None:
+                 api_port: int = 8081, api_token: str | None = None) -> None:
         self._factory = session_factory
-        self.api_port = api_port
+        self.api_port, self.api_token = api_port, api_token
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
                                         titlebar_content=None)
@@ -149,6 +150,7 @@ class StudioApp:
         """Send the page script (keys, button holds, layout) to every client, current and future."""
         config = {
             "apiPort": self.api_port,
+            "apiToken": self.api_token,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
             "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: ""},
         }

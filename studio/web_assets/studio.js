@@ -21,7 +21,8 @@
   // -- the websocket to the API server --------------------------------------------------
   let socket = null;
   function connect() {
-    socket = new WebSocket(`ws://${location.hostname}:${CONFIG.apiPort}/ws/browser?client=${encodeURIComponent(tab)}`);
+    const token = CONFIG.apiToken ? `&token=${encodeURIComponent(CONFIG.apiToken)}` : "";
+    socket = new WebSocket(`ws://${location.hostname}:${CONFIG.apiPort}/ws/browser?client=${encodeURIComponent(tab)}${token}`);
     socket.onopen = () => { studio.connected = true; setBadge(); };
     socket.onmessage = (event) => {
       const message = JSON.parse(event.data);
