@@ -166,7 +166,7 @@ def _serve_parser(sub) -> None:
                    help="address the API listens on; anything but loopback needs --token (the browser UI stays on 127.0.0.1)")
     p.add_argument("--token", default=None,
                    help="a secret every API request and websocket must present (Authorization: Bearer TOKEN or ?token=TOKEN); "
-                        "default: the STUDIO_TOKEN environment variable, if set"),
+                        "default: the STUDIO_TOKEN environment variable, if set")
     p.add_argument("--port", type=int, default=8080, help="port of the browser UI")
     p.add_argument("--api-port", type=int, default=8081, help="port of the API (the page's key channel)")
     p.add_argument("--sessions", type=Path, default=Path("sessions"), help="folder that receives the session folders")
@@ -182,8 +182,6 @@ def _run_serve(args) -> int:
     from studio.config import ModelConfig, serve_config
     from studio.envs import make_env
     from studio.serve import serve
-
-    import os
 
     from studio.serve import is_loopback
 

@@ -18,7 +18,6 @@ import math
 import re
 import threading
 import time
-
 from pathlib import Path
 
 import uvicorn

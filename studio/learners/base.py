@@ -79,10 +79,14 @@ class Learner:
         with torch.no_grad():
             return self.network.policy_state(batch.frames, batch.actions, batch.valid)
 
-    def _fit(self, batch: FeedbackBatch) -> float:
-        """One optimiser step on 0.5 * MSE(pi(s_t), label)."""
+    def _loss(self, batch: FeedbackBatch) -> torch.Tensor:
+        """0.5 * MSE(pi(s_t), label); a rule may fit another loss."""
         prediction = self.network.policy(self.policy_states(batch))
-        loss = 0.5 * torch.mean((prediction - batch.targets) ** 2)
+        return 0.5 * torch.mean((prediction - batch.targets) ** 2)
+
+    def _fit(self, batch: FeedbackBatch) -> float:
+        """One optimiser step on ``_loss``."""
+        loss = self._loss(batch)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

@@ -42,21 +42,15 @@ class HGDAgger(Learner):
         """The label this step adds to D: the teacher's action where it intervened."""
         return step.teacher_action
 
-    def _fit(self, batch) -> float:
+    def _loss(self, batch) -> torch.Tensor:
         """'action' loss: the base's 0.5 * MSE on the tanh output. 'preactivation': 0.5 * MSE
         between FC7's pre-tanh output and atanh of the label clipped to +-LABEL_LIMIT, whose
         gradient does not vanish where the output is saturated on the wrong side."""
         if self.config.loss == "action":
-            return super()._fit(batch)
+            return super()._loss(batch)
         preactivation = self.network.policy.preactivation(self.policy_states(batch))
         target = torch.atanh(batch.targets.clamp(-LABEL_LIMIT, LABEL_LIMIT))
-        loss = 0.5 * torch.mean((preactivation - target) ** 2)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
-        self.updates += 1
-        self.last_loss = loss.item()
-        return self.last_loss
+        return 0.5 * torch.mean((preactivation - target) ** 2)
 
     def train(self, iterations: int) -> None:
         if len(self.buffer) < self.config.replay_start:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 import queue
 import threading
 import time
@@ -25,18 +24,11 @@ import torch
 from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.model import Network
+from studio.threads import lower_thread_priority
 
 LEARNER_NICE = 10  # the learner yields the CPU to the control loop, the UI and the browser
 PUBLISH_SECONDS = 0.1  # at most 10 weight snapshots a second reach the actor
 LOSS_EVERY = 10  # world-model iterations per point of the loss curve
-
-
-def lower_thread_priority(nice: int) -> None:
-    """Raise the calling thread's nice value (Linux: per thread); a no-op where that is not possible."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except (AttributeError, OSError):
-        pass
 
 
 class LearnerError(RuntimeError):

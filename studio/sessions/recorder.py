@@ -25,7 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from studio.threads import lower_thread_priority
+
 FLUSH_SECONDS = 1.0
+RECORDER_NICE = 5  # compression must not delay the control loop
 EPISODE_FIELDS = ("episode", "eval", "return", "length", "feedback_steps", "first_step", "duration_s", "wall_end")
 
 
@@ -101,9 +104,7 @@ class Recorder:
 
     # -- the recorder thread -------------------------------------------------------------
     def _run(self) -> None:
-        from studio.runtime.learner_thread import lower_thread_priority
-
-        lower_thread_priority(5)  # compression must not delay the control loop
+        lower_thread_priority(RECORDER_NICE)  # compression must not delay the control loop
         last_flush = time.monotonic()
         while True:
             try:

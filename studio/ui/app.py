@@ -262,9 +262,7 @@ class StudioApp:
 def _scales(x: np.ndarray, *ys: np.ndarray) -> dict:
     """Both axes' ranges, set by the server: uPlot in viser keeps the x range it found in the data a
     plot was created with (empty, here) and takes NaN (our gaps) for a value when it ranges y itself."""
-    x_range = _padded_range(x)
-    if x.size:
-        x_range = [float(np.min(x)) - 0.5, float(np.max(x)) + 0.5]
+    x_range = [float(np.min(x)) - 0.5, float(np.max(x)) + 0.5] if x.size else [0.0, 1.0]
     return {"x": {"time": False, "auto": False, "range": x_range}, "y": {"auto": False, "range": _padded_range(*ys)}}
 
 
