@@ -69,6 +69,7 @@ class LearnerThread:
         self.error: str | None = None
         self.loss_curve: list[tuple[int, float]] = []  # (world-model iteration, mean loss)
         self.received: deque = deque(maxlen=100_000)  # (step, h, teacher action) of each policy step with feedback
+        self.handled_step = 0  # the last control-loop step whose record the thread has handled
         self._loss_sum, self._loss_count = 0.0, 0
         self._lock = threading.Lock()
         self._snapshot: tuple[int, dict] | None = None
@@ -141,6 +142,8 @@ class LearnerThread:
             return
         self.trainer.buffer.add(message.action, message.next_obs)
         step = message.policy_step
+        if step is not None:
+            self.handled_step = step.step
         if step is not None and (step.teacher_action is not None or np.any(step.feedback != 0)):
             self.received.append((step.step, step.feedback.copy(), step.teacher_action))
         if message.policy_step is not None and self.error is None:

@@ -10,6 +10,13 @@ def _steps_with_feedback(session, since_step):
     return [(step, h.tolist()) for step, h, _ in list(session.learner.received) if step > since_step]
 
 
+def _caught_up(session, timeout=20.0):
+    """Waits until the learner thread has handled every step the control loop has taken so far
+    (a loaded machine can leave it a second or more behind)."""
+    step = session.step
+    assert _wait(lambda: session.learner.handled_step >= step, timeout), (session.learner.handled_step, step)
+
+
 def _wait(predicate, timeout=10.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -46,13 +53,15 @@ def test_frames_stream_and_a_held_key_corrects_every_step_until_release(make_ser
     page.keyboard.up("ArrowRight")
     assert _wait(lambda: not session.channel.held(), 5)
     released_at = session.step
-    time.sleep(1.0)
+    time.sleep(0.5)
+    _caught_up(session)
     received = _steps_with_feedback(session, pressed_at - 5)
     steps = [step for step, _ in received]
     assert all(h == [1.0] for _, h in received)
-    assert 15 <= len(received) <= 25, received  # ~1 s at 20 Hz
+    # ~1 s at 20 Hz; the test polls the channel, so pressed_at and released_at may lag by a step or two
+    assert 12 <= len(received) <= 25 and len(received) >= released_at - pressed_at - 3, (received, pressed_at, released_at)
     assert steps == list(range(steps[0], steps[-1] + 1))  # every step of the hold, no gap
-    assert pressed_at - 1 <= steps[0] <= pressed_at + 1 and released_at - 1 <= steps[-1] <= released_at
+    assert pressed_at - 3 <= steps[0] <= pressed_at + 1 and released_at - 3 <= steps[-1] <= released_at, (steps, pressed_at, released_at)
     assert not _steps_with_feedback(session, released_at)  # none after release
     assert _camera(server) == camera_before  # the arrow keys did not move viser's camera
 
@@ -71,10 +80,11 @@ def test_the_on_screen_button_holds_too(make_server, open_page):
     page.mouse.up()
     assert _wait(lambda: not session.channel.held(), 5)
     released_at = session.step
-    time.sleep(0.8)
+    time.sleep(0.5)
+    _caught_up(session)
     received = _steps_with_feedback(session, pressed_at - 5)
     steps = [step for step, _ in received]
-    assert all(h == [1.0] for _, h in received) and 15 <= len(received) <= 25, received
+    assert all(h == [1.0] for _, h in received) and 12 <= len(received) <= 25, (received, pressed_at, released_at)
     assert steps == list(range(steps[0], steps[-1] + 1))
     assert not _steps_with_feedback(session, released_at)
 
@@ -115,6 +125,7 @@ def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open
         page.keyboard.up(key)
         assert _wait(lambda: not session.channel.held(), 5)
     time.sleep(0.6)  # the recorder flushes events at once, steps within a second
+    _caught_up(session)
     events = [json.loads(line) for line in (session.folder / "events.jsonl").read_text().splitlines()]
     applied = [e for e in events if e["type"] == "applied"]
     clients = {e["client"] for e in applied}
@@ -152,5 +163,6 @@ def test_a_new_session_with_hg_dagger_makes_a_held_key_drive(make_server, open_p
     time.sleep(0.6)
     page.keyboard.up("ArrowLeft")
     assert _wait(lambda: not session.channel.held(), 5)
+    _caught_up(session)
     taken = [(step, action) for step, _, action in list(session.learner.received)]
     assert len(taken) >= 8 and all(action is not None and action.tolist() == [-1.0] for _, action in taken)
