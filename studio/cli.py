@@ -145,7 +145,7 @@ def _check_output_folder(out: Path) -> None:
 
 
 def _serve_parser(sub) -> None:
-    from studio.config import ARCHS, SERVE_METHODS
+    from studio.config import ARCHS, CLOCKS, METHODS, WorldModelConfig
 
     p = sub.add_parser(
         "serve",
@@ -158,8 +158,9 @@ def _serve_parser(sub) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id")
-    p.add_argument("--method", default="dcoach", choices=SERVE_METHODS,
-                   help="dcoach: keys push the action; hg_dagger: keys take over and drive")
+    p.add_argument("--method", default="dcoach", choices=METHODS,
+                   help="dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher "
+                        "labels every step (--clock lockstep only)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
     p.add_argument("--seed", type=int, default=0, help="seed of the network, the learners and the episodes")
     p.add_argument("--host", default="127.0.0.1",
@@ -173,17 +174,29 @@ def _serve_parser(sub) -> None:
     p.add_argument("--participant", default=None, help="pseudonymous participant id recorded with the session")
     p.add_argument("--hz", type=float, default=20.0, help="control-loop rate")
     p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
+    auto = p.add_argument_group("scripted teachers and automation (see `studio teach`)")
+    auto.add_argument("--clock", default="realtime", choices=CLOCKS,
+                      help="realtime: a fixed --hz clock that never waits; lockstep: each step waits for the scripted teacher's "
+                           "answer and learns exactly as `studio simulate` does, as fast as the CPU allows (implies --no-browser-ui)")
+    auto.add_argument("--allow-scripted-teacher", action="store_true",
+                      help="send the true state to /ws/teacher clients (an oracle needs it); never use it with a human teacher")
+    auto.add_argument("--no-browser-ui", action="store_true", help="run only the API (no viser page on --port)")
+    auto.add_argument("--answer-timeout", type=float, default=5.0,
+                      help="lockstep: seconds a step waits for a connected teacher's answer before going on without one")
+    auto.add_argument("--steps", type=int, default=None, help="lockstep: stop after this many steps (default: run until Ctrl-C)")
+    auto.add_argument("--eval-every", type=int, default=500, help="lockstep: evaluate the policy alone every this many steps")
+    auto.add_argument("--eval-episodes", type=int, default=3, help="lockstep: episodes per evaluation (the simulate seeds)")
+    auto.add_argument("--wm-updates-per-step", type=float, default=WorldModelConfig.updates_per_step,
+                      help="lockstep: world-model iterations per step, as simulate's (real time trains it flat out)")
     p.set_defaults(run=_run_serve)
 
 
 def _run_serve(args) -> int:
     import re
 
-    from studio.config import ModelConfig, serve_config
+    from studio.config import ModelConfig, WorldModelConfig, serve_config
     from studio.envs import make_env
-    from studio.serve import serve
-
-    from studio.serve import is_loopback
+    from studio.serve import is_loopback, serve
 
     token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
     if token is not None and not re.fullmatch(r"[A-Za-z0-9_.~-]{16,256}", token):
@@ -200,10 +213,59 @@ def _run_serve(args) -> int:
         raise StudioError(f"--participant {args.participant!r}: use 1-32 letters, digits, '_' or '-' (a pseudonymous id, e.g. P03)")
     make_env(args.env, episode_steps=args.episode_steps).close()  # fail fast on a bad env id
     _check_output_folder(args.sessions)
+    if args.clock != "lockstep" and (args.steps is not None):
+        raise StudioError("--steps applies to --clock lockstep only (a real-time session runs until Ctrl-C)")
     config = serve_config(env=args.env, method=args.method, seed=args.seed, hz=args.hz, episode_steps=args.episode_steps,
-                          sessions_dir=str(args.sessions), participant=args.participant, model=ModelConfig(arch=args.arch))
-    serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token)
+                          sessions_dir=str(args.sessions), participant=args.participant, model=ModelConfig(arch=args.arch),
+                          clock=args.clock, allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
+                          steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                          world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
+    serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
+          browser_ui=not args.no_browser_ui and args.clock == "realtime")
     return 0
+
+
+def _teach_parser(sub) -> None:
+    p = sub.add_parser(
+        "teach",
+        help="the scripted teacher: correct a running `studio serve` over its teacher API",
+        description=(
+            "Connect to a running `studio serve` (started with --allow-scripted-teacher, so that it sends the true state) "
+            "and answer every step with the same simulated teacher that `studio simulate` uses: D-COACH corrections "
+            "h = sign(a_teacher - a_agent) with probability alpha*exp(-lambda*t), HG-DAgger takeovers, DAgger labels. "
+            "With `studio serve --clock lockstep` the pair reproduces a `studio simulate` run of the same seed. "
+            "Reconnects when the server restarts; ends when the session ends."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--url", default="http://127.0.0.1:8081", help="the server's API address (studio serve --api-port)")
+    p.add_argument("--oracle", default=None,
+                   help="pendulum, mountaincar, carracing or module:function(env) -> action in env units (default: the server's env)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the teacher's random draws (default: the session's seed, as simulate)")
+    p.add_argument("--token", default=None, help="the server's --token (default: the STUDIO_TOKEN environment variable)")
+    p.add_argument("--wait-seconds", type=float, default=60.0, help="give up after this long without reaching the server")
+    t = p.add_argument_group("simulated teacher (defaults: the task's, as studio simulate)")
+    t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0")
+    t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t)")
+    t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband")
+    t.add_argument("--error-prob", type=float, default=None, help="probability that a feedback sign is flipped")
+    t.add_argument("--delay", type=int, default=None, help="reaction delay in steps")
+    t.add_argument("--takeover-threshold", type=float, default=None, help="HG-DAgger: take over above this action gap")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.set_defaults(run=_run_teach)
+
+
+def _run_teach(args) -> int:
+    from studio.teach import TeachOptions, teach
+
+    if args.wait_seconds <= 0:
+        raise StudioError(f"--wait-seconds must be > 0, got {args.wait_seconds}")
+    overrides = {k: v for k, v in (("alpha", args.alpha), ("decay", args.decay), ("deadband", args.deadband),
+                                   ("error_prob", args.error_prob), ("delay", args.delay),
+                                   ("takeover_threshold", args.takeover_threshold)) if v is not None}
+    token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
+    return teach(TeachOptions(url=args.url, oracle=args.oracle, teacher=overrides, seed=args.seed, token=token,
+                              wait_seconds=args.wait_seconds, quiet=args.quiet))
 
 
 def _report_parser(sub) -> None:
@@ -249,6 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     _simulate_parser(sub)
     _report_parser(sub)
     _serve_parser(sub)
+    _teach_parser(sub)
     return parser
 
 

@@ -274,19 +274,45 @@ class ServeConfig:
     imitation: ImitationConfig = field(default_factory=ImitationConfig)
     record_predictions: bool = True
     """Store the predicted frame of every step in the session folder (for replay)."""
+    clock: str = "realtime"
+    """realtime: a fixed --hz clock that never waits; lockstep: each step waits for the scripted
+    teacher's answer (up to answer_timeout), trains as `studio simulate` does, and evaluates
+    every eval_every steps."""
+    allow_scripted_teacher: bool = False
+    """Send the true state to websocket teachers (never in a session with a human teacher)."""
+    answer_timeout: float = 5.0
+    """Lockstep: seconds a step waits for a connected teacher's answer before going on without."""
+    steps: int | None = None
+    """Lockstep: end the session after this many steps (None: run until stopped)."""
+    eval_every: int = 500
+    eval_episodes: int = 3
 
     def __post_init__(self) -> None:
-        _check(self.method in SERVE_METHODS,
-               f"unknown --method {self.method!r} for serve: choose one of {', '.join(SERVE_METHODS)} "
-               "(DAgger needs a teacher who answers every step: use studio simulate)")
+        methods = METHODS if self.clock == "lockstep" else SERVE_METHODS
+        _check(self.method in methods,
+               f"unknown --method {self.method!r} for serve: choose one of {', '.join(methods)} "
+               "(DAgger needs a teacher who answers every step: use --clock lockstep with a scripted teacher, or studio simulate)")
+        _check(self.clock in CLOCKS, f"unknown --clock {self.clock!r}: choose one of {', '.join(CLOCKS)}")
         _check(0 < self.hz <= 100, f"--hz must be in (0, 100], got {self.hz}")
         _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
+        _check(0 < self.answer_timeout <= 3600, f"--answer-timeout must be in (0, 3600] seconds, got {self.answer_timeout}")
+        _check(self.steps is None or self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
+        _check(self.eval_every >= 1, f"--eval-every must be >= 1, got {self.eval_every}")
+        _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def simulate_config(self) -> "SimulateConfig":
+        """The `studio simulate` run a lockstep session performs (one seed, this config's)."""
+        return SimulateConfig(env=self.env, method=self.method, steps=self.steps or UNLIMITED_STEPS, seeds=(self.seed,),
+                              eval_every=self.eval_every, eval_episodes=self.eval_episodes, episode_steps=self.episode_steps,
+                              model=self.model, world_model=self.world_model, dcoach=self.dcoach, imitation=self.imitation)
+
 
 SERVE_METHODS = ("dcoach", "hg_dagger")
+CLOCKS = ("realtime", "lockstep")
+UNLIMITED_STEPS = 10**12
 
 
 def serve_config(env: str = "pendulum", method: str = "dcoach", **values) -> ServeConfig:

@@ -1,4 +1,8 @@
-"""`studio serve`: the teaching studio (viser UI on --port, API on --api-port) until Ctrl-C."""
+"""`studio serve`: the teaching studio (viser UI on --port, API on --api-port) until Ctrl-C.
+
+With ``browser_ui=False`` (``--no-browser-ui``, implied by ``--clock lockstep``) only the API
+runs: a ``HeadlessStudio`` holds the session instead of the viser app.
+"""
 
 from __future__ import annotations
 
@@ -8,11 +12,43 @@ import signal
 import socket
 import sys
 import threading
+import time
 
 import torch
 
 from studio.config import ServeConfig
 from studio.errors import StudioError
+
+
+def make_session(config: ServeConfig):
+    """A real-time TeachingSession or, with clock "lockstep", a LockstepSession."""
+    if config.clock == "lockstep":
+        from studio.runtime.lockstep import LockstepSession
+
+        return LockstepSession(config)
+    from studio.runtime.session import TeachingSession
+
+    return TeachingSession(config)
+
+
+class HeadlessStudio:
+    """What the API needs of the studio when no browser UI runs: the session and its controls."""
+
+    def __init__(self, config: ServeConfig) -> None:
+        from studio.runtime.keys import controls
+
+        self.session = make_session(config)
+        self._controls = controls(config.env, self.session.action_dim)
+
+    def control_map(self) -> dict:
+        return {c.key: c for c in self._controls}
+
+    def controls_for_page(self) -> dict:
+        return {"keys": {c.key: c.label for c in self._controls}, "buttons": {c.label: c.key for c in self._controls},
+                "method": self.session.config.method}
+
+    def close(self) -> None:
+        self.session.close()
 
 
 class StudioServer:
@@ -24,24 +60,29 @@ class StudioServer:
     """
 
     def __init__(self, config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-                 token: str | None = None) -> None:
+                 token: str | None = None, browser_ui: bool = True) -> None:
         self.config, self.host, self.port, self.api_port, self.token = config, host, port, api_port, token
+        self.browser_ui = browser_ui and config.clock == "realtime"
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
         self.ui = None
         self.api = None
 
     def start(self) -> "StudioServer":
         from studio.api import ApiServer, create_app
-        from studio.runtime.session import TeachingSession
-        from studio.ui.app import StudioApp
 
         torch.set_num_threads(1)
         sys.setswitchinterval(0.001)  # measured: keeps the 20 Hz loop's p99 period near 51 ms beside the learner
-        _check_port_free(self.ui_host, self.port, "--port")
+        if self.browser_ui:
+            _check_port_free(self.ui_host, self.port, "--port")
         _check_port_free(self.host, self.api_port, "--api-port")
-        with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
-            self.ui = StudioApp(session_factory=TeachingSession, config=self.config, host=self.ui_host, port=self.port,
-                                api_port=self.api_port, api_token=self.token)
+        if self.browser_ui:
+            from studio.ui.app import StudioApp
+
+            with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
+                self.ui = StudioApp(session_factory=make_session, config=self.config, host=self.ui_host, port=self.port,
+                                    api_port=self.api_port, api_token=self.token)
+        else:
+            self.ui = HeadlessStudio(self.config)
         try:
             self.api = ApiServer(create_app(self.ui, token=self.token), host=self.host, port=self.api_port)
             self.api.start()
@@ -56,7 +97,14 @@ class StudioServer:
 
     @property
     def url(self) -> str:
+        """The browser UI's address (headless: the API's)."""
+        if not self.browser_ui:
+            return self.api_url
         return f"http://{self.ui_host}:{self.port}"
+
+    @property
+    def api_url(self) -> str:
+        return f"http://{self.host}:{self.api_port}"
 
     def stop(self) -> None:
         if self.api is not None:
@@ -76,15 +124,27 @@ def is_loopback(host: str) -> bool:
 
 
 def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-          token: str | None = None) -> None:
-    """Run until SIGINT/SIGTERM; the session is closed (and its folder completed) on the way out."""
+          token: str | None = None, browser_ui: bool = True) -> None:
+    """Run until SIGINT/SIGTERM (or, lockstep with ``steps``, until they are done); the session is
+    closed (and its folder completed) on the way out."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with StudioServer(config, host=host, port=port, api_port=api_port, token=token) as server:
-        print(f"studio: serving {server.url}  ({config.env}, {config.method}; API on :{api_port}; "
-              f"recording to {server.session.folder}; Ctrl-C stops)", flush=True)
-        stop.wait()
+    with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui) as server:
+        what = f"{config.env}, {config.method}"
+        if config.clock == "lockstep":
+            what += f", lockstep{f' for {config.steps} steps' if config.steps else ''}: waiting for `studio teach --url {server.api_url}`"
+        if server.browser_ui:
+            where = f"{server.url}  ({what}; API on :{api_port}"
+        else:
+            where = f"the API on {server.api_url}  ({what}; no browser UI"
+        print(f"studio: serving {where}; recording to {server.session.folder}; Ctrl-C stops)", flush=True)
+        finished = getattr(server.session, "finished", None)
+        while not stop.wait(0.2):
+            if finished is not None and finished.is_set():
+                time.sleep(1.0)  # the teachers read the end message before the server goes
+                print(f"studio: the session ran its {config.steps} steps; recorded in {server.session.folder}", flush=True)
+                break
 
 
 def _check_port_free(host: str, port: int, flag: str) -> None:

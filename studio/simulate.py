@@ -46,7 +46,7 @@ from studio.config import SimulateConfig, WorldModelConfig
 from studio.envs import ImageObservation, make_env
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.model import Actor, Network
-from studio.teachers import SimulatedTeacher, load_oracle
+from studio.teachers import Correction, SimulatedTeacher, load_oracle
 
 EVAL_SEED_BASE = 1_000_000  # evaluation episodes use env seeds EVAL_SEED_BASE + k, for every run
 CONTROL_HZ = 20.0
@@ -175,84 +175,133 @@ class BackgroundWorldModel:
         self._thread.join()
 
 
-def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None) -> dict:
-    """Train one seed; returns its evaluation curve and counters."""
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
-    started = time.perf_counter()
-    env = make_env(config.env, episode_steps=config.episode_steps)
-    eval_env = make_env(config.env, episode_steps=config.episode_steps)
-    network = Network(config.model, env.action_dim)
-    wm_config = config.world_model
-    world_model = BackgroundWorldModel(network=network, config=wm_config, rng=np.random.default_rng([seed, 1]))
-    learner = make_learner(config.method, network=network, dcoach=config.dcoach, imitation=config.imitation,
-                           history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]))
-    teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
-                               rng=np.random.default_rng([seed, 3]), method=config.method)
-    actor = make_actor(network, config)
-    history = History(wm_config.sequence_length, env.action_dim)
+class SeedRun:
+    """One seed's training run, a step at a time, for any teacher.
 
-    def start_episode(reset_seed: int | None) -> np.ndarray:
-        obs, _ = env.reset(seed=reset_seed)
-        actor.reset()
-        teacher.reset()
-        history.reset(obs)
-        world_model.buffer.start_episode(obs)
+    ``begin_step()`` hands the world model its budget and gives the agent's action for this
+    step; the caller asks its teacher (``SimulatedTeacher.correct(run.env, action, run.step - 1)``
+    here, a websocket client under ``studio serve --clock lockstep``) and passes the answer to
+    ``finish_step()``, which executes, learns, ends episodes and evaluates on schedule. The same
+    answers give the same run, bit for bit, whoever computes them.
+
+    Attributes the caller reads: ``env`` (its true state is the teacher's), ``step`` (steps
+    begun, from 1), ``episode`` (from 1; a new one begins after ``finish_step`` reports the
+    end), ``obs``, ``curve`` (the evaluations so far), ``episodes`` (finished training episodes).
+    """
+
+    def __init__(self, config: SimulateConfig, seed: int) -> None:
+        torch.set_num_threads(1)
+        torch.manual_seed(seed)
+        self.config, self.seed = config, seed
+        self.started = time.perf_counter()
+        self.env = make_env(config.env, episode_steps=config.episode_steps)
+        self.eval_env = make_env(config.env, episode_steps=config.episode_steps)
+        self.network = Network(config.model, self.env.action_dim)
+        wm_config = config.world_model
+        self.world_model = BackgroundWorldModel(network=self.network, config=wm_config, rng=np.random.default_rng([seed, 1]))
+        self.learner = make_learner(config.method, network=self.network, dcoach=config.dcoach, imitation=config.imitation,
+                                    history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]))
+        self.actor = make_actor(self.network, config)
+        self.history = History(wm_config.sequence_length, self.env.action_dim)
+        self.continuous = wm_config.schedule == "continuous"
+        self.curve = [{"step": 0, "returns": evaluate_policy(self.network, self.eval_env, config.eval_episodes, config)}]
+        self.episodes: list[dict] = []
+        self.step, self.episode = 0, 0
+        self.episode_return, self.episode_feedback, self._budget = 0.0, 0, 0.0
+        self.agent_action: np.ndarray | None = None
+        self.obs = self._start_episode(seed)
+
+    def _start_episode(self, reset_seed: int | None) -> np.ndarray:
+        obs, info = self.env.reset(seed=reset_seed)
+        self.state = info["state"]
+        self.episode += 1
+        self.actor.reset()
+        self.history.reset(obs)
+        self.world_model.buffer.start_episode(obs)
         return obs
 
-    curve = [{"step": 0, "returns": evaluate_policy(network, eval_env, config.eval_episodes, config)}]
-    episodes: list[dict] = []
-    episode_return, episode_feedback, budget = 0.0, 0, 0.0
-    continuous = wm_config.schedule == "continuous"
-    obs = start_episode(seed)
-    for step in range(1, config.steps + 1):
-        if continuous and (step - 1) % CHUNK == 0:
-            world_model.sync()
-            budget += CHUNK * wm_config.updates_per_step
-            world_model.submit(int(budget), margin=2 * CHUNK)  # a chunk may also start an episode
-            budget -= int(budget)
-        agent_action = actor.act(obs)
-        correction = teacher.correct(env, agent_action, step - 1)
-        action = learner.executed_action(agent_action, correction.action, step - 1)
-        frames, actions, valid = history.snapshot()
-        learner.update(PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action))
-        episode_feedback += int(correction.action is not None or np.any(correction.h != 0))
-        obs, reward, terminated, truncated, _ = env.step(action)
-        actor.commit(action)
-        history.push(action, obs)
-        world_model.buffer.add(action, obs)
-        episode_return += reward
+    @property
+    def done(self) -> bool:
+        return self.step >= self.config.steps
+
+    def begin_step(self) -> np.ndarray:
+        """Step ``step + 1`` begins: the agent's action for it."""
+        self.step += 1
+        wm_config = self.config.world_model
+        if self.continuous and (self.step - 1) % CHUNK == 0:
+            self.world_model.sync()
+            self._budget += CHUNK * wm_config.updates_per_step
+            self.world_model.submit(int(self._budget), margin=2 * CHUNK)  # a chunk may also start an episode
+            self._budget -= int(self._budget)
+        self.agent_action = self.actor.act(self.obs)
+        return self.agent_action
+
+    def finish_step(self, correction: Correction) -> dict:
+        """Apply the teacher's answer to the step begun; returns what happened (``executed``,
+        ``reward``, ``gave``, ``episode_end``: the finished episode's row or None, ``evaluated``:
+        the new evaluation point or None)."""
+        step, agent_action = self.step, self.agent_action
+        executed = self.learner.executed_action(agent_action, correction.action, step - 1)
+        frames, actions, valid = self.history.snapshot()
+        self.learner.update(PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action))
+        gave = correction.action is not None or bool(np.any(correction.h != 0))
+        self.episode_feedback += int(gave)
+        obs, reward, terminated, truncated, info = self.env.step(executed)
+        self.actor.commit(executed)
+        self.history.push(executed, obs)
+        self.world_model.buffer.add(executed, obs)
+        self.episode_return += reward
+        self.obs, self.state = obs, info["state"]
+        episode_end = evaluated = None
         if terminated or truncated:
-            episodes.append({"step": step, "return": episode_return, "feedback_steps": episode_feedback})
-            learner.end_episode()
-            if not continuous:
-                world_model.submit(wm_config.episode_end_iterations, margin=0)
-                world_model.sync()
-            episode_return, episode_feedback = 0.0, 0
-            obs = start_episode(None)
-        if step % config.eval_every == 0 or step == config.steps:
-            curve.append({"step": step, "returns": evaluate_policy(network, eval_env, config.eval_episodes, config)})
-        if progress is not None and step % PROGRESS_EVERY == 0:
+            episode_end = {"step": step, "return": self.episode_return, "feedback_steps": self.episode_feedback}
+            self.episodes.append(episode_end)
+            self.learner.end_episode()
+            if not self.continuous:
+                self.world_model.submit(self.config.world_model.episode_end_iterations, margin=0)
+                self.world_model.sync()
+            self.episode_return, self.episode_feedback = 0.0, 0
+            self.obs = self._start_episode(None)
+        if step % self.config.eval_every == 0 or step == self.config.steps:
+            evaluated = {"step": step, "returns": evaluate_policy(self.network, self.eval_env, self.config.eval_episodes, self.config)}
+            self.curve.append(evaluated)
+        return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end, "evaluated": evaluated}
+
+    def close(self) -> dict:
+        """Stop the world-model thread; the run's result (as ``run_seed`` returns it)."""
+        self.world_model.sync()
+        self.world_model.close()
+        preview = preview_predictions(self.network, self.eval_env, self.config)
+        self.env.close()
+        self.eval_env.close()
+        return {
+            "seed": self.seed,
+            "curve": self.curve,
+            "episodes": self.episodes,
+            "feedback_steps": self.learner.feedback_steps,
+            "policy_updates": self.learner.updates,
+            "wm_updates": self.world_model.trainer.iterations,
+            "wm_last_loss": self.world_model.trainer.last_loss,
+            "wall_seconds": time.perf_counter() - self.started,
+            "preview": preview,
+        }
+
+
+def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None) -> dict:
+    """Train one seed with the simulated teacher; returns its evaluation curve and counters."""
+    run = SeedRun(config, seed)
+    teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
+                               rng=np.random.default_rng([seed, 3]), method=config.method)
+    while not run.done:
+        agent_action = run.begin_step()
+        outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1))
+        if outcome["episode_end"] is not None:
+            teacher.reset()
+        if progress is not None and run.step % PROGRESS_EVERY == 0:
             progress(PROGRESS_EVERY)
     if progress is not None and config.steps % PROGRESS_EVERY:
         progress(config.steps % PROGRESS_EVERY)
-    world_model.sync()
-    world_model.close()
-    preview = preview_predictions(network, eval_env, config)
-    env.close()
-    eval_env.close()
-    wall = time.perf_counter() - started
-    return {
-        "seed": seed,
-        "curve": curve,
-        "episodes": episodes,
-        "feedback_steps": learner.feedback_steps,
-        "policy_updates": learner.updates,
-        "wm_updates": world_model.trainer.iterations,
-        "wm_last_loss": world_model.trainer.last_loss,
-        "wall_seconds": wall,
-        "preview": preview,
-    }
+    return run.close()
 
 
 # -- running many seeds ----------------------------------------------------------------------

@@ -14,9 +14,10 @@ def test_pendulum_starts_hanging_and_runs_400_steps():
     thetas = []
     for seed in range(5):
         _, info = env.reset(seed=seed)
-        theta = math.atan2(info["state"][1], info["state"][0])  # state = (cos, sin, theta_dot)
-        thetas.append(abs(abs(theta) - math.pi))
-        assert -1.0 <= info["state"][2] <= 1.0
+        theta, theta_dot = info["state"]  # the exact physics state, theta 0 upright
+        np.testing.assert_array_equal(info["state"], env.unwrapped.state)
+        thetas.append(abs(abs(math.atan2(math.sin(theta), math.cos(theta))) - math.pi))
+        assert -1.0 <= theta_dot <= 1.0
     assert max(thetas) < 0.4  # within 4 sigma of hanging straight down
     steps, done = 0, False
     while not done:
@@ -49,7 +50,7 @@ def test_frame_shows_the_state_after_the_step():
     probe.unwrapped.last_u = env.unwrapped.last_u
     expected = to_observation(probe.unwrapped.render())
     np.testing.assert_allclose(obs, expected, atol=1e-6)
-    np.testing.assert_allclose(info["state"][2], after[1])
+    np.testing.assert_array_equal(info["state"], after)
 
 
 def test_action_scaling_reaches_the_env_bounds():

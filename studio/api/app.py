@@ -1,6 +1,17 @@
 """FastAPI app: ``GET /api/status``, the recorded sessions (``GET /api/sessions``,
-``/api/sessions/{id}``, ``/api/sessions/{id}/files/{name}``; read-only, names validated) and
-``WS /ws/browser`` (the page script's keys and buttons).
+``/api/sessions/{id}``, ``/api/sessions/{id}/files/{name}``; read-only, names validated),
+``WS /ws/teacher`` (scripted teachers) and ``WS /ws/browser`` (the page script's keys and buttons).
+
+Teacher messages (JSON), server -> client: ``hello`` once (session, env, method, action_dim,
+clock, whether the state is sent), ``episode`` at each episode start (``context``: what a remote
+oracle needs once per episode, with --allow-scripted-teacher), ``step`` every step (step,
+episode, t, agent_action, evaluating; ``state`` with --allow-scripted-teacher; ``obs_png``, a
+base64 PNG of the 64x64 input, for ``?obs=png``), ``evaluation`` (lockstep), ``end``, and
+``error`` for a bad message. Client -> server, answering a step: ``{"type": "feedback", "step":
+N, "h": [-1|0|1, ...]}`` (D-COACH), ``{"type": "action", "step": N, "action": [a in [-1, 1],
+...]}`` (HG-DAgger, DAgger) or ``{"type": "none", "step": N}``. In lockstep the answer must be
+for the step the session waits on, once; in real time for one of the last REALTIME_WINDOW steps
+announced, and it applies to the next step taken.
 
 Browser messages (JSON): ``{"type": "press"|"release", "control": "ArrowRight", "source":
 "keyboard"|"button", "t": <event time, ms since the epoch>}``. The server answers a connection
@@ -12,7 +23,9 @@ changes nothing. A closed connection releases everything that client held.
 from __future__ import annotations
 
 import asyncio
+import base64
 import hmac
+import itertools
 import json
 import math
 import re
@@ -24,11 +37,19 @@ import uvicorn
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse
 
+import cv2
+import numpy as np
+
 from studio.errors import StudioError
 from studio.sessions.catalog import SessionNotFound, list_files, list_sessions, read_metadata, session_file, session_folder
 
 CLIENT_ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 MAX_MESSAGE = 4096
+MAX_TEACHER_MESSAGE = 65_536  # characters; the websocket itself takes up to WS_MAX_BYTES, so larger ones get an error reply
+WS_MAX_BYTES = 4 << 20
+OUTBOX = 256  # messages queued for a teacher that reads slowly; beyond that its oldest are dropped
+REALTIME_WINDOW = 3  # real time: an answer may be for any of the last 3 steps announced
+TEACHER_KINDS = {"feedback": "h", "action": "action", "none": None}
 
 
 def token_matches(token: str | None, headers, query) -> bool:
@@ -48,6 +69,7 @@ def create_app(studio, token: str | None = None) -> FastAPI:
     ``token``, every HTTP request and websocket must present it (401 / close code 1008)."""
     app = FastAPI(title="studio API", description="Status of the teaching studio, its recorded sessions (read-only) and the browser's key channel.")
     app.state.browsers = set()
+    app.state.teacher_numbers = itertools.count(1)
 
     @app.middleware("http")
     async def require_token(request: Request, call_next):
@@ -61,10 +83,15 @@ def create_app(studio, token: str | None = None) -> FastAPI:
         """Env, method, step, episode and connected browser tabs of the current session."""
         session = studio.session
         view = session.view
-        return {"session": session.id, "env": session.config.env, "method": session.config.method,
-                "step": view.step, "episode": view.episode, "running": session.running,
-                "evaluating": view.evaluating, "error": session.error,
-                "browsers": sorted(app.state.browsers), "wm_iterations": session.learner.wm_iterations}
+        status = {"session": session.id, "env": session.config.env, "method": session.config.method,
+                  "clock": session.config.clock, "step": view.step, "episode": view.episode, "running": session.running,
+                  "evaluating": view.evaluating, "error": session.error, "browsers": sorted(app.state.browsers),
+                  "teachers": session.teachers.clients(), "scripted_teacher_state": session.config.allow_scripted_teacher,
+                  "wm_iterations": session.learner.wm_iterations}
+        if session.config.clock == "lockstep":
+            status.update(evaluations=session.evaluations, finished=session.finished.is_set(),
+                          waiting_for_teacher=session.waiting_for_teacher, steps=session.config.steps)
+        return status
 
     def sessions_root() -> Path:
         return Path(studio.session.config.sessions_dir)
@@ -86,6 +113,79 @@ def create_app(studio, token: str | None = None) -> FastAPI:
         """Download one file of a session, e.g. episodes.csv or steps/000000.npz (read-only)."""
         path = _or_http_error(lambda: session_file(sessions_root(), session_id, name))
         return FileResponse(path, filename=path.name)
+
+    @app.websocket("/ws/teacher")
+    async def teacher(websocket: WebSocket, client: str = "teacher", obs: str = "") -> None:
+        """A scripted teacher: step announcements out, answers in (see the module docstring)."""
+        if not token_matches(token, websocket.headers, websocket.query_params):
+            await websocket.close(code=1008)
+            return
+        await websocket.accept()
+        if not CLIENT_ID.match(client) or obs not in ("", "png"):
+            await websocket.send_json({"type": "error", "message": "client must be 1-64 of A-Z a-z 0-9 _ . : - and obs empty or 'png'"})
+            await websocket.close(code=1008)
+            return
+        session = studio.session
+        client_id = f"teacher:{client}:{next(app.state.teacher_numbers)}"
+        loop = asyncio.get_running_loop()
+        outbox: asyncio.Queue = asyncio.Queue(maxsize=OUTBOX)
+
+        def offer(message: dict) -> None:  # on the event loop
+            if outbox.full():
+                outbox.get_nowait()  # a slow reader loses its oldest messages, never the session its pace
+            outbox.put_nowait(message)
+
+        def deliver(message: dict) -> None:  # any thread; never blocks
+            try:
+                loop.call_soon_threadsafe(offer, message)
+            except RuntimeError:  # the event loop is closing
+                pass
+
+        async def send_loop() -> None:
+            while True:
+                message = await outbox.get()
+                await websocket.send_text(_encode(message, png=obs == "png"))
+
+        await websocket.send_json({"type": "hello", "client": client_id, "session": session.id, "env": session.config.env,
+                                   "method": session.config.method, "action_dim": session.action_dim,
+                                   "clock": session.config.clock, "episode_steps": session.config.episode_steps,
+                                   "state": session.config.allow_scripted_teacher, "step": session.step,
+                                   "seed": session.config.seed, "steps": session.config.steps})
+        session.teachers.join(client_id, deliver)
+        session.recorder.event({"type": "connect", "client": client_id, "wall": time.time()})
+        sender = asyncio.create_task(send_loop())
+        received = None
+        try:
+            while True:
+                if received is None:
+                    received = asyncio.create_task(websocket.receive())
+                done, _ = await asyncio.wait({received, sender}, timeout=1.0, return_when=asyncio.FIRST_COMPLETED)
+                if sender in done:
+                    break  # the client went away while we were sending
+                if received not in done:
+                    if studio.session is not session:  # a new session replaced this one: reconnect to it
+                        await websocket.close(code=1012)
+                        break
+                    continue
+                frame, received = received.result(), None
+                if frame["type"] == "websocket.disconnect":
+                    break
+                text = frame.get("text")
+                if text is None:
+                    error = "send text frames of JSON, not binary"
+                else:
+                    error = _handle_teacher(session, client_id, text)
+                if error is not None:
+                    offer({"type": "error", "message": error, "step": session.step})
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        finally:
+            session.teachers.leave(client_id)
+            for task in (sender, received):
+                if task is not None:
+                    task.cancel()
+            await asyncio.gather(*(t for t in (sender, received) if t is not None), return_exceptions=True)
+            session.recorder.event({"type": "disconnect", "client": client_id, "wall": time.time()})
 
     @app.websocket("/ws/browser")
     async def browser(websocket: WebSocket, client: str = "") -> None:
@@ -134,6 +234,87 @@ def _or_http_error(read):
         raise HTTPException(status_code=400, detail=str(exc)) from None
 
 
+def _encode(message: dict, *, png: bool) -> str:
+    """A hub message as JSON text; the observation (private ``_obs``) as a PNG only if asked for."""
+    out = {k: v for k, v in message.items() if k != "_obs"}
+    if png and message.get("_obs") is not None:
+        ok, data = cv2.imencode(".png", (np.clip(message["_obs"], 0, 1) * 255).astype(np.uint8))
+        if ok:
+            out["obs_png"] = base64.b64encode(data.tobytes()).decode()
+    return json.dumps(out)
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed (numbers must be finite)")
+
+
+def _vector(message: dict, field: str, size: int, allowed: str):
+    """``message[field]`` as a float32 vector of ``size`` finite numbers, or an error message."""
+    value = message.get(field)
+    if not isinstance(value, list) or len(value) != size:
+        return None, f"{field} must be a list of {size} number(s) (one per action dimension)"
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+        return None, f"{field} must hold finite numbers only"
+    vector = np.asarray(value, dtype=np.float64)
+    if allowed == "sign" and not np.all(np.isin(vector, (-1.0, 0.0, 1.0))):
+        return None, f"{field} values must be -1, 0 or 1"
+    if allowed == "unit" and not np.all(np.abs(vector) <= 1.0):
+        return None, f"{field} values must lie in [-1, 1] (the normalised action space)"
+    return vector.astype(np.float32), None
+
+
+def _handle_teacher(session, client_id: str, text: str) -> str | None:
+    """Check one teacher answer and hand it to the session; returns an error message for a bad
+    one (which changes nothing)."""
+    if len(text) > MAX_TEACHER_MESSAGE:
+        return f"message too long ({len(text)} > {MAX_TEACHER_MESSAGE} characters)"
+    try:
+        message = json.loads(text, parse_constant=_reject_constant)
+    except (json.JSONDecodeError, ValueError) as exc:
+        return f"not JSON: {exc}"
+    if not isinstance(message, dict):
+        return "a message must be a JSON object"
+    kind = message.get("type")
+    if kind not in TEACHER_KINDS:
+        return f"type must be one of {', '.join(TEACHER_KINDS)}"
+    step = message.get("step")
+    if not isinstance(step, int) or isinstance(step, bool):
+        return "step must be an integer (the step being answered)"
+    method = session.config.method
+    wanted = "feedback" if method == "dcoach" else "action"
+    if kind not in (wanted, "none"):
+        return f"this session's method is {method}: answer with type {wanted!r} (or 'none')"
+    t_client = message.get("t")
+    if t_client is not None and (not isinstance(t_client, (int, float)) or isinstance(t_client, bool) or not math.isfinite(t_client)):
+        return "t must be a finite number (ms since the epoch) or absent"
+    h = action = None
+    if kind == "feedback":
+        h, error = _vector(message, "h", session.action_dim, "sign")
+        if error:
+            return error
+    elif kind == "action":
+        action, error = _vector(message, "action", session.action_dim, "unit")
+        if error:
+            return error
+    announced = session.teachers.last_step
+    current = announced["step"] if announced is not None else None
+    if current is None:
+        return "no step has been announced yet"
+    if step > current:
+        return f"step {step} is in the future (the latest step is {current})"
+    answer = {"client": client_id, "source": "scripted", "h": h, "action": action, "t_client": t_client}
+    if session.config.clock == "lockstep":
+        if not session.channel.answer(step, **answer):
+            return f"step {step} does not await an answer (the session waits on step {current}; each step takes one answer)"
+        return None
+    if step <= current - REALTIME_WINDOW:
+        return f"step {step} is too old (the latest step is {current}; answers apply to the next step taken)"
+    if announced.get("evaluating") or kind == "none":
+        return None  # an evaluation episode (the policy acts alone) or silence: nothing to apply
+    session.channel.submit_next(**answer)
+    return None
+
+
 def _handle_browser(studio, client_id: str, text: str) -> str | None:
     """Apply one browser message; returns an error message for a bad one (which changes nothing)."""
     if len(text) > MAX_MESSAGE:
@@ -170,7 +351,7 @@ class ApiServer:
     """uvicorn serving the app from a background thread."""
 
     def __init__(self, app: FastAPI, *, host: str, port: int) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", ws_max_size=1 << 20))
+        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_BYTES))
         self._thread = threading.Thread(target=self.server.run, name="api", daemon=True)
 
     def start(self, timeout: float = 10.0) -> None:

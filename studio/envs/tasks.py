@@ -124,14 +124,21 @@ def _crop_mountaincar(frame: np.ndarray) -> np.ndarray:
     return frame[:, 80:-80]
 
 
+def physics_state(env) -> np.ndarray:
+    """The classic-control physics state, exact (float64): pendulum (theta, theta_dot) with theta
+    0 upright and unwrapped, mountain car (position, velocity). The oracles read the same, so a
+    remote teacher given this vector answers exactly as a local one (``studio.teachers.mirror``)."""
+    return np.array(env.unwrapped.state, dtype=np.float64)
+
+
 gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum, max_episode_steps=EPISODE_STEPS["pendulum"])
 gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar, max_episode_steps=EPISODE_STEPS["mountaincar"])
 gym.register("studio/FixedZoomCarRacing-v0", entry_point=FixedZoomCarRacing, max_episode_steps=EPISODE_STEPS["carracing"])
 
 # task name -> (registered id, ImageObservation keywords)
 _VARIANTS = {
-    "pendulum": ("studio/SwingUpPendulum-v0", {}),
-    "mountaincar": ("studio/BigCarMountainCar-v0", {"frame_transform": _crop_mountaincar}),
+    "pendulum": ("studio/SwingUpPendulum-v0", {"true_state": physics_state}),
+    "mountaincar": ("studio/BigCarMountainCar-v0", {"frame_transform": _crop_mountaincar, "true_state": physics_state}),
     "carracing": ("studio/FixedZoomCarRacing-v0",
                   {"frame_source": "obs", "frame_transform": occlude_bottom_half, "true_state": car_state}),
 }

@@ -3,7 +3,8 @@
 Browser keys and on-screen buttons *hold*: a press keeps giving the same feedback on every step
 until its release, and the last control pressed wins while several are held. A press released
 before the control loop took it (a tap shorter than a step) still counts once. A scripted teacher
-answers a given step with ``submit``. Every method is O(1) and never blocks on learning, so UI
+answers a given step with ``submit`` (lockstep: the loop waits for it with ``wait_answer``) or,
+in real time, the next step the loop takes with ``submit_next``. Every method is O(1) and never blocks on learning, so UI
 and network callbacks can call it directly.
 
 What a correction carries is the learning rule's business: D-COACH's h in {-1, 0, 1}^A, or a
@@ -55,6 +56,9 @@ class FeedbackChannel:
         self._lock = threading.Lock()
         self._holds: dict[tuple[str, str], _Hold] = {}
         self._answers: dict[int, Feedback] = {}
+        self._next: Feedback | None = None
+        self._open: int | None = None  # lockstep: the step that awaits its one answer
+        self._answered = threading.Condition(self._lock)
         self._order = itertools.count()
 
     def press(self, *, client: str, control: str, source: str, h: np.ndarray | None = None,
@@ -87,6 +91,7 @@ class FeedbackChannel:
         with self._lock:
             self._holds.clear()
             self._answers.clear()
+            self._next = None
 
     def submit(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
                action: np.ndarray | None = None, t_client: float | None = None) -> None:
@@ -94,6 +99,42 @@ class FeedbackChannel:
         feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
         with self._lock:
             self._answers[step] = feedback
+            self._answered.notify_all()
+
+    def submit_next(self, *, client: str, source: str, h: np.ndarray | None = None,
+                    action: np.ndarray | None = None, t_client: float | None = None) -> None:
+        """A one-shot answer for the next step the loop takes (a real-time scripted teacher's)."""
+        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
+        with self._lock:
+            self._next = feedback
+
+    def expect(self, step: int) -> None:
+        """Lockstep: ``step`` now awaits an answer; ``answer`` accepts one, for it only."""
+        with self._lock:
+            self._open = step
+
+    def answer(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
+               action: np.ndarray | None = None, t_client: float | None = None) -> bool:
+        """The answer to the expected step; False (and nothing stored) for any other step or a
+        second answer. Checked and stored under one lock, so an answer is either applied or refused."""
+        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
+        with self._lock:
+            if step != self._open or step in self._answers:
+                return False
+            self._answers[step] = feedback
+            self._answered.notify_all()
+            return True
+
+    def wait_answer(self, step: int, timeout: float) -> bool:
+        """Block until ``step`` has an answer (True) or ``timeout`` seconds pass (False)."""
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while step not in self._answers:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._answered.wait(left)
+            return True
 
     def held(self) -> list[str]:
         with self._lock:
@@ -104,7 +145,11 @@ class FeedbackChannel:
         with self._lock:
             for old in [s for s in self._answers if s < step]:
                 del self._answers[old]
+            if self._open == step:
+                self._open = None
             answer = self._answers.pop(step, None)
+            if answer is None and self._next is not None:
+                answer, self._next = self._next, None
             if answer is not None:
                 return dataclasses.replace(answer, step=step)
             if not self._holds:

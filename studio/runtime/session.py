@@ -27,6 +27,8 @@ from studio.envs import make_env
 from studio.model import Actor, Network
 from studio.runtime.feedback import Feedback, FeedbackChannel
 from studio.runtime.learner_thread import EpisodeEnd, EpisodeStart, LearnerThread, StepMessage
+from studio.runtime.teachers import TeacherHub
+from studio.teachers.mirror import teacher_context
 from studio.learners import PolicyStep
 from studio.sessions import Recorder, new_session_id
 
@@ -73,6 +75,7 @@ class TeachingSession:
     def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()
+        self.teachers = TeacherHub()  # scripted teachers over /ws/teacher; answers apply to the next step
         torch.manual_seed(config.seed)
         self.env = make_env(config.env, episode_steps=config.episode_steps)
         self.action_dim = self.env.action_dim
@@ -172,6 +175,8 @@ class TeachingSession:
         self.episode_started = time.time()
         if not evaluating:
             self.learner.inbox.put(EpisodeStart(obs))
+        context = teacher_context(self.env) if self.config.allow_scripted_teacher else None
+        self.teachers.announce({"type": "episode", "episode": self.episode, "evaluating": evaluating, "context": context})
         self.view = View(self.step, self.episode, 0, evaluating, self.running, self.env.last_frame, obs, None,
                          np.zeros(self.action_dim, np.float32), np.zeros(self.action_dim, np.float32), None, self._taught)
 
@@ -180,12 +185,7 @@ class TeachingSession:
                                  self.episode_feedback, self.step)
         self.episodes.append(summary)
         self.learner.inbox.put(EpisodeEnd(train=not self.evaluating))
-        self.recorder.episode({
-            "episode": summary.episode, "eval": int(summary.evaluation), "return": round(summary.ret, 4),
-            "length": summary.length, "feedback_steps": summary.feedback_steps,
-            "first_step": self.step - summary.length + 1, "duration_s": round(time.time() - self.episode_started, 3),
-            "wall_end": round(time.time(), 3),
-        })
+        self.recorder.episode(episode_row(summary, time.time() - self.episode_started))
 
     def _load_snapshot(self) -> None:
         published = self.learner.snapshot(self._snapshot_version)
@@ -205,6 +205,9 @@ class TeachingSession:
         t_wall = time.time()
         obs, scene = self.obs, self.env.last_frame
         agent_action = self.actor.act(obs)
+        if self.teachers.count():
+            self.teachers.announce(step_message(self.step, self.episode, self.episode_step, agent_action, self.evaluating, obs,
+                                                self.state if self.config.allow_scripted_teacher else None))
         feedback = self.channel.take(self.step)
         t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:
@@ -260,6 +263,25 @@ class TeachingSession:
         if self.config.method != "dcoach" and feedback.action is not None and feedback.action.shape == (self.action_dim,):
             return h, np.clip(feedback.action, -1, 1).astype(np.float32)
         return h, None
+
+
+def episode_row(summary: EpisodeSummary, duration: float) -> dict:
+    """A row of episodes.csv."""
+    return {"episode": summary.episode, "eval": int(summary.evaluation), "return": round(summary.ret, 4),
+            "length": summary.length, "feedback_steps": summary.feedback_steps,
+            "first_step": summary.end_step - summary.length + 1, "duration_s": round(duration, 3),
+            "wall_end": round(time.time(), 3)}
+
+
+def step_message(step: int, episode: int, episode_step: int, agent_action: np.ndarray, evaluating: bool,
+                 obs: np.ndarray, state: np.ndarray | None) -> dict:
+    """A step's announcement to the scripted teachers (``/ws/teacher``). ``obs`` travels under a
+    private key: the API encodes it as a PNG only for a client that asked for it."""
+    message = {"type": "step", "step": step, "episode": episode, "t": episode_step,
+               "agent_action": [float(a) for a in agent_action], "evaluating": evaluating, "_obs": obs}
+    if state is not None:
+        message["state"] = [float(v) for v in state]
+    return message
 
 
 def _to_uint8(frame: np.ndarray) -> np.ndarray:
