@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import free_port
+from helpers import free_port, wait_until
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
@@ -121,7 +121,7 @@ def test_bad_teacher_messages_get_an_error_and_change_nothing(tmp_path):
                 step += 1
             assert step == 401, "the session stopped stepping beside a teacher that does not read"
             stalled.close()
-        assert _wait(lambda: session.teachers.count() == 0)
+        assert wait_until(lambda: session.teachers.count() == 0)
     # the recorded session holds exactly the valid corrections
     applied = {e["step"]: e for e in _events(session) if e["type"] == "applied"}
     assert set(applied) == {1, 3, 5} and all(e["source"] == "scripted" for e in applied.values())
@@ -136,13 +136,6 @@ def _applied(session):
     return [e for e in _events(session) if e["type"] == "applied"]
 
 
-def _wait(predicate, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def test_lockstep_waits_for_a_teacher_and_times_out_without_an_answer(tmp_path):
@@ -170,7 +163,7 @@ def test_hg_dagger_answers_are_actions_in_the_unit_box(tmp_path):
             assert "answer with type 'action'" in _recv(ws, "error")["message"]
             ws.send(json.dumps({"type": "action", "step": 1, "action": [-0.75]}))
             assert _recv(ws, "step")["step"] == 2
-        assert _wait(lambda: server.session.learner.received)
+        assert wait_until(lambda: server.session.learner.received)
         step, _, action = server.session.learner.received[0]
         assert step == 1 and action.tolist() == [-0.75]
 
@@ -188,7 +181,7 @@ def test_the_state_is_sent_only_to_sessions_that_allow_scripted_teachers(tmp_pat
             # real time: an answer applies to the next step decided
             latest = _recv(ws, "step")["step"]
             ws.send(json.dumps({"type": "feedback", "step": latest, "h": [-1]}))
-            assert _wait(lambda: any(s >= latest for s, _, _ in server.session.learner.received))  # this step, if still undecided, or the next
+            assert wait_until(lambda: any(s >= latest for s, _, _ in server.session.learner.received))  # this step, if still undecided, or the next
             ws.send(json.dumps({"type": "feedback", "step": latest - 50, "h": [1]}))
             assert "too old" in _recv(ws, "error")["message"]
         received = [(s, h.tolist()) for s, h, _ in server.session.learner.received]

@@ -4,6 +4,7 @@ camera stays put, the return curve grows."""
 import time
 
 import numpy as np
+from helpers import wait_until
 
 
 def _steps_with_feedback(session, since_step):
@@ -14,16 +15,9 @@ def _caught_up(session, timeout=20.0):
     """Waits until the learner thread has handled every step the control loop has taken so far
     (a loaded machine can leave it a second or more behind)."""
     step = session.step
-    assert _wait(lambda: session.learner.handled_step >= step, timeout), (session.learner.handled_step, step)
+    assert wait_until(lambda: session.learner.handled_step >= step, timeout), (session.learner.handled_step, step)
 
 
-def _wait(predicate, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def _camera(server):
@@ -47,11 +41,11 @@ def test_frames_stream_and_a_held_key_corrects_every_step_until_release(make_ser
 
     # hold ArrowRight for about a second
     page.keyboard.down("ArrowRight")
-    assert _wait(lambda: len(session.channel.held()) == 1, 5)
+    assert wait_until(lambda: len(session.channel.held()) == 1, 5)
     pressed_at = session.step
     time.sleep(1.0)
     page.keyboard.up("ArrowRight")
-    assert _wait(lambda: not session.channel.held(), 5)
+    assert wait_until(lambda: not session.channel.held(), 5)
     released_at = session.step
     time.sleep(0.5)
     _caught_up(session)
@@ -74,11 +68,11 @@ def test_the_on_screen_button_holds_too(make_server, open_page):
     box = button.bounding_box()
     page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
     page.mouse.down()
-    assert _wait(lambda: len(session.channel.held()) == 1, 5)
+    assert wait_until(lambda: len(session.channel.held()) == 1, 5)
     pressed_at = session.step
     time.sleep(1.0)
     page.mouse.up()
-    assert _wait(lambda: not session.channel.held(), 5)
+    assert wait_until(lambda: not session.channel.held(), 5)
     released_at = session.step
     time.sleep(0.5)
     _caught_up(session)
@@ -93,10 +87,10 @@ def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page)
     server = make_server(episode_steps=30)
     page = open_page(server)
     before = len(server.ui.return_plot.data[0])
-    assert _wait(lambda: len(server.session.episodes) >= 1, 10)
-    assert _wait(lambda: len(server.ui.return_plot.data[0]) > before, 5)
+    assert wait_until(lambda: len(server.session.episodes) >= 1, 10)
+    assert wait_until(lambda: len(server.ui.return_plot.data[0]) > before, 5)
     # the page draws it: the return curve below the frames has pixels in the training line's colour
-    assert _wait(lambda: len(server.session.episodes) >= 2, 10)
+    assert wait_until(lambda: len(server.session.episodes) >= 2, 10)
     blue = """() => {
       const canvas = document.querySelector('#studio-curves canvas[aria-label="Return per episode"]');
       if (!canvas || !canvas.width) return 0;
@@ -123,7 +117,7 @@ def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open
         page.keyboard.down(key)
         time.sleep(0.4)
         page.keyboard.up(key)
-        assert _wait(lambda: not session.channel.held(), 5)
+        assert wait_until(lambda: not session.channel.held(), 5)
     time.sleep(0.6)  # the recorder flushes events at once, steps within a second
     _caught_up(session)
     events = [json.loads(line) for line in (session.folder / "events.jsonl").read_text().splitlines()]
@@ -139,7 +133,7 @@ def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open
     first.close()
     third = open_page(server)
     assert server.session is session
-    assert _wait(lambda: third.evaluate("window.__studio.frames.scene") > 3, 5)
+    assert wait_until(lambda: third.evaluate("window.__studio.frames.scene") > 3, 5)
     assert session.step > step_before
     status = third.locator("text=total steps").first.inner_text()
     assert "total steps" in status
@@ -152,17 +146,17 @@ def test_a_new_session_with_hg_dagger_makes_a_held_key_drive(make_server, open_p
     server.ui.env_dropdown.value = "mountaincar"
     server.ui.method_dropdown.value = "hg_dagger"
     page.get_by_role("button", name="Start new session").click()
-    assert _wait(lambda: server.session is not old and server.session.step > 5, 20)
+    assert wait_until(lambda: server.session is not old and server.session.step > 5, 20)
     session = server.session
     assert session.config.env == "mountaincar" and session.config.method == "hg_dagger"
     assert old.recorder.metadata["status"] == "complete"  # the old session was closed and kept
     page.wait_for_function("window.__studio.controls.method === 'hg_dagger'", timeout=10_000)
     assert "take over" in server.ui.help.content
     page.keyboard.down("ArrowLeft")
-    assert _wait(lambda: len(session.channel.held()) == 1, 5)
+    assert wait_until(lambda: len(session.channel.held()) == 1, 5)
     time.sleep(0.6)
     page.keyboard.up("ArrowLeft")
-    assert _wait(lambda: not session.channel.held(), 5)
+    assert wait_until(lambda: not session.channel.held(), 5)
     _caught_up(session)
     taken = [(step, action) for step, _, action in list(session.learner.received)]
     assert len(taken) >= 8 and all(action is not None and action.tolist() == [-1.0] for _, action in taken)
