@@ -52,6 +52,28 @@ REALTIME_WINDOW = 3  # real time: an answer may be for any of the last 3 steps a
 TEACHER_KINDS = {"feedback": "h", "action": "action", "none": None}
 
 
+API_DESCRIPTION = """Status of the teaching studio, its recorded sessions (read-only), and two websockets
+(which OpenAPI cannot list, so they are described here).
+
+**`WS /ws/teacher?client=NAME[&obs=png][&token=TOKEN]`**: a scripted teacher (`studio teach` is one).
+The server sends `hello` (session, env, method, action_dim, clock, seed, steps, and `state`: whether the
+true state is sent, only with `studio serve --allow-scripted-teacher`), then `episode` at each episode
+start (`context`: e.g. CarRacing's track, for scripted sessions), `step` every step (`step`, `episode`, `t`,
+`agent_action` in [-1, 1], `evaluating`, `state` for scripted sessions, `obs_png` with `obs=png`),
+`evaluation` (lockstep: returns on the fixed evaluation seeds), `end`, and `error` for a bad message.
+
+Answer a step with `{"type": "feedback", "step": N, "h": [-1|0|1, ...]}` (D-COACH),
+`{"type": "action", "step": N, "action": [...]}` (HG-DAgger, DAgger; values in [-1, 1]) or
+`{"type": "none", "step": N}`. With `--clock lockstep` each step waits for one answer to it (up to
+`--answer-timeout`); in real time an answer for one of the last 3 steps applies to the next step decided.
+A malformed, out-of-range, past, future or duplicate answer gets an `error` and changes nothing.
+
+**`WS /ws/browser?client=TAB`**: the page's keys and buttons, `{"type": "press"|"release", "control": KEY}`.
+
+With `--token`, every request and websocket presents it (`Authorization: Bearer TOKEN` or `?token=TOKEN`).
+"""
+
+
 def token_matches(token: str | None, headers, query) -> bool:
     """No token configured: everything is allowed. Else ``Authorization: Bearer <token>`` or
     ``?token=<token>`` must match (compared in constant time)."""
@@ -67,7 +89,7 @@ def token_matches(token: str | None, headers, query) -> bool:
 def create_app(studio, token: str | None = None) -> FastAPI:
     """``studio``: the running StudioApp (its ``session`` and ``controls_for_page()``). With a
     ``token``, every HTTP request and websocket must present it (401 / close code 1008)."""
-    app = FastAPI(title="studio API", description="Status of the teaching studio, its recorded sessions (read-only) and the browser's key channel.")
+    app = FastAPI(title="studio API", description=API_DESCRIPTION)
     app.state.browsers = set()
     app.state.teacher_numbers = itertools.count(1)
 
