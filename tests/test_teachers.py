@@ -120,3 +120,23 @@ def test_custom_oracle_by_module_path():
         load_oracle("no_such_module:f", "pendulum")
     with pytest.raises(StudioError, match="no function"):
         load_oracle("studio.teachers.oracles:nothing", "pendulum")
+
+
+@pytest.mark.parametrize("task", ["pendulum", "mountaincar", "carracing"])
+def test_a_mirror_env_gives_the_oracle_exactly_what_the_real_env_does(task):
+    """`studio teach` rebuilds the server's env from the state it receives: the oracle's answers
+    must be bit-identical to the ones on the real env, step after step."""
+    import json
+
+    from studio.teachers.mirror import MirrorEnv, teacher_context
+
+    env, mirror, oracle = make_env(task), MirrorEnv(task), ORACLES[task]
+    _, info = env.reset(seed=3)
+    mirror.set_context(json.loads(json.dumps(teacher_context(env))))  # through JSON, as over the websocket
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        mirror.set_state(json.loads(json.dumps([float(v) for v in info["state"]])))
+        np.testing.assert_array_equal(mirror.normalize_action(oracle(mirror.env)), env.normalize_action(oracle(env.env)))
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+    env.close()
+    mirror.close()
