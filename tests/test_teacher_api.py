@@ -4,6 +4,7 @@ reply and changes nothing, the session keeps stepping, and it records exactly th
 import json
 import socket
 import time
+import urllib.request
 
 import numpy as np
 import pytest
@@ -149,6 +150,10 @@ def test_lockstep_waits_for_a_teacher_and_times_out_without_an_answer(tmp_path):
         steps_then = session.step
         time.sleep(0.8)
         assert session.step == steps_then  # the teacher left: it waits again
+        status = json.loads(urllib.request.urlopen(f"http://127.0.0.1:{server.api_port}/api/status", timeout=10).read())
+        assert status["clock"] == "lockstep" and status["waiting_for_teacher"] and status["teachers"] == []
+        assert status["step"] == steps_then - 1  # the last step done; the next one waits for its answer
+        assert [e["step"] for e in status["evaluations"]] == [0]
     assert any(e["type"] == "timeout" and e["step"] == 1 for e in _events(session))
 
 

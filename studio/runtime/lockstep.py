@@ -21,7 +21,6 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
@@ -35,6 +34,23 @@ from studio.teachers import Correction
 from studio.teachers.mirror import teacher_context
 
 WAIT_SLICE = 0.05  # seconds between checks for a stop or a teacher while waiting
+
+
+class _LearnerView:
+    """What the API reads of a real-time session's learner thread, for the run's learners."""
+
+    def __init__(self, run: SeedRun) -> None:
+        self._run = run
+        self.error: str | None = None
+        self.received: deque = deque(maxlen=100_000)  # (step, h, teacher action) of each step with feedback
+
+    @property
+    def wm_iterations(self) -> int:
+        return self._run.world_model.trainer.iterations
+
+    @property
+    def loss_curve(self) -> list:
+        return []
 
 
 class LockstepSession:
@@ -60,7 +76,7 @@ class LockstepSession:
             "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
             "clock": "lockstep", "config": config.to_dict(), "versions": _versions(),
         })
-        self.learner = SimpleNamespace(error=None, loss_curve=[], received=deque(maxlen=100_000))
+        self.learner = _LearnerView(self.run)
         self.episodes: list[EpisodeSummary] = []
         self.evaluations: list[dict] = []
         self.periods: deque = deque(maxlen=100_000)
