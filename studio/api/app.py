@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 
 from studio.errors import StudioError
-from studio.sessions.catalog import SessionNotFound, list_files, list_sessions, read_metadata, session_file, session_folder
+from studio.sessions.catalog import SessionNotFound, effective_status, list_files, list_sessions, read_metadata, session_file, session_folder
 
 CLIENT_ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 MAX_MESSAGE = 4096
@@ -128,7 +128,7 @@ def create_app(studio, token: str | None = None) -> FastAPI:
         """One session's session.json and the names of its files."""
         folder = _or_http_error(lambda: session_folder(sessions_root(), session_id))
         metadata = _or_http_error(lambda: read_metadata(folder))
-        return {"id": session_id, "metadata": metadata, "files": list_files(folder)}
+        return {"id": session_id, "status": effective_status(metadata), "metadata": metadata, "files": list_files(folder)}
 
     @app.get("/api/sessions/{session_id}/files/{name:path}")
     def session_download(session_id: str, name: str) -> FileResponse:

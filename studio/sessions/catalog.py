@@ -8,8 +8,13 @@ safe parts with no ``..``, and the resolved path must stay inside the session's 
 from __future__ import annotations
 
 import json
+import os
 import re
+import socket
+import zipfile
 from pathlib import Path
+
+import numpy as np
 
 from studio.errors import StudioError
 
@@ -50,6 +55,43 @@ def read_metadata(folder: Path) -> dict:
     return data
 
 
+def effective_status(metadata: dict) -> str:
+    """The recorded status, except that a "running" session whose process has died (on this host)
+    is "crashed": nothing closed it, so readers must take it as it is."""
+    from studio.sessions.recorder import process_start_time
+
+    status = metadata.get("status")
+    if status != "running":
+        return str(status)
+    pid = metadata.get("pid")
+    if metadata.get("host") != socket.gethostname() or not isinstance(pid, int):
+        return "running"  # another machine's session: it cannot be told from here
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return "crashed"
+    except PermissionError:
+        pass  # alive, someone else's
+    started = metadata.get("pid_started")
+    if started is not None and process_start_time(pid) != started:
+        return "crashed"  # the pid now belongs to another process
+    return "running"
+
+
+def count_steps(folder: Path) -> int:
+    """Steps on disk (closed chunks), read from each chunk's step column; a damaged chunk counts 0."""
+    total = 0
+    for chunk in sorted((Path(folder) / "steps").glob("*.npz")):
+        if ".tmp" in chunk.name:
+            continue
+        try:
+            with np.load(chunk) as data:
+                total += len(data["step"])
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
+            continue
+    return total
+
+
 def list_sessions(root: Path | str) -> list[dict]:
     """One summary per session folder under ``root``, oldest first; an unreadable session.json gives
     a row with status 'unreadable' and the reason, never an exception."""
@@ -67,8 +109,27 @@ def list_sessions(root: Path | str) -> list[dict]:
             continue
         row = {field: metadata.get(field) for field in SUMMARY_FIELDS}
         row["id"] = folder.name
+        row["status"] = effective_status(metadata)
+        if row["steps"] is None:  # not closed (running or crashed): count what is on disk
+            row["steps"] = count_steps(folder)
         rows.append(row)
     return rows
+
+
+def read_events(folder: Path) -> list[dict]:
+    """events.jsonl as a list; a line cut short by a crash (or otherwise not JSON) is skipped."""
+    path = Path(folder) / "events.jsonl"
+    if not path.exists():
+        return []
+    events = []
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            event = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(event, dict):
+            events.append(event)
+    return events
 
 
 def list_files(folder: Path) -> list[str]:

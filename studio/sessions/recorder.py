@@ -18,6 +18,7 @@ import json
 import os
 import queue
 import secrets
+import socket
 import subprocess
 import threading
 import time
@@ -43,6 +44,21 @@ def _git_sha() -> str | None:
                              cwd=Path(__file__).resolve().parent)
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def process_identity() -> dict:
+    """Who writes the folder: host, pid and the process's start time (so that a reader can tell
+    a live session from one whose process died, even if the pid has been reused)."""
+    return {"host": socket.gethostname(), "pid": os.getpid(), "pid_started": process_start_time(os.getpid())}
+
+
+def process_start_time(pid: int) -> int | None:
+    """The process's start time in clock ticks since boot (Linux /proc), or None where unknown."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(fields[19])  # field 22 of stat; the first two (pid, comm) are before the ')'
+    except (OSError, IndexError, ValueError):
         return None
 
 
@@ -73,7 +89,7 @@ class Recorder:
     def __init__(self, folder: Path, metadata: dict) -> None:
         self.folder = Path(folder)
         (self.folder / "steps").mkdir(parents=True, exist_ok=False)
-        self.metadata = dict(metadata, started=time.time(), status="running", git_sha=_git_sha())
+        self.metadata = dict(metadata, started=time.time(), status="running", git_sha=_git_sha(), **process_identity())
         write_json_atomic(self.folder / "session.json", self.metadata)
         self._queue: queue.Queue = queue.Queue()
         self._rows: list[dict] = []
