@@ -238,8 +238,8 @@ class SeedRun:
 
     def finish_step(self, correction: Correction) -> dict:
         """Apply the teacher's answer to the step begun; returns what happened (``executed``,
-        ``reward``, ``gave``, ``episode_end``: the finished episode's row or None, ``evaluated``:
-        the new evaluation point or None)."""
+        ``reward``, ``gave``, ``episode_end``: the finished episode's row or None, ``terminal``: its
+        last observation and how it ended, ``evaluated``: the new evaluation point or None)."""
         step, agent_action = self.step, self.agent_action
         executed = self.learner.executed_action(agent_action, correction.action, step - 1)
         frames, actions, valid = self.history.snapshot()
@@ -253,7 +253,9 @@ class SeedRun:
         self.episode_return += reward
         self.obs, self.state = obs, info["state"]
         episode_end = evaluated = None
+        terminal = None
         if terminated or truncated:
+            terminal = {"obs": obs, "terminated": bool(terminated), "truncated": bool(truncated)}
             episode_end = {"step": step, "return": self.episode_return, "feedback_steps": self.episode_feedback}
             self.episodes.append(episode_end)
             self.learner.end_episode()
@@ -265,7 +267,8 @@ class SeedRun:
         if step % self.config.eval_every == 0 or step == self.config.steps:
             evaluated = {"step": step, "returns": evaluate_policy(self.network, self.eval_env, self.config.eval_episodes, self.config)}
             self.curve.append(evaluated)
-        return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end, "evaluated": evaluated}
+        return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end,
+                "terminal": terminal, "evaluated": evaluated}
 
     def close(self) -> dict:
         """Stop the world-model thread; the run's result (as ``run_seed`` returns it)."""

@@ -48,6 +48,20 @@ def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
         episodes = list(csv.DictReader(f))
     assert len(episodes) >= 2 and all(int(e["length"]) == 30 for e in episodes[:2])
     assert [e["type"] for e in read_events(folder) if e.get("client", "").startswith("teacher:probe")] == ["connect", "disconnect"]
+    # the exports read it too, up to its last flushed step; its cut-off last episode is truncated
+    from studio.sessions.export import export_csv, export_minari
+
+    export_csv(folder, tmp_path / "csv")
+    assert len((tmp_path / "csv" / "steps.csv").read_text().splitlines()) == len(steps["step"]) + 1
+    dataset_id, _ = export_minari(folder, tmp_path / "minari")
+    import minari
+
+    os.environ["MINARI_DATASETS_PATH"] = str(tmp_path / "minari")
+    try:
+        dataset = minari.load_dataset(dataset_id)
+        assert dataset.total_steps == len(steps["step"]) and list(dataset.iterate_episodes())[-1].truncations[-1]
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
     listing = subprocess.run([sys.executable, "-m", "studio.cli", "sessions", "--sessions", str(tmp_path)],
                              capture_output=True, text=True, timeout=60)
     assert listing.returncode == 0 and "crashed" in listing.stdout and folder.name in listing.stdout

@@ -190,6 +190,9 @@ class LockstepSession:
             "reward": outcome["reward"], "state": state,
         })
         if outcome["episode_end"] is not None:
+            terminal = outcome["terminal"]
+            self.recorder.terminal(run.episode - 1, _to_uint8(terminal["obs"]), terminated=terminal["terminated"],
+                                   truncated=terminal["truncated"])
             end = outcome["episode_end"]
             previous_end = self.episodes[-1].end_step if self.episodes else 0
             summary = EpisodeSummary(run.episode - 1, False, end["return"], step - previous_end, end["feedback_steps"], step)

@@ -250,6 +250,7 @@ class TeachingSession:
         self.view = View(self.step, self.episode, self.episode_step, self.evaluating, True, scene, obs, predicted,
                          agent_action, np.asarray(executed, np.float32), feedback if gave else None, self._taught)
         if terminated or truncated:
+            self.recorder.terminal(self.episode, _to_uint8(next_obs), terminated=terminated, truncated=truncated)
             self._end_episode()
             self._start_episode(evaluating=False)
 

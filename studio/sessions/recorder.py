@@ -6,6 +6,8 @@
                       true state, predicted frame, times), written to a temporary name and renamed
       episodes.csv    one row per episode, appended and flushed
       events.jsonl    key/button/client events with latency timestamps, appended and flushed
+      terminal/NNNNNN.npz  each finished episode's last observation (after its last action) and
+                      whether it terminated or was cut off (exports need both)
 
 Everything is append-only, so a crash loses at most the last second of steps.
 """
@@ -114,6 +116,10 @@ class Recorder:
     def event(self, event: dict) -> None:
         self._queue.put(("event", event))
 
+    def terminal(self, episode: int, obs: np.ndarray, *, terminated: bool, truncated: bool) -> None:
+        """The observation an episode ended on, and how it ended."""
+        self._queue.put(("terminal", (episode, np.asarray(obs), bool(terminated), bool(truncated))))
+
     def close(self, status: str = "complete") -> None:
         self._queue.put(("close", status))
         self._thread.join(timeout=30)
@@ -136,6 +142,8 @@ class Recorder:
                 elif kind == "event":
                     self._events.write(json.dumps(payload, default=_jsonable) + "\n")
                     self._events.flush()
+                elif kind == "terminal":
+                    self._write_terminal(*payload)
                 elif kind == "close":
                     self._flush_steps()
                     self._episodes.close()
@@ -148,6 +156,14 @@ class Recorder:
                     last_flush = time.monotonic()
             except Exception as exc:  # a full disk must not stop the session; say so in the UI
                 self.error = f"recording failed: {type(exc).__name__}: {exc}"
+
+    def _write_terminal(self, episode: int, obs: np.ndarray, terminated: bool, truncated: bool) -> None:
+        folder = self.folder / "terminal"
+        folder.mkdir(exist_ok=True)
+        path = folder / f"{episode:06d}.npz"
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        np.savez_compressed(tmp, obs=obs, terminated=terminated, truncated=truncated)
+        os.replace(tmp, path)
 
     def _flush_steps(self) -> None:
         if not self._rows:
