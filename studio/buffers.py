@@ -68,7 +68,28 @@ class History:
         return self.frames.copy(), self.actions.copy(), self.valid.copy()
 
 
-class SequenceBuffer:
+class _CompactPickle:
+    """Pickles only the filled rows of a ring buffer's preallocated arrays (a checkpoint of a
+    short session must not carry hundreds of MB of zeros); unpickling allocates them again."""
+
+    _ring: dict[str, float] = {}  # array attribute -> the value of its unused rows
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        for name in self._ring:
+            state[name] = state[name][: len(self)].copy()
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        for name, fill in self._ring.items():
+            rows = state[name]
+            full = np.full((state["capacity"], *rows.shape[1:]), fill, dtype=rows.dtype)
+            full[: len(rows)] = rows
+            state[name] = full
+        self.__dict__.update(state)
+
+
+class SequenceBuffer(_CompactPickle):
     """Ring buffer of transitions for world-model training.
 
     Record j holds frame o_j and the action a_j executed from it (NaN-free zeros for an
@@ -80,6 +101,8 @@ class SequenceBuffer:
         action_dim: action dimensions.
         rng: the generator that samples windows.
     """
+
+    _ring = {"frames": 0, "actions": 0.0, "has_action": False, "episode": -1}
 
     def __init__(self, capacity: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64) -> None:
         self.capacity = capacity
@@ -150,7 +173,7 @@ class SequenceBuffer:
         return SequenceBatch(_to_float(self.frames[idx]), torch.from_numpy(self.actions[idx[:, :-1]]))
 
 
-class FeedbackBuffer:
+class FeedbackBuffer(_CompactPickle):
     """The corrections a policy learns from, each with the raw history it was given in.
 
     Args:
@@ -159,6 +182,8 @@ class FeedbackBuffer:
         action_dim: action dimensions.
         rng: the generator that samples mini-batches.
     """
+
+    _ring = {"frames": 0, "actions": 0.0, "valid": 0.0, "targets": 0.0}
 
     def __init__(self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64) -> None:
         self.capacity = capacity

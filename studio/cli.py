@@ -174,6 +174,9 @@ def _serve_parser(sub) -> None:
     p.add_argument("--participant", default=None, help="pseudonymous participant id recorded with the session")
     p.add_argument("--hz", type=float, default=20.0, help="control-loop rate")
     p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
+    p.add_argument("--resume", default=None, metavar="SESSION_ID",
+                   help="continue a recorded session (crashed or closed) from its last checkpoint: its env, method, "
+                        "seed and settings, its network, optimisers and buffers; the step count and curves go on")
     auto = p.add_argument_group("scripted teachers and automation (see `studio teach`)")
     auto.add_argument("--clock", default="realtime", choices=CLOCKS,
                       help="realtime: a fixed --hz clock that never waits; lockstep: each step waits for the scripted teacher's "
@@ -211,6 +214,8 @@ def _run_serve(args) -> int:
         raise StudioError("--port and --api-port must differ")
     if args.participant is not None and not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", args.participant):
         raise StudioError(f"--participant {args.participant!r}: use 1-32 letters, digits, '_' or '-' (a pseudonymous id, e.g. P03)")
+    if args.resume is not None:
+        return _resume_serve(args, token)
     make_env(args.env, episode_steps=args.episode_steps).close()  # fail fast on a bad env id
     _check_output_folder(args.sessions)
     if args.clock != "lockstep" and (args.steps is not None):
@@ -344,6 +349,32 @@ def _run_export(args) -> int:
     dataset_id, path = export_minari(folder, out, args.dataset_id)
     print(f"wrote the Minari dataset {dataset_id} to {path}; load it with: "
           f"MINARI_DATASETS_PATH={out} python -c \"import minari; print(minari.load_dataset('{dataset_id}'))\"")
+    return 0
+
+
+def _resume_serve(args, token: str | None) -> int:
+    import dataclasses
+
+    from studio.config import serve_config_from_dict
+    from studio.serve import serve
+    from studio.sessions.catalog import effective_status, read_metadata, session_folder
+
+    chosen = [flag for flag, value, default in (("--env", args.env, "pendulum"), ("--method", args.method, "dcoach"),
+                                                 ("--arch", args.arch, "full"), ("--seed", args.seed, 0),
+                                                 ("--episode-steps", args.episode_steps, None), ("--clock", args.clock, "realtime"))
+              if value != default]
+    if chosen:
+        raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
+    folder = session_folder(args.sessions, args.resume)
+    metadata = read_metadata(folder)
+    status = effective_status(metadata)
+    if status == "running":
+        raise StudioError(f"session {args.resume} is still running (pid {metadata.get('pid')}); stop it before resuming")
+    if metadata.get("clock") == "lockstep":
+        raise StudioError(f"session {args.resume} ran in lockstep; a lockstep run cannot be resumed (start a new one)")
+    config = dataclasses.replace(serve_config_from_dict(metadata.get("config")), sessions_dir=str(args.sessions))
+    serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
+          browser_ui=not args.no_browser_ui, resume=folder)
     return 0
 
 

@@ -310,6 +310,20 @@ class ServeConfig:
                               model=self.model, world_model=self.world_model, dcoach=self.dcoach, imitation=self.imitation)
 
 
+def serve_config_from_dict(values: dict) -> "ServeConfig":
+    """The ServeConfig a session recorded in its session.json (``ServeConfig.to_dict()``)."""
+    nested = {"model": ModelConfig, "world_model": WorldModelConfig, "dcoach": DCoachConfig, "imitation": ImitationConfig}
+    known = {f.name for f in dataclasses.fields(ServeConfig)}
+    if not isinstance(values, dict) or set(values) - known:
+        extra = sorted(set(values) - known) if isinstance(values, dict) else values
+        raise StudioError(f"the recorded config has fields this studio does not know ({extra}); resume it with the studio version that recorded it")
+    try:
+        parts = {k: (nested[k](**v) if k in nested else v) for k, v in values.items()}
+        return ServeConfig(**parts)
+    except TypeError as exc:
+        raise StudioError(f"the recorded config does not fit this studio ({exc})") from None
+
+
 SERVE_METHODS = ("dcoach", "hg_dagger")
 CLOCKS = ("realtime", "lockstep")
 UNLIMITED_STEPS = 10**12

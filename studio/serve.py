@@ -20,24 +20,38 @@ from studio.config import ServeConfig
 from studio.errors import StudioError
 
 
-def make_session(config: ServeConfig):
-    """A real-time TeachingSession or, with clock "lockstep", a LockstepSession."""
+def make_session(config: ServeConfig, resume=None):
+    """A real-time TeachingSession (continuing the folder ``resume``, if given) or, with clock
+    "lockstep", a LockstepSession."""
     if config.clock == "lockstep":
+        if resume is not None:
+            raise StudioError("a lockstep session reproduces a simulate run from its start: it cannot be resumed")
         from studio.runtime.lockstep import LockstepSession
 
         return LockstepSession(config)
     from studio.runtime.session import TeachingSession
 
-    return TeachingSession(config)
+    return TeachingSession(config, resume=resume)
+
+
+def _factory(resume):
+    """The UI's session factory: the first session resumes ``resume``; later ones are new."""
+    pending = [resume]
+
+    def make(config: ServeConfig):
+        folder, pending[0] = pending[0], None
+        return make_session(config, resume=folder)
+
+    return make
 
 
 class HeadlessStudio:
     """What the API needs of the studio when no browser UI runs: the session and its controls."""
 
-    def __init__(self, config: ServeConfig) -> None:
+    def __init__(self, config: ServeConfig, resume=None) -> None:
         from studio.runtime.keys import controls
 
-        self.session = make_session(config)
+        self.session = make_session(config, resume=resume)
         self._controls = controls(config.env, self.session.action_dim)
 
     def control_map(self) -> dict:
@@ -60,8 +74,9 @@ class StudioServer:
     """
 
     def __init__(self, config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-                 token: str | None = None, browser_ui: bool = True) -> None:
+                 token: str | None = None, browser_ui: bool = True, resume=None) -> None:
         self.config, self.host, self.port, self.api_port, self.token = config, host, port, api_port, token
+        self.resume = resume
         self.browser_ui = browser_ui and config.clock == "realtime"
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
         self.ui = None
@@ -79,10 +94,10 @@ class StudioServer:
             from studio.ui.app import StudioApp
 
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
-                self.ui = StudioApp(session_factory=make_session, config=self.config, host=self.ui_host, port=self.port,
+                self.ui = StudioApp(session_factory=_factory(self.resume), config=self.config, host=self.ui_host, port=self.port,
                                     api_port=self.api_port, api_token=self.token)
         else:
-            self.ui = HeadlessStudio(self.config)
+            self.ui = HeadlessStudio(self.config, resume=self.resume)
         try:
             self.api = ApiServer(create_app(self.ui, token=self.token), host=self.host, port=self.api_port)
             self.api.start()
@@ -124,13 +139,14 @@ def is_loopback(host: str) -> bool:
 
 
 def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-          token: str | None = None, browser_ui: bool = True) -> None:
+          token: str | None = None, browser_ui: bool = True, resume=None) -> None:
     """Run until SIGINT/SIGTERM (or, lockstep with ``steps``, until they are done); the session is
     closed (and its folder completed) on the way out."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui) as server:
+    with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui,
+                      resume=resume) as server:
         what = f"{config.env}, {config.method}"
         if config.clock == "lockstep":
             what += f", lockstep{f' for {config.steps} steps' if config.steps else ''}: waiting for `studio teach --url {server.api_url}`"
@@ -138,7 +154,8 @@ def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api
             where = f"{server.url}  ({what}; API on :{api_port}"
         else:
             where = f"the API on {server.api_url}  ({what}; no browser UI"
-        print(f"studio: serving {where}; recording to {server.session.folder}; Ctrl-C stops)", flush=True)
+        verb = f"continuing {server.session.folder} after step {server.session.resumed_from}" if resume else f"recording to {server.session.folder}"
+        print(f"studio: serving {where}; {verb}; Ctrl-C stops)", flush=True)
         finished = getattr(server.session, "finished", None)
         while not stop.wait(0.2):
             if finished is not None and finished.is_set():

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import queue
 import threading
 import time
 import traceback
 from collections import deque
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -49,6 +51,19 @@ class EpisodeEnd(NamedTuple):
     train: bool
 
 
+class Checkpoint(NamedTuple):
+    """Write the learner's whole state (network, optimisers, buffers, counters) to ``path``."""
+
+    path: Path
+
+
+CHECKPOINT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    pass
+
+
 class LearnerThread:
     """Trains a private copy of ``network``; ``snapshot()`` gives the latest published weights.
 
@@ -67,6 +82,7 @@ class LearnerThread:
                                     history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]))
         self.inbox: queue.Queue = queue.Queue()
         self.error: str | None = None
+        self.checkpoint_error: str | None = None
         self.loss_curve: list[tuple[int, float]] = []  # (world-model iteration, mean loss)
         self.received: deque = deque(maxlen=100_000)  # (step, h, teacher action) of each policy step with feedback
         self.handled_step = 0  # the last control-loop step whose record the thread has handled
@@ -85,8 +101,29 @@ class LearnerThread:
         self._thread.start()
 
     def stop(self) -> None:
+        """Stop after handling what the control loop sent (a final checkpoint included)."""
         self._stop.set()
-        self._thread.join(timeout=30)
+        self._thread.join(timeout=60)
+
+    def restore(self, path: Path) -> None:
+        """Take the state a ``Checkpoint`` wrote (before ``start``)."""
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)  # our own file, in the session folder
+        except Exception as exc:  # a truncated or foreign file
+            raise CheckpointError(f"{path} cannot be read: {type(exc).__name__}: {exc}") from None
+        if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
+            raise CheckpointError(f"{path} is not a studio learner checkpoint (version {CHECKPOINT_VERSION})")
+        self.network, self.trainer, self.learner = state["network"], state["trainer"], state["learner"]
+        self.loss_curve = state["loss_curve"]
+        self.handled_step = state["handled_step"]
+        self._dirty = True
+
+    def _save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save({"version": CHECKPOINT_VERSION, "network": self.network, "trainer": self.trainer,
+                    "learner": self.learner, "loss_curve": self.loss_curve, "handled_step": self.handled_step}, tmp)
+        os.replace(tmp, path)
 
     @property
     def wm_iterations(self) -> int:
@@ -114,6 +151,11 @@ class LearnerThread:
             except Exception as exc:  # shown in the UI; the control loop and recorder go on
                 self.error = f"{type(exc).__name__}: {exc}"
                 traceback.print_exc()
+        try:  # what the control loop sent before it stopped, the final checkpoint last
+            self._drain(block=False)
+        except Exception as exc:
+            self.error = f"{type(exc).__name__}: {exc}"
+            traceback.print_exc()
 
     def _can_train(self) -> bool:
         return self.error is None and self.learning.is_set() and self.trainer.ready()
@@ -129,6 +171,14 @@ class LearnerThread:
             self._handle(message)
 
     def _handle(self, message) -> None:
+        if isinstance(message, Checkpoint):
+            if self.error is None:  # never overwrite a good checkpoint with a broken learner
+                try:
+                    self._save(message.path)
+                    self.checkpoint_error = None
+                except Exception as exc:  # a full disk: learning goes on, the UI says the checkpoint failed
+                    self.checkpoint_error = f"checkpoint failed: {type(exc).__name__}: {exc}"
+            return
         if isinstance(message, EpisodeStart):
             self.trainer.buffer.start_episode(message.obs)
             return

@@ -26,11 +26,12 @@ from studio.config import ServeConfig
 from studio.envs import make_env
 from studio.model import Actor, Network
 from studio.runtime.feedback import Feedback, FeedbackChannel
-from studio.runtime.learner_thread import EpisodeEnd, EpisodeStart, LearnerThread, StepMessage
+from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StepMessage
 from studio.runtime.teachers import TeacherHub
 from studio.teachers.mirror import teacher_context
 from studio.learners import PolicyStep
 from studio.sessions import Recorder, new_session_id
+from studio.sessions.catalog import read_columns, read_episode_rows, read_metadata
 
 PERIODS_KEPT = 20 * 60 * 15  # control-loop periods kept for the benchmark (15 minutes at 20 Hz)
 
@@ -69,10 +70,13 @@ class TeachingSession:
     Args:
         config: env, method, seed, rate, model and learning configs.
         channel: where corrections come from (shared with the UI and the teacher API).
-        sessions_dir: the session folder is created inside it.
+        resume: an existing session folder to continue (``studio serve --resume``): its learner
+            checkpoint (network, optimisers, buffers), step and episode counters and curves; new
+            steps are appended to it.
     """
 
-    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True) -> None:
+    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
+                 resume: Path | None = None) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()
         self.teachers = TeacherHub()  # scripted teachers over /ws/teacher; answers apply to the next step
@@ -84,12 +88,17 @@ class TeachingSession:
         self.learner = LearnerThread(network=self.network, method=config.method, world_model=config.world_model,
                                      dcoach=config.dcoach, imitation=config.imitation, seed=config.seed)
         self.history = History(config.world_model.sequence_length, self.action_dim)
-        self.id = new_session_id(config.env, config.method)
-        self.folder = Path(config.sessions_dir) / self.id
-        self.recorder = Recorder(self.folder, {
-            "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-            "config": config.to_dict(), "versions": _versions(),
-        })
+        if resume is None:
+            self.id = new_session_id(config.env, config.method)
+            self.folder = Path(config.sessions_dir) / self.id
+            self.recorder = Recorder(self.folder, {
+                "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
+                "config": config.to_dict(), "versions": _versions(),
+            })
+        else:
+            self.folder, self.id = Path(resume), Path(resume).name
+            self.recorder = Recorder(self.folder, read_metadata(self.folder), resume=True)
+        self.checkpoint_path = self.folder / "checkpoints" / "learner.pt"
         self.episodes: list[EpisodeSummary] = []
         self.periods: deque = deque(maxlen=PERIODS_KEPT)
         self.applied: deque = deque(maxlen=100_000)  # (t_client ms, t_server s, t_step s, step) per applied feedback
@@ -104,6 +113,8 @@ class TeachingSession:
         self._reset_requested = False
         self._lock = threading.Lock()
         self._taught = 0.0
+        if resume is not None:
+            self._continue()
         self._start_episode(evaluating=False)
         self.learner.start()
         self._thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
@@ -133,6 +144,7 @@ class TeachingSession:
     def close(self, status: str = "complete") -> None:
         self._stop.set()
         self._thread.join(timeout=10)
+        self.learner.inbox.put(Checkpoint(self.checkpoint_path))  # handled after every step sent before it
         self.learner.stop()
         self.recorder.close(status)
         self.env.close()
@@ -185,7 +197,34 @@ class TeachingSession:
                                  self.episode_feedback, self.step)
         self.episodes.append(summary)
         self.learner.inbox.put(EpisodeEnd(train=not self.evaluating))
+        if not self.evaluating:
+            self.learner.inbox.put(Checkpoint(self.checkpoint_path))
         self.recorder.episode(episode_row(summary, time.time() - self.episode_started))
+
+    def _continue(self) -> None:
+        """Pick up a recorded session: counters and curves from its folder, the learner from its
+        checkpoint (the steps after the last checkpoint are kept on disk but not relearned)."""
+        steps = read_columns(self.folder, ("step", "episode", "eval"))
+        if len(steps["step"]):
+            self.step, self.episode = int(steps["step"].max()), int(steps["episode"].max())
+            self._taught = float(np.sum(~steps["eval"].astype(bool))) / self.config.hz
+        for row in read_episode_rows(self.folder):
+            self.episodes.append(EpisodeSummary(row["episode"], bool(row["eval"]), row["return"], row["length"],
+                                                row["feedback_steps"], row["first_step"] + row["length"] - 1))
+        restored = self.checkpoint_path.exists()
+        if restored:
+            self.learner.restore(self.checkpoint_path)
+            self.network.load_state_dict(self.learner.network.state_dict())
+        # steps that happened but were lost with the crash's last second keep their numbers: the
+        # count goes on after the latest step anything recorded (steps, episodes, the checkpoint)
+        if self.episodes:
+            self.step = max(self.step, self.episodes[-1].end_step)
+            self.episode = max(self.episode, self.episodes[-1].episode)
+        if restored:
+            self.step = max(self.step, self.learner.handled_step)
+        self.resumed_from = self.step
+        self.recorder.event({"type": "resume", "wall": time.time(), "step": self.step, "episode": self.episode,
+                             "checkpoint": restored, "checkpoint_step": self.learner.handled_step if restored else None})
 
     def _load_snapshot(self) -> None:
         published = self.learner.snapshot(self._snapshot_version)

@@ -116,6 +116,42 @@ def list_sessions(root: Path | str) -> list[dict]:
     return rows
 
 
+def read_columns(folder: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Only ``columns`` of every readable steps chunk, concatenated (cheap: no images)."""
+    parts: dict[str, list] = {c: [] for c in columns}
+    for chunk in sorted((Path(folder) / "steps").glob("*.npz")):
+        if ".tmp" in chunk.name:
+            continue
+        try:
+            with np.load(chunk) as data:
+                values = {c: data[c] for c in columns}
+        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
+            continue
+        for c in columns:
+            parts[c].append(values[c])
+    return {c: np.concatenate(v) if v else np.zeros(0) for c, v in parts.items()}
+
+
+def read_episode_rows(folder: Path) -> list[dict]:
+    """episodes.csv with numbers parsed; a row cut short by a crash (or malformed) is skipped."""
+    import csv
+
+    path = Path(folder) / "episodes.csv"
+    if not path.exists():
+        return []
+    rows = []
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            try:
+                rows.append({"episode": int(row["episode"]), "eval": int(row["eval"]), "return": float(row["return"]),
+                             "length": int(row["length"]), "feedback_steps": int(row["feedback_steps"]),
+                             "first_step": int(row["first_step"]), "duration_s": float(row["duration_s"]),
+                             "wall_end": float(row["wall_end"])})
+            except (KeyError, TypeError, ValueError):
+                continue
+    return rows
+
+
 def read_events(folder: Path) -> list[dict]:
     """events.jsonl as a list; a line cut short by a crash (or otherwise not JSON) is skipped."""
     path = Path(folder) / "events.jsonl"

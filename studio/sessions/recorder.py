@@ -80,27 +80,54 @@ def _jsonable(value):
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
+def _drop_partial_line(path: Path) -> None:
+    """Truncate ``path`` after its last newline (nothing if it ends with one or does not exist)."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with open(path, "r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 class Recorder:
     """Writes a session folder from a background thread; ``step``/``episode``/``event`` never block.
 
     Args:
-        folder: the session folder (created).
-        metadata: what session.json holds besides status and times.
+        folder: the session folder (created; with ``resume``, an existing one that is appended to).
+        metadata: what session.json holds besides status and times (with ``resume``: the folder's
+            own session.json, which gains a ``resumed`` entry).
+        resume: continue an existing folder: new chunks after the last, rows and events appended.
     """
 
-    def __init__(self, folder: Path, metadata: dict) -> None:
+    def __init__(self, folder: Path, metadata: dict, *, resume: bool = False) -> None:
         self.folder = Path(folder)
-        (self.folder / "steps").mkdir(parents=True, exist_ok=False)
-        self.metadata = dict(metadata, started=time.time(), status="running", git_sha=_git_sha(), **process_identity())
+        self.steps_written = 0
+        self._chunk = 0
+        if resume:
+            chunks = [p for p in (self.folder / "steps").glob("*.npz") if ".tmp" not in p.name]
+            self._chunk = max((int(p.stem) for p in chunks if p.stem.isdigit()), default=0)
+            resumed = list(metadata.get("resumed", [])) + [{"at": time.time(), "previous_status": metadata.get("status")}]
+            self.metadata = dict(metadata, status="running", resumed=resumed, **process_identity())
+            self.metadata.pop("ended", None)
+            from studio.sessions.catalog import count_steps
+
+            self.steps_written = count_steps(self.folder)
+            for name in ("episodes.csv", "events.jsonl"):
+                _drop_partial_line(self.folder / name)  # a crash may have cut the last line short
+        else:
+            (self.folder / "steps").mkdir(parents=True, exist_ok=False)
+            self.metadata = dict(metadata, started=time.time(), status="running", git_sha=_git_sha(), **process_identity())
         write_json_atomic(self.folder / "session.json", self.metadata)
         self._queue: queue.Queue = queue.Queue()
         self._rows: list[dict] = []
-        self._chunk = 0
-        self.steps_written = 0
         self.error: str | None = None
-        self._episodes = open(self.folder / "episodes.csv", "w", newline="")
+        episodes = self.folder / "episodes.csv"
+        fresh = not (resume and episodes.exists() and episodes.stat().st_size > 0)
+        self._episodes = open(episodes, "w" if fresh else "a", newline="")
         self._episode_writer = csv.DictWriter(self._episodes, fieldnames=EPISODE_FIELDS)
-        self._episode_writer.writeheader()
+        if fresh:
+            self._episode_writer.writeheader()
         self._episodes.flush()
         self._events = open(self.folder / "events.jsonl", "a")
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)

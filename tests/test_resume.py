@@ -1,0 +1,126 @@
+"""`studio serve --resume`: a session killed with -9 continues from its last checkpoint, with its
+learner (network, optimisers, buffers), its step count and its curves."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+from helpers import free_port, wait_until
+from websockets.sync.client import connect
+
+from studio.config import serve_config_from_dict
+from studio.runtime.session import TeachingSession
+from studio.sessions.catalog import effective_status, read_columns, read_episode_rows, read_events, read_metadata
+
+
+def _serve(*args):
+    return subprocess.Popen([sys.executable, "-m", "studio.cli", "serve", "--no-browser-ui", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def resume_event(folder):
+    return next(e for e in read_events(folder) if e["type"] == "resume")
+
+
+def _answers(port: int) -> bool:
+    import urllib.request
+
+    try:
+        urllib.request.urlopen(f"http://127.0.0.1:{port}/api/status", timeout=2).read()
+        return True
+    except OSError:
+        return False
+
+
+def test_a_killed_session_resumes_with_its_learner_steps_and_curves(tmp_path):
+    port = free_port()
+    serve = _serve("--env", "mountaincar", "--episode-steps", "30", "--api-port", str(port), "--sessions", str(tmp_path))
+    try:
+        assert wait_until(lambda: _answers(port), 60)
+        (folder,) = tmp_path.iterdir()
+        with connect(f"ws://127.0.0.1:{port}/ws/browser?client=tab-r", open_timeout=30) as ws:
+            ws.recv(timeout=10)
+            ws.send(json.dumps({"type": "press", "control": "ArrowRight", "source": "keyboard"}))
+            time.sleep(1.0)
+            ws.send(json.dumps({"type": "release", "control": "ArrowRight"}))
+        # two training episodes later a checkpoint holds what the corrections taught
+        assert wait_until(lambda: len(read_episode_rows(folder)) >= 3 and (folder / "checkpoints" / "learner.pt").exists(), 60)
+        time.sleep(1.5)
+        serve.send_signal(signal.SIGKILL)
+        serve.wait(timeout=30)
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+    assert effective_status(read_metadata(folder)) == "crashed"
+    checkpoint = torch.load(folder / "checkpoints" / "learner.pt", weights_only=False)
+    assert checkpoint["learner"].updates > 0 and checkpoint["learner"].buffer.total > 5  # the corrections are in it
+    recorded = read_columns(folder, ("step",))["step"]
+    episodes_before = read_episode_rows(folder)
+
+    config = serve_config_from_dict(read_metadata(folder)["config"])
+    session = TeachingSession(config, resume=folder)
+    try:
+        assert session.step >= recorded.max() and len(session.episodes) >= len(episodes_before)  # it steps already
+        learner = session.learner.learner
+        assert learner.updates == checkpoint["learner"].updates and learner.buffer.total == checkpoint["learner"].buffer.total
+        assert session.learner.trainer.iterations == checkpoint["trainer"].iterations
+        assert learner.optimizer.state_dict()["state"].keys() == checkpoint["learner"].optimizer.state_dict()["state"].keys()
+        for name, value in checkpoint["network"].state_dict().items():
+            torch.testing.assert_close(session.network.state_dict()[name], value)  # the actor starts from it
+        assert learner.network is session.learner.network  # one network, as before the crash
+        started = session.step
+        assert wait_until(lambda: session.step >= started + 32, 30)  # a whole new 30-step episode
+    finally:
+        session.close()
+    steps = read_columns(folder, ("step",))["step"]
+    lost = set(range(1, int(steps.max()) + 1)) - set(steps.tolist())
+    assert len(steps) == len(set(steps.tolist())) and np.all(np.diff(steps) > 0)  # no step twice, in order
+    resumed_at = resume_event(folder)["step"]
+    assert lost == set(range(int(recorded.max()) + 1, resumed_at + 1)) and len(lost) <= 30  # only the crash's last second
+    metadata = read_metadata(folder)
+    assert metadata["status"] == "complete" and metadata["resumed"][0]["previous_status"] == "running"
+    resume = resume_event(folder)
+    assert resume["checkpoint"] and resume["step"] == max(recorded.max(), episodes_before[-1]["first_step"] + 29)
+    rows = read_episode_rows(folder)
+    assert rows[: len(episodes_before)] == episodes_before
+    assert rows[len(episodes_before)]["first_step"] == resume["step"] + 1
+    assert rows[len(episodes_before)]["episode"] == resume["episode"] + 1
+
+
+def test_the_cli_resumes_and_refuses_what_it_cannot(tmp_path):
+    port = free_port()
+    first = _serve("--env", "pendulum", "--episode-steps", "20", "--api-port", str(port), "--sessions", str(tmp_path))
+    try:
+        assert wait_until(lambda: any(tmp_path.glob("*/steps/*.npz")), 60)
+        (folder,) = tmp_path.iterdir()
+        refused = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--resume", folder.name, "--sessions", str(tmp_path),
+                                  "--no-browser-ui", "--api-port", str(free_port())], capture_output=True, text=True, timeout=120)
+        assert refused.returncode == 2 and "still running" in refused.stderr
+    finally:
+        first.send_signal(signal.SIGTERM)
+        first.wait(timeout=60)
+    assert read_metadata(folder)["status"] == "complete"
+    for extra, complaint in ((["--env", "mountaincar"], "drop --env"), ([], None)):
+        args = ["--resume", folder.name, "--sessions", str(tmp_path), "--api-port", str(free_port()), *extra]
+        if complaint:
+            result = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--no-browser-ui", *args],
+                                    capture_output=True, text=True, timeout=120)
+            assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr
+            continue
+        second = _serve(*args)
+        try:
+            line = second.stdout.readline()
+            assert "continuing" in line and f"after step {int(read_columns(folder, ('step',))['step'].max())}" in line
+            time.sleep(1.0)
+        finally:
+            second.send_signal(signal.SIGTERM)
+            assert second.wait(timeout=60) == 0
+    assert read_metadata(folder)["status"] == "complete" and len(read_metadata(folder)["resumed"]) == 1
+    bad = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--resume", "../x", "--sessions", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "bad session id" in bad.stderr
+    assert np.all(np.diff(read_columns(folder, ("step",))["step"]) == 1)
