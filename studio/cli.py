@@ -378,6 +378,60 @@ def _resume_serve(args, token: str | None) -> int:
     return 0
 
 
+def _study_parser(sub) -> None:
+    p = sub.add_parser(
+        "study",
+        help="set up a user study: participants, counterbalanced conditions, consent, questionnaires",
+        description="Set up and check user studies. Each study is a folder under --studies with its study.json.",
+    )
+    actions = p.add_subparsers(dest="action", metavar="ACTION")
+    actions.required = True
+    init = actions.add_parser(
+        "init", help="write a new study file",
+        description=("Write studies/NAME/study.json: pseudonymous participant ids P01..PNN, a counterbalanced order of "
+                     "the conditions for each (AB/BA alternating; a balanced Latin square for more), the consent text and "
+                     "its version, the form fields and the NASA-TLX scales. Edit it by hand if you like: every load checks it."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    init.add_argument("name", help="the study's name (1-64 of A-Z a-z 0-9 _ -)")
+    init.add_argument("--participants", type=int, default=8, help="number of participants")
+    init.add_argument("--conditions", default="dcoach,hg_dagger", help="comma-separated methods, one condition each")
+    init.add_argument("--env", default="pendulum", help="the task every condition teaches")
+    init.add_argument("--time-limit", type=float, default=500.0, help="seconds of teaching per condition (the paper: 500)")
+    init.add_argument("--practice", type=float, default=60.0, help="seconds of practice before each condition")
+    init.add_argument("--episode-seconds", type=float, default=20.0, help="episode length in seconds (the paper: 20)")
+    init.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    init.set_defaults(run=_run_study_init)
+    show = actions.add_parser("show", help="check a study file and print its participants and orders",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    show.add_argument("name")
+    show.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    show.set_defaults(run=_run_study_show)
+
+
+def _run_study_init(args) -> int:
+    from studio.study.config import new_study, write_study
+
+    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    study = new_study(args.name, participants=args.participants, conditions=conditions, env=args.env,
+                      time_limit_s=args.time_limit, practice_s=args.practice, episode_seconds=args.episode_seconds)
+    path = write_study(args.studies, study)
+    print(f"wrote {path}: {len(study.participants)} participants, conditions {', '.join(study.conditions)}, "
+          f"{study.time_limit_s:g} s each after {study.practice_s:g} s of practice, on {study.env}")
+    return 0
+
+
+def _run_study_show(args) -> int:
+    from studio.study.config import load_study
+
+    study = load_study(args.studies, args.name)
+    print(f"study {study.name}: {study.env}, conditions {', '.join(study.conditions)}, {study.time_limit_s:g} s each, "
+          f"{study.practice_s:g} s practice, {study.episode_seconds:g} s episodes, consent version {study.consent_version}")
+    for participant, order in study.participants.items():
+        print(f"  {participant}  {' -> '.join(order)}")
+    return 0
+
+
 def _report_parser(sub) -> None:
     p = sub.add_parser(
         "report",
@@ -424,6 +478,7 @@ def build_parser() -> argparse.ArgumentParser:
     _teach_parser(sub)
     _sessions_parser(sub)
     _export_parser(sub)
+    _study_parser(sub)
     return parser
 
 

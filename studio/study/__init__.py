@@ -1,0 +1,1 @@
+"""User studies: the study file, counterbalancing, questionnaires and reports."""
