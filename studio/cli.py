@@ -432,6 +432,51 @@ def _run_study_show(args) -> int:
     return 0
 
 
+def _replay_parser(sub) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="scrub through a recorded session in the browser",
+        description=("Serve a page (http://127.0.0.1:PORT) that replays one session: the network's input and the world "
+                     "model's prediction at each step, the agent's and the executed action, the feedback and who gave it, "
+                     "a feedback timeline and the return per episode, with a slider, play, and jumps between corrections. "
+                     "Crashed sessions replay as far as they were recorded. Ctrl-C stops."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
+    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
+    p.add_argument("--port", type=int, default=8080, help="port of the page")
+    p.add_argument("--open", action="store_true", help="also open the page in this machine's web browser")
+    p.set_defaults(run=_run_replay)
+
+
+def _run_replay(args) -> int:
+    import signal
+    import threading
+    import webbrowser
+
+    from studio.serve import _check_port_free
+    from studio.sessions.catalog import session_folder
+    from studio.ui.replay import ReplayApp
+
+    folder = session_folder(args.sessions, args.session)
+    if not 1 <= args.port <= 65535:
+        raise StudioError(f"--port must be in 1..65535, got {args.port}")
+    _check_port_free("127.0.0.1", args.port, "--port")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    app = ReplayApp(folder, port=args.port)
+    url = f"http://127.0.0.1:{args.port}"
+    print(f"studio: replaying {folder.name} ({app.count} steps) at {url}; Ctrl-C stops", flush=True)
+    if args.open:
+        webbrowser.open(url)
+    try:
+        stop.wait()
+    finally:
+        app.close()
+    return 0
+
+
 def _report_parser(sub) -> None:
     p = sub.add_parser(
         "report",
@@ -479,6 +524,7 @@ def build_parser() -> argparse.ArgumentParser:
     _sessions_parser(sub)
     _export_parser(sub)
     _study_parser(sub)
+    _replay_parser(sub)
     return parser
 
 

@@ -62,6 +62,14 @@ def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
         assert dataset.total_steps == len(steps["step"]) and list(dataset.iterate_episodes())[-1].truncations[-1]
     finally:
         del os.environ["MINARI_DATASETS_PATH"]
+    from studio.ui.replay import ReplayApp
+
+    replay = ReplayApp(folder, port=free_port())  # the replay page opens it too
+    try:
+        replay.show(replay.count - 1)
+        assert replay.count == len(steps["step"]) and f"step **{len(steps['step'])}**" in replay.status.content
+    finally:
+        replay.close()
     listing = subprocess.run([sys.executable, "-m", "studio.cli", "sessions", "--sessions", str(tmp_path)],
                              capture_output=True, text=True, timeout=60)
     assert listing.returncode == 0 and "crashed" in listing.stdout and folder.name in listing.stdout
