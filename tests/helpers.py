@@ -49,3 +49,21 @@ def wait_until(predicate, timeout: float = 10.0) -> bool:
             return True
         time.sleep(0.05)
     return False
+
+
+def record_session(root, *, episode_steps: int, key: str, h: float, before: float, hold: float, after: float):
+    """A short real-time mountain-car session in ``root`` with ``key`` held (D-COACH h) in the middle;
+    returns its folder once closed."""
+    import time
+
+    from studio.config import serve_config
+    from studio.runtime.session import TeachingSession
+
+    session = TeachingSession(serve_config(env="mountaincar", sessions_dir=str(root), episode_steps=episode_steps))
+    time.sleep(before)
+    session.channel.press(client="tab-1", control=key, source="keyboard", h=np.array([h]))
+    time.sleep(hold)
+    session.channel.release(client="tab-1", control=key)
+    time.sleep(after)
+    session.close()
+    return session.folder

@@ -4,13 +4,11 @@ import csv
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
+from helpers import record_session
 
-from studio.config import serve_config
-from studio.runtime.session import TeachingSession
 from studio.sessions.export import export_csv, export_minari
 from studio.sessions.recorder import read_steps
 
@@ -18,15 +16,8 @@ from studio.sessions.recorder import read_steps
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A short real-time mountain-car session with a held key in the middle (three 20-step episodes and a bit)."""
-    root = tmp_path_factory.mktemp("sessions")
-    session = TeachingSession(serve_config(env="mountaincar", sessions_dir=str(root), episode_steps=20))
-    time.sleep(1.2)
-    session.channel.press(client="tab-1", control="ArrowRight", source="keyboard", h=np.array([1.0]))
-    time.sleep(0.6)
-    session.channel.release(client="tab-1", control="ArrowRight")
-    time.sleep(1.6)
-    session.close()
-    return session.folder
+    return record_session(tmp_path_factory.mktemp("sessions"), episode_steps=20, key="ArrowRight", h=1.0,
+                          before=1.2, hold=0.6, after=1.6)
 
 
 def test_csv_has_one_row_per_step_with_feedback_and_source(recorded, tmp_path):

@@ -1,27 +1,17 @@
 """`studio replay` in a real browser: the recorded frames under a slider, and jumps between corrections."""
 
-import time
 
 import numpy as np
 import pytest
-from helpers import free_port, wait_until
+from helpers import free_port, record_session, wait_until
 
-from studio.config import serve_config
-from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
 from studio.ui.replay import ReplayApp, _frame
 
 
 @pytest.fixture
 def recorded(tmp_path):
-    session = TeachingSession(serve_config(env="mountaincar", sessions_dir=str(tmp_path), episode_steps=25))
-    time.sleep(1.0)
-    session.channel.press(client="tab-1", control="ArrowLeft", source="keyboard", h=np.array([-1.0]))
-    time.sleep(0.5)
-    session.channel.release(client="tab-1", control="ArrowLeft")
-    time.sleep(1.0)
-    session.close()
-    return session.folder
+    return record_session(tmp_path, episode_steps=25, key="ArrowLeft", h=-1.0, before=1.0, hold=0.5, after=1.0)
 
 
 def test_the_replay_page_scrubs_and_jumps_to_corrections(recorded, browser_context):
