@@ -480,17 +480,23 @@ def _run_replay(args) -> int:
 def _report_parser(sub) -> None:
     p = sub.add_parser(
         "report",
-        help="compare simulate runs: one plot of all curves, one table of their figures",
+        help="compare simulate runs (one plot, one table), or report a user study (--study)",
         description=(
             "Put several `studio simulate` runs of one env side by side. Writes FOLDER/curves.png (every run's "
             "mean return with its min-max band), FOLDER/table.md, FOLDER/table.csv and FOLDER/report.json: "
             "per run the final normalised return (mean, min and max over seeds), final return, feedback steps, "
             "steps to a normalised mean of 0.9 and wall time; with --normalize-to, the final return as "
-            "(R - R_random) / (R_ref - R_random), as the paper's Table I does with DAgger-Full."
+            "(R - R_random) / (R_ref - R_random), as the paper's Table I does with DAgger-Full. With --study NAME "
+            "it reports a user study instead: FOLDER/report.md, curves.png, success.png, tlx.png, episodes.csv, answers.csv."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("runs", nargs="+", type=Path, metavar="RUN_DIR", help="folders written by `studio simulate --out`")
+    p.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR", help="folders written by `studio simulate --out`")
+    p.add_argument("--study", default=None, metavar="NAME",
+                   help="report a user study instead: learning curves and success per condition, feedback, NASA-TLX, "
+                        "preferences, tidy CSVs (see --studies, --sessions)")
+    p.add_argument("--studies", type=Path, default=Path("studies"), help="with --study: the folder that holds the studies")
+    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="with --study: the folder of the recorded sessions")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--title", default=None, help="title of the plot and the table (default: the env and the number of runs)")
     p.add_argument("--normalize-to", type=Path, default=None, metavar="RUN_DIR",
@@ -501,11 +507,32 @@ def _report_parser(sub) -> None:
 def _run_report(args) -> int:
     from studio.report import load_runs, write_report
 
+    if args.study is not None:
+        return _run_study_report(args)
+    if not args.runs:
+        raise StudioError("give the simulate run folders to compare (RUN_DIR ...), or --study NAME")
+
     runs, reference = load_runs(args.runs, args.normalize_to)
     _check_output_folder(args.out)
     write_report(args.out, runs, reference=reference, title=args.title)
     print((args.out / "table.md").read_text(), end="")
     print(f"wrote {args.out / 'table.md'}, {args.out / 'table.csv'}, {args.out / 'report.json'}, {args.out / 'curves.png'}")
+    return 0
+
+
+def _run_study_report(args) -> int:
+    from studio.study.config import load_study
+    from studio.study.report import write_study_report
+
+    if args.runs:
+        raise StudioError("--study reports a study: drop the RUN_DIR arguments")
+    study = load_study(args.studies, args.study)
+    _check_output_folder(args.out)
+    summary = write_study_report(study, args.studies, args.sessions, args.out)
+    print((args.out / "report.md").read_text(), end="")
+    print(f"wrote {args.out / 'report.md'}, curves.png, success.png, tlx.png, episodes.csv, answers.csv")
+    for problem in summary["problems"]:
+        print(f"studio: warning: {problem}", file=sys.stderr)
     return 0
 
 
