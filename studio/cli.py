@@ -177,6 +177,12 @@ def _serve_parser(sub) -> None:
     p.add_argument("--resume", default=None, metavar="SESSION_ID",
                    help="continue a recorded session (crashed or closed) from its last checkpoint: its env, method, "
                         "seed and settings, its network, optimisers and buffers; the step count and curves go on")
+    st = p.add_argument_group("user studies (see `studio study`)")
+    st.add_argument("--study", default=None, metavar="NAME",
+                    help="lead --participant through study NAME: consent, form, then per condition instructions, practice, "
+                         "the timed session and NASA-TLX, then the preference; a restart resumes at the recorded step. "
+                         "For now it runs with --no-browser-ui, answered over the API (GET /api/study, POST /api/study/answer)")
+    st.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     auto = p.add_argument_group("scripted teachers and automation (see `studio teach`)")
     auto.add_argument("--clock", default="realtime", choices=CLOCKS,
                       help="realtime: a fixed --hz clock that never waits; lockstep: each step waits for the scripted teacher's "
@@ -216,6 +222,8 @@ def _run_serve(args) -> int:
         raise StudioError(f"--participant {args.participant!r}: use 1-32 letters, digits, '_' or '-' (a pseudonymous id, e.g. P03)")
     if args.resume is not None:
         return _resume_serve(args, token)
+    if args.study is not None:
+        return _study_serve(args, token)
     make_env(args.env, episode_steps=args.episode_steps).close()  # fail fast on a bad env id
     _check_output_folder(args.sessions)
     if args.clock != "lockstep" and (args.steps is not None):
@@ -249,6 +257,8 @@ def _teach_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed of the teacher's random draws (default: the session's seed, as simulate)")
     p.add_argument("--token", default=None, help="the server's --token (default: the STUDIO_TOKEN environment variable)")
     p.add_argument("--wait-seconds", type=float, default=60.0, help="give up after this long without reaching the server")
+    p.add_argument("--follow", action="store_true",
+                   help="after a session ends, teach the server's next one too (a study's phases); end when the server goes")
     t = p.add_argument_group("simulated teacher (defaults: the task's, as studio simulate)")
     t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0")
     t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t)")
@@ -270,7 +280,7 @@ def _run_teach(args) -> int:
                                    ("takeover_threshold", args.takeover_threshold)) if v is not None}
     token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
     return teach(TeachOptions(url=args.url, oracle=args.oracle, teacher=overrides, seed=args.seed, token=token,
-                              wait_seconds=args.wait_seconds, quiet=args.quiet))
+                              wait_seconds=args.wait_seconds, quiet=args.quiet, follow=args.follow))
 
 
 def _sessions_parser(sub) -> None:
@@ -349,6 +359,37 @@ def _run_export(args) -> int:
     dataset_id, path = export_minari(folder, out, args.dataset_id)
     print(f"wrote the Minari dataset {dataset_id} to {path}; load it with: "
           f"MINARI_DATASETS_PATH={out} python -c \"import minari; print(minari.load_dataset('{dataset_id}'))\"")
+    return 0
+
+
+def _study_serve(args, token: str | None) -> int:
+    import dataclasses
+
+    from studio.config import ModelConfig, WorldModelConfig, serve_config
+    from studio.serve import serve
+    from studio.study.config import load_study
+
+    study = load_study(args.studies, args.study)
+    if args.participant is None:
+        raise StudioError(f"--study {args.study} needs --participant (one of {', '.join(study.participants)})")
+    study.order(args.participant)  # a clear error for an unknown or malformed id
+    if not args.no_browser_ui:
+        raise StudioError("--study runs without the browser UI for now: add --no-browser-ui and answer the protocol "
+                          "over the API (GET /api/study, POST /api/study/answer)")
+    chosen = [flag for flag, value, default in (("--env", args.env, "pendulum"), ("--method", args.method, "dcoach"),
+                                                 ("--episode-steps", args.episode_steps, None), ("--steps", args.steps, None))
+              if value != default]
+    if chosen:
+        raise StudioError(f"--study takes the env, methods and durations from the study file: drop {', '.join(chosen)}")
+    _check_output_folder(args.sessions)
+    base = serve_config(env=study.env, method=study.conditions[0], seed=args.seed, hz=args.hz, sessions_dir=str(args.sessions),
+                        participant=args.participant, model=ModelConfig(arch=args.arch), clock=args.clock,
+                        allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
+                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                        world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
+    base = dataclasses.replace(base, steps=None)
+    serve(base, host=args.host, port=args.port, api_port=args.api_port, token=token, browser_ui=False,
+          study={"study": study, "participant": args.participant, "studies": args.studies})
     return 0
 
 

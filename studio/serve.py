@@ -20,18 +20,18 @@ from studio.config import ServeConfig
 from studio.errors import StudioError
 
 
-def make_session(config: ServeConfig, resume=None):
+def make_session(config: ServeConfig, resume=None, metadata: dict | None = None):
     """A real-time TeachingSession (continuing the folder ``resume``, if given) or, with clock
-    "lockstep", a LockstepSession."""
+    "lockstep", a LockstepSession; ``metadata`` goes into session.json."""
     if config.clock == "lockstep":
         if resume is not None:
             raise StudioError("a lockstep session reproduces a simulate run from its start: it cannot be resumed")
         from studio.runtime.lockstep import LockstepSession
 
-        return LockstepSession(config)
+        return LockstepSession(config, metadata=metadata)
     from studio.runtime.session import TeachingSession
 
-    return TeachingSession(config, resume=resume)
+    return TeachingSession(config, resume=resume, metadata=metadata)
 
 
 def _factory(resume):
@@ -46,13 +46,30 @@ def _factory(resume):
 
 
 class HeadlessStudio:
-    """What the API needs of the studio when no browser UI runs: the session and its controls."""
+    """What the API needs of the studio when no browser UI runs: the session and its controls.
 
-    def __init__(self, config: ServeConfig, resume=None) -> None:
+    With a ``study`` (a StudyRunner's arguments: the Study, the participant and the studies folder)
+    the runner makes the sessions, one per teaching phase; between them ``session`` may be None.
+    """
+
+    def __init__(self, config: ServeConfig, resume=None, study: dict | None = None) -> None:
+        self.sessions_dir = config.sessions_dir
+        self.study_runner = None
+        self.session = None
+        self._controls = []
+        if study is None:
+            self._use(make_session(config, resume=resume))
+            return
+        from studio.study.runner import StudyRunner
+
+        self.study_runner = StudyRunner(study["study"], study["participant"], studies=study["studies"], base=config,
+                                        make_session=make_session, on_session=self._use)
+
+    def _use(self, session) -> None:
         from studio.runtime.keys import controls
 
-        self.session = make_session(config, resume=resume)
-        self._controls = controls(config.env, self.session.action_dim)
+        self._controls = controls(session.config.env, session.action_dim)
+        self.session = session
 
     def control_map(self) -> dict:
         return {c.key: c for c in self._controls}
@@ -62,7 +79,10 @@ class HeadlessStudio:
                 "method": self.session.config.method}
 
     def close(self) -> None:
-        self.session.close()
+        if self.study_runner is not None:
+            self.study_runner.close()
+        elif self.session is not None:
+            self.session.close()
 
 
 class StudioServer:
@@ -74,10 +94,10 @@ class StudioServer:
     """
 
     def __init__(self, config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-                 token: str | None = None, browser_ui: bool = True, resume=None) -> None:
+                 token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None) -> None:
         self.config, self.host, self.port, self.api_port, self.token = config, host, port, api_port, token
-        self.resume = resume
-        self.browser_ui = browser_ui and config.clock == "realtime"
+        self.resume, self.study = resume, study
+        self.browser_ui = browser_ui and config.clock == "realtime" and study is None
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
         self.ui = None
         self.api = None
@@ -97,7 +117,7 @@ class StudioServer:
                 self.ui = StudioApp(session_factory=_factory(self.resume), config=self.config, host=self.ui_host, port=self.port,
                                     api_port=self.api_port, api_token=self.token)
         else:
-            self.ui = HeadlessStudio(self.config, resume=self.resume)
+            self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study)
         try:
             self.api = ApiServer(create_app(self.ui, token=self.token), host=self.host, port=self.api_port)
             self.api.start()
@@ -139,14 +159,24 @@ def is_loopback(host: str) -> bool:
 
 
 def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-          token: str | None = None, browser_ui: bool = True, resume=None) -> None:
+          token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None) -> None:
     """Run until SIGINT/SIGTERM (or, lockstep with ``steps``, until they are done); the session is
     closed (and its folder completed) on the way out."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui,
-                      resume=resume) as server:
+                      resume=resume, study=study) as server:
+        if study is not None:
+            runner = server.ui.study_runner
+            print(f"studio: study {study['study'].name}, participant {study['participant']} at {runner.protocol.phase}: "
+                  f"the API on {server.api_url} (GET /api/study, POST /api/study/answer); Ctrl-C stops", flush=True)
+            while not stop.wait(0.2) and not runner.protocol.done:
+                pass
+            if runner.protocol.done:
+                time.sleep(1.0)  # the last answer's reply reaches the page before the server goes
+                print(f"studio: {study['participant']} has finished study {study['study'].name}", flush=True)
+            return
         what = f"{config.env}, {config.method}"
         if config.clock == "lockstep":
             what += f", lockstep{f' for {config.steps} steps' if config.steps else ''}: waiting for `studio teach --url {server.api_url}`"

@@ -39,6 +39,7 @@ class TeachOptions:
     wait_seconds: float = 60.0  # give up after this long without a server
     quiet: bool = False
     client: str = "teach"
+    follow: bool = False  # after a session ends, wait for the server's next one (a study's phases)
 
 
 def teacher_url(url: str, *, client: str, token: str | None) -> str:
@@ -117,12 +118,20 @@ def teach(options: TeachOptions) -> int:
     bar = None
     last_seen = time.monotonic()
     errors = 0
+    ended: list[str] = []  # sessions taught to their end
     while True:
         try:
             with connect(address, open_timeout=5, max_size=8 << 20) as ws:
                 hello = json.loads(ws.recv(timeout=10))
+                if hello.get("type") == "error":  # e.g. a study between its teaching phases
+                    raise ConnectionError(hello.get("message"))
                 if hello.get("type") != "hello":
                     raise StudioError(f"{shown}: expected a hello message, got {hello!r:.200}")
+                last_seen = time.monotonic()
+                if hello["session"] in ended:  # still the session we finished: wait for the next one
+                    for _ in ws:
+                        last_seen = time.monotonic()
+                    continue
                 if teacher is None or teacher.session != hello["session"]:
                     teacher = ScriptedTeacher(hello, options)
                     if bar is not None:
@@ -152,7 +161,10 @@ def teach(options: TeachOptions) -> int:
                         bar.close()
                         print(f"studio teach: the session ended at step {message['step']} ({message['status']}); "
                               f"{teacher.corrections} corrections sent", flush=True)
-                        return 0
+                        ended.append(teacher.session)
+                        if not options.follow:
+                            return 0
+                        break
         except InvalidStatus as exc:
             code = exc.response.status_code
             raise StudioError(f"{shown}: the server refused the connection (HTTP {code})"
@@ -160,6 +172,9 @@ def teach(options: TeachOptions) -> int:
         except (OSError, ConnectionClosed, TimeoutError):
             pass
         if time.monotonic() - last_seen > options.wait_seconds:
+            if options.follow and ended:
+                print(f"studio teach: taught {len(ended)} session(s); the server is gone", flush=True)
+                return 0
             raise StudioError(f"no studio server at {shown} for {options.wait_seconds:.0f} s "
                               "(start one with `studio serve --allow-scripted-teacher`)")
         time.sleep(RECONNECT_SECONDS)

@@ -104,6 +104,9 @@ def create_app(studio, token: str | None = None) -> FastAPI:
     def status() -> dict:
         """Env, method, step, episode and connected browser tabs of the current session."""
         session = studio.session
+        runner = getattr(studio, "study_runner", None)
+        if session is None:  # a study between its teaching phases, before the first
+            return {"session": None, "study": runner.state() if runner is not None else None}
         view = session.view
         status = {"session": session.id, "env": session.config.env, "method": session.config.method,
                   "clock": session.config.clock, "step": view.step, "episode": view.episode, "running": session.running,
@@ -113,10 +116,49 @@ def create_app(studio, token: str | None = None) -> FastAPI:
         if session.config.clock == "lockstep":
             status.update(evaluations=session.evaluations, finished=session.finished.is_set(),
                           waiting_for_teacher=session.waiting_for_teacher, steps=session.config.steps)
+        if runner is not None:
+            status["study"] = runner.state()
         return status
 
+    def study_runner():
+        runner = getattr(studio, "study_runner", None)
+        if runner is None:
+            raise HTTPException(status_code=404, detail="this server runs no study (start it with --study NAME --participant ID)")
+        return runner
+
+    @app.get("/api/study")
+    def study_state() -> dict:
+        """The participant's current step of the study protocol, with what the page shows for it."""
+        return study_runner().state()
+
+    @app.post("/api/study/answer")
+    async def study_answer(request: Request) -> dict:
+        """Answer the current step: {"phase": "tlx:0", "answer": {...}} (consent {"agree": true}, form {field: value},
+        instructions {}, tlx {scale: 0..100 in steps of 5}, preference {"choice": method, "reason": text})."""
+        runner = study_runner()
+        body = await _json_body(request)
+        if not isinstance(body.get("phase"), str):
+            raise HTTPException(status_code=400, detail='send {"phase": "<the current phase>", "answer": {...}}')
+        try:
+            return runner.answer(body["phase"], body.get("answer"))
+        except StudioError as exc:
+            raise HTTPException(status_code=400, detail=str(exc)) from None
+
+    @app.post("/api/study/pause")
+    async def study_pause(request: Request) -> dict:
+        """The experimenter pauses or resumes the teaching phase: {"paused": true|false}."""
+        runner = study_runner()
+        body = await _json_body(request)
+        if not isinstance(body.get("paused"), bool):
+            raise HTTPException(status_code=400, detail='send {"paused": true} or {"paused": false}')
+        try:
+            runner.pause(body["paused"])
+        except StudioError as exc:
+            raise HTTPException(status_code=400, detail=str(exc)) from None
+        return runner.state()
+
     def sessions_root() -> Path:
-        return Path(studio.session.config.sessions_dir)
+        return Path(getattr(studio, "sessions_dir", None) or studio.session.config.sessions_dir)
 
     @app.get("/api/sessions")
     def sessions() -> list[dict]:
@@ -148,6 +190,11 @@ def create_app(studio, token: str | None = None) -> FastAPI:
             await websocket.close(code=1008)
             return
         session = studio.session
+        if session is None:
+            await websocket.send_json({"type": "error", "message": "no session is running now (a study between its "
+                                       "teaching phases); try again shortly"})
+            await websocket.close(code=1013)
+            return
         client_id = f"teacher:{client}:{next(app.state.teacher_numbers)}"
         loop = asyncio.get_running_loop()
         outbox: asyncio.Queue = asyncio.Queue(maxsize=OUTBOX)
@@ -219,6 +266,10 @@ def create_app(studio, token: str | None = None) -> FastAPI:
             await websocket.send_json({"type": "error", "message": "the client query parameter must be 1-64 of A-Z a-z 0-9 _ . : -"})
             await websocket.close(code=1008)
             return
+        if studio.session is None:
+            await websocket.send_json({"type": "error", "message": "no session is running now; try again shortly"})
+            await websocket.close(code=1013)
+            return
         client_id = f"browser:{client}"
         app.state.browsers.add(client_id)
         studio.session.recorder.event({"type": "connect", "client": client_id, "wall": time.time()})
@@ -244,6 +295,19 @@ def create_app(studio, token: str | None = None) -> FastAPI:
             studio.session.recorder.event({"type": "disconnect", "client": client_id, "wall": time.time()})
 
     return app
+
+
+async def _json_body(request: Request) -> dict:
+    raw = await request.body()
+    if len(raw) > MAX_TEACHER_MESSAGE:
+        raise HTTPException(status_code=413, detail=f"body too long ({len(raw)} > {MAX_TEACHER_MESSAGE} bytes)")
+    try:
+        body = json.loads(raw, parse_constant=_reject_constant)
+    except (json.JSONDecodeError, ValueError, UnicodeDecodeError) as exc:
+        raise HTTPException(status_code=400, detail=f"not JSON: {exc}") from None
+    if not isinstance(body, dict):
+        raise HTTPException(status_code=400, detail="the body must be a JSON object")
+    return body
 
 
 def _or_http_error(read):

@@ -61,7 +61,8 @@ class LockstepSession:
         channel: where the API puts the teachers' answers.
     """
 
-    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True) -> None:
+    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
+                 metadata: dict | None = None) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()
         self.teachers = TeacherHub()
@@ -74,7 +75,7 @@ class LockstepSession:
         self.folder = Path(config.sessions_dir) / self.id
         self.recorder = Recorder(self.folder, {
             "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-            "clock": "lockstep", "config": config.to_dict(), "versions": _versions(),
+            "clock": "lockstep", "config": config.to_dict(), "versions": _versions(), **(metadata or {}),
         })
         self.learner = _LearnerView(self.run)
         self.episodes: list[EpisodeSummary] = []

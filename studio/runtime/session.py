@@ -70,13 +70,14 @@ class TeachingSession:
     Args:
         config: env, method, seed, rate, model and learning configs.
         channel: where corrections come from (shared with the UI and the teacher API).
+        metadata: more fields for session.json (a study's name, condition and phase).
         resume: an existing session folder to continue (``studio serve --resume``): its learner
             checkpoint (network, optimisers, buffers), step and episode counters and curves; new
             steps are appended to it.
     """
 
     def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
-                 resume: Path | None = None) -> None:
+                 resume: Path | None = None, metadata: dict | None = None) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()
         self.teachers = TeacherHub()  # scripted teachers over /ws/teacher; answers apply to the next step
@@ -93,7 +94,7 @@ class TeachingSession:
             self.folder = Path(config.sessions_dir) / self.id
             self.recorder = Recorder(self.folder, {
                 "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-                "config": config.to_dict(), "versions": _versions(),
+                "config": config.to_dict(), "versions": _versions(), **(metadata or {}),
             })
         else:
             self.folder, self.id = Path(resume), Path(resume).name
