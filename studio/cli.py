@@ -180,8 +180,8 @@ def _serve_parser(sub) -> None:
     st = p.add_argument_group("user studies (see `studio study`)")
     st.add_argument("--study", default=None, metavar="NAME",
                     help="lead --participant through study NAME: consent, form, then per condition instructions, practice, "
-                         "the timed session and NASA-TLX, then the preference; a restart resumes at the recorded step. "
-                         "For now it runs with --no-browser-ui, answered over the API (GET /api/study, POST /api/study/answer)")
+                         "the timed session and NASA-TLX, then the preference, in the browser; a restart resumes at the "
+                         "recorded step. With --no-browser-ui it is answered over the API (GET /api/study, POST /api/study/answer)")
     st.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     auto = p.add_argument_group("scripted teachers and automation (see `studio teach`)")
     auto.add_argument("--clock", default="realtime", choices=CLOCKS,
@@ -373,9 +373,6 @@ def _study_serve(args, token: str | None) -> int:
     if args.participant is None:
         raise StudioError(f"--study {args.study} needs --participant (one of {', '.join(study.participants)})")
     study.order(args.participant)  # a clear error for an unknown or malformed id
-    if not args.no_browser_ui:
-        raise StudioError("--study runs without the browser UI for now: add --no-browser-ui and answer the protocol "
-                          "over the API (GET /api/study, POST /api/study/answer)")
     chosen = [flag for flag, value, default in (("--env", args.env, "pendulum"), ("--method", args.method, "dcoach"),
                                                  ("--episode-steps", args.episode_steps, None), ("--steps", args.steps, None))
               if value != default]
@@ -388,7 +385,7 @@ def _study_serve(args, token: str | None) -> int:
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                         world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
     base = dataclasses.replace(base, steps=None)
-    serve(base, host=args.host, port=args.port, api_port=args.api_port, token=token, browser_ui=False,
+    serve(base, host=args.host, port=args.port, api_port=args.api_port, token=token, browser_ui=not args.no_browser_ui,
           study={"study": study, "participant": args.participant, "studies": args.studies})
     return 0
 

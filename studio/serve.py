@@ -97,7 +97,7 @@ class StudioServer:
                  token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None) -> None:
         self.config, self.host, self.port, self.api_port, self.token = config, host, port, api_port, token
         self.resume, self.study = resume, study
-        self.browser_ui = browser_ui and config.clock == "realtime" and study is None
+        self.browser_ui = browser_ui and config.clock == "realtime"
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
         self.ui = None
         self.api = None
@@ -114,12 +114,14 @@ class StudioServer:
             from studio.ui.app import StudioApp
 
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
-                self.ui = StudioApp(session_factory=_factory(self.resume), config=self.config, host=self.ui_host, port=self.port,
-                                    api_port=self.api_port, api_token=self.token)
+                self.ui = StudioApp(session_factory=make_session if self.study else _factory(self.resume), config=self.config,
+                                    host=self.ui_host, port=self.port, api_port=self.api_port, api_token=self.token,
+                                    study=self.study)
         else:
             self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study)
         try:
-            self.api = ApiServer(create_app(self.ui, token=self.token), host=self.host, port=self.api_port)
+            origins = [f"http://{host}:{self.port}" for host in ("127.0.0.1", "localhost")] if self.browser_ui else []
+            self.api = ApiServer(create_app(self.ui, token=self.token, page_origins=origins), host=self.host, port=self.api_port)
             self.api.start()
         except BaseException:
             self.ui.close()
@@ -169,8 +171,9 @@ def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api
                       resume=resume, study=study) as server:
         if study is not None:
             runner = server.ui.study_runner
+            where = f"open {server.url}" if server.browser_ui else f"the API on {server.api_url} (GET /api/study, POST /api/study/answer)"
             print(f"studio: study {study['study'].name}, participant {study['participant']} at {runner.protocol.phase}: "
-                  f"the API on {server.api_url} (GET /api/study, POST /api/study/answer); Ctrl-C stops", flush=True)
+                  f"{where}; Ctrl-C stops", flush=True)
             while not stop.wait(0.2) and not runner.protocol.done:
                 pass
             if runner.protocol.done:

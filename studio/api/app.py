@@ -35,6 +35,7 @@ from pathlib import Path
 
 import uvicorn
 from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 
 import cv2
@@ -86,9 +87,10 @@ def token_matches(token: str | None, headers, query) -> bool:
     return offered is not None and hmac.compare_digest(offered.encode(), token.encode())
 
 
-def create_app(studio, token: str | None = None) -> FastAPI:
+def create_app(studio, token: str | None = None, page_origins: list[str] | None = None) -> FastAPI:
     """``studio``: the running StudioApp (its ``session`` and ``controls_for_page()``). With a
-    ``token``, every HTTP request and websocket must present it (401 / close code 1008)."""
+    ``token``, every HTTP request and websocket must present it (401 / close code 1008).
+    ``page_origins``: the browser UI's addresses, whose page script may call the API (CORS)."""
     app = FastAPI(title="studio API", description=API_DESCRIPTION)
     app.state.browsers = set()
     app.state.teacher_numbers = itertools.count(1)
@@ -99,6 +101,10 @@ def create_app(studio, token: str | None = None) -> FastAPI:
             return JSONResponse({"detail": "missing or wrong token: send 'Authorization: Bearer <token>' or ?token=<token>"},
                                 status_code=401, headers={"WWW-Authenticate": "Bearer"})
         return await call_next(request)
+
+    if page_origins:  # added last, so it runs first: a preflight needs no token
+        app.add_middleware(CORSMiddleware, allow_origins=page_origins, allow_methods=["GET", "POST"],
+                           allow_headers=["Authorization", "Content-Type"])
 
     @app.get("/api/status")
     def status() -> dict:

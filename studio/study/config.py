@@ -154,7 +154,7 @@ def validate(data, *, source: str) -> Study:
     if not isinstance(conditions, list) or not conditions or any(c not in METHODS[:2] for c in conditions) \
             or len(set(conditions)) != len(conditions):
         fail(f"conditions must be distinct methods a person can teach with ({', '.join(METHODS[:2])}), got {conditions!r}")
-    for key, low in (("time_limit_s", 10), ("practice_s", 0), ("episode_seconds", 1)):
+    for key, low in (("time_limit_s", 1), ("practice_s", 0), ("episode_seconds", 1)):
         value = data[key]
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not low <= value <= 36_000:
             fail(f"{key} must be a number of seconds in [{low}, 36000], got {value!r}")

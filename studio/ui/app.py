@@ -76,20 +76,30 @@ class StudioApp:
         host, port: where viser listens.
         api_port: the API server's port, for the page's key script.
         api_token: the API's token where it has one (the page script presents it).
+        study: a study to lead a participant through (``{"study", "participant", "studies"}``): a
+            StudyRunner makes the sessions, one per teaching phase, and the page shows the protocol's
+            steps (consent, form, instructions, NASA-TLX, preference) over the studio between them.
     """
 
     def __init__(self, *, session_factory, config: ServeConfig, host: str = "127.0.0.1", port: int = 8080,
-                 api_port: int = 8081, api_token: str | None = None) -> None:
+                 api_port: int = 8081, api_token: str | None = None, study: dict | None = None) -> None:
         self._factory = session_factory
         self.api_port, self.api_token = api_port, api_token
+        self.config, self.sessions_dir, self.study_runner = config, config.sessions_dir, None
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
                                         titlebar_content=None)
-        self.session: TeachingSession = session_factory(config)
+        self.session: TeachingSession | None = None if study is not None else session_factory(config)
         self._switching = threading.Lock()
         self._stop = threading.Event()
+        self._study = study
         self._build()
         self._inject_script()
+        if study is not None:
+            from studio.study.runner import StudyRunner
+
+            self.study_runner = StudyRunner(study["study"], study["participant"], studies=study["studies"], base=config,
+                                            make_session=session_factory, on_session=self._use_session)
         self._thread = threading.Thread(target=self._publish_loop, name="ui-publisher", daemon=True)
         self._thread.start()
 
@@ -113,14 +123,16 @@ class StudioApp:
             self.reset_button = gui.add_button("Reset episode", hint="End this episode and start a new one")
             self.eval_button = gui.add_button("Evaluate", hint="Next episode: the policy acts alone, nothing learns")
             self.run_button.on_click(lambda _: self._toggle_run())
-            self.reset_button.on_click(lambda _: self.session.reset_episode())
-            self.eval_button.on_click(lambda _: self.session.evaluate())
-        with gui.add_folder("New session"):
-            self.env_dropdown = gui.add_dropdown("Env", list(TASKS), initial_value=self.session.config.env
-                                                 if self.session.config.env in TASKS else TASKS[0])
-            self.method_dropdown = gui.add_dropdown("Method", list(SERVE_METHODS), initial_value=self.session.config.method)
-            self.new_button = gui.add_button("Start new session", hint="Close this session (it stays recorded) and start another")
-            self.new_button.on_click(lambda _: threading.Thread(target=self._new_session, daemon=True).start())
+            self.reset_button.on_click(lambda _: self.session and self.session.reset_episode())
+            self.eval_button.on_click(lambda _: self.session and self.session.evaluate())
+        if self._study is None:  # in a study the protocol decides the sessions
+            with gui.add_folder("New session"):
+                self.env_dropdown = gui.add_dropdown("Env", list(TASKS), initial_value=self.config.env
+                                                     if self.config.env in TASKS else TASKS[0])
+                self.method_dropdown = gui.add_dropdown("Method", list(SERVE_METHODS),
+                                                        initial_value=self.config.method if self.config.method in SERVE_METHODS else SERVE_METHODS[0])
+                self.new_button = gui.add_button("Start new session", hint="Close this session (it stays recorded) and start another")
+                self.new_button.on_click(lambda _: threading.Thread(target=self._new_session, daemon=True).start())
         with gui.add_folder("Curves"):
             self.return_plot = gui.add_uplot(
                 data=(np.zeros(0), np.zeros(0), np.zeros(0)),
@@ -140,7 +152,12 @@ class StudioApp:
     def _rebuild_controls(self) -> None:
         for button in self._correction_buttons:
             button.remove()
+        self._correction_buttons = []
         session = self.session
+        if session is None:
+            self._controls = []
+            self.help.content = ""
+            return
         self._controls = controls(session.config.env, session.action_dim)
         with self._buttons_folder:
             self._correction_buttons = [self.server.gui.add_button(c.label) for c in self._controls]
@@ -149,6 +166,7 @@ class StudioApp:
     def _inject_script(self) -> None:
         """Send the page script (keys, button holds, layout) to every client, current and future."""
         config = {
+            "study": self._study is not None,
             "apiPort": self.api_port,
             "apiToken": self.api_token,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
@@ -165,11 +183,19 @@ class StudioApp:
     def controls_for_page(self) -> dict:
         """key code -> control and button label -> key code, for the page script (via the API)."""
         return {"keys": {c.key: c.label for c in self._controls}, "buttons": {c.label: c.key for c in self._controls},
-                "method": self.session.config.method}
+                "method": self.session.config.method if self.session is not None else None}
+
+    def _use_session(self, session) -> None:
+        """A study's next session (from the StudyRunner's thread)."""
+        with self._switching:
+            self.session = session
+            self._rebuild_controls()
+            self._last_episodes = -1
 
     # -- callbacks -------------------------------------------------------------------------
     def _toggle_run(self) -> None:
-        self.session.set_running(not self.session.running)
+        if self.session is not None:
+            self.session.set_running(not self.session.running)
 
     def _new_session(self) -> None:
         if not self._switching.acquire(blocking=False):
@@ -193,6 +219,9 @@ class StudioApp:
         while not self._stop.is_set():
             started = time.monotonic()
             session = self.session
+            if session is None:  # a study before its first teaching phase
+                time.sleep(0.1)
+                continue
             view = session.view
             try:
                 if view.step != last_step:
@@ -255,7 +284,10 @@ class StudioApp:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
-        self.session.close()
+        if self.study_runner is not None:
+            self.study_runner.close()
+        elif self.session is not None:
+            self.session.close()
         self.server.stop()
 
 

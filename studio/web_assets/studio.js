@@ -161,4 +161,116 @@
   setInterval(mirrorCurves, 500);
   new MutationObserver(mirror).observe(document.body, { subtree: true, childList: true, attributes: true, attributeFilter: ["src"] });
   connect();
+
+  // -- a user study: the protocol's steps over the studio (studio serve --study) -------------
+  if (!CONFIG.study) return;
+  const NAMES = { dcoach: "correcting (D-COACH)", hg_dagger: "taking over (HG-DAgger)" };
+  const api = (path) => `http://${location.hostname}:${CONFIG.apiPort}${path}` +
+    (CONFIG.apiToken ? `?token=${encodeURIComponent(CONFIG.apiToken)}` : "");
+  const overlay = document.createElement("div");
+  overlay.id = "studio-study";
+  const card = document.createElement("div");
+  card.className = "card";
+  overlay.appendChild(card);
+  const countdown = document.createElement("div");
+  countdown.id = "studio-countdown";
+  countdown.hidden = true;
+  document.body.append(overlay, countdown);
+  let shown = null;
+  const el = (tag, props = {}, ...children) => {
+    const node = Object.assign(document.createElement(tag), props);
+    node.append(...children);
+    return node;
+  };
+  const clock = (seconds) => `${Math.floor(seconds / 60)}:${String(Math.floor(seconds % 60)).padStart(2, "0")}`;
+  function render(state) {
+    studio.study = state;
+    const teaching = state.kind === "practice" || state.kind === "teach";
+    overlay.hidden = teaching;
+    countdown.hidden = !teaching;
+    if (teaching) {
+      const what = state.kind === "practice" ? "Practice" : `Teaching ${state.position} of ${state.conditions}`;
+      countdown.textContent = `${what}: ${NAMES[state.method] || state.method} \u00b7 ${clock(state.remaining_s)} left` +
+        (state.running ? "" : " (paused)");
+      shown = state.phase;
+      return;
+    }
+    if (state.phase === shown) return;
+    shown = state.phase;
+    card.replaceChildren();
+    const error = el("p", { className: "error" });
+    const answer = async (payload) => {
+      error.textContent = "";
+      try {
+        const response = await fetch(api("/api/study/answer"), {
+          method: "POST", headers: { "Content-Type": "text/plain" }, body: JSON.stringify({ phase: state.phase, answer: payload }) });
+        const reply = await response.json();
+        if (!response.ok) { error.textContent = reply.detail || "that did not work"; return; }
+        shown = null;
+        render(reply);
+      } catch (e) { error.textContent = "the studio is not answering; try again in a moment"; }
+    };
+    const go = (label, collect) => el("button", { type: "button", className: "go", textContent: label, onclick: () => answer(collect()) });
+    if (state.kind === "consent") {
+      card.append(el("h2", { textContent: "Before we start" }), el("p", { textContent: state.text }),
+        el("p", { className: "small", textContent: `Consent version ${state.version}` }), go("I agree", () => ({ agree: true })));
+    } else if (state.kind === "form") {
+      const inputs = {};
+      card.append(el("h2", { textContent: "About you" }));
+      for (const field of state.fields) {
+        let input;
+        if (field.type === "choice") {
+          input = el("select", { name: field.id }, el("option", { value: "", textContent: "choose ..." }),
+            ...field.options.map((option) => el("option", { value: option, textContent: option })));
+        } else {
+          input = el("input", { name: field.id, type: "text", maxLength: 1000 });
+        }
+        inputs[field.id] = input;
+        card.append(el("label", {}, el("span", { textContent: field.label }), input));
+      }
+      card.append(go("Continue", () => Object.fromEntries(Object.entries(inputs).map(([k, v]) => [k, v.value]))));
+    } else if (state.kind === "instructions") {
+      const practice = state.practice_s > 0 ? `You will practise for ${clock(state.practice_s)}, then teach for ${clock(state.time_limit_s)}.`
+        : `You will teach for ${clock(state.time_limit_s)}.`;
+      card.append(el("h2", { textContent: `Way of teaching ${state.position} of ${state.conditions}: ${NAMES[state.method] || state.method}` }));
+      const text = el("p");
+      const escaped = state.text.replace(/&/g, "&amp;").replace(/</g, "&lt;").replace(/>/g, "&gt;");
+      text.innerHTML = escaped.replace(/\*\*(.+?)\*\*/g, "<b>$1</b>");
+      card.append(text, el("p", { textContent: practice }), go(state.practice_s > 0 ? "Start practice" : "Start", () => ({})));
+    } else if (state.kind === "tlx") {
+      const sliders = {};
+      card.append(el("h2", { textContent: `How was teaching by ${NAMES[state.method] || state.method}?` }),
+        el("p", { className: "small", textContent: "Move each slider (0-100)." }));
+      for (const scale of state.scales) {
+        const value = el("output", { textContent: "50" });
+        const slider = el("input", { type: "range", min: 0, max: 100, step: 5, value: 50, name: scale.id,
+          oninput: () => { value.textContent = slider.value; } });
+        sliders[scale.id] = slider;
+        card.append(el("label", { className: "scale" }, el("span", { textContent: scale.label }),
+          el("div", { className: "range" }, el("small", { textContent: scale.low }), slider, el("small", { textContent: scale.high }), value)));
+      }
+      card.append(go("Continue", () => Object.fromEntries(Object.entries(sliders).map(([k, v]) => [k, Number(v.value)]))));
+    } else if (state.kind === "preference") {
+      card.append(el("h2", { textContent: "Which way of teaching did you prefer?" }));
+      const choices = state.choices.map((method, i) => el("label", { className: "choice" },
+        el("input", { type: "radio", name: "preference", value: method }), `${i === 0 ? "The first" : "The second"}: ${NAMES[method] || method}`));
+      const reason = el("textarea", { name: "reason", rows: 3, maxLength: 1000, placeholder: "Why? (a sentence is enough)" });
+      card.append(...choices, reason, go("Finish", () => {
+        const picked = card.querySelector("input[name=preference]:checked");
+        return { choice: picked ? picked.value : null, reason: reason.value };
+      }));
+    } else if (state.kind === "done") {
+      card.append(el("h2", { textContent: "Thank you!" }), el("p", { textContent: "You have finished the study. You may close this page." }));
+    }
+    if (state.error) error.textContent = state.error;
+    card.append(error);
+  }
+  async function poll() {
+    try {
+      const response = await fetch(api("/api/study"));
+      if (response.ok) render(await response.json());
+    } catch (e) { /* the server restarts: the next poll finds it */ }
+    setTimeout(poll, 400);
+  }
+  poll();
 })();
