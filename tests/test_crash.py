@@ -62,6 +62,23 @@ def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
         assert dataset.total_steps == len(steps["step"]) and list(dataset.iterate_episodes())[-1].truncations[-1]
     finally:
         del os.environ["MINARI_DATASETS_PATH"]
+    # the study report reads it too (as a participant's teaching session)
+    from studio.study.config import new_study, write_study
+    from studio.study.protocol import Protocol
+    from studio.study.report import write_study_report
+
+    study = new_study("crash", participants=1, conditions=("dcoach",), env="pendulum", time_limit_s=60, practice_s=0,
+                      episode_seconds=1.5)
+    write_study(tmp_path / "studies", study)
+    protocol = Protocol(study, "P01", tmp_path / "studies")
+    protocol.answer("consent", {"agree": True})
+    protocol.answer("form", {f["id"]: f["options"][0] for f in study.form})
+    protocol.answer("instructions:0")
+    protocol.start_session(folder.name)
+    summary = write_study_report(study, tmp_path / "studies", tmp_path, tmp_path / "report")
+    assert summary["conditions"]["dcoach"]["participants"] == 1 and not summary["problems"]
+    assert len((tmp_path / "report" / "episodes.csv").read_text().splitlines()) == len(episodes) + 1
+
     from studio.ui.replay import ReplayApp
 
     replay = ReplayApp(folder, port=free_port())  # the replay page opens it too

@@ -121,6 +121,9 @@ def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
                 assert (metadata["study"], metadata["condition"], metadata["phase"], metadata["participant"]) == \
                     ("pilot", condition["method"], phase, pid)
                 assert metadata["status"] == "complete" and metadata["steps"] == limit * 20  # the limit, in taught time
+                assert metadata["form"] == FORM and metadata["position"] == position + 1
+            questionnaire = json.loads((session_folder(sessions, condition["sessions"]["teach"]) / "questionnaire.json").read_text())
+            assert questionnaire["tlx"] == condition["tlx"] and questionnaire["participant"] == pid
     assert len(list_sessions(sessions)) == 8
 
     report = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies",

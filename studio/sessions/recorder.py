@@ -24,6 +24,7 @@ import socket
 import subprocess
 import threading
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -208,7 +209,15 @@ class Recorder:
 def read_steps(folder: Path) -> dict[str, np.ndarray]:
     """All recorded steps of a session folder, concatenated (closed chunks only)."""
     chunks = sorted(p for p in (Path(folder) / "steps").glob("*.npz") if ".tmp" not in p.name)
-    loaded = [dict(np.load(p)) for p in chunks]
+    loaded = []
+    for chunk in chunks:
+        try:
+            with np.load(chunk) as data:
+                loaded.append(dict(data))
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            from studio.errors import StudioError
+
+            raise StudioError(f"{chunk} cannot be read ({type(exc).__name__}: {exc}); the session's other files are intact") from None
     if not loaded:
         return {}
     return {key: np.concatenate([c[key] for c in loaded]) for key in loaded[0]}

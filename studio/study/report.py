@@ -164,7 +164,8 @@ def _plot_curves(path: Path, study: Study, episodes: list[dict], field: str, tit
     ax.set_ylabel(title)
     ax.set_title(f"{study.name}: {title} ({study.env})")
     ax.grid(alpha=0.3)
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -190,7 +191,10 @@ def _plot_tlx(path: Path, study: Study, answers: list[dict]) -> None:
     ax.set_ylim(0, 100)
     ax.set_ylabel("NASA-TLX (0-100, lower is better)")
     ax.set_title(f"{study.name}: workload per condition")
-    ax.legend()
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend()
+    else:
+        ax.text(0.5, 0.5, "no NASA-TLX answers yet", transform=ax.transAxes, ha="center", color="#868e96")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

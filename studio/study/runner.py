@@ -96,10 +96,24 @@ class StudyRunner:
     def answer(self, phase: str, payload: dict | None = None) -> dict:
         """Answer the current questionnaire phase (StudioError for a wrong phase or answer)."""
         with self._lock:
+            tlx_of = self.protocol.condition_index if self.protocol.kind == "tlx" else None
             self.protocol.answer(phase, payload)
+            if tlx_of is not None:
+                self._write_questionnaire(tlx_of)
             if self.protocol.kind in ("practice", "teach"):
                 self._start_session()
             return self.state()
+
+    def _write_questionnaire(self, index: int) -> None:
+        """The condition's NASA-TLX also goes into its teaching session's folder (questionnaire.json)."""
+        from studio.sessions.recorder import write_json_atomic
+
+        condition = self.protocol.state["conditions"][index]
+        session_id = condition["sessions"].get("teach")
+        folder = Path(self.base.sessions_dir) / session_id if session_id else None
+        if folder is not None and folder.is_dir():
+            write_json_atomic(folder / "questionnaire.json", {"study": self.study.name, "participant": self.protocol.participant,
+                                                              "condition": condition["method"], "tlx": condition["tlx"]})
 
     def pause(self, paused: bool) -> None:
         """The experimenter pauses (the countdown stops) or resumes the teaching session."""
@@ -119,7 +133,9 @@ class StudyRunner:
             config = dataclasses.replace(config, steps=max(1, round(self.limit() * config.hz)))
             folder = None  # a lockstep run starts over (it reproduces a simulate run)
         resume = folder if folder is not None and (folder / "session.json").exists() else None
-        metadata = {"study": self.study.name, "condition": protocol.method, "phase": protocol.kind}
+        metadata = {"study": self.study.name, "condition": protocol.method, "phase": protocol.kind,
+                    "position": protocol.condition_index + 1, "form": protocol.state.get("form"),
+                    "consent_version": (protocol.state.get("consent") or {}).get("version")}
         session = self._make_session(config, resume=resume, metadata=metadata)
         self.session = session  # the previous one was closed when its phase ended
         protocol.start_session(session.id)
