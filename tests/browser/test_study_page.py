@@ -1,7 +1,11 @@
-"""A participant in the browser: consent, form, instructions, practice and teaching with the keys,
-NASA-TLX, the second condition, the preference; everything lands in the progress file and the sessions."""
+"""A study of two participants: one in the browser (consent, form, instructions, practice and teaching
+with the keys, NASA-TLX, the second condition, the preference), one scripted in lockstep over the API;
+then the report, with the counterbalanced orders, the questionnaire rows and the plots."""
 
+import csv
 import json
+import subprocess
+import sys
 
 from helpers import free_port, wait_until
 
@@ -64,3 +68,21 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
         assert metadata["participant"] == "P01" and metadata["condition"] == condition["method"] and metadata["status"] == "complete"
         applied = [e for e in read_events(folder) if e["type"] == "applied" and e["source"] == "keyboard"]
         assert len(applied) >= 5  # the held key reached the learner in this condition's session
+
+    # the second participant is scripted (lockstep, answers over the API); then the study's report
+    from test_study_run import _run_participant
+
+    assert _run_participant(tmp_path, "P02")[-1] == "done"
+    report = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies", str(tmp_path / "studies"),
+                             "--sessions", str(tmp_path / "sessions"), "--out", str(tmp_path / "report")],
+                            capture_output=True, text=True, timeout=120)
+    assert report.returncode == 0, report.stderr
+    assert "| P01 | dcoach -> hg_dagger | done |" in report.stdout and "| P02 | hg_dagger -> dcoach | done |" in report.stdout
+    answers = list(csv.DictReader(open(tmp_path / "report" / "answers.csv")))
+    assert {(a["participant"], a["condition"]) for a in answers if a["item"] == "mental"} == {
+        ("P01", "dcoach"), ("P01", "hg_dagger"), ("P02", "dcoach"), ("P02", "hg_dagger")}
+    assert sorted(a["value"] for a in answers if a["item"] == "choice") == ["dcoach", "dcoach"]
+    episodes = list(csv.DictReader(open(tmp_path / "report" / "episodes.csv")))
+    assert {r["participant"] for r in episodes} == {"P01", "P02"} and {r["condition"] for r in episodes} == {"dcoach", "hg_dagger"}
+    for name in ("curves.png", "success.png", "tlx.png"):
+        assert (tmp_path / "report" / name).stat().st_size > 1000
