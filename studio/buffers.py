@@ -77,7 +77,7 @@ class _CompactPickle:
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         for name in self._ring:
-            state[name] = state[name][: len(self)].copy()
+            state[name] = state[name][: len(self)]  # a view: the pickler writes it, nothing is copied here
         return state
 
     def __setstate__(self, state: dict) -> None:

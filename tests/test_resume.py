@@ -13,6 +13,7 @@ from helpers import free_port, wait_until
 from websockets.sync.client import connect
 
 from studio.config import serve_config_from_dict
+from studio.runtime import checkpoint
 from studio.runtime.session import TeachingSession
 from studio.sessions.catalog import effective_status, read_columns, read_episode_rows, read_events, read_metadata
 
@@ -48,7 +49,7 @@ def test_a_killed_session_resumes_with_its_learner_steps_and_curves(tmp_path):
             time.sleep(1.0)
             ws.send(json.dumps({"type": "release", "control": "ArrowRight"}))
         # two training episodes later a checkpoint holds what the corrections taught
-        assert wait_until(lambda: len(read_episode_rows(folder)) >= 3 and (folder / "checkpoints" / "learner.pt").exists(), 60)
+        assert wait_until(lambda: len(read_episode_rows(folder)) >= 3 and checkpoint.latest(folder / "checkpoints") is not None, 60)
         time.sleep(1.5)
         serve.send_signal(signal.SIGKILL)
         serve.wait(timeout=30)
@@ -56,8 +57,8 @@ def test_a_killed_session_resumes_with_its_learner_steps_and_curves(tmp_path):
         if serve.poll() is None:
             serve.kill()
     assert effective_status(read_metadata(folder)) == "crashed"
-    checkpoint = torch.load(folder / "checkpoints" / "learner.pt", weights_only=False)
-    assert checkpoint["learner"].updates > 0 and checkpoint["learner"].buffer.total > 5  # the corrections are in it
+    saved = checkpoint.load(checkpoint.latest(folder / "checkpoints"))
+    assert saved["learner"].updates > 0 and saved["learner"].buffer.total > 5  # the corrections are in it
     recorded = read_columns(folder, ("step",))["step"]
     episodes_before = read_episode_rows(folder)
 
@@ -66,10 +67,10 @@ def test_a_killed_session_resumes_with_its_learner_steps_and_curves(tmp_path):
     try:
         assert session.step >= recorded.max() and len(session.episodes) >= len(episodes_before)  # it steps already
         learner = session.learner.learner
-        assert learner.updates == checkpoint["learner"].updates and learner.buffer.total == checkpoint["learner"].buffer.total
-        assert session.learner.trainer.iterations == checkpoint["trainer"].iterations
-        assert learner.optimizer.state_dict()["state"].keys() == checkpoint["learner"].optimizer.state_dict()["state"].keys()
-        for name, value in checkpoint["network"].state_dict().items():
+        assert learner.updates == saved["learner"].updates and learner.buffer.total == saved["learner"].buffer.total
+        assert session.learner.trainer.iterations == saved["trainer"].iterations
+        assert learner.optimizer.state_dict()["state"].keys() == saved["learner"].optimizer.state_dict()["state"].keys()
+        for name, value in saved["network"].state_dict().items():
             torch.testing.assert_close(session.network.state_dict()[name], value)  # the actor starts from it
         assert learner.network is session.learner.network  # one network, as before the crash
         started = session.step

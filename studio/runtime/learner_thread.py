@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import math
-import os
 import queue
 import threading
 import time
@@ -26,6 +25,7 @@ import torch
 from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.model import Network
+from studio.runtime import checkpoint
 from studio.threads import lower_thread_priority
 
 LEARNER_NICE = 10  # the learner yields the CPU to the control loop, the UI and the browser
@@ -52,12 +52,13 @@ class EpisodeEnd(NamedTuple):
 
 
 class Checkpoint(NamedTuple):
-    """Write the learner's whole state (network, optimisers, buffers, counters) to ``path``."""
+    """Write the learner's whole state (network, optimisers, buffers, counters) under ``path``
+    (a ``studio.runtime.checkpoint`` folder of generations)."""
 
     path: Path
 
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
@@ -106,11 +107,14 @@ class LearnerThread:
         self._thread.join(timeout=60)
 
     def restore(self, path: Path) -> None:
-        """Take the state a ``Checkpoint`` wrote (before ``start``)."""
+        """Take the newest complete state a ``Checkpoint`` wrote under ``path`` (before ``start``)."""
+        folder = checkpoint.latest(path)
+        if folder is None:
+            raise CheckpointError(f"{path} holds no complete checkpoint")
         try:
-            state = torch.load(path, map_location="cpu", weights_only=False)  # our own file, in the session folder
+            state = checkpoint.load(folder)  # our own files, in the session folder
         except Exception as exc:  # a truncated or foreign file
-            raise CheckpointError(f"{path} cannot be read: {type(exc).__name__}: {exc}") from None
+            raise CheckpointError(f"{folder} cannot be read: {type(exc).__name__}: {exc}") from None
         if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
             raise CheckpointError(f"{path} is not a studio learner checkpoint (version {CHECKPOINT_VERSION})")
         self.network, self.trainer, self.learner = state["network"], state["trainer"], state["learner"]
@@ -119,11 +123,8 @@ class LearnerThread:
         self._dirty = True
 
     def _save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save({"version": CHECKPOINT_VERSION, "network": self.network, "trainer": self.trainer,
-                    "learner": self.learner, "loss_curve": self.loss_curve, "handled_step": self.handled_step}, tmp)
-        os.replace(tmp, path)
+        checkpoint.save(path, {"version": CHECKPOINT_VERSION, "network": self.network, "trainer": self.trainer,
+                               "learner": self.learner, "loss_curve": self.loss_curve, "handled_step": self.handled_step})
 
     @property
     def wm_iterations(self) -> int:

@@ -25,6 +25,7 @@ from studio.buffers import History
 from studio.config import ServeConfig
 from studio.envs import make_env
 from studio.model import Actor, Network
+from studio.runtime import checkpoint
 from studio.runtime.feedback import Feedback, FeedbackChannel
 from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StepMessage
 from studio.runtime.teachers import TeacherHub
@@ -99,7 +100,7 @@ class TeachingSession:
         else:
             self.folder, self.id = Path(resume), Path(resume).name
             self.recorder = Recorder(self.folder, read_metadata(self.folder), resume=True)
-        self.checkpoint_path = self.folder / "checkpoints" / "learner.pt"
+        self.checkpoint_path = self.folder / "checkpoints"
         self.episodes: list[EpisodeSummary] = []
         self.periods: deque = deque(maxlen=PERIODS_KEPT)
         self.applied: deque = deque(maxlen=100_000)  # (t_client ms, t_server s, t_step s, step) per applied feedback
@@ -212,7 +213,8 @@ class TeachingSession:
         for row in read_episode_rows(self.folder):
             self.episodes.append(EpisodeSummary(row["episode"], bool(row["eval"]), row["return"], row["length"],
                                                 row["feedback_steps"], row["first_step"] + row["length"] - 1))
-        restored = self.checkpoint_path.exists()
+        checkpoint.remove_partial(self.checkpoint_path)
+        restored = checkpoint.latest(self.checkpoint_path) is not None
         if restored:
             self.learner.restore(self.checkpoint_path)
             self.network.load_state_dict(self.learner.network.state_dict())
