@@ -119,12 +119,13 @@ class StudioApp:
             self._buttons_folder = gui.add_folder("Corrections (hold)")
             self._correction_buttons: list = []
         with gui.add_folder("Run"):
-            self.run_button = gui.add_button("Pause", hint="Stop or resume the control loop")
-            self.reset_button = gui.add_button("Reset episode", hint="End this episode and start a new one")
-            self.eval_button = gui.add_button("Evaluate", hint="Next episode: the policy acts alone, nothing learns")
+            self.run_button = gui.add_button("Pause", hint="Stop or resume the control loop (in a study: the countdown too)")
             self.run_button.on_click(lambda _: self._toggle_run())
-            self.reset_button.on_click(lambda _: self.session and self.session.reset_episode())
-            self.eval_button.on_click(lambda _: self.session and self.session.evaluate())
+            if self._study is None:  # a study's sessions follow its protocol: no resets or evaluations in between
+                self.reset_button = gui.add_button("Reset episode", hint="End this episode and start a new one")
+                self.eval_button = gui.add_button("Evaluate", hint="Next episode: the policy acts alone, nothing learns")
+                self.reset_button.on_click(lambda _: self.session and self.session.reset_episode())
+                self.eval_button.on_click(lambda _: self.session and self.session.evaluate())
         if self._study is None:  # in a study the protocol decides the sessions
             with gui.add_folder("New session"):
                 self.env_dropdown = gui.add_dropdown("Env", list(TASKS), initial_value=self.config.env

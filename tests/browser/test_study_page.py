@@ -40,6 +40,7 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
             page.get_by_role("button", name="Start practice").click()
             page.wait_for_selector("#studio-countdown >> text=Practice", timeout=10_000)
             page.wait_for_selector(f"#studio-countdown >> text=Teaching {position} of 2", timeout=20_000)
+            assert page.get_by_role("button", name="Evaluate").count() == 0  # the protocol decides, not the participant
             page.wait_for_function("window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
                                    timeout=10_000)
             page.keyboard.down("ArrowRight")  # the keys teach during the timed session
