@@ -112,10 +112,11 @@ def test_the_cli_resumes_and_refuses_what_it_cannot(tmp_path):
                                     capture_output=True, text=True, timeout=120)
             assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr
             continue
+        last = int(read_columns(folder, ("step",))["step"].max())  # before the resumed server records more
         second = _serve(*args)
         try:
             line = second.stdout.readline()
-            assert "continuing" in line and f"after step {int(read_columns(folder, ('step',))['step'].max())}" in line
+            assert "continuing" in line and f"after step {last}" in line
             time.sleep(1.0)
         finally:
             second.send_signal(signal.SIGTERM)
