@@ -362,6 +362,11 @@ def _run_export(args) -> int:
     return 0
 
 
+def _changed(args, **defaults) -> list[str]:
+    """The flags among ``defaults`` (serve's own defaults) that the user set to something else."""
+    return ["--" + name.replace("_", "-") for name, default in defaults.items() if getattr(args, name) != default]
+
+
 def _study_serve(args, token: str | None) -> int:
     import dataclasses
 
@@ -373,9 +378,7 @@ def _study_serve(args, token: str | None) -> int:
     if args.participant is None:
         raise StudioError(f"--study {args.study} needs --participant (one of {', '.join(study.participants)})")
     study.order(args.participant)  # a clear error for an unknown or malformed id
-    chosen = [flag for flag, value, default in (("--env", args.env, "pendulum"), ("--method", args.method, "dcoach"),
-                                                 ("--episode-steps", args.episode_steps, None), ("--steps", args.steps, None))
-              if value != default]
+    chosen = _changed(args, env="pendulum", method="dcoach", episode_steps=None, steps=None)
     if chosen:
         raise StudioError(f"--study takes the env, methods and durations from the study file: drop {', '.join(chosen)}")
     _check_output_folder(args.sessions)
@@ -397,10 +400,7 @@ def _resume_serve(args, token: str | None) -> int:
     from studio.serve import serve
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
-    chosen = [flag for flag, value, default in (("--env", args.env, "pendulum"), ("--method", args.method, "dcoach"),
-                                                 ("--arch", args.arch, "full"), ("--seed", args.seed, 0),
-                                                 ("--episode-steps", args.episode_steps, None), ("--clock", args.clock, "realtime"))
-              if value != default]
+    chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime")
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)

@@ -79,17 +79,8 @@ def effective_status(metadata: dict) -> str:
 
 
 def count_steps(folder: Path) -> int:
-    """Steps on disk (closed chunks), read from each chunk's step column; a damaged chunk counts 0."""
-    total = 0
-    for chunk in sorted((Path(folder) / "steps").glob("*.npz")):
-        if ".tmp" in chunk.name:
-            continue
-        try:
-            with np.load(chunk) as data:
-                total += len(data["step"])
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
-            continue
-    return total
+    """Steps on disk (closed chunks), from each chunk's step column; a damaged chunk counts 0."""
+    return len(read_columns(folder, ("step",))["step"])
 
 
 def list_sessions(root: Path | str) -> list[dict]:
