@@ -93,6 +93,7 @@ def figures(row: dict, rows: list[dict], reference: bool) -> str:
     rank = 1 + sum(other["final_normalized_mean"] > row["final_normalized_mean"] for other in rows)
     text = (f"final normalised **{row['final_normalized_mean']:.3f}** [min {row['final_normalized_min']:.2f}, "
             f"max {row['final_normalized_max']:.2f}] over {row['seeds']} seeds (rank {rank} of {len(rows)}); "
+            f"mean after step 0 {row['curve_normalized_mean']:.3f}; "
             f"final return {row['final_return_mean']:.1f} (oracle {row['oracle_return']:.1f}, random "
             f"{row['random_return']:.1f})")
     if reference:

@@ -30,7 +30,7 @@ CURVES = "curves.csv"
 REACHED = 0.9  # the normalised mean that counts as "reached the oracle" in steps_to_reach
 
 COLUMNS = ("run", "env", "method", "arch", "seeds", "steps", "final_normalized_mean", "final_normalized_min",
-           "final_normalized_max", "final_return_mean", "feedback_steps_mean", "steps_to_reach", "wall_minutes",
+           "final_normalized_max", "curve_normalized_mean", "final_return_mean", "feedback_steps_mean", "steps_to_reach", "wall_minutes",
            "oracle_return", "random_return", "vs_reference")
 _REQUIRED = ("env", "method", "arch", "seeds", "steps", "oracle_return", "random_return", "curve",
              "final_normalized_mean", "final_return_mean", "feedback_steps_mean", "wall_seconds")
@@ -105,6 +105,13 @@ def steps_to_reach(summary: dict, threshold: float = REACHED) -> int | None:
     return next((p["step"] for p in summary["curve"] if p["normalized_mean"] >= threshold), None)
 
 
+def curve_mean(summary: dict) -> float:
+    """The normalised mean averaged over every evaluation after step 0: the area under the learning
+    curve, steadier than the last point when single evaluations swing (car racing's do)."""
+    later = [p["normalized_mean"] for p in summary["curve"] if p["step"] > 0]
+    return float(sum(later) / len(later)) if later else float(summary["curve"][-1]["normalized_mean"])
+
+
 def run_row(run: Run, reference: Run | None) -> dict:
     """The table's figures for one run (numbers; None where there is none)."""
     s = run.summary
@@ -117,6 +124,7 @@ def run_row(run: Run, reference: Run | None) -> dict:
         "run": run.name, "env": s["env"], "method": s["method"], "arch": s["arch"], "seeds": len(s["seeds"]),
         "steps": s["steps"], "final_normalized_mean": s["final_normalized_mean"],
         "final_normalized_min": min(run.final_normalized), "final_normalized_max": max(run.final_normalized),
+        "curve_normalized_mean": curve_mean(s),
         "final_return_mean": s["final_return_mean"], "feedback_steps_mean": s["feedback_steps_mean"],
         "steps_to_reach": steps_to_reach(s), "wall_minutes": s["wall_seconds"] / 60,
         "oracle_return": s["oracle_return"], "random_return": s["random_return"], "vs_reference": vs_reference,
@@ -133,6 +141,8 @@ def markdown_table(rows: list[dict], reference: Run | None, title: str) -> str:
         f"# {title}", "",
         "normalised = (R - R_random) / (R_oracle - R_random) at the last evaluation: mean over seeds of the "
         "per-seed mean return, [min, max] over seeds; 0 = uniform-random policy, 1 = the oracle teacher.",
+        "mean after step 0: the normalised mean averaged over every evaluation after step 0 (the area under "
+        "the learning curve).",
         f"steps to {REACHED}: the first evaluation step whose normalised mean is >= {REACHED}.",
     ]
     if reference is not None:
@@ -140,13 +150,13 @@ def markdown_table(rows: list[dict], reference: Run | None, title: str) -> str:
         lines.append(f"vs {reference.name} = (R - R_random) / (R_ref - R_random): R = a run's final mean return, "
                      f"R_ref = {ref['final_return_mean']:.1f} ({reference.name}'s), R_random = {ref['random_return']:.1f} "
                      "(as the paper's Table I, which normalises to DAgger-Full).")
-    header = ["run", "method", "arch", "seeds", "steps", "final normalised [min, max]", "final return",
+    header = ["run", "method", "arch", "seeds", "steps", "final normalised [min, max]", "mean after step 0", "final return",
               "feedback steps", f"steps to {REACHED}", "wall min"] + ([f"vs {reference.name}"] if reference else [])
     lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
         cells = [row["run"], row["method"], row["arch"], str(row["seeds"]), str(row["steps"]),
                  f"{row['final_normalized_mean']:.3f} [{row['final_normalized_min']:.3f}, {row['final_normalized_max']:.3f}]",
-                 f"{row['final_return_mean']:.1f}", f"{row['feedback_steps_mean']:.0f}", _reached(row["steps_to_reach"]),
+                 f"{row['curve_normalized_mean']:.3f}", f"{row['final_return_mean']:.1f}", f"{row['feedback_steps_mean']:.0f}", _reached(row["steps_to_reach"]),
                  f"{row['wall_minutes']:.1f}"]
         if reference is not None:
             cells.append(f"{row['vs_reference']:.3f}")
@@ -173,6 +183,7 @@ def write_report(out: Path, runs: list[Run], *, reference: Run | None = None, ti
         "formulas": {
             "normalized": "(R - R_random) / (R_oracle - R_random)",
             "vs_reference": "(R - R_random) / (R_ref - R_random), R_ref and R_random of the reference run",
+            "curve_normalized_mean": "mean of normalized_mean over the evaluations after step 0",
             "steps_to_reach": f"first evaluation step with normalized_mean >= {REACHED}; null: never",
         },
         "rows": rows,

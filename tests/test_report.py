@@ -42,6 +42,9 @@ def test_report_writes_one_row_per_run_normalised_to_the_reference(runs, tmp_pat
     for r in rows:
         assert float(r["final_normalized_min"]) <= float(r["final_normalized_mean"]) + 1e-6
         assert float(r["final_normalized_mean"]) <= float(r["final_normalized_max"]) + 1e-6
+        summary = json.loads((runs[r["method"]] / "summary.json").read_text())
+        later = [p["normalized_mean"] for p in summary["curve"] if p["step"] > 0]
+        assert abs(float(r["curve_normalized_mean"]) - sum(later) / len(later)) < 1e-9
         assert r["steps_to_reach"] == "never" or int(r["steps_to_reach"]) in (0, 20, 40)
 
     report = json.loads((out / "report.json").read_text())
