@@ -13,7 +13,10 @@ On occluded Car Racing, M-less SRL learned better policies than Full in every me
    uses), and after each of --iterations read the features the policy would see on every step:
    Full with the actor's episode-long LSTM state and with the 10-step window replay uses, M-less
    FC3 of the frame alone.
-3. Fit ridge regressions from the features to each target on the training tracks and report R2 on
+3. Measure the world model's loss on the test tracks beside two baselines that learn nothing:
+   copying the current frame as the prediction of the next (Full), and predicting every pixel's
+   mean (M-less). A Full loss above the copy baseline has learned no dynamics.
+4. Fit ridge regressions from the features to each target on the training tracks and report R2 on
    the test tracks (the ridge penalty picked on the last training track).
 
 A higher R2 means a linear read-out, the first layer of the policy head, finds the target there.
@@ -79,6 +82,26 @@ def drive(seed: int, steps: int) -> dict:
 
 
 @torch.no_grad()
+def held_out_loss(network, episodes: list[dict], length: int = 10) -> float:
+    """The world-model loss (last step of each window, as trained) over every window of the episodes."""
+    losses = []
+    for e in episodes:
+        frames, actions = torch.from_numpy(e["frames"]), torch.from_numpy(e["actions"])
+        starts = range(0, len(actions) - length + 1, 5)
+        windows = torch.stack([frames[k : k + length + 1] for k in starts])
+        acts = torch.stack([actions[k : k + length] for k in starts])
+        losses.append(float(network.world_model_loss(windows, acts, "last")))
+    return float(np.mean(losses))
+
+
+def baselines(episodes: list[dict]) -> dict:
+    """Losses of predictors that learn nothing: copy the current frame; every pixel's mean."""
+    copy = np.mean([((e["frames"][1:] - e["frames"][:-1]) ** 2).mean() for e in episodes])
+    stacked = np.concatenate([e["frames"] for e in episodes])
+    return {"full": float(copy), "mless": float(((stacked - stacked.mean(0)) ** 2).mean())}
+
+
+@torch.no_grad()
 def features(network, episode: dict, memory: str, window: int = 10) -> np.ndarray:
     """The state representation s_t the policy reads at every step of one episode."""
     from studio.model import Actor
@@ -104,8 +127,9 @@ def ridge_r2(train_x, train_y, valid_x, valid_y, test_x, test_y) -> np.ndarray:
         best = weights if best is None else np.where(error < best_error, weights, best)
         best_error = error if best_error is None else np.minimum(error, best_error)
     predicted = (test_x - mean_x) @ best + mean_y
-    variance = np.maximum(test_y.var(0), 1e-12)
-    return 1.0 - ((predicted - test_y) ** 2).mean(0) / variance
+    variance = test_y.var(0)
+    r2 = 1.0 - ((predicted - test_y) ** 2).mean(0) / np.maximum(variance, 1e-12)
+    return np.where(variance > 1e-8, r2, np.nan)  # a target constant on the test tracks: no R2
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"drove track {k + 1}/{tracks}: {len(episodes[-1]['actions'])} steps", flush=True)
     train, test = episodes[: args.train_tracks], episodes[args.train_tracks:]
     fit, valid = train[:-1], train[-1]
+    floor = baselines(test)
+    print(f"baselines on the test tracks: copy the current frame {floor['full']:.5f}, "
+          f"every pixel's mean {floor['mless']:.5f}", flush=True)
     rows = []
     for arch in args.archs:
         torch.manual_seed(args.seed)
@@ -147,11 +174,11 @@ def main(argv: list[str] | None = None) -> int:
                 trainer.buffer.add(action, frame)
         done = 0
         for iterations in args.iterations:
-            losses = []
             while done < iterations:
                 chunk = min(100, iterations - done)
-                losses.append(trainer.train(chunk))
+                trainer.train(chunk)
                 done += chunk
+            loss = f"{held_out_loss(network, test):.5f}"
             memories = ("episode", "window") if arch == "full" else ("episode",)
             for memory in memories:
                 x = {id(e): features(network, e, memory) for e in episodes}
@@ -159,20 +186,20 @@ def main(argv: list[str] | None = None) -> int:
                 targets = lambda eps: np.concatenate([e["targets"] for e in eps])
                 r2 = ridge_r2(stack(fit), targets(fit), x[id(valid)], valid["targets"], stack(test), targets(test))
                 name = arch if arch == "mless" else f"full ({memory})"
-                loss = f"{losses[-1]:.4f}" if losses and losses[-1] is not None else "-"
-                rows.append((name, iterations, loss, r2))
-                print(f"{name:16s} iterations {iterations:5d}  loss {loss:>7s}  test R2 "
+                rows.append((name, iterations, loss, floor[arch], r2))
+                print(f"{name:16s} iterations {iterations:5d}  test loss {loss} (baseline {floor[arch]:.5f})  R2 "
                       + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
     minutes = (time.time() - started) / 60
     print(f"wall {minutes:.1f} min")
     if not args.no_record:
         command = "python benchmarks/feature_probe.py " + " ".join(argv if argv is not None else sys.argv[1:])
         machine = f"{platform.machine()}, {torch.get_num_threads()} torch thread"
-        for name, iterations, loss, r2 in rows:
+        for name, iterations, loss, baseline, r2 in rows:
             append_row("Car racing feature probe (`benchmarks/feature_probe.py`)",
-                       ["date", "command", "machine", "features", "world-model iterations", "loss",
+                       ["date", "command", "machine", "features", "world-model iterations", "test loss",
+                        "baseline loss (copy / mean)",
                         *[f"test R2 {t}" for t in TARGETS]],
-                       [str(date.today()), f"`{command.strip()}`", machine, name, str(iterations), loss,
+                       [str(date.today()), f"`{command.strip()}`", machine, name, str(iterations), loss, f"{baseline:.5f}",
                         *[f"{v:.2f}" for v in r2]])
     return 0
 
