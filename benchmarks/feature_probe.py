@@ -9,10 +9,11 @@ On occluded Car Racing, M-less SRL learned better policies than Full in every me
    noise so the car wanders off the centre line, and keep every occluded 64x64 frame, the executed
    action, the oracle's clean action (the label a simulated teacher teaches towards) and what the
    frame hides: the car's signed distance from the centre line, its speed and its yaw rate.
-2. Train a Full and an M-less world model on the training tracks (the settings `studio simulate`
+2. Train a Full, a Full without actions into its LSTM (--lstm-actions off) and an M-less world model on the training tracks (the settings `studio simulate`
    uses), and after each of --iterations read the features the policy would see on every step:
    Full with the actor's episode-long LSTM state and with the 10-step window replay uses, M-less
    FC3 of the frame alone.
+   As a fourth reader, the last executed action alone.
 3. Measure the world model's loss on the test tracks beside two baselines that learn nothing:
    copying the current frame as the prediction of the next (Full), and predicting every pixel's
    mean (M-less). A Full loss above the copy baseline has learned no dynamics.
@@ -41,6 +42,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from record import append_row  # noqa: E402
 
+ARCHS = ("full", "full-noactions", "mless")
 TARGETS = ("steer label", "gas label", "brake label", "offset", "speed", "yaw rate")
 PENALTIES = (0.1, 1.0, 10.0, 100.0, 1000.0)
 EPISODE_STEPS = 1000
@@ -140,7 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-tracks", type=int, default=2)
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per track")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--archs", nargs="+", default=["full", "mless"], choices=("full", "mless"))
+    parser.add_argument("--archs", nargs="+", default=list(ARCHS), choices=ARCHS,
+                        help="full-noactions: Full with zeros in place of the executed actions (--lstm-actions off)")
+    parser.add_argument("--memories", nargs="+", default=["episode"], choices=("episode", "window"),
+                        help="the Full actor's LSTM state: from the episode start, and/or over the last 10 steps")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     if args.train_tracks < 2 or args.test_tracks < 1 or sorted(args.iterations) != args.iterations or min(args.iterations) < 0:
@@ -162,10 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     floor = baselines(test)
     print(f"baselines on the test tracks: copy the current frame {floor['full']:.5f}, "
           f"every pixel's mean {floor['mless']:.5f}", flush=True)
-    rows = []
+    targets = lambda eps: np.concatenate([e["targets"] for e in eps])
+    previous = {id(e): np.concatenate([np.zeros((1, 3)), e["actions"][:-1]]) for e in episodes}
+    stack = lambda x, eps: np.concatenate([x[id(e)] for e in eps])
+    r2 = ridge_r2(stack(previous, fit), targets(fit), previous[id(valid)], valid["targets"], stack(previous, test), targets(test))
+    rows = [("last executed action", 0, "-", "-", r2)]
+    print(f"{'last action':16s} R2 " + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
     for arch in args.archs:
         torch.manual_seed(args.seed)
-        network = Network(ModelConfig(arch=arch), action_dim=3)
+        model = ModelConfig(arch="full", lstm_actions=False) if arch == "full-noactions" else ModelConfig(arch=arch)
+        network = Network(model, action_dim=3)
         config = WorldModelConfig()
         trainer = WorldModelTrainer(network=network, config=config, rng=np.random.default_rng(args.seed))
         for episode in train:
@@ -179,15 +190,13 @@ def main(argv: list[str] | None = None) -> int:
                 trainer.train(chunk)
                 done += chunk
             loss = f"{held_out_loss(network, test):.5f}"
-            memories = ("episode", "window") if arch == "full" else ("episode",)
-            for memory in memories:
+            baseline = floor["mless" if arch == "mless" else "full"]
+            for memory in args.memories if arch != "mless" else ("episode",):
                 x = {id(e): features(network, e, memory) for e in episodes}
-                stack = lambda eps: np.concatenate([x[id(e)] for e in eps])
-                targets = lambda eps: np.concatenate([e["targets"] for e in eps])
-                r2 = ridge_r2(stack(fit), targets(fit), x[id(valid)], valid["targets"], stack(test), targets(test))
-                name = arch if arch == "mless" else f"full ({memory})"
-                rows.append((name, iterations, loss, floor[arch], r2))
-                print(f"{name:16s} iterations {iterations:5d}  test loss {loss} (baseline {floor[arch]:.5f})  R2 "
+                r2 = ridge_r2(stack(x, fit), targets(fit), x[id(valid)], valid["targets"], stack(x, test), targets(test))
+                name = arch if arch == "mless" else f"{arch} ({memory})"
+                rows.append((name, iterations, loss, f"{baseline:.5f}", r2))
+                print(f"{name:16s} iterations {iterations:5d}  test loss {loss} (baseline {baseline:.5f})  R2 "
                       + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
     minutes = (time.time() - started) / 60
     print(f"wall {minutes:.1f} min")
@@ -199,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                        ["date", "command", "machine", "features", "world-model iterations", "test loss",
                         "baseline loss (copy / mean)",
                         *[f"test R2 {t}" for t in TARGETS]],
-                       [str(date.today()), f"`{command.strip()}`", machine, name, str(iterations), loss, f"{baseline:.5f}",
+                       [str(date.today()), f"`{command.strip()}`", machine, name, str(iterations), loss, baseline,
                         *[f"{v:.2f}" for v in r2]])
     return 0
 

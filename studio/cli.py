@@ -32,6 +32,9 @@ def _simulate_parser(sub) -> None:
     p.add_argument("--arch", default="full", choices=ARCHS, help="full LSTM world model, mless (memoryless) or dpl (no world-model training)")
     p.add_argument("--actor-memory", default="episode", choices=("episode", "window"),
                    help="episode: the actor's LSTM state runs from the episode start (the paper); window: recomputed over the last 10 steps, as in training")
+    p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
+                   help="on: the LSTM reads the executed action (the paper); off: zeros in its place, an ablation "
+                        "whose features cannot carry the agent's own past actions")
     p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
@@ -104,7 +107,7 @@ def _run_simulate(args) -> int:
         workers=args.workers,
         oracle=args.oracle,
         episode_steps=args.episode_steps,
-        model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory),
+        model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory, lstm_actions=args.lstm_actions == "on"),
         world_model=WorldModelConfig(
             updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
             episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,

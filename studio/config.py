@@ -47,6 +47,9 @@ class ModelConfig:
     actor_memory: str = "episode"
     """'episode': the actor's LSTM state runs from the episode start (the paper); 'window': it is
     recomputed each step over the last tau steps, as in training."""
+    lstm_actions: bool = True
+    """Feed the executed action to the LSTM through FC1 (the paper). False feeds zeros instead, an
+    ablation: the features then cannot carry the agent's own past actions."""
 
     def __post_init__(self) -> None:
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")

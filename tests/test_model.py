@@ -79,6 +79,30 @@ def test_actor_one_step_path_equals_the_sequence_path():
     torch.testing.assert_close(s_padded, s_fresh, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("lstm_actions", [True, False])
+def test_without_lstm_actions_the_features_ignore_the_executed_actions(lstm_actions):
+    torch.manual_seed(0)
+    net = Network(ModelConfig(lstm_actions=lstm_actions), action_dim=3)
+    frames = torch.rand(1, 6, 64, 64)
+    with torch.no_grad():
+        left = net.policy_state(frames, -torch.ones(1, 5, 3), torch.ones(1, 5))
+        right = net.policy_state(frames, torch.ones(1, 5, 3), torch.ones(1, 5))
+        loss_left = net.world_model_loss(frames, -torch.ones(1, 5, 3))
+        loss_right = net.world_model_loss(frames, torch.ones(1, 5, 3))
+    differ = (left - right).abs().max().item()
+    assert (differ > 1e-3) if lstm_actions else (differ == 0.0)
+    assert (abs(loss_left - loss_right) > 0) == lstm_actions
+    # the one-step path agrees: what the actor acts on after two different action histories
+    seen = []
+    for action in (-1.0, 1.0):
+        actor = Actor(net)
+        for t in range(5):
+            actor.act(frames[0, t].numpy())
+            actor.commit(np.full(3, action, np.float32))
+        seen.append(actor.act(frames[0, 5].numpy()))
+    assert (np.abs(seen[0] - seen[1]).max() > 0) == lstm_actions
+
+
 def test_window_actor_sees_what_replayed_corrections_see():
     torch.manual_seed(0)
     net = Network(ModelConfig(), action_dim=1)

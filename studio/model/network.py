@@ -156,8 +156,12 @@ class Network(nn.Module):
         """h_t = LSTM(FC1(a_t), FC2(z_t), h_{t-1})."""
         if not self.recurrent:
             return state
-        h, c = self.lstm(torch.cat([self.fc_action(action), self.fc_obs(z)], dim=1), state)
+        h, c = self.lstm(torch.cat([self._action_input(action), self.fc_obs(z)], dim=1), state)
         return LSTMState(h, c)
+
+    def _action_input(self, actions: torch.Tensor) -> torch.Tensor:
+        """FC1(a), or FC1(0) where the config leaves the executed actions out of the LSTM."""
+        return self.fc_action(actions if self.config.lstm_actions else torch.zeros_like(actions))
 
     def predict_frame(self, z: torch.Tensor, state: LSTMState) -> torch.Tensor:
         """The world model's output for this step: the next frame (Full) or this frame (M-less)."""
@@ -171,7 +175,7 @@ class Network(nn.Module):
             z: (B, T, 256) encodings. actions: (B, T, A). valid: (B, T), 0 for front padding
             (the state stays zero through it, as before an episode starts); None = all real.
         """
-        inputs = torch.cat([self.fc_action(actions), self.fc_obs(z)], dim=2)
+        inputs = torch.cat([self._action_input(actions), self.fc_obs(z)], dim=2)
         state = self.initial_state(z.shape[0])
         states = []
         for t in range(z.shape[1]):
