@@ -122,9 +122,9 @@ def main() -> None:
     extra = [a for a in args.extra if a != "--"]
     steps, eval_every = BUDGETS[args.env]
     steps = args.steps or steps
-    if steps is None:
+    if steps is None and not args.report_only:
         parser.error(f"--env {args.env} has no default budget: give --steps")
-    eval_every = args.eval_every or eval_every or max(1, steps // 10)
+    eval_every = args.eval_every or eval_every or max(1, (steps or 10) // 10)
 
     folder = RESULTS / f"compare_{args.env}"
     commands = {}
