@@ -169,7 +169,9 @@ def write_report(out: Path, runs: list[Run], *, reference: Run | None = None, ti
     out.mkdir(parents=True, exist_ok=True)
     title = title or f"{runs[0].summary['env']}: {len(runs)} runs with a simulated teacher"
     rows = [run_row(run, reference) for run in runs]
-    plot_curves(out / "curves.png", [run.summary for run in runs], title)
+    kinds = [(run.summary["method"], run.summary["arch"]) for run in runs]
+    names = [run.name for run in runs] if len(set(kinds)) < len(kinds) else None  # runs that share method and arch
+    plot_curves(out / "curves.png", [run.summary for run in runs], title, names)
     (out / "table.md").write_text(markdown_table(rows, reference, title))
     with open(out / "table.csv", "w", newline="") as f:
         writer = csv.writer(f)

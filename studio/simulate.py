@@ -436,17 +436,21 @@ def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:
     cv2.imwrite(str(path), cv2.resize(canvas, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST))
 
 
-def plot_curves(path: Path, summaries: list[dict], title: str | None = None) -> None:
-    """Mean return with a min-max band across seeds, per run; oracle and random as lines."""
+def plot_curves(path: Path, summaries: list[dict], title: str | None = None, names: list[str] | None = None) -> None:
+    """Mean return with a min-max band across seeds, per run; oracle and random as lines.
+
+    ``names``: a legend name per run (default: method / arch), for runs that share both.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
-    for summary in summaries:
+    for k, summary in enumerate(summaries):
         steps = [p["step"] for p in summary["curve"]]
-        label = f"{summary['method']} / {summary['arch']} ({len(summary['seeds'])} seeds)"
+        name = names[k] if names else f"{summary['method']} / {summary['arch']}"
+        label = f"{name} ({len(summary['seeds'])} seeds)"
         ax.plot(steps, [p["return_mean"] for p in summary["curve"]], lw=2, label=label)
         ax.fill_between(steps, [p["return_min"] for p in summary["curve"]], [p["return_max"] for p in summary["curve"]], alpha=0.25)
     first = summaries[0]
