@@ -1,27 +1,39 @@
 """Real-time figures of `studio serve` with a real browser: control-loop period, key latency,
 frames and bytes per second in the browser, world-model iterations while serving, peak memory.
 
-    python benchmarks/realtime.py [--seconds 120] [--memory-seconds 600] [--floor-seconds 30] [--env pendulum] [--no-record]
+    python benchmarks/realtime.py [--seconds 120] [--memory-seconds 600] [--floor-seconds 30] [--env pendulum]
+                                  [--hold-every 2.0] [--hold-for 0.5] [--extra-load] [--server-arg=--flag=value ...]
+                                  [--json] [--no-record]
 
 `studio serve` runs as its own process, exactly as a user starts it; a headless Chromium opens
-the page and holds ArrowRight for 0.5 s every 2 s, so D-COACH learns while the world model trains.
-The figures come from outside the server: the period from the recorded steps' wall times, the
+the page and holds ArrowRight for --hold-for s every --hold-every s, so D-COACH learns while the world
+model trains. The figures come from outside the server: the period from the recorded steps' wall times, the
 latency from the recorded events (browser event timestamp -> start of the control step that
-applied the correction; same clock, same machine), frames and bytes from the page, world-model
-iterations from /api/status, peak memory from the server's VmHWM. The first --seconds give the
-period, latency and stream figures; the session goes on to --memory-seconds for the peak memory.
+applied the correction; same clock, same machine), the correction -> published weights latency from the
+events' ``weights`` records, frames and bytes from the page, world-model iterations, the learner's time split
+and backlog from /api/status (polled every 0.25 s), CPU per server thread and per process from /proc, peak
+memory from the server's VmHWM. The first --seconds give the period, latency, stream, learner and CPU
+figures; the session goes on to --memory-seconds for the peak memory.
+
+--extra-load starts `studio simulate` beside the server for the whole run (a CPU-bound competitor at the
+benchmark's own priority); --server-arg (repeatable, write it as --server-arg=--wm-precision=fp32) is appended
+to the `studio serve` command line; --json prints one JSON object on stdout (NaN as null), everything else
+goes to stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
+import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import urllib.request
 from datetime import datetime, timezone
@@ -36,6 +48,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 from record import append_row  # noqa: E402
 
 HOLD_EVERY, HOLD_FOR = 2.0, 0.5
+POLL_EVERY = 0.25  # seconds between /api/status polls in the measured window
+CPU_EVERY = 4  # polls between CPU samples (threads and processes that end mid-window keep their last value)
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+LEARNER_PARTS = ("world_model", "policy", "publish", "idle")
 
 
 def percentiles(values, qs=(50, 99, 100)) -> list[float]:
@@ -46,11 +62,174 @@ def status(api_port: int) -> dict:
     return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{api_port}/api/status", timeout=10).read())
 
 
+def number(value) -> float | None:
+    """``value`` as a float when it is a number (not a bool), else None."""
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+def dig(mapping, *keys):
+    """mapping[k0][k1]... or None where a level is missing."""
+    for key in keys:
+        if not isinstance(mapping, dict):
+            return None
+        mapping = mapping.get(key)
+    return mapping
+
+
+def difference(end, start) -> float | None:
+    end, start = number(end), number(start)
+    return None if end is None or start is None else end - start
+
+
+def ratio(numerator, denominator) -> float | None:
+    return None if numerator is None or not denominator else numerator / denominator
+
+
 def peak_memory_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
+
+
+# -- CPU from /proc ----------------------------------------------------------------------------------
+def read_stat(path: str) -> tuple[str, list[str]] | None:
+    """(command name, fields 3 onwards) of a /proc stat file, or None once the process or thread is gone."""
+    try:
+        with open(path) as f:
+            text = f.read()
+    except OSError:
+        return None
+    close = text.rindex(")")
+    return text[text.index("(") + 1:close], text[close + 2:].split()
+
+
+def ticks(fields: list[str]) -> int:
+    return int(fields[11]) + int(fields[12])  # utime + stime: fields 14 and 15
+
+
+def process_table() -> dict[int, tuple[int, str, int, int]]:
+    """pid -> (ppid, command name, start time, CPU ticks) of every process now."""
+    table = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit() and (stat := read_stat(f"/proc/{entry}/stat")) is not None:
+            comm, fields = stat
+            table[int(entry)] = (int(fields[1]), comm, int(fields[19]), ticks(fields))
+    return table
+
+
+def descendants(table: dict, root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, *_rest) in table.items():
+        children.setdefault(ppid, []).append(pid)
+    found, todo = set(), [root]
+    while todo:
+        for child in children.get(todo.pop(), ()):
+            if child not in found:
+                found.add(child)
+                todo.append(child)
+    return found
+
+
+class CpuWindow:
+    """CPU ticks over the measured window of the server's threads, the server, the Playwright browser's
+    processes, the competitor and this process. Each thread or process counts from its value at the start
+    (0 when it began later) to the last value seen: a sample at the end, and every CPU_EVERY polls between."""
+
+    def __init__(self, server_pid: int, competitor_pid: int | None):
+        self.server_pid, self.competitor_pid = server_pid, competitor_pid
+        self.first: dict[tuple, int] = {}
+        self.last: dict[tuple, int] = {}
+        self.started = False
+        self.t0 = self.t1 = None
+
+    def _see(self, key: tuple, value: int) -> None:
+        self.first.setdefault(key, value if not self.started else 0)
+        self.last[key] = value
+
+    def sample(self) -> None:
+        task = f"/proc/{self.server_pid}/task"
+        try:
+            tids = os.listdir(task)
+        except OSError:
+            tids = []
+        for tid in tids:
+            if (stat := read_stat(f"{task}/{tid}/stat")) is not None:
+                self._see(("thread", int(tid), int(stat[1][19])), ticks(stat[1]))
+        for key, path in (("server_total", f"/proc/{self.server_pid}/stat"), ("benchmark_self", "/proc/self/stat")):
+            if (stat := read_stat(path)) is not None:
+                self._see((key,), ticks(stat[1]))
+        table = process_table()
+        mine = descendants(table, os.getpid())
+        apart = {self.server_pid} | descendants(table, self.server_pid)
+        if self.competitor_pid is not None:
+            competitor = {self.competitor_pid} | descendants(table, self.competitor_pid)
+            apart |= competitor
+            for pid in competitor & set(table):
+                self._see(("competitor_total", pid, table[pid][2]), table[pid][3])
+        for pid in mine - apart:
+            _ppid, comm, start, value = table[pid]
+            # the Playwright driver is node (comm "node-MainThread"); all else it starts is Chromium: the browser,
+            # its zygotes, renderers, GPU and utility processes
+            self._see(("playwright_driver_total" if comm.startswith("node") else "chromium_total", pid, start), value)
+
+    def begin(self) -> None:
+        self.sample()
+        self.started, self.t0 = True, time.monotonic()
+
+    def end(self) -> None:
+        self.sample()
+        self.t1 = time.monotonic()
+
+    def fractions(self, thread_names: dict[int, str]) -> dict[str, float]:
+        """Fraction of one core per server thread name ("other" for tids not in ``thread_names``) and per total."""
+        seconds = (self.t1 - self.t0) if self.t0 is not None and self.t1 is not None else 0.0
+        sums: dict[str, int] = {}
+        for key, value in self.last.items():
+            name = thread_names.get(key[1], "other") if key[0] == "thread" else key[0]
+            sums[name] = sums.get(name, 0) + value - self.first[key]
+        out = {name: ticks_ / CLK_TCK / seconds if seconds > 0 else None
+               for name, ticks_ in sorted(sums.items(), key=lambda item: -item[1])}
+        for total in ("server_total", "chromium_total", "benchmark_self"):
+            out.setdefault(total, None)
+        return out
+
+
+class StatusPoller(threading.Thread):
+    """Polls /api/status every POLL_EVERY s: the learner's backlog, the server's thread names, and a CPU sample
+    every CPU_EVERY polls."""
+
+    def __init__(self, api_port: int, cpu: CpuWindow, thread_names: dict[int, str]):
+        super().__init__(name="status-poller", daemon=True)
+        self.api_port, self.cpu, self.thread_names = api_port, cpu, thread_names
+        self.backlog: list[float] = []
+        self.polls = self.failures = 0
+        self.stopping = threading.Event()
+
+    def run(self) -> None:
+        due = time.monotonic()
+        while not self.stopping.wait(max(0.0, due - time.monotonic())):
+            due += POLL_EVERY
+            self.polls += 1
+            try:
+                note_status(status(self.api_port), self.backlog, self.thread_names)
+            except (OSError, ValueError):
+                self.failures += 1
+            if self.polls % CPU_EVERY == 0:
+                self.cpu.sample()
+
+    def stop(self) -> None:
+        self.stopping.set()
+        self.join(timeout=30)
+
+
+def note_status(answer: dict, backlog: list[float], thread_names: dict[int, str]) -> None:
+    """Keep a status answer's learner backlog and thread names (name -> native id, inverted)."""
+    if (value := number(dig(answer, "learner", "backlog_steps"))) is not None:
+        backlog.append(value)
+    threads = answer.get("threads")
+    if isinstance(threads, dict):
+        thread_names.update({int(tid): str(name) for name, tid in threads.items() if number(tid) is not None})
 
 
 def bare_loop_periods(seconds: float, hz: float = 20.0) -> np.ndarray:
@@ -73,6 +252,69 @@ def bare_loop_periods(seconds: float, hz: float = 20.0) -> np.ndarray:
     return np.array(periods) * 1000.0
 
 
+def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Per key press in the window (applied events grouped by ``t_client``, the first applied one of each):
+    key -> step latency, and correction -> weights latency (the first ``weights`` event whose step is at least the
+    press's first applied step, minus ``t_client``); the number of presses that got no weights event."""
+    presses: dict[float, dict] = {}
+    for event in events:
+        if event.get("type") == "applied" and event.get("t_client") is not None:
+            presses.setdefault(event["t_client"], event)
+    presses = {t: e for t, e in presses.items() if number(e.get("t_step")) is not None and t0 <= e["t_step"] <= t1}
+    weights = [(e["step"], e["wall"]) for e in events if e.get("type") == "weights"
+               and number(e.get("step")) is not None and number(e.get("wall")) is not None]
+    to_step, to_weights, unmatched = [], [], 0
+    for t_client, event in presses.items():
+        to_step.append(event["t_step"] * 1000.0 - t_client)
+        wall = next((w for s, w in weights if s >= event.get("step", math.inf)), None)
+        if wall is None:
+            unmatched += 1
+        else:
+            to_weights.append(wall * 1000.0 - t_client)
+    return np.array(to_step), np.array(to_weights), unmatched
+
+
+def clean(value):
+    """JSON-ready: NaN and infinities become None, numpy scalars plain numbers."""
+    if isinstance(value, dict):
+        return {str(k): clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def fmt(value, spec: str = ".1f", scale: float = 1.0) -> str:
+    value = number(value)
+    return "n/a" if value is None or not math.isfinite(value) else format(value * scale, spec)
+
+
+def start_competitor(folder: Path) -> subprocess.Popen:
+    studio = Path(sys.executable).with_name("studio")
+    log = open(folder / "simulate.log", "wb")
+    try:
+        return subprocess.Popen([str(studio), "simulate", "--env", "pendulum", "--steps", "100000", "--seeds", "1",
+                                 "--out", str(folder / "out")], cwd=ROOT, stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=log)
+    finally:
+        log.close()
+
+
+def stop(process: subprocess.Popen | None, sig: int, timeout: float) -> None:
+    """End a process this benchmark started, by its PID: ``sig`` first, SIGKILL after ``timeout`` s."""
+    if process is None or process.poll() is not None:
+        return
+    process.send_signal(sig)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=120.0, help="the measured teaching session")
@@ -81,8 +323,18 @@ def main() -> None:
     parser.add_argument("--method", default="dcoach")
     parser.add_argument("--floor-seconds", type=float, default=30.0,
                         help="seconds of a bare 20 Hz loop first, the machine's own jitter (0 skips it)")
+    parser.add_argument("--hold-every", type=float, default=HOLD_EVERY, help="seconds from one ArrowRight press to the next")
+    parser.add_argument("--hold-for", type=float, default=HOLD_FOR, help="seconds ArrowRight is held each time")
+    parser.add_argument("--extra-load", action="store_true",
+                        help="run `studio simulate --env pendulum --steps 100000 --seeds 1` beside the server throughout")
+    parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
+                        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout; everything else on stderr")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
+    if not 0 < args.hold_for <= args.hold_every:
+        parser.error("need 0 < --hold-for <= --hold-every")
+    log = sys.stderr if args.json else sys.stdout
     floor = bare_loop_periods(args.floor_seconds) if args.floor_seconds > 0 else np.array([])
 
     from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
@@ -93,8 +345,13 @@ def main() -> None:
     sessions = Path(tempfile.mkdtemp(prefix="studio-realtime-"))
     port, api_port = free_port(), free_port()
     studio = Path(sys.executable).with_name("studio")
-    server = subprocess.Popen([str(studio), "serve", "--env", args.env, "--method", args.method, "--port", str(port),
-                               "--api-port", str(api_port), "--sessions", str(sessions)], cwd=ROOT)
+    command = [str(studio), "serve", "--env", args.env, "--method", args.method, "--port", str(port),
+               "--api-port", str(api_port), "--sessions", str(sessions), *args.server_arg]
+    server = subprocess.Popen(command, cwd=ROOT, stdout=sys.stderr if args.json else None)
+    competitor = competitor_folder = poller = None
+    competitor_exit = None
+    thread_names: dict[int, str] = {}
+    backlog: list[float] = []
     try:
         deadline = time.monotonic() + 120
         while True:
@@ -103,8 +360,12 @@ def main() -> None:
                 break
             except OSError:
                 if server.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit("studio serve did not start")
+                    raise SystemExit(f"studio serve did not start: {' '.join(command)}")
                 time.sleep(0.5)
+        if args.extra_load:
+            competitor_folder = Path(tempfile.mkdtemp(prefix="studio-realtime-load-"))
+            competitor = start_competitor(competitor_folder)
+        cpu = CpuWindow(server.pid, competitor.pid if competitor is not None else None)
         received_bytes = [0]
         with sync_playwright() as playwright:
             context = playwright.chromium.launch_persistent_context(
@@ -117,18 +378,31 @@ def main() -> None:
             page.wait_for_function("window.__studio && window.__studio.connected && "
                                    "Object.keys(window.__studio.controls.keys).length > 0", timeout=60_000)
             time.sleep(2.0)
+            if competitor is not None and competitor.poll() is not None:
+                tail = (competitor_folder / "simulate.log").read_bytes()[-2000:].decode(errors="replace")
+                raise SystemExit(f"the --extra-load competitor ended before the measured window "
+                                 f"(exit {competitor.returncode}):\n{tail}")
             start = status(api_port)
+            learner_t0 = time.monotonic()
+            note_status(start, backlog, thread_names)
+            cpu.begin()
+            poller = StatusPoller(api_port, cpu, thread_names)
+            poller.start()
             frames0, bytes0, t0 = page.evaluate("window.__studio.frames.scene"), received_bytes[0], time.time()
             started = time.monotonic()
             while time.monotonic() - started < args.seconds:
                 page.keyboard.down("ArrowRight")
-                time.sleep(HOLD_FOR)
+                time.sleep(args.hold_for)
                 page.keyboard.up("ArrowRight")
-                time.sleep(HOLD_EVERY - HOLD_FOR)
+                time.sleep(args.hold_every - args.hold_for)
             frames = page.evaluate("window.__studio.frames.scene") - frames0
             stream_bytes = received_bytes[0] - bytes0
             elapsed, t1 = time.monotonic() - started, time.time()
+            poller.stop()
+            cpu.end()
             end = status(api_port)
+            learner_t1 = time.monotonic()
+            note_status(end, backlog, thread_names)
             while time.monotonic() - started < args.memory_seconds:
                 time.sleep(1.0)
                 page.evaluate("1")  # keep the driver's event queue drained
@@ -136,32 +410,85 @@ def main() -> None:
             final = status(api_port)
             context.close()
     finally:
-        server.send_signal(signal.SIGINT)
-        server.wait(timeout=60)
+        if poller is not None and poller.is_alive():
+            poller.stop()
+        if competitor is not None:
+            competitor_exit = competitor.poll()  # None: still running, as it should be
+            stop(competitor, signal.SIGTERM, 10)
+        stop(server, signal.SIGINT, 60)
+    if competitor is not None:
+        if competitor_exit is not None:
+            tail = (competitor_folder / "simulate.log").read_bytes()[-2000:].decode(errors="replace")
+            print(f"warning: the --extra-load competitor ended early (exit {competitor_exit}):\n{tail}", file=sys.stderr)
+        shutil.rmtree(competitor_folder, ignore_errors=True)
+    backlog += poller.backlog
+
     folder = sessions / first["session"]
     steps = read_steps(folder)
     wall = steps["wall"][(steps["wall"] >= t0) & (steps["wall"] <= t1)]
     periods_ms = np.diff(wall) * 1000.0
-    events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
-    first_applied = {}
-    for event in events:
-        if event["type"] == "applied" and event.get("t_client") is not None and t0 <= event["t_step"] <= t1:
-            first_applied.setdefault(event["t_client"], event["t_step"] * 1000.0 - event["t_client"])
-    latencies = np.array(list(first_applied.values()))
+    events = []
+    for line in (folder / "events.jsonl").read_text().splitlines():
+        try:
+            events.append(json.loads(line))
+        except ValueError:
+            pass
+    latencies, to_weights, unmatched = press_latencies(events, t0, t1)
     wm_iterations, step_count = end["wm_iterations"] - start["wm_iterations"], end["step"] - start["step"]
+    learner_seconds = learner_t1 - learner_t0
+    policy_updates = difference(dig(end, "learner", "policy_updates"), dig(start, "learner", "policy_updates"))
+    learner_wm = difference(dig(end, "learner", "wm_iterations"), dig(start, "learner", "wm_iterations"))
+    dropped = difference(dig(end, "learner", "dropped_replays"), dig(start, "learner", "dropped_replays"))
+    split = {part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
+                         learner_seconds) for part in LEARNER_PARTS}
+    cpu_fractions = cpu.fractions(thread_names)
 
     p50, p99, pmax = percentiles(periods_ms)
     f50, f99, fmax = percentiles(floor)
     l50, l99, lmax = percentiles(latencies)
+    w50, w99, wmax = percentiles(to_weights)
+    lag50, lag99, lagmax = percentiles(backlog)
+    threads = ", ".join(f"{name} {fmt(v, '.2f')}" for name, v in cpu_fractions.items() if not name.endswith(("_total", "_self")))
     text = (f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
             f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
             f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50); "
+            f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
+            + (f" ({unmatched} without weights)" if unmatched else "") + "; "
             f"browser {frames / elapsed:.1f} frames/s (target >= 19), {stream_bytes / elapsed / 1024:.0f} KiB/s; "
             f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "
-            f"{wm_iterations / max(1, step_count):.3f} per step; peak memory {peak_mb:.0f} MB after "
-            f"{args.memory_seconds / 60:.1f} min (target < 1536)"
+            f"{wm_iterations / max(1, step_count):.3f} per step; policy updates {fmt(ratio(policy_updates, step_count), '.3f')} per step; "
+            f"learner backlog p99/max {fmt(lag99, '.0f')}/{fmt(lagmax, '.0f')} steps; learner time world model/policy/publish/idle "
+            + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS) + " %; "
+            f"CPU (cores) server {fmt(cpu_fractions['server_total'], '.2f')} ({threads}), "
+            f"chromium {fmt(cpu_fractions['chromium_total'], '.2f')}, benchmark {fmt(cpu_fractions['benchmark_self'], '.2f')}"
+            + (f", competitor {fmt(cpu_fractions.get('competitor_total'), '.2f')}" if args.extra_load else "") + "; "
+            f"peak memory {peak_mb:.0f} MB after {args.memory_seconds / 60:.1f} min (target < 1536)"
             + (f"; learner error: {final['error']}" if final.get("error") else ""))
-    print(text)
+    print(text, file=log)
+    if args.json:
+        result = {
+            "period_p50_ms": p50, "period_p99_ms": p99, "period_max_ms": pmax,
+            "floor_p50_ms": f50, "floor_p99_ms": f99, "floor_max_ms": fmax,
+            "key_to_step_p50_ms": l50, "key_to_step_p99_ms": l99, "key_to_step_max_ms": lmax, "presses": len(latencies),
+            "correction_to_weights_p50_ms": w50, "correction_to_weights_p99_ms": w99, "correction_to_weights_max_ms": wmax,
+            "presses_without_weights": unmatched,
+            "frames_per_second": frames / elapsed, "stream_kib_per_second": stream_bytes / elapsed / 1024,
+            "steps_per_second": step_count / elapsed,
+            "wm_updates_per_step": wm_iterations / max(1, step_count),
+            "learner_wm_updates_per_step": ratio(learner_wm, step_count),
+            "policy_updates_per_step": ratio(policy_updates, step_count),
+            "dropped_replays": dropped,
+            "learner_lag_steps_p50": lag50, "learner_lag_steps_p99": lag99, "learner_lag_steps_max": lagmax,
+            "status_polls": poller.polls, "status_poll_failures": poller.failures,
+            "learner_seconds": split,
+            "cpu": cpu_fractions,
+            "peak_memory_mb": peak_mb, "memory_seconds": args.memory_seconds,
+            "steps": step_count, "seconds": elapsed, "env": args.env, "method": args.method,
+            "hold_every": args.hold_every, "hold_for": args.hold_for, "extra_load": args.extra_load,
+            "extra_load_ended_early": competitor_exit is not None if args.extra_load else None,
+            "server_args": args.server_arg, "error": final.get("error"),
+        }
+        print(json.dumps(clean(result), allow_nan=False))
     if not args.no_record:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
         append_row("Real time in the browser (`benchmarks/realtime.py`)", ["date", "command", "machine", "figures"],

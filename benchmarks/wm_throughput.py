@@ -1,30 +1,35 @@
-"""World-model training throughput: alone, and in a background thread beside a 20 Hz control loop.
+"""World-model iteration speed and learning per CPU-second, today's path beside the previous one.
 
-The second figure sets `studio simulate`'s default budget (world-model iterations per env step,
-``studio.config.REALTIME_WM_UPDATES_PER_STEP``): a simulated run then gets the training a human
-session of the same length would get from `studio serve`'s learner thread.
+    python benchmarks/wm_throughput.py [--seconds 20] [--learn-iterations 300] [--no-record]
 
-    python benchmarks/wm_throughput.py [--seconds 60] [--no-record]
+Each variant runs in its own process (one torch thread, nothing else of studio's running), on the
+same pendulum frames:
 
-The control loop here does what serve's does each step (actor act + commit with the predicted
-frame, env step with render, a JPEG encode of the two images for the browser); the learner
-thread runs the pendulum's D-COACH settings on every step (a correction on every 4th step, the
-early feedback rate of the simulated teacher; replay as configured) and trains the world model
-with all the time that is left. Appends a row to BENCHMARKS.md.
+    previous  the code before this benchmark's change: float32, the LSTMCell stepped in a Python
+              loop, Adam's per-tensor loop, glibc's default allocator settings
+    fp32      today's float32 path: one fused LSTM call, fused Adam, freed memory kept for reuse
+    bf16      the same under bfloat16 autocast (where the CPU has native bfloat16)
+    bf16-all  bf16 with the loss on every step of each sequence (10x the supervised frames)
+
+Speed: ms per iteration (20 sequences x 10 steps), sequences and supervised frames per second.
+Learning: --learn-iterations iterations from the same initial weights and the same sampled
+sequences, then the next-frame loss on a held-out episode beside copying the current frame; the
+learning figure per CPU-second is the loss drop per second of training. Appends a row to
+BENCHMARKS.md.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import subprocess
 import sys
-import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
@@ -33,139 +38,147 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from record import append_row  # noqa: E402
-
-from studio.buffers import History  # noqa: E402
-from studio.config import ModelConfig, WorldModelConfig, task_defaults  # noqa: E402
-from studio.envs import make_env  # noqa: E402
-from studio.learners import DCoach, PolicyStep, WorldModelTrainer  # noqa: E402
-from studio.model import Actor, Network  # noqa: E402
+VARIANTS = ("previous", "fp32", "bf16", "bf16-all")
 
 
-def fill_buffer(trainer: WorldModelTrainer, env, steps: int, rng: np.random.Generator) -> None:
-    obs, _ = env.reset(seed=0)
-    trainer.buffer.start_episode(obs)
+def collect(env_name: str, steps: int, seed: int):
+    """Frames and actions of episodes with random actions, as the world model's buffer holds them."""
+    from studio.buffers import SequenceBuffer
+    from studio.envs import make_env
+
+    env = make_env(env_name)
+    rng = np.random.default_rng(seed)
+    buffer = SequenceBuffer(steps + 10, env.action_dim, rng=np.random.default_rng(seed))
+    obs, _ = env.reset(seed=seed)
+    buffer.start_episode(obs)
+    action = np.zeros(env.action_dim, np.float32)
     for _ in range(steps):
-        action = rng.uniform(-1, 1, env.action_dim).astype(np.float32)
+        action = np.clip(action + rng.normal(0, 0.5, env.action_dim), -1, 1).astype(np.float32)  # smooth, so the motion varies
         obs, _, terminated, truncated, _ = env.step(action)
-        trainer.buffer.add(action, obs)
+        buffer.add(action, obs)
         if terminated or truncated:
             obs, _ = env.reset()
-            trainer.buffer.start_episode(obs)
+            buffer.start_episode(obs)
+    env.close()
+    return buffer
 
 
-def standalone(trainer: WorldModelTrainer, seconds: float, loss_steps: str) -> float:
-    """World-model iterations per second, one torch thread, nothing else running."""
-    trainer.config = WorldModelConfig(loss_steps=loss_steps)
-    trainer.train(2)
-    start, count = time.perf_counter(), 0
-    while time.perf_counter() - start < seconds:
-        trainer.train(1)
+def previous_loss(network, frames: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    """The world-model loss as the code computed it before the fused LSTM: cell steps in a loop."""
+    batch, steps = frames.shape[0], frames.shape[1] - 1
+    z = network.encoder(frames[:, :-1].reshape(batch * steps, *frames.shape[2:])).view(batch, steps, -1)
+    inputs = torch.cat([network.fc_action(actions), network.fc_obs(z)], dim=2)
+    state = network.initial_state(batch)
+    for t in range(steps):
+        state = network.lstm(inputs[:, t], state)
+    s = network.represent(z[:, -1], state[0])
+    return torch.mean((network.decoder(s) - frames[:, -1]) ** 2)
+
+
+def held_out_losses(network, buffer) -> tuple[float, float]:
+    """Next-frame MSE of the model (last step of every window) and of copying the current frame."""
+    starts = np.arange(0, len(buffer) - 11, 3)
+    idx = starts[:, None] + np.arange(11)[None, :]
+    same = np.all(buffer.episode[idx] == buffer.episode[idx[:, :1]], axis=1) & np.all(buffer.has_action[idx[:, :-1]], axis=1)
+    idx = idx[same]
+    frames = torch.from_numpy(buffer.frames[idx].astype(np.float32) / 255.0)
+    actions = torch.from_numpy(buffer.actions[idx[:, :-1]])
+    with torch.no_grad():
+        model = float(network.world_model_loss(frames, actions, "last"))
+    copy = float(torch.mean((frames[:, -1] - frames[:, -2]) ** 2))
+    return model, copy
+
+
+def run_variant(variant: str, seconds: float, learn_iterations: int) -> dict:
+    """One variant, in this process (the parent starts a process per variant)."""
+    from studio.config import ModelConfig
+    from studio.model import Network
+    from studio.threads import keep_freed_memory
+
+    torch.set_num_threads(1)
+    if variant != "previous":
+        keep_freed_memory()
+    precision = "bf16" if variant.startswith("bf16") else "fp32"
+    loss_steps = "all" if variant.endswith("-all") else "last"
+    train_buffer, test_buffer = collect("pendulum", 2000, 0), collect("pendulum", 800, 1)
+
+    def make():
+        torch.manual_seed(0)
+        network = Network(ModelConfig(precision=precision), 1)
+        fused = variant != "previous"
+        return network, torch.optim.Adam(network.world_model_parameters(), lr=5e-4, fused=fused)
+
+    def iteration(network, optimizer, batch) -> float:
+        if variant == "previous":
+            loss = previous_loss(network, batch.frames, batch.actions)
+        else:
+            with network.training_precision():
+                loss = network.world_model_loss(batch.frames, batch.actions, loss_steps)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        return loss.item()
+
+    network, optimizer = make()
+    batches = [train_buffer.sample(20, 10) for _ in range(16)]
+    for batch in batches[:3]:
+        iteration(network, optimizer, batch)
+    count, started = 0, time.process_time()
+    while time.process_time() - started < seconds:
+        iteration(network, optimizer, batches[count % len(batches)])
         count += 1
-    return count / (time.perf_counter() - start)
+    ms = (time.process_time() - started) / count * 1000.0
 
-
-def realtime(network: Network, trainer: WorldModelTrainer, seconds: float) -> dict:
-    """A 20 Hz control loop thread and a learner thread, as in studio serve."""
-    env = make_env("pendulum")
-    learner = DCoach(network=network, config=task_defaults("pendulum").dcoach, history=10, rng=np.random.default_rng(1))
-    history = History(10, env.action_dim)
-    steps_queue: list[PolicyStep] = []
-    lock = threading.Lock()
-    stop = threading.Event()
-    periods: list[float] = []
-    wm_iterations = [0]
-    policy_updates = [0]
-
-    def control_loop() -> None:
-        actor = Actor(network)
-        obs, _ = env.reset(seed=1)
-        history.reset(obs)
-        period, next_tick, last = 0.05, time.perf_counter(), None
-        step = 0
-        while not stop.is_set():
-            now = time.perf_counter()
-            if last is not None:
-                periods.append(now - last)
-            last = now
-            action = actor.act(obs)
-            predicted = actor.commit(action, predict=True)
-            obs, _, terminated, truncated, _ = env.step(action)
-            cv2.imencode(".jpg", env.last_frame)
-            cv2.imencode(".jpg", cv2.resize((predicted * 255).astype(np.uint8), (256, 256)))
-            step += 1
-            frames, actions, valid = history.snapshot()
-            feedback = np.full(1, 1.0 if step % 4 == 0 else 0.0, dtype=np.float32)
-            with lock:
-                steps_queue.append(PolicyStep(frames, actions, valid, action, feedback, step))
-            history.push(action, obs)
-            if terminated or truncated:
-                obs, _ = env.reset()
-                actor.reset()
-                history.reset(obs)
-            next_tick += period
-            time.sleep(max(0.0, next_tick - time.perf_counter()))
-
-    def learner_loop() -> None:
-        while not stop.is_set():
-            with lock:
-                pending = steps_queue[:]
-                steps_queue.clear()
-            for item in pending:
-                learner.update(item)
-            trainer.train(1)
-            wm_iterations[0] += 1
-        policy_updates[0] = learner.updates
-
-    threads = [threading.Thread(target=control_loop), threading.Thread(target=learner_loop)]
-    start = time.perf_counter()
-    for t in threads:
-        t.start()
-    time.sleep(seconds)
-    stop.set()
-    for t in threads:
-        t.join()
-    elapsed = time.perf_counter() - start
-    p = np.array(periods) * 1000
-    return {
-        "wm_per_second": wm_iterations[0] / elapsed,
-        "wm_per_step": wm_iterations[0] / elapsed / 20.0,
-        "policy_updates_per_second": policy_updates[0] / elapsed,
-        "period_p50_ms": float(np.percentile(p, 50)),
-        "period_p99_ms": float(np.percentile(p, 99)),
-        "period_max_ms": float(p.max()),
-    }
+    network, optimizer = make()
+    train_buffer.rng = np.random.default_rng(7)  # every variant trains on the same sequences
+    start_loss, copy_loss = held_out_losses(network, test_buffer)
+    started = time.process_time()
+    for _ in range(learn_iterations):
+        iteration(network, optimizer, train_buffer.sample(20, 10))
+    learn_seconds = time.process_time() - started
+    end_loss, _ = held_out_losses(network, test_buffer)
+    supervised = 20 * (10 if loss_steps == "all" else 1)
+    return {"variant": variant, "ms_per_iteration": ms, "sequences_per_second": 20 * 1000.0 / ms,
+            "supervised_frames_per_second": supervised * 1000.0 / ms, "held_out_loss_start": start_loss,
+            "held_out_loss": end_loss, "copy_loss": copy_loss, "learn_seconds": learn_seconds,
+            "loss_drop_per_cpu_second": (start_loss - end_loss) / learn_seconds}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=60.0, help="duration of the real-time phase")
+    parser.add_argument("--seconds", type=float, default=20.0, help="CPU seconds of the speed measurement per variant")
+    parser.add_argument("--learn-iterations", type=int, default=300, help="iterations of the learning comparison per variant")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
+    parser.add_argument("--variant", default=None, help=argparse.SUPPRESS)  # internal: run one variant here
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    sys.setswitchinterval(0.001)
-    torch.manual_seed(0)
-    env = make_env("pendulum")
-    network = Network(ModelConfig(), env.action_dim)
-    trainer = WorldModelTrainer(network=network, config=WorldModelConfig(), rng=np.random.default_rng(0))
-    fill_buffer(trainer, env, 1200, np.random.default_rng(0))
-    alone_last = standalone(trainer, 15, "last")
-    alone_all = standalone(trainer, 15, "all")
-    trainer.config = WorldModelConfig()
-    rt = realtime(network, trainer, args.seconds)
-    figures = (
-        f"alone: {alone_last:.2f} it/s = {alone_last * 20:.0f} seq/s (last-step loss), {alone_all:.2f} it/s (all-step loss); "
-        f"beside the 20 Hz loop and {rt['policy_updates_per_second']:.1f} D-COACH updates/s: {rt['wm_per_second']:.2f} it/s = {rt['wm_per_step']:.3f} per step; "
-        f"loop period p50/p99/max {rt['period_p50_ms']:.1f}/{rt['period_p99_ms']:.1f}/{rt['period_max_ms']:.1f} ms"
-    )
+    if args.variant is not None:
+        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations)))
+        return
+    results = []
+    for variant in args.variants:
+        out = subprocess.run([sys.executable, __file__, "--variant", variant, "--seconds", str(args.seconds),
+                              "--learn-iterations", str(args.learn_iterations)], capture_output=True, text=True, check=True)
+        results.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        print(results[-1], file=sys.stderr)
+    base = next((r for r in results if r["variant"] == "previous"), results[0])
+    for r in results:
+        r["speedup"] = base["ms_per_iteration"] / r["ms_per_iteration"]
+    figures = "; ".join(
+        f"{r['variant']}: {r['ms_per_iteration']:.1f} ms/it ({r['speedup']:.2f}x), {r['sequences_per_second']:.0f} seq/s, "
+        f"{r['supervised_frames_per_second']:.0f} supervised frames/s; held-out loss after {args.learn_iterations} it "
+        f"{r['held_out_loss']:.5f} (start {r['held_out_loss_start']:.4f}, copy {r['copy_loss']:.5f}) in {r['learn_seconds']:.1f} CPU s"
+        for r in results)
+    print(json.dumps(results, indent=1))
     print(figures)
     if not args.no_record:
-        append_row(
-            "World-model throughput (`benchmarks/wm_throughput.py`)",
-            ["date", "command", "machine", "figures"],
-            [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`python benchmarks/wm_throughput.py --seconds {args.seconds:g}`",
-             f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}", figures],
-        )
+        from record import append_row
+
+        command = "python benchmarks/wm_throughput.py " + " ".join(sys.argv[1:])
+        append_row("World-model iteration speed (`benchmarks/wm_throughput.py`)", ["date", "command", "machine", "figures"],
+                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
+                    f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, 1 torch thread, "
+                    f"native bf16: {torch.cpu._is_avx512_bf16_supported()}", figures])
 
 
 if __name__ == "__main__":

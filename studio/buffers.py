@@ -174,25 +174,42 @@ class SequenceBuffer(_CompactPickle):
 
 
 class FeedbackBuffer(_CompactPickle):
-    """The corrections a policy learns from, each with the raw history it was given in.
+    """The corrections a policy learns from, each with the raw history it was given in, and a
+    cache of its state representation s_t.
+
+    Recomputing s_t from the raw history (11 frame encodings and an LSTM pass) costs about four
+    times the policy update it feeds, so each sample keeps the s_t it was last given with the
+    world-model iteration count it was computed at (``features``, ``features_at``; -1: never).
+    The learner recomputes it when the world model has moved on (``Learner.states``).
 
     Args:
         capacity: samples kept (oldest overwritten).
         history: tau.
         action_dim: action dimensions.
         rng: the generator that samples mini-batches.
+        feature_units: size of s_t (the network's state_units).
     """
 
-    _ring = {"frames": 0, "actions": 0.0, "valid": 0.0, "targets": 0.0}
+    _ring = {"frames": 0, "actions": 0.0, "valid": 0.0, "targets": 0.0, "features": 0.0, "features_at": -1}
 
-    def __init__(self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64) -> None:
+    def __init__(self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64,
+                 feature_units: int = 1000) -> None:
         self.capacity = capacity
         self.rng = rng
         self.frames = np.zeros((capacity, history + 1, image_size, image_size), dtype=np.uint8)
         self.actions = np.zeros((capacity, history, action_dim), dtype=np.float32)
         self.valid = np.zeros((capacity, history), dtype=np.float32)
         self.targets = np.zeros((capacity, action_dim), dtype=np.float32)
+        self.features = np.zeros((capacity, feature_units), dtype=np.float32)
+        self.features_at = np.full(capacity, -1, dtype=np.int64)
         self.total = 0
+
+    def __setstate__(self, state: dict) -> None:
+        if "features" not in state:  # a checkpoint written before the cache existed: every entry stale
+            rows = len(state["targets"])
+            state["features"] = np.zeros((rows, 1000), dtype=np.float32)
+            state["features_at"] = np.full(rows, -1, dtype=np.int64)
+        super().__setstate__(state)
 
     def __len__(self) -> int:
         return min(self.total, self.capacity)
@@ -200,6 +217,7 @@ class FeedbackBuffer(_CompactPickle):
     def add(self, frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, target: np.ndarray) -> int:
         i = self.total % self.capacity
         self.frames[i], self.actions[i], self.valid[i], self.targets[i] = frames, actions, valid, target
+        self.features_at[i] = -1
         self.total += 1
         return i
 
@@ -211,5 +229,8 @@ class FeedbackBuffer(_CompactPickle):
             torch.from_numpy(self.targets[indices]),
         )
 
+    def sample_indices(self, batch: int) -> np.ndarray:
+        return self.rng.integers(0, len(self), size=batch)
+
     def sample(self, batch: int) -> FeedbackBatch:
-        return self.batch(self.rng.integers(0, len(self), size=batch))
+        return self.batch(self.sample_indices(batch))

@@ -14,6 +14,10 @@ from pathlib import Path
 from studio.errors import StudioError
 
 
+PRECISION_HELP = ("arithmetic of the learner's training passes: bf16 (bfloat16 autocast, about 1.5x faster where the CPU "
+                  "has native bfloat16), fp32, or auto (bf16 where native, else fp32)")
+
+
 def _simulate_parser(sub) -> None:
     from studio.config import ARCHS, METHODS, WM_SCHEDULES, WorldModelConfig
 
@@ -35,6 +39,7 @@ def _simulate_parser(sub) -> None:
     p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
                    help="on: the LSTM reads the executed action (the paper); off: zeros in its place, an ablation "
                         "whose features cannot carry the agent's own past actions")
+    p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
     p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
@@ -107,7 +112,8 @@ def _run_simulate(args) -> int:
         workers=args.workers,
         oracle=args.oracle,
         episode_steps=args.episode_steps,
-        model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory, lstm_actions=args.lstm_actions == "on"),
+        model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory, lstm_actions=args.lstm_actions == "on",
+                          precision=args.precision),
         world_model=WorldModelConfig(
             updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
             episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,
@@ -165,6 +171,7 @@ def _serve_parser(sub) -> None:
                    help="dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher "
                         "labels every step (--clock lockstep only)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
+    p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
     p.add_argument("--seed", type=int, default=0, help="seed of the network, the learners and the episodes")
     p.add_argument("--host", default="127.0.0.1",
                    help="address the API listens on; anything but loopback needs --token (the browser UI stays on 127.0.0.1)")
@@ -232,8 +239,9 @@ def _run_serve(args) -> int:
     if args.clock != "lockstep" and (args.steps is not None):
         raise StudioError("--steps applies to --clock lockstep only (a real-time session runs until Ctrl-C)")
     config = serve_config(env=args.env, method=args.method, seed=args.seed, hz=args.hz, episode_steps=args.episode_steps,
-                          sessions_dir=str(args.sessions), participant=args.participant, model=ModelConfig(arch=args.arch),
-                          clock=args.clock, allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
+                          sessions_dir=str(args.sessions), participant=args.participant,
+                          model=ModelConfig(arch=args.arch, precision=args.precision), clock=args.clock,
+                          allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
                           steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                           world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
@@ -386,7 +394,7 @@ def _study_serve(args, token: str | None) -> int:
         raise StudioError(f"--study takes the env, methods and durations from the study file: drop {', '.join(chosen)}")
     _check_output_folder(args.sessions)
     base = serve_config(env=study.env, method=study.conditions[0], seed=args.seed, hz=args.hz, sessions_dir=str(args.sessions),
-                        participant=args.participant, model=ModelConfig(arch=args.arch), clock=args.clock,
+                        participant=args.participant, model=ModelConfig(arch=args.arch, precision=args.precision), clock=args.clock,
                         allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                         world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
@@ -403,7 +411,8 @@ def _resume_serve(args, token: str | None) -> int:
     from studio.serve import serve
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
-    chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime")
+    chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime",
+                      precision="auto")
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)

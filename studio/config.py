@@ -16,13 +16,36 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 
-# World-model iterations per environment step that `studio serve`'s learner thread achieves in
-# real time on this 2-core machine with the page open in a browser on the same machine
-# (benchmarks/realtime.py: 0.06-0.26 over five 1-2 minute sessions, median 0.12; BENCHMARKS.md).
-# `studio simulate` uses it so that a simulated run gets the world-model training a human session
-# of the same length gets. Without the browser and viser beside it the thread manages about 0.4
-# (benchmarks/wm_throughput.py), the default before the studio existed.
-REALTIME_WM_UPDATES_PER_STEP = 0.15
+# What the learner's work costs and how much of it `studio serve` gets, in milliseconds of one core
+# of this 2-core machine (x86_64 with AVX512-BF16/AMX, torch 2.13, one torch thread, bf16 autocast).
+# `studio simulate` spends exactly this budget, deterministically: each step adds ``ms_per_step``,
+# every policy update and recomputed feature row is charged at its cost, and what is left buys
+# world-model iterations. Measured by `python benchmarks/learner_costs.py` (the costs) and
+# `python benchmarks/realtime.py --json` (the learner thread's CPU per step while a person
+# teaches with the page open); BENCHMARKS.md has the runs. Re-measure when the costs change.
+
+
+@dataclass(frozen=True)
+class LearnerCosts:
+    """The learner budget `studio simulate` models (milliseconds of one core)."""
+
+    ms_per_step: float = 40.0
+    """Learner time per control step that studio serve's learner thread gets while a person teaches."""
+    wm_iteration_ms: float = 52.0
+    """One world-model iteration (20 sequences x 10 steps, last-step loss)."""
+    wm_all_steps_ms: float = 110.0
+    """One world-model iteration with the loss on every step (--wm-loss all)."""
+    policy_update_ms: float = 3.3
+    """One policy update on cached features (a correction's own update or a replay mini-batch)."""
+    feature_ms: float = 0.85
+    """Recomputing one stored sample's state representation from its raw history."""
+
+    def wm_ms(self, loss_steps: str) -> float:
+        return self.wm_iteration_ms if loss_steps == "last" else self.wm_all_steps_ms
+
+    def __post_init__(self) -> None:
+        for name in ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms"):
+            _check(getattr(self, name) > 0, f"learner cost {name} must be > 0")
 
 
 def _check(condition: bool, message: str) -> None:
@@ -50,8 +73,14 @@ class ModelConfig:
     lstm_actions: bool = True
     """Feed the executed action to the LSTM through FC1 (the paper). False feeds zeros instead, an
     ablation: the features then cannot carry the agent's own past actions."""
+    precision: str = "auto"
+    """Arithmetic of the learner's passes (world-model iterations, recomputed policy features):
+    'bf16' autocasts matrix products and convolutions to bfloat16 (losses and the policy head stay
+    float32), 'fp32' keeps float32, 'auto' picks bf16 where the CPU has native bfloat16 (AVX512-BF16
+    or AMX) and fp32 elsewhere. The actor always acts in float32."""
 
     def __post_init__(self) -> None:
+        _check(self.precision in ("auto", "bf16", "fp32"), f"unknown --precision {self.precision!r}: choose auto, bf16 or fp32")
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
         _check(self.actor_memory in ("episode", "window"), "--actor-memory must be 'episode' or 'window'")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")
@@ -69,9 +98,18 @@ class WorldModelConfig:
     """Adam learning rate of the world model."""
     loss_steps: str = "last"
     """'last': loss on the last step of each sequence (ref); 'all': every step (~2x the compute)."""
-    updates_per_step: float = REALTIME_WM_UPDATES_PER_STEP
-    """World-model iterations per environment step (fractions accumulate). The default is what a
-    background learner thread achieves in real time on a 2-core CPU."""
+    updates_per_step: float | None = None
+    """World-model iterations per environment step (fractions accumulate). None (the default):
+    what is left of studio serve's real-time learner budget after the policy's updates
+    (``LearnerCosts``), so that many corrections mean less world-model training, as in serve. A
+    number: that fixed rate, with policy updates free."""
+    feature_refresh: int = 20
+    """A stored correction's cached state representation is recomputed once the world model has
+    made more than this many iterations since it was computed (0: after any change)."""
+    policy_share: float = 0.35
+    """Replay updates run while the policy's share of the learner's recent time is at most this;
+    beyond it they are declined and the world model keeps its time. A correction's own update
+    always runs."""
     schedule: str = "continuous"
     """'continuous': spread the budget over every step (as studio serve does); 'episode_end': the
     reference regime, a burst of `episode_end_iterations` after each training episode."""
@@ -87,9 +125,11 @@ class WorldModelConfig:
         _check(self.batch_sequences >= 1, "batch_sequences must be >= 1")
         _check(self.loss_steps in ("last", "all"), "loss_steps must be 'last' or 'all'")
         _check(
-            math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
+            self.updates_per_step is None or (math.isfinite(self.updates_per_step) and self.updates_per_step >= 0),
             f"--wm-updates-per-step must be a number >= 0, got {self.updates_per_step}",
         )
+        _check(self.feature_refresh >= 0, f"--feature-refresh must be >= 0, got {self.feature_refresh}")
+        _check(0 < self.policy_share <= 1, f"--policy-share must be in (0, 1], got {self.policy_share}")
         _check(
             self.schedule in WM_SCHEDULES,
             f"unknown --wm-schedule {self.schedule!r}: choose one of {', '.join(WM_SCHEDULES)}",
@@ -244,6 +284,7 @@ class SimulateConfig:
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
     imitation: ImitationConfig = field(default_factory=ImitationConfig)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
+    costs: LearnerCosts = field(default_factory=LearnerCosts)
 
     def __post_init__(self) -> None:
         _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")

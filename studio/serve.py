@@ -105,7 +105,10 @@ class StudioServer:
     def start(self) -> "StudioServer":
         from studio.api import ApiServer, create_app
 
+        from studio.threads import keep_freed_memory
+
         torch.set_num_threads(1)
+        keep_freed_memory()
         sys.setswitchinterval(0.001)  # measured: keeps the 20 Hz loop's p99 period near 51 ms beside the learner
         if self.browser_ui:
             _check_port_free(self.ui_host, self.port, "--port")

@@ -45,7 +45,9 @@ from studio.buffers import History
 from studio.config import SimulateConfig, WorldModelConfig
 from studio.envs import ImageObservation, make_env
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
+from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Actor, Network
+from studio.threads import keep_freed_memory
 from studio.teachers import Correction, SimulatedTeacher, load_oracle
 
 EVAL_SEED_BASE = 1_000_000  # evaluation episodes use env seeds EVAL_SEED_BASE + k, for every run
@@ -175,6 +177,52 @@ class BackgroundWorldModel:
         self._thread.join()
 
 
+class LearnerBudget:
+    """`studio serve`'s learner time, modelled deterministically for simulate (``LearnerCosts``).
+
+    Every CHUNK steps the learner earns ``chunk * ms_per_step``; what the policy spent since the
+    last chunk (updates and recomputed features, at their table costs) is taken off, and the rest
+    buys world-model iterations (a debt carries over). Replays are declined by the same
+    ``TimeSplit`` rule the serve learner thread applies to its measured time. With a fixed
+    ``updates_per_step`` the world model gets that rate instead and the policy is free.
+    """
+
+    def __init__(self, costs, wm_config: WorldModelConfig, learner, *, enabled: bool) -> None:
+        self.costs, self.wm_config, self.learner, self.enabled = costs, wm_config, learner, enabled
+        self.split = TimeSplit(wm_config.policy_share)
+        self.fixed = wm_config.updates_per_step
+        self.ms = 0.0  # learner milliseconds not yet spent
+        self.iterations = 0.0  # fixed rate: fractions carried over
+        self._updates, self._features = learner.updates, learner.features_computed
+        if self.fixed is None:
+            learner.may_replay = self.split.may_replay
+
+    def policy_ms(self) -> float:
+        """The policy's cost since the last call."""
+        updates, features = self.learner.updates - self._updates, self.learner.features_computed - self._features
+        self._updates, self._features = self.learner.updates, self.learner.features_computed
+        return updates * self.costs.policy_update_ms + features * self.costs.feature_ms
+
+    def chunk(self, steps: int, now: float) -> int:
+        """World-model iterations for the next ``steps`` steps."""
+        policy = self.policy_ms()
+        if self.fixed is not None:
+            self.iterations += steps * self.fixed
+            whole = int(self.iterations)
+            self.iterations -= whole
+            return whole
+        earned = steps * self.costs.ms_per_step
+        self.split.charge(POLICY, policy / 1000.0, now)
+        self.ms += earned - policy
+        wm_ms = self.costs.wm_ms(self.wm_config.loss_steps)
+        whole = max(0, int(self.ms // wm_ms)) if self.enabled and self.wm_config.schedule == "continuous" else 0
+        self.ms -= whole * wm_ms
+        if not self.enabled or self.wm_config.schedule != "continuous":
+            self.ms = min(self.ms, 0.0)  # nothing to spend it on: idle time is not banked
+        self.split.charge(WORLD_MODEL, max(0.0, earned - policy) / 1000.0, now)
+        return whole
+
+
 class SeedRun:
     """One seed's training run, a step at a time, for any teacher.
 
@@ -191,6 +239,7 @@ class SeedRun:
 
     def __init__(self, config: SimulateConfig, seed: int) -> None:
         torch.set_num_threads(1)
+        keep_freed_memory()
         torch.manual_seed(seed)
         self.config, self.seed = config, seed
         self.started = time.perf_counter()
@@ -200,14 +249,16 @@ class SeedRun:
         wm_config = config.world_model
         self.world_model = BackgroundWorldModel(network=self.network, config=wm_config, rng=np.random.default_rng([seed, 1]))
         self.learner = make_learner(config.method, network=self.network, dcoach=config.dcoach, imitation=config.imitation,
-                                    history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]))
+                                    history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]),
+                                    feature_refresh=wm_config.feature_refresh)
+        self.budget = LearnerBudget(config.costs, wm_config, self.learner, enabled=self.world_model.trainer.enabled)
         self.actor = make_actor(self.network, config)
         self.history = History(wm_config.sequence_length, self.env.action_dim)
         self.continuous = wm_config.schedule == "continuous"
         self.curve = [{"step": 0, "returns": evaluate_policy(self.network, self.eval_env, config.eval_episodes, config)}]
         self.episodes: list[dict] = []
         self.step, self.episode = 0, 0
-        self.episode_return, self.episode_feedback, self._budget = 0.0, 0, 0.0
+        self.episode_return, self.episode_feedback = 0.0, 0
         self.agent_action: np.ndarray | None = None
         self.obs = self._start_episode(seed)
 
@@ -228,11 +279,11 @@ class SeedRun:
         """Step ``step + 1`` begins: the agent's action for it."""
         self.step += 1
         wm_config = self.config.world_model
-        if self.continuous and (self.step - 1) % CHUNK == 0:
-            self.world_model.sync()
-            self._budget += CHUNK * wm_config.updates_per_step
-            self.world_model.submit(int(self._budget), margin=2 * CHUNK)  # a chunk may also start an episode
-            self._budget -= int(self._budget)
+        if (self.step - 1) % CHUNK == 0:
+            self._sync_world_model()
+            iterations = self.budget.chunk(CHUNK, now=(self.step - 1) / CONTROL_HZ)
+            if self.continuous:
+                self.world_model.submit(iterations, margin=2 * CHUNK)  # a chunk may also start an episode
         self.agent_action = self.actor.act(self.obs)
         return self.agent_action
 
@@ -261,7 +312,7 @@ class SeedRun:
             self.learner.end_episode()
             if not self.continuous:
                 self.world_model.submit(self.config.world_model.episode_end_iterations, margin=0)
-                self.world_model.sync()
+                self._sync_world_model()
             self.episode_return, self.episode_feedback = 0.0, 0
             self.obs = self._start_episode(None)
         if step % self.config.eval_every == 0 or step == self.config.steps:
@@ -270,9 +321,14 @@ class SeedRun:
         return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end,
                 "terminal": terminal, "evaluated": evaluated}
 
+    def _sync_world_model(self) -> None:
+        """Take the trained world-model weights; the policy's cached features age by their iterations."""
+        self.world_model.sync()
+        self.learner.world_model_version = self.world_model.trainer.iterations
+
     def close(self) -> dict:
         """Stop the world-model thread; the run's result (as ``run_seed`` returns it)."""
-        self.world_model.sync()
+        self._sync_world_model()
         self.world_model.close()
         preview = preview_predictions(self.network, self.eval_env, self.config)
         self.env.close()
@@ -283,6 +339,8 @@ class SeedRun:
             "episodes": self.episodes,
             "feedback_steps": self.learner.feedback_steps,
             "policy_updates": self.learner.updates,
+            "replays_dropped": self.learner.replays_dropped,
+            "features_computed": self.learner.features_computed,
             "wm_updates": self.world_model.trainer.iterations,
             "wm_last_loss": self.world_model.trainer.last_loss,
             "wall_seconds": time.perf_counter() - self.started,

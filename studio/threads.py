@@ -12,3 +12,24 @@ def lower_thread_priority(nice: int) -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
     except (AttributeError, OSError):
         pass
+
+
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+MMAP_THRESHOLD_BYTES = 32 * 1024 * 1024  # glibc's upper limit for this parameter on 64-bit
+
+
+def keep_freed_memory() -> bool:
+    """Let glibc keep freed blocks of up to 32 MiB for reuse instead of unmapping them.
+
+    A training pass allocates and frees tens of activation tensors of a few MB each; by default
+    glibc returns every block over 128 KiB to the kernel when it is freed, and the next pass
+    faults its pages in again and zeroes them: about a sixth of a world-model iteration here
+    (benchmarks/wm_throughput.py). Returns whether the setting took (glibc only).
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(libc.mallopt(M_TRIM_THRESHOLD, 4 * MMAP_THRESHOLD_BYTES))
+    except (OSError, AttributeError):
+        return False

@@ -79,3 +79,50 @@ def test_actor_sees_updates_immediately():
     learner.update(PolicyStep(frames, actions, valid, a0, np.ones(2, np.float32), step=1))
     actor.reset()
     assert not np.allclose(actor.act(obs), a0)
+
+
+def test_cached_features_are_reused_until_the_world_model_moves_on():
+    net, learner, history = _setup(replay_start=1)
+    learner.feature_refresh = 3
+    frames, actions, valid = history.snapshot()
+    learner.update(PolicyStep(frames, actions, valid, _action(net, history), np.ones(2, np.float32), step=1))
+    computed = learner.features_computed
+    assert computed == 1  # the correction's own update computed its features; the replay reused them
+    with torch.no_grad(), net.training_precision():  # the cache holds what the learner's precision computes
+        fresh = learner.policy_states(learner.buffer.batch(np.array([0]))).float()
+    torch.testing.assert_close(learner.states(np.array([0])), fresh)
+    with torch.no_grad():
+        net.encoder.layers[0].weight.add_(0.1)
+    learner.world_model_version = 3  # three iterations later: still within feature_refresh
+    learner.states(np.array([0]))
+    assert learner.features_computed == computed
+    learner.world_model_version = 4
+    s = learner.states(np.array([0, 0]))  # stale: recomputed once for both rows, with today's weights
+    assert learner.features_computed == computed + 1
+    with torch.no_grad(), net.training_precision():
+        torch.testing.assert_close(s[0], learner.policy_states(learner.buffer.batch(np.array([0])))[0].float())
+    assert not torch.allclose(s[0], fresh[0])
+
+
+def test_feature_refresh_zero_recomputes_after_any_change():
+    net, learner, history = _setup(replay_start=1)
+    frames, actions, valid = history.snapshot()
+    learner.update(PolicyStep(frames, actions, valid, _action(net, history), np.ones(2, np.float32), step=1))
+    before = learner.features_computed
+    learner.states(np.array([0]))
+    assert learner.features_computed == before  # nothing changed: the cache is exact
+    learner.world_model_version += 1
+    learner.states(np.array([0]))
+    assert learner.features_computed == before + 1
+
+
+def test_a_declined_replay_is_counted_and_the_correction_still_learns():
+    net, learner, history = _setup(replay_start=1, replay_every=1)
+    learner.may_replay = lambda: False
+    frames, actions, valid = history.snapshot()
+    before = _action(net, history)
+    for step in range(1, 4):
+        learner.update(PolicyStep(frames, actions, valid, before, np.ones(2, np.float32), step=step))
+    assert learner.updates == 3  # each correction's own update
+    assert learner.replays_dropped == 6  # the replay after each correction and the every-step one
+    assert np.all(_action(net, history) > before)

@@ -156,3 +156,83 @@ def test_world_model_loss_falls_on_a_moving_dot():
         optimizer.step()
     final = loss_on_test()
     assert final < 0.5 * initial, (initial, final)
+
+
+def _cell_loop_state(net, z, actions, valid):
+    """The LSTM stepped cell by cell, the state held at zero through padding (the reference)."""
+    inputs = torch.cat([net._action_input(actions), net.fc_obs(z)], dim=2)
+    h = c = torch.zeros(z.shape[0], net.lstm.hidden_size)
+    for t in range(z.shape[1]):
+        h_new, c_new = net.lstm(inputs[:, t], (h, c))
+        m = valid[:, t : t + 1]
+        h, c = m * h_new + (1 - m) * h, m * c_new + (1 - m) * c
+    return h
+
+
+def test_the_fused_lstm_gives_the_cell_loops_numbers():
+    torch.manual_seed(1)
+    net = Network(ModelConfig(), action_dim=2)
+    frames, actions = torch.rand(5, 11, 64, 64), torch.rand(5, 10, 2) * 2 - 1
+    valid = torch.ones(5, 10)
+    valid[0, :3] = 0  # episode started 3 steps into the history
+    valid[1] = 0  # the episode's first step: no history
+    valid[2, :9] = 0
+    z = net._encode_sequence(frames)
+    expected = net.represent(z[:, -1], _cell_loop_state(net, z[:, :-1], actions, valid))
+    torch.testing.assert_close(net.policy_state(frames, actions, valid), expected, atol=1e-5, rtol=1e-5)
+    # the world-model loss (no padding) through the same fused call
+    hs, _ = net._hidden_sequence(z[:, :-1], actions)
+    torch.testing.assert_close(hs[:, -1], _cell_loop_state(net, z[:, :-1], actions, torch.ones(5, 10)), atol=1e-5, rtol=1e-5)
+
+
+def test_padding_anywhere_but_the_front_is_refused():
+    net = Network(ModelConfig(), action_dim=1)
+    valid = torch.ones(1, 10)
+    valid[0, 5] = 0
+    with pytest.raises(ValueError, match="front"):
+        net.policy_state(torch.rand(1, 11, 64, 64), torch.zeros(1, 10, 1), valid)
+
+
+@pytest.mark.skipif(not __import__("studio.model.network", fromlist=["x"]).bf16_is_fast(), reason="no native bfloat16 on this CPU")
+def test_bf16_and_fp32_losses_and_gradients_agree():
+    """bf16 autocast changes the numbers by well under 1 % of the loss and 5 % of the gradient:
+    bfloat16 keeps 8 bits of mantissa, and the loss and reductions stay float32."""
+    torch.manual_seed(2)
+    net = Network(ModelConfig(precision="bf16"), action_dim=1)
+    frames, actions = torch.rand(20, 11, 64, 64), torch.rand(20, 10, 1) * 2 - 1
+    results = {}
+    for precision in ("fp32", "bf16"):
+        net.zero_grad()
+        with __import__("studio.model.network", fromlist=["x"]).training_precision(precision):
+            loss = net.world_model_loss(frames, actions, "last")
+        loss.backward()
+        grad = torch.cat([p.grad.flatten() for p in net.world_model_parameters() if p.grad is not None])
+        results[precision] = (loss.item(), grad)
+    (loss32, grad32), (loss16, grad16) = results["fp32"], results["bf16"]
+    assert abs(loss16 - loss32) <= 0.01 * loss32
+    assert torch.linalg.vector_norm(grad16 - grad32) <= 0.05 * torch.linalg.vector_norm(grad32)
+    assert torch.nn.functional.cosine_similarity(grad16, grad32, dim=0) > 0.99
+
+
+def test_bf16_training_learns_the_next_frame_as_fp32_does():
+    """Sixty iterations on a moving square: bf16 lowers the loss as much as fp32 (within 20 %)."""
+    from studio.learners.world_model import WorldModelTrainer
+    from studio.config import WorldModelConfig
+
+    finals = {}
+    for precision in ("fp32", "bf16"):
+        torch.manual_seed(0)
+        net = Network(ModelConfig(precision=precision), action_dim=1)
+        trainer = WorldModelTrainer(network=net, config=WorldModelConfig(min_transitions=20), rng=np.random.default_rng(0))
+        obs = np.zeros((64, 64), np.float32)
+        trainer.buffer.start_episode(obs)
+        for t in range(300):
+            frame = np.zeros((64, 64), np.float32)
+            x = (3 * t) % 56
+            frame[20:28, x : x + 8] = 1.0
+            trainer.buffer.add(np.zeros(1, np.float32), frame)
+        first = trainer.train(1)
+        trainer.train(60)
+        finals[precision] = (first, trainer.train(5))
+    assert finals["bf16"][1] < 0.6 * finals["bf16"][0]
+    assert finals["bf16"][1] <= 1.2 * finals["fp32"][1]

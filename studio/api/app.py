@@ -118,7 +118,9 @@ def create_app(studio, token: str | None = None, page_origins: list[str] | None 
                   "clock": session.config.clock, "step": view.step, "episode": view.episode, "running": session.running,
                   "evaluating": view.evaluating, "error": session.error, "browsers": sorted(app.state.browsers),
                   "teachers": session.teachers.clients(), "scripted_teacher_state": session.config.allow_scripted_teacher,
-                  "wm_iterations": session.learner.wm_iterations}
+                  "wm_iterations": session.learner.wm_iterations,
+                  "learner": session.learner.stats() if hasattr(session.learner, "stats") else None,
+                  "threads": {t.name: t.native_id for t in threading.enumerate()}}
         if session.config.clock == "lockstep":
             status.update(evaluations=session.evaluations, finished=session.finished.is_set(),
                           waiting_for_teacher=session.waiting_for_teacher, steps=session.config.steps)

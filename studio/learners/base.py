@@ -8,12 +8,12 @@ agent's, or the teacher's where the rule lets the teacher drive), then hands it 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 import torch
 
-from studio.buffers import FeedbackBatch
+from studio.buffers import FeedbackBatch, FeedbackBuffer
 from studio.model import Network
 
 
@@ -35,6 +35,10 @@ class PolicyStep(NamedTuple):
     teacher_action: np.ndarray | None = None
 
 
+def _always() -> bool:
+    return True
+
+
 def has_feedback(step: PolicyStep) -> bool:
     return step.teacher_action is not None or bool(np.any(step.feedback != 0))
 
@@ -48,11 +52,28 @@ class Learner:
 
     optimizer: torch.optim.Optimizer
 
-    def __init__(self, *, network: Network) -> None:
+    buffer: FeedbackBuffer
+
+    def __init__(self, *, network: Network, feature_refresh: int = 0) -> None:
         self.network = network
+        self.feature_refresh = feature_refresh
+        self.world_model_version = 0  # world-model iterations in network's weights; its trainer's owner sets it
         self.updates = 0
         self.feedback_steps = 0
+        self.features_computed = 0  # stored samples whose s_t was (re)computed from the raw history
+        self.replays_dropped = 0  # replay updates a scheduler declined (``may_replay``)
+        self.may_replay: Callable[[], bool] = _always  # a scheduler's rule (not saved with the learner)
         self.last_loss = float("nan")
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        del state["may_replay"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        # checkpoints written before the feature cache lack its counters
+        defaults = {"feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0}
+        self.__dict__.update({**defaults, **state, "may_replay": _always})
 
     def executed_action(self, agent_action: np.ndarray, teacher_action: np.ndarray | None, step: int) -> np.ndarray:
         """The action the env receives: the teacher's where it intervenes, else the agent's."""
@@ -79,14 +100,45 @@ class Learner:
         with torch.no_grad():
             return self.network.policy_state(batch.frames, batch.actions, batch.valid)
 
-    def _loss(self, batch: FeedbackBatch) -> torch.Tensor:
-        """0.5 * MSE(pi(s_t), label); a rule may fit another loss."""
-        prediction = self.network.policy(self.policy_states(batch))
-        return 0.5 * torch.mean((prediction - batch.targets) ** 2)
+    def states(self, indices: np.ndarray) -> torch.Tensor:
+        """s_t of the stored samples ``indices``, from the buffer's cache where it is fresh.
 
-    def _fit(self, batch: FeedbackBatch) -> float:
-        """One optimiser step on ``_loss``."""
-        loss = self._loss(batch)
+        A cached s_t is recomputed (all stale rows in one batched pass) once the world model has
+        made more than ``feature_refresh`` iterations since it was computed; 0 recomputes it
+        after any change, which is exactly the paper's recompute-every-time. DPL, whose policy
+        loss trains the encoder and LSTM, always recomputes with gradients.
+        """
+        buffer = self.buffer
+        if self.network.policy_reaches_world_model:
+            return self.policy_states(buffer.batch(indices))
+        at = buffer.features_at[indices]
+        stale = (at < 0) | (at < self.world_model_version - self.feature_refresh)
+        if self.feature_refresh == 0:
+            stale |= at != self.world_model_version
+        if stale.any():
+            rows = np.unique(indices[stale])
+            with torch.no_grad(), self.network.training_precision():
+                fresh = self.policy_states(buffer.batch(rows))
+            buffer.features[rows] = fresh.float().numpy()
+            buffer.features_at[rows] = self.world_model_version
+            self.features_computed += len(rows)
+        return torch.from_numpy(buffer.features[indices])
+
+    def _loss(self, indices: np.ndarray) -> torch.Tensor:
+        """0.5 * MSE(pi(s_t), label) on stored samples; a rule may fit another loss."""
+        prediction = self.network.policy(self.states(indices))
+        return 0.5 * torch.mean((prediction - torch.from_numpy(self.buffer.targets[indices])) ** 2)
+
+    def _replay(self, batch: int) -> None:
+        """One update on a mini-batch from the buffer, unless the scheduler declines it."""
+        if not self.may_replay():
+            self.replays_dropped += 1
+            return
+        self._fit(self.buffer.sample_indices(batch))
+
+    def _fit(self, indices: np.ndarray) -> float:
+        """One optimiser step on ``_loss`` over the stored samples ``indices``."""
+        loss = self._loss(indices)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

@@ -31,21 +31,23 @@ class DCoach(Learner):
         rng: samples replay mini-batches.
     """
 
-    def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator) -> None:
-        super().__init__(network=network)
+    def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator,
+                 feature_refresh: int = 0) -> None:
+        super().__init__(network=network, feature_refresh=feature_refresh)
         self.config = config
-        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng)
+        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
+                                     feature_units=network.config.state_units)
         self.optimizer = torch.optim.SGD(network.policy_parameters(), lr=config.learning_rate)
 
-    def _replay(self) -> None:
+    def _replay_batch(self) -> None:
         if len(self.buffer) >= self.config.replay_start:
-            self._fit(self.buffer.sample(self.config.replay_batch))
+            self._replay(self.config.replay_batch)
 
     def _update(self, step: PolicyStep) -> None:
         if np.any(step.feedback != 0):
             target = corrected_action(step.agent_action, step.feedback, self.config.error_magnitude)
             index = self.buffer.add(step.frames, step.actions, step.valid, target)
-            self._fit(self.buffer.batch(np.array([index])))
-            self._replay()
+            self._fit(np.array([index]))  # the correction itself is never dropped
+            self._replay_batch()
         if step.step % self.config.replay_every == 0:
-            self._replay()
+            self._replay_batch()

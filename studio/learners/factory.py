@@ -13,8 +13,8 @@ from studio.model import Network
 
 
 def make_learner(method: str, *, network: Network, dcoach: DCoachConfig, imitation: ImitationConfig,
-                 history: int, rng: np.random.Generator) -> Learner:
+                 history: int, rng: np.random.Generator, feature_refresh: int = 0) -> Learner:
     if method == "dcoach":
-        return DCoach(network=network, config=dcoach, history=history, rng=rng)
+        return DCoach(network=network, config=dcoach, history=history, rng=rng, feature_refresh=feature_refresh)
     rule = {"hg_dagger": HGDAgger, "dagger": DAgger}[method]
-    return rule(network=network, config=imitation, history=history, rng=rng)
+    return rule(network=network, config=imitation, history=history, rng=rng, feature_refresh=feature_refresh)

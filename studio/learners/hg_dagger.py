@@ -29,11 +29,13 @@ class HGDAgger(Learner):
         rng: samples mini-batches.
     """
 
-    def __init__(self, *, network: Network, config: ImitationConfig, history: int, rng: np.random.Generator) -> None:
-        super().__init__(network=network)
+    def __init__(self, *, network: Network, config: ImitationConfig, history: int, rng: np.random.Generator,
+                 feature_refresh: int = 0) -> None:
+        super().__init__(network=network, feature_refresh=feature_refresh)
         self.config = config
         self.rng = rng
-        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng)
+        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
+                                     feature_units=network.config.state_units)
         optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
         self.optimizer = optimizer(network.policy_parameters(), lr=config.learning_rate)
         self._budget = 0.0
@@ -42,21 +44,22 @@ class HGDAgger(Learner):
         """The label this step adds to D: the teacher's action where it intervened."""
         return step.teacher_action
 
-    def _loss(self, batch) -> torch.Tensor:
+    def _loss(self, indices: np.ndarray) -> torch.Tensor:
         """'action' loss: the base's 0.5 * MSE on the tanh output. 'preactivation': 0.5 * MSE
         between FC7's pre-tanh output and atanh of the label clipped to +-LABEL_LIMIT, whose
         gradient does not vanish where the output is saturated on the wrong side."""
         if self.config.loss == "action":
-            return super()._loss(batch)
-        preactivation = self.network.policy.preactivation(self.policy_states(batch))
-        target = torch.atanh(batch.targets.clamp(-LABEL_LIMIT, LABEL_LIMIT))
+            return super()._loss(indices)
+        preactivation = self.network.policy.preactivation(self.states(indices))
+        target = torch.atanh(torch.from_numpy(self.buffer.targets[indices]).clamp(-LABEL_LIMIT, LABEL_LIMIT))
         return 0.5 * torch.mean((preactivation - target) ** 2)
 
     def train(self, iterations: int) -> None:
+        """``iterations`` mini-batch updates on D (an episode-end fit is never declined)."""
         if len(self.buffer) < self.config.replay_start:
             return
         for _ in range(iterations):
-            self._fit(self.buffer.sample(self.config.batch))
+            self._fit(self.buffer.sample_indices(self.config.batch))
 
     def _update(self, step: PolicyStep) -> None:
         label = self.label(step)

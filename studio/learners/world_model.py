@@ -28,7 +28,8 @@ class WorldModelTrainer:
         self.network = network
         self.config = config
         self.buffer = SequenceBuffer(config.buffer_capacity, network.action_dim, rng=rng)
-        self.optimizer = torch.optim.Adam(network.world_model_parameters(), lr=config.learning_rate)
+        # fused: one kernel for all parameters (the per-tensor loop cost ~5 ms of each iteration)
+        self.optimizer = torch.optim.Adam(network.world_model_parameters(), lr=config.learning_rate, fused=True)
         self.iterations = 0
         self.last_loss = float("nan")
 
@@ -54,7 +55,8 @@ class WorldModelTrainer:
             batch = self.buffer.sample(self.config.batch_sequences, self.config.sequence_length, upto=upto, margin=margin)
             if batch is None:
                 break
-            loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps)
+            with self.network.training_precision():
+                loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps)
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()

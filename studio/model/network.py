@@ -16,6 +16,7 @@ then trains encoder, LSTM and FC3 (see ``Network.policy_parameters``).
 
 from __future__ import annotations
 
+import contextlib
 from typing import NamedTuple
 
 import torch
@@ -24,6 +25,43 @@ from torch import nn
 from studio.config import ModelConfig
 
 ENCODING = 4 * 8 * 8  # C3's 4 channels at 8x8
+
+
+PRECISIONS = ("auto", "bf16", "fp32")
+
+
+def bf16_is_fast() -> bool:
+    """Whether this CPU has native bfloat16 arithmetic (AVX512-BF16 or AMX), where autocast to
+    bfloat16 speeds up training; elsewhere bfloat16 is emulated and slower than float32."""
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:  # a torch without these probes
+        return False
+
+
+def resolve_precision(precision: str) -> str:
+    """'auto' -> 'bf16' where the CPU computes it natively, else 'fp32'."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision == "auto":
+        return "bf16" if bf16_is_fast() else "fp32"
+    return precision
+
+
+def training_precision(precision: str):
+    """The context the training passes run in: bfloat16 autocast (matrix products and convolutions
+    in bfloat16, reductions and the loss in float32) or plain float32."""
+    if resolve_precision(precision) == "bf16":
+        return torch.autocast("cpu", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+class FloatSigmoid(nn.Module):
+    """A sigmoid computed in float32 even under bfloat16 autocast, so the predicted frame keeps
+    float32 resolution (bfloat16 steps are 0.004 near 1, coarser than the model's errors)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(x.float())
 
 
 class LSTMState(NamedTuple):
@@ -55,7 +93,7 @@ class Decoder(nn.Module):
         self.layers = nn.Sequential(
             nn.ConvTranspose2d(4, 8, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
             nn.ConvTranspose2d(8, 16, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
-            nn.ConvTranspose2d(16, 1, 3, stride=2, padding=1, output_padding=1), nn.Sigmoid(),
+            nn.ConvTranspose2d(16, 1, 3, stride=2, padding=1, output_padding=1), FloatSigmoid(),
         )
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
@@ -137,6 +175,10 @@ class Network(nn.Module):
             return [p for name, p in self.named_parameters() if not name.startswith("decoder.")]
         return list(self.policy.parameters())
 
+    def training_precision(self):
+        """The context a training pass runs in (``ModelConfig.precision``)."""
+        return training_precision(self.config.precision)
+
     @property
     def policy_reaches_world_model(self) -> bool:
         return self.config.arch == "dpl"
@@ -168,24 +210,47 @@ class Network(nn.Module):
         return self.decoder(self.represent(z, state.h))
 
     # -- sequences (training) --------------------------------------------------------------
-    def _unroll(self, z: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor | None = None) -> list[LSTMState]:
-        """LSTM from a zero state over T steps; returns the state after each step.
+    def _hidden_sequence(self, z: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
+        """The LSTM from a zero state over T steps in one fused call (the input projections of all
+        steps as one matrix product), with the LSTMCell's own weights: the same numbers as T cell
+        steps, in about half the time.
 
         Args:
-            z: (B, T, 256) encodings. actions: (B, T, A). valid: (B, T), 0 for front padding
-            (the state stays zero through it, as before an episode starts); None = all real.
+            z: (B, T, 256) encodings. actions: (B, T, A).
+
+        Returns:
+            h after each step (B, T, lstm_units) and the state after the last.
         """
         inputs = torch.cat([self._action_input(actions), self.fc_obs(z)], dim=2)
+        cell = self.lstm
+        zeros = torch.zeros(1, z.shape[0], cell.hidden_size, dtype=inputs.dtype)
+        weights = (cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh)
+        # torch.lstm(input, (h0, c0), weights, has_biases, num_layers, dropout, train, bidirectional, batch_first)
+        hs, h, c = torch.lstm(inputs, (zeros, zeros), weights, True, 1, 0.0, self.training, False, True)
+        return hs, LSTMState(h[0], c[0])
+
+    def _unroll(self, z: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> LSTMState:
+        """The LSTM state after a history whose first steps may be padding (``valid`` 0), through
+        which the state stays zero as before an episode starts. Padding only ever leads a history
+        (``History``), so a row with k real steps is the LSTM over its last k steps: rows are
+        grouped by k, one fused call each.
+
+        Args:
+            z: (B, T, 256) encodings. actions: (B, T, A). valid: (B, T) 0 for front padding.
+        """
+        real = valid.sum(dim=1).round().long()
+        expected = (torch.arange(z.shape[1]) >= z.shape[1] - real[:, None]).to(valid.dtype)
+        if not torch.equal(valid, expected):
+            raise ValueError("valid must mark a run of padding at the front of each history, then real steps")
         state = self.initial_state(z.shape[0])
-        states = []
-        for t in range(z.shape[1]):
-            h, c = self.lstm(inputs[:, t], state)
-            if valid is not None:
-                m = valid[:, t : t + 1]
-                h, c = m * h + (1 - m) * state.h, m * c + (1 - m) * state.c
-            state = LSTMState(h, c)
-            states.append(state)
-        return states
+        h, c = state.h.to(z.dtype), state.c.to(z.dtype)
+        for k in torch.unique(real).tolist():
+            if k == 0:
+                continue
+            rows = torch.nonzero(real == k).flatten()
+            _, last = self._hidden_sequence(z[rows, -k:], actions[rows, -k:])
+            h, c = h.index_copy(0, rows, last.h.to(h.dtype)), c.index_copy(0, rows, last.c.to(c.dtype))
+        return LSTMState(h, c)
 
     def _encode_sequence(self, frames: torch.Tensor) -> torch.Tensor:
         batch, steps = frames.shape[:2]
@@ -202,10 +267,12 @@ class Network(nn.Module):
             target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
         z = self._encode_sequence(frames[:, :-1])
-        states = self._unroll(z, actions)
-        steps = [len(states) - 1] if loss_steps == "last" else range(len(states))
-        s = torch.cat([self.represent(z[:, t], states[t].h) for t in steps])
-        target = torch.cat([frames[:, t + 1] for t in steps])
+        hs, _ = self._hidden_sequence(z, actions)
+        if loss_steps == "last":
+            s, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -1]
+        else:
+            s = self.represent(z.reshape(-1, ENCODING), hs.reshape(-1, hs.shape[2]))
+            target = frames[:, 1:].reshape(-1, *frames.shape[2:])
         return torch.mean((self.decoder(s) - target) ** 2)
 
     def window_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
@@ -224,7 +291,7 @@ class Network(nn.Module):
         z = self._encode_sequence(frames)
         if actions.shape[1] == 0:
             return z[:, -1], self.initial_state(batch)
-        return z[:, -1], self._unroll(z[:, :-1], actions, valid)[-1]
+        return z[:, -1], self._unroll(z[:, :-1], actions, valid)
 
     def policy_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """Recompute s_T = FC3([h_{T-1}, z_T]) from a stored raw history, with today's weights

@@ -5,6 +5,13 @@ episodes, a PolicyStep for the learning rule), trains the world model continuous
 and publishes weight snapshots that the control loop's actor picks up between steps. If training
 raises (a NaN loss, say), the thread records the error, stops learning and keeps draining, so the
 control loop and the recorder go on.
+
+Its time is split by ``studio.learners.schedule.TimeSplit``, the rule `studio simulate` models:
+every correction's own update runs at once; replay updates run while the policy's share of the
+recent time is at most ``WorldModelConfig.policy_share``; the world model gets the rest. Replays
+are also declined while the thread is more than MAX_BACKLOG_STEPS behind the control loop, so the
+backlog stays bounded and a correction reaches the published weights within a fraction of a
+second; at stop the backlog is drained without replays, so Ctrl-C ends a session in seconds.
 """
 
 from __future__ import annotations
@@ -24,11 +31,16 @@ import torch
 
 from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
+from studio.learners.schedule import OTHER, POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Network
 from studio.runtime import checkpoint
 from studio.threads import lower_thread_priority
 
-LEARNER_NICE = 10  # the learner yields the CPU to the control loop, the UI and the browser
+# The learner runs at the same priority as the programs beside it: at nice 10 any other busy program
+# (a second simulation, a video call) took nine tenths of the CPU from it. The control loop sleeps
+# most of each period, so the kernel still wakes it ahead of the learner.
+LEARNER_NICE = 0
+MAX_BACKLOG_STEPS = 10  # 0.5 s at 20 Hz: beyond it, replays wait until the learner has caught up
 PUBLISH_SECONDS = 0.1  # at most 10 weight snapshots a second reach the actor
 LOSS_EVERY = 10  # world-model iterations per point of the loss curve
 
@@ -76,11 +88,19 @@ class LearnerThread:
     """
 
     def __init__(self, *, network: Network, method: str, world_model: WorldModelConfig, dcoach: DCoachConfig,
-                 imitation: ImitationConfig, seed: int) -> None:
+                 imitation: ImitationConfig, seed: int, on_publish=None) -> None:
         self.network = copy.deepcopy(network)
         self.trainer = WorldModelTrainer(network=self.network, config=world_model, rng=np.random.default_rng([seed, 1]))
         self.learner = make_learner(method, network=self.network, dcoach=dcoach, imitation=imitation,
-                                    history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]))
+                                    history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]),
+                                    feature_refresh=world_model.feature_refresh)
+        self.split = TimeSplit(world_model.policy_share)
+        self.learner.may_replay = self._may_replay
+        self.on_publish = on_publish  # called with (version, handled step, wall time) after each publish
+        self.sent_step = 0  # the last control-loop step sent (the control loop writes it)
+        self.seconds = {"world_model": 0.0, "policy": 0.0, "publish": 0.0, "idle": 0.0, "other": 0.0}
+        self.native_id: int | None = None
+        self._draining = False
         self.inbox: queue.Queue = queue.Queue()
         self.error: str | None = None
         self.checkpoint_error: str | None = None
@@ -119,7 +139,9 @@ class LearnerThread:
             raise CheckpointError(f"{path} is not a studio learner checkpoint (version {CHECKPOINT_VERSION})")
         self.network, self.trainer, self.learner = state["network"], state["trainer"], state["learner"]
         self.loss_curve = state["loss_curve"]
-        self.handled_step = state["handled_step"]
+        self.handled_step = self.sent_step = state["handled_step"]
+        self.learner.may_replay = self._may_replay
+        self.learner.world_model_version = self.trainer.iterations
         self._dirty = True
 
     def _save(self, path: Path) -> None:
@@ -129,6 +151,30 @@ class LearnerThread:
     @property
     def wm_iterations(self) -> int:
         return self.trainer.iterations
+
+    @property
+    def backlog_steps(self) -> int:
+        """Control-loop steps sent that the thread has not handled yet."""
+        return max(0, self.sent_step - self.handled_step)
+
+    def stats(self) -> dict:
+        """Counters for /api/status and the benchmarks (read from any thread)."""
+        return {"seconds": dict(self.seconds), "wm_iterations": self.trainer.iterations,
+                "policy_updates": self.learner.updates, "features_computed": self.learner.features_computed,
+                "dropped_replays": self.learner.replays_dropped, "backlog_steps": self.backlog_steps,
+                "recent_policy_share": self._policy_share()}
+
+    def _policy_share(self) -> float:
+        total = sum(self.split.recent.values())
+        return self.split.recent[POLICY] / total if total > 0 else 0.0
+
+    def _may_replay(self) -> bool:
+        return not self._draining and self.backlog_steps <= MAX_BACKLOG_STEPS and self.split.may_replay()
+
+    def _spent(self, kind: str, started: float) -> None:
+        now = time.perf_counter()
+        self.seconds[kind] += now - started
+        self.split.charge({"policy": POLICY, "world_model": WORLD_MODEL}.get(kind, OTHER), now - started, now)
 
     def snapshot(self, since: int) -> tuple[int, dict] | None:
         """The latest published weights if newer than version ``since``."""
@@ -141,9 +187,12 @@ class LearnerThread:
     def _run(self) -> None:
         torch.set_num_threads(1)
         lower_thread_priority(LEARNER_NICE)
+        self.native_id = threading.get_native_id()
         while not self._stop.is_set():
             try:
                 handled = self._drain(block=not self._can_train())
+                if handled:
+                    self._publish()  # a correction's update reaches the actor before the next iteration
                 if self.error is None and self.learning.is_set() and self._can_train():
                     self._train_world_model()
                 elif not handled:
@@ -152,8 +201,10 @@ class LearnerThread:
             except Exception as exc:  # shown in the UI; the control loop and recorder go on
                 self.error = f"{type(exc).__name__}: {exc}"
                 traceback.print_exc()
-        try:  # what the control loop sent before it stopped, the final checkpoint last
+        self._draining = True  # what the control loop sent before it stopped, the final checkpoint last; no replays
+        try:
             self._drain(block=False)
+            self._publish(force=True)
         except Exception as exc:
             self.error = f"{type(exc).__name__}: {exc}"
             traceback.print_exc()
@@ -164,12 +215,19 @@ class LearnerThread:
     def _drain(self, *, block: bool) -> bool:
         handled = False
         while True:
+            waited = time.perf_counter()
             try:
                 message = self.inbox.get(timeout=0.02) if block and not handled else self.inbox.get_nowait()
             except queue.Empty:
+                if block and not handled:
+                    self._spent("idle", waited)
                 return handled
+            if block and not handled:
+                self._spent("idle", waited)
             handled = True
+            started = time.perf_counter()
             self._handle(message)
+            self._spent("policy" if isinstance(message, (StepMessage, EpisodeEnd)) else "other", started)
 
     def _handle(self, message) -> None:
         if isinstance(message, Checkpoint):
@@ -205,7 +263,10 @@ class LearnerThread:
                 self._dirty = True
 
     def _train_world_model(self) -> None:
+        started = time.perf_counter()
         loss = self.trainer.train(1)
+        self._spent("world_model", started)
+        self.learner.world_model_version = self.trainer.iterations
         if loss is None:
             return
         self._check(loss, "world-model")
@@ -221,10 +282,11 @@ class LearnerThread:
         if not math.isfinite(loss):
             raise LearnerError(f"the {what} loss is {loss}; learning stopped (the session goes on and is recorded)")
 
-    def _publish(self) -> None:
+    def _publish(self, force: bool = False) -> None:
         now = time.monotonic()
-        if not self._dirty or now - self._last_publish < PUBLISH_SECONDS:
+        if not self._dirty or (now - self._last_publish < PUBLISH_SECONDS and not force):
             return
+        started = time.perf_counter()
         with torch.no_grad():
             state = {k: v.detach().clone() for k, v in self.network.state_dict().items()}
         with self._lock:
@@ -232,3 +294,6 @@ class LearnerThread:
             self._snapshot = (self._version, state)
         self._dirty = False
         self._last_publish = now
+        if self.on_publish is not None:
+            self.on_publish(self._version, self.handled_step, time.time())
+        self._spent("publish", started)

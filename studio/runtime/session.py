@@ -101,6 +101,8 @@ class TeachingSession:
             self.folder, self.id = Path(resume), Path(resume).name
             self.recorder = Recorder(self.folder, read_metadata(self.folder), resume=True)
         self.checkpoint_path = self.folder / "checkpoints"
+        self.learner.on_publish = lambda version, step, wall: self.recorder.event(
+            {"type": "weights", "version": version, "step": step, "wall": wall})
         self.episodes: list[EpisodeSummary] = []
         self.periods: deque = deque(maxlen=PERIODS_KEPT)
         self.applied: deque = deque(maxlen=100_000)  # (t_client ms, t_server s, t_step s, step) per applied feedback
@@ -266,6 +268,7 @@ class TeachingSession:
         if not self.evaluating:
             policy_step = PolicyStep(frames, actions, valid, agent_action, h, self.step, teacher_action)
             self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
+            self.learner.sent_step = self.step
             self._taught += 1.0 / self.config.hz
         if feedback is not None:
             self.applied.append((feedback.t_client, feedback.t_server, t_take, self.step))

@@ -1,0 +1,104 @@
+"""The learner's time split: one rule for serve (measured time) and simulate (the cost table)."""
+
+import dataclasses
+
+import numpy as np
+import torch
+from helpers import filled_history, wait_until
+
+from studio.config import DCoachConfig, ImitationConfig, LearnerCosts, ModelConfig, WorldModelConfig
+from studio.learners import PolicyStep, make_learner
+from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
+from studio.model import Network
+from studio.runtime.learner_thread import EpisodeStart, LearnerThread, StepMessage
+from studio.simulate import LearnerBudget
+
+
+def test_replays_stop_once_the_policy_has_its_share_and_resume_as_it_decays():
+    split = TimeSplit(policy_share=0.25, horizon=10.0)
+    split.charge(WORLD_MODEL, 3.0, now=1.0)
+    split.charge(POLICY, 1.0, now=1.0)
+    assert split.may_replay()  # exactly a quarter
+    split.charge(POLICY, 0.5, now=1.0)
+    assert not split.may_replay()
+    split.charge(WORLD_MODEL, 2.0, now=5.0)  # the world model's time since then restores the share
+    assert split.may_replay()
+
+
+def _dcoach(feature_refresh=20):
+    torch.manual_seed(0)
+    net = Network(ModelConfig(), action_dim=2)
+    return make_learner("dcoach", network=net, dcoach=DCoachConfig(replay_start=1, replay_every=1),
+                        imitation=ImitationConfig(), history=4, rng=np.random.default_rng(0), feature_refresh=feature_refresh)
+
+
+def _corrections(learner, count, every=1):
+    frames, actions, valid = filled_history().snapshot()
+    for step in range(1, count + 1):
+        h = np.ones(2, np.float32) if step % every == 0 else np.zeros(2, np.float32)
+        learner.update(PolicyStep(frames, actions, valid, np.zeros(2, np.float32), h, step))
+
+
+def test_simulate_charges_policy_updates_so_more_corrections_mean_less_world_model():
+    costs = LearnerCosts(ms_per_step=40.0, wm_iteration_ms=50.0, policy_update_ms=4.0, feature_ms=1.0)
+    iterations = {}
+    for every in (1, 10):  # a correction every step, or every tenth
+        learner = _dcoach()
+        budget = LearnerBudget(costs, WorldModelConfig(), learner, enabled=True)
+        total = 0
+        for chunk in range(20):
+            total += budget.chunk(10, now=chunk * 0.5)
+            _corrections(learner, 10, every=every)
+        iterations[every] = total
+    assert iterations[10] > iterations[1] > 0
+    assert iterations[10] <= 20 * 10 * 40.0 / 50.0  # never more than the whole budget buys
+
+
+def test_a_fixed_rate_ignores_the_policys_cost():
+    learner = _dcoach()
+    budget = LearnerBudget(LearnerCosts(), WorldModelConfig(updates_per_step=0.25), learner, enabled=True)
+    got = []
+    for _ in range(4):
+        got.append(budget.chunk(10, now=0.0))
+        _corrections(learner, 10)
+    assert got == [2, 3, 2, 3] and learner.replays_dropped == 0
+
+
+def test_the_serve_learner_drains_a_backlog_without_replays_at_stop():
+    torch.manual_seed(0)
+    net = Network(ModelConfig(), action_dim=1)
+    thread = LearnerThread(network=net, method="dcoach", world_model=WorldModelConfig(min_transitions=10_000),
+                           dcoach=DCoachConfig(replay_start=1, replay_every=1), imitation=ImitationConfig(), seed=0)
+    published = []
+    thread.on_publish = lambda version, step, wall: published.append(step)
+    history = filled_history(length=10, action_dim=1)
+    frames, actions, valid = history.snapshot()
+    thread.inbox.put(EpisodeStart(np.zeros((64, 64), np.float32)))
+    steps = 200
+    for step in range(1, steps + 1):  # a correction on every step, all queued before the thread starts
+        policy_step = PolicyStep(frames, actions, valid, np.zeros(1, np.float32), np.ones(1, np.float32), step)
+        thread.inbox.put(StepMessage(policy_step, np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))
+    thread.sent_step = steps
+    thread.start()
+    thread.stop()
+    learner = thread.learner
+    assert thread.handled_step == steps and learner.buffer.total == steps  # nothing lost
+    assert learner.updates >= steps  # every correction's own update ran
+    assert learner.replays_dropped > 0  # behind the loop and then draining: replays waited
+    assert published and published[-1] == steps  # the last weights include the last correction
+    stats = thread.stats()
+    assert stats["backlog_steps"] == 0 and stats["policy_updates"] == learner.updates
+    assert stats["seconds"]["policy"] > 0
+
+
+def test_a_learner_checkpoint_round_trips_without_its_scheduler(tmp_path):
+    from studio.runtime import checkpoint
+
+    learner = _dcoach()
+    learner.may_replay = lambda: False
+    _corrections(learner, 3)
+    checkpoint.save(tmp_path, {"learner": learner})
+    loaded = checkpoint.load(checkpoint.latest(tmp_path))["learner"]
+    assert loaded.may_replay() and loaded.buffer.total == 3
+    np.testing.assert_array_equal(loaded.buffer.features_at[:3], learner.buffer.features_at[:3])
+    assert dataclasses.is_dataclass(LearnerCosts)
