@@ -439,6 +439,7 @@ def main() -> None:
     policy_updates = difference(dig(end, "learner", "policy_updates"), dig(start, "learner", "policy_updates"))
     learner_wm = difference(dig(end, "learner", "wm_iterations"), dig(start, "learner", "wm_iterations"))
     dropped = difference(dig(end, "learner", "dropped_replays"), dig(start, "learner", "dropped_replays"))
+    features = difference(dig(end, "learner", "features_computed"), dig(start, "learner", "features_computed"))
     split = {part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
                          learner_seconds) for part in LEARNER_PARTS}
     cpu_fractions = cpu.fractions(thread_names)
@@ -478,6 +479,7 @@ def main() -> None:
             "learner_wm_updates_per_step": ratio(learner_wm, step_count),
             "policy_updates_per_step": ratio(policy_updates, step_count),
             "dropped_replays": dropped,
+            "features_computed_per_step": ratio(features, step_count),
             "learner_lag_steps_p50": lag50, "learner_lag_steps_p99": lag99, "learner_lag_steps_max": lagmax,
             "status_polls": poller.polls, "status_poll_failures": poller.failures,
             "learner_seconds": split,

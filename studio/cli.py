@@ -50,8 +50,14 @@ def _simulate_parser(sub) -> None:
     p.add_argument("--oracle", default=None, help="teacher's oracle: a task name or module:function(env) -> action in env units")
     p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's, 400 for pendulum and mountaincar)")
     wm = p.add_argument_group("world model")
-    wm.add_argument("--wm-updates-per-step", type=float, default=WorldModelConfig.updates_per_step,
-                    help="world-model iterations per env step; the default is what studio serve's learner thread achieves in real time")
+    wm.add_argument("--wm-updates-per-step", type=float, default=None,
+                    help="a fixed rate of world-model iterations per env step, policy updates free; default: studio serve's "
+                         "real-time learner budget (studio/config.py LearnerCosts) less what the policy's updates cost")
+    wm.add_argument("--feature-refresh", type=int, default=WorldModelConfig.feature_refresh,
+                    help="recompute a stored correction's features once the world model has made more than this many "
+                         "iterations since (0: after any change, as the paper)")
+    wm.add_argument("--policy-share", type=float, default=WorldModelConfig.policy_share,
+                    help="replay updates are declined while the policy has taken more than this share of the learner's recent time")
     wm.add_argument("--wm-schedule", default="continuous", choices=WM_SCHEDULES,
                     help="continuous (spread over steps) or episode_end (the reference: a burst after each episode)")
     wm.add_argument("--wm-episode-end-iterations", type=int, default=500, help="iterations per burst with --wm-schedule episode_end")
@@ -116,6 +122,7 @@ def _run_simulate(args) -> int:
                           precision=args.precision),
         world_model=WorldModelConfig(
             updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
+            feature_refresh=args.feature_refresh, policy_share=args.policy_share,
             episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,
         ),
         dcoach=override(defaults.dcoach, error_magnitude=args.error_magnitude, learning_rate=args.policy_lr,
@@ -172,6 +179,10 @@ def _serve_parser(sub) -> None:
                         "labels every step (--clock lockstep only)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
     p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
+    p.add_argument("--feature-refresh", type=int, default=WorldModelConfig.feature_refresh,
+                   help="recompute a stored correction's features once the world model has made more than this many iterations since")
+    p.add_argument("--policy-share", type=float, default=WorldModelConfig.policy_share,
+                   help="replay updates wait while the policy has taken more than this share of the learner's recent time")
     p.add_argument("--seed", type=int, default=0, help="seed of the network, the learners and the episodes")
     p.add_argument("--host", default="127.0.0.1",
                    help="address the API listens on; anything but loopback needs --token (the browser UI stays on 127.0.0.1)")
@@ -205,8 +216,9 @@ def _serve_parser(sub) -> None:
     auto.add_argument("--steps", type=int, default=None, help="lockstep: stop after this many steps (default: run until Ctrl-C)")
     auto.add_argument("--eval-every", type=int, default=500, help="lockstep: evaluate the policy alone every this many steps")
     auto.add_argument("--eval-episodes", type=int, default=3, help="lockstep: episodes per evaluation (the simulate seeds)")
-    auto.add_argument("--wm-updates-per-step", type=float, default=WorldModelConfig.updates_per_step,
-                      help="lockstep: world-model iterations per step, as simulate's (real time trains it flat out)")
+    auto.add_argument("--wm-updates-per-step", type=float, default=None,
+                      help="lockstep: a fixed rate of world-model iterations per step, as simulate's flag (default: simulate's "
+                           "real-time budget; real time trains it with whatever the policy leaves)")
     p.set_defaults(run=_run_serve)
 
 
@@ -243,7 +255,8 @@ def _run_serve(args) -> int:
                           model=ModelConfig(arch=args.arch, precision=args.precision), clock=args.clock,
                           allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
                           steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                          world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
+                          world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, feature_refresh=args.feature_refresh,
+                                                       policy_share=args.policy_share))
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
           browser_ui=not args.no_browser_ui and args.clock == "realtime")
     return 0
@@ -397,7 +410,8 @@ def _study_serve(args, token: str | None) -> int:
                         participant=args.participant, model=ModelConfig(arch=args.arch, precision=args.precision), clock=args.clock,
                         allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                        world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step))
+                        world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, feature_refresh=args.feature_refresh,
+                                                       policy_share=args.policy_share))
     base = dataclasses.replace(base, steps=None)
     serve(base, host=args.host, port=args.port, api_port=args.api_port, token=token, browser_ui=not args.no_browser_ui,
           study={"study": study, "participant": args.participant, "studies": args.studies})
@@ -412,7 +426,7 @@ def _resume_serve(args, token: str | None) -> int:
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
     chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime",
-                      precision="auto")
+                      precision="auto", feature_refresh=20, policy_share=0.35)
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)

@@ -16,35 +16,41 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 
-# What the learner's work costs and how much of it `studio serve` gets, in milliseconds of one core
-# of this 2-core machine (x86_64 with AVX512-BF16/AMX, torch 2.13, one torch thread, bf16 autocast).
+# What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
+# thread's time while serving with the page open (x86_64, 2 cores, AVX512-BF16/AMX, torch 2.13, one
+# torch thread, bf16 autocast): its own compute plus the waits for a core and the interpreter that
+# the control loop, viser and the browser cause. The world model's 67.5 ms is 1.35x its cost alone
+# (benchmarks/wm_throughput.py), and the policy's costs are scaled by the same factor.
 # `studio simulate` spends exactly this budget, deterministically: each step adds ``ms_per_step``,
 # every policy update and recomputed feature row is charged at its cost, and what is left buys
-# world-model iterations. Measured by `python benchmarks/learner_costs.py` (the costs) and
-# `python benchmarks/realtime.py --json` (the learner thread's CPU per step while a person
-# teaches with the page open); BENCHMARKS.md has the runs. Re-measure when the costs change.
+# world-model iterations. Calibrated from `python benchmarks/realtime.py --json` (the learner's
+# time split, its updates, recomputed features and iterations per step while the page is open and
+# a key is held a quarter of the time) and the alone costs of benchmarks/wm_throughput.py;
+# BENCHMARKS.md has the runs and the arithmetic. Re-measure when the costs change.
 
 
 @dataclass(frozen=True)
 class LearnerCosts:
     """The learner budget `studio simulate` models (milliseconds of one core)."""
 
-    ms_per_step: float = 40.0
+    ms_per_step: float = 48.3
     """Learner time per control step that studio serve's learner thread gets while a person teaches."""
-    wm_iteration_ms: float = 52.0
+    wm_iteration_ms: float = 67.5
     """One world-model iteration (20 sequences x 10 steps, last-step loss)."""
-    wm_all_steps_ms: float = 110.0
+    wm_all_steps_ms: float = 157.0
     """One world-model iteration with the loss on every step (--wm-loss all)."""
-    policy_update_ms: float = 3.3
+    policy_update_ms: float = 4.5
     """One policy update on cached features (a correction's own update or a replay mini-batch)."""
-    feature_ms: float = 0.85
+    feature_ms: float = 1.15
     """Recomputing one stored sample's state representation from its raw history."""
+    step_ms: float = 6.2
+    """Handling one step's record (buffers, bookkeeping, waits for the interpreter beside the UI)."""
 
     def wm_ms(self, loss_steps: str) -> float:
         return self.wm_iteration_ms if loss_steps == "last" else self.wm_all_steps_ms
 
     def __post_init__(self) -> None:
-        for name in ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms"):
+        for name in ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms", "step_ms"):
             _check(getattr(self, name) > 0, f"learner cost {name} must be > 0")
 
 

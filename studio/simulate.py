@@ -194,18 +194,20 @@ class LearnerBudget:
         self.ms = 0.0  # learner milliseconds not yet spent
         self.iterations = 0.0  # fixed rate: fractions carried over
         self._updates, self._features = learner.updates, learner.features_computed
+        self._steps = 0  # steps of the chunk under way, charged at the next chunk
         if self.fixed is None:
             learner.may_replay = self.split.may_replay
 
-    def policy_ms(self) -> float:
-        """The policy's cost since the last call."""
+    def policy_ms(self, steps: int) -> float:
+        """The policy's cost since the last call, ``steps`` step records handled."""
         updates, features = self.learner.updates - self._updates, self.learner.features_computed - self._features
         self._updates, self._features = self.learner.updates, self.learner.features_computed
-        return updates * self.costs.policy_update_ms + features * self.costs.feature_ms
+        return steps * self.costs.step_ms + updates * self.costs.policy_update_ms + features * self.costs.feature_ms
 
     def chunk(self, steps: int, now: float) -> int:
         """World-model iterations for the next ``steps`` steps."""
-        policy = self.policy_ms()
+        policy = self.policy_ms(self._steps)
+        self._steps = steps
         if self.fixed is not None:
             self.iterations += steps * self.fixed
             whole = int(self.iterations)

@@ -31,6 +31,7 @@ import torch
 
 from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
+from studio.learners.base import has_feedback
 from studio.learners.schedule import OTHER, POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Network
 from studio.runtime import checkpoint
@@ -101,6 +102,7 @@ class LearnerThread:
         self.seconds = {"world_model": 0.0, "policy": 0.0, "publish": 0.0, "idle": 0.0, "other": 0.0}
         self.native_id: int | None = None
         self._draining = False
+        self._corrected = False  # a correction was learned since the last publish
         self.inbox: queue.Queue = queue.Queue()
         self.error: str | None = None
         self.checkpoint_error: str | None = None
@@ -191,8 +193,8 @@ class LearnerThread:
         while not self._stop.is_set():
             try:
                 handled = self._drain(block=not self._can_train())
-                if handled:
-                    self._publish()  # a correction's update reaches the actor before the next iteration
+                if self._corrected:  # a correction's update reaches the actor now, not after the next iteration
+                    self._publish(force=True)
                 if self.error is None and self.learning.is_set() and self._can_train():
                     self._train_world_model()
                 elif not handled:
@@ -261,6 +263,7 @@ class LearnerThread:
             if self.learner.updates != updates:
                 self._check(self.learner.last_loss, "policy")
                 self._dirty = True
+                self._corrected |= has_feedback(message.policy_step)
 
     def _train_world_model(self) -> None:
         started = time.perf_counter()
@@ -292,7 +295,7 @@ class LearnerThread:
         with self._lock:
             self._version += 1
             self._snapshot = (self._version, state)
-        self._dirty = False
+        self._dirty = self._corrected = False
         self._last_publish = now
         if self.on_publish is not None:
             self.on_publish(self._version, self.handled_step, time.time())

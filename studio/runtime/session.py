@@ -117,6 +117,7 @@ class TeachingSession:
         self._reset_requested = False
         self._lock = threading.Lock()
         self._taught = 0.0
+        self.view_changed = threading.Event()  # set at every new View: the UI publishes each step once
         if resume is not None:
             self._continue()
         self._start_episode(evaluating=False)
@@ -235,7 +236,9 @@ class TeachingSession:
         published = self.learner.snapshot(self._snapshot_version)
         if published is not None:
             self._snapshot_version, state = published
-            self.network.load_state_dict(state)
+            # the snapshot's tensors are the learner's fresh copies, never written again: the actor
+            # takes them as they are (no 13 MB copy inside the control step)
+            self.network.load_state_dict(state, assign=True)
 
     def _tick(self) -> None:
         if self._reset_requested:
@@ -294,6 +297,7 @@ class TeachingSession:
         self.obs = next_obs
         self.view = View(self.step, self.episode, self.episode_step, self.evaluating, True, scene, obs, predicted,
                          agent_action, np.asarray(executed, np.float32), feedback if gave else None, self._taught)
+        self.view_changed.set()
         if terminated or truncated:
             self.recorder.terminal(self.episode, _to_uint8(next_obs), terminated=terminated, truncated=truncated)
             self._end_episode()

@@ -249,7 +249,14 @@ class StudioApp:
             except Exception as exc:  # a UI glitch must never stop the session
                 self.banner.content = f"**UI error:** {type(exc).__name__}: {exc}"
                 self.banner.visible = True
-            time.sleep(max(0.0, 1.0 / session.config.hz - (time.monotonic() - started)))
+            # wait for the next step's View (polling at the loop's own rate skipped a frame whenever
+            # the two clocks drifted past each other)
+            changed = getattr(session, "view_changed", None)
+            if changed is not None:
+                changed.wait(timeout=STATUS_SECONDS)
+                changed.clear()
+            else:
+                time.sleep(max(0.0, 1.0 / session.config.hz - (time.monotonic() - started)))
 
     def _publish_status(self, session: TeachingSession, view) -> None:
         config = session.config

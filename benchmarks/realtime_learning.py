@@ -1,0 +1,204 @@
+"""Teaching in real time, the closest a script comes to a person: `studio serve` at 20 Hz with the
+page open in headless Chromium, `studio teach` (the simulated teacher) correcting it over the
+teacher API, then the learned policy evaluated alone on `studio simulate`'s evaluation seeds.
+
+    python benchmarks/realtime_learning.py [--steps 7000] [--env pendulum] [--method dcoach] [--seed 0]
+                                           [--out DIR] [--no-browser] [--no-simulate] [--no-record]
+
+After --steps steps the teacher is stopped and the server gets SIGTERM; the time it takes to end is
+measured and every step must be in its session folder. The policy of the session's last
+checkpoint (written at that stop) is evaluated with `studio simulate`'s evaluation code, and
+normalised by the same oracle and random returns. Unless --no-simulate, `studio simulate` runs the
+same env, method, seed and steps at its default (calibrated) learner budget for comparison.
+
+Writes DIR/summary.json with simulate's fields (env, method, arch, seeds, steps, oracle_return,
+random_return, curve, final_normalized_mean, final_return_mean, feedback_steps_mean,
+wm_updates_per_step) and the real-time figures (policy updates per step, shutdown seconds,
+steps recorded, the simulate run's final figure), and appends a row to BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT / "tests"))
+
+
+def status(api_port: int) -> dict | None:
+    try:
+        return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{api_port}/api/status", timeout=5).read())
+    except OSError:
+        return None
+
+
+def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
+    """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
+    from studio.config import SimulateConfig
+    from studio.runtime import checkpoint
+    from studio.simulate import evaluate_policy, normalize, reference_returns
+    from studio.envs import make_env
+
+    latest = checkpoint.latest(folder / "checkpoints")
+    if latest is None:
+        raise SystemExit(f"{folder} holds no checkpoint to evaluate")
+    state = checkpoint.load(latest)
+    network = state["network"]
+    config = SimulateConfig(env=env, method=method, seeds=(0,), eval_episodes=eval_episodes, model=network.config)
+    eval_env = make_env(env)
+    returns = evaluate_policy(network, eval_env, eval_episodes, config)
+    eval_env.close()
+    references = reference_returns(config)
+    mean = float(sum(returns) / len(returns))
+    return {"returns": returns, "return_mean": mean, "normalized": normalize(mean, references), **references,
+            "wm_iterations": state["trainer"].iterations, "policy_updates": state["learner"].updates,
+            "feedback_steps": state["learner"].feedback_steps, "checkpoint_step": state["handled_step"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=7000, help="control steps to teach (7000 = 5 min 50 s at 20 Hz)")
+    parser.add_argument("--env", default="pendulum")
+    parser.add_argument("--method", default="dcoach", choices=("dcoach", "hg_dagger"))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-episodes", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: a new temporary folder)")
+    parser.add_argument("--no-browser", action="store_true", help="no Chromium page (the server still runs its UI)")
+    parser.add_argument("--no-simulate", action="store_true", help="skip the studio simulate comparison")
+    parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
+    args = parser.parse_args()
+    if args.steps < 50:
+        parser.error("--steps must be >= 50")
+    out = args.out or Path(tempfile.mkdtemp(prefix="studio-rtlearn-"))
+    out.mkdir(parents=True, exist_ok=True)
+    sessions = out / "sessions"
+
+    from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
+
+    from studio.sessions.catalog import read_columns, read_metadata
+
+    bin_dir = Path(sys.executable).parent
+    port, api_port = free_port(), free_port()
+    server = subprocess.Popen([str(bin_dir / "studio"), "serve", "--env", args.env, "--method", args.method, "--seed", str(args.seed),
+                               "--port", str(port), "--api-port", str(api_port), "--sessions", str(sessions),
+                               "--allow-scripted-teacher"], cwd=ROOT, stdout=open(out / "serve.log", "w"), stderr=subprocess.STDOUT)
+    teacher = None
+    playwright = context = None
+    try:
+        deadline = time.monotonic() + 120
+        while (first := status(api_port)) is None:
+            if server.poll() is not None or time.monotonic() > deadline:
+                raise SystemExit(f"studio serve did not start: see {out / 'serve.log'}")
+            time.sleep(0.5)
+        if not args.no_browser:
+            from playwright.sync_api import sync_playwright
+
+            playwright = sync_playwright().start()
+            context = playwright.chromium.launch_persistent_context(
+                tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS,
+                viewport={"width": 1600, "height": 1000})
+            page = context.new_page()
+            page.goto(f"http://127.0.0.1:{port}")
+            page.wait_for_function("window.__studio && window.__studio.connected", timeout=60_000)
+        teacher = subprocess.Popen([str(bin_dir / "studio"), "teach", "--url", f"http://127.0.0.1:{api_port}", "--quiet"],
+                                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        started, last_print = time.monotonic(), 0.0
+        while True:
+            now = status(api_port) or {}
+            step = now.get("step", 0)
+            if time.monotonic() - last_print > 30:
+                last_print = time.monotonic()
+                learner = now.get("learner") or {}
+                print(f"step {step}/{args.steps}, world model {learner.get('wm_iterations')}, policy updates "
+                      f"{learner.get('policy_updates')}, backlog {learner.get('backlog_steps')}", file=sys.stderr, flush=True)
+            if step >= args.steps:
+                break
+            if server.poll() is not None or teacher.poll() is not None:
+                raise SystemExit(f"the server or the teacher ended early:\n{teacher.stderr.read() if teacher.poll() is not None else ''}")
+            if context is not None:
+                page.wait_for_timeout(500)  # keeps the driver's queue drained
+            else:
+                time.sleep(0.5)
+        taught_seconds = time.monotonic() - started
+        before_stop = status(api_port) or {}
+    finally:
+        if teacher is not None and teacher.poll() is None:
+            teacher.send_signal(signal.SIGTERM)
+            teacher.wait(timeout=30)
+        if context is not None:
+            context.close()
+            playwright.stop()
+        stop_started = time.monotonic()
+        if server.poll() is None:
+            server.send_signal(signal.SIGTERM)
+            try:
+                server.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                server.kill()
+        shutdown_seconds = time.monotonic() - stop_started
+    folder = sessions / first["session"]
+    recorded = read_columns(folder, ("step", "eval"))
+    metadata = read_metadata(folder)
+    steps_recorded = int(recorded["step"].max()) if len(recorded["step"]) else 0
+    evaluation = evaluate_checkpoint(folder, args.env, args.method, args.eval_episodes)
+    step_count = max(1, before_stop.get("step", args.steps))
+    learner = before_stop.get("learner") or {}
+    summary = {
+        "env": args.env, "method": args.method, "arch": "full", "seeds": [args.seed], "steps": step_count,
+        "oracle_return": evaluation["oracle_return"], "random_return": evaluation["random_return"],
+        "curve": [{"step": step_count, "return_mean": evaluation["return_mean"], "return_min": min(evaluation["returns"]),
+                   "return_max": max(evaluation["returns"]), "normalized_mean": evaluation["normalized"],
+                   "normalized_min": evaluation["normalized"], "normalized_max": evaluation["normalized"]}],
+        "final_normalized_mean": evaluation["normalized"], "final_return_mean": evaluation["return_mean"],
+        "eval_returns": evaluation["returns"], "feedback_steps_mean": evaluation["feedback_steps"],
+        "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
+        "policy_updates_per_step": evaluation["policy_updates"] / step_count,
+        "dropped_replays": learner.get("dropped_replays"), "taught_seconds": taught_seconds,
+        "shutdown_seconds": shutdown_seconds, "steps_recorded": steps_recorded,
+        "steps_at_stop": before_stop.get("step"), "session_status": metadata.get("status"),
+        "checkpoint_step": evaluation["checkpoint_step"], "browser": not args.no_browser, "session": str(folder),
+    }
+    if not args.no_simulate:
+        sim_out = out / "simulate"
+        subprocess.run([str(bin_dir / "studio"), "simulate", "--env", args.env, "--method", args.method, "--steps", str(step_count),
+                        "--seeds", "1", "--first-seed", str(args.seed), "--eval-every", str(step_count),
+                        "--eval-episodes", str(args.eval_episodes), "--out", str(sim_out), "--quiet"], cwd=ROOT, check=True,
+                       stdout=subprocess.DEVNULL)
+        simulated = json.loads((sim_out / "summary.json").read_text())
+        summary["simulate"] = {k: simulated[k] for k in ("final_normalized_mean", "final_return_mean", "feedback_steps_mean",
+                                                         "wm_updates_per_step")}
+        summary["simulate_gap"] = evaluation["normalized"] - simulated["final_normalized_mean"]
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    text = (f"{step_count} real-time steps ({taught_seconds:.0f} s, page {'open' if not args.no_browser else 'closed'}): "
+            f"normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}); "
+            f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step, "
+            f"{evaluation['feedback_steps']} corrected steps; SIGTERM -> exit {shutdown_seconds:.1f} s, "
+            f"{steps_recorded} steps recorded of {before_stop.get('step')}, status {metadata.get('status')}")
+    if "simulate" in summary:
+        text += (f"; studio simulate, same seed and steps: {summary['simulate']['final_normalized_mean']:.3f} "
+                 f"(world model {summary['simulate']['wm_updates_per_step']:.3f} it/step), gap {summary['simulate_gap']:+.3f}")
+    print(json.dumps(summary, indent=2))
+    print(text, file=sys.stderr)
+    if not args.no_record:
+        from record import append_row
+
+        command = "python benchmarks/realtime_learning.py " + " ".join(a for a in sys.argv[1:])
+        append_row("Teaching in real time (`benchmarks/realtime_learning.py`)", ["date", "command", "machine", "figures"],
+                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
+                    f"{platform.machine()}, {os.cpu_count()} cores, {args.env}/{args.method}, seed {args.seed}", text])
+
+
+if __name__ == "__main__":
+    main()
