@@ -31,6 +31,7 @@ RESULTS = ROOT / "benchmarks" / "results"
 CASES = {
     "pendulum": ["--env", "pendulum", "--method", "dcoach", "--arch", "full", "--steps", "7000", "--eval-every", "500"],
     "mountaincar": ["--env", "mountaincar", "--method", "dcoach", "--arch", "full", "--steps", "2000", "--eval-every", "250"],
+    "pendulum_hg_dagger": ["--env", "pendulum", "--method", "hg_dagger", "--arch", "full", "--steps", "3500", "--eval-every", "500"],
     # one process alone on the machine: does simulate keep up with real time (>= 20 steps/s)?
     "speed": ["--env", "pendulum", "--method", "dcoach", "--arch", "full", "--steps", "3500", "--eval-every", "500"],
 }
@@ -78,7 +79,7 @@ def describe(name: str, summary: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--case", nargs="+", default=["pendulum", "mountaincar"], choices=list(CASES),
-                        help="pendulum and mountaincar: the learning targets; speed: one seed alone, for steps/s")
+                        help="pendulum, mountaincar and pendulum_hg_dagger: the learning targets; speed: one seed alone, for steps/s")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--no-record", action="store_true")

@@ -9,7 +9,9 @@ After --steps steps the teacher is stopped and the server gets SIGTERM; the time
 measured and every step must be in its session folder. The policy of the session's last
 checkpoint (written at that stop) is evaluated with `studio simulate`'s evaluation code, and
 normalised by the same oracle and random returns. Unless --no-simulate, `studio simulate` runs the
-same env, method, seed and steps at its default (calibrated) learner budget for comparison.
+same env, method, seed and steps at its default (calibrated) learner budget for comparison, with
+`--delay 1`: in real time the teacher's answer to step N arrives after that step has been decided
+and applies to step N+1, which is what simulate's one-step reaction delay models.
 
 Writes DIR/summary.json with simulate's fields (env, method, arch, seeds, steps, oracle_return,
 random_return, curve, final_normalized_mean, final_return_mean, feedback_steps_mean,
@@ -174,7 +176,7 @@ def main() -> None:
         sim_out = out / "simulate"
         subprocess.run([str(bin_dir / "studio"), "simulate", "--env", args.env, "--method", args.method, "--steps", str(step_count),
                         "--seeds", "1", "--first-seed", str(args.seed), "--eval-every", str(step_count),
-                        "--eval-episodes", str(args.eval_episodes), "--out", str(sim_out), "--quiet"], cwd=ROOT, check=True,
+                        "--eval-episodes", str(args.eval_episodes), "--delay", "1", "--out", str(sim_out), "--quiet"], cwd=ROOT, check=True,
                        stdout=subprocess.DEVNULL)
         simulated = json.loads((sim_out / "summary.json").read_text())
         summary["simulate"] = {k: simulated[k] for k in ("final_normalized_mean", "final_return_mean", "feedback_steps_mean",

@@ -426,7 +426,7 @@ def _resume_serve(args, token: str | None) -> int:
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
     chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime",
-                      precision="auto", feature_refresh=20, policy_share=0.35)
+                      precision="auto", feature_refresh=20, policy_share=0.6)
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)

@@ -112,7 +112,7 @@ class WorldModelConfig:
     feature_refresh: int = 20
     """A stored correction's cached state representation is recomputed once the world model has
     made more than this many iterations since it was computed (0: after any change)."""
-    policy_share: float = 0.35
+    policy_share: float = 0.6
     """Replay updates run while the policy's share of the learner's recent time is at most this;
     beyond it they are declined and the world model keeps its time. A correction's own update
     always runs."""

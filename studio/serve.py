@@ -105,9 +105,9 @@ class StudioServer:
     def start(self) -> "StudioServer":
         from studio.api import ApiServer, create_app
 
-        from studio.threads import keep_freed_memory
+        from studio.threads import keep_freed_memory, learner_torch_threads
 
-        torch.set_num_threads(1)
+        torch.set_num_threads(learner_torch_threads())  # process-wide: 1 on 2 cores
         keep_freed_memory()
         sys.setswitchinterval(0.001)  # measured: keeps the 20 Hz loop's p99 period near 51 ms beside the learner
         if self.browser_ui:

@@ -6,6 +6,12 @@ import os
 import threading
 
 
+def learner_torch_threads() -> int:
+    """Torch threads for the learner: every core but the two that the control loop, the UI and the
+    browser need (one on a 2-core machine, where a second torch thread doubled the loop's jitter)."""
+    return max(1, (os.cpu_count() or 1) - 2)
+
+
 def lower_thread_priority(nice: int) -> None:
     """Raise the calling thread's nice value (Linux: per thread); a no-op where that is not possible."""
     try:

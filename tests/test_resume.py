@@ -126,3 +126,30 @@ def test_the_cli_resumes_and_refuses_what_it_cannot(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "bad session id" in bad.stderr
     assert np.all(np.diff(read_columns(folder, ("step",))["step"]) == 1)
+
+
+def test_sigterm_while_correcting_records_every_step_and_the_learner_has_them_all(tmp_path):
+    """A key held up to the moment of SIGTERM: the server ends cleanly, the recording has every
+    step in order, and the final checkpoint's learner took in every training step recorded."""
+    port = free_port()
+    serve = _serve("--env", "pendulum", "--api-port", str(port), "--sessions", str(tmp_path))
+    try:
+        assert wait_until(lambda: _answers(port), 60)
+        (folder,) = tmp_path.iterdir()
+        with connect(f"ws://127.0.0.1:{port}/ws/browser?client=tab-t", open_timeout=30) as ws:
+            ws.recv(timeout=10)
+            ws.send(json.dumps({"type": "press", "control": "ArrowRight", "source": "keyboard"}))
+            assert wait_until(lambda: len(read_columns(folder, ("step",))["step"]) > 60, 60)
+            serve.send_signal(signal.SIGTERM)  # the key still held
+            assert serve.wait(timeout=120) == 0
+    finally:
+        if serve.poll() is None:
+            serve.kill()
+    assert read_metadata(folder)["status"] == "complete"
+    recorded = read_columns(folder, ("step", "eval", "h"))
+    assert recorded["step"].tolist() == list(range(1, len(recorded["step"]) + 1))
+    corrected = np.any(recorded["h"] != 0, axis=1)
+    assert corrected.sum() > 30
+    saved = checkpoint.load(checkpoint.latest(folder / "checkpoints"))
+    assert saved["handled_step"] == int(recorded["step"][~recorded["eval"].astype(bool)].max())
+    assert saved["learner"].buffer.total == int(corrected.sum())  # every correction reached the learner

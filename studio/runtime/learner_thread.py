@@ -35,7 +35,7 @@ from studio.learners.base import has_feedback
 from studio.learners.schedule import OTHER, POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Network
 from studio.runtime import checkpoint
-from studio.threads import lower_thread_priority
+from studio.threads import learner_torch_threads, lower_thread_priority
 
 # The learner runs at the same priority as the programs beside it: at nice 10 any other busy program
 # (a second simulation, a video call) took nine tenths of the CPU from it. The control loop sleeps
@@ -187,7 +187,7 @@ class LearnerThread:
 
     # -- the thread ----------------------------------------------------------------------
     def _run(self) -> None:
-        torch.set_num_threads(1)
+        torch.set_num_threads(learner_torch_threads())
         lower_thread_priority(LEARNER_NICE)
         self.native_id = threading.get_native_id()
         while not self._stop.is_set():

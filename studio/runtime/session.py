@@ -156,7 +156,6 @@ class TeachingSession:
 
     # -- the control loop ------------------------------------------------------------------
     def _loop(self) -> None:
-        torch.set_num_threads(1)
         period = 1.0 / self.config.hz
         deadline = time.monotonic()
         last_tick = None
