@@ -414,8 +414,11 @@ def main() -> None:
             poller.stop()
         if competitor is not None:
             competitor_exit = competitor.poll()  # None: still running, as it should be
+        stop_started = time.monotonic()
+        stop(server, signal.SIGTERM, 120)  # with the competitor still running: the worst case for ending
+        shutdown_seconds = time.monotonic() - stop_started
+        if competitor is not None:
             stop(competitor, signal.SIGTERM, 10)
-        stop(server, signal.SIGINT, 60)
     if competitor is not None:
         if competitor_exit is not None:
             tail = (competitor_folder / "simulate.log").read_bytes()[-2000:].decode(errors="replace")
@@ -485,6 +488,8 @@ def main() -> None:
             "learner_seconds": split,
             "cpu": cpu_fractions,
             "peak_memory_mb": peak_mb, "memory_seconds": args.memory_seconds,
+            "shutdown_seconds": shutdown_seconds, "server_exit_code": server.returncode,
+            "steps_recorded_in_order": bool(len(steps["step"]) and np.all(np.diff(steps["step"]) == 1) and steps["step"][0] == 1),
             "steps": step_count, "seconds": elapsed, "env": args.env, "method": args.method,
             "hold_every": args.hold_every, "hold_for": args.hold_for, "extra_load": args.extra_load,
             "extra_load_ended_early": competitor_exit is not None if args.extra_load else None,
