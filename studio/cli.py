@@ -40,6 +40,8 @@ def _simulate_parser(sub) -> None:
                    help="on: the LSTM reads the executed action (the paper); off: zeros in its place, an ablation "
                         "whose features cannot carry the agent's own past actions")
     p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
+    p.add_argument("--actor-lag", type=int, default=0,
+                   help="steps by which the agent's acting weights lag the learner's (studio serve's actor is about 3 behind)")
     p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
@@ -118,6 +120,7 @@ def _run_simulate(args) -> int:
         workers=args.workers,
         oracle=args.oracle,
         episode_steps=args.episode_steps,
+        actor_lag=args.actor_lag,
         model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory, lstm_actions=args.lstm_actions == "on",
                           precision=args.precision),
         world_model=WorldModelConfig(

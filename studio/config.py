@@ -291,8 +291,13 @@ class SimulateConfig:
     imitation: ImitationConfig = field(default_factory=ImitationConfig)
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     costs: LearnerCosts = field(default_factory=LearnerCosts)
+    actor_lag: int = 0
+    """Extra steps before the agent acts on an update: an update made at step s reaches the actor at
+    step s + 1 + actor_lag (serve's actor acts on the learner's last published snapshot, 2-3 steps
+    behind a correction); 0: the agent acts on the learner's own network."""
 
     def __post_init__(self) -> None:
+        _check(self.actor_lag >= 0, f"--actor-lag must be >= 0 steps, got {self.actor_lag}")
         _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")
         _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
         _check(len(self.seeds) >= 1, "--seeds must be >= 1")

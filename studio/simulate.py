@@ -33,6 +33,7 @@ import json
 import multiprocessing
 import queue
 import sys
+from collections import deque
 import threading
 import time
 from pathlib import Path
@@ -254,7 +255,11 @@ class SeedRun:
                                     history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]),
                                     feature_refresh=wm_config.feature_refresh)
         self.budget = LearnerBudget(config.costs, wm_config, self.learner, enabled=self.world_model.trainer.enabled)
-        self.actor = make_actor(self.network, config)
+        # with an actor lag the agent acts on weights ``actor_lag`` steps old, as serve's actor acts on
+        # the learner's last published snapshot
+        self.acting = self.network if config.actor_lag == 0 else copy.deepcopy(self.network)
+        self._snapshots: deque = deque()
+        self.actor = make_actor(self.acting, config)
         self.history = History(wm_config.sequence_length, self.env.action_dim)
         self.continuous = wm_config.schedule == "continuous"
         self.curve = [{"step": 0, "returns": evaluate_policy(self.network, self.eval_env, config.eval_episodes, config)}]
@@ -286,6 +291,9 @@ class SeedRun:
             iterations = self.budget.chunk(CHUNK, now=(self.step - 1) / CONTROL_HZ)
             if self.continuous:
                 self.world_model.submit(iterations, margin=2 * CHUNK)  # a chunk may also start an episode
+        if self.config.actor_lag:
+            while self._snapshots and self._snapshots[0][0] < self.step - self.config.actor_lag:
+                self.acting.load_state_dict(self._snapshots.popleft()[1], assign=True)
         self.agent_action = self.actor.act(self.obs)
         return self.agent_action
 
@@ -297,6 +305,8 @@ class SeedRun:
         executed = self.learner.executed_action(agent_action, correction.action, step - 1)
         frames, actions, valid = self.history.snapshot()
         self.learner.update(PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action))
+        if self.config.actor_lag:
+            self._snapshots.append((step, {k: v.detach().clone() for k, v in self.network.state_dict().items()}))
         gave = correction.action is not None or bool(np.any(correction.h != 0))
         self.episode_feedback += int(gave)
         obs, reward, terminated, truncated, info = self.env.step(executed)

@@ -145,3 +145,25 @@ def test_a_custom_env_with_its_own_oracle():
     summary, _ = run(config, show_progress=False)
     assert summary["oracle_return"] > summary["random_return"]
     assert summary["feedback_steps_mean"] > 0
+
+
+def test_an_actor_lag_acts_on_old_weights_and_stays_reproducible():
+    """With --actor-lag the agent acts on the weights of a few steps ago (as serve's actor acts on
+    the last published snapshot): the corrections it earns differ, and a rerun is identical."""
+    from studio.simulate import SeedRun
+    from studio.teachers import Correction
+
+    config = SimulateConfig(**TINY, actor_lag=3)
+    run = SeedRun(config, 0)
+    try:
+        assert run.acting is not run.network
+        for _ in range(10):
+            run.begin_step()
+            run.finish_step(Correction(np.ones(1, np.float32)))
+        # the acting copy holds the weights of 4 steps ago, not the learner's current ones
+        current = run.network.policy.layers[1].weight
+        assert not np.allclose(run.acting.policy.layers[1].weight.detach().numpy(), current.detach().numpy())
+    finally:
+        run.close()
+    lagged = [run_seed(SimulateConfig(**TINY, actor_lag=3), 0)["curve"] for _ in range(2)]
+    assert lagged[0] == lagged[1]

@@ -100,7 +100,6 @@ class LearnerThread:
         self.on_publish = on_publish  # called with (version, handled step, wall time) after each publish
         self.sent_step = 0  # the last control-loop step sent (the control loop writes it)
         self.seconds = {"world_model": 0.0, "policy": 0.0, "publish": 0.0, "idle": 0.0, "other": 0.0}
-        self.native_id: int | None = None
         self._draining = False
         self._corrected = False  # a correction was learned since the last publish
         self.inbox: queue.Queue = queue.Queue()
@@ -189,7 +188,6 @@ class LearnerThread:
     def _run(self) -> None:
         torch.set_num_threads(learner_torch_threads())
         lower_thread_priority(LEARNER_NICE)
-        self.native_id = threading.get_native_id()
         while not self._stop.is_set():
             try:
                 handled = self._drain(block=not self._can_train())
