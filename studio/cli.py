@@ -41,7 +41,7 @@ def _simulate_parser(sub) -> None:
                         "whose features cannot carry the agent's own past actions")
     p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
     p.add_argument("--actor-lag", type=int, default=0,
-                   help="steps by which the agent's acting weights lag the learner's (studio serve's actor is about 3 behind)")
+                   help="steps by which the agent's acting weights lag the learner's (studio serve's: 1 at the median, 2 at p90)")
     p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")

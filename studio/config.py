@@ -293,8 +293,8 @@ class SimulateConfig:
     costs: LearnerCosts = field(default_factory=LearnerCosts)
     actor_lag: int = 0
     """Extra steps before the agent acts on an update: an update made at step s reaches the actor at
-    step s + 1 + actor_lag (serve's actor acts on the learner's last published snapshot, 2-3 steps
-    behind a correction); 0: the agent acts on the learner's own network."""
+    step s + 1 + actor_lag (serve's actor acts on the learner's last published snapshot: measured
+    K p50 1, p90 2, p99 8); 0: the agent acts on the learner's own network."""
 
     def __post_init__(self) -> None:
         _check(self.actor_lag >= 0, f"--actor-lag must be >= 0 steps, got {self.actor_lag}")
