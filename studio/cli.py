@@ -19,7 +19,7 @@ PRECISION_HELP = ("arithmetic of the learner's training passes: bf16 (bfloat16 a
 
 
 def _simulate_parser(sub) -> None:
-    from studio.config import ARCHS, METHODS, WM_SCHEDULES, WorldModelConfig
+    from studio.config import ARCHS, METHODS, PRECISIONS, WM_SCHEDULES, ModelConfig, WorldModelConfig
 
     p = sub.add_parser(
         "simulate",
@@ -39,7 +39,7 @@ def _simulate_parser(sub) -> None:
     p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
                    help="on: the LSTM reads the executed action (the paper); off: zeros in its place, an ablation "
                         "whose features cannot carry the agent's own past actions")
-    p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
+    p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--actor-lag", type=int, default=0,
                    help="steps by which the agent's acting weights lag the learner's (studio serve's: 1 at the median, 2 at p90)")
     p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
@@ -164,7 +164,7 @@ def _check_output_folder(out: Path) -> None:
 
 
 def _serve_parser(sub) -> None:
-    from studio.config import ARCHS, CLOCKS, METHODS, WorldModelConfig
+    from studio.config import ARCHS, CLOCKS, METHODS, PRECISIONS, ModelConfig, WorldModelConfig
 
     p = sub.add_parser(
         "serve",
@@ -181,7 +181,7 @@ def _serve_parser(sub) -> None:
                    help="dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher "
                         "labels every step (--clock lockstep only)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
-    p.add_argument("--precision", default="auto", choices=("auto", "bf16", "fp32"), help=PRECISION_HELP)
+    p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--feature-refresh", type=int, default=WorldModelConfig.feature_refresh,
                    help="recompute a stored correction's features once the world model has made more than this many iterations since")
     p.add_argument("--policy-share", type=float, default=WorldModelConfig.policy_share,
@@ -424,12 +424,13 @@ def _study_serve(args, token: str | None) -> int:
 def _resume_serve(args, token: str | None) -> int:
     import dataclasses
 
-    from studio.config import serve_config_from_dict
+    from studio.config import ModelConfig, WorldModelConfig, serve_config_from_dict
     from studio.serve import serve
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
     chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime",
-                      precision="auto", feature_refresh=20, policy_share=0.6)
+                      precision=ModelConfig.precision, feature_refresh=WorldModelConfig.feature_refresh,
+                      policy_share=WorldModelConfig.policy_share)
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)

@@ -15,6 +15,7 @@ from studio.errors import StudioError
 ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
+PRECISIONS = ("auto", "bf16", "fp32")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
 # thread's time while serving with the page open (x86_64, 2 cores, AVX512-BF16/AMX, torch 2.13, one
@@ -86,7 +87,7 @@ class ModelConfig:
     or AMX) and fp32 elsewhere. The actor always acts in float32."""
 
     def __post_init__(self) -> None:
-        _check(self.precision in ("auto", "bf16", "fp32"), f"unknown --precision {self.precision!r}: choose auto, bf16 or fp32")
+        _check(self.precision in PRECISIONS, f"unknown --precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
         _check(self.actor_memory in ("episode", "window"), "--actor-memory must be 'episode' or 'window'")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")

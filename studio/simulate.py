@@ -217,11 +217,12 @@ class LearnerBudget:
         earned = steps * self.costs.ms_per_step
         self.split.charge(POLICY, policy / 1000.0, now)
         self.ms += earned - policy
-        wm_ms = self.costs.wm_ms(self.wm_config.loss_steps)
-        whole = max(0, int(self.ms // wm_ms)) if self.enabled and self.wm_config.schedule == "continuous" else 0
-        self.ms -= whole * wm_ms
-        if not self.enabled or self.wm_config.schedule != "continuous":
-            self.ms = min(self.ms, 0.0)  # nothing to spend it on: idle time is not banked
+        if self.enabled and self.wm_config.schedule == "continuous":
+            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps)
+            whole = max(0, int(self.ms // wm_ms))
+            self.ms -= whole * wm_ms
+        else:
+            whole, self.ms = 0, min(self.ms, 0.0)  # nothing to spend it on: idle time is not banked
         self.split.charge(WORLD_MODEL, max(0.0, earned - policy) / 1000.0, now)
         return whole
 

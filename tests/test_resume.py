@@ -37,15 +37,25 @@ def _answers(port: int) -> bool:
         return False
 
 
+def _browser_tab(port: int, client: str):
+    """A /ws/browser connection that has read its controls message, ready to press keys."""
+    ws = connect(f"ws://127.0.0.1:{port}/ws/browser?client={client}", open_timeout=30)
+    ws.recv(timeout=10)
+    return ws
+
+
+def _press(ws, control: str = "ArrowRight") -> None:
+    ws.send(json.dumps({"type": "press", "control": control, "source": "keyboard"}))
+
+
 def test_a_killed_session_resumes_with_its_learner_steps_and_curves(tmp_path):
     port = free_port()
     serve = _serve("--env", "mountaincar", "--episode-steps", "30", "--api-port", str(port), "--sessions", str(tmp_path))
     try:
         assert wait_until(lambda: _answers(port), 60)
         (folder,) = tmp_path.iterdir()
-        with connect(f"ws://127.0.0.1:{port}/ws/browser?client=tab-r", open_timeout=30) as ws:
-            ws.recv(timeout=10)
-            ws.send(json.dumps({"type": "press", "control": "ArrowRight", "source": "keyboard"}))
+        with _browser_tab(port, "tab-r") as ws:
+            _press(ws)
             time.sleep(1.0)
             ws.send(json.dumps({"type": "release", "control": "ArrowRight"}))
         # two training episodes later a checkpoint holds what the corrections taught
@@ -136,9 +146,8 @@ def test_sigterm_while_correcting_records_every_step_and_the_learner_has_them_al
     try:
         assert wait_until(lambda: _answers(port), 60)
         (folder,) = tmp_path.iterdir()
-        with connect(f"ws://127.0.0.1:{port}/ws/browser?client=tab-t", open_timeout=30) as ws:
-            ws.recv(timeout=10)
-            ws.send(json.dumps({"type": "press", "control": "ArrowRight", "source": "keyboard"}))
+        with _browser_tab(port, "tab-t") as ws:
+            _press(ws)
             assert wait_until(lambda: len(read_columns(folder, ("step",))["step"]) > 60, 60)
             serve.send_signal(signal.SIGTERM)  # the key still held
             assert serve.wait(timeout=120) == 0

@@ -113,8 +113,6 @@ class Learner:
             return self.policy_states(buffer.batch(indices))
         at = buffer.features_at[indices]
         stale = (at < 0) | (at < self.world_model_version - self.feature_refresh)
-        if self.feature_refresh == 0:
-            stale |= at != self.world_model_version
         if stale.any():
             rows = np.unique(indices[stale])
             with torch.no_grad(), self.network.training_precision():

@@ -22,12 +22,9 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from studio.config import ModelConfig
+from studio.config import PRECISIONS, ModelConfig
 
 ENCODING = 4 * 8 * 8  # C3's 4 channels at 8x8
-
-
-PRECISIONS = ("auto", "bf16", "fp32")
 
 
 def bf16_is_fast() -> bool:
