@@ -86,7 +86,7 @@ def main() -> None:
         ours = Path(tmp) / "checkpoints"
         plain = Path(tmp) / "plain.pt"
         state = {"version": CHECKPOINT_VERSION, "network": learner.network, "trainer": learner.trainer, "learner": learner.learner}
-        ours_figures = _stalls(lambda: learner._save(ours))
+        ours_figures = _stalls(lambda: learner._prepare().write(ours))
         plain_figures = _stalls(lambda: torch.save(state, plain))
         cells = [f"{s:.2f} / {_size(p):.0f} / {worst:.0f} / {p99:.1f}" for (s, worst, p99), p in
                  ((ours_figures, ours), (plain_figures, plain))]

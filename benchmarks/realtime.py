@@ -252,10 +252,11 @@ def bare_loop_periods(seconds: float, hz: float = 20.0) -> np.ndarray:
     return np.array(periods) * 1000.0
 
 
-def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, int]:
+def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Per key press in the window (applied events grouped by ``t_client``, the first applied one of each):
     key -> step latency, and correction -> weights latency (the first ``weights`` event whose step is at least the
-    press's first applied step, minus ``t_client``); the number of presses that got no weights event."""
+    press's first applied step, minus ``t_client``); the learner's part of it (from the end of the corrected
+    step, ``t_frame``, to those weights); the number of presses that got no weights event."""
     presses: dict[float, dict] = {}
     for event in events:
         if event.get("type") == "applied" and event.get("t_client") is not None:
@@ -263,7 +264,7 @@ def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarra
     presses = {t: e for t, e in presses.items() if number(e.get("t_step")) is not None and t0 <= e["t_step"] <= t1}
     weights = [(e["step"], e["wall"]) for e in events if e.get("type") == "weights"
                and number(e.get("step")) is not None and number(e.get("wall")) is not None]
-    to_step, to_weights, unmatched = [], [], 0
+    to_step, to_weights, in_learner, unmatched = [], [], [], 0
     for t_client, event in presses.items():
         to_step.append(event["t_step"] * 1000.0 - t_client)
         wall = next((w for s, w in weights if s >= event.get("step", math.inf)), None)
@@ -271,7 +272,9 @@ def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarra
             unmatched += 1
         else:
             to_weights.append(wall * 1000.0 - t_client)
-    return np.array(to_step), np.array(to_weights), unmatched
+            if number(event.get("t_frame")) is not None:
+                in_learner.append((wall - event["t_frame"]) * 1000.0)
+    return np.array(to_step), np.array(to_weights), np.array(in_learner), unmatched
 
 
 def clean(value):
@@ -436,7 +439,7 @@ def main() -> None:
             events.append(json.loads(line))
         except ValueError:
             pass
-    latencies, to_weights, unmatched = press_latencies(events, t0, t1)
+    latencies, to_weights, in_learner, unmatched = press_latencies(events, t0, t1)
     wm_iterations, step_count = end["wm_iterations"] - start["wm_iterations"], end["step"] - start["step"]
     learner_seconds = learner_t1 - learner_t0
     policy_updates = difference(dig(end, "learner", "policy_updates"), dig(start, "learner", "policy_updates"))
@@ -451,12 +454,14 @@ def main() -> None:
     f50, f99, fmax = percentiles(floor)
     l50, l99, lmax = percentiles(latencies)
     w50, w99, wmax = percentiles(to_weights)
+    i50, i99, imax = percentiles(in_learner)
     lag50, lag99, lagmax = percentiles(backlog)
     threads = ", ".join(f"{name} {fmt(v, '.2f')}" for name, v in cpu_fractions.items() if not name.endswith(("_total", "_self")))
     text = (f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
             f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
             f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50); "
             f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
+            f" (from the end of the step: {fmt(i50)}/{fmt(i99)}/{fmt(imax)})"
             + (f" ({unmatched} without weights)" if unmatched else "") + "; "
             f"browser {frames / elapsed:.1f} frames/s (target >= 19), {stream_bytes / elapsed / 1024:.0f} KiB/s; "
             f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "
@@ -475,6 +480,7 @@ def main() -> None:
             "floor_p50_ms": f50, "floor_p99_ms": f99, "floor_max_ms": fmax,
             "key_to_step_p50_ms": l50, "key_to_step_p99_ms": l99, "key_to_step_max_ms": lmax, "presses": len(latencies),
             "correction_to_weights_p50_ms": w50, "correction_to_weights_p99_ms": w99, "correction_to_weights_max_ms": wmax,
+            "step_to_weights_p50_ms": i50, "step_to_weights_p99_ms": i99, "step_to_weights_max_ms": imax,
             "presses_without_weights": unmatched,
             "frames_per_second": frames / elapsed, "stream_kib_per_second": stream_bytes / elapsed / 1024,
             "steps_per_second": step_count / elapsed,

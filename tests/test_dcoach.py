@@ -126,3 +126,17 @@ def test_a_declined_replay_is_counted_and_the_correction_still_learns():
     assert learner.updates == 3  # each correction's own update
     assert learner.replays_dropped == 6  # the replay after each correction and the every-step one
     assert np.all(_action(net, history) > before)
+
+
+def test_the_correction_is_announced_before_its_replays():
+    net, learner, history = _setup(replay_start=1, replay_every=1)
+    frames, actions, valid = history.snapshot()
+    seen = []
+    learner.on_correction_fitted = lambda: seen.append((learner.updates, _action(net, history)))
+    before = _action(net, history)
+    learner.update(PolicyStep(frames, actions, valid, before, np.ones(2, np.float32), step=1))
+    (updates, action), = seen
+    assert updates == 1 and np.all(action > before)  # the correction's own update is in the weights
+    assert learner.updates == 3  # the replays came after it
+    learner.update(PolicyStep(frames, actions, valid, before, np.zeros(2, np.float32), step=2))
+    assert len(seen) == 1  # a step without feedback announces nothing

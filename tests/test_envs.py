@@ -165,3 +165,22 @@ def test_carracing_actions_reach_the_car_scaled():
     assert car.wheels[2].gas == pytest.approx(0.1)  # full gas, which CarRacing ramps up by 0.1 a step
     assert car.wheels[0].brake == pytest.approx(0.5) and not truncated
     assert env.step(np.zeros(3, np.float32))[3]  # episode_steps=3 ends the episode
+
+
+@pytest.mark.parametrize("name", ["pendulum", "mountaincar", "carracing"])
+def test_gymnasiums_own_checker_passes_and_the_spec_rebuilds_the_env(name):
+    import gymnasium as gym
+    import warnings
+    from gymnasium.utils.env_checker import check_env
+
+    env = make_env(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # it warns that a wrapper is applied: that is the point here
+        check_env(env)
+    again = gym.make(env.spec)  # the spec names the image wrapper with its arguments
+    assert isinstance(again, type(env)) and again.observation_space == env.observation_space
+    first, _ = env.reset(seed=3)
+    second, _ = again.reset(seed=3)
+    np.testing.assert_array_equal(first, second)
+    env.close()
+    again.close()

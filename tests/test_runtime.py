@@ -134,3 +134,34 @@ def test_bad_serve_config_is_refused():
 
     with pytest.raises(StudioError, match="DAgger"):
         serve_config(method="dagger")
+
+
+def test_the_learner_publishes_a_correction_before_its_replays_and_writes_checkpoints_beside(tmp_path):
+    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.learners import PolicyStep
+    from studio.model import Network
+    from studio.runtime import checkpoint
+    from studio.runtime.learner_thread import Checkpoint, EpisodeStart, LearnerThread, StepMessage
+
+    published = []
+    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach",
+                            world_model=WorldModelConfig(policy_share=1.0),  # no replay is declined
+                            dcoach=DCoachConfig(replay_start=1, replay_every=1), imitation=ImitationConfig(), seed=0,
+                            on_publish=lambda version, step, wall: published.append((step, learner.learner.updates)))
+    learner.learning.clear()  # policy updates only: the world model never runs
+    frames = np.zeros((11, 64, 64), np.uint8)
+    learner.inbox.put(EpisodeStart(np.zeros((1, 64, 64), np.float32)))
+    for step in range(1, 4):
+        policy_step = PolicyStep(frames, np.zeros((10, 1), np.float32), np.ones(10, np.float32),
+                                 np.zeros(1, np.float32), np.ones(1, np.float32), step)
+        learner.inbox.put(StepMessage(policy_step, np.zeros(1, np.float32), np.zeros((1, 64, 64), np.float32)))
+        learner.sent_step = step
+    learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))
+    learner.start()
+    assert _wait(lambda: learner.handled_step == 3 and len(published) >= 3)
+    learner.stop()
+    # each correction's weights went out right after its own update (1, then 3 updates later: 2 replays between)
+    assert [p for p in published if p[0] in (1, 2, 3)][:3] == [(1, 1), (2, 4), (3, 7)]
+    saved = checkpoint.load(checkpoint.latest(tmp_path / "checkpoints"))  # written by the writer thread, on disk at stop
+    assert saved["handled_step"] == 3 and saved["learner"].updates == 9
+    assert learner.checkpoint_error is None

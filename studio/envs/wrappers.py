@@ -34,8 +34,11 @@ def to_observation(frame: np.ndarray, size: int = 64) -> np.ndarray:
     return (small.astype(np.float32).mean(axis=2) / 255.0).astype(np.float32)
 
 
-class ImageObservation(gym.Wrapper):
+class ImageObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Pixels in, normalised actions out.
+
+    It records its constructor arguments as gymnasium's own wrappers do, so ``env.spec`` names it and
+    ``gym.make(env.spec)`` rebuilds the same env (``gymnasium.utils.env_checker.check_env`` needs that).
 
     Args:
         env: an env made with ``render_mode="rgb_array"`` whose action space is a bounded Box.
@@ -55,7 +58,9 @@ class ImageObservation(gym.Wrapper):
             raise ValueError(f"frame_source must be one of {FRAME_SOURCES}, not {frame_source!r}")
         if frame_source == "obs" and true_state is None:
             raise ValueError("frame_source='obs' makes the observation the image: pass true_state for info['state']")
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self, size=size, frame_transform=frame_transform,
+                                                 frame_source=frame_source, true_state=true_state)
+        gym.Wrapper.__init__(self, env)
         name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
         space = env.action_space
         if not isinstance(space, gym.spaces.Box):
@@ -75,6 +80,7 @@ class ImageObservation(gym.Wrapper):
         self._high = space.high.astype(np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=space.shape, dtype=np.float32)
         self.observation_space = gym.spaces.Box(0.0, 1.0, shape=(size, size), dtype=np.float32)
+        self.metadata = {**env.metadata, "render_modes": ["rgb_array"]}  # pixels are all it can learn from
         self.last_frame: np.ndarray | None = None
 
     @property

@@ -39,6 +39,10 @@ def _always() -> bool:
     return True
 
 
+def _nothing() -> None:
+    pass
+
+
 def has_feedback(step: PolicyStep) -> bool:
     return step.teacher_action is not None or bool(np.any(step.feedback != 0))
 
@@ -63,17 +67,20 @@ class Learner:
         self.features_computed = 0  # stored samples whose s_t was (re)computed from the raw history
         self.replays_dropped = 0  # replay updates a scheduler declined (``may_replay``)
         self.may_replay: Callable[[], bool] = _always  # a scheduler's rule (not saved with the learner)
+        # called once a correction's own update is in the weights, before any replay: serve publishes
+        # them then, so the actor does not wait for the replays (not saved with the learner)
+        self.on_correction_fitted: Callable[[], None] = _nothing
         self.last_loss = float("nan")
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
-        del state["may_replay"]
+        del state["may_replay"], state["on_correction_fitted"]
         return state
 
     def __setstate__(self, state: dict) -> None:
         # checkpoints written before the feature cache lack its counters
         defaults = {"feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0}
-        self.__dict__.update({**defaults, **state, "may_replay": _always})
+        self.__dict__.update({**defaults, **state, "may_replay": _always, "on_correction_fitted": _nothing})
 
     def executed_action(self, agent_action: np.ndarray, teacher_action: np.ndarray | None, step: int) -> np.ndarray:
         """The action the env receives: the teacher's where it intervenes, else the agent's."""

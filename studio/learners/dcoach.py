@@ -48,6 +48,7 @@ class DCoach(Learner):
             target = corrected_action(step.agent_action, step.feedback, self.config.error_magnitude)
             index = self.buffer.add(step.frames, step.actions, step.valid, target)
             self._fit(np.array([index]))  # the correction itself is never dropped
+            self.on_correction_fitted()
             self._replay_batch()
         if step.step % self.config.replay_every == 0:
             self._replay_batch()

@@ -7,6 +7,10 @@ each piece's write, so the 20 Hz loop goes on while hundreds of MB reach the dis
 inline held the GIL for over a second: benchmarks in BENCHMARKS.md). ``done`` is written last;
 a reader takes the newest generation that has it, so a crash while writing leaves the previous
 one in use. Older generations are removed once a new one is done.
+
+``prepare`` and ``Prepared.write`` split a save in two: the pickling and a copy of the large arrays
+(tens of ms) where the state is consistent, and the writing (up to a few hundred ms on a busy
+disk) in another thread while the owner goes on changing the state.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import io
 import pickle
 import shutil
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -29,7 +34,7 @@ class _Pickler(pickle.Pickler):
 
     def persistent_id(self, obj):
         if isinstance(obj, np.ndarray) and obj.nbytes >= EXTERNAL_BYTES and obj.dtype.hasobject is False:
-            self.arrays.append(np.ascontiguousarray(obj))
+            self.arrays.append(np.array(obj, order="C", copy=True))  # the owner may write to it while it is saved
             return ("array", len(self.arrays) - 1, obj.dtype.str, obj.shape)
         return None
 
@@ -66,24 +71,40 @@ def latest(root: Path) -> Path | None:
     return done[-1] if done else None
 
 
-def save(root: Path, state: dict) -> Path:
-    """Write ``state`` as a new generation under ``root``; returns its folder."""
-    root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
-    numbers = [int(p.name[4:]) for p in root.glob("gen-*") if p.name[4:].isdigit()]
-    folder = root / f"gen-{max(numbers, default=0) + 1:06d}"
-    folder.mkdir()
+class Prepared(NamedTuple):
+    """A state ready to be written: its pickle and copies of its large arrays."""
+
+    pickle: bytes
+    arrays: list[np.ndarray]
+
+    def write(self, root: Path) -> Path:
+        """Write it as a new generation under ``root``; returns its folder."""
+        root = Path(root)
+        root.mkdir(parents=True, exist_ok=True)
+        numbers = [int(p.name[4:]) for p in root.glob("gen-*") if p.name[4:].isdigit()]
+        folder = root / f"gen-{max(numbers, default=0) + 1:06d}"
+        folder.mkdir()
+        for index, array in enumerate(self.arrays):
+            _write_raw(folder / f"array-{index}.bin", array)
+        (folder / "state.pkl").write_bytes(self.pickle)
+        (folder / "done").write_text("")
+        for old in root.glob("gen-*"):
+            if old != folder:
+                shutil.rmtree(old, ignore_errors=True)
+        return folder
+
+
+def prepare(state: dict) -> Prepared:
+    """Pickle ``state`` now; nothing it holds is read again after this returns."""
     arrays: list[np.ndarray] = []
     buffer = io.BytesIO()
     _Pickler(buffer, arrays).dump(state)
-    for index, array in enumerate(arrays):
-        _write_raw(folder / f"array-{index}.bin", array)
-    (folder / "state.pkl").write_bytes(buffer.getvalue())
-    (folder / "done").write_text("")
-    for old in root.glob("gen-*"):
-        if old != folder:
-            shutil.rmtree(old, ignore_errors=True)
-    return folder
+    return Prepared(buffer.getvalue(), arrays)
+
+
+def save(root: Path, state: dict) -> Path:
+    """Write ``state`` as a new generation under ``root``; returns its folder."""
+    return prepare(state).write(root)
 
 
 def load(folder: Path) -> dict:

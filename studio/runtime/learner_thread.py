@@ -97,6 +97,7 @@ class LearnerThread:
                                     feature_refresh=world_model.feature_refresh)
         self.split = TimeSplit(world_model.policy_share)
         self.learner.may_replay = self._may_replay
+        self.learner.on_correction_fitted = self._correction_fitted
         self.on_publish = on_publish  # called with (version, handled step, wall time) after each publish
         self.sent_step = 0  # the last control-loop step sent (the control loop writes it)
         self.seconds = {"world_model": 0.0, "policy": 0.0, "publish": 0.0, "idle": 0.0, "other": 0.0}
@@ -118,14 +119,54 @@ class LearnerThread:
         self.learning = threading.Event()
         self.learning.set()
         self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
+        # checkpoints are pickled in the learner thread and written in this one, so a correction
+        # never waits for the disk; only the newest waiting checkpoint is written
+        self._to_write: tuple[Path, checkpoint.Prepared] | None = None
+        self._write_wanted = threading.Condition()
+        self._writing = False
+        self._writer = threading.Thread(target=self._write_checkpoints, name="checkpoint-writer", daemon=True)
 
     def start(self) -> None:
         self._thread.start()
+        self._writer.start()
 
     def stop(self) -> None:
-        """Stop after handling what the control loop sent (a final checkpoint included)."""
+        """Stop after handling what the control loop sent (a final checkpoint included, on disk)."""
         self._stop.set()
         self._thread.join(timeout=60)
+        with self._write_wanted:
+            self._write_wanted.notify()
+        self._writer.join(timeout=60)
+
+    def wait_checkpoints(self, timeout: float = 30.0) -> bool:
+        """Wait until every checkpoint handled so far is on disk; False if it did not happen in time."""
+        deadline = time.monotonic() + timeout
+        with self._write_wanted:
+            while self._to_write is not None or self._writing:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._writer.is_alive():
+                    return False
+                self._write_wanted.wait(min(left, 0.1))
+        return True
+
+    def _write_checkpoints(self) -> None:
+        while True:
+            with self._write_wanted:
+                while self._to_write is None and not (self._stop.is_set() and not self._thread.is_alive()):
+                    self._write_wanted.wait(0.5)
+                if self._to_write is None:
+                    return  # the learner has stopped and everything it handed over is written
+                (path, prepared), self._to_write = self._to_write, None
+                self._writing = True
+            try:
+                prepared.write(path)
+                self.checkpoint_error = None
+            except Exception as exc:  # a full disk: learning goes on, the UI says the checkpoint failed
+                self.checkpoint_error = f"checkpoint failed: {type(exc).__name__}: {exc}"
+            finally:
+                with self._write_wanted:
+                    self._writing = False
+                    self._write_wanted.notify_all()
 
     def restore(self, path: Path) -> None:
         """Take the newest complete state a ``Checkpoint`` wrote under ``path`` (before ``start``)."""
@@ -142,12 +183,14 @@ class LearnerThread:
         self.loss_curve = state["loss_curve"]
         self.handled_step = self.sent_step = state["handled_step"]
         self.learner.may_replay = self._may_replay
+        self.learner.on_correction_fitted = self._correction_fitted
         self.learner.world_model_version = self.trainer.iterations
         self._dirty = True
 
-    def _save(self, path: Path) -> None:
-        checkpoint.save(path, {"version": CHECKPOINT_VERSION, "network": self.network, "trainer": self.trainer,
-                               "learner": self.learner, "loss_curve": self.loss_curve, "handled_step": self.handled_step})
+    def _prepare(self) -> checkpoint.Prepared:
+        return checkpoint.prepare({"version": CHECKPOINT_VERSION, "network": self.network, "trainer": self.trainer,
+                                   "learner": self.learner, "loss_curve": self.loss_curve,
+                                   "handled_step": self.handled_step})
 
     @property
     def wm_iterations(self) -> int:
@@ -171,6 +214,13 @@ class LearnerThread:
 
     def _may_replay(self) -> bool:
         return not self._draining and self.backlog_steps <= MAX_BACKLOG_STEPS and self.split.may_replay()
+
+    def _correction_fitted(self) -> None:
+        """A correction's own update is in the weights: the actor gets them now, before the replays
+        that follow it and any other step waiting in the inbox."""
+        self._check(self.learner.last_loss, "policy")
+        self._dirty = True
+        self._publish(force=True)
 
     def _spent(self, kind: str, started: float) -> None:
         now = time.perf_counter()
@@ -225,18 +275,23 @@ class LearnerThread:
             if block and not handled:
                 self._spent("idle", waited)
             handled = True
-            started = time.perf_counter()
+            started, published = time.perf_counter(), self.seconds["publish"]
             self._handle(message)
-            self._spent("policy" if isinstance(message, (StepMessage, EpisodeEnd)) else "other", started)
+            # a publish inside the handling (``_correction_fitted``) is counted as publishing only
+            self._spent("policy" if isinstance(message, (StepMessage, EpisodeEnd)) else "other",
+                        started + self.seconds["publish"] - published)
 
     def _handle(self, message) -> None:
         if isinstance(message, Checkpoint):
             if self.error is None:  # never overwrite a good checkpoint with a broken learner
                 try:
-                    self._save(message.path)
-                    self.checkpoint_error = None
-                except Exception as exc:  # a full disk: learning goes on, the UI says the checkpoint failed
+                    prepared = self._prepare()
+                except Exception as exc:
                     self.checkpoint_error = f"checkpoint failed: {type(exc).__name__}: {exc}"
+                    return
+                with self._write_wanted:
+                    self._to_write = (message.path, prepared)
+                    self._write_wanted.notify_all()
             return
         if isinstance(message, EpisodeStart):
             self.trainer.buffer.start_episode(message.obs)
