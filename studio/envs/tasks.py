@@ -11,7 +11,6 @@ Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 
 from __future__ import annotations
 
-import importlib
 import math
 
 import cv2
@@ -23,6 +22,7 @@ from gymnasium.envs.classic_control.pendulum import PendulumEnv
 from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
 from studio.envs.wrappers import ImageObservation
 from studio.errors import StudioError
+from studio.plugins import import_user_module
 
 EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000}
 TASKS = tuple(EPISODE_STEPS)
@@ -157,7 +157,7 @@ def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation
     if ":" in name:  # module:EnvName-v0 -- importing the module registers the env
         module, _, env_id = name.partition(":")
         try:
-            importlib.import_module(module)
+            import_user_module(module)
         except Exception as exc:  # user code: any error in it is bad input, not a crash
             raise StudioError(f"unknown env {name!r}: cannot import module {module!r} ({exc})") from None
         name = env_id

@@ -8,7 +8,11 @@ the received state into it, so an oracle reads exactly the numbers it would read
 
     pendulum, mountaincar   env.unwrapped.state = state (the exact float64 physics state)
     carracing               a stand-in with the episode's track and the car's pose and velocity
-    any other gymnasium id  env.unwrapped.state = state where the env has a ``state`` attribute
+    any other gymnasium id  env.unwrapped.set_state(state) where the env has that method, else
+                            env.unwrapped.state = state where the observation is that attribute
+                            (checked after a reset); an env that is neither is refused, because
+                            its oracle would read numbers that mean something else (Pendulum-v1
+                            observes cos, sin and velocity but stores angle and velocity)
 """
 
 from __future__ import annotations
@@ -40,8 +44,13 @@ class MirrorEnv:
     def __init__(self, env: str, episode_steps: int | None = None) -> None:
         self.name = env
         self.local = make_env(env, episode_steps=episode_steps)
-        self.local.reset(seed=0)
-        self._racing = hasattr(self.local.env.unwrapped, "track") and hasattr(self.local.env.unwrapped, "car")
+        _, info = self.local.reset(seed=0)
+        unwrapped = self.local.env.unwrapped
+        self._racing = hasattr(unwrapped, "track") and hasattr(unwrapped, "car")
+        self._setter = getattr(unwrapped, "set_state", None)
+        if not self._racing and not callable(self._setter):
+            self._setter = None
+            self._check_state_is_observation(unwrapped, info["state"])
         self._track: list | None = None
         self._view = None
 
@@ -76,11 +85,28 @@ class MirrorEnv:
             hull = SimpleNamespace(position=(x, y), angle=angle, linearVelocity=(vx, vy), angularVelocity=float(state[5]))
             self._view = SimpleNamespace(unwrapped=SimpleNamespace(track=self._track, car=SimpleNamespace(hull=hull)))
             return
-        unwrapped = self.local.env.unwrapped
-        if not hasattr(unwrapped, "state"):
-            raise StudioError(f"env {self.name!r} keeps no 'state' attribute to mirror; its oracle cannot run remotely")
-        unwrapped.state = state.copy()
+        if self._setter is not None:
+            self._setter(state.copy())
+        else:
+            self.local.env.unwrapped.state = state.copy()
         self._view = self.local.env
+
+    def _check_state_is_observation(self, unwrapped, sent: np.ndarray) -> None:
+        """Refuse an env whose state vector (what the server sends) is not its ``state`` attribute."""
+        how = ("give the env a set_state(vector) method that sets it from the vector the server sends "
+               "(info['state'], by default its observation)")
+        if not hasattr(unwrapped, "state"):
+            raise StudioError(f"env {self.name!r} keeps no 'state' attribute to mirror, so its oracle cannot run "
+                              f"remotely: {how}")
+        try:
+            kept = np.asarray(unwrapped.state, dtype=np.float64)
+        except (TypeError, ValueError):
+            kept = None
+        if kept is None or kept.shape != np.shape(sent) or not np.allclose(kept, sent):
+            raise StudioError(
+                f"env {self.name!r}: the state the server sends (shape {np.shape(sent)}) is not the env's own "
+                f"'state' attribute (shape {None if kept is None else kept.shape}), so writing one into the other "
+                f"would give the oracle the wrong numbers: {how}")
 
     def close(self) -> None:
         self.local.close()

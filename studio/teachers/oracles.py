@@ -6,7 +6,6 @@ from ``env.unwrapped``. A custom env brings its own with ``--oracle module:funct
 
 from __future__ import annotations
 
-import importlib
 import math
 from typing import Callable, NamedTuple
 
@@ -14,6 +13,7 @@ import numpy as np
 
 from studio.envs.carracing import WHEELBASE
 from studio.errors import StudioError
+from studio.plugins import import_user_module
 
 Oracle = Callable[[object], np.ndarray]
 
@@ -136,7 +136,7 @@ def load_oracle(name: str | None, env_name: str) -> Oracle:
         )
     module_name, _, attr = key.partition(":")
     try:
-        module = importlib.import_module(module_name)
+        module = import_user_module(module_name)
     except Exception as exc:  # user code: any error in it is bad input, not a crash
         raise StudioError(f"--oracle {key!r}: cannot import module {module_name!r} ({exc})") from None
     function = getattr(module, attr, None)
