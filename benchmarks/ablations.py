@@ -31,7 +31,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from compare import command_of, figures  # noqa: E402
 from learning import RESULTS, studio_command  # noqa: E402
 from record import append_row  # noqa: E402
 
@@ -53,6 +52,31 @@ def simulate_args(name: str, workers: int, out: Path) -> list[str]:
     return ["simulate", "--env", "carracing", "--method", "dcoach", "--arch", arch, "--steps", str(steps),
             "--eval-every", str(every), "--seeds", str(seeds), "--workers", str(workers), *EVAL, *extra,
             "--out", os.path.relpath(out, ROOT)]
+
+
+def command_of(summary: dict, out: Path, extra: list[str]) -> str:
+    """The `studio simulate` command that made ``summary`` (its flags beyond these are in its config)."""
+    args = ["simulate", "--env", summary["env"], "--method", summary["method"], "--arch", summary["arch"], "--steps",
+            str(summary["steps"]), "--eval-every", str(summary["eval_every"]), "--seeds", str(len(summary["seeds"])),
+            "--workers", str(summary["workers"])]
+    if summary["seeds"][0]:
+        args += ["--first-seed", str(summary["seeds"][0])]
+    return "studio " + shlex.join([*args, *extra, "--out", os.path.relpath(out, ROOT)])
+
+
+def figures(row: dict, rows: list[dict]) -> str:
+    """One run's figures from `studio report`'s report.json row, as BENCHMARKS.md gives them."""
+    rank = 1 + sum(other["final_normalized_mean"] > row["final_normalized_mean"] for other in rows)
+    text = (f"final normalised **{row['final_normalized_mean']:.3f}** [min {row['final_normalized_min']:.2f}, "
+            f"max {row['final_normalized_max']:.2f}] over {row['seeds']} seeds (rank {rank} of {len(rows)}); "
+            f"mean after step 0 {row['curve_normalized_mean']:.3f}; "
+            f"final return {row['final_return_mean']:.1f} (oracle {row['oracle_return']:.1f}, random "
+            f"{row['random_return']:.1f})")
+    if row["steps_to_reach"] is None:
+        text += "; normalised mean never >= 0.9"
+    else:
+        text += f"; normalised mean >= 0.9 first at step {row['steps_to_reach']}"
+    return text + f"; feedback steps {row['feedback_steps_mean']:.0f}; wall {row['wall_minutes']:.1f} min"
 
 
 def main() -> None:
@@ -82,7 +106,7 @@ def main() -> None:
     benchmark = "python benchmarks/ablations.py " + shlex.join(sys.argv[1:])
     link = os.path.relpath(folder, ROOT)
     for run, row in zip(runs, rows):
-        text = figures(row, rows, reference=False)
+        text = figures(row, rows)
         print(f"{row['run']}: {text}")
         if args.no_record or row["run"] not in args.only:
             continue

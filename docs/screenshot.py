@@ -1,7 +1,7 @@
 """Make docs/studio.png: the studio page after a short teaching session (a real server, a real
 headless Chromium; a few held arrow keys, a few short episodes so the curves have points).
 
-    python docs/screenshot.py [--seconds 40] [--out docs/studio.png]
+    python docs/screenshot.py [--seconds 90] [--out docs/studio.png] [--guide]
 """
 
 from __future__ import annotations
@@ -18,10 +18,11 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=40.0)
+    parser.add_argument("--seconds", type=float, default=90.0)
     parser.add_argument("--env", default="pendulum")
     parser.add_argument("--method", default="dcoach")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "studio.png")
+    parser.add_argument("--guide", action="store_true", help="keep the first-time guide open in the picture")
     args = parser.parse_args()
 
     from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
@@ -37,6 +38,8 @@ def main() -> None:
         page = context.new_page()
         page.goto(server.url)
         page.wait_for_function("window.__studio && window.__studio.connected", timeout=60_000)
+        if not args.guide:
+            page.get_by_role("button", name="Got it").click()
         started = time.monotonic()
         while time.monotonic() - started < args.seconds:
             page.keyboard.down("ArrowRight")

@@ -93,12 +93,60 @@ def _simulate_parser(sub) -> None:
     t.add_argument("--lambda", dest="decay", type=float, default=None,
                    help="decay of the probability alpha*exp(-lambda*t) (default per task: pendulum 3e-4, mountaincar 7e-4)")
     t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband (default 0.1)")
-    t.add_argument("--error-prob", type=float, default=None, help="probability that a feedback sign is flipped (default 0)")
+    _add_mistake_flags(t)
     t.add_argument("--delay", type=int, default=None, help="reaction delay in steps (default 0; humans: 4-6 at 20 Hz)")
     t.add_argument("--takeover-threshold", type=float, default=None,
                    help="HG-DAgger: the teacher takes over where its action differs from the agent's by more than this (default 0.2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_simulate)
+
+
+def _sweep_parser(sub) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="many simulate runs from a TOML grid, on a local pool or a Ray cluster; resumable",
+        description=(
+            "Run every seed of every configuration of SPEC (a TOML file: [base] holds simulate's options by their "
+            "config field names, [grid] lists of values to cross and `seeds`, a count or a list) as one "
+            "`studio simulate` run each, into OUT/runs/NAME, NAME ending in a hash of the run's full configuration. "
+            "Finished runs are never redone: after Ctrl-C, a kill or a lost worker, the same command continues. "
+            "Report with `studio report OUT`."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("spec", type=Path, metavar="SPEC", help="the sweep's TOML file")
+    p.add_argument("--out", type=Path, required=True, help="the sweep folder (created; reused to continue)")
+    p.add_argument("--backend", default="local", choices=("local", "ray"),
+                   help="local: --workers processes here; ray: one Ray task per run (pip install -e '.[ray]')")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local: parallel processes (default 1); ray without --address: CPUs of the local Ray it starts (default all)")
+    p.add_argument("--address", default=None,
+                   help="ray: the cluster to join (e.g. auto, or HEAD_IP:6379 from `ray start --head`); default: start a local Ray")
+    p.add_argument("--dry-run", action="store_true", help="check SPEC and list the runs (finished or to run); run nothing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_sweep)
+
+
+def _run_sweep(args) -> int:
+    from studio.sweep import check_backend, check_environments, describe_plan, load_spec, plan, run_sweep
+
+    check_backend(args.backend, args.workers, args.address)
+    spec = load_spec(args.spec)
+    runs = plan(spec)
+    check_environments(spec, runs)
+    if args.dry_run:
+        print(describe_plan(args.out, runs))
+        return 0
+    _check_output_folder(args.out)
+    outcome = run_sweep(spec, args.out, backend=args.backend, workers=args.workers, address=args.address,
+                        show_progress=not args.quiet)
+    print(json.dumps(outcome.line()))
+    if outcome.failed:
+        print(f"studio: {len(outcome.failed)} run(s) failed (tracebacks in {args.out / 'failures'}); "
+              "the same command runs them again", file=sys.stderr)
+        return 1
+    print(f"wrote {outcome.total} runs under {args.out / 'runs'}; `studio report {args.out}` compares them")
+    return 0
 
 
 def _run_simulate(args) -> int:
@@ -136,7 +184,7 @@ def _run_simulate(args) -> int:
                            updates_per_step=args.imitation_updates_per_step, loss=args.imitation_loss,
                            beta_decay=args.beta_decay),
         teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
-                         error_prob=args.error_prob, delay=args.delay, takeover_threshold=args.takeover_threshold),
+                         delay=args.delay, takeover_threshold=args.takeover_threshold, **_mistake_values(args)),
     )
     env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle or --out
     check_oracle(load_oracle(config.oracle, config.env), env, config.oracle or config.env)
@@ -148,6 +196,29 @@ def _run_simulate(args) -> int:
                                               "wm_updates_per_step", "steps_per_second", "wall_seconds")}))
     print(f"wrote {args.out / 'summary.json'}, {args.out / 'curves.csv'}, {args.out / 'curves.png'}")
     return 0
+
+
+def _add_mistake_flags(group) -> None:
+    """The teacher's mistakes, the same flags for simulate and teach (TeacherConfig's fields)."""
+    from studio.config import ERROR_MODELS
+
+    group.add_argument("--error-prob", type=float, default=None,
+                       help="fraction of answers that are mistakes: D-COACH's sign flips, HG-DAgger's demonstration is "
+                            "mirrored about the agent's action, DAgger's about 0 (default 0)")
+    group.add_argument("--error-model", default=None, choices=ERROR_MODELS,
+                       help="step: each answer errs independently (default); burst: mistakes come in runs of mean length "
+                            "--error-burst-steps, the same long-run fraction")
+    group.add_argument("--error-burst-steps", type=float, default=None,
+                       help="burst model: mean length of a run of mistakes in steps (default 20: 1 s at 20 Hz)")
+    group.add_argument("--error-until-step", type=int, default=None,
+                       help="mistakes only before this step: a teacher who stops erring (default: all along)")
+    group.add_argument("--demo-noise", type=float, default=None,
+                       help="HG-DAgger, DAgger: Gaussian noise sigma on demonstrated actions, normalised units (default 0)")
+
+
+def _mistake_values(args) -> dict:
+    return {"error_prob": args.error_prob, "error_model": args.error_model, "error_burst_steps": args.error_burst_steps,
+            "error_until_step": args.error_until_step, "demo_noise": args.demo_noise}
 
 
 def _check_output_folder(out: Path) -> None:
@@ -207,6 +278,10 @@ def _serve_parser(sub) -> None:
                          "the timed session and NASA-TLX, then the preference, in the browser; a restart resumes at the "
                          "recorded step. With --no-browser-ui it is answered over the API (GET /api/study, POST /api/study/answer)")
     st.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    st.add_argument("--pilot", action="store_true",
+                    help="a dry run, kept apart from the participants: progress in studies/NAME/pilot/participants, sessions "
+                         "in studies/NAME/pilot/sessions; status and report leave it out (report --pilot shows it). "
+                         "Needed with --clock lockstep or --allow-scripted-teacher: a scripted teacher is no participant")
     auto = p.add_argument_group("scripted teachers and automation (see `studio teach`)")
     auto.add_argument("--clock", default="realtime", choices=CLOCKS,
                       help="realtime: a fixed --hz clock that never waits; lockstep: each step waits for the scripted teacher's "
@@ -249,6 +324,8 @@ def _run_serve(args) -> int:
         return _resume_serve(args, token)
     if args.study is not None:
         return _study_serve(args, token)
+    if args.pilot:
+        raise StudioError("--pilot marks a dry run of a study: use it with --study NAME --participant ID")
     make_env(args.env, episode_steps=args.episode_steps).close()  # fail fast on a bad env id
     _check_output_folder(args.sessions)
     if args.clock != "lockstep" and (args.steps is not None):
@@ -290,7 +367,7 @@ def _teach_parser(sub) -> None:
     t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0")
     t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t)")
     t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband")
-    t.add_argument("--error-prob", type=float, default=None, help="probability that a feedback sign is flipped")
+    _add_mistake_flags(t)
     t.add_argument("--delay", type=int, default=None, help="reaction delay in steps")
     t.add_argument("--takeover-threshold", type=float, default=None, help="HG-DAgger: take over above this action gap")
     p.add_argument("--quiet", action="store_true", help="no progress line")
@@ -298,13 +375,15 @@ def _teach_parser(sub) -> None:
 
 
 def _run_teach(args) -> int:
+    from studio.config import TeacherConfig, override
     from studio.teach import TeachOptions, teach
 
     if args.wait_seconds <= 0:
         raise StudioError(f"--wait-seconds must be > 0, got {args.wait_seconds}")
     overrides = {k: v for k, v in (("alpha", args.alpha), ("decay", args.decay), ("deadband", args.deadband),
-                                   ("error_prob", args.error_prob), ("delay", args.delay),
-                                   ("takeover_threshold", args.takeover_threshold)) if v is not None}
+                                   ("delay", args.delay), ("takeover_threshold", args.takeover_threshold),
+                                   *_mistake_values(args).items()) if v is not None}
+    override(TeacherConfig(), **overrides)  # fail fast on bad values, before connecting
     token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
     return teach(TeachOptions(url=args.url, oracle=args.oracle, teacher=overrides, seed=args.seed, token=token,
                               wait_seconds=args.wait_seconds, quiet=args.quiet, follow=args.follow))
@@ -395,30 +474,72 @@ def _changed(args, **defaults) -> list[str]:
 
 
 def _study_serve(args, token: str | None) -> int:
-    import dataclasses
-
-    from studio.config import ModelConfig, WorldModelConfig, serve_config
+    from studio.config import serve_config
     from studio.serve import serve
-    from studio.study.config import load_study
+    from studio.study.config import data_folder, load_study, pilot_sessions
+    from studio.study.withdraw import read_withdrawals
 
     study = load_study(args.studies, args.study)
     if args.participant is None:
         raise StudioError(f"--study {args.study} needs --participant (one of {', '.join(study.participants)})")
-    study.order(args.participant)  # a clear error for an unknown or malformed id
-    chosen = _changed(args, env="pendulum", method="dcoach", episode_steps=None, steps=None)
+    order = study.order(args.participant)  # a clear error for an unknown or malformed id
+    chosen = _changed(args, env="pendulum", method="dcoach", steps=None)
     if chosen:
         raise StudioError(f"--study takes the env, methods and durations from the study file: drop {', '.join(chosen)}")
-    _check_output_folder(args.sessions)
-    base = serve_config(env=study.env, method=study.conditions[0], seed=args.seed, hz=args.hz, sessions_dir=str(args.sessions),
-                        participant=args.participant, model=ModelConfig(arch=args.arch, precision=args.precision), clock=args.clock,
+    _refuse_unpinned(args, study)
+    scripted = [flag for flag, on in (("--clock lockstep", args.clock == "lockstep"),
+                                      ("--allow-scripted-teacher", args.allow_scripted_teacher)) if on]
+    if scripted and not args.pilot:
+        raise StudioError(f"{' and '.join(scripted)}: a scripted teacher is no participant; add --pilot, which keeps the run "
+                          f"in {data_folder(args.studies, study.name, pilot=True)}, apart from the participants")
+    if args.pilot:
+        sessions = pilot_sessions(args.studies, study.name)
+        if "sessions" in _typed_serve_options(args):
+            raise StudioError(f"--pilot records its sessions in {sessions}, apart from the participants': drop --sessions")
+    else:
+        withdrawn = read_withdrawals(args.studies, study).get(args.participant)
+        if withdrawn is not None:
+            raise StudioError(f"{args.participant} withdrew from study {study.name} ({withdrawn.get('withdrawn_at_utc', '')}) and "
+                              "their data was deleted: give a new person a new id (add one to the study file), or use --pilot for a dry run")
+        sessions = args.sessions
+    _check_output_folder(sessions)
+    base = serve_config(env=study.env, method=order[0], sessions_dir=str(sessions), clock=args.clock,
                         allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
-                        eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                        world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, feature_refresh=args.feature_refresh,
-                                                       policy_share=args.policy_share))
-    base = dataclasses.replace(base, steps=None)
+                        eval_every=args.eval_every, eval_episodes=args.eval_episodes)
+    base = study.session_config(base, args.participant, order[0])  # what the study pins, whatever the flags' defaults
     serve(base, host=args.host, port=args.port, api_port=args.api_port, token=token, browser_ui=not args.no_browser_ui,
-          study={"study": study, "participant": args.participant, "studies": args.studies})
+          study={"study": study, "participant": args.participant, "studies": args.studies, "pilot": args.pilot})
     return 0
+
+
+def _typed_serve_options(args) -> set[str]:
+    """The dests of the serve options typed on the command line (argparse fills in the others'
+    defaults, so a typed default cannot be told from an untyped one by its value)."""
+    sub = argparse.ArgumentParser().add_subparsers()
+    _serve_parser(sub)
+    parser = sub.choices["serve"]
+    options = [a for a in parser._actions if a.option_strings]
+    argv = getattr(args, "argv", None)
+    if not argv or "serve" not in argv:  # not from main(): a value other than the default counts as typed
+        return {a.dest for a in options if getattr(args, a.dest, a.default) != a.default}
+    for action in options:
+        action.default = argparse.SUPPRESS
+    typed, _ = parser.parse_known_args(argv[argv.index("serve") + 1:])
+    return {a.dest for a in options} & set(vars(typed))
+
+
+def _refuse_unpinned(args, study) -> None:
+    """A flag that contradicts what the study file pins (for this participant) is an error naming both."""
+    from studio.study.config import PINNED_FLAGS, study_path
+
+    typed, pinned = _typed_serve_options(args), study.pinned(args.participant)
+    for dest, flag in PINNED_FLAGS.items():
+        if dest in typed and getattr(args, dest) != pinned[dest]:
+            whose = f" for {args.participant}" if dest == "seed" else ""
+            how = f" (episode_seconds {study.episode_seconds:g} x hz {study.settings.hz:g})" if dest == "episode_steps" else ""
+            raise StudioError(f"{flag} {getattr(args, dest)} contradicts study {study.name}, which pins {dest} = "
+                              f"{pinned[dest]}{whose}{how} in {study_path(args.studies, study.name)}: drop {flag} (every "
+                              "participant gets the pinned value), or change the study file before anyone takes part")
 
 
 def _resume_serve(args, token: str | None) -> int:
@@ -447,10 +568,13 @@ def _resume_serve(args, token: str | None) -> int:
 
 
 def _study_parser(sub) -> None:
+    from studio.config import ARCHS
+
     p = sub.add_parser(
         "study",
-        help="set up a user study: participants, counterbalanced conditions, consent, questionnaires",
-        description="Set up and check user studies. Each study is a folder under --studies with its study.json.",
+        help="set up and run a user study: participants, counterbalanced conditions, progress, withdrawals",
+        description=("Set up, follow and manage user studies. Each study is a folder under --studies with its study.json, "
+                     "its participants' progress (participants/), who withdrew (withdrawals.json) and pilot runs (pilot/)."),
     )
     actions = p.add_subparsers(dest="action", metavar="ACTION")
     actions.required = True
@@ -458,7 +582,10 @@ def _study_parser(sub) -> None:
         "init", help="write a new study file",
         description=("Write studies/NAME/study.json: pseudonymous participant ids P01..PNN, a counterbalanced order of "
                      "the conditions for each (AB/BA alternating; a balanced Latin square for more), the consent text and "
-                     "its version, the form fields and the NASA-TLX scales. Edit it by hand if you like: every load checks it."),
+                     "its version, the form fields, the NASA-TLX scales, and the settings every session is pinned to "
+                     "(arch, precision, hz, world-model rate, feature refresh, policy share; a seed per participant): "
+                     "`serve --study` takes them from the file and refuses flags that say otherwise. Edit it by hand "
+                     "if you like (before anyone takes part): every load checks it."),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     init.add_argument("name", help="the study's name (1-64 of A-Z a-z 0-9 _ -)")
@@ -468,35 +595,133 @@ def _study_parser(sub) -> None:
     init.add_argument("--time-limit", type=float, default=500.0, help="seconds of teaching per condition (the paper: 500)")
     init.add_argument("--practice", type=float, default=60.0, help="seconds of practice before each condition")
     init.add_argument("--episode-seconds", type=float, default=20.0, help="episode length in seconds (the paper: 20)")
+    init.add_argument("--arch", default="full", choices=ARCHS, help="the network every session uses (pinned)")
+    init.add_argument("--hz", type=float, default=20.0, help="the control rate every session runs at (pinned)")
+    init.add_argument("--seed", type=int, default=0, help="seed of the network and the episodes (pinned per participant)")
+    init.add_argument("--seed-per-participant", action="store_true",
+                      help="P01 gets --seed, P02 --seed + 1, ...; default: everyone the same seed, the same network and "
+                           "episodes, so that participants differ only in their teaching")
     init.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     init.set_defaults(run=_run_study_init)
-    show = actions.add_parser("show", help="check a study file and print its participants and orders",
+    show = actions.add_parser("show", help="check a study file; print its settings, orders and the time per participant",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     show.add_argument("name")
     show.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     show.set_defaults(run=_run_study_show)
+    status = actions.add_parser(
+        "status", help="each participant's phase, sessions, minutes taught and answers",
+        description=("A table of the study's participants: the phase each reached (or not started, or withdrawn), the "
+                     "sessions recorded, the minutes taught in them, and how many answers are in (naming the missing). "
+                     "Pilot runs are left out; --pilot shows them instead."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    status.add_argument("name")
+    status.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    status.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder of the recorded sessions")
+    status.add_argument("--pilot", action="store_true", help="show the pilot runs (studies/NAME/pilot) instead")
+    status.set_defaults(run=_run_study_status)
+    withdraw = actions.add_parser(
+        "withdraw", help="delete a participant's sessions and answers on their request; keep only who and when",
+        description=("Delete PARTICIPANT's progress file (consent, form, NASA-TLX and preference answers) and every session "
+                     "recorded for them in this study, after a y/N confirmation. studies/NAME/withdrawals.json keeps the "
+                     "pseudonymous id and the time, no data; status and the report show the withdrawal, and serve refuses "
+                     "the id afterwards. Reports written before still hold the data: write them again."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    withdraw.add_argument("name")
+    withdraw.add_argument("participant", metavar="PARTICIPANT", help="the pseudonymous id, e.g. P03")
+    withdraw.add_argument("--yes", action="store_true", help="do not ask for confirmation")
+    withdraw.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    withdraw.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder of the recorded sessions")
+    withdraw.set_defaults(run=_run_study_withdraw)
 
 
 def _run_study_init(args) -> int:
-    from studio.study.config import new_study, write_study
+    from studio.study.config import StudySettings, new_study, write_study
 
     conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
+    if args.seed < 0:
+        raise StudioError(f"--seed must be >= 0, got {args.seed}")
     study = new_study(args.name, participants=args.participants, conditions=conditions, env=args.env,
-                      time_limit_s=args.time_limit, practice_s=args.practice, episode_seconds=args.episode_seconds)
+                      time_limit_s=args.time_limit, practice_s=args.practice, episode_seconds=args.episode_seconds,
+                      settings=StudySettings(arch=args.arch, hz=args.hz), seed=args.seed,
+                      seed_per_participant=args.seed_per_participant)
     path = write_study(args.studies, study)
     print(f"wrote {path}: {len(study.participants)} participants, conditions {', '.join(study.conditions)}, "
-          f"{study.time_limit_s:g} s each after {study.practice_s:g} s of practice, on {study.env}")
+          f"{study.time_limit_s:g} s each after {study.practice_s:g} s of practice, on {study.env}; pinned: "
+          f"{_pins(study)}")
     return 0
 
 
+def _pins(study) -> str:
+    s = study.settings
+    seeds = sorted(set(study.seeds.values()))
+    return (f"arch {s.arch}, precision {s.precision}, {s.hz:g} Hz, {study.episode_steps}-step episodes, "
+            f"world model {'the learner budget' if s.wm_updates_per_step is None else f'{s.wm_updates_per_step:g} iterations/step'}, "
+            f"feature refresh {s.feature_refresh}, policy share {s.policy_share:g}, "
+            + (f"seed {seeds[0]} for everyone" if len(seeds) == 1 else "a seed per participant"))
+
+
 def _run_study_show(args) -> int:
-    from studio.study.config import load_study
+    import dataclasses
+
+    from studio.study.config import STUDY_VERSION, load_study
+    from studio.study.estimate import format_estimate
 
     study = load_study(args.studies, args.name)
     print(f"study {study.name}: {study.env}, conditions {', '.join(study.conditions)}, {study.time_limit_s:g} s each, "
           f"{study.practice_s:g} s practice, {study.episode_seconds:g} s episodes, consent version {study.consent_version}")
+    print(f"pinned: {_pins(study)}")
+    if study.version < STUDY_VERSION:
+        print(f"  (a version-{study.version} file: it pins nothing itself, so it runs with the values above, serve's defaults "
+              f"when it was written; to pin others, set \"version\": {STUDY_VERSION}, add \"settings\": "
+              + json.dumps(dataclasses.asdict(study.settings)) + " and a \"seed\" to each participant)")
     for participant, order in study.participants.items():
-        print(f"  {participant}  {' -> '.join(order)}")
+        print(f"  {participant}  {' -> '.join(order)}  seed {study.seed(participant)}")
+    print(format_estimate(study))
+    return 0
+
+
+def _run_study_status(args) -> int:
+    from studio.study.config import load_study, pilot_sessions
+    from studio.study.protocol import progress_path
+    from studio.study.status import format_status, study_status
+
+    study = load_study(args.studies, args.name)
+    sessions = pilot_sessions(args.studies, study.name) if args.pilot else args.sessions
+    rows = study_status(study, args.studies, sessions, pilot=args.pilot)
+    pilot_runs = sum(progress_path(args.studies, study, pid, pilot=True).exists() for pid in study.participants)
+    print(format_status(study, rows, pilot=args.pilot, pilot_runs=pilot_runs))
+    return 0
+
+
+def _run_study_withdraw(args) -> int:
+    from studio.study.config import check_participant_id, load_study
+    from studio.study.withdraw import plan_withdrawal, withdraw
+
+    check_participant_id(args.participant)  # before anything else: the id is never made into a path unchecked
+    study = load_study(args.studies, args.name)
+    plan = plan_withdrawal(study, args.studies, args.sessions, args.participant)
+    if plan.empty:
+        if plan.withdrawn_before is not None:
+            print(f"{args.participant} withdrew already ({plan.withdrawn_before.get('withdrawn_at_utc', '')}); nothing is left to delete")
+            return 0
+        raise StudioError(f"{args.participant} has no progress file and no sessions in {args.sessions}: nothing to withdraw "
+                          "(a withdrawal is only recorded with the data it deletes)")
+    print(f"withdrawing {args.participant} from study {study.name} deletes, for good:")
+    print("\n".join(plan.describe()))
+    if plan.unreadable:
+        print(f"  (not deleted: {len(plan.unreadable)} session folder(s) whose session.json cannot be read, so whose they are "
+              f"cannot be told: {', '.join(str(f) for f in plan.unreadable)}; check them by hand)")
+    if not args.yes:
+        try:
+            answer = input("Delete these for good? [y/N] ")
+        except EOFError:
+            answer = ""
+        if answer.strip().lower() not in ("y", "yes"):
+            print("nothing was deleted")
+            return 1
+    record = withdraw(plan, study, args.studies)
+    print(f"deleted {len(plan.sessions)} session(s) and the answers of {args.participant}; withdrawals.json records the "
+          f"withdrawal ({record['withdrawn_at_utc']}). Reports written before still hold their data: write them again.")
     return 0
 
 
@@ -555,17 +780,24 @@ def _report_parser(sub) -> None:
             "per run the final normalised return (mean, min and max over seeds), final return, feedback steps, "
             "steps to a normalised mean of 0.9 and wall time; with --normalize-to, the final return as "
             "(R - R_random) / (R_ref - R_random), as the paper's Table I does with DAgger-Full. With --study NAME "
-            "it reports a user study instead: FOLDER/report.md, curves.png, success.png, tlx.png, episodes.csv, answers.csv."
+            "it reports a user study instead: FOLDER/report.md, curves.png, success.png, tlx.png, episodes.csv, answers.csv. "
+            "Given one folder written by `studio sweep --out`, it reports the sweep (default --out SWEEP_DIR/report): per "
+            "configuration the seeds pooled, 95 % bootstrap intervals, one curves_ENV.png per env, and table.md with the "
+            "paper's numbers beside ours."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR", help="folders written by `studio simulate --out`")
+    p.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR",
+                   help="folders written by `studio simulate --out`, or one folder written by `studio sweep --out` (its "
+                        "configurations pooled over seeds, with bootstrap intervals and the paper's numbers; default --out SWEEP_DIR/report)")
     p.add_argument("--study", default=None, metavar="NAME",
                    help="report a user study instead: learning curves and success per condition, feedback, NASA-TLX, "
                         "preferences, tidy CSVs (see --studies, --sessions)")
     p.add_argument("--studies", type=Path, default=Path("studies"), help="with --study: the folder that holds the studies")
     p.add_argument("--sessions", type=Path, default=Path("sessions"), help="with --study: the folder of the recorded sessions")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--pilot", action="store_true",
+                   help="with --study: report the pilot runs (studies/NAME/pilot, their sessions in pilot/sessions) instead, marked as such")
+    p.add_argument("--out", type=Path, default=None, help="output folder (required, except for a sweep folder)")
     p.add_argument("--title", default=None, help="title of the plot and the table (default: the env and the number of runs)")
     p.add_argument("--normalize-to", type=Path, default=None, metavar="RUN_DIR",
                    help="the run whose final return scores 1 in the vs-reference column (e.g. the dagger/full run)")
@@ -573,8 +805,12 @@ def _report_parser(sub) -> None:
 
 
 def _run_report(args) -> int:
+    if args.study is None and len(args.runs) == 1 and (args.runs[0] / "sweep.json").is_file():
+        return _run_sweep_report(args)
     from studio.report import load_runs, write_report
 
+    if args.out is None:
+        raise StudioError("give the output folder: --out FOLDER")
     if args.study is not None:
         return _run_study_report(args)
     if not args.runs:
@@ -588,19 +824,75 @@ def _run_report(args) -> int:
     return 0
 
 
+def _run_sweep_report(args) -> int:
+    from studio.sweep_report import write_sweep_report  # reads summary.json files: no torch
+
+    if args.normalize_to is not None or args.title is not None:
+        raise StudioError("a sweep report normalises to each env's dagger/full configuration and titles itself: drop --normalize-to and --title")
+    if args.out is not None:
+        _check_output_folder(args.out)
+    out, _ = write_sweep_report(args.runs[0], args.out)
+    print((out / "table.md").read_text(), end="")
+    print(f"wrote {out / 'table.md'}, {out / 'table.csv'}, {out / 'report.json'} and the curves_<env>.png plots in {out}")
+    return 0
+
+
 def _run_study_report(args) -> int:
-    from studio.study.config import load_study
+    from studio.study.config import load_study, pilot_sessions
     from studio.study.report import write_study_report
 
     if args.runs:
         raise StudioError("--study reports a study: drop the RUN_DIR arguments")
     study = load_study(args.studies, args.study)
     _check_output_folder(args.out)
-    summary = write_study_report(study, args.studies, args.sessions, args.out)
+    sessions = pilot_sessions(args.studies, study.name) if args.pilot else args.sessions
+    summary = write_study_report(study, args.studies, sessions, args.out, pilot=args.pilot)
     print((args.out / "report.md").read_text(), end="")
-    print(f"wrote {args.out / 'report.md'}, curves.png, success.png, tlx.png, episodes.csv, answers.csv")
+    print(f"wrote {args.out / 'report.md'}, curves.png, participants.png, success.png, tlx.png, episodes.csv, answers.csv, "
+          "statistics.csv")
     for problem in summary["problems"]:
         print(f"studio: warning: {problem}", file=sys.stderr)
+    return 0
+
+
+def _eval_parser(sub) -> None:
+    p = sub.add_parser(
+        "eval",
+        help="run a trained policy alone again (a simulate run's or a session's), optionally filmed",
+        description=("Evaluate a trained policy as studio simulate evaluates: no teacher, no learning, a fresh memory at "
+                     "each episode, on simulate's evaluation seeds. SOURCE is a simulate output folder (each seed's "
+                     "network of its last evaluation, OUT/networks/seed-N.pt: with as many episodes as the run's "
+                     "--eval-episodes it gives that evaluation's returns again), a session folder, or a session id "
+                     "under --sessions (its last checkpoint). Prints one JSON object."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("source", metavar="RUN_OR_SESSION", help="a simulate --out folder, a session folder, or a session id")
+    p.add_argument("--episodes", type=int, default=3, help="evaluation episodes (seeds 1000000, 1000001, ...)")
+    p.add_argument("--seed", type=int, default=None, help="a simulate run's seed to evaluate (default: every seed)")
+    p.add_argument("--video", type=Path, default=None, metavar="OUT.mp4",
+                   help="write the scene of every episode to this mp4 (with several seeds: OUT-seedN.mp4)")
+    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
+    p.set_defaults(run=_run_eval)
+
+
+def _run_eval(args) -> int:
+    from studio.evaluate import dumps, evaluate, load_policies, report
+
+    if args.episodes < 1:
+        raise StudioError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.video is not None and args.video.suffix.lower() != ".mp4":
+        raise StudioError(f"--video must name an .mp4 file, got {args.video}")
+    policies = load_policies(args.source, sessions=args.sessions, seed=args.seed)
+    results = []
+    for policy in policies:
+        video = args.video
+        if video is not None and len(policies) > 1:
+            video = video.with_name(f"{video.stem}-seed{policy.seed}{video.suffix}")
+        returns, frames = evaluate(policy, args.episodes, video)
+        results.append(returns)
+        if video is not None:
+            print(f"wrote {video} ({frames} frames)", file=sys.stderr)
+    print(dumps(report(policies, results)))
     return 0
 
 
@@ -613,6 +905,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _simulate_parser(sub)
+    _sweep_parser(sub)
     _report_parser(sub)
     _serve_parser(sub)
     _teach_parser(sub)
@@ -620,6 +913,7 @@ def build_parser() -> argparse.ArgumentParser:
     _export_parser(sub)
     _study_parser(sub)
     _replay_parser(sub)
+    _eval_parser(sub)
     return parser
 
 
@@ -627,6 +921,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("XDG_RUNTIME_DIR", "/tmp")  # pygame warns without it on a headless machine
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # serve --study tells typed flags from defaults
     try:
         return args.run(args)
     except StudioError as exc:

@@ -16,6 +16,7 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
+ERROR_MODELS = ("step", "burst")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
 # thread's time while serving with the page open (x86_64, 2 cores, AVX512-BF16/AMX, torch 2.13, one
@@ -212,7 +213,7 @@ class ImitationConfig:
 
 @dataclass(frozen=True)
 class TeacherConfig:
-    """The simulated D-COACH teacher (PAPER.md section 5)."""
+    """The simulated teacher (PAPER.md section 5) and its mistakes (studio.teachers.simulated)."""
 
     alpha: float = 0.6
     """Feedback probability at t = 0."""
@@ -221,15 +222,37 @@ class TeacherConfig:
     deadband: float = 0.1
     """theta: no feedback where |a_teacher - a_agent| <= theta (normalised units)."""
     error_prob: float = 0.0
-    """Probability that each feedback sign is flipped (a mistaken teacher)."""
+    """Long-run fraction of the teacher's answers that are mistakes: D-COACH's sign flips (per
+    action dimension), HG-DAgger's and DAgger's demonstrations point the wrong way (mirrored about
+    the agent's action, or about 0)."""
     delay: int = 0
     """Reaction delay in steps: the feedback is computed on what the teacher saw `delay` steps ago
     (human teachers answer 200-300 ms late, 4-6 steps at 20 Hz)."""
     takeover_threshold: float = 0.2
     """HG-DAgger: the teacher takes over (with probability P(t)) where its action differs from the
     agent's by more than this in some dimension (normalised units)."""
+    error_model: str = "step"
+    """'step': each answer errs independently with probability error_prob; 'burst': mistakes come
+    in runs of mean length error_burst_steps (a confused teacher), error_prob of the steps in all."""
+    error_burst_steps: float = 20.0
+    """Burst model: mean length in steps of a run of mistakes (20 steps: 1 s at 20 Hz)."""
+    demo_noise: float = 0.0
+    """HG-DAgger, DAgger: standard deviation of Gaussian noise on each demonstrated action
+    (imprecision, not mistakes; normalised units, clipped to [-1, 1])."""
+    error_until_step: int | None = None
+    """Mistakes only before this step (the teacher stops erring halfway); None: all along."""
 
     def __post_init__(self) -> None:
+        _check(self.error_model in ERROR_MODELS, f"unknown --error-model {self.error_model!r}: choose one of {', '.join(ERROR_MODELS)}")
+        _check(math.isfinite(self.error_burst_steps) and self.error_burst_steps >= 1,
+               f"--error-burst-steps must be >= 1, got {self.error_burst_steps}")
+        burst_limit = self.error_burst_steps / (self.error_burst_steps + 1)
+        _check(self.error_model != "burst" or self.error_prob <= burst_limit,
+               f"--error-model burst with runs of {self.error_burst_steps:g} steps needs --error-prob <= "
+               f"{burst_limit:.4f} (L / (L + 1)), got {self.error_prob}")
+        _check(math.isfinite(self.demo_noise) and self.demo_noise >= 0, f"--demo-noise must be >= 0, got {self.demo_noise}")
+        _check(self.error_until_step is None or self.error_until_step >= 0,
+               f"--error-until-step must be >= 0, got {self.error_until_step}")
         _check(0 <= self.alpha <= 1, f"--alpha must be in [0, 1], got {self.alpha}")
         _check(self.decay >= 0, f"--lambda must be >= 0, got {self.decay}")
         _check(self.deadband >= 0, f"--deadband must be >= 0, got {self.deadband}")

@@ -48,7 +48,8 @@ def _factory(resume):
 class HeadlessStudio:
     """What the API needs of the studio when no browser UI runs: the session and its controls.
 
-    With a ``study`` (a StudyRunner's arguments: the Study, the participant and the studies folder)
+    With a ``study`` (a StudyRunner's arguments: the Study, the participant, the studies folder
+    and, for a dry run, ``"pilot": True``)
     the runner makes the sessions, one per teaching phase; between them ``session`` may be None.
     """
 
@@ -63,7 +64,7 @@ class HeadlessStudio:
         from studio.study.runner import StudyRunner
 
         self.study_runner = StudyRunner(study["study"], study["participant"], studies=study["studies"], base=config,
-                                        make_session=make_session, on_session=self._use)
+                                        make_session=make_session, on_session=self._use, pilot=bool(study.get("pilot")))
 
     def _use(self, session) -> None:
         from studio.runtime.keys import controls
@@ -175,7 +176,9 @@ def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api
         if study is not None:
             runner = server.ui.study_runner
             where = f"open {server.url}" if server.browser_ui else f"the API on {server.api_url} (GET /api/study, POST /api/study/answer)"
-            print(f"studio: study {study['study'].name}, participant {study['participant']} at {runner.protocol.phase}: "
+            pilot = (f" (PILOT: progress in {runner.protocol.path.parent}, sessions in {config.sessions_dir}; "
+                     "not among the participants)") if study.get("pilot") else ""
+            print(f"studio: study {study['study'].name}{pilot}, participant {study['participant']} at {runner.protocol.phase}: "
                   f"{where}; Ctrl-C stops", flush=True)
             while not stop.wait(0.2) and not runner.protocol.done:
                 pass

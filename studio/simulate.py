@@ -46,6 +46,7 @@ from studio.buffers import History
 from studio.config import SimulateConfig, WorldModelConfig
 from studio.envs import ImageObservation, make_env
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
+from studio.learners.world_model import PredictionQuality
 from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Actor, Network
 from studio.threads import keep_freed_memory
@@ -55,6 +56,7 @@ EVAL_SEED_BASE = 1_000_000  # evaluation episodes use env seeds EVAL_SEED_BASE +
 CONTROL_HZ = 20.0
 PROGRESS_EVERY = 50
 CHUNK = 10  # steps between world-model weight hand-overs (0.5 s at 20 Hz)
+NETWORK_FORMAT = "studio-network-1"  # OUT/networks/seed-N.pt
 
 Progress = Callable[[int], None]
 
@@ -76,14 +78,41 @@ def make_actor(network: Network, config: SimulateConfig) -> Actor:
     return Actor(network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
 
 
-def evaluate_policy(network: Network, env: ImageObservation, episodes: int, config: SimulateConfig) -> list[float]:
-    """Returns of the policy acting alone (fresh LSTM state each episode) on the fixed seeds."""
+def evaluate_policy(network: Network, env: ImageObservation, episodes: int, config: SimulateConfig,
+                    scene: Callable[[np.ndarray], None] | None = None,
+                    quality: PredictionQuality | None = None) -> list[float]:
+    """Returns of the policy acting alone (fresh LSTM state each episode) on the fixed seeds.
+    ``scene``, if given, receives the full-colour scene after each reset and after each step;
+    ``quality`` collects the world model's predictions of these held-out frames (the returns are
+    the same with or without it)."""
     actor = make_actor(network, config)
     returns = []
     for k in range(episodes):
         actor.reset()
-        returns.append(_episode_return(env, EVAL_SEED_BASE + k, actor.act, actor.commit))
+        obs, _ = env.reset(seed=EVAL_SEED_BASE + k)
+        if scene is not None:
+            scene(env.last_frame)
+        total, done = 0.0, False
+        while not done:
+            action = actor.act(obs)
+            previous = obs
+            obs, reward, terminated, truncated, _ = env.step(action)
+            predicted = actor.commit(action, predict=quality is not None)
+            if quality is not None:
+                quality.add(previous, predicted, obs)
+            if scene is not None:
+                scene(env.last_frame)
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
     return returns
+
+
+def _evaluation(network: Network, env: ImageObservation, config: SimulateConfig, step: int) -> dict:
+    """One point of the curve: the returns and the prediction quality on the evaluation episodes."""
+    quality = PredictionQuality(reconstructs=config.model.arch == "mless")
+    returns = evaluate_policy(network, env, config.eval_episodes, config, quality=quality)
+    return {"step": step, "returns": returns, **quality.losses()}
 
 
 def preview_predictions(network: Network, env: ImageObservation, config: SimulateConfig, frames: int = 8,
@@ -263,8 +292,10 @@ class SeedRun:
         self.actor = make_actor(self.acting, config)
         self.history = History(wm_config.sequence_length, self.env.action_dim)
         self.continuous = wm_config.schedule == "continuous"
-        self.curve = [{"step": 0, "returns": evaluate_policy(self.network, self.eval_env, config.eval_episodes, config)}]
+        self.curve = [{**_evaluation(self.network, self.eval_env, config, 0), "mistakes": 0}]
         self.episodes: list[dict] = []
+        self.mistakes = 0  # answers the teacher said were mistakes (Correction.erred), in all
+        self._mistakes_at_evaluation = 0
         self.step, self.episode = 0, 0
         self.episode_return, self.episode_feedback = 0.0, 0
         self.agent_action: np.ndarray | None = None
@@ -310,6 +341,7 @@ class SeedRun:
             self._snapshots.append((step, {k: v.detach().clone() for k, v in self.network.state_dict().items()}))
         gave = correction.action is not None or bool(np.any(correction.h != 0))
         self.episode_feedback += int(gave)
+        self.mistakes += int(gave and correction.erred)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         self.actor.commit(executed)
         self.history.push(executed, obs)
@@ -329,7 +361,9 @@ class SeedRun:
             self.episode_return, self.episode_feedback = 0.0, 0
             self.obs = self._start_episode(None)
         if step % self.config.eval_every == 0 or step == self.config.steps:
-            evaluated = {"step": step, "returns": evaluate_policy(self.network, self.eval_env, self.config.eval_episodes, self.config)}
+            evaluated = {**_evaluation(self.network, self.eval_env, self.config, step),
+                         "mistakes": self.mistakes - self._mistakes_at_evaluation}  # since the last evaluation
+            self._mistakes_at_evaluation = self.mistakes
             self.curve.append(evaluated)
         return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end,
                 "terminal": terminal, "evaluated": evaluated}
@@ -341,6 +375,8 @@ class SeedRun:
 
     def close(self) -> dict:
         """Stop the world-model thread; the run's result (as ``run_seed`` returns it)."""
+        # the weights of the last evaluation, before the world model's last chunk is taken in
+        final = {k: v.detach().clone() for k, v in self.network.state_dict().items()}
         self._sync_world_model()
         self.world_model.close()
         preview = preview_predictions(self.network, self.eval_env, self.config)
@@ -351,6 +387,7 @@ class SeedRun:
             "curve": self.curve,
             "episodes": self.episodes,
             "feedback_steps": self.learner.feedback_steps,
+            "mistakes": self.mistakes,
             "policy_updates": self.learner.updates,
             "replays_dropped": self.learner.replays_dropped,
             "features_computed": self.learner.features_computed,
@@ -358,6 +395,7 @@ class SeedRun:
             "wm_last_loss": self.world_model.trainer.last_loss,
             "wall_seconds": time.perf_counter() - self.started,
             "preview": preview,
+            "network": {"state_dict": final, "action_dim": self.env.action_dim},
         }
 
 
@@ -439,6 +477,14 @@ def normalize(value: float, references: dict) -> float:
     return (value - random) / (oracle - random if abs(oracle - random) > 1e-9 else 1.0)
 
 
+QUALITY_FIELDS = ("wm_eval_loss", "copy_eval_loss", "mean_eval_loss")
+
+
+def _mean_of(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
+
+
 def summarize(config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float) -> dict:
     oracle, random = references["oracle_return"], references["random_return"]
 
@@ -453,6 +499,8 @@ def summarize(config: SimulateConfig, references: dict, results: list[dict], wal
             "normalized_mean": float(normalize(per_seed.mean(), references)),
             "normalized_min": float(normalize(per_seed.min(), references)),
             "normalized_max": float(normalize(per_seed.max(), references)),
+            "mistakes_mean": float(np.mean([r["curve"][i].get("mistakes", 0) for r in results])),
+            **{name: _mean_of(r["curve"][i].get(name) for r in results) for name in QUALITY_FIELDS},
         })
     total_steps = config.steps * len(results)
     seed_seconds = sum(r["wall_seconds"] for r in results)
@@ -468,6 +516,8 @@ def summarize(config: SimulateConfig, references: dict, results: list[dict], wal
         "final_normalized_mean": curve[-1]["normalized_mean"],
         "final_return_mean": curve[-1]["return_mean"],
         "feedback_steps_mean": float(np.mean([r["feedback_steps"] for r in results])),
+        "mistakes_mean": float(np.mean([r.get("mistakes", 0) for r in results])),
+        **{name: curve[-1][name] for name in QUALITY_FIELDS},
         "wm_updates_per_step": float(sum(r["wm_updates"] for r in results) / total_steps),
         "wall_seconds": wall_seconds,
         "steps_per_second": float(total_steps / seed_seconds),
@@ -493,6 +543,22 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
                                  round(normalize(value, summary), 4), " ".join(f"{x:.3f}" for x in point["returns"])])
     plot_curves(out / "curves.png", [summary])
     write_preview(out / "predictions.png", results[0]["preview"])
+    for r in results:
+        if r.get("network") is not None:
+            save_network(out / "networks" / f"seed-{r['seed']}.pt", r["network"], summary, r)
+
+
+def save_network(path: Path, state: dict, summary: dict, result: dict) -> None:
+    """One seed's final network, as its last evaluation used it, with what `studio eval` needs to
+    rebuild and evaluate it (plain tensors and numbers: it loads with ``weights_only=True``)."""
+    config = summary["config"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"format": NETWORK_FORMAT, "state_dict": state["state_dict"], "action_dim": int(state["action_dim"]),
+                "model": config["model"], "env": config["env"], "episode_steps": config["episode_steps"],
+                "oracle": config["oracle"], "method": config["method"], "seed": int(result["seed"]),
+                "steps": int(config["steps"]), "eval_episodes": int(config["eval_episodes"]),
+                "sequence_length": int(config["world_model"]["sequence_length"]),
+                "last_returns": [float(x) for x in result["curve"][-1]["returns"]]}, path)
 
 
 def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:

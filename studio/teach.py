@@ -4,7 +4,9 @@ It connects to ``/ws/teacher``, and for every step the server announces it asks 
 ``SimulatedTeacher`` that `studio simulate` asks, on a ``MirrorEnv`` holding the true state the
 server sent (the server must run with ``--allow-scripted-teacher``), and sends the answer back.
 The teacher's random draws come from the same seeded stream as simulate's (``[seed, 3]``), so
-`studio serve --clock lockstep` + `studio teach` reproduce a `studio simulate` run.
+`studio serve --clock lockstep` + `studio teach` reproduce a `studio simulate` run, mistakes
+(--error-prob, --error-model, --demo-noise) included; an answer that is a mistake carries
+``"erred": true``, so the session records which steps the teacher got wrong.
 
 If the server goes away, the client waits for it and reconnects; within one session it resends
 the answer to a step it already answered (a step announced again after a reconnect), so its
@@ -75,6 +77,7 @@ class ScriptedTeacher:
         self.episode = None
         self.answers: dict[int, dict] = {}  # the last few answers, by step, to resend after a reconnect
         self.corrections = 0
+        self.mistakes = 0
 
     def on_episode(self, message: dict) -> None:
         if message["episode"] != self.episode:
@@ -99,7 +102,10 @@ class ScriptedTeacher:
             answer = {"type": "feedback", "step": step, "h": [int(h) for h in correction.h]}
         else:
             answer = {"type": "none", "step": step}
+        if correction.erred and answer["type"] != "none":
+            answer["erred"] = True  # the session records which answers were the simulated mistakes
         self.corrections += answer["type"] != "none"
+        self.mistakes += bool(answer.get("erred"))
         self.answers[step] = answer
         for old in [s for s in self.answers if s < step - 10]:
             del self.answers[old]
@@ -160,7 +166,8 @@ def teach(options: TeachOptions) -> int:
                     elif kind == "end":
                         bar.close()
                         print(f"studio teach: the session ended at step {message['step']} ({message['status']}); "
-                              f"{teacher.corrections} corrections sent", flush=True)
+                              f"{teacher.corrections} corrections sent"
+                              + (f", {teacher.mistakes} of them mistakes" if teacher.mistakes else ""), flush=True)
                         ended.append(teacher.session)
                         if not options.follow:
                             return 0

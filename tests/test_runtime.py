@@ -94,7 +94,7 @@ def test_a_learner_failure_shows_an_error_and_the_session_goes_on(tmp_path):
     try:
         assert _wait(lambda: session.step >= 5)
 
-        def broken(*_):
+        def broken(*_, **__):
             raise FloatingPointError("the world-model loss is nan")
 
         session.learner.trainer.ready = lambda *_: True
@@ -165,3 +165,59 @@ def test_the_learner_publishes_a_correction_before_its_replays_and_writes_checkp
     saved = checkpoint.load(checkpoint.latest(tmp_path / "checkpoints"))  # written by the writer thread, on disk at stop
     assert saved["handled_step"] == 3 and saved["learner"].updates == 9
     assert learner.checkpoint_error is None
+
+
+def test_a_correction_sent_during_a_world_model_iteration_is_learned_between_its_passes(tmp_path):
+    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.learners import PolicyStep
+    from studio.model import Network
+    from studio.runtime.learner_thread import Checkpoint, LearnerThread, StepMessage
+
+    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach", world_model=WorldModelConfig(min_transitions=20),
+                            dcoach=DCoachConfig(), imitation=ImitationConfig(), seed=0)
+    frames = np.zeros((11, 64, 64), np.uint8)
+    learner.trainer.buffer.start_episode(np.zeros((1, 64, 64), np.float32))
+    for _ in range(30):
+        learner.trainer.buffer.add(np.zeros(1, np.float32), np.random.default_rng(0).random((1, 64, 64)).astype(np.float32))
+    moments = []
+    real_handle = learner._handle
+
+    def handle(message):
+        moments.append((type(message).__name__, learner.trainer.iterations))
+        real_handle(message)
+    learner._handle = handle
+
+    def correction(step):
+        return StepMessage(PolicyStep(frames, np.zeros((10, 1), np.float32), np.ones(10, np.float32), np.zeros(1, np.float32),
+                                      np.ones(1, np.float32), step), np.zeros(1, np.float32), np.zeros((1, 64, 64), np.float32))
+    learner.inbox.put(correction(1))
+    learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))
+    learner.corrections_sent = 1
+    learner._train_world_model()
+    # the correction was learned inside iteration 0 (before the optimiser's step counted it); what
+    # came after it waits for the iteration's end
+    assert moments == [("StepMessage", 0)] and learner.trainer.iterations == 1
+    assert learner.corrections_handled == 1 and learner.learner.updates == 1 and learner.inbox.qsize() == 1
+    learner._drain(block=False)
+    # a checkpoint before a waiting correction is not written mid-iteration: it is held, the correction behind it waits
+    learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))
+    learner.inbox.put(correction(2))
+    learner.corrections_sent = 2
+    learner._train_world_model()
+    assert [name for name, _ in moments] == ["StepMessage", "Checkpoint"] and learner.corrections_handled == 1
+    assert [type(m).__name__ for m in learner._held] == ["Checkpoint"]
+    learner._drain(block=False)
+    assert moments[2:] == [("Checkpoint", 2), ("StepMessage", 2)] and learner.corrections_handled == 2
+    assert learner.seconds["world_model"] > 0 and learner.seconds["policy"] > 0
+
+
+def test_each_episode_reports_the_world_models_prediction_error_beside_copying_the_frame(tmp_path):
+    session = _session(tmp_path, episode_steps=20, hz=100)
+    try:
+        assert _wait(lambda: len(session.episodes) >= 1, 20)
+    finally:
+        session.close()
+    quality = session.prediction_quality
+    assert quality["episode"] >= 1 and quality["evaluation"] is False
+    assert quality["copy_eval_loss"] > 0 and quality["mean_eval_loss"] > 0
+    assert quality["wm_eval_loss"] > quality["copy_eval_loss"]  # an untrained model loses to "nothing moves"

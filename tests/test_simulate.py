@@ -7,6 +7,8 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
+import torch
 
 from studio.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
 from studio.simulate import run, run_seed
@@ -167,3 +169,35 @@ def test_an_actor_lag_acts_on_old_weights_and_stays_reproducible():
         run.close()
     lagged = [run_seed(SimulateConfig(**TINY, actor_lag=3), 0)["curve"] for _ in range(2)]
     assert lagged[0] == lagged[1]
+
+
+def test_prediction_quality_is_measured_beside_its_two_baselines():
+    from studio.simulate import PredictionQuality
+
+    quality = PredictionQuality()
+    frames = [np.full((2, 2), v) for v in (0.0, 0.2, 0.4)]
+    quality.add(frames[0], frames[1], frames[1])  # a perfect prediction
+    quality.add(frames[1], frames[1], frames[2])  # the copy
+    losses = quality.losses()
+    assert losses["wm_eval_loss"] == pytest.approx(0.5 * 0.04)
+    assert losses["copy_eval_loss"] == pytest.approx(0.04)
+    assert losses["mean_eval_loss"] == pytest.approx(0.01)  # next frames 0.2 and 0.4 around their mean 0.3
+    assert PredictionQuality().losses()["wm_eval_loss"] is None
+    reconstruction = PredictionQuality(reconstructs=True)  # M-less: its target is the current frame
+    reconstruction.add(frames[0], frames[0], frames[1])
+    assert reconstruction.losses()["wm_eval_loss"] == 0.0
+
+
+def test_measuring_the_predictions_leaves_the_evaluation_returns_alone():
+    from studio.config import SimulateConfig
+    from studio.envs import make_env
+    from studio.model import Network
+    from studio.simulate import PredictionQuality, evaluate_policy
+
+    config = SimulateConfig(env="mountaincar", episode_steps=30)
+    env = make_env("mountaincar", episode_steps=30)
+    torch.manual_seed(0)
+    network = Network(config.model, env.action_dim)
+    quality = PredictionQuality()
+    assert evaluate_policy(network, env, 2, config) == evaluate_policy(network, env, 2, config, quality=quality)
+    assert quality.count == 60 and quality.losses()["copy_eval_loss"] > 0

@@ -1,6 +1,8 @@
 """A whole study of two participants, each taught by a scripted teacher in lockstep while the test
 answers the questionnaires over the API; one server is killed mid-protocol and resumes at the right
-step; the report has the counterbalanced orders, the questionnaire rows and the plots."""
+step; the report has the counterbalanced orders, the questionnaire rows and the plots. Scripted
+runs are pilot runs (--pilot): everything they write stays in studies/NAME/pilot, out of the
+participants' files, status and report."""
 
 import csv
 import json
@@ -54,9 +56,9 @@ def _answer(state):
 
 
 def _serve(port, root, participant):
-    return _studio("serve", "--study", "pilot", "--participant", participant, "--no-browser-ui", "--clock", "lockstep",
+    return _studio("serve", "--study", "pilot", "--participant", participant, "--pilot", "--no-browser-ui", "--clock", "lockstep",
                    "--allow-scripted-teacher", "--api-port", str(port), "--studies", str(root / "studies"),
-                   "--sessions", str(root / "sessions"), "--eval-every", "100000", "--eval-episodes", "1")
+                   "--eval-every", "100000", "--eval-episodes", "1")
 
 
 def _run_participant(root, participant, *, crash_at=None):
@@ -110,27 +112,37 @@ def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
     second = _run_participant(tmp_path, "P02", crash_at="tlx:0")
     assert second[-1] == "done" and second.count("tlx:0") == 1
 
-    progress = {p: json.loads((tmp_path / "studies" / "pilot" / "participants" / f"{p}.json").read_text()) for p in ("P01", "P02")}
+    pilot = tmp_path / "studies" / "pilot" / "pilot"
+    progress = {p: json.loads((pilot / "participants" / f"{p}.json").read_text()) for p in ("P01", "P02")}
     assert progress["P01"]["order"] == ["dcoach", "hg_dagger"] and progress["P02"]["order"] == ["hg_dagger", "dcoach"]
-    sessions = tmp_path / "sessions"
+    sessions = pilot / "sessions"
+    assert not (tmp_path / "studies" / "pilot" / "participants").exists() and not (tmp_path / "sessions").exists()
     for pid, state in progress.items():
         for position, condition in enumerate(state["conditions"]):
             for phase, limit in (("practice", 2), ("teach", 10)):
                 folder = session_folder(sessions, condition["sessions"][phase])
                 metadata = read_metadata(folder)
-                assert (metadata["study"], metadata["condition"], metadata["phase"], metadata["participant"]) == \
-                    ("pilot", condition["method"], phase, pid)
+                assert (metadata["study"], metadata["condition"], metadata["phase"], metadata["participant"], metadata["pilot"]) == \
+                    ("pilot", condition["method"], phase, pid, True)
                 assert metadata["status"] == "complete" and metadata["steps"] == limit * 20  # the limit, in taught time
                 assert metadata["form"] == FORM and metadata["position"] == position + 1
             questionnaire = json.loads((session_folder(sessions, condition["sessions"]["teach"]) / "questionnaire.json").read_text())
             assert questionnaire["tlx"] == condition["tlx"] and questionnaire["participant"] == pid
     assert len(list_sessions(sessions)) == 8
 
-    report = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies",
-                             str(tmp_path / "studies"), "--sessions", str(sessions), "--out", str(tmp_path / "report")],
-                            capture_output=True, text=True, timeout=120)
+    def studio(*args):
+        return subprocess.run([sys.executable, "-m", "studio.cli", *args, "--studies", str(tmp_path / "studies")],
+                              capture_output=True, text=True, timeout=120)
+
+    participants = studio("report", "--study", "pilot", "--out", str(tmp_path / "participants-report"))
+    assert participants.returncode == 2 and "no participant has started yet" in participants.stderr
+    status = studio("study", "status", "pilot")
+    assert status.returncode == 0 and "2 not started (of 2)" in status.stdout and "pilot runs: 2" in status.stdout
+    status = studio("study", "status", "pilot", "--pilot")
+    assert status.returncode == 0 and "2 finished (of 2)" in status.stdout and status.stdout.count("5/5") == 2
+    report = studio("report", "--study", "pilot", "--pilot", "--out", str(tmp_path / "report"))
     assert report.returncode == 0, report.stderr
-    assert "| P02 | hg_dagger -> dcoach | done |" in report.stdout
+    assert "# Study pilot: PILOT runs" in report.stdout and "| P02 | hg_dagger -> dcoach | done |" in report.stdout
     episodes = list(csv.DictReader(open(tmp_path / "report" / "episodes.csv")))
     assert len(episodes) == 2 * 2 * 2  # participants x conditions x two 5-s episodes in 10 s
     answers = list(csv.DictReader(open(tmp_path / "report" / "answers.csv")))

@@ -61,6 +61,8 @@ BAD = [
     ('{"type": "feedback", "step": 1, "h": [-Infinity]}', "not allowed"),
     ('{"type": "feedback", "step": 1, "h": [1e999]}', "finite numbers"),
     (json.dumps({"type": "feedback", "step": 1, "h": [1], "t": "now"}), "t must be"),
+    (json.dumps({"type": "feedback", "step": 1, "h": [1], "erred": "yes"}), "erred must be"),
+    (json.dumps({"type": "feedback", "step": 1, "h": [1], "erred": 1}), "erred must be"),
     (json.dumps({"type": "action", "step": 1, "action": [0.5]}), "answer with type 'feedback'"),
     (json.dumps({"type": "feedback", "step": 0, "h": [1]}), "does not await"),
     (json.dumps({"type": "feedback", "step": -5, "h": [1]}), "does not await"),

@@ -9,7 +9,9 @@ episode, t, agent_action, evaluating; ``state`` with --allow-scripted-teacher; `
 base64 PNG of the 64x64 input, for ``?obs=png``), ``evaluation`` (lockstep), ``end``, and
 ``error`` for a bad message. Client -> server, answering a step: ``{"type": "feedback", "step":
 N, "h": [-1|0|1, ...]}`` (D-COACH), ``{"type": "action", "step": N, "action": [a in [-1, 1],
-...]}`` (HG-DAgger, DAgger) or ``{"type": "none", "step": N}``. In lockstep the answer must be
+...]}`` (HG-DAgger, DAgger) or ``{"type": "none", "step": N}``; a simulated teacher may add
+``"erred": true`` to an answer that is one of its deliberate mistakes (recorded as the step's
+``teacher_erred``). In lockstep the answer must be
 for the step the session waits on, once; in real time for one of the last REALTIME_WINDOW steps
 announced, and it applies to the next step taken.
 
@@ -65,7 +67,9 @@ start (`context`: e.g. CarRacing's track, for scripted sessions), `step` every s
 
 Answer a step with `{"type": "feedback", "step": N, "h": [-1|0|1, ...]}` (D-COACH),
 `{"type": "action", "step": N, "action": [...]}` (HG-DAgger, DAgger; values in [-1, 1]) or
-`{"type": "none", "step": N}`. With `--clock lockstep` each step waits for one answer to it (up to
+`{"type": "none", "step": N}`. A simulated teacher may add `"erred": true` to an answer that is one of its
+deliberate mistakes (`studio teach --error-prob`); the session records it as the step's `teacher_erred`.
+With `--clock lockstep` each step waits for one answer to it (up to
 `--answer-timeout`); in real time an answer for one of the last 3 steps applies to the next step decided.
 A malformed, out-of-range, past, future or duplicate answer gets an `error` and changes nothing.
 
@@ -120,6 +124,7 @@ def create_app(studio, token: str | None = None, page_origins: list[str] | None 
                   "teachers": session.teachers.clients(), "scripted_teacher_state": session.config.allow_scripted_teacher,
                   "wm_iterations": session.learner.wm_iterations,
                   "learner": session.learner.stats() if hasattr(session.learner, "stats") else None,
+                  "prediction_quality": session.prediction_quality,
                   "threads": {t.name: t.native_id for t in threading.enumerate()}}
         if session.config.clock == "lockstep":
             status.update(evaluations=session.evaluations, finished=session.finished.is_set(),
@@ -381,6 +386,9 @@ def _handle_teacher(session, client_id: str, text: str) -> str | None:
     t_client = message.get("t")
     if t_client is not None and (not isinstance(t_client, (int, float)) or isinstance(t_client, bool) or not math.isfinite(t_client)):
         return "t must be a finite number (ms since the epoch) or absent"
+    erred = message.get("erred", False)
+    if not isinstance(erred, bool):
+        return "erred must be true, false or absent (whether the answer is a simulated teacher's mistake)"
     h = action = None
     if kind == "feedback":
         h, error = _vector(message, "h", session.action_dim, "sign")
@@ -396,7 +404,7 @@ def _handle_teacher(session, client_id: str, text: str) -> str | None:
         return "no step has been announced yet"
     if step > current:
         return f"step {step} is in the future (the latest step is {current})"
-    answer = {"client": client_id, "source": "scripted", "h": h, "action": action, "t_client": t_client}
+    answer = {"client": client_id, "source": "scripted", "h": h, "action": action, "t_client": t_client, "erred": erred}
     if session.config.clock == "lockstep":
         if not session.channel.answer(step, **answer):
             return f"step {step} does not await an answer (the session waits on step {current}; each step takes one answer)"

@@ -7,6 +7,8 @@ to spend per environment step.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import torch
 
@@ -42,11 +44,15 @@ class WorldModelTrainer:
         stored = min(self.buffer.total if upto is None else upto, self.buffer.capacity)
         return self.enabled and stored >= self.config.min_transitions
 
-    def train(self, iterations: int = 1, *, upto: int | None = None, margin: int = 0) -> float | None:
+    def train(self, iterations: int = 1, *, upto: int | None = None, margin: int = 0,
+              between: Callable[[], None] | None = None) -> float | None:
         """Run up to ``iterations`` updates; returns the mean loss, or None if nothing ran.
 
         ``upto`` and ``margin``: train only on records that stay fixed while another thread
-        keeps writing (see ``SequenceBuffer.sample``).
+        keeps writing (see ``SequenceBuffer.sample``). ``between``: called after each forward and
+        each backward pass, where other work may run without waiting for the whole iteration
+        (serve's learner thread learns a waiting correction there); it must leave the world
+        model's parameters alone.
         """
         if not self.ready(upto):
             return None
@@ -57,8 +63,12 @@ class WorldModelTrainer:
                 break
             with self.network.training_precision():
                 loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps)
+            if between is not None:
+                between()
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            if between is not None:
+                between()
             self.optimizer.step()
             losses.append(loss.item())
             self.iterations += 1
@@ -66,3 +76,40 @@ class WorldModelTrainer:
             return None
         self.last_loss = float(np.mean(losses))
         return self.last_loss
+
+
+class PredictionQuality:
+    """The world model's next-frame error on held-out frames, beside two baselines on the same frames.
+
+    ``wm``: the mean squared error of the model's output against its target (Full and DPL: the next
+    frame; M-less: the current frame, which its autoencoder reconstructs); ``copy``: the next frame
+    predicted as the current one ("nothing moves"); ``mean``: the next frame predicted as the
+    per-pixel mean of all the next frames seen. A world model that has learned the dynamics beats
+    the copy.
+    """
+
+    def __init__(self, reconstructs: bool = False) -> None:
+        self.reconstructs = reconstructs
+        self.count = 0
+        self._wm = self._copy = 0.0
+        self._sum: np.ndarray | None = None
+        self._squares: np.ndarray | None = None
+
+    def add(self, frame: np.ndarray, predicted: np.ndarray, next_frame: np.ndarray) -> None:
+        next_frame = np.asarray(next_frame, np.float64)
+        target = np.asarray(frame, np.float64) if self.reconstructs else next_frame
+        self._wm += float(np.mean((np.asarray(predicted, np.float64) - target) ** 2))
+        self._copy += float(np.mean((np.asarray(frame, np.float64) - next_frame) ** 2))
+        if self._sum is None:
+            self._sum, self._squares = np.zeros_like(next_frame), np.zeros_like(next_frame)
+        self._sum += next_frame
+        self._squares += next_frame ** 2
+        self.count += 1
+
+    def losses(self) -> dict:
+        """``wm_eval_loss``, ``copy_eval_loss`` and ``mean_eval_loss`` (None before any frame)."""
+        if not self.count:
+            return {"wm_eval_loss": None, "copy_eval_loss": None, "mean_eval_loss": None}
+        mean = self._sum / self.count
+        return {"wm_eval_loss": self._wm / self.count, "copy_eval_loss": self._copy / self.count,
+                "mean_eval_loss": float(np.mean(np.maximum(self._squares / self.count - mean ** 2, 0.0)))}

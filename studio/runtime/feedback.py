@@ -28,7 +28,8 @@ class Feedback:
     h: (A,) in {-1, 0, 1} or None; action: (A,) in [-1, 1] or None. source: keyboard, button or
     scripted; client: who sent it (a browser tab's id, a websocket client). t_client: the sender's
     event time (ms since the epoch, where it gave one); t_server: when the server received it
-    (time.time(), seconds); step: the step it was applied to.
+    (time.time(), seconds); step: the step it was applied to. erred: the sender says this answer is
+    one of its simulated teacher's deliberate mistakes (``studio teach`` with --error-prob).
     """
 
     h: np.ndarray | None
@@ -39,6 +40,7 @@ class Feedback:
     t_client: float | None
     t_server: float
     step: int = -1
+    erred: bool = False
 
 
 @dataclasses.dataclass
@@ -94,17 +96,17 @@ class FeedbackChannel:
             self._next = None
 
     def submit(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
-               action: np.ndarray | None = None, t_client: float | None = None) -> None:
+               action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> None:
         """A one-shot answer for ``step`` (a scripted teacher's)."""
-        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
+        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time(), erred=erred)
         with self._lock:
             self._answers[step] = feedback
             self._answered.notify_all()
 
     def submit_next(self, *, client: str, source: str, h: np.ndarray | None = None,
-                    action: np.ndarray | None = None, t_client: float | None = None) -> None:
+                    action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> None:
         """A one-shot answer for the next step the loop takes (a real-time scripted teacher's)."""
-        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
+        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time(), erred=erred)
         with self._lock:
             self._next = feedback
 
@@ -114,10 +116,10 @@ class FeedbackChannel:
             self._open = step
 
     def answer(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
-               action: np.ndarray | None = None, t_client: float | None = None) -> bool:
+               action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> bool:
         """The answer to the expected step; False (and nothing stored) for any other step or a
         second answer. Checked and stored under one lock, so an answer is either applied or refused."""
-        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time())
+        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time(), erred=erred)
         with self._lock:
             if step != self._open or step in self._answers:
                 return False

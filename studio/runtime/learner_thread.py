@@ -100,6 +100,12 @@ class LearnerThread:
         self.learner.on_correction_fitted = self._correction_fitted
         self.on_publish = on_publish  # called with (version, handled step, wall time) after each publish
         self.sent_step = 0  # the last control-loop step sent (the control loop writes it)
+        # steps with feedback sent (the control loop counts them) and handled (this thread): while
+        # one waits, a world-model iteration stops between its passes to learn it
+        self.corrections_sent = 0
+        self.corrections_handled = 0
+        self._held: deque = deque()  # messages taken out of the inbox mid-iteration, handled first after it
+        self._interrupted = 0.0  # seconds of the running iteration spent on other messages
         self.seconds = {"world_model": 0.0, "policy": 0.0, "publish": 0.0, "idle": 0.0, "other": 0.0}
         self._draining = False
         self._corrected = False  # a correction was learned since the last publish
@@ -267,7 +273,10 @@ class LearnerThread:
         while True:
             waited = time.perf_counter()
             try:
-                message = self.inbox.get(timeout=0.02) if block and not handled else self.inbox.get_nowait()
+                if self._held:
+                    message = self._held.popleft()
+                else:
+                    message = self.inbox.get(timeout=0.02) if block and not handled else self.inbox.get_nowait()
             except queue.Empty:
                 if block and not handled:
                     self._spent("idle", waited)
@@ -310,6 +319,8 @@ class LearnerThread:
             self.handled_step = step.step
         if step is not None and (step.teacher_action is not None or np.any(step.feedback != 0)):
             self.received.append((step.step, step.feedback.copy(), step.teacher_action))
+        if step is not None and has_feedback(step):
+            self.corrections_handled += 1
         if message.policy_step is not None and self.error is None:
             updates = self.learner.updates
             self.learner.update(message.policy_step)
@@ -318,10 +329,31 @@ class LearnerThread:
                 self._dirty = True
                 self._corrected |= has_feedback(message.policy_step)
 
+    def _between_passes(self) -> None:
+        """Inside a world-model iteration: learn the corrections already sent, with the steps before
+        them, so a correction does not wait for the rest of the iteration. A checkpoint or an
+        episode's end is left for after the iteration (``_held``)."""
+        started = time.perf_counter()
+        while self.corrections_sent > self.corrections_handled and not self._held:
+            try:
+                message = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            if not isinstance(message, (StepMessage, EpisodeStart)):
+                self._held.append(message)
+                break
+            began, published = time.perf_counter(), self.seconds["publish"]
+            self._handle(message)
+            self._spent("policy", began + self.seconds["publish"] - published)
+        if self._corrected:
+            self._publish(force=True)
+        self._interrupted += time.perf_counter() - started
+
     def _train_world_model(self) -> None:
         started = time.perf_counter()
-        loss = self.trainer.train(1)
-        self._spent("world_model", started)
+        self._interrupted = 0.0
+        loss = self.trainer.train(1, between=self._between_passes)
+        self._spent("world_model", started + self._interrupted)
         self.learner.world_model_version = self.trainer.iterations
         if loss is None:
             return

@@ -29,7 +29,7 @@ from studio.runtime.feedback import Feedback, FeedbackChannel
 from studio.runtime.session import EpisodeSummary, View, _to_uint8, _versions, episode_row, step_message
 from studio.runtime.teachers import TeacherHub
 from studio.sessions import Recorder, new_session_id
-from studio.simulate import SeedRun, normalize, reference_returns
+from studio.simulate import QUALITY_FIELDS, SeedRun, normalize, reference_returns
 from studio.teachers import Correction
 from studio.teachers.mirror import teacher_context
 
@@ -110,6 +110,12 @@ class LockstepSession:
         return self.learner.error or self.recorder.error
 
     @property
+    def prediction_quality(self) -> dict | None:
+        """The world model's next-frame error on the last evaluation's (held-out) frames, beside copying the frame."""
+        point = self.run.curve[-1]
+        return {name: point.get(name) for name in QUALITY_FIELDS} | {"step": point["step"], "evaluation": True}
+
+    @property
     def waiting_for_teacher(self) -> bool:
         return self.teachers.count() == 0 and not self.finished.is_set()
 
@@ -188,6 +194,7 @@ class LockstepSession:
             else np.full(self.action_dim, np.nan, np.float32),
             "source": feedback.source if feedback is not None and gave else "",
             "client": feedback.client if feedback is not None and gave else "",
+            "teacher_erred": bool(gave and correction.erred),
             "reward": outcome["reward"], "state": state,
         })
         if outcome["episode_end"] is not None:
@@ -227,13 +234,16 @@ class LockstepSession:
         if feedback is None:
             return silent
         if self.config.method == "dcoach":
-            return silent if feedback.h is None else Correction(feedback.h.astype(np.float32))
-        return silent if feedback.action is None else silent._replace(action=feedback.action.astype(np.float32))
+            return silent if feedback.h is None else Correction(feedback.h.astype(np.float32), erred=feedback.erred)
+        return silent if feedback.action is None else silent._replace(action=feedback.action.astype(np.float32),
+                                                                      erred=feedback.erred)
 
     def _evaluation(self, point: dict) -> None:
         mean = float(np.mean(point["returns"]))
         record = {"step": point["step"], "returns": [float(r) for r in point["returns"]], "return_mean": mean,
-                  "normalized": float(normalize(mean, self.references))}
+                  "normalized": float(normalize(mean, self.references)),
+                  "mistakes": int(point.get("mistakes", 0)),  # answers flagged erred since the last evaluation
+                  **{name: point.get(name) for name in QUALITY_FIELDS}}
         self.evaluations.append(record)
         self.recorder.event({"type": "evaluation", "wall": time.time(), **record})
         self.teachers.announce({"type": "evaluation", **record})
@@ -252,7 +262,8 @@ class LockstepSession:
             try:
                 result = self.run.close()
                 self.recorder.event({"type": "finished", "wall": time.time(), "step": self.step, "status": status,
-                                     "feedback_steps": result["feedback_steps"], "wm_updates": result["wm_updates"],
+                                     "feedback_steps": result["feedback_steps"], "mistakes": result["mistakes"],
+                                     "wm_updates": result["wm_updates"],
                                      "policy_updates": result["policy_updates"], "timeouts": self.timeouts})
             finally:
                 self.teachers.announce({"type": "end", "step": self.step, "status": status})

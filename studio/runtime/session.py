@@ -31,6 +31,8 @@ from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, 
 from studio.runtime.teachers import TeacherHub
 from studio.teachers.mirror import teacher_context
 from studio.learners import PolicyStep
+from studio.learners.world_model import PredictionQuality
+from studio.runtime.milestones import MilestoneTracker
 from studio.sessions import Recorder, new_session_id
 from studio.sessions.catalog import read_columns, read_episode_rows, read_metadata
 
@@ -90,6 +92,9 @@ class TeachingSession:
         self.learner = LearnerThread(network=self.network, method=config.method, world_model=config.world_model,
                                      dcoach=config.dcoach, imitation=config.imitation, seed=config.seed)
         self.history = History(config.world_model.sequence_length, self.action_dim)
+        self.milestones = MilestoneTracker(config.env, config.hz)  # the page's "it has learned" sign
+        self.prediction_quality: dict | None = None  # the last finished episode's (PredictionQuality)
+        self._quality = PredictionQuality(reconstructs=config.model.arch == "mless")
         if resume is None:
             self.id = new_session_id(config.env, config.method)
             self.folder = Path(config.sessions_dir) / self.id
@@ -189,6 +194,7 @@ class TeachingSession:
         self.state = info["state"]
         self.episode_return, self.episode_step, self.episode_feedback = 0.0, 0, 0
         self.episode_started = time.time()
+        self._quality = PredictionQuality(reconstructs=self.config.model.arch == "mless")
         if not evaluating:
             self.learner.inbox.put(EpisodeStart(obs))
         context = teacher_context(self.env) if self.config.allow_scripted_teacher else None
@@ -200,6 +206,9 @@ class TeachingSession:
         summary = EpisodeSummary(self.episode, self.evaluating, self.episode_return, self.episode_step,
                                  self.episode_feedback, self.step)
         self.episodes.append(summary)
+        # the world model's next-frame error on this episode's frames, beside copying the frame: an
+        # evaluation episode's frames are held out; a training episode's are new to it as they come
+        self.prediction_quality = {**self._quality.losses(), "episode": self.episode, "evaluation": self.evaluating}
         self.learner.inbox.put(EpisodeEnd(train=not self.evaluating))
         if not self.evaluating:
             self.learner.inbox.put(Checkpoint(self.checkpoint_path))
@@ -264,11 +273,15 @@ class TeachingSession:
         predicted = self.actor.commit(executed, predict=True)
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
         t_applied = time.time()
+        if predicted is not None:
+            self._quality.add(obs, predicted, next_obs)
         self.history.push(executed, next_obs)
         gave = teacher_action is not None or bool(np.any(h != 0))
         policy_step = None
         if not self.evaluating:
             policy_step = PolicyStep(frames, actions, valid, agent_action, h, self.step, teacher_action)
+            if gave:
+                self.learner.corrections_sent += 1  # before the put: the learner never sees fewer sent than handled
             self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
             self.learner.sent_step = self.step
             self._taught += 1.0 / self.config.hz
@@ -287,9 +300,11 @@ class TeachingSession:
             "h": h, "teacher_action": teacher_action if teacher_action is not None else np.full(self.action_dim, np.nan, np.float32),
             "source": feedback.source if feedback is not None and gave else "",
             "client": feedback.client if feedback is not None and gave else "",
+            "teacher_erred": bool(feedback is not None and gave and feedback.erred),
             "reward": reward, "state": self.state,
         })
         self.state = info["state"]
+        self.milestones.step(self.state, gave, self.episode, self.step)
         self.episode_step += 1
         self.episode_return += reward
         self.episode_feedback += int(gave)

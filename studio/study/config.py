@@ -3,8 +3,16 @@ checked on every load with messages that say which field is wrong and how to fix
 
     studies/NAME/study.json
       name, version, env, conditions (methods), time_limit_s, practice_s, episode_seconds,
+      settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share},
       consent {version, text}, form [{id, label, type: choice|text, options}],
-      tlx [the six NASA-TLX scales], participants [{id: P01, order: [condition, ...]}]
+      tlx [the six NASA-TLX scales], participants [{id: P01, order: [condition, ...], seed: 0}]
+
+The study file pins every setting that changes what a participant meets (the network, the control
+rate and so the episode length in steps, the seed of the network and the episodes, the world
+model's budget), so that `serve --study` cannot give two participants different settings: it takes
+them from here and refuses a flag that says otherwise. Version-1 files (written before the pins)
+still load: they pin the values serve used then (``StudySettings()``'s literals, seed 0), which is
+what every participant of such a study got unless the experimenter typed other flags.
 
 Participants are pseudonymous: an id P01..PNN is their only key; the file holds no personal data
 and can be shared. Orders are counterbalanced: with two conditions AB and BA alternate (evenly
@@ -17,14 +25,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
 from pathlib import Path
 
-from studio.config import METHODS
+from studio.config import ARCHS, METHODS, PRECISIONS
 from studio.envs import TASKS
 from studio.errors import StudioError
 
-STUDY_VERSION = 1
+STUDY_VERSION = 2
+VERSIONS = (1, 2)  # 1: before the settings and the seeds were pinned (loads with StudySettings() and seed 0)
 STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 PARTICIPANT_ID = re.compile(r"^P[0-9]{2,3}$")
 FIELD_ID = re.compile(r"^[a-z][a-z0-9_]{0,39}$")
@@ -57,6 +67,27 @@ TLX_SCALES = (
 
 
 @dataclasses.dataclass(frozen=True)
+class StudySettings:
+    """The serve settings every session of a study runs with. The defaults are literals (serve's
+    defaults when version-1 study files were written), not references to ServeConfig, so that a
+    later change of serve's defaults cannot change what an old study runs with."""
+
+    arch: str = "full"
+    precision: str = "auto"
+    hz: float = 20.0
+    wm_updates_per_step: float | None = None  # lockstep's fixed world-model rate; None: the learner budget
+    feature_refresh: int = 20
+    policy_share: float = 0.6
+
+
+# the serve flag that sets each pinned value (seed and episode_steps come from the participant and
+# episode_seconds * hz)
+PINNED_FLAGS = {"arch": "--arch", "precision": "--precision", "hz": "--hz", "seed": "--seed",
+                "episode_steps": "--episode-steps", "wm_updates_per_step": "--wm-updates-per-step",
+                "feature_refresh": "--feature-refresh", "policy_share": "--policy-share"}
+
+
+@dataclasses.dataclass(frozen=True)
 class Study:
     name: str
     env: str
@@ -69,6 +100,9 @@ class Study:
     form: tuple[dict, ...]
     tlx: tuple[dict, ...]
     participants: dict[str, tuple[str, ...]]  # id -> order of conditions
+    settings: StudySettings = StudySettings()
+    seeds: dict[str, int] = dataclasses.field(default_factory=dict)  # id -> seed (missing: 0)
+    version: int = STUDY_VERSION  # of the file it was loaded from
 
     def order(self, participant: str) -> tuple[str, ...]:
         check_participant_id(participant)
@@ -77,13 +111,37 @@ class Study:
                               f"(it has {', '.join(self.participants)}); add them with `studio study init` or by editing the study file")
         return self.participants[participant]
 
+    def seed(self, participant: str) -> int:
+        self.order(participant)
+        return self.seeds.get(participant, 0)
+
+    @property
+    def episode_steps(self) -> int:
+        return max(1, round(self.episode_seconds * self.settings.hz))
+
+    def pinned(self, participant: str) -> dict:
+        """What the study pins for this participant, by ServeConfig/CLI name (see PINNED_FLAGS)."""
+        values = dataclasses.asdict(self.settings)
+        return {**values, "seed": self.seed(participant), "episode_steps": self.episode_steps}
+
+    def session_config(self, base, participant: str, method: str):
+        """``base`` (a ServeConfig) with everything the study pins for this participant's ``method``."""
+        s = self.settings
+        return dataclasses.replace(
+            base, env=self.env, method=method, participant=participant, seed=self.seed(participant), hz=s.hz,
+            episode_steps=self.episode_steps,
+            model=dataclasses.replace(base.model, arch=s.arch, precision=s.precision),
+            world_model=dataclasses.replace(base.world_model, updates_per_step=s.wm_updates_per_step,
+                                            feature_refresh=s.feature_refresh, policy_share=s.policy_share))
+
     def to_dict(self) -> dict:
         return {
             "name": self.name, "version": STUDY_VERSION, "env": self.env, "conditions": list(self.conditions),
             "time_limit_s": self.time_limit_s, "practice_s": self.practice_s, "episode_seconds": self.episode_seconds,
+            "settings": dataclasses.asdict(self.settings),
             "consent": {"version": self.consent_version, "text": self.consent_text},
             "form": [dict(f) for f in self.form], "tlx": [dict(s) for s in self.tlx],
-            "participants": [{"id": p, "order": list(order)} for p, order in self.participants.items()],
+            "participants": [{"id": p, "order": list(order), "seed": self.seed(p)} for p, order in self.participants.items()],
         }
 
 
@@ -117,15 +175,19 @@ def counterbalanced_orders(conditions: tuple[str, ...], participants: int) -> li
 
 
 def new_study(name: str, *, participants: int, conditions: tuple[str, ...], env: str, time_limit_s: float,
-              practice_s: float, episode_seconds: float) -> Study:
+              practice_s: float, episode_seconds: float, settings: StudySettings | None = None, seed: int = 0,
+              seed_per_participant: bool = False) -> Study:
+    """A study whose participants all get ``seed`` (the same network and episodes for everyone, so
+    that they differ only in their teaching) or, with ``seed_per_participant``, seed, seed+1, ..."""
     check_study_name(name)
     if not 1 <= participants <= 999:
         raise StudioError(f"--participants must be in 1..999, got {participants}")
     width = 2 if participants < 100 else 3
     ids = [f"P{i:0{width}d}" for i in range(1, participants + 1)]
+    seeds = {pid: seed + (i if seed_per_participant else 0) for i, pid in enumerate(ids)}
     study = Study(name, env, tuple(conditions), float(time_limit_s), float(practice_s), float(episode_seconds),
                   CONSENT_VERSION, CONSENT_TEXT, DEFAULT_FORM, TLX_SCALES,
-                  dict(zip(ids, counterbalanced_orders(tuple(conditions), participants))))
+                  dict(zip(ids, counterbalanced_orders(tuple(conditions), participants))), settings or StudySettings(), seeds)
     return validate(study.to_dict(), source="the new study")
 
 
@@ -136,16 +198,20 @@ def validate(data, *, source: str) -> Study:
 
     if not isinstance(data, dict):
         fail("the study file must hold a JSON object")
+    version = data.get("version")
+    if version not in VERSIONS or isinstance(version, bool):
+        fail(f"version must be one of {VERSIONS} ({STUDY_VERSION} for new files), got {version!r}")
     known = {"name", "version", "env", "conditions", "time_limit_s", "practice_s", "episode_seconds", "consent", "form",
-             "tlx", "participants"}
+             "tlx", "participants"} | ({"settings"} if version >= 2 else set())
     unknown = sorted(set(data) - known)
     if unknown:
-        fail(f"unknown field(s) {unknown}; the fields are {sorted(known)}")
+        hint = " (a version-1 file has no settings: set \"version\": 2 and give each participant a \"seed\")" \
+            if "settings" in unknown else ""
+        fail(f"unknown field(s) {unknown}; the fields are {sorted(known)}{hint}")
     missing = sorted(known - set(data))
     if missing:
         fail(f"missing field(s) {missing}")
-    if data["version"] != STUDY_VERSION:
-        fail(f"version must be {STUDY_VERSION}, got {data['version']!r}")
+    settings = _settings(data["settings"], fail) if version >= 2 else StudySettings()
     if not isinstance(data["name"], str) or not STUDY_NAME.match(data["name"]):
         fail(f"name {data['name']!r} must be 1-64 of A-Z a-z 0-9 _ -")
     if data["env"] not in TASKS:
@@ -185,6 +251,7 @@ def validate(data, *, source: str) -> Study:
     if not isinstance(participants, list) or not participants:
         fail("participants must be a non-empty list of {\"id\": \"P01\", \"order\": [...]}")
     orders: dict[str, tuple[str, ...]] = {}
+    seeds: dict[str, int] = {}
     for i, entry in enumerate(participants):
         pid = entry.get("id") if isinstance(entry, dict) else None
         if not isinstance(pid, str) or not PARTICIPANT_ID.match(pid):
@@ -195,12 +262,60 @@ def validate(data, *, source: str) -> Study:
         if not isinstance(order, list) or sorted(order) != sorted(conditions):
             fail(f"participants[{i}] ({pid}): order must be the conditions {conditions} in some order, got {order!r}")
         orders[pid] = tuple(order)
+        extra = sorted(set(entry) - {"id", "order"} - ({"seed"} if version >= 2 else set()))
+        if extra:
+            fail(f"participants[{i}] ({pid}): unknown field(s) {extra}")
+        if version >= 2:
+            seed = entry.get("seed")
+            if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
+                fail(f"participants[{i}] ({pid}): seed must be a whole number in [0, 2^31), got {seed!r}")
+            seeds[pid] = seed
     return Study(data["name"], data["env"], tuple(conditions), float(data["time_limit_s"]), float(data["practice_s"]),
-                 float(data["episode_seconds"]), consent["version"], consent["text"], tuple(form), tuple(tlx), orders)
+                 float(data["episode_seconds"]), consent["version"], consent["text"], tuple(form), tuple(tlx), orders,
+                 settings, {pid: seeds.get(pid, 0) for pid in orders}, version)
+
+
+def _settings(values, fail) -> StudySettings:
+    names = [f.name for f in dataclasses.fields(StudySettings)]
+    if not isinstance(values, dict) or sorted(values) != sorted(names):
+        fail(f"settings must be an object with exactly {names}, got {values!r:.120}")
+
+    def number(key, low, high, *, whole=False, low_open=False):
+        value = values[key]
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+            and (low < value if low_open else low <= value) and value <= high and (not whole or value == int(value))
+        if not ok:
+            fail(f"settings.{key} must be {'a whole number' if whole else 'a number'} in "
+                 f"{'(' if low_open else '['}{low}, {high}], got {value!r}")
+
+    if values["arch"] not in ARCHS:
+        fail(f"settings.arch must be one of {', '.join(ARCHS)}, got {values['arch']!r}")
+    if values["precision"] not in PRECISIONS:
+        fail(f"settings.precision must be one of {', '.join(PRECISIONS)}, got {values['precision']!r}")
+    number("hz", 0, 100, low_open=True)
+    if values["wm_updates_per_step"] is not None:
+        number("wm_updates_per_step", 0, 1000)
+    number("feature_refresh", 0, 10**9, whole=True)
+    number("policy_share", 0, 1, low_open=True)
+    return StudySettings(values["arch"], values["precision"], float(values["hz"]),
+                         None if values["wm_updates_per_step"] is None else float(values["wm_updates_per_step"]),
+                         int(values["feature_refresh"]), float(values["policy_share"]))
 
 
 def study_path(studies: Path, name: str) -> Path:
     return Path(studies) / check_study_name(name) / "study.json"
+
+
+def data_folder(studies: Path, name: str, *, pilot: bool = False) -> Path:
+    """Where a study's participants' progress lives (``participants/`` below it): the study's folder,
+    or for pilot runs its ``pilot/`` folder, which also holds the pilot's sessions (``pilot/sessions``),
+    so that a dry run never mixes with the participants and is removed with one folder."""
+    folder = Path(studies) / check_study_name(name)
+    return folder / "pilot" if pilot else folder
+
+
+def pilot_sessions(studies: Path, name: str) -> Path:
+    return data_folder(studies, name, pilot=True) / "sessions"
 
 
 def load_study(studies: Path, name: str) -> Study:

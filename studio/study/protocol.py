@@ -6,9 +6,11 @@ resumes at the right step.
     -> preference -> done
 
 ``studies/NAME/participants/P03.json`` holds the phase, the answers (consent version and time,
-form, NASA-TLX per condition, preference and reason) and the ids of the sessions recorded in
-each teaching phase; it is rewritten atomically after every step. The participant's id is the
-only key: no answer ever becomes part of a file or folder name.
+form, NASA-TLX per condition with the scales the participant moved, preference and reason) and
+the ids of the sessions recorded in each teaching phase; it is rewritten atomically after every
+step. The participant's id is the only key: no answer ever becomes part of a file or folder name.
+A pilot run (a dry run by the experimenter or a scripted teacher) keeps its progress in
+``studies/NAME/pilot/participants/`` instead, where no report or status of the participants looks.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import time
 from pathlib import Path
 
 from studio.errors import StudioError
-from studio.study.config import Study, check_participant_id
+from studio.study.config import Study, check_participant_id, data_folder
 
 MAX_TEXT = 1000
 TLX_STEP = 5
@@ -40,21 +42,23 @@ class Protocol:
         study: the loaded study.
         participant: a pseudonymous id of the study.
         studies: the folder that holds the studies.
+        pilot: a pilot run, kept apart from the participants' progress.
     """
 
-    def __init__(self, study: Study, participant: str, studies: Path) -> None:
+    def __init__(self, study: Study, participant: str, studies: Path, *, pilot: bool = False) -> None:
         self.study = study
         self.participant = check_participant_id(participant)
         self.order = study.order(participant)
         self.phases = phases(study, participant)
-        self.path = Path(studies) / study.name / "participants" / f"{participant}.json"
+        self.pilot = pilot
+        self.path = progress_path(studies, study, participant, pilot=pilot)
         self.state = self._load()
 
     def _load(self) -> dict:
         if not self.path.exists():
             return {"participant": self.participant, "study": self.study.name, "order": list(self.order),
                     "phase": self.phases[0], "history": [], "consent": None, "form": None,
-                    "conditions": [{"method": m, "sessions": {}, "tlx": None} for m in self.order], "preference": None}
+                    "conditions": [{"method": m, "sessions": {}, "tlx": None, "tlx_moved": None} for m in self.order], "preference": None}
         try:
             state = json.loads(self.path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -105,8 +109,9 @@ class Protocol:
         """Record the answer to ``phase`` (it must be the current one) and go to the next phase.
 
         consent: {"agree": true}; form: {field id: value}; instructions: {}; tlx: {scale id: 0..100
-        in steps of 5}; preference: {"choice": a condition, "reason": text}. Teaching phases end
-        with ``finish_session``.
+        in steps of 5, optionally "moved": [the scales the participant moved], which must then be all
+        of them; the page sends it, an answer over the API without it records moved as null};
+        preference: {"choice": a condition, "reason": text}. Teaching phases end with ``finish_session``.
         """
         if phase != self.phase:
             raise StudioError(f"{self.participant} is at {self.phase!r}, not {phase!r}")
@@ -119,7 +124,8 @@ class Protocol:
         elif kind == "form":
             self.state["form"] = self._form(payload)
         elif kind == "tlx":
-            self.state["conditions"][self.condition_index]["tlx"] = self._tlx(payload)
+            condition = self.state["conditions"][self.condition_index]
+            condition["tlx"], condition["tlx_moved"] = self._tlx(payload), self._moved(payload)
         elif kind == "preference":
             choice, reason = payload.get("choice"), payload.get("reason", "")
             if choice not in self.order:
@@ -175,8 +181,25 @@ class Protocol:
             scores[scale["id"]] = int(value)
         return scores
 
+    def _moved(self, payload: dict) -> list[str] | None:
+        """The scales the participant moved (every one: a slider left where it started is no answer)."""
+        moved = payload.get("moved")
+        if moved is None:
+            return None
+        scales = [scale["id"] for scale in self.study.tlx]
+        if not isinstance(moved, list) or not all(isinstance(m, str) for m in moved) or set(moved) - set(scales):
+            raise StudioError(f"NASA-TLX: moved must list scales of {scales}, got {moved!r:.120}")
+        untouched = [s for s in scales if s not in moved]
+        if untouched:
+            raise StudioError(f"NASA-TLX: move every slider (not moved yet: {', '.join(untouched)})")
+        return scales
 
-def participants_progress(studies: Path, study: Study) -> list[Protocol]:
-    """Every participant of the study who has started, in id order."""
-    folder = Path(studies) / study.name / "participants"
-    return [Protocol(study, pid, studies) for pid in study.participants if (folder / f"{pid}.json").exists()]
+
+def progress_path(studies: Path, study: Study, participant: str, *, pilot: bool = False) -> Path:
+    return data_folder(studies, study.name, pilot=pilot) / "participants" / f"{check_participant_id(participant)}.json"
+
+
+def participants_progress(studies: Path, study: Study, *, pilot: bool = False) -> list[Protocol]:
+    """Every participant of the study who has started (or, with ``pilot``, every pilot run), in id order."""
+    return [Protocol(study, pid, studies, pilot=pilot) for pid in study.participants
+            if progress_path(studies, study, pid, pilot=pilot).exists()]

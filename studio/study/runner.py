@@ -2,8 +2,9 @@
 
 The runner owns the participant's ``Protocol`` and the teaching session of the current phase.
 Questionnaire phases wait for an answer (``answer``, from the page or ``POST /api/study/answer``);
-a practice or teaching phase starts a session with the phase's method (env and episode length from
-the study file; the study, condition and phase recorded in session.json), counts down the time
+a practice or teaching phase starts a session with the phase's method (env, episode length, rate,
+network, seed and world-model settings from the study file, whatever the base config says; the
+study, condition, phase and pilot flag recorded in session.json), counts down the time
 taught (a paused session's clock stops), and at the limit closes the session and moves on. After a
 crash the runner starts at the recorded phase; a teaching phase resumes its own session (its
 learner checkpoint and the time already taught).
@@ -39,15 +40,19 @@ class StudyRunner:
         study: the loaded study.
         participant: the participant's pseudonymous id.
         studies: the folder of the studies (progress files).
-        base: the serve config the sessions start from (sessions folder, seed, clock, rate).
+        base: the serve config the sessions start from (sessions folder, clock, API settings); what
+            the study pins replaces its own values.
         make_session: ``(config, resume=folder|None, metadata=dict) -> session``.
         on_session: called with each new session (the UI switches to it).
+        pilot: a pilot run: progress under studies/NAME/pilot (``base`` should record its sessions
+            under studies/NAME/pilot/sessions), never among the participants.
     """
 
     def __init__(self, study: Study, participant: str, *, studies: Path, base: ServeConfig,
-                 make_session: Callable, on_session: Callable | None = None) -> None:
+                 make_session: Callable, on_session: Callable | None = None, pilot: bool = False) -> None:
         self.study = study
-        self.protocol = Protocol(study, participant, studies)
+        self.pilot = pilot
+        self.protocol = Protocol(study, participant, studies, pilot=pilot)
         self.base = base
         self._make_session = make_session
         self._on_session = on_session
@@ -69,7 +74,7 @@ class StudyRunner:
         """The current step of the protocol, with what the page needs to show it."""
         with self._lock:
             protocol, study = self.protocol, self.study
-            state = {"study": study.name, "participant": protocol.participant, "phase": protocol.phase,
+            state = {"study": study.name, "participant": protocol.participant, "pilot": self.pilot, "phase": protocol.phase,
                      "kind": protocol.kind, "method": protocol.method, "order": list(protocol.order),
                      "position": None if protocol.condition_index is None else protocol.condition_index + 1,
                      "conditions": len(protocol.order), "error": self.error}
@@ -113,7 +118,8 @@ class StudyRunner:
         folder = Path(self.base.sessions_dir) / session_id if session_id else None
         if folder is not None and folder.is_dir():
             write_json_atomic(folder / "questionnaire.json", {"study": self.study.name, "participant": self.protocol.participant,
-                                                              "condition": condition["method"], "tlx": condition["tlx"]})
+                                                              "condition": condition["method"], "tlx": condition["tlx"],
+                                                              "tlx_moved": condition.get("tlx_moved")})
 
     def pause(self, paused: bool) -> None:
         """The experimenter pauses (the countdown stops) or resumes the teaching session."""
@@ -126,14 +132,12 @@ class StudyRunner:
         protocol = self.protocol
         existing = protocol.session_id()
         folder = Path(self.base.sessions_dir) / existing if existing else None
-        config = dataclasses.replace(self.base, env=self.study.env, method=protocol.method,
-                                     participant=protocol.participant,
-                                     episode_steps=max(1, round(self.study.episode_seconds * self.base.hz)))
+        config = self.study.session_config(self.base, protocol.participant, protocol.method)
         if config.clock == "lockstep":
             config = dataclasses.replace(config, steps=max(1, round(self.limit() * config.hz)))
             folder = None  # a lockstep run starts over (it reproduces a simulate run)
         resume = folder if folder is not None and (folder / "session.json").exists() else None
-        metadata = {"study": self.study.name, "condition": protocol.method, "phase": protocol.kind,
+        metadata = {"study": self.study.name, "pilot": self.pilot, "condition": protocol.method, "phase": protocol.kind,
                     "position": protocol.condition_index + 1, "form": protocol.state.get("form"),
                     "consent_version": (protocol.state.get("consent") or {}).get("version")}
         session = self._make_session(config, resume=resume, metadata=metadata)

@@ -4,10 +4,38 @@ Each step the teacher computes the oracle's action (normalised to [-1, 1]) and c
 the agent's. A reaction delay makes its answer at step t judge what it saw at step t - delay.
 
     dcoach     with probability P(t) = alpha * exp(-lambda * t): h_i = sign(a_teacher,i - a_agent,i)
-               where the gap exceeds the dead band theta; each sign flips with probability error_prob
+               where the gap exceeds the dead band theta
     hg_dagger  with probability P(t), where some |a_teacher,i - a_agent,i| > takeover_threshold:
                takes over, i.e. gives its action (executed and aggregated)
     dagger     gives its action every step (a label; the learner decides what is executed)
+
+Mistakes have one meaning for every method: the answer points the wrong way.
+
+    dcoach     the sign h_i flips (-h_i); only a non-zero sign can be a mistake, one per dimension
+    hg_dagger  the demonstration is mirrored about the agent's action: clip(2 a_agent - a_teacher, -1, 1)
+    dagger     the demonstration is mirrored about 0: -a_teacher
+
+``demo_noise`` adds N(0, sigma^2) to every demonstration (HG-DAgger, DAgger) after that, clipped
+to [-1, 1]: imprecision, which is not counted as a mistake. A step's answer is a mistake when its
+"unit" (each sign for D-COACH, the demonstration for the other two) is in the erring state while
+the teacher answers. The erring state, per unit:
+
+    step   each step, independently, with probability p = error_prob
+    burst  a two-state Markov chain that moves once every step, whether the teacher answers or not
+           (a confused teacher stays confused while silent): erring -> correct with probability
+           1/L, correct -> erring with probability p / (L (1 - p)), so runs of erring steps last L
+           steps on average (geometric) and a fraction p of the steps is erring; the first step
+           is drawn from that stationary distribution (erring with probability p), so every step
+           is erring with probability p. It is not reset between episodes. L = error_burst_steps,
+           and p <= L / (L + 1) so that the entry probability is at most 1.
+
+So in both models the long-run fraction of erring steps is p, and because whether the teacher
+answers is drawn independently of the erring state, so is the expected fraction of given answers
+(D-COACH: of non-zero signs) that are mistakes. With ``error_until_step`` the teacher stops erring
+from that step on (t counted as in P(t)). Every draw comes from the teacher's own generator, a
+fixed count per step for a given config (1 + A uniforms; A normals more with demo noise), so
+the stream never depends on what happened, and mistakes switched off give today's answers bit for
+bit.
 """
 
 from __future__ import annotations
@@ -28,6 +56,32 @@ class Correction(NamedTuple):
 
     h: np.ndarray
     action: np.ndarray | None = None
+    erred: bool = False  # the simulated teacher made a mistake in this answer
+
+
+class ErrorModel:
+    """Which of a step's answer units (signs, or the demonstration) are mistakes.
+
+    Args:
+        config: error_prob, error_model, error_burst_steps, error_until_step.
+    """
+
+    def __init__(self, config: TeacherConfig) -> None:
+        self.config = config
+        self.erring: np.ndarray | None = None  # burst: each unit's state at the last step
+
+    def advance(self, uniforms: np.ndarray, step: int) -> np.ndarray:
+        """One step: each unit's erring state, from one uniform draw per unit."""
+        p = self.config.error_prob
+        if self.config.error_model == "burst" and self.erring is not None:
+            length = self.config.error_burst_steps
+            erring = np.where(self.erring, uniforms >= 1.0 / length, uniforms < p / (length * (1.0 - p)))
+        else:  # per step, and the burst chain's first step (its stationary distribution)
+            erring = uniforms < p
+        if self.config.error_model == "burst":
+            self.erring = erring
+        until = self.config.error_until_step
+        return erring if until is None or step < until else np.zeros_like(erring)
 
 
 class SimulatedTeacher:
@@ -35,7 +89,7 @@ class SimulatedTeacher:
 
     Args:
         oracle: ``function(env) -> action`` in env units.
-        config: alpha, lambda, dead band, error probability, delay, takeover threshold.
+        config: alpha, lambda, dead band, delay, takeover threshold, mistakes and demonstration noise.
         rng: every random draw of the teacher.
         method: which learning rule the answers are for (dcoach, hg_dagger, dagger).
     """
@@ -45,6 +99,7 @@ class SimulatedTeacher:
         self.config = config
         self.rng = rng
         self.method = method
+        self.errors = ErrorModel(config)
         self._seen: collections.deque = collections.deque()
 
     def reset(self) -> None:
@@ -64,19 +119,31 @@ class SimulatedTeacher:
         silent = Correction(np.zeros(len(agent_action), dtype=np.float32))
         self._seen.append((self.teacher_action(env), agent_action))
         draws = self.rng.random(1 + len(agent_action))  # drawn every step: the stream never depends on branches
+        demonstrates = self.method != "dcoach"
+        noise = self.rng.standard_normal(len(agent_action)) if demonstrates and self.config.demo_noise > 0 else None
+        erring = self.errors.advance(draws[1:2] if demonstrates else draws[1:], step)
         if len(self._seen) <= self.config.delay:
             return silent
         teacher, agent = self._seen.popleft()
         if self.method == "dagger":
-            return silent._replace(action=teacher)
+            return self._demonstrate(teacher, np.zeros_like(teacher), bool(erring[0]), noise)
         if draws[0] >= self.probability(step):
             return silent
         gap = teacher - agent
         if self.method == "hg_dagger":
-            return silent._replace(action=teacher) if np.any(np.abs(gap) > self.config.takeover_threshold) else silent
+            if not np.any(np.abs(gap) > self.config.takeover_threshold):
+                return silent
+            return self._demonstrate(teacher, agent, bool(erring[0]), noise)
         h = np.where(np.abs(gap) > self.config.deadband, np.sign(gap), 0.0)
-        flip = draws[1:] < self.config.error_prob
-        return Correction(np.where(flip, -h, h).astype(np.float32))
+        flip = erring & (h != 0)
+        return Correction(np.where(flip, -h, h).astype(np.float32), erred=bool(flip.any()))
+
+    def _demonstrate(self, teacher: np.ndarray, mirror: np.ndarray, erring: bool, noise: np.ndarray | None) -> Correction:
+        """The teacher's action, or (a mistake) its mirror image about ``mirror``, then the noise."""
+        action = np.clip(2.0 * mirror - teacher, -1.0, 1.0).astype(np.float32) if erring else teacher
+        if noise is not None:
+            action = np.clip(action + self.config.demo_noise * noise, -1.0, 1.0).astype(np.float32)
+        return Correction(np.zeros(len(teacher), dtype=np.float32), action, erred=erring)
 
     def feedback(self, env: ImageObservation, agent_action: np.ndarray, step: int) -> np.ndarray:
         """D-COACH's h in {-1, 0, 1}^A for this step (zeros when the teacher stays silent)."""

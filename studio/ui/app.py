@@ -28,20 +28,26 @@ from viser import _messages
 from studio.config import SERVE_METHODS, ServeConfig
 from studio.envs import TASKS
 from studio.runtime.keys import controls, help_text
+from studio.runtime.milestones import describe
 from studio.runtime.session import TeachingSession
+from studio.threads import lower_thread_priority
 
 SCENE_LABEL = "Scene (what you see)"
 INPUT_LABEL = "Agent's input (64x64)"
 PREDICTED_LABEL = "Predicted next frame"
 RETURN_TITLE = "Return per episode"
-RETURN_LEGEND = "line: training episodes \u00b7 dots: evaluation episodes"
+RETURN_LEGEND = "line: training episodes \u00b7 dots: evaluation episodes \u00b7 dashed: the expert \u00b7 dotted: random actions"
 FEEDBACK_TITLE = "Feedback rate (% of steps corrected)"
 LOSS_TITLE = "World-model loss (next-frame MSE)"
+LOSS_LEGEND = "dashed: copying the frame, on the last episode; below it, the model knows how things move"
 IMAGE_SIDE = 256  # the scene's longer side in pixels; the page scales every frame to its slot
 METHOD_NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger"}
 STATUS_SECONDS = 0.25
 _NOT_TIME = {"x": {"time": False}}
+# uPlot's y axis is 50 px wide by default, and "-3,400" is wider: the minus sign was cut off
+_AXES = ({}, {"size": 72})
 LOSS_SECONDS = 1.0
+REFERENCE_NICE = 19  # the reference lines are worked out at the lowest priority, beside the control loop
 
 
 def web_asset(name: str) -> str:
@@ -76,7 +82,8 @@ class StudioApp:
         host, port: where viser listens.
         api_port: the API server's port, for the page's key script.
         api_token: the API's token where it has one (the page script presents it).
-        study: a study to lead a participant through (``{"study", "participant", "studies"}``): a
+        study: a study to lead a participant through (``{"study", "participant", "studies"}``, and
+            ``"pilot": True`` for a dry run kept apart from the participants): a
             StudyRunner makes the sessions, one per teaching phase, and the page shows the protocol's
             steps (consent, form, instructions, NASA-TLX, preference) over the studio between them.
     """
@@ -93,13 +100,18 @@ class StudioApp:
         self._switching = threading.Lock()
         self._stop = threading.Event()
         self._study = study
+        # (env, episode steps) -> the expert's and a random policy's returns on simulate's evaluation
+        # seeds, the return curve's reference lines; worked out once per task in a background thread
+        self._references: dict = {}
+        self._references_pending: set = set()
         self._build()
         self._inject_script()
         if study is not None:
             from studio.study.runner import StudyRunner
 
             self.study_runner = StudyRunner(study["study"], study["participant"], studies=study["studies"], base=config,
-                                            make_session=session_factory, on_session=self._use_session)
+                                            make_session=session_factory, on_session=self._use_session,
+                                            pilot=bool(study.get("pilot")))
         self._thread = threading.Thread(target=self._publish_loop, name="ui-publisher", daemon=True)
         self._thread.start()
 
@@ -107,6 +119,7 @@ class StudioApp:
     def _build(self) -> None:
         gui = self.server.gui
         self.banner = gui.add_markdown("", visible=False)
+        self.learned = gui.add_markdown("", visible=False)  # "it has learned" (studio.runtime.milestones)
         self.status = gui.add_markdown("starting ...")
         # the page script shows these three large, side by side, left of the panel
         blank = np.zeros((IMAGE_SIDE, IMAGE_SIDE, 3), np.uint8)
@@ -136,18 +149,22 @@ class StudioApp:
                 self.new_button.on_click(lambda _: threading.Thread(target=self._new_session, daemon=True).start())
         with gui.add_folder("Curves"):
             self.return_plot = gui.add_uplot(
-                data=(np.zeros(0), np.zeros(0), np.zeros(0)),
+                data=(np.zeros(0),) * 5,
                 series=({"label": "episode"}, {"label": "training", "stroke": "#1c7ed6", "width": 2},
-                        {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}}),
-                title=RETURN_TITLE, aspect=1.6, scales=_NOT_TIME)
+                        {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}},
+                        {"label": "expert", "stroke": "#2b8a3e", "width": 1.5, "dash": (8, 5), "points": {"show": False}},
+                        {"label": "random", "stroke": "#868e96", "width": 1.5, "dash": (2, 4), "points": {"show": False}}),
+                title=RETURN_TITLE, aspect=1.6, scales=_NOT_TIME, axes=_AXES)
             self.feedback_plot = gui.add_uplot(
                 data=(np.zeros(0), np.zeros(0)),
                 series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2}),
-                title=FEEDBACK_TITLE, aspect=1.6, scales=_NOT_TIME)
+                title=FEEDBACK_TITLE, aspect=1.6, scales=_NOT_TIME, axes=_AXES)
             self.loss_plot = gui.add_uplot(
-                data=(np.zeros(0), np.zeros(0)),
-                series=({"label": "iteration"}, {"label": "loss", "stroke": "#862e9c", "width": 2}),
-                title=LOSS_TITLE, aspect=1.6, scales=_NOT_TIME)
+                data=(np.zeros(0),) * 3,
+                series=({"label": "iteration"}, {"label": "loss", "stroke": "#862e9c", "width": 2},
+                        {"label": "copying the frame", "stroke": "#868e96", "width": 1.5, "dash": (8, 5),
+                         "points": {"show": False}}),
+                title=LOSS_TITLE, aspect=1.6, scales=_NOT_TIME, axes=_AXES)
         self._rebuild_controls()
 
     def _rebuild_controls(self) -> None:
@@ -171,7 +188,8 @@ class StudioApp:
             "apiPort": self.api_port,
             "apiToken": self.api_token,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
-            "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: ""},
+            "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: LOSS_LEGEND},
+            "guide": None if self._study is not None else first_time_guide(self.config.env, self.config.method),
         }
         source = web_asset("studio.js").replace("__STUDIO_CONFIG__", json.dumps(config))
         source = source.replace("__STUDIO_CSS__", json.dumps(web_asset("studio.css")))
@@ -224,6 +242,7 @@ class StudioApp:
                 time.sleep(0.1)
                 continue
             view = session.view
+            self._want_references(session.config)
             try:
                 if view.step != last_step:
                     last_step = view.step
@@ -244,8 +263,10 @@ class StudioApp:
                     if curve:
                         x, y = zip(*curve[-2000:])
                         x, y = np.array(x, np.float64), np.array(y, np.float64)
-                        self.loss_plot.data = (x, y)
-                        _set(self.loss_plot, "scales", _scales(x, y))
+                        quality = session.prediction_quality or {}
+                        copy = np.full(x.shape, quality.get("copy_eval_loss") or math.nan, np.float64)
+                        self.loss_plot.data = (x, y, copy)
+                        _set(self.loss_plot, "scales", _scales(x, y, copy))
             except Exception as exc:  # a UI glitch must never stop the session
                 self.banner.content = f"**UI error:** {type(exc).__name__}: {exc}"
                 self.banner.visible = True
@@ -258,6 +279,19 @@ class StudioApp:
             else:
                 time.sleep(max(0.0, 1.0 / session.config.hz - (time.monotonic() - started)))
 
+    def _want_references(self, config: ServeConfig) -> None:
+        key = _reference_key(config)
+        if key in self._references or key in self._references_pending:
+            return
+        self._references_pending.add(key)
+
+        def work() -> None:
+            lower_thread_priority(REFERENCE_NICE)
+            self._references[key] = _reference_returns(config)
+            self._last_episodes = -1  # the return curve is drawn again, with its lines
+
+        threading.Thread(target=work, name="ui-references", daemon=True).start()
+
     def _publish_status(self, session: TeachingSession, view) -> None:
         config = session.config
         taught = int(view.taught_seconds)
@@ -269,8 +303,12 @@ class StudioApp:
             f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
             f"time taught {taught // 60}:{taught % 60:02d}  \n"
             f"world model: {learner.wm_iterations} iterations{loss} \u00b7 policy updates {learner.learner.updates}"
+            + prediction_line(session.prediction_quality)
         )
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
+        learned = describe(session.milestones.best)
+        _set(self.learned, "content", learned)
+        _set(self.learned, "visible", bool(learned))
         error = session.error
         _set(self.banner, "visible", error is not None)
         if error is not None:
@@ -278,11 +316,15 @@ class StudioApp:
 
     def _publish_episodes(self, session: TeachingSession) -> None:
         episodes = list(session.episodes)
-        x = np.array([e.episode for e in episodes], np.float64)
-        train = np.array([e.ret if not e.evaluation else math.nan for e in episodes], np.float64)
-        evaluation = np.array([e.ret if e.evaluation else math.nan for e in episodes], np.float64)
-        self.return_plot.data = (x, train, evaluation)
-        _set(self.return_plot, "scales", _scales(x, train, evaluation))
+        references = self._references.get(_reference_key(session.config))
+        # episode 0 carries only the reference lines, so that they are lines from the first episode on
+        x = np.array([0] + [e.episode for e in episodes], np.float64)
+        train = np.array([math.nan] + [e.ret if not e.evaluation else math.nan for e in episodes], np.float64)
+        evaluation = np.array([math.nan] + [e.ret if e.evaluation else math.nan for e in episodes], np.float64)
+        expert, random = (np.full(x.shape, value, np.float64) for value in
+                          ((references["oracle_return"], references["random_return"]) if references else (math.nan, math.nan)))
+        self.return_plot.data = (x, train, evaluation, expert, random)
+        _set(self.return_plot, "scales", _scales(x, train, evaluation, expert, random))
         trained = [e for e in episodes if not e.evaluation]
         feedback_x = np.array([e.episode for e in trained], np.float64)
         feedback_y = np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64)
@@ -297,6 +339,63 @@ class StudioApp:
         elif self.session is not None:
             self.session.close()
         self.server.stop()
+
+
+# what a newcomer should see once the agent has learned, per task
+GOOD = {
+    "pendulum": ("The rod swings up and stays upright. The swing-up needs pumping: push along the swing, back and "
+                 "forth, until the rod goes over the top; then small taps keep it up."),
+    "mountaincar": ("The car reaches the flag on the right. It is too weak to drive straight up: push it back and "
+                    "forth to rock it higher each time."),
+    "carracing": "The car follows the road at speed. The bottom half of the agent's view is hidden: it must remember.",
+}
+
+
+def first_time_guide(env: str, method: str) -> dict:
+    """The page's first-time guide: what to press, what to watch, what good looks like."""
+    press = ("Hold an arrow key (or a button on the right) to push the agent's action that way; let go when it "
+             "does the right thing. Say which way, not how much." if method == "dcoach" else
+             "Hold an arrow key (or a button on the right) to take over and drive; let go to hand control back. "
+             "The agent learns to imitate what you did.")
+    return {
+        "title": "How to teach the agent",
+        "steps": [
+            press,
+            "Left to right: the scene, the small gray picture the agent sees, and the world model's guess of the "
+            "next picture. The guess starts as noise and sharpens as the agent learns how things move.",
+            "The return curve below: higher is better. The dashed line is the expert, the dotted one random actions.",
+            GOOD.get(env, "Good looks like the task done without your help."),
+        ],
+        "good": "When the agent does the task on its own, the panel on the right says so.",
+    }
+
+
+def prediction_line(quality: dict | None) -> str:
+    """The status line's verdict on the world model: its next-frame error on the last episode beside
+    the error of copying the frame ("nothing moves"), which a model that knows the dynamics beats."""
+    if not quality or quality.get("wm_eval_loss") is None:
+        return ""
+    wm, copy = quality["wm_eval_loss"], quality["copy_eval_loss"]
+    verdict = "beats" if wm < copy else "not yet better than"
+    return (f"  \nprediction error {wm:.5f} {verdict} copying the frame ({copy:.5f}), "
+            f"episode {quality.get('episode', '?')}")
+
+
+def _reference_key(config: ServeConfig) -> tuple:
+    return config.env, config.episode_steps
+
+
+def _reference_returns(config: ServeConfig) -> dict | None:
+    """The expert's (the oracle's) and a random policy's mean returns on simulate's evaluation seeds,
+    the same 1 and 0 that simulate normalises by; None for an env without an oracle."""
+    from studio.config import SimulateConfig
+    from studio.errors import StudioError
+    from studio.simulate import reference_returns
+
+    try:
+        return reference_returns(SimulateConfig(env=config.env, episode_steps=config.episode_steps))
+    except StudioError:
+        return None
 
 
 def _scales(x: np.ndarray, *ys: np.ndarray) -> dict:

@@ -112,6 +112,39 @@
   }
   document.body.appendChild(stage);
   setBadge();
+  // -- the first-time guide: what to press and what good looks like (dismissed once per browser) --
+  if (CONFIG.guide) {
+    const guide = document.createElement("div");
+    guide.id = "studio-guide";
+    const title = document.createElement("h3");
+    title.textContent = CONFIG.guide.title;
+    const list = document.createElement("ol");
+    for (const step of CONFIG.guide.steps) {
+      const item = document.createElement("li");
+      item.textContent = step;
+      list.appendChild(item);
+    }
+    const good = document.createElement("p");
+    good.textContent = CONFIG.guide.good;
+    const close = document.createElement("button");
+    close.type = "button";
+    close.textContent = "Got it";
+    guide.append(title, list, good, close);
+    stage.insertBefore(guide, stage.firstChild);
+    let seen = false;
+    try { seen = localStorage.getItem("studioGuideSeen") === "1"; } catch (e) { /* no storage: show it */ }
+    guide.hidden = seen;
+    close.addEventListener("click", () => {
+      guide.hidden = true;
+      try { localStorage.setItem("studioGuideSeen", "1"); } catch (e) { /* shown again next time */ }
+    });
+    const reopen = document.createElement("button");
+    reopen.type = "button";
+    reopen.id = "studio-guide-open";
+    reopen.textContent = "How to teach";
+    reopen.addEventListener("click", () => { guide.hidden = false; });
+    stage.appendChild(reopen);
+  }
   function mirror() {
     for (const img of document.querySelectorAll("img")) {
       if (img.closest("#studio-stage")) continue;
@@ -238,18 +271,39 @@
       text.innerHTML = escaped.replace(/\*\*(.+?)\*\*/g, "<b>$1</b>");
       card.append(text, el("p", { textContent: practice }), go(state.practice_s > 0 ? "Start practice" : "Start", () => ({})));
     } else if (state.kind === "tlx") {
+      // Each slider starts unset (no thumb, no number): one left where it started is no answer, so
+      // Continue waits until every slider has been moved (as jsPsych's require_movement), and the
+      // answer says which scales were moved.
       const sliders = {};
+      const moved = new Set();
+      const left = el("p", { className: "small", id: "studio-tlx-left" });
       card.append(el("h2", { textContent: `How was teaching by ${NAMES[state.method] || state.method}?` }),
-        el("p", { className: "small", textContent: "Move each slider (0-100)." }));
+        el("p", { className: "small", textContent: "Move each slider (0-100) to your answer." }));
+      const next = go("Continue", () => ({
+        ...Object.fromEntries(Object.entries(sliders).map(([k, v]) => [k, Number(v.value)])), moved: [...moved] }));
+      const update = () => {
+        const missing = state.scales.length - moved.size;
+        next.disabled = missing > 0;
+        left.textContent = missing > 0 ? `${missing} of ${state.scales.length} still to move.` : "";
+      };
       for (const scale of state.scales) {
-        const value = el("output", { textContent: "50" });
-        const slider = el("input", { type: "range", min: 0, max: 100, step: 5, value: 50, name: scale.id,
-          oninput: () => { value.textContent = slider.value; } });
+        const value = el("output", { textContent: "\u2013" });
+        const slider = el("input", { type: "range", min: 0, max: 100, step: 5, value: 50, name: scale.id, className: "unset" });
+        slider.setAttribute("aria-valuetext", "not answered");
+        const touch = () => {
+          moved.add(scale.id);
+          slider.classList.remove("unset");
+          slider.removeAttribute("aria-valuetext");
+          value.textContent = slider.value;
+          update();
+        };
+        for (const type of ["input", "change", "pointerdown"]) slider.addEventListener(type, touch);
         sliders[scale.id] = slider;
         card.append(el("label", { className: "scale" }, el("span", { textContent: scale.label }),
           el("div", { className: "range" }, el("small", { textContent: scale.low }), slider, el("small", { textContent: scale.high }), value)));
       }
-      card.append(go("Continue", () => Object.fromEntries(Object.entries(sliders).map(([k, v]) => [k, Number(v.value)]))));
+      update();
+      card.append(left, next);
     } else if (state.kind === "preference") {
       card.append(el("h2", { textContent: "Which way of teaching did you prefer?" }));
       const choices = state.choices.map((method, i) => el("label", { className: "choice" },

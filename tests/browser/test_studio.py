@@ -160,3 +160,62 @@ def test_a_new_session_with_hg_dagger_makes_a_held_key_drive(make_server, open_p
     _caught_up(session)
     taken = [(step, action) for step, _, action in list(session.learner.received)]
     assert len(taken) >= 8 and all(action is not None and action.tolist() == [-1.0] for _, action in taken)
+
+
+def test_a_newcomer_sees_the_guide_the_reference_lines_whole_labels_and_the_learned_sign(make_server, open_page):
+    """A scripted teacher in the page (it holds the arrow key that pumps the car, read from the true
+    velocity) drives mountain car to the flag: the panel says it was done with help; the return curve
+    has the expert's line; the y-axis labels have room for "-3,400"."""
+    server = make_server(env="mountaincar", method="hg_dagger", episode_steps=400)
+    page = open_page(server)
+    page.evaluate("localStorage.removeItem('studioGuideSeen')")
+    page.reload()
+    page.wait_for_function("window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
+                           timeout=30_000)
+    guide = page.locator("#studio-guide")
+    assert guide.is_visible() and "How to teach" in guide.inner_text() and "flag" in guide.inner_text()
+    page.get_by_role("button", name="Got it").click()
+    assert not guide.is_visible()
+    page.reload()  # dismissed once, it stays dismissed
+    page.wait_for_function("window.__studio && window.__studio.connected", timeout=30_000)
+    assert not page.locator("#studio-guide").is_visible()
+
+    session = server.session
+    held = None
+    deadline = time.monotonic() + 60
+    while session.milestones.best is None and time.monotonic() < deadline:
+        want = "ArrowRight" if session.state[1] >= 0 else "ArrowLeft"  # pump: push the way the car moves
+        if want != held:
+            if held is not None:
+                page.keyboard.up(held)
+            page.keyboard.down(want)
+            held = want
+        time.sleep(0.03)
+    if held is not None:
+        page.keyboard.up(held)
+    best = session.milestones.best
+    assert best is not None and not best.alone and best.text == "reached the flag"
+    page.get_by_text("reached the flag with your help").wait_for(timeout=10_000)
+
+    # the reference lines reach the curve under the frames: the expert's dashed green
+    assert wait_until(lambda: server.ui._references.get(("mountaincar", 400)) is not None, 30)
+    green = """() => {
+      const canvas = document.querySelector('#studio-curves canvas[aria-label="Return per episode"]');
+      if (!canvas || !canvas.width) return 0;
+      const pixels = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+      let count = 0;
+      for (let i = 0; i < pixels.length; i += 4)
+        if (Math.abs(pixels[i] - 0x2b) < 30 && Math.abs(pixels[i + 1] - 0x8a) < 30 && Math.abs(pixels[i + 2] - 0x3e) < 30
+            && pixels[i + 3] > 200) count++;
+      return count;
+    }"""
+    page.wait_for_function(f"({green})() > 10", timeout=15_000)
+    # the y axis leaves room for the widest return label (uPlot's default 50 px cut the minus sign off)
+    room = page.evaluate("""() => {
+      const plot = [...document.querySelectorAll('.uplot')].find(p => p.querySelector('.u-title').textContent.startsWith('Return'));
+      const left = parseFloat(plot.querySelector('.u-over').style.left);
+      const context = document.createElement('canvas').getContext('2d');
+      context.font = '12px system-ui, -apple-system, "Segoe UI", Roboto, "Helvetica Neue", Arial, "Noto Sans", sans-serif';
+      return [left, context.measureText('-3,400').width];
+    }""")
+    assert room[0] >= room[1] + 15, room  # the label, its 5 px gap and 10 px tick

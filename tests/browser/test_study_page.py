@@ -1,6 +1,8 @@
-"""A study of two participants: one in the browser (consent, form, instructions, practice and teaching
-with the keys, NASA-TLX, the second condition, the preference), one scripted in lockstep over the API;
-then the report, with the counterbalanced orders, the questionnaire rows and the plots."""
+"""A study in the browser: one participant through consent, form, instructions, practice and teaching
+with the keys, NASA-TLX (every slider starts unset; Continue waits until each has been moved), the
+second condition and the preference; then a scripted pilot run in lockstep over the API, and the
+reports: the participant's (the pilot left out) and the pilot's, with the orders, the questionnaire
+rows and the plots."""
 
 import csv
 import json
@@ -47,8 +49,20 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
             page.wait_for_timeout(600)
             page.keyboard.up("ArrowRight")
             page.wait_for_selector("text=How was teaching by", timeout=20_000)
-            page.evaluate(f"""() => document.querySelectorAll('#studio-study input[type=range]').forEach((s) => {{
-                s.value = {slider_value}; s.dispatchEvent(new Event('input')); }})""")
+            sliders = page.locator("#studio-study input[type=range]")
+            assert sliders.count() == 6
+            assert page.locator("#studio-study input[type=range].unset").count() == 6  # no thumb: no answer yet
+            assert page.locator("#studio-study output").all_inner_texts() == ["\u2013"] * 6
+            assert page.get_by_role("button", name="Continue").is_disabled()
+            sliders.nth(0).click()  # a real click on the bare track counts as moving it (as jsPsych's require_movement)
+            assert page.locator("#studio-study input[type=range].unset").count() == 5
+            for i in range(6):
+                if i < 5:  # Continue waits until every slider has been moved
+                    assert page.get_by_role("button", name="Continue").is_disabled()
+                    assert f"{5 - i} of 6 still to move" in page.locator("#studio-tlx-left").inner_text()
+                sliders.nth((i + 1) % 6).evaluate(f"(s) => {{ s.value = {slider_value}; s.dispatchEvent(new Event('input')); }}")
+            assert page.locator("#studio-study input[type=range].unset").count() == 0
+            assert page.locator("#studio-study output").all_inner_texts() == [str(slider_value)] * 6
             page.get_by_role("button", name="Continue").click()
         page.wait_for_selector("text=Which way of teaching did you prefer?")
         page.get_by_label("The first: correcting (D-COACH)").check()
@@ -63,6 +77,7 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
     progress = json.loads((tmp_path / "studies" / "pilot" / "participants" / "P01.json").read_text())
     assert progress["form"]["age_range"] == "25-34" and progress["preference"] == {"choice": "dcoach", "reason": "it was easier to say which way"}
     assert [c["tlx"]["mental"] for c in progress["conditions"]] == [35, 70]
+    assert [c["tlx_moved"] for c in progress["conditions"]] == [[s["id"] for s in study.tlx]] * 2
     for condition in progress["conditions"]:
         folder = session_folder(tmp_path / "sessions", condition["sessions"]["teach"])
         metadata = read_metadata(folder)
@@ -70,20 +85,28 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
         applied = [e for e in read_events(folder) if e["type"] == "applied" and e["source"] == "keyboard"]
         assert len(applied) >= 5  # the held key reached the learner in this condition's session
 
-    # the second participant is scripted (lockstep, answers over the API); then the study's report
+    # a scripted pilot run (lockstep, answers over the API) of P02; then the participants' report and the pilot's
     from test_study_run import _run_participant
 
     assert _run_participant(tmp_path, "P02")[-1] == "done"
-    report = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies", str(tmp_path / "studies"),
-                             "--sessions", str(tmp_path / "sessions"), "--out", str(tmp_path / "report")],
-                            capture_output=True, text=True, timeout=120)
-    assert report.returncode == 0, report.stderr
-    assert "| P01 | dcoach -> hg_dagger | done |" in report.stdout and "| P02 | hg_dagger -> dcoach | done |" in report.stdout
-    answers = list(csv.DictReader(open(tmp_path / "report" / "answers.csv")))
-    assert {(a["participant"], a["condition"]) for a in answers if a["item"] == "mental"} == {
-        ("P01", "dcoach"), ("P01", "hg_dagger"), ("P02", "dcoach"), ("P02", "hg_dagger")}
-    assert sorted(a["value"] for a in answers if a["item"] == "choice") == ["dcoach", "dcoach"]
-    episodes = list(csv.DictReader(open(tmp_path / "report" / "episodes.csv")))
-    assert {r["participant"] for r in episodes} == {"P01", "P02"} and {r["condition"] for r in episodes} == {"dcoach", "hg_dagger"}
-    for name in ("curves.png", "success.png", "tlx.png"):
-        assert (tmp_path / "report" / name).stat().st_size > 1000
+
+    def report(*args):
+        out = tmp_path / ("pilot-report" if args else "report")
+        result = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies", str(tmp_path / "studies"),
+                                 "--sessions", str(tmp_path / "sessions"), "--out", str(out), *args],
+                                capture_output=True, text=True, timeout=120)
+        assert result.returncode == 0, result.stderr
+        return result.stdout, list(csv.DictReader(open(out / "answers.csv"))), list(csv.DictReader(open(out / "episodes.csv"))), out
+
+    text, answers, episodes, out = report()
+    assert "| P01 | dcoach -> hg_dagger | done |" in text and "| P02 |" not in text
+    assert "1 pilot run(s) in studies/pilot/pilot are not in this report" in text
+    assert "NASA-TLX: 2 of 2 answers record that every slider was moved" in text
+    assert {(a["participant"], a["condition"]) for a in answers if a["item"] == "mental"} == {("P01", "dcoach"), ("P01", "hg_dagger")}
+    assert {r["participant"] for r in episodes} == {"P01"} and {r["condition"] for r in episodes} == {"dcoach", "hg_dagger"}
+    for name in ("curves.png", "participants.png", "success.png", "tlx.png"):
+        assert (out / name).stat().st_size > 1000
+    text, answers, episodes, _ = report("--pilot")
+    assert text.startswith("# Study pilot: PILOT runs") and "| P02 | hg_dagger -> dcoach | done |" in text and "| P01 |" not in text
+    assert sorted(a["value"] for a in answers if a["item"] == "choice") == ["dcoach"]
+    assert {r["participant"] for r in episodes} == {"P02"}

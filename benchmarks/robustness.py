@@ -1,0 +1,316 @@
+"""Robustness to a teacher's mistakes: does D-COACH or HG-DAgger suffer more from a wrong teacher?
+
+    python benchmarks/robustness.py [--tasks mountaincar,pendulum] [--methods dcoach,hg_dagger]
+        [--probs 0,0.1,0.2,0.3] [--models step,burst] [--burst-steps 20] [--seeds 5] [--no-stop]
+        [--workers 2] [--out /tmp/studio-robustness] [--report-only] [--dry-run] [--record]
+
+The paper (PAPER.md section 6) argues that relative corrections are forgiving: a wrong D-COACH
+sign is undone by the next right one, while an HG-DAgger demonstration that points the wrong way
+stays in its dataset and keeps pulling the policy off. This grid measures it with studio's one
+meaning of a mistake (an answer that points the wrong way; studio.teachers.simulated):
+
+    task x method x error probability x mistake model    mountain car 2000 steps, pendulum 7000
+    "stop erring"                                        mistakes only in the first half of the run
+                                                         (--error-until-step steps/2): does the
+                                                         method recover once its teacher is right?
+
+Each cell is one `studio simulate` process (its seeds one after the other), at most --workers at a
+time, each at nice 19, written to OUT/<task>/<cell>/ (summary.json, curves.csv, curves.png and the
+run's log). A cell whose summary.json already holds its settings is not run again. Then:
+
+    OUT/robustness.png   final normalised return against the error probability, one panel per task,
+                         a line per method and mistake model with its min-max band across seeds
+                         (dashed: the teacher stopped erring halfway)
+    OUT/table.md         one row per cell: the final normalised return (mean [min, max]), at the
+                         halfway point, mistakes and feedback steps per seed, wall time
+    OUT/results.json     the same rows
+
+BENCHMARKS.md gains one row per task, method and mistake model only with --record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from learning import studio_command  # noqa: E402
+from record import append_row  # noqa: E402
+
+BUDGETS = {"mountaincar": (2000, 250), "pendulum": (7000, 500)}  # steps, evaluated every
+METHODS = ("dcoach", "hg_dagger")
+MODELS = ("step", "burst")
+SECTION = "Robustness to teacher mistakes (`benchmarks/robustness.py`)"
+HEADER = ["date", "command", "machine", "task", "method", "mistakes", "final normalised by error probability (mean [min, max])",
+          "mistakes per seed", "outputs"]
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One `studio simulate` run of the grid."""
+
+    task: str
+    method: str
+    model: str  # step or burst; p = 0 runs once, as "step"
+    prob: float
+    until: int | None  # the step the teacher stops erring at, None: never
+    steps: int
+    eval_every: int
+    seeds: int
+    burst_steps: float
+
+    @property
+    def name(self) -> str:
+        stop = f"-until{self.until}" if self.until is not None else ""
+        burst = f"{self.burst_steps:g}" if self.model == "burst" else ""
+        return f"{self.method}-{self.model}{burst}-p{self.prob:g}{stop}"
+
+    @property
+    def series(self) -> str:
+        """The plot line and table group the cell belongs to."""
+        stop = ", stops erring halfway" if self.until is not None else ""
+        return f"{self.method} {self.model}{stop}"
+
+    def teacher_flags(self) -> list[str]:
+        flags = ["--error-prob", f"{self.prob:g}"]
+        if self.model == "burst":
+            flags += ["--error-model", "burst", "--error-burst-steps", f"{self.burst_steps:g}"]
+        if self.until is not None:
+            flags += ["--error-until-step", str(self.until)]
+        return flags
+
+    def simulate_args(self, out: Path) -> list[str]:
+        return ["simulate", "--env", self.task, "--method", self.method, "--steps", str(self.steps),
+                "--eval-every", str(self.eval_every), "--seeds", str(self.seeds), "--workers", "1",
+                *self.teacher_flags(), "--out", str(out), "--quiet"]
+
+
+def grid(tasks: list[str], methods: list[str], probs: list[float], models: list[str], *, seeds: int, burst_steps: float,
+         stop: bool, steps: dict[str, int]) -> list[Cell]:
+    """Every cell: p = 0 once per task and method, each p > 0 per model, and the stop-erring twins."""
+    cells = []
+    for task in tasks:
+        total, every = steps.get(task, BUDGETS[task][0]), BUDGETS[task][1]
+        every = min(every, total)
+        for method in methods:
+            make = lambda model, p, until=None: Cell(task, method, model, p, until, total, every, seeds, burst_steps)  # noqa: E731
+            if 0 in probs:
+                cells.append(make("step", 0.0))
+            for model in models:
+                cells += [make(model, p) for p in probs if p > 0]
+                if stop:
+                    cells += [make(model, p, total // 2) for p in probs if p > 0]
+    return cells
+
+
+def _niced() -> None:
+    os.nice(19)
+
+
+def _done(cell: Cell, out: Path) -> bool:
+    """Whether ``out`` already holds this cell's finished run (same steps, seeds and mistakes)."""
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return False
+    teacher = summary["config"]["teacher"]
+    return (summary["steps"] == cell.steps and len(summary["seeds"]) == cell.seeds and summary["method"] == cell.method
+            and teacher["error_prob"] == cell.prob and teacher.get("error_until_step") == cell.until
+            and teacher.get("error_model", "step") == cell.model
+            and (cell.model != "burst" or teacher.get("error_burst_steps") == cell.burst_steps))
+
+
+def run_cells(cells: list[Cell], root: Path, workers: int) -> list[str]:
+    """Run the cells not done yet, ``workers`` processes at a time at nice 19; returns the failures."""
+    todo = [c for c in cells if not _done(c, root / c.task / c.name)]
+    print(f"{len(cells) - len(todo)} of {len(cells)} cells already done; running {len(todo)} with {workers} worker(s)", flush=True)
+    running: list[tuple[Cell, subprocess.Popen, float]] = []
+    failed = []
+    while todo or running:
+        while todo and len(running) < workers:
+            cell = todo.pop(0)
+            out = root / cell.task / cell.name
+            out.mkdir(parents=True, exist_ok=True)
+            argv = [*studio_command(), *cell.simulate_args(out)]
+            print(f"start {cell.task}/{cell.name}: studio {shlex.join(argv[len(studio_command()):])}", flush=True)
+            log = open(out / "run.log", "w")
+            running.append((cell, subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_niced),
+                            time.perf_counter()))
+            log.close()
+        time.sleep(1.0)
+        for entry in [e for e in running if e[1].poll() is not None]:
+            cell, process, started = entry
+            running.remove(entry)
+            minutes = (time.perf_counter() - started) / 60
+            if process.returncode != 0:
+                failed.append(f"{cell.task}/{cell.name}")
+                tail = (root / cell.task / cell.name / "run.log").read_text()[-2000:]
+                print(f"FAILED {cell.task}/{cell.name} ({process.returncode}) after {minutes:.1f} min:\n{tail}", flush=True)
+            else:
+                print(f"done  {cell.task}/{cell.name} in {minutes:.1f} min", flush=True)
+    return failed
+
+
+def row_of(cell: Cell, out: Path) -> dict | None:
+    """The cell's figures from its summary.json (None when it has not run)."""
+    if not _done(cell, out):
+        return None
+    summary = json.loads((out / "summary.json").read_text())
+    final = summary["curve"][-1]
+    half = [p for p in summary["curve"] if p["step"] <= cell.steps // 2][-1]
+    return {
+        **asdict(cell), "cell": cell.name, "series": cell.series,
+        "final_normalized_mean": final["normalized_mean"], "final_normalized_min": final["normalized_min"],
+        "final_normalized_max": final["normalized_max"], "half_step": half["step"], "half_normalized_mean": half["normalized_mean"],
+        "mistakes_mean": summary.get("mistakes_mean", 0.0), "feedback_steps_mean": summary["feedback_steps_mean"],
+        "wall_minutes": summary["wall_seconds"] / 60, "steps_per_second": summary["steps_per_second"],
+        "seed_minutes": summary["steps"] / summary["steps_per_second"] / 60,
+    }
+
+
+def _series_points(rows: list[dict], task: str, series: str, method: str) -> list[dict]:
+    """A line's points by error probability; every line starts from its method's p = 0 run."""
+    zero = [r for r in rows if r["task"] == task and r["method"] == method and r["prob"] == 0]
+    points = [r for r in rows if r["task"] == task and r["series"] == series and r["prob"] > 0]
+    return sorted(zero + points, key=lambda r: r["prob"]) if points else zero
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(6.2 * len(tasks), 4.2), dpi=120, squeeze=False)
+    colours = {"dcoach": "tab:blue", "hg_dagger": "tab:orange"}
+    for ax, task in zip(axes[0], tasks):
+        for series in dict.fromkeys(r["series"] for r in rows if r["task"] == task and r["prob"] > 0):
+            method = series.split()[0]
+            points = _series_points(rows, task, series, method)
+            x = [p["prob"] for p in points]
+            style = "--" if "stops" in series else (":" if " burst" in series else "-")
+            seeds = points[0]["seeds"]
+            ax.plot(x, [p["final_normalized_mean"] for p in points], style, marker="o", color=colours.get(method),
+                    lw=1.8, label=f"{series} ({seeds} seeds)")
+            ax.fill_between(x, [p["final_normalized_min"] for p in points], [p["final_normalized_max"] for p in points],
+                            color=colours.get(method), alpha=0.12)
+        if not any(r["task"] == task and r["prob"] > 0 for r in rows):  # only p = 0 ran
+            for r in (r for r in rows if r["task"] == task):
+                ax.errorbar([0], [r["final_normalized_mean"]], fmt="o", color=colours.get(r["method"]), label=r["series"])
+        ax.axhline(1.0, color="tab:green", ls="--", lw=1, label="oracle teacher")
+        ax.axhline(0.0, color="tab:gray", ls=":", lw=1, label="random policy")
+        steps = next(r["steps"] for r in rows if r["task"] == task)
+        ax.set_title(f"{task}, {steps} steps")
+        ax.set_xlabel("error probability (long-run fraction of answers that point the wrong way)")
+        ax.set_ylabel("final normalised return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| task | method | mistakes | error prob | stops at | final normalised mean [min, max] | at the halfway step "
+             "| mistakes / seed | feedback steps / seed | minutes / seed |", "|" + "---|" * 10]
+    for r in rows:
+        model = f"{r['model']} (L {r['burst_steps']:g})" if r["model"] == "burst" else r["model"]
+        until = "-" if r["until"] is None else r["until"]
+        lines.append(
+            f"| {r['task']} | {r['method']} | {model} | {r['prob']:g} | {until} "
+            f"| **{r['final_normalized_mean']:.3f}** [{r['final_normalized_min']:.2f}, {r['final_normalized_max']:.2f}] "
+            f"| {r['half_normalized_mean']:.3f} (step {r['half_step']}) | {r['mistakes_mean']:.0f} | {r['feedback_steps_mean']:.0f} "
+            f"| {r['seed_minutes']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def record(rows: list[dict], command: str, out: Path) -> None:
+    """One BENCHMARKS.md row per task, method and mistake model (p = 0 in every one)."""
+    date, machine = f"{datetime.now(timezone.utc):%Y-%m-%d}", f"{platform.machine()}, {os.cpu_count()} cores"
+    for task in dict.fromkeys(r["task"] for r in rows):
+        for series in dict.fromkeys(r["series"] for r in rows if r["task"] == task and r["prob"] > 0):
+            points = _series_points(rows, task, series, series.split()[0])
+            figures = "; ".join(f"p {p['prob']:g}: **{p['final_normalized_mean']:.3f}** [{p['final_normalized_min']:.2f}, "
+                                f"{p['final_normalized_max']:.2f}]" for p in points)
+            mistakes = ", ".join(f"{p['mistakes_mean']:.0f}" for p in points)
+            append_row(SECTION, HEADER, [date, f"`{command}`", machine, f"{task}, {points[0]['steps']} steps, {points[0]['seeds']} seeds",
+                                         series.split()[0], " ".join(series.split()[1:]), figures, mistakes,
+                                         f"{out}/table.md, {out}/robustness.png"])
+
+
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split(",") if v.strip()]
+
+
+def _names(allowed):
+    def parse(text: str) -> list[str]:
+        names = [v.strip() for v in text.split(",") if v.strip()]
+        unknown = [n for n in names if n not in allowed]
+        if unknown or not names:
+            raise argparse.ArgumentTypeError(f"choose from {', '.join(allowed)} (comma-separated), got {text!r}")
+        return names
+    return parse
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--tasks", type=_names(tuple(BUDGETS)), default=list(BUDGETS), help="comma-separated")
+    parser.add_argument("--methods", type=_names(METHODS), default=list(METHODS), help="comma-separated")
+    parser.add_argument("--probs", type=_floats, default=[0.0, 0.1, 0.2, 0.3], help="error probabilities, comma-separated")
+    parser.add_argument("--models", type=_names(MODELS), default=list(MODELS), help="mistake models, comma-separated")
+    parser.add_argument("--burst-steps", type=float, default=20.0, help="mean run length of the burst model (steps)")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=None, help="override every task's budget (for a quick look)")
+    parser.add_argument("--no-stop", action="store_true", help="skip the cells whose teacher stops erring halfway")
+    parser.add_argument("--workers", type=int, default=2, help="simulate processes at a time (each at nice 19)")
+    parser.add_argument("--out", type=Path, default=Path("/tmp/studio-robustness"))
+    parser.add_argument("--report-only", action="store_true", help="run nothing; plot and tabulate what OUT holds")
+    parser.add_argument("--dry-run", action="store_true", help="print the grid's commands and run nothing")
+    parser.add_argument("--record", action="store_true", help="append the figures to BENCHMARKS.md")
+    args = parser.parse_args(argv)
+    if not args.probs or any(not 0 <= p < 1 for p in args.probs):
+        parser.error(f"--probs must lie in [0, 1), got {args.probs}")
+    if args.seeds < 1 or args.workers < 1:
+        parser.error("--seeds and --workers must be >= 1")
+    steps = {task: args.steps for task in BUDGETS} if args.steps else {}
+    cells = grid(args.tasks, args.methods, sorted(set(args.probs)), args.models, seeds=args.seeds,
+                 burst_steps=args.burst_steps, stop=not args.no_stop, steps=steps)
+    root = args.out.resolve()
+    if args.dry_run:
+        for cell in cells:
+            print("studio " + shlex.join(cell.simulate_args(root / cell.task / cell.name)))
+        return 0
+    failed = [] if args.report_only else run_cells(cells, root, args.workers)
+    rows = [row for cell in cells if (row := row_of(cell, root / cell.task / cell.name)) is not None]
+    if not rows:
+        print(f"no finished cells under {root}", file=sys.stderr)
+        return 1
+    root.mkdir(parents=True, exist_ok=True)
+    plot(rows, root / "robustness.png")
+    text = table(rows)
+    (root / "table.md").write_text(text)
+    (root / "results.json").write_text(json.dumps({"command": sys.argv, "rows": rows}, indent=2) + "\n")
+    print(text)
+    print(f"wrote {root}/robustness.png, table.md, results.json")
+    if args.record:
+        record(rows, "python benchmarks/robustness.py " + shlex.join(sys.argv[1:] if argv is None else argv), root)
+    if failed:
+        print(f"{len(failed)} cell(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""`studio eval`: run a trained policy alone again, and film it.
+
+A policy comes from one of two places:
+
+    a simulate run     OUT/networks/seed-N.pt, the network of each seed's last evaluation
+    a served session   sessions/ID/checkpoints/gen-N/, the learner's last checkpoint
+
+It is evaluated as `studio simulate` evaluates: no teacher, no learning, a fresh LSTM state at each
+episode's start, on the same evaluation seeds. So evaluating a simulate run's network gives that
+run's last evaluation returns again (with as many episodes as the run's ``--eval-episodes``).
+``--video`` writes the full-colour scene of every episode as an mp4 (cv2's VideoWriter).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from studio.errors import StudioError
+
+VIDEO_FPS = 20.0
+
+
+@dataclass
+class Policy:
+    """A trained network and what it needs to act as it was evaluated."""
+
+    network: object  # studio.model.Network
+    env: str
+    episode_steps: int | None
+    actor_memory: str
+    sequence_length: int
+    name: str  # what it is, for the report: "seed 0 of runs/x", "session ID"
+    recorded_returns: list[float] = field(default_factory=list)  # the run's own last evaluation, if any
+    seed: int | None = None  # a simulate run's seed
+
+
+def load_policies(source: str, *, sessions: Path, seed: int | None = None) -> list[Policy]:
+    """The policies ``source`` names: a simulate output folder (every seed's, or ``seed``'s),
+    a session folder, or a session id under ``sessions``."""
+    path = Path(source)
+    if path.is_dir() and (path / "summary.json").exists():
+        return _run_policies(path, seed)
+    if path.is_dir() and (path / "session.json").exists():
+        return [_session_policy(path)]
+    if seed is not None:
+        raise StudioError("--seed picks a seed of a simulate run; a session has one policy")
+    from studio.sessions.catalog import session_folder
+
+    if path.is_dir():
+        raise StudioError(f"{source} is neither a simulate output folder (summary.json) nor a session folder (session.json)")
+    return [_session_policy(session_folder(sessions, source))]
+
+
+def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
+    import torch
+
+    from studio.config import ModelConfig
+    from studio.model import Network
+    from studio.simulate import NETWORK_FORMAT
+
+    files = sorted((folder / "networks").glob("seed-*.pt"), key=lambda p: int(p.stem[5:]) if p.stem[5:].isdigit() else -1)
+    if seed is not None:
+        files = [p for p in files if p.stem == f"seed-{seed}"]
+    if not files:
+        which = f"for seed {seed} " if seed is not None else ""
+        raise StudioError(f"{folder} holds no saved network {which}(networks/seed-N.pt); runs of studio simulate "
+                          "save them from this version on")
+    policies = []
+    for file in files:
+        try:
+            saved = torch.load(file, map_location="cpu", weights_only=True)
+        except Exception as exc:  # a truncated or foreign file
+            raise StudioError(f"{file} cannot be read: {type(exc).__name__}: {exc}") from None
+        if not isinstance(saved, dict) or saved.get("format") != NETWORK_FORMAT:
+            raise StudioError(f"{file} is not a studio network ({NETWORK_FORMAT})")
+        try:
+            network = Network(ModelConfig(**saved["model"]), saved["action_dim"])
+            network.load_state_dict(saved["state_dict"])
+        except (TypeError, RuntimeError, StudioError) as exc:
+            raise StudioError(f"{file} does not fit this studio's network: {exc}") from None
+        network.eval()
+        policies.append(Policy(network, saved["env"], saved["episode_steps"], saved["model"]["actor_memory"],
+                               saved["sequence_length"], f"seed {saved['seed']} of {folder}", saved["last_returns"],
+                               int(saved["seed"])))
+    return policies
+
+
+def _session_policy(folder: Path) -> Policy:
+    from studio.config import serve_config_from_dict
+    from studio.runtime import checkpoint
+    from studio.sessions.catalog import read_metadata
+
+    config = serve_config_from_dict(read_metadata(folder).get("config"))
+    latest = checkpoint.latest(folder / "checkpoints")
+    if latest is None:
+        raise StudioError(f"session {folder.name} has no checkpoint yet (one is written after each training episode)")
+    try:
+        state = checkpoint.load(latest)  # the session's own files
+        network = state["network"]
+    except Exception as exc:
+        raise StudioError(f"{latest} cannot be read: {type(exc).__name__}: {exc}") from None
+    network.eval()
+    return Policy(network, config.env, config.episode_steps, config.model.actor_memory,
+                  config.world_model.sequence_length, f"session {folder.name} (checkpoint at step {state['handled_step']})")
+
+
+class VideoWriter:
+    """The scenes of an evaluation as one mp4 (the size of the first scene; cv2's mp4v codec)."""
+
+    def __init__(self, path: Path, fps: float = VIDEO_FPS) -> None:
+        self.path, self.fps = Path(path), fps
+        self.frames = 0
+        self._writer = None
+
+    def __call__(self, scene: np.ndarray) -> None:
+        import cv2
+
+        frame = cv2.cvtColor(np.ascontiguousarray(scene, dtype=np.uint8), cv2.COLOR_RGB2BGR)
+        if self._writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            height, width = frame.shape[:2]
+            self._size = (width, height)
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self._size)
+            if not self._writer.isOpened():
+                raise StudioError(f"cannot write the video {self.path} (cv2's mp4v writer did not open)")
+        if (frame.shape[1], frame.shape[0]) != self._size:
+            frame = cv2.resize(frame, self._size)
+        self._writer.write(frame)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+
+
+def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[list[float], int]:
+    """The policy's returns on the first ``episodes`` evaluation seeds; the frames filmed."""
+    from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
+    from studio.envs import make_env
+    from studio.simulate import evaluate_policy
+
+    config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
+                            model=ModelConfig(actor_memory=policy.actor_memory),
+                            world_model=WorldModelConfig(sequence_length=policy.sequence_length))
+    env = make_env(policy.env, episode_steps=policy.episode_steps)
+    writer = VideoWriter(video) if video is not None else None
+    try:
+        returns = evaluate_policy(policy.network, env, episodes, config, scene=writer)
+    finally:
+        env.close()
+        if writer is not None:
+            writer.close()
+    return returns, writer.frames if writer is not None else 0
+
+
+def report(policies: list[Policy], results: list[list[float]]) -> dict:
+    """JSON-ready: each policy's returns and, for a simulate run, its recorded last evaluation."""
+    rows = []
+    for policy, returns in zip(policies, results):
+        row = {"policy": policy.name, "env": policy.env, "returns": returns, "return_mean": float(np.mean(returns))}
+        if policy.recorded_returns:
+            row["recorded_returns"] = policy.recorded_returns
+        rows.append(row)
+    return {"policies": rows}
+
+
+def dumps(summary: dict) -> str:
+    return json.dumps(summary, indent=2)
