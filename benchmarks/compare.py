@@ -8,7 +8,7 @@ A thin caller of `studio sweep` and `studio report`: it writes the sweep's spec 
 x seeds; the env's budget and every --set line, TOML, in [base]) to OUT/compare.toml, runs the
 `studio sweep` command it prints (resumable: rerun it to continue), then `studio report OUT`
 (OUT/report: a plot, table.md with the 95 % intervals and the paper's numbers, report.json), and
-prints one line of figures per configuration beside the paper's anchor (PAPER.md section 6).
+prints one line of figures per configuration beside the paper's own figure for it.
 
 It writes outside the repo (OUT defaults to $TMPDIR/studio-benchmarks/compare_<env>) unless
 asked to record: --record puts OUT under benchmarks/results/compare_<env>_sweep and appends one row

@@ -4,7 +4,7 @@
         [--probs 0,0.1,0.2,0.3] [--models step,burst] [--burst-steps 20] [--seeds 5] [--no-stop]
         [--workers 2] [--out /tmp/studio-robustness] [--report-only] [--dry-run] [--record]
 
-The paper (PAPER.md section 6) argues that relative corrections are forgiving: a wrong D-COACH
+The paper (docs/method.md) argues that relative corrections are forgiving: a wrong D-COACH
 sign is undone by the next right one, while an HG-DAgger demonstration that points the wrong way
 stays in its dataset and keeps pulling the policy off. This grid measures it with studio's one
 meaning of a mistake (an answer that points the wrong way; studio.teachers.simulated):

@@ -1,6 +1,6 @@
 """Typed, frozen configuration for every part of studio.
 
-Each field's docstring is the help text the CLI shows. Defaults are the paper's (PAPER.md;
+Each field's docstring is the help text the CLI shows. Defaults are the paper's (docs/method.md;
 *ref* values come from the authors' config files) unless a comment says why studio differs.
 """
 
@@ -63,7 +63,7 @@ def _check(condition: bool, message: str) -> None:
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """The network of PAPER.md section 2."""
+    """The network of docs/method.md."""
 
     arch: str = "full"
     """full (LSTM world model), mless (memoryless autoencoder) or dpl (no world-model training)."""
@@ -213,7 +213,7 @@ class ImitationConfig:
 
 @dataclass(frozen=True)
 class TeacherConfig:
-    """The simulated teacher (PAPER.md section 5) and its mistakes (studio.teachers.simulated)."""
+    """The simulated teacher (docs/method.md) and its mistakes (studio.teachers.simulated)."""
 
     alpha: float = 0.6
     """Feedback probability at t = 0."""

@@ -1,4 +1,4 @@
-"""What the paper reports (PAPER.md section 6), for reports to print beside studio's own figures.
+"""What the paper reports (docs/method.md), for reports to print beside studio's own figures.
 
 Only Table I is a table of numbers: the occluded Car Racing task's final return normalised to
 DAgger-Full. Fig. 4 (pendulum) and Supplement Fig. 3 (mountain car) are learning curves whose

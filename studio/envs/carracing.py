@@ -1,4 +1,4 @@
-"""Occluded Car Racing (PAPER.md s. 4): CarRacing-v3 seen through its 96x96 state frame with the
+"""Occluded Car Racing (docs/method.md): CarRacing-v3 seen through its 96x96 state frame with the
 bottom half grayed out, so the car itself and the indicator bar are hidden from the learner.
 
     CarRacing.step draws the 96x96 frame (its observation) --> wrapper.last_frame (UI, unoccluded)

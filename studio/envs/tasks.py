@@ -2,7 +2,7 @@
 
 | name        | env                                          | episode | frame                    |
 |-------------|----------------------------------------------|---------|--------------------------|
-| pendulum    | Pendulum-v1, starts hanging (PAPER.md s. 4)  | 400     | 500x500                  |
+| pendulum    | Pendulum-v1, starts hanging (docs/method.md)  | 400     | 500x500                  |
 | mountaincar | MountainCarContinuous-v0, car drawn 2x size  | 400     | 400x600, cols 80:-80     |
 | carracing   | CarRacing-v3, no zoom-in at the start        | 1000    | 96x96, rows 48: gray 127 |
 

@@ -1,4 +1,4 @@
-"""DAgger (PAPER.md section 3): the teacher labels every step.
+"""DAgger (docs/method.md): the teacher labels every step.
 
 Every step adds (history, a_teacher) to D. The executed action is the teacher's with probability
 beta = exp(-beta_decay * t), else the agent's, so the agent gradually takes over the states it

@@ -1,4 +1,4 @@
-"""D-COACH (PAPER.md section 3, Algorithm 2): learning from relative corrections.
+"""D-COACH (docs/method.md, Algorithm 2): learning from relative corrections.
 
 On a step with feedback h: a_target = clip(a + h * e, -1, 1); one SGD update on that sample;
 store (history, a_target); one update on a replay mini-batch. Every b steps: one more replay

@@ -1,4 +1,4 @@
-"""HG-DAgger (PAPER.md section 3, Algorithm 1): learning from the teacher's interventions.
+"""HG-DAgger (docs/method.md, Algorithm 1): learning from the teacher's interventions.
 
 While the teacher intervenes its action is executed, and (history, a_teacher) is aggregated into
 D; steps without an intervention teach nothing. The policy fits D by Adam on 0.5 * MSE, in

@@ -1,4 +1,4 @@
-"""The network of PAPER.md section 2: a world model that learns temporal features from frames,
+"""The network of docs/method.md: a world model that learns temporal features from frames,
 and a policy head that reads its state representation.
 
     o_t --Encoder--> z_t (256) ----------------------------+

@@ -24,7 +24,7 @@ ACTION_NAMES = {
     "mountaincar": (("push",), (("push left", "push right"),)),
 }
 
-# Car Racing (steer, gas, brake), PAPER.md section 5: up = (0, +1, -1), down = (0, -1, +1),
+# Car Racing (steer, gas, brake), docs/method.md: up = (0, +1, -1), down = (0, -1, +1),
 # right = (+1, -1, 0), left = (-1, -1, 0) as D-COACH signs; as teleoperation (normalised, -1 is
 # no gas / no brake): up = full gas, down = full brake, left/right = full steer, coasting.
 CARRACING = (

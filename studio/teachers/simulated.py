@@ -1,4 +1,4 @@
-"""Simulated teachers (PAPER.md section 5), one per learning rule, from one oracle.
+"""Simulated teachers (docs/method.md), one per learning rule, from one oracle.
 
 Each step the teacher computes the oracle's action (normalised to [-1, 1]) and compares it with
 the agent's. A reaction delay makes its answer at step t judge what it saw at step t - delay.
