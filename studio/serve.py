@@ -7,6 +7,7 @@ runs: a ``HeadlessStudio`` holds the session instead of the viser app.
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import signal
 import socket
@@ -130,6 +131,12 @@ class StudioServer:
         except BaseException:
             self.ui.close()
             raise
+        # The ~345,000 objects that torch, viser and the rest create on import made every full
+        # garbage collection a 115 ms pause of the whole process, the control loop included (six of
+        # them in a session's first seconds, measured with gc.callbacks). Frozen, a full collection
+        # looks only at what the session makes: under 1 ms.
+        gc.collect()
+        gc.freeze()
         return self
 
     @property
@@ -152,6 +159,7 @@ class StudioServer:
             self.api.stop()
         if self.ui is not None:
             self.ui.close()
+        gc.unfreeze()  # a process that serves again (the tests) collects this server's cycles
 
     def __enter__(self) -> "StudioServer":
         return self.start()
