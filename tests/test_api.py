@@ -69,6 +69,29 @@ def test_a_bad_message_gets_an_error_and_changes_nothing(server, message, compla
         assert server.session.step >= step  # still stepping
 
 
+def test_binary_frames_and_junk_get_error_replies_on_both_websockets_and_no_traceback(server, capfd):
+    with _socket(server, "tab-binary") as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "controls"
+        for frame in (b"\x00\x01binary", b"", "\u0000", json.dumps({"type": None})):
+            ws.send(frame)
+            reply = json.loads(ws.recv(timeout=10))
+            assert reply["type"] == "error", (frame, reply)
+        ws.send(json.dumps({"type": "press", "control": "ArrowRight"}))  # and the connection still works
+        deadline = time.monotonic() + 5
+        while not server.session.channel.held() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert server.session.channel.held() == ["browser:tab-binary:ArrowRight"]
+    with connect(f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=junk", open_timeout=10) as ws:
+        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+        for frame in (b"\xff\xfe", "{", "[]"):
+            ws.send(frame)
+            while (reply := json.loads(ws.recv(timeout=10)))["type"] != "error":
+                pass  # step announcements come in between
+    time.sleep(0.5)
+    logged = capfd.readouterr().err
+    assert "Traceback" not in logged and "KeyError" not in logged, logged[-2000:]
+
+
 def test_a_bad_client_id_is_refused(server):
     with connect(f"ws://127.0.0.1:{server.api_port}/ws/browser?client=../x", open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "error"
@@ -190,3 +213,44 @@ def test_serve_refuses_an_open_bind_without_a_token(argv, message, capsys, monke
     monkeypatch.delenv("STUDIO_TOKEN", raising=False)
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.timeout(180)  # a frozen API hangs the requests below
+def test_a_stderr_nobody_reads_does_not_freeze_the_api(tmp_path):
+    """uvicorn logs each malformed request; with its log written from the event loop a full pipe
+    stopped every request. Through the queue, the API keeps answering."""
+    import socket
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    port = free_port()
+    studio = Path(sys.executable).with_name("studio")
+    server = subprocess.Popen([str(studio), "serve", "--no-browser-ui", "--api-port", str(port), "--sessions", str(tmp_path)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # never read: it fills up
+    try:
+        status = f"http://127.0.0.1:{port}/api/status"
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                urllib.request.urlopen(status, timeout=2)
+                break
+            except OSError:
+                assert time.monotonic() < deadline and server.poll() is None, "the server did not start"
+                time.sleep(0.2)
+        for _ in range(3000):  # each one a log line ("Invalid HTTP request received."): far more than a 64 KiB pipe
+            with socket.create_connection(("127.0.0.1", port), timeout=5) as raw:
+                raw.sendall(b"\x16\x03\x01 not http\r\n\r\n")
+                try:
+                    raw.recv(100)
+                except OSError:
+                    pass
+        started = time.monotonic()
+        reply = json.loads(urllib.request.urlopen(status, timeout=10).read())
+        assert reply["env"] == "pendulum" and time.monotonic() - started < 5
+    finally:
+        import threading
+
+        threading.Thread(target=server.stderr.read, daemon=True).start()  # let it write its way out
+        server.terminate()
+        server.wait(timeout=30)

@@ -221,3 +221,21 @@ def test_each_episode_reports_the_world_models_prediction_error_beside_copying_t
     assert quality["episode"] >= 1 and quality["evaluation"] is False
     assert quality["copy_eval_loss"] > 0 and quality["mean_eval_loss"] > 0
     assert quality["wm_eval_loss"] > quality["copy_eval_loss"]  # an untrained model loses to "nothing moves"
+
+
+def test_a_failed_checkpoint_is_reported_and_learning_goes_on(tmp_path):
+    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.model import Network
+    from studio.runtime.learner_thread import Checkpoint, LearnerThread
+
+    blocked = tmp_path / "not-a-folder"
+    blocked.write_text("a file where the checkpoints should go")
+    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach", world_model=WorldModelConfig(),
+                            dcoach=DCoachConfig(), imitation=ImitationConfig(), seed=0)
+    learner.inbox.put(Checkpoint(blocked / "checkpoints"))
+    learner.start()
+    assert _wait(lambda: learner.checkpoint_error is not None)
+    assert "checkpoint failed" in learner.stats()["checkpoint_error"] and learner.error is None
+    learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))  # a good one clears it
+    assert _wait(lambda: learner.checkpoint_error is None)
+    learner.stop()

@@ -29,8 +29,12 @@ import base64
 import hmac
 import itertools
 import json
+import logging
+import logging.handlers
 import math
+import queue
 import re
+import sys
 import threading
 import time
 from pathlib import Path
@@ -287,22 +291,32 @@ def create_app(studio, token: str | None = None, page_origins: list[str] | None 
         app.state.browsers.add(client_id)
         studio.session.recorder.event({"type": "connect", "client": client_id, "wall": time.time()})
         sent_controls = None
+        received = None  # one receive at a time, never cancelled: a frame that arrives is always read
         try:
             while True:
                 controls = studio.controls_for_page()
                 if controls != sent_controls:
                     await websocket.send_json({"type": "controls", **controls})
                     sent_controls = controls
-                try:
-                    text = await asyncio.wait_for(websocket.receive_text(), timeout=0.5)
-                except asyncio.TimeoutError:
+                if received is None:
+                    received = asyncio.create_task(websocket.receive())
+                done, _ = await asyncio.wait({received}, timeout=0.5)
+                if not done:
                     continue
-                error = _handle_browser(studio, client_id, text)
+                frame, received = received.result(), None
+                if frame["type"] == "websocket.disconnect":
+                    break
+                text = frame.get("text")
+                # a binary frame is bad input like any other: an error reply, never a traceback
+                error = "send text frames of JSON, not binary" if text is None else _handle_browser(studio, client_id, text)
                 if error is not None:
                     await websocket.send_json({"type": "error", "message": error})
-        except WebSocketDisconnect:
+        except (WebSocketDisconnect, RuntimeError):
             pass
         finally:
+            if received is not None:
+                received.cancel()
+                await asyncio.gather(received, return_exceptions=True)
             app.state.browsers.discard(client_id)
             studio.session.channel.release_client(client_id)
             studio.session.recorder.event({"type": "disconnect", "client": client_id, "wall": time.time()})
@@ -449,11 +463,35 @@ def _handle_browser(studio, client_id: str, text: str) -> str | None:
     return None
 
 
+# uvicorn writes its log lines from the event loop: to a stderr nobody reads (a full pipe) that
+# write blocks, and with it every request and websocket. Its loggers get a queue instead, and one
+# listener thread does the writing (and may block alone).
+_LOG_QUEUE: queue.SimpleQueue = queue.SimpleQueue()
+_LOG_LISTENER: logging.handlers.QueueListener | None = None
+UVICORN_LOGGERS = ("uvicorn", "uvicorn.error", "uvicorn.access")
+
+
+def _log_through_a_queue() -> None:
+    global _LOG_LISTENER
+    if _LOG_LISTENER is None:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
+        _LOG_LISTENER = logging.handlers.QueueListener(_LOG_QUEUE, handler)
+        _LOG_LISTENER.start()
+    for name in UVICORN_LOGGERS:
+        logger = logging.getLogger(name)
+        logger.handlers = [logging.handlers.QueueHandler(_LOG_QUEUE)]
+        logger.setLevel(logging.WARNING)
+        logger.propagate = False
+
+
 class ApiServer:
     """uvicorn serving the app from a background thread."""
 
     def __init__(self, app: FastAPI, *, host: str, port: int) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", ws_max_size=WS_MAX_BYTES))
+        _log_through_a_queue()
+        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", log_config=None,
+                                                    ws_max_size=WS_MAX_BYTES))
         self._thread = threading.Thread(target=self.server.run, name="api", daemon=True)
 
     def start(self, timeout: float = 10.0) -> None:

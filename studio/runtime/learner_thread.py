@@ -212,7 +212,7 @@ class LearnerThread:
         return {"seconds": dict(self.seconds), "wm_iterations": self.trainer.iterations,
                 "policy_updates": self.learner.updates, "features_computed": self.learner.features_computed,
                 "dropped_replays": self.learner.replays_dropped, "backlog_steps": self.backlog_steps,
-                "recent_policy_share": self._policy_share()}
+                "recent_policy_share": self._policy_share(), "checkpoint_error": self.checkpoint_error}
 
     def _policy_share(self) -> float:
         total = sum(self.split.recent.values())

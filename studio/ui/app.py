@@ -310,9 +310,13 @@ class StudioApp:
         _set(self.learned, "content", learned)
         _set(self.learned, "visible", bool(learned))
         error = session.error
-        _set(self.banner, "visible", error is not None)
+        checkpoint_error = learner.checkpoint_error
+        _set(self.banner, "visible", error is not None or checkpoint_error is not None)
         if error is not None:
             _set(self.banner, "content", f"<span style='color:#c92a2a'>**Learning stopped:** {error}</span>")
+        elif checkpoint_error is not None:
+            _set(self.banner, "content", f"<span style='color:#e8590c'>**The learner's state is not being saved** "
+                                         f"(the steps still are): {checkpoint_error}</span>")
 
     def _publish_episodes(self, session: TeachingSession) -> None:
         episodes = list(session.episodes)
