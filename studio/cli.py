@@ -902,6 +902,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Teach an agent to control a system from camera frames by correcting it now and then "
         "(D-COACH with an LSTM world model, Perez-Dattari et al. 2020).",
     )
+    from studio import __version__
+
+    parser.add_argument("--version", action="version", version=f"studio {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _simulate_parser(sub)

@@ -121,6 +121,10 @@ def failing_oracle(env):
 def test_help_explains():
     result = _cli("simulate", "--help")
     assert result.returncode == 0 and "summary.json" in result.stdout and "--wm-updates-per-step" in result.stdout
+    from studio import __version__
+
+    version = _cli("--version")
+    assert version.returncode == 0 and version.stdout.strip() == f"studio {__version__}"
 
 
 def test_every_architecture_and_schedule_runs_and_trains_what_it_should():
