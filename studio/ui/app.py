@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import threading
 import time
 from importlib import resources
@@ -398,7 +399,10 @@ def _reference_returns(config: ServeConfig) -> dict | None:
 
     try:
         return reference_returns(SimulateConfig(env=config.env, episode_steps=config.episode_steps))
-    except StudioError:
+    except StudioError:  # no oracle for this env: no lines
+        return None
+    except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
+        print(f"studio: the return curve has no reference lines: {type(exc).__name__}: {exc}", file=sys.stderr)
         return None
 
 
