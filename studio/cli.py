@@ -876,7 +876,7 @@ def _eval_parser(sub) -> None:
 
 
 def _run_eval(args) -> int:
-    from studio.evaluate import dumps, evaluate, load_policies, report
+    from studio.evaluate import evaluate, load_policies, report
 
     if args.episodes < 1:
         raise StudioError(f"--episodes must be >= 1, got {args.episodes}")
@@ -892,7 +892,7 @@ def _run_eval(args) -> int:
         results.append(returns)
         if video is not None:
             print(f"wrote {video} ({frames} frames)", file=sys.stderr)
-    print(dumps(report(policies, results)))
+    print(json.dumps(report(policies, results), indent=2))
     return 0
 
 

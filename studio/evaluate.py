@@ -13,7 +13,6 @@ run's last evaluation returns again (with as many episodes as the run's ``--eval
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -167,6 +166,3 @@ def report(policies: list[Policy], results: list[list[float]]) -> dict:
         rows.append(row)
     return {"policies": rows}
 
-
-def dumps(summary: dict) -> str:
-    return json.dumps(summary, indent=2)

@@ -284,11 +284,13 @@ class LearnerThread:
             if block and not handled:
                 self._spent("idle", waited)
             handled = True
-            started, published = time.perf_counter(), self.seconds["publish"]
-            self._handle(message)
-            # a publish inside the handling (``_correction_fitted``) is counted as publishing only
-            self._spent("policy" if isinstance(message, (StepMessage, EpisodeEnd)) else "other",
-                        started + self.seconds["publish"] - published)
+            self._handle_timed(message, "policy" if isinstance(message, (StepMessage, EpisodeEnd)) else "other")
+
+    def _handle_timed(self, message, kind: str) -> None:
+        """``_handle`` charged to ``kind``; a publish inside it (``_correction_fitted``) counts as publishing only."""
+        started, published = time.perf_counter(), self.seconds["publish"]
+        self._handle(message)
+        self._spent(kind, started + self.seconds["publish"] - published)
 
     def _handle(self, message) -> None:
         if isinstance(message, Checkpoint):
@@ -342,9 +344,7 @@ class LearnerThread:
             if not isinstance(message, (StepMessage, EpisodeStart)):
                 self._held.append(message)
                 break
-            began, published = time.perf_counter(), self.seconds["publish"]
-            self._handle(message)
-            self._spent("policy", began + self.seconds["publish"] - published)
+            self._handle_timed(message, "policy")
         if self._corrected:
             self._publish(force=True)
         self._interrupted += time.perf_counter() - started

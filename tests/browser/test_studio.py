@@ -20,6 +20,22 @@ def _caught_up(session, timeout=20.0):
 
 
 
+def _pixels_of(title, rgb, tolerance):
+    """A page function: how many opaque pixels of the curve under the frames titled ``title`` are
+    within ``tolerance`` of the colour ``rgb``."""
+    r, g, b = rgb
+    return f"""() => {{
+      const canvas = document.querySelector('#studio-curves canvas[aria-label="{title}"]');
+      if (!canvas || !canvas.width) return 0;
+      const pixels = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+      let count = 0;
+      for (let i = 0; i < pixels.length; i += 4)
+        if (Math.abs(pixels[i] - {r}) < {tolerance} && Math.abs(pixels[i + 1] - {g}) < {tolerance}
+            && Math.abs(pixels[i + 2] - {b}) < {tolerance} && pixels[i + 3] > 200) count++;
+      return count;
+    }}"""
+
+
 def _camera(server):
     clients = list(server.ui.server.get_clients().values())
     return [tuple(np.round(c.camera.position, 6)) + tuple(np.round(c.camera.wxyz, 6)) for c in clients]
@@ -91,17 +107,7 @@ def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page)
     assert wait_until(lambda: len(server.ui.return_plot.data[0]) > before, 5)
     # the page draws it: the return curve below the frames has pixels in the training line's colour
     assert wait_until(lambda: len(server.session.episodes) >= 2, 10)
-    blue = """() => {
-      const canvas = document.querySelector('#studio-curves canvas[aria-label="Return per episode"]');
-      if (!canvas || !canvas.width) return 0;
-      const pixels = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
-      let count = 0;
-      for (let i = 0; i < pixels.length; i += 4)
-        if (Math.abs(pixels[i] - 0x1c) < 40 && Math.abs(pixels[i + 1] - 0x7e) < 40 && Math.abs(pixels[i + 2] - 0xd6) < 40
-            && pixels[i + 3] > 200) count++;
-      return count;
-    }"""
-    page.wait_for_function(f"({blue})() > 20", timeout=10_000)
+    page.wait_for_function(f"({_pixels_of('Return per episode', (0x1c, 0x7e, 0xd6), 40)})() > 20", timeout=10_000)
 
 
 def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open_page):
@@ -199,17 +205,7 @@ def test_a_newcomer_sees_the_guide_the_reference_lines_whole_labels_and_the_lear
 
     # the reference lines reach the curve under the frames: the expert's dashed green
     assert wait_until(lambda: server.ui._references.get(("mountaincar", 400)) is not None, 30)
-    green = """() => {
-      const canvas = document.querySelector('#studio-curves canvas[aria-label="Return per episode"]');
-      if (!canvas || !canvas.width) return 0;
-      const pixels = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
-      let count = 0;
-      for (let i = 0; i < pixels.length; i += 4)
-        if (Math.abs(pixels[i] - 0x2b) < 30 && Math.abs(pixels[i + 1] - 0x8a) < 30 && Math.abs(pixels[i + 2] - 0x3e) < 30
-            && pixels[i + 3] > 200) count++;
-      return count;
-    }"""
-    page.wait_for_function(f"({green})() > 10", timeout=15_000)
+    page.wait_for_function(f"({_pixels_of('Return per episode', (0x2b, 0x8a, 0x3e), 30)})() > 10", timeout=15_000)
     # the y axis leaves room for the widest return label (uPlot's default 50 px cut the minus sign off)
     room = page.evaluate("""() => {
       const plot = [...document.querySelectorAll('.uplot')].find(p => p.querySelector('.u-title').textContent.startsWith('Return'));
