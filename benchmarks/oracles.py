@@ -3,7 +3,9 @@
     python benchmarks/oracles.py [--episodes 10] [--task carracing] [--no-record]
 
 Episodes use env seeds 0..N-1 of each task variant, each of its own length (400 steps, 1000 for
-carracing, where every seed is a new track). Appends a row per task to BENCHMARKS.md.
+carracing, where every seed is a new track, 600 for conveyor). A task whose env declares success
+rates (conveyor: orange selection, pear rejection) reports them too, pooled over the episodes.
+Appends a row per task to BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -40,6 +42,13 @@ def episode(env, seed: int, choose) -> tuple[float, int, bool, dict]:
     return total, steps, terminated, info
 
 
+def _pooled(runs: list, numerator: str, denominator: str) -> str:
+    """numerator / denominator of the episodes' last-step info counters, summed over the episodes."""
+    done = sum(info[numerator] for *_, info in runs)
+    total = sum(info[denominator] for *_, info in runs)
+    return f"{done / total:.3f} ({done}/{total})" if total else "n/a (0/0)"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=10)
@@ -66,6 +75,8 @@ def main() -> None:
             laps = sum(bool(info.get("lap_finished")) for *_, info in taught)
             figures += (f"; oracle finished the lap on {laps}/{len(taught)} tracks, mean {np.mean([s for _, s, _, _ in taught]):.0f} "
                         f"steps; per track {', '.join(f'{r:.0f}' for r in oracle_returns)}")
+        for rate, counts in env.metadata.get("success_rates", {}).items():
+            figures += f"; oracle {rate} {_pooled(taught, *counts)}, random {_pooled(random, *counts)}"
         print(f"{name}: {figures}")
         if not args.no_record:
             append_row("Oracle teachers (`benchmarks/oracles.py`)", ["date", "command", "machine", "task", "figures"],

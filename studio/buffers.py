@@ -214,6 +214,11 @@ class FeedbackBuffer(_CompactPickle):
     def __len__(self) -> int:
         return min(self.total, self.capacity)
 
+    def empty_like(self) -> "FeedbackBuffer":
+        """An empty buffer of the same shapes that samples from the same generator (a new stage's)."""
+        return FeedbackBuffer(self.capacity, self.actions.shape[1], self.actions.shape[2], rng=self.rng,
+                              image_size=self.frames.shape[2], feature_units=self.features.shape[1])
+
     def add(self, frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, target: np.ndarray) -> int:
         i = self.total % self.capacity
         self.frames[i], self.actions[i], self.valid[i], self.targets[i] = frames, actions, valid, target

@@ -14,12 +14,17 @@ from pathlib import Path
 from studio.errors import StudioError
 
 
+WORLD_MODEL_HELP = ("start from a saved world model (encoder, LSTM, decoder; the policy starts fresh): a `studio pretrain` file, "
+                    "a simulate run's OUT/networks/seed-N.pt, or a served session's folder (its last checkpoint), made with "
+                    "this run's env and network settings. Default: from nothing, as the paper")
+WM_TARGET_HELP = ("what the world model's decoder predicts: delta, the change from the current frame (it starts as "
+                  "'nothing moves'), or frame, the next frame itself (the paper's network)")
 PRECISION_HELP = ("arithmetic of the learner's training passes: bf16 (bfloat16 autocast, about 1.5x faster where the CPU "
                   "has native bfloat16), fp32, or auto (bf16 where native, else fp32)")
 
 
 def _simulate_parser(sub) -> None:
-    from studio.config import ARCHS, METHODS, PRECISIONS, WM_SCHEDULES, ModelConfig, WorldModelConfig
+    from studio.config import ARCHS, METHODS, PRECISIONS, WM_SCHEDULES, ModelConfig, WorldModelConfig, WM_TARGETS
 
     p = sub.add_parser(
         "simulate",
@@ -34,6 +39,7 @@ def _simulate_parser(sub) -> None:
     p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id (module:EnvName-v0 too)")
     p.add_argument("--method", default="dcoach", choices=METHODS, help="learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger (the teacher labels every step)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="full LSTM world model, mless (memoryless) or dpl (no world-model training)")
+    p.add_argument("--wm-target", default=ModelConfig.wm_target, choices=WM_TARGETS, help=WM_TARGET_HELP)
     p.add_argument("--actor-memory", default="episode", choices=("episode", "window"),
                    help="episode: the actor's LSTM state runs from the episode start (the paper); window: recomputed over the last 10 steps, as in training")
     p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
@@ -42,7 +48,7 @@ def _simulate_parser(sub) -> None:
     p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--actor-lag", type=int, default=0,
                    help="steps by which the agent's acting weights lag the learner's (studio serve's: 1 at the median, 2 at p90)")
-    p.add_argument("--steps", type=int, default=7000, help="training steps per seed")
+    p.add_argument("--steps", type=int, default=None, help="training steps per seed (default 7000; with --stages their sum)")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -64,6 +70,8 @@ def _simulate_parser(sub) -> None:
                     help="continuous (spread over steps) or episode_end (the reference: a burst after each episode)")
     wm.add_argument("--wm-episode-end-iterations", type=int, default=500, help="iterations per burst with --wm-schedule episode_end")
     wm.add_argument("--wm-loss", default="last", choices=("last", "all"), help="loss on the last step of each sequence, or all steps")
+    wm.add_argument("--world-model", type=Path, default=None, metavar="PATH",
+                    help=WORLD_MODEL_HELP + "; summary.json records it (world_model_init)")
     dc = p.add_argument_group("D-COACH")
     dc.add_argument("--error-magnitude", type=float, default=None,
                     help="e: size of one correction in normalised action units (default per task: pendulum 0.5, else 1)")
@@ -97,8 +105,40 @@ def _simulate_parser(sub) -> None:
     t.add_argument("--delay", type=int, default=None, help="reaction delay in steps (default 0; humans: 4-6 at 20 Hz)")
     t.add_argument("--takeover-threshold", type=float, default=None,
                    help="HG-DAgger: the teacher takes over where its action differs from the agent's by more than this (default 0.2)")
+    _add_stage_flags(p, "NAME:STEPS,...: teach the env's declared stages in turn for that many steps each "
+                        "(e.g. conveyor: orange:6000,pear:3000); summary.json reports each stage's end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_simulate)
+
+
+def _add_stage_flags(p, stages_help: str) -> None:
+    """--stages and its two options, the same for simulate and serve (CurriculumConfig's fields)."""
+    from studio.config import STAGE_KEEPS, STAGE_WORLD_MODELS
+
+    g = p.add_argument_group("stages (a curriculum, one part of the action at a time; docs/custom-env.md)")
+    g.add_argument("--stages", default=None, help=stages_help)
+    g.add_argument("--stage-keep", default="frozen", choices=STAGE_KEEPS,
+                   help="the policy heads of finished stages: frozen, or learning (each goes on fitting its own stage's corrections)")
+    g.add_argument("--stage-world-model", default="carry", choices=STAGE_WORLD_MODELS,
+                   help="at a stage switch, carry the world model over (the paper) or reset it and its optimiser (a comparison)")
+
+
+def _curriculum(args, *, steps: bool):
+    """The CurriculumConfig of --stages (None without it), checked against the env's declared stages."""
+    from studio.config import CurriculumConfig
+    from studio.envs import make_env
+    from studio.envs.stages import declared_stages, parse_stages
+
+    if args.stages is None:
+        if args.stage_keep != "frozen" or args.stage_world_model != "carry":
+            raise StudioError("--stage-keep and --stage-world-model apply with --stages only")
+        return None
+    env = make_env(args.env, episode_steps=args.episode_steps)
+    try:
+        plan = parse_stages(args.stages, declared_stages(env), steps=steps)
+    finally:
+        env.close()
+    return CurriculumConfig(stages=plan, keep=args.stage_keep, world_model=args.stage_world_model)
 
 
 def _sweep_parser(sub) -> None:
@@ -158,10 +198,13 @@ def _run_simulate(args) -> int:
     if args.seeds < 1:
         raise StudioError(f"--seeds must be >= 1, got {args.seeds}")
     defaults = task_defaults(args.env)
+    curriculum = _curriculum(args, steps=True)
+    steps = args.steps if args.steps is not None else curriculum.total_steps if curriculum is not None else 7000
     config = SimulateConfig(
         env=args.env,
         method=args.method,
-        steps=args.steps,
+        steps=steps,
+        curriculum=curriculum,
         seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
         eval_every=args.eval_every,
         eval_episodes=args.eval_episodes,
@@ -170,7 +213,7 @@ def _run_simulate(args) -> int:
         episode_steps=args.episode_steps,
         actor_lag=args.actor_lag,
         model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory, lstm_actions=args.lstm_actions == "on",
-                          precision=args.precision),
+                          wm_target=args.wm_target, precision=args.precision),
         world_model=WorldModelConfig(
             updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
             feature_refresh=args.feature_refresh, policy_share=args.policy_share,
@@ -186,15 +229,103 @@ def _run_simulate(args) -> int:
         teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
                          delay=args.delay, takeover_threshold=args.takeover_threshold, **_mistake_values(args)),
     )
-    env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle or --out
-    check_oracle(load_oracle(config.oracle, config.env), env, config.oracle or config.env)
-    env.close()
+    env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle, world model or --out
+    try:
+        check_oracle(load_oracle(config.oracle, config.env), env, config.oracle or config.env)
+        world_model_init = _world_model_init(args.world_model, config.env, config.model, env.action_dim)
+    finally:
+        env.close()
     _check_output_folder(args.out)
-    summary, results = run(config, show_progress=not args.quiet)
+    summary, results = run(config, show_progress=not args.quiet, world_model_init=world_model_init)
     write_outputs(args.out, summary, results)
     print(json.dumps({k: summary[k] for k in ("env", "method", "arch", "final_normalized_mean", "feedback_steps_mean",
                                               "wm_updates_per_step", "steps_per_second", "wall_seconds")}))
     print(f"wrote {args.out / 'summary.json'}, {args.out / 'curves.csv'}, {args.out / 'curves.png'}")
+    return 0
+
+
+def _world_model_init(path: Path | None, env: str, model, action_dim: int):
+    """The --world-model to start from, read and checked against the run (None: start cold)."""
+    if path is None:
+        return None
+    from studio.learners.world_model_io import load_world_model
+
+    init = load_world_model(path)
+    init.check(env=env, model=model, action_dim=action_dim)
+    print(f"studio: the world model starts from {init.path} ({init.kind}, sha256 {init.sha256[:12]}); the policy from nothing",
+          file=sys.stderr)
+    return init
+
+
+def _pretrain_parser(sub) -> None:
+    from studio.config import PRECISIONS, ModelConfig, WorldModelConfig, WM_TARGETS
+    from studio.pretrain import NOISES, PretrainConfig
+
+    p = sub.add_parser(
+        "pretrain",
+        help="train a world model alone on random exploration (no teacher), to start simulate or serve from",
+        description=(
+            "Train the world model (encoder, LSTM, decoder) on the agent's own exploration, with no teacher and no "
+            "policy: smooth random pushes (--noise ou), held random actions (held) or a new random action every step "
+            "(uniform). It trains with simulate's world-model trainer, --wm-updates-per-step iterations per step. At the "
+            "end it prints the next-frame error on held-out episodes beside copying the frame, the mean frame and the "
+            "untrained network, and writes one file (format studio-world-model-1) that `studio simulate --world-model "
+            "FILE` and `studio serve --world-model FILE` start from; the policy always starts fresh. The same command "
+            "gives the same file. An extension: the paper's world model starts from nothing."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id (module:EnvName-v0 too)")
+    p.add_argument("--steps", type=int, default=PretrainConfig.steps, help="exploration steps")
+    p.add_argument("--seed", type=int, default=PretrainConfig.seed, help="seed of the network, the exploration and the sampling")
+    p.add_argument("--out", type=Path, default=None, help="the file to write; none given: world-models/ENV-sSEED.pt")
+    p.add_argument("--noise", default=PretrainConfig.noise, choices=NOISES,
+                   help="ou: Ornstein-Uhlenbeck pushes that last about --noise-steps steps; held: a uniform random action "
+                        "held for a random number of steps (mean --noise-steps); uniform: a new one every step (explores little)")
+    p.add_argument("--noise-scale", type=float, default=PretrainConfig.noise_scale,
+                   help="spread of the actions in normalised units (ou: its standard deviation; held, uniform: the range +-scale)")
+    p.add_argument("--noise-steps", type=float, default=PretrainConfig.noise_steps,
+                   help="how many steps an action lasts (ou: the correlation time; held: the mean hold)")
+    p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
+    p.add_argument("--eval-episodes", type=int, default=PretrainConfig.eval_episodes,
+                   help="held-out episodes (simulate's evaluation env seeds) for the prediction quality")
+    p.add_argument("--arch", default="full", choices=("full", "mless"), help="the network the world model is part of")
+    p.add_argument("--wm-target", default=ModelConfig.wm_target, choices=WM_TARGETS, help=WM_TARGET_HELP)
+    p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
+                   help="on: the LSTM reads the executed action (the paper); off: zeros (must match the run that starts from it)")
+    p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
+    p.add_argument("--wm-updates-per-step", type=float, default=1.0, help="world-model iterations per exploration step")
+    p.add_argument("--wm-loss", default=WorldModelConfig.loss_steps, choices=("last", "all"),
+                   help="loss on the last step of each sequence, or all steps")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=_run_pretrain)
+
+
+def _run_pretrain(args) -> int:
+    import re
+
+    from studio.config import ModelConfig, WorldModelConfig
+    from studio.envs import make_env
+    from studio.pretrain import PretrainConfig, describe, pretrain, save
+
+    config = PretrainConfig(
+        env=args.env, steps=args.steps, seed=args.seed, noise=args.noise, noise_scale=args.noise_scale,
+        noise_steps=args.noise_steps, episode_steps=args.episode_steps, eval_episodes=args.eval_episodes,
+        model=ModelConfig(arch=args.arch, lstm_actions=args.lstm_actions == "on", wm_target=args.wm_target,
+                          precision=args.precision),
+        world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, loss_steps=args.wm_loss),
+    )
+    make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
+    out = args.out or Path("world-models") / f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', config.env)}-s{config.seed}.pt"
+    if out.is_dir():
+        raise StudioError(f"--out {out} is a folder: give the file to write, e.g. {out / 'world-model.pt'}")
+    _check_output_folder(out.parent)
+    saved = pretrain(config, show_progress=not args.quiet)
+    save(out, saved)
+    print(describe(saved))
+    print(json.dumps({"env": config.env, "steps": config.steps, "seed": config.seed, "wm_updates": saved["wm_updates"],
+                      **saved["quality"]}))
+    print(f"wrote {out}; start from it with `studio simulate --world-model {out}` or `studio serve --world-model {out}`")
     return 0
 
 
@@ -235,7 +366,7 @@ def _check_output_folder(out: Path) -> None:
 
 
 def _serve_parser(sub) -> None:
-    from studio.config import ARCHS, CLOCKS, METHODS, PRECISIONS, ModelConfig, WorldModelConfig
+    from studio.config import ARCHS, CLOCKS, METHODS, PRECISIONS, ModelConfig, WorldModelConfig, WM_TARGETS
 
     p = sub.add_parser(
         "serve",
@@ -252,6 +383,7 @@ def _serve_parser(sub) -> None:
                    help="dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher "
                         "labels every step (--clock lockstep only)")
     p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
+    p.add_argument("--wm-target", default=ModelConfig.wm_target, choices=WM_TARGETS, help=WM_TARGET_HELP)
     p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
     p.add_argument("--feature-refresh", type=int, default=WorldModelConfig.feature_refresh,
                    help="recompute a stored correction's features once the world model has made more than this many iterations since")
@@ -269,6 +401,8 @@ def _serve_parser(sub) -> None:
     p.add_argument("--participant", default=None, help="pseudonymous participant id recorded with the session")
     p.add_argument("--hz", type=float, default=20.0, help="control-loop rate")
     p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
+    p.add_argument("--world-model", type=Path, default=None, metavar="PATH",
+                   help=WORLD_MODEL_HELP + "; session.json records it (world_model_init). Not with --resume or --study")
     p.add_argument("--resume", default=None, metavar="SESSION_ID",
                    help="continue a recorded session (crashed or closed) from its last checkpoint: its env, method, "
                         "seed and settings, its network, optimisers and buffers; the step count and curves go on")
@@ -297,6 +431,8 @@ def _serve_parser(sub) -> None:
     auto.add_argument("--wm-updates-per-step", type=float, default=None,
                       help="lockstep: a fixed rate of world-model iterations per step, as simulate's flag (default: simulate's "
                            "real-time budget; real time trains it with whatever the policy leaves)")
+    _add_stage_flags(p, "real time: NAME,NAME (default: all the env's declared stages, in order; 'none' for none), moved on "
+                        "with the page's Next stage button; lockstep: NAME:STEPS,... as simulate (default none)")
     p.set_defaults(run=_run_serve)
 
 
@@ -320,25 +456,41 @@ def _run_serve(args) -> int:
         raise StudioError("--port and --api-port must differ")
     if args.participant is not None and not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", args.participant):
         raise StudioError(f"--participant {args.participant!r}: use 1-32 letters, digits, '_' or '-' (a pseudonymous id, e.g. P03)")
+    if args.world_model is not None and (args.resume is not None or args.study is not None):
+        raise StudioError("--world-model starts a new session from a saved world model: a resumed session goes on with its "
+                          "checkpoint's, and a study pins its sessions' settings in the study file; drop --world-model")
     if args.resume is not None:
         return _resume_serve(args, token)
     if args.study is not None:
         return _study_serve(args, token)
     if args.pilot:
         raise StudioError("--pilot marks a dry run of a study: use it with --study NAME --participant ID")
-    make_env(args.env, episode_steps=args.episode_steps).close()  # fail fast on a bad env id
+    env = make_env(args.env, episode_steps=args.episode_steps)  # fail fast on a bad env id
+    action_dim = env.action_dim
+    env.close()
     _check_output_folder(args.sessions)
     if args.clock != "lockstep" and (args.steps is not None):
         raise StudioError("--steps applies to --clock lockstep only (a real-time session runs until Ctrl-C)")
+    if args.stages is None and args.clock == "realtime":  # a person teaches the env's stages in turn, if it has some
+        from studio.envs.stages import declared_stages
+
+        declared = declared_stages(env)
+        args.stages = ",".join(s.name for s in declared) if declared else None
+    if args.stages == "none":
+        args.stages = None
+    curriculum = _curriculum(args, steps=args.clock == "lockstep")
     config = serve_config(env=args.env, method=args.method, seed=args.seed, hz=args.hz, episode_steps=args.episode_steps,
+                          curriculum=curriculum,
                           sessions_dir=str(args.sessions), participant=args.participant,
-                          model=ModelConfig(arch=args.arch, precision=args.precision), clock=args.clock,
+                          model=ModelConfig(arch=args.arch, wm_target=args.wm_target, precision=args.precision), clock=args.clock,
                           allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
-                          steps=args.steps, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+                          steps=args.steps if args.steps is not None or curriculum is None else curriculum.total_steps,
+                          eval_every=args.eval_every, eval_episodes=args.eval_episodes,
                           world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, feature_refresh=args.feature_refresh,
                                                        policy_share=args.policy_share))
+    world_model_init = _world_model_init(args.world_model, config.env, config.model, action_dim)
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
-          browser_ui=not args.no_browser_ui and args.clock == "realtime")
+          browser_ui=not args.no_browser_ui and args.clock == "realtime", world_model_init=world_model_init)
     return 0
 
 
@@ -908,6 +1060,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _simulate_parser(sub)
+    _pretrain_parser(sub)
     _sweep_parser(sub)
     _report_parser(sub)
     _serve_parser(sub)

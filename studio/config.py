@@ -16,6 +16,7 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
+WM_TARGETS = ("delta", "frame")
 ERROR_MODELS = ("step", "burst")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
@@ -61,6 +62,53 @@ def _check(condition: bool, message: str) -> None:
         raise StudioError(message)
 
 
+STAGE_KEEPS = ("frozen", "learning")
+STAGE_WORLD_MODELS = ("carry", "reset")
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Stages (studio.envs.stages): the task taught one part of the action at a time."""
+
+    stages: tuple[tuple[str, int | None], ...] = ()
+    """(name, steps) per stage, in order, from the env's declared stages; steps None in a real-time
+    session, where the teacher's Next stage button moves on."""
+    keep: str = "frozen"
+    """The policy heads of finished stages: 'frozen' (never updated again) or 'learning' (each goes on
+    fitting its own stage's corrections, replayed beside the current stage's)."""
+    world_model: str = "carry"
+    """At a switch, 'carry' the world model over (the paper) or 'reset' it and its optimiser (a comparison)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "stages", tuple((str(n), None if k is None else int(k)) for n, k in self.stages))
+        _check(len(self.stages) >= 1, "--stages: give at least one stage")
+        _check(self.keep in STAGE_KEEPS, f"unknown --stage-keep {self.keep!r}: choose one of {', '.join(STAGE_KEEPS)}")
+        _check(self.world_model in STAGE_WORLD_MODELS,
+               f"unknown --stage-world-model {self.world_model!r}: choose one of {', '.join(STAGE_WORLD_MODELS)}")
+
+    @property
+    def total_steps(self) -> int | None:
+        """The steps of all stages, None where a stage has no count."""
+        counts = [k for _, k in self.stages]
+        return None if None in counts else sum(counts)
+
+    def start_steps(self) -> list[int]:
+        """The step after which each stage begins (0 for the first); stages with counts only."""
+        starts, total = [], 0
+        for _, steps in self.stages:
+            starts.append(total)
+            total += steps or 0
+        return starts
+
+
+def _without_empty_curriculum(values: dict) -> dict:
+    """A config's dict without ``curriculum`` where there is none, so runs without stages keep the
+    dicts (and sweep hashes, summary.json) they had before stages existed."""
+    if values.get("curriculum") is None:
+        values.pop("curriculum", None)
+    return values
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """The network of docs/method.md."""
@@ -81,6 +129,11 @@ class ModelConfig:
     lstm_actions: bool = True
     """Feed the executed action to the LSTM through FC1 (the paper). False feeds zeros instead, an
     ablation: the features then cannot carry the agent's own past actions."""
+    wm_target: str = "frame"
+    """What the world model's decoder outputs: 'delta', the change from the current frame to the
+    next, added to the current frame (the prediction starts as "nothing moves" and learns the
+    motion); 'frame', the next frame itself through a sigmoid (the paper's network). M-less
+    reconstructs the current frame, so it ignores this."""
     precision: str = "auto"
     """Arithmetic of the learner's passes (world-model iterations, recomputed policy features):
     'bf16' autocasts matrix products and convolutions to bfloat16 (losses and the policy head stay
@@ -91,6 +144,7 @@ class ModelConfig:
         _check(self.precision in PRECISIONS, f"unknown --precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
         _check(self.actor_memory in ("episode", "window"), "--actor-memory must be 'episode' or 'window'")
+        _check(self.wm_target in WM_TARGETS, f"unknown --wm-target {self.wm_target!r}: choose one of {', '.join(WM_TARGETS)}")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")
 
 
@@ -319,8 +373,13 @@ class SimulateConfig:
     """Extra steps before the agent acts on an update: an update made at step s reaches the actor at
     step s + 1 + actor_lag (serve's actor acts on the learner's last published snapshot: measured
     K p50 1, p90 2, p99 8); 0: the agent acts on the learner's own network."""
+    curriculum: CurriculumConfig | None = None
+    """Stages with their steps (None: the whole task at once, as the paper's other tasks)."""
 
     def __post_init__(self) -> None:
+        _check(self.curriculum is None or self.curriculum.total_steps == self.steps,
+               f"--stages: the stages' steps add up to {self.curriculum and self.curriculum.total_steps}, --steps is {self.steps}: "
+               "drop --steps or make it their sum")
         _check(self.actor_lag >= 0, f"--actor-lag must be >= 0 steps, got {self.actor_lag}")
         _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")
         _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
@@ -332,7 +391,7 @@ class SimulateConfig:
         _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return _without_empty_curriculum(dataclasses.asdict(self))
 
 
 @dataclass(frozen=True)
@@ -365,8 +424,18 @@ class ServeConfig:
     """Lockstep: end the session after this many steps (None: run until stopped)."""
     eval_every: int = 500
     eval_episodes: int = 3
+    curriculum: CurriculumConfig | None = None
+    """Stages: lockstep with each stage's steps (as simulate), real time with names only (the Next stage button)."""
 
     def __post_init__(self) -> None:
+        if self.curriculum is not None:
+            counted = self.curriculum.total_steps
+            if self.clock == "lockstep":
+                _check(counted is not None, "--stages: a lockstep session needs each stage's steps (NAME:STEPS,...)")
+                _check(self.steps in (None, counted), f"--stages: the stages' steps add up to {counted}, --steps is "
+                                                      f"{self.steps}: drop --steps or make it their sum")
+            else:
+                _check(counted is None, "--stages: a real-time session moves on with the Next stage button; give the names only")
         methods = METHODS if self.clock == "lockstep" else SERVE_METHODS
         _check(self.method in methods,
                f"unknown --method {self.method!r} for serve: choose one of {', '.join(methods)} "
@@ -380,24 +449,27 @@ class ServeConfig:
         _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return _without_empty_curriculum(dataclasses.asdict(self))
 
     def simulate_config(self) -> "SimulateConfig":
         """The `studio simulate` run a lockstep session performs (one seed, this config's)."""
-        return SimulateConfig(env=self.env, method=self.method, steps=self.steps or UNLIMITED_STEPS, seeds=(self.seed,),
+        staged = self.curriculum is not None and self.curriculum.total_steps is not None
+        steps = self.curriculum.total_steps if staged else self.steps or UNLIMITED_STEPS
+        return SimulateConfig(env=self.env, method=self.method, steps=steps, seeds=(self.seed,), curriculum=self.curriculum,
                               eval_every=self.eval_every, eval_episodes=self.eval_episodes, episode_steps=self.episode_steps,
                               model=self.model, world_model=self.world_model, dcoach=self.dcoach, imitation=self.imitation)
 
 
 def serve_config_from_dict(values: dict) -> "ServeConfig":
     """The ServeConfig a session recorded in its session.json (``ServeConfig.to_dict()``)."""
-    nested = {"model": ModelConfig, "world_model": WorldModelConfig, "dcoach": DCoachConfig, "imitation": ImitationConfig}
+    nested = {"model": ModelConfig, "world_model": WorldModelConfig, "dcoach": DCoachConfig, "imitation": ImitationConfig,
+              "curriculum": CurriculumConfig}
     known = {f.name for f in dataclasses.fields(ServeConfig)}
     if not isinstance(values, dict) or set(values) - known:
         extra = sorted(set(values) - known) if isinstance(values, dict) else values
         raise StudioError(f"the recorded config has fields this studio does not know ({extra}); resume it with the studio version that recorded it")
     try:
-        parts = {k: (nested[k](**v) if k in nested else v) for k, v in values.items()}
+        parts = {k: (nested[k](**v) if k in nested and v is not None else v) for k, v in values.items()}
         return ServeConfig(**parts)
     except TypeError as exc:
         raise StudioError(f"the recorded config does not fit this studio ({exc})") from None

@@ -35,6 +35,7 @@ class Policy:
     name: str  # what it is, for the report: "seed 0 of runs/x", "session ID"
     recorded_returns: list[float] = field(default_factory=list)  # the run's own last evaluation, if any
     seed: int | None = None  # a simulate run's seed
+    success_rates: dict = field(default_factory=dict)  # the env's (conveyor's) rates, set by evaluate()
 
 
 def load_policies(source: str, *, sessions: Path, seed: int | None = None) -> list[Policy]:
@@ -77,7 +78,8 @@ def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
         if not isinstance(saved, dict) or saved.get("format") != NETWORK_FORMAT:
             raise StudioError(f"{file} is not a studio network ({NETWORK_FORMAT})")
         try:
-            network = Network(ModelConfig(**saved["model"]), saved["action_dim"])
+            heads = tuple(tuple(dims) for dims in saved["heads"]) if "heads" in saved else None  # a run with stages
+            network = Network(ModelConfig(**saved["model"]), saved["action_dim"], heads)
             network.load_state_dict(saved["state_dict"])
         except (TypeError, RuntimeError, StudioError) as exc:
             raise StudioError(f"{file} does not fit this studio's network: {exc}") from None
@@ -137,18 +139,21 @@ class VideoWriter:
 
 
 def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[list[float], int]:
-    """The policy's returns on the first ``episodes`` evaluation seeds; the frames filmed."""
+    """The policy's returns on the first ``episodes`` evaluation seeds; the frames filmed.
+    The env's success rates, where it declares some, go to ``policy.success_rates``."""
     from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
     from studio.envs import make_env
-    from studio.simulate import evaluate_policy
+    from studio.simulate import evaluate_policy, success_rates
 
     config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
                             model=ModelConfig(actor_memory=policy.actor_memory),
                             world_model=WorldModelConfig(sequence_length=policy.sequence_length))
     env = make_env(policy.env, episode_steps=policy.episode_steps)
     writer = VideoWriter(video) if video is not None else None
+    finals: list[dict] = []
     try:
-        returns = evaluate_policy(policy.network, env, episodes, config, scene=writer)
+        returns = evaluate_policy(policy.network, env, episodes, config, scene=writer, finals=finals)
+        policy.success_rates = success_rates(env, finals)
     finally:
         env.close()
         if writer is not None:
@@ -157,10 +162,12 @@ def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[
 
 
 def report(policies: list[Policy], results: list[list[float]]) -> dict:
-    """JSON-ready: each policy's returns and, for a simulate run, its recorded last evaluation."""
+    """JSON-ready: each policy's returns, its env's success rates (if any) and, for a simulate run,
+    its recorded last evaluation."""
     rows = []
     for policy, returns in zip(policies, results):
-        row = {"policy": policy.name, "env": policy.env, "returns": returns, "return_mean": float(np.mean(returns))}
+        row = {"policy": policy.name, "env": policy.env, "returns": returns, "return_mean": float(np.mean(returns)),
+               **policy.success_rates}
         if policy.recorded_returns:
             row["recorded_returns"] = policy.recorded_returns
         rows.append(row)

@@ -21,27 +21,31 @@ from studio.config import ServeConfig
 from studio.errors import StudioError
 
 
-def make_session(config: ServeConfig, resume=None, metadata: dict | None = None):
+def make_session(config: ServeConfig, resume=None, metadata: dict | None = None, world_model_init=None):
     """A real-time TeachingSession (continuing the folder ``resume``, if given) or, with clock
-    "lockstep", a LockstepSession; ``metadata`` goes into session.json."""
+    "lockstep", a LockstepSession; ``metadata`` goes into session.json; ``world_model_init``
+    (``studio.learners.world_model_io.WorldModelInit``) is the world model a new session starts from."""
     if config.clock == "lockstep":
         if resume is not None:
             raise StudioError("a lockstep session reproduces a simulate run from its start: it cannot be resumed")
         from studio.runtime.lockstep import LockstepSession
 
-        return LockstepSession(config, metadata=metadata)
+        return LockstepSession(config, metadata=metadata, world_model_init=world_model_init)
     from studio.runtime.session import TeachingSession
 
-    return TeachingSession(config, resume=resume, metadata=metadata)
+    return TeachingSession(config, resume=resume, metadata=metadata, world_model_init=world_model_init)
 
 
-def _factory(resume):
-    """The UI's session factory: the first session resumes ``resume``; later ones are new."""
+def _factory(resume, world_model_init=None):
+    """The UI's session factory: the first session resumes ``resume``; later ones are new. New
+    sessions start from ``world_model_init`` while they fit it (a session the page starts for
+    another env starts cold, and its session.json says so)."""
     pending = [resume]
 
     def make(config: ServeConfig):
         folder, pending[0] = pending[0], None
-        return make_session(config, resume=folder)
+        init = world_model_init if world_model_init is not None and world_model_init.fits(env=config.env, model=config.model) else None
+        return make_session(config, resume=folder, world_model_init=init)
 
     return make
 
@@ -54,13 +58,13 @@ class HeadlessStudio:
     the runner makes the sessions, one per teaching phase; between them ``session`` may be None.
     """
 
-    def __init__(self, config: ServeConfig, resume=None, study: dict | None = None) -> None:
+    def __init__(self, config: ServeConfig, resume=None, study: dict | None = None, world_model_init=None) -> None:
         self.sessions_dir = config.sessions_dir
         self.study_runner = None
         self.session = None
         self._controls = []
         if study is None:
-            self._use(make_session(config, resume=resume))
+            self._use(make_session(config, resume=resume, world_model_init=world_model_init))
             return
         from studio.study.runner import StudyRunner
 
@@ -92,13 +96,18 @@ class StudioServer:
 
     ``ui.session`` is the current TeachingSession (tests and the API read it). ``host`` is where the
     API listens; the browser UI always listens on loopback (it holds the token in its page script).
-    With a ``token`` every API request and websocket must present it.
+    With a ``token`` every API request and websocket must present it. ``world_model_init``: the
+    world model new sessions start from (``studio serve --world-model``).
     """
 
     def __init__(self, config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-                 token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None) -> None:
+                 token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None,
+                 world_model_init=None) -> None:
+        if world_model_init is not None and (resume is not None or study is not None):
+            raise StudioError("--world-model starts new sessions: a resumed session keeps its checkpoint's world model, "
+                              "and a study pins its sessions' settings in the study file")
         self.config, self.host, self.port, self.api_port, self.token = config, host, port, api_port, token
-        self.resume, self.study = resume, study
+        self.resume, self.study, self.world_model_init = resume, study, world_model_init
         self.browser_ui = browser_ui and config.clock == "realtime"
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
         self.ui = None
@@ -119,11 +128,12 @@ class StudioServer:
             from studio.ui.app import StudioApp
 
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
-                self.ui = StudioApp(session_factory=make_session if self.study else _factory(self.resume), config=self.config,
+                self.ui = StudioApp(session_factory=make_session if self.study else _factory(self.resume, self.world_model_init),
+                                    config=self.config,
                                     host=self.ui_host, port=self.port, api_port=self.api_port, api_token=self.token,
                                     study=self.study)
         else:
-            self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study)
+            self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study, world_model_init=self.world_model_init)
         try:
             origins = [f"http://{host}:{self.port}" for host in ("127.0.0.1", "localhost")] if self.browser_ui else []
             self.api = ApiServer(create_app(self.ui, token=self.token, page_origins=origins), host=self.host, port=self.api_port)
@@ -173,14 +183,15 @@ def is_loopback(host: str) -> bool:
 
 
 def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-          token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None) -> None:
+          token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None,
+          world_model_init=None) -> None:
     """Run until SIGINT/SIGTERM (or, lockstep with ``steps``, until they are done); the session is
-    closed (and its folder completed) on the way out."""
+    closed (and its folder completed) on the way out. New sessions start from ``world_model_init``."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui,
-                      resume=resume, study=study) as server:
+                      resume=resume, study=study, world_model_init=world_model_init) as server:
         if study is not None:
             runner = server.ui.study_runner
             where = f"open {server.url}" if server.browser_ui else f"the API on {server.api_url} (GET /api/study, POST /api/study/answer)"

@@ -45,8 +45,10 @@ import torch
 from studio.buffers import History
 from studio.config import SimulateConfig, WorldModelConfig
 from studio.envs import ImageObservation, make_env
+from studio.envs.stages import Curriculum, curriculum_for, mask_feedback
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.learners.world_model import PredictionQuality
+from studio.learners.world_model_io import WorldModelInit
 from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Actor, Network
 from studio.threads import keep_freed_memory
@@ -80,11 +82,13 @@ def make_actor(network: Network, config: SimulateConfig) -> Actor:
 
 def evaluate_policy(network: Network, env: ImageObservation, episodes: int, config: SimulateConfig,
                     scene: Callable[[np.ndarray], None] | None = None,
-                    quality: PredictionQuality | None = None) -> list[float]:
+                    quality: PredictionQuality | None = None, finals: list[dict] | None = None,
+                    adjust: Callable[[np.ndarray], np.ndarray] | None = None) -> list[float]:
     """Returns of the policy acting alone (fresh LSTM state each episode) on the fixed seeds.
     ``scene``, if given, receives the full-colour scene after each reset and after each step;
     ``quality`` collects the world model's predictions of these held-out frames (the returns are
-    the same with or without it)."""
+    the same with or without it); ``finals``, if given, gets each episode's last info; ``adjust``
+    turns the policy's action into the executed one (a stage's held dims, ``Curriculum.apply``)."""
     actor = make_actor(network, config)
     returns = []
     for k in range(episodes):
@@ -95,8 +99,10 @@ def evaluate_policy(network: Network, env: ImageObservation, episodes: int, conf
         total, done = 0.0, False
         while not done:
             action = actor.act(obs)
+            if adjust is not None:
+                action = adjust(action)
             previous = obs
-            obs, reward, terminated, truncated, _ = env.step(action)
+            obs, reward, terminated, truncated, info = env.step(action)
             predicted = actor.commit(action, predict=quality is not None)
             if quality is not None:
                 quality.add(previous, predicted, obs)
@@ -105,18 +111,35 @@ def evaluate_policy(network: Network, env: ImageObservation, episodes: int, conf
             total += reward
             done = terminated or truncated
         returns.append(total)
+        if finals is not None:
+            finals.append(info)
     return returns
 
 
-def _evaluation(network: Network, env: ImageObservation, config: SimulateConfig, step: int) -> dict:
-    """One point of the curve: the returns and the prediction quality on the evaluation episodes."""
+def success_rates(env: ImageObservation, finals: list[dict]) -> dict:
+    """The rates the env declares in ``metadata["success_rates"]`` (name -> (numerator, denominator),
+    two info counters that add up within an episode; conveyor: orange selection, pear rejection),
+    pooled over the episodes' last infos. None where nothing was counted; {} for other envs."""
+    rates = {}
+    for name, (numerator, denominator) in env.metadata.get("success_rates", {}).items():
+        total = sum(info.get(denominator, 0) for info in finals)
+        rates[name] = float(sum(info.get(numerator, 0) for info in finals) / total) if total else None
+    return rates
+
+
+def _evaluation(network: Network, env: ImageObservation, config: SimulateConfig, step: int,
+                adjust: Callable[[np.ndarray], np.ndarray] | None = None) -> dict:
+    """One point of the curve: the returns, the prediction quality and the env's success rates
+    (``success_rates``, only where the env declares some) on the evaluation episodes."""
     quality = PredictionQuality(reconstructs=config.model.arch == "mless")
-    returns = evaluate_policy(network, env, config.eval_episodes, config, quality=quality)
-    return {"step": step, "returns": returns, **quality.losses()}
+    finals: list[dict] = []
+    returns = evaluate_policy(network, env, config.eval_episodes, config, quality=quality, finals=finals, adjust=adjust)
+    rates = success_rates(env, finals)
+    return {"step": step, "returns": returns, **quality.losses(), **({"success_rates": rates} if rates else {})}
 
 
 def preview_predictions(network: Network, env: ImageObservation, config: SimulateConfig, frames: int = 8,
-                        every: int = 6) -> np.ndarray:
+                        every: int = 6, adjust: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
     """Real next frames and the world model's predictions of them along an evaluation episode.
 
     Returns:
@@ -127,6 +150,8 @@ def preview_predictions(network: Network, env: ImageObservation, config: Simulat
     real, predicted = [obs], [obs]  # the first column: the start frame, twice
     for t in range(frames * every):
         action = actor.act(obs)
+        if adjust is not None:
+            action = adjust(action)
         guess = actor.commit(action, predict=True)
         obs, _, terminated, truncated, _ = env.step(action)
         if t % every == every - 1:
@@ -202,6 +227,15 @@ class BackgroundWorldModel:
                 for acting, trained in zip(self.network.world_model_parameters(), self.shadow.world_model_parameters()):
                     acting.copy_(trained)
 
+    def reinitialise(self, seed: int) -> None:
+        """Wait for the chunk under way, then draw the world model afresh in both copies, with a new
+        optimiser (``WorldModelTrainer.reinitialise``)."""
+        self.sync()
+        self.trainer.reinitialise(seed)
+        with torch.no_grad():
+            for acting, trained in zip(self.network.world_model_parameters(), self.shadow.world_model_parameters()):
+                acting.copy_(trained)
+
     def close(self) -> None:
         self._jobs.put(None)
         self._thread.join()
@@ -270,15 +304,25 @@ class SeedRun:
     end), ``obs``, ``curve`` (the evaluations so far), ``episodes`` (finished training episodes).
     """
 
-    def __init__(self, config: SimulateConfig, seed: int) -> None:
+    def __init__(self, config: SimulateConfig, seed: int, world_model_init: WorldModelInit | None = None) -> None:
         torch.set_num_threads(1)
         keep_freed_memory()
         torch.manual_seed(seed)
         self.config, self.seed = config, seed
         self.started = time.perf_counter()
         self.env = make_env(config.env, episode_steps=config.episode_steps)
-        self.eval_env = make_env(config.env, episode_steps=config.episode_steps)
-        self.network = Network(config.model, self.env.action_dim)
+        # stages (studio.envs.stages): stage k runs until step stage_ends[k], in its env and with its heads
+        self.curriculum: Curriculum | None = None
+        self.stage, self.stage_ends = 0, [config.steps]
+        if config.curriculum is not None:
+            self.curriculum = curriculum_for(self.env, config.curriculum.stages)
+            self.stage_ends = [start + k for start, (_, k) in zip(config.curriculum.start_steps(), config.curriculum.stages)]
+            self.env.close()
+            self.env = self._stage_env()
+        self.eval_env = self._stage_env()
+        self.network = Network(config.model, self.env.action_dim, self.curriculum.heads if self.curriculum else None)
+        if world_model_init is not None:  # the world model from a file; the policy from this seed, as a cold start's
+            world_model_init.apply(self.network, env=config.env)
         wm_config = config.world_model
         self.world_model = BackgroundWorldModel(network=self.network, config=wm_config, rng=np.random.default_rng([seed, 1]))
         self.learner = make_learner(config.method, network=self.network, dcoach=config.dcoach, imitation=config.imitation,
@@ -292,7 +336,7 @@ class SeedRun:
         self.actor = make_actor(self.acting, config)
         self.history = History(wm_config.sequence_length, self.env.action_dim)
         self.continuous = wm_config.schedule == "continuous"
-        self.curve = [{**_evaluation(self.network, self.eval_env, config, 0), "mistakes": 0}]
+        self.curve = [{**self._evaluate(0), "mistakes": 0, "feedback_steps": 0}]
         self.episodes: list[dict] = []
         self.mistakes = 0  # answers the teacher said were mistakes (Correction.erred), in all
         self._mistakes_at_evaluation = 0
@@ -300,6 +344,45 @@ class SeedRun:
         self.episode_return, self.episode_feedback = 0.0, 0
         self.agent_action: np.ndarray | None = None
         self.obs = self._start_episode(seed)
+
+    # -- stages --------------------------------------------------------------------------
+    @property
+    def taught(self) -> np.ndarray | None:
+        """(A,) bool: the dims the current stage teaches (None without stages: all of them)."""
+        return None if self.curriculum is None else self.curriculum.taught(self.stage)
+
+    @property
+    def stage_name(self) -> str | None:
+        return None if self.curriculum is None else self.curriculum.stages[self.stage].name
+
+    def _adjust(self, action: np.ndarray) -> np.ndarray:
+        """The policy's action as the current stage executes it (held dims held)."""
+        return action if self.curriculum is None else self.curriculum.apply(action, self.stage)
+
+    def _stage_env(self) -> ImageObservation:
+        options = None if self.curriculum is None else self.curriculum.stages[self.stage].env_options
+        return make_env(self.config.env, episode_steps=self.config.episode_steps, options=options)
+
+    def _evaluate(self, step: int) -> dict:
+        point = _evaluation(self.network, self.eval_env, self.config, step, adjust=self._adjust if self.curriculum else None)
+        return point if self.curriculum is None else {**point, "stage": self.stage_name}
+
+    def _enter_stage(self, stage: int) -> int:
+        """Stage ``stage`` begins (between two episodes): its heads, its world model, its env.
+        Returns the seed its first episode resets with (a re-made env starts a fresh stream)."""
+        before = self.curriculum.stages[self.stage].env_options
+        self.stage = stage
+        self.learner.enter_stage(stage, keep=self.config.curriculum.keep)
+        if self.config.curriculum.world_model == "reset":
+            self.world_model.reinitialise(int(np.random.SeedSequence([self.seed, 4, stage]).generate_state(1)[0]))
+            if self.config.actor_lag:
+                self._snapshots.clear()
+                self.acting.load_state_dict(self.network.state_dict())
+        if self.curriculum.stages[stage].env_options != before:
+            self.env.close()
+            self.eval_env.close()
+            self.env, self.eval_env = self._stage_env(), self._stage_env()
+        return int(np.random.SeedSequence([self.seed, 5, stage]).generate_state(1)[0])
 
     def _start_episode(self, reset_seed: int | None) -> np.ndarray:
         obs, info = self.env.reset(seed=reset_seed)
@@ -326,7 +409,7 @@ class SeedRun:
         if self.config.actor_lag:
             while self._snapshots and self._snapshots[0][0] < self.step - self.config.actor_lag:
                 self.acting.load_state_dict(self._snapshots.popleft()[1], assign=True)
-        self.agent_action = self.actor.act(self.obs)
+        self.agent_action = self._adjust(self.actor.act(self.obs))
         return self.agent_action
 
     def finish_step(self, correction: Correction) -> dict:
@@ -334,6 +417,9 @@ class SeedRun:
         ``reward``, ``gave``, ``episode_end``: the finished episode's row or None, ``terminal``: its
         last observation and how it ended, ``evaluated``: the new evaluation point or None)."""
         step, agent_action = self.step, self.agent_action
+        if self.curriculum is not None:  # the keys of dims this stage does not teach do nothing
+            h, action = mask_feedback(correction.h, correction.action, self.taught, agent_action)
+            correction = correction._replace(h=h, action=action)
         executed = self.learner.executed_action(agent_action, correction.action, step - 1)
         frames, actions, valid = self.history.snapshot()
         self.learner.update(PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action))
@@ -350,8 +436,10 @@ class SeedRun:
         self.obs, self.state = obs, info["state"]
         episode_end = evaluated = None
         terminal = None
-        if terminated or truncated:
-            terminal = {"obs": obs, "terminated": bool(terminated), "truncated": bool(truncated)}
+        # a stage's last step ends the episode under way: the next stage begins with a new one
+        switching = step == self.stage_ends[self.stage] and self.stage + 1 < len(self.stage_ends)
+        if terminated or truncated or switching:
+            terminal = {"obs": obs, "terminated": bool(terminated), "truncated": bool(truncated or not terminated)}
             episode_end = {"step": step, "return": self.episode_return, "feedback_steps": self.episode_feedback}
             self.episodes.append(episode_end)
             self.learner.end_episode()
@@ -359,14 +447,24 @@ class SeedRun:
                 self.world_model.submit(self.config.world_model.episode_end_iterations, margin=0)
                 self._sync_world_model()
             self.episode_return, self.episode_feedback = 0.0, 0
-            self.obs = self._start_episode(None)
-        if step % self.config.eval_every == 0 or step == self.config.steps:
-            evaluated = {**_evaluation(self.network, self.eval_env, self.config, step),
-                         "mistakes": self.mistakes - self._mistakes_at_evaluation}  # since the last evaluation
-            self._mistakes_at_evaluation = self.mistakes
-            self.curve.append(evaluated)
+            reset_seed = None
+            if switching:  # the stage's end figures, in its own settings, before the next one begins
+                evaluated = self._evaluated(step)
+                reset_seed = self._enter_stage(self.stage + 1)
+            self.obs = self._start_episode(reset_seed)
+        if evaluated is None and (step % self.config.eval_every == 0 or step == self.config.steps):
+            evaluated = self._evaluated(step)
         return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end,
                 "terminal": terminal, "evaluated": evaluated}
+
+    def _evaluated(self, step: int) -> dict:
+        """An evaluation point of the curve, with the teacher's figures since the last one."""
+        evaluated = {**self._evaluate(step),
+                     "mistakes": self.mistakes - self._mistakes_at_evaluation,  # since the last evaluation
+                     "feedback_steps": self.learner.feedback_steps}  # since the start
+        self._mistakes_at_evaluation = self.mistakes
+        self.curve.append(evaluated)
+        return evaluated
 
     def _sync_world_model(self) -> None:
         """Take the trained world-model weights; the policy's cached features age by their iterations."""
@@ -379,7 +477,7 @@ class SeedRun:
         final = {k: v.detach().clone() for k, v in self.network.state_dict().items()}
         self._sync_world_model()
         self.world_model.close()
-        preview = preview_predictions(self.network, self.eval_env, self.config)
+        preview = preview_predictions(self.network, self.eval_env, self.config, adjust=self._adjust if self.curriculum else None)
         self.env.close()
         self.eval_env.close()
         return {
@@ -395,18 +493,21 @@ class SeedRun:
             "wm_last_loss": self.world_model.trainer.last_loss,
             "wall_seconds": time.perf_counter() - self.started,
             "preview": preview,
-            "network": {"state_dict": final, "action_dim": self.env.action_dim},
+            "network": {"state_dict": final, "action_dim": self.env.action_dim,
+                        **({"heads": self.curriculum.heads} if self.curriculum else {})},
         }
 
 
-def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None) -> dict:
-    """Train one seed with the simulated teacher; returns its evaluation curve and counters."""
-    run = SeedRun(config, seed)
+def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None,
+             world_model_init: WorldModelInit | None = None) -> dict:
+    """Train one seed with the simulated teacher; returns its evaluation curve and counters.
+    ``world_model_init``: the world model it starts from (None: from nothing, as the paper)."""
+    run = SeedRun(config, seed, world_model_init)
     teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
                                rng=np.random.default_rng([seed, 3]), method=config.method)
     while not run.done:
         agent_action = run.begin_step()
-        outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1))
+        outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1, run.taught))
         if outcome["episode_end"] is not None:
             teacher.reset()
         if progress is not None and run.step % PROGRESS_EVERY == 0:
@@ -427,8 +528,8 @@ def _init_worker(queue) -> None:
     torch.set_num_threads(1)
 
 
-def _run_seed_in_worker(config: SimulateConfig, seed: int) -> dict:
-    return run_seed(config, seed, progress=_progress_queue.put)
+def _run_seed_in_worker(config: SimulateConfig, seed: int, world_model_init: WorldModelInit | None) -> dict:
+    return run_seed(config, seed, progress=_progress_queue.put, world_model_init=world_model_init)
 
 
 def _references_in_worker(config: SimulateConfig) -> dict:
@@ -436,8 +537,10 @@ def _references_in_worker(config: SimulateConfig) -> dict:
     return reference_returns(config)
 
 
-def run(config: SimulateConfig, *, show_progress: bool = True) -> tuple[dict, list[dict]]:
-    """Run every seed (in ``config.workers`` processes) and the reference policies."""
+def run(config: SimulateConfig, *, show_progress: bool = True,
+        world_model_init: WorldModelInit | None = None) -> tuple[dict, list[dict]]:
+    """Run every seed (in ``config.workers`` processes) and the reference policies; every seed's
+    world model starts from ``world_model_init`` where one is given."""
     from tqdm import tqdm
 
     started = time.perf_counter()
@@ -446,7 +549,7 @@ def run(config: SimulateConfig, *, show_progress: bool = True) -> tuple[dict, li
                disable=not show_progress, file=sys.stderr, smoothing=0.05)
     if config.workers == 1:
         references = reference_returns(config)
-        results = [run_seed(config, seed, progress=bar.update) for seed in config.seeds]
+        results = [run_seed(config, seed, progress=bar.update, world_model_init=world_model_init) for seed in config.seeds]
     else:
         context = multiprocessing.get_context("spawn")
         queue = context.Manager().Queue()
@@ -454,7 +557,7 @@ def run(config: SimulateConfig, *, show_progress: bool = True) -> tuple[dict, li
             max_workers=config.workers, mp_context=context, initializer=_init_worker, initargs=(queue,)
         ) as pool:
             ref_future = pool.submit(_references_in_worker, config)
-            futures = [pool.submit(_run_seed_in_worker, config, seed) for seed in config.seeds]
+            futures = [pool.submit(_run_seed_in_worker, config, seed, world_model_init) for seed in config.seeds]
             pending = set(futures) | {ref_future}
             while pending:
                 done, pending = concurrent.futures.wait(pending, timeout=0.2)
@@ -467,7 +570,8 @@ def run(config: SimulateConfig, *, show_progress: bool = True) -> tuple[dict, li
             references = ref_future.result()
             results = [f.result() for f in futures]
     bar.close()
-    summary = summarize(config, references, results, time.perf_counter() - started)
+    summary = summarize(config, references, results, time.perf_counter() - started,
+                        world_model_init=world_model_init.record() if world_model_init is not None else None)
     return summary, results
 
 
@@ -485,8 +589,12 @@ def _mean_of(values) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def summarize(config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float) -> dict:
+def summarize(config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float,
+              world_model_init: dict | None = None) -> dict:
+    """summary.json's fields. ``world_model_init``: the record (``WorldModelInit.record``) of the world
+    model the seeds started from, None for a cold start."""
     oracle, random = references["oracle_return"], references["random_return"]
+    rate_names = list(results[0]["curve"][0].get("success_rates", {}))  # the env's, in its order
 
     curve = []
     for i, point in enumerate(results[0]["curve"]):
@@ -500,7 +608,10 @@ def summarize(config: SimulateConfig, references: dict, results: list[dict], wal
             "normalized_min": float(normalize(per_seed.min(), references)),
             "normalized_max": float(normalize(per_seed.max(), references)),
             "mistakes_mean": float(np.mean([r["curve"][i].get("mistakes", 0) for r in results])),
+            "feedback_steps_mean": _mean_of(r["curve"][i].get("feedback_steps") for r in results),
             **{name: _mean_of(r["curve"][i].get(name) for r in results) for name in QUALITY_FIELDS},
+            **{name: _mean_of(r["curve"][i]["success_rates"][name] for r in results) for name in rate_names},
+            **({"stage": point["stage"]} if "stage" in point else {}),
         })
     total_steps = config.steps * len(results)
     seed_seconds = sum(r["wall_seconds"] for r in results)
@@ -518,6 +629,8 @@ def summarize(config: SimulateConfig, references: dict, results: list[dict], wal
         "feedback_steps_mean": float(np.mean([r["feedback_steps"] for r in results])),
         "mistakes_mean": float(np.mean([r.get("mistakes", 0) for r in results])),
         **{name: curve[-1][name] for name in QUALITY_FIELDS},
+        "success_rates": rate_names,  # each a field here (the last evaluation's) and in every curve point
+        **{name: curve[-1][name] for name in rate_names},
         "wm_updates_per_step": float(sum(r["wm_updates"] for r in results) / total_steps),
         "wall_seconds": wall_seconds,
         "steps_per_second": float(total_steps / seed_seconds),
@@ -525,8 +638,24 @@ def summarize(config: SimulateConfig, references: dict, results: list[dict], wal
         "eval_every": config.eval_every,
         "workers": config.workers,
         "config": config.to_dict(),
+        "world_model_init": world_model_init,
+        **({"stages": stage_summaries(config, curve, rate_names)} if config.curriculum is not None else {}),
         "torch": torch.__version__,
     }
+
+
+def stage_summaries(config: SimulateConfig, curve: list[dict], rate_names: list[str]) -> list[dict]:
+    """summary.json's ``stages``: each stage's name, steps, the step it starts after, and its end
+    figures (the seeds' mean return, normalised return and success rates at its last step,
+    evaluated with its own settings)."""
+    by_step = {point["step"]: point for point in curve}
+    keep = ("step", "return_mean", "return_min", "return_max", "normalized_mean", *rate_names)
+    stages = []
+    for start, (name, steps) in zip(config.curriculum.start_steps(), config.curriculum.stages):
+        end = by_step.get(start + steps)
+        stages.append({"name": name, "steps": steps, "start_step": start,
+                       "end": None if end is None else {k: end.get(k) for k in keep}})
+    return stages
 
 
 def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
@@ -558,7 +687,10 @@ def save_network(path: Path, state: dict, summary: dict, result: dict) -> None:
                 "oracle": config["oracle"], "method": config["method"], "seed": int(result["seed"]),
                 "steps": int(config["steps"]), "eval_episodes": int(config["eval_episodes"]),
                 "sequence_length": int(config["world_model"]["sequence_length"]),
-                "last_returns": [float(x) for x in result["curve"][-1]["returns"]]}, path)
+                "last_returns": [float(x) for x in result["curve"][-1]["returns"]],
+                # with stages: the heads' dims and the stages (the last one's settings are how it acts)
+                **({"heads": [list(dims) for dims in state["heads"]], "stages": [list(stage) for stage in config["curriculum"]["stages"]]}
+                   if "heads" in state else {})}, path)
 
 
 def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:
@@ -574,7 +706,8 @@ def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:
 
 
 def plot_curves(path: Path, summaries: list[dict], title: str | None = None, names: list[str] | None = None) -> None:
-    """Mean return with a min-max band across seeds, per run; oracle and random as lines.
+    """Mean return with a min-max band across seeds, per run; oracle and random as lines. Where the
+    first run's env has success rates (``success_rates``), a second panel shows their means.
 
     ``names``: a legend name per run (default: method / arch), for runs that share both.
     """
@@ -583,7 +716,12 @@ def plot_curves(path: Path, summaries: list[dict], title: str | None = None, nam
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    rate_names = summaries[0].get("success_rates") or []
+    if rate_names:
+        fig, (ax, rates_ax) = plt.subplots(2, 1, figsize=(7, 6.6), dpi=120, sharex=True, height_ratios=(3, 2))
+        _plot_rates(rates_ax, summaries, rate_names, names)
+    else:
+        fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     for k, summary in enumerate(summaries):
         steps = [p["step"] for p in summary["curve"]]
         name = names[k] if names else f"{summary['method']} / {summary['arch']}"
@@ -593,7 +731,8 @@ def plot_curves(path: Path, summaries: list[dict], title: str | None = None, nam
     first = summaries[0]
     ax.axhline(first["oracle_return"], color="tab:green", ls="--", lw=1.2, label="oracle teacher")
     ax.axhline(first["random_return"], color="tab:gray", ls=":", lw=1.2, label="random policy")
-    ax.set_xlabel("environment steps")
+    if not rate_names:
+        ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return")
     ax.set_title(title or f"{first['env']}: learning from pixels with a simulated teacher")
     minutes = ax.secondary_xaxis("top", functions=(lambda s: s / CONTROL_HZ / 60, lambda m: m * CONTROL_HZ * 60))
@@ -603,3 +742,19 @@ def plot_curves(path: Path, summaries: list[dict], title: str | None = None, nam
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def _plot_rates(ax, summaries: list[dict], rate_names: list[str], names: list[str] | None) -> None:
+    """Each run's mean success rates against steps, one line style per rate."""
+    styles = ("-", "--", ":", "-.")
+    for k, summary in enumerate(summaries):
+        name = names[k] if names else f"{summary['method']} / {summary['arch']}"
+        steps = [p["step"] for p in summary["curve"]]
+        for rate, style in zip(rate_names, styles * len(rate_names)):
+            values = [np.nan if p.get(rate) is None else p[rate] for p in summary["curve"]]
+            ax.plot(steps, values, ls=style, lw=1.6, color=f"C{k}", label=f"{name}: {rate.replace('_', ' ')}")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation rate")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=7)

@@ -95,7 +95,8 @@ class ScriptedTeacher:
             self.episode = message.get("episode")
             self.teacher.reset()
         self.mirror.set_state(message["state"])
-        correction = self.teacher.correct(self.mirror, np.asarray(message["agent_action"], np.float32), step - 1)
+        taught = np.asarray(message["taught"], bool) if "taught" in message else None  # a stage's dims (stages)
+        correction = self.teacher.correct(self.mirror, np.asarray(message["agent_action"], np.float32), step - 1, taught)
         if correction.action is not None:
             answer = {"type": "action", "step": step, "action": [float(a) for a in correction.action]}
         elif np.any(correction.h != 0):

@@ -130,6 +130,9 @@ def create_app(studio, token: str | None = None, page_origins: list[str] | None 
                   "learner": session.learner.stats() if hasattr(session.learner, "stats") else None,
                   "prediction_quality": session.prediction_quality,
                   "threads": {t.name: t.native_id for t in threading.enumerate()}}
+        stage = getattr(session, "stage_info", None)
+        if stage is not None:  # with stages: the current one (studio.envs.stages)
+            status["stage"] = stage
         if session.config.clock == "lockstep":
             status.update(evaluations=session.evaluations, finished=session.finished.is_set(),
                           waiting_for_teacher=session.waiting_for_teacher, steps=session.config.steps)

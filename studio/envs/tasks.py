@@ -5,6 +5,7 @@
 | pendulum    | Pendulum-v1, starts hanging (docs/method.md)  | 400     | 500x500                  |
 | mountaincar | MountainCarContinuous-v0, car drawn 2x size  | 400     | 400x600, cols 80:-80     |
 | carracing   | CarRacing-v3, no zoom-in at the start        | 1000    | 96x96, rows 48: gray 127 |
+| conveyor    | the orange selector, simulated (conveyor.py) | 600     | 420x240, rows :240       |
 
 Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 """
@@ -20,11 +21,12 @@ from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_Mo
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
 from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
+from studio.envs.conveyor import Conveyor, crop_camera_window
 from studio.envs.wrappers import ImageObservation
 from studio.errors import StudioError
 from studio.plugins import import_user_module
 
-EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000}
+EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000, "conveyor": 600}
 TASKS = tuple(EPISODE_STEPS)
 
 
@@ -134,6 +136,7 @@ def physics_state(env) -> np.ndarray:
 gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum, max_episode_steps=EPISODE_STEPS["pendulum"])
 gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar, max_episode_steps=EPISODE_STEPS["mountaincar"])
 gym.register("studio/FixedZoomCarRacing-v0", entry_point=FixedZoomCarRacing, max_episode_steps=EPISODE_STEPS["carracing"])
+gym.register("studio/Conveyor-v0", entry_point=Conveyor, max_episode_steps=EPISODE_STEPS["conveyor"])
 
 # task name -> (registered id, ImageObservation keywords)
 _VARIANTS = {
@@ -141,18 +144,21 @@ _VARIANTS = {
     "mountaincar": ("studio/BigCarMountainCar-v0", {"frame_transform": _crop_mountaincar, "true_state": physics_state}),
     "carracing": ("studio/FixedZoomCarRacing-v0",
                   {"frame_source": "obs", "frame_transform": occlude_bottom_half, "true_state": car_state}),
+    # the observation is the state vector: info["state"] by default, and Conveyor.set_state for the mirror
+    "conveyor": ("studio/Conveyor-v0", {"frame_transform": crop_camera_window}),
 }
 
 
-def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation:
-    """Build the image-observation env for a task name or any gymnasium id.
+def make_env(name: str, *, episode_steps: int | None = None, options: dict | None = None) -> ImageObservation:
+    """Build the image-observation env for a task name or any gymnasium id. ``options``: keywords
+    for the env's constructor (``gym.make``), e.g. a stage's ``env_options``.
 
     Raises:
         StudioError: unknown id, no ``rgb_array`` rendering, or a non-Box action space.
     """
     if name in _VARIANTS:
         env_id, wrapper_options = _VARIANTS[name]
-        env = gym.make(env_id, render_mode="rgb_array", max_episode_steps=episode_steps or EPISODE_STEPS[name])
+        env = gym.make(env_id, render_mode="rgb_array", max_episode_steps=episode_steps or EPISODE_STEPS[name], **(options or {}))
         return ImageObservation(env, **wrapper_options)
     if ":" in name:  # module:EnvName-v0 -- importing the module registers the env
         module, _, env_id = name.partition(":")
@@ -174,6 +180,7 @@ def make_env(name: str, *, episode_steps: int | None = None) -> ImageObservation
     if not episode_steps and spec.max_episode_steps is None:
         raise StudioError(f"env {name!r} has no time limit: pass --episode-steps N so that episodes end")
     kwargs = {"max_episode_steps": episode_steps} if episode_steps else {}
+    kwargs.update(options or {})
     try:
         env = gym.make(name, render_mode="rgb_array", **kwargs)
     except Exception as exc:  # user code: any error in it is bad input, not a crash

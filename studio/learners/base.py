@@ -71,6 +71,11 @@ class Learner:
         # them then, so the actor does not wait for the replays (not saved with the learner)
         self.on_correction_fitted: Callable[[], None] = _nothing
         self.last_loss = float("nan")
+        # stages (``network.heads``): the current stage's head learns from ``buffer``; the kept heads of
+        # earlier stages (``enter_stage(keep="learning")``) from their own stages' buffers
+        self.stage = 0
+        self.kept: tuple[int, ...] = ()
+        self.stage_buffers: list[FeedbackBuffer] = []
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
@@ -79,8 +84,34 @@ class Learner:
 
     def __setstate__(self, state: dict) -> None:
         # checkpoints written before the feature cache lack its counters
-        defaults = {"feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0}
+        defaults = {"feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0,
+                    "stage": 0, "kept": (), "stage_buffers": []}
         self.__dict__.update({**defaults, **state, "may_replay": _always, "on_correction_fitted": _nothing})
+
+    @property
+    def trained_heads(self) -> tuple[int, ...] | None:
+        """The stage heads the optimiser updates (None without stages: the one head)."""
+        return None if self.network.heads is None else (self.stage, *self.kept)
+
+    def _make_optimizer(self, parameters: list) -> torch.optim.Optimizer:
+        """The rule's optimiser over ``parameters``."""
+        raise NotImplementedError
+
+    def enter_stage(self, stage: int, *, keep: str = "frozen") -> None:
+        """From now on train stage ``stage``'s head on a fresh buffer of that stage's corrections.
+        The heads of the stages before it stay frozen, or (``keep="learning"``) go on learning from
+        their own buffers, a mini-batch of those beside each update. Cached features are dropped."""
+        if self.network.heads is None:
+            raise ValueError("enter_stage needs a network with stage heads")
+        self.stage_buffers = self.stage_buffers or [self.buffer]
+        while len(self.stage_buffers) <= stage:
+            self.stage_buffers.append(self.buffer.empty_like())
+        self.stage = stage
+        self.buffer = self.stage_buffers[stage]
+        self.kept = tuple(range(stage)) if keep == "learning" else ()
+        for buffer in self.stage_buffers:
+            buffer.features_at[:] = -1
+        self.optimizer = self._make_optimizer(self.network.policy_parameters(self.trained_heads))
 
     def executed_action(self, agent_action: np.ndarray, teacher_action: np.ndarray | None, step: int) -> np.ndarray:
         """The action the env receives: the teacher's where it intervenes, else the agent's."""
@@ -107,7 +138,7 @@ class Learner:
         with torch.no_grad():
             return self.network.policy_state(batch.frames, batch.actions, batch.valid)
 
-    def states(self, indices: np.ndarray) -> torch.Tensor:
+    def states(self, indices: np.ndarray, buffer: FeedbackBuffer | None = None) -> torch.Tensor:
         """s_t of the stored samples ``indices``, from the buffer's cache where it is fresh.
 
         A cached s_t is recomputed (all stale rows in one batched pass) once the world model has
@@ -115,7 +146,7 @@ class Learner:
         after any change, which is exactly the paper's recompute-every-time. DPL, whose policy
         loss trains the encoder and LSTM, always recomputes with gradients.
         """
-        buffer = self.buffer
+        buffer = self.buffer if buffer is None else buffer
         if self.network.policy_reaches_world_model:
             return self.policy_states(buffer.batch(indices))
         at = buffer.features_at[indices]
@@ -130,9 +161,25 @@ class Learner:
         return torch.from_numpy(buffer.features[indices])
 
     def _loss(self, indices: np.ndarray) -> torch.Tensor:
-        """0.5 * MSE(pi(s_t), label) on stored samples; a rule may fit another loss."""
-        prediction = self.network.policy(self.states(indices))
-        return 0.5 * torch.mean((prediction - torch.from_numpy(self.buffer.targets[indices])) ** 2)
+        """The rule's loss (``_head_loss``) on stored samples. With stages: the current stage's head
+        on its dims, plus each kept head on as many samples of its own stage's buffer."""
+        if self.network.heads is None:
+            return self._head_loss(self.network.policy, self.states(indices), torch.from_numpy(self.buffer.targets[indices]))
+        loss, buffers = None, self.stage_buffers or [self.buffer]
+        for head in (self.stage, *self.kept):
+            buffer = buffers[head]
+            rows = indices if head == self.stage else buffer.sample_indices(len(indices)) if len(buffer) else None
+            if rows is None:
+                continue
+            dims = list(self.network.policy.dims[head])
+            part = self._head_loss(self.network.policy.heads[head], self.states(rows, buffer),
+                                   torch.from_numpy(buffer.targets[rows][:, dims]))
+            loss = part if loss is None else loss + part
+        return loss
+
+    def _head_loss(self, head: torch.nn.Module, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+        """0.5 * MSE(head(s_t), label); a rule may fit another loss."""
+        return 0.5 * torch.mean((head(states) - targets) ** 2)
 
     def _replay(self, batch: int) -> None:
         """One update on a mini-batch from the buffer, unless the scheduler declines it."""

@@ -37,7 +37,10 @@ class DCoach(Learner):
         self.config = config
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
                                      feature_units=network.config.state_units)
-        self.optimizer = torch.optim.SGD(network.policy_parameters(), lr=config.learning_rate)
+        self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
+
+    def _make_optimizer(self, parameters: list) -> torch.optim.Optimizer:
+        return torch.optim.SGD(parameters, lr=self.config.learning_rate)
 
     def _replay_batch(self) -> None:
         if len(self.buffer) >= self.config.replay_start:

@@ -36,23 +36,25 @@ class HGDAgger(Learner):
         self.rng = rng
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
                                      feature_units=network.config.state_units)
-        optimizer = torch.optim.Adam if config.optimizer == "adam" else torch.optim.SGD
-        self.optimizer = optimizer(network.policy_parameters(), lr=config.learning_rate)
+        self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
         self._budget = 0.0
+
+    def _make_optimizer(self, parameters: list) -> torch.optim.Optimizer:
+        optimizer = torch.optim.Adam if self.config.optimizer == "adam" else torch.optim.SGD
+        return optimizer(parameters, lr=self.config.learning_rate)
 
     def label(self, step: PolicyStep) -> np.ndarray | None:
         """The label this step adds to D: the teacher's action where it intervened."""
         return step.teacher_action
 
-    def _loss(self, indices: np.ndarray) -> torch.Tensor:
+    def _head_loss(self, head: torch.nn.Module, states: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
         """'action' loss: the base's 0.5 * MSE on the tanh output. 'preactivation': 0.5 * MSE
         between FC7's pre-tanh output and atanh of the label clipped to +-LABEL_LIMIT, whose
         gradient does not vanish where the output is saturated on the wrong side."""
         if self.config.loss == "action":
-            return super()._loss(indices)
-        preactivation = self.network.policy.preactivation(self.states(indices))
-        target = torch.atanh(torch.from_numpy(self.buffer.targets[indices]).clamp(-LABEL_LIMIT, LABEL_LIMIT))
-        return 0.5 * torch.mean((preactivation - target) ** 2)
+            return super()._head_loss(head, states, targets)
+        target = torch.atanh(targets.clamp(-LABEL_LIMIT, LABEL_LIMIT))
+        return 0.5 * torch.mean((head.preactivation(states) - target) ** 2)
 
     def train(self, iterations: int) -> None:
         """``iterations`` mini-batch updates on D (an episode-end fit is never declined)."""

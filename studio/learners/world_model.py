@@ -30,10 +30,25 @@ class WorldModelTrainer:
         self.network = network
         self.config = config
         self.buffer = SequenceBuffer(config.buffer_capacity, network.action_dim, rng=rng)
-        # fused: one kernel for all parameters (the per-tensor loop cost ~5 ms of each iteration)
-        self.optimizer = torch.optim.Adam(network.world_model_parameters(), lr=config.learning_rate, fused=True)
+        self.optimizer = self._new_optimizer()
         self.iterations = 0
         self.last_loss = float("nan")
+
+    def _new_optimizer(self) -> torch.optim.Optimizer:
+        # fused: one kernel for all parameters (the per-tensor loop cost ~5 ms of each iteration)
+        return torch.optim.Adam(self.network.world_model_parameters(), lr=self.config.learning_rate, fused=True)
+
+    def reinitialise(self, seed: int) -> None:
+        """The world model's weights drawn afresh (as a new network's, from torch seed ``seed``) and a
+        new optimiser; the stored transitions and the policy stay (``--stage-world-model reset``)."""
+        network = self.network
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            fresh = type(network)(network.config, network.action_dim, network.heads)
+        with torch.no_grad():
+            for weight, new in zip(network.world_model_parameters(), fresh.world_model_parameters()):
+                weight.copy_(new)
+        self.optimizer = self._new_optimizer()
 
     @property
     def enabled(self) -> bool:

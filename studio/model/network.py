@@ -9,6 +9,9 @@ and a policy head that reads its state representation.
     s_t = FC3 tanh([h_{t-1}, z_t]) (1000) --> Policy --> a_t        (what the policy acts on)
     p_t = Dec(FC4 tanh(FC3([h_t, z_t])))  --> predicted o_{t+1}      (what the world model learns)
 
+``wm_target="delta"`` (the default) makes the decoder output the change: p_t = o_t + Dec(...).
+``wm_target="frame"`` is the paper's network: p_t = Dec(...) through a sigmoid.
+
 ``arch="mless"`` drops the recurrence: s_t = FC3(z_t) and the decoder reconstructs o_t.
 ``arch="dpl"`` keeps the Full network but never trains the transition model; the policy's loss
 then trains encoder, LSTM and FC3 (see ``Network.policy_parameters``).
@@ -81,20 +84,41 @@ class Encoder(nn.Module):
         return self.layers(obs.unsqueeze(1)).flatten(1)
 
 
-class Decoder(nn.Module):
-    """(B, state_units) -> (B, 64, 64): FC4 256 tanh, DC1 8, DC2 16 (ReLU + LayerNorm), DC3 1 sigmoid."""
+class FloatTanh(nn.Module):
+    """A tanh computed in float32 even under bfloat16 autocast (see ``FloatSigmoid``)."""
 
-    def __init__(self, state_units: int) -> None:
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(x.float())
+
+
+class Decoder(nn.Module):
+    """(B, state_units) -> (B, 64, 64): FC4 256 tanh, DC1 8, DC2 16 (ReLU + LayerNorm), DC3 1.
+
+    ``target="frame"``: DC3's sigmoid gives the frame itself (the paper). ``target="delta"``: DC3's
+    tanh gives the change from the current frame, and DC3 starts at zero, so the first prediction
+    is the current frame ("nothing moves") and training can only learn the motion from there.
+    """
+
+    def __init__(self, state_units: int, target: str = "frame") -> None:
         super().__init__()
+        self.target = target
         self.fc = nn.Sequential(nn.Linear(state_units, ENCODING), nn.Tanh())
         self.layers = nn.Sequential(
             nn.ConvTranspose2d(4, 8, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
             nn.ConvTranspose2d(8, 16, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
-            nn.ConvTranspose2d(16, 1, 3, stride=2, padding=1, output_padding=1), FloatSigmoid(),
+            nn.ConvTranspose2d(16, 1, 3, stride=2, padding=1, output_padding=1),
+            FloatTanh() if target == "delta" else FloatSigmoid(),
         )
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
-        return self.layers(self.fc(state).view(-1, 4, 8, 8)).squeeze(1)
+    def forward(self, state: torch.Tensor, current: torch.Tensor | None = None) -> torch.Tensor:
+        """The predicted frame; ``current`` (B, 64, 64), the frame the change is added to, is needed
+        for ``target="delta"``."""
+        out = self.layers(self.fc(state).view(-1, 4, 8, 8)).squeeze(1)
+        if self.target == "delta":
+            if current is None:
+                raise ValueError("a delta decoder needs the current frame")
+            return current.float() + out
+        return out
 
 
 class PolicyHead(nn.Module):
@@ -115,6 +139,34 @@ class PolicyHead(nn.Module):
     def preactivation(self, state: torch.Tensor) -> torch.Tensor:
         """FC7's output before the tanh: atanh of the action."""
         return self.layers[:-1](state)
+
+
+class StagedPolicy(nn.Module):
+    """One PolicyHead per stage (studio.envs.stages), each over the action dims its stage teaches:
+    (B, state_units) -> (B, action_dim), each dim from the head that teaches it, 0 where none does.
+    Which heads learn, and which dims are held, the learner and the control loop decide.
+
+    Args:
+        heads: the dims of each head, in stage order (no dim in two heads).
+    """
+
+    def __init__(self, state_units: int, hidden: int, action_dim: int, heads: tuple[tuple[int, ...], ...]) -> None:
+        super().__init__()
+        self.action_dim = action_dim
+        self.dims = tuple(tuple(int(d) for d in dims) for dims in heads)
+        self.heads = nn.ModuleList(PolicyHead(state_units, hidden, len(dims)) for dims in self.dims)
+
+    def _compose(self, outputs: list[torch.Tensor]) -> torch.Tensor:
+        action = outputs[0].new_zeros(outputs[0].shape[0], self.action_dim)
+        for dims, out in zip(self.dims, outputs):
+            action[:, list(dims)] = out
+        return action
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self._compose([head(state) for head in self.heads])
+
+    def preactivation(self, state: torch.Tensor) -> torch.Tensor:
+        return self._compose([head.preactivation(state) for head in self.heads])
 
 
 def _reference_init(module: nn.Module) -> None:
@@ -141,9 +193,11 @@ class Network(nn.Module):
     Args:
         config: the architecture.
         action_dim: action dimensions (normalised to [-1, 1]).
+        heads: with stages, the dims of each stage's policy head (``StagedPolicy``); None: one
+            head over every dim (``PolicyHead``, state_dict keys ``policy.layers.*``).
     """
 
-    def __init__(self, config: ModelConfig, action_dim: int) -> None:
+    def __init__(self, config: ModelConfig, action_dim: int, heads: tuple[tuple[int, ...], ...] | None = None) -> None:
         super().__init__()
         self.config = config
         self.action_dim = action_dim
@@ -156,8 +210,13 @@ class Network(nn.Module):
             self.fc_state = nn.Sequential(nn.Linear(config.lstm_units + ENCODING, config.state_units), nn.Tanh())  # FC3
         else:
             self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
-        self.decoder = Decoder(config.state_units)
-        self.policy = PolicyHead(config.state_units, config.policy_units, action_dim)
+        self.predicts_change = self.recurrent and config.wm_target == "delta"  # M-less reconstructs o_t
+        self.decoder = Decoder(config.state_units, "delta" if self.predicts_change else "frame")
+        self.heads = heads
+        if heads is None:
+            self.policy = PolicyHead(config.state_units, config.policy_units, action_dim)
+        else:
+            self.policy = StagedPolicy(config.state_units, config.policy_units, action_dim, heads)
         self.apply(_reference_init)
 
 
@@ -166,11 +225,13 @@ class Network(nn.Module):
         """What the world-model loss trains (everything but the policy head)."""
         return [p for name, p in self.named_parameters() if not name.startswith("policy.")]
 
-    def policy_parameters(self) -> list[nn.Parameter]:
-        """What the policy loss trains: the head, plus encoder/LSTM/FC3 for DPL."""
+    def policy_parameters(self, heads: tuple[int, ...] | None = None) -> list[nn.Parameter]:
+        """What the policy loss trains: the head, plus encoder/LSTM/FC3 for DPL. ``heads``: with
+        stages, the stage heads that learn (None: all)."""
+        policy = self.policy.parameters() if heads is None else (p for k in heads for p in self.policy.heads[k].parameters())
         if self.config.arch == "dpl":
-            return [p for name, p in self.named_parameters() if not name.startswith("decoder.")]
-        return list(self.policy.parameters())
+            return [p for name, p in self.named_parameters() if not name.startswith(("decoder.", "policy."))] + list(policy)
+        return list(policy)
 
     def training_precision(self):
         """The context a training pass runs in (``ModelConfig.precision``)."""
@@ -202,9 +263,14 @@ class Network(nn.Module):
         """FC1(a), or FC1(0) where the config leaves the executed actions out of the LSTM."""
         return self.fc_action(actions if self.config.lstm_actions else torch.zeros_like(actions))
 
-    def predict_frame(self, z: torch.Tensor, state: LSTMState) -> torch.Tensor:
-        """The world model's output for this step: the next frame (Full) or this frame (M-less)."""
-        return self.decoder(self.represent(z, state.h))
+    def predict_frame(self, z: torch.Tensor, state: LSTMState, frame: torch.Tensor) -> torch.Tensor:
+        """The world model's output for this step: the next frame (Full) or this frame (M-less).
+
+        Args:
+            z: (B, 256) the encoding of ``frame``. state: after advancing with this step's action.
+            frame: (B, 64, 64) the current frame (what a delta decoder adds its change to).
+        """
+        return self.decoder(self.represent(z, state.h), frame)
 
     # -- sequences (training) --------------------------------------------------------------
     def _hidden_sequence(self, z: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
@@ -266,11 +332,12 @@ class Network(nn.Module):
         z = self._encode_sequence(frames[:, :-1])
         hs, _ = self._hidden_sequence(z, actions)
         if loss_steps == "last":
-            s, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -1]
+            s, current, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -2], frames[:, -1]
         else:
             s = self.represent(z.reshape(-1, ENCODING), hs.reshape(-1, hs.shape[2]))
+            current = frames[:, :-1].reshape(-1, *frames.shape[2:])
             target = frames[:, 1:].reshape(-1, *frames.shape[2:])
-        return torch.mean((self.decoder(s) - target) ** 2)
+        return torch.mean((self.decoder(s, current) - target) ** 2)
 
     def window_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
         """Encode a raw history and run the LSTM over it from a zero state.
@@ -323,6 +390,7 @@ class Actor:
     def reset(self) -> None:
         self.state = self.network.initial_state(1)
         self._z: torch.Tensor | None = None
+        self._frame: torch.Tensor | None = None
         self._frames: list[torch.Tensor] = []
         self._actions: list[torch.Tensor] = []
 
@@ -330,6 +398,7 @@ class Actor:
     def act(self, obs) -> "np.ndarray":
         """obs (64, 64) float in [0, 1] -> the agent's action (A,) in [-1, 1] as numpy."""
         frame = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
+        self._frame = frame
         if self.memory == "episode":
             self._z = self.network.encoder(frame)
         else:
@@ -350,5 +419,5 @@ class Actor:
         if self.memory == "episode" or predict:
             self.state = self.network.advance(self._z, a, self.state)
         if predict:
-            return self.network.predict_frame(self._z, self.state)[0].numpy().copy()
+            return self.network.predict_frame(self._z, self.state, self._frame)[0].numpy().copy()
         return None

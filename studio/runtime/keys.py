@@ -22,6 +22,7 @@ KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u21
 ACTION_NAMES = {
     "pendulum": (("torque",), (("torque left", "torque right"),)),
     "mountaincar": (("push",), (("push left", "push right"),)),
+    "conveyor": (("across", "height"), (("move left", "move right"), ("lower", "lift"))),
 }
 
 # Car Racing (steer, gas, brake), docs/method.md: up = (0, +1, -1), down = (0, -1, +1),
@@ -60,8 +61,9 @@ def controls(env: str, action_dim: int) -> list[Control]:
         for sign, key, label in zip((-1, 1), KEYS_PER_DIMENSION[dim], labels):
             h = np.zeros(action_dim, np.float32)
             h[dim] = sign
-            arrow = "\u25c0 " if sign < 0 else ""
-            tail = " \u25b6" if sign > 0 else ""
+            down, up = ("\u25bc", "\u25b2") if key in ("ArrowDown", "ArrowUp") else ("\u25c0", "\u25b6")
+            arrow = f"{down} " if sign < 0 else ""
+            tail = f" {up}" if sign > 0 else ""
             result.append(Control(key, f"{arrow}{label}{tail} ({KEY_SYMBOLS[key]})", h, h.copy()))
     return result
 

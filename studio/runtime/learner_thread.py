@@ -64,6 +64,15 @@ class EpisodeEnd(NamedTuple):
     train: bool
 
 
+class StageSwitch(NamedTuple):
+    """Stage ``stage`` begins (studio.envs.stages): its head learns from now on; the earlier heads are
+    kept as ``keep`` says; ``reset_seed``: re-initialise the world model from that seed (None: carry it)."""
+
+    stage: int
+    keep: str
+    reset_seed: int | None = None
+
+
 class Checkpoint(NamedTuple):
     """Write the learner's whole state (network, optimisers, buffers, counters) under ``path``
     (a ``studio.runtime.checkpoint`` folder of generations)."""
@@ -306,6 +315,14 @@ class LearnerThread:
             return
         if isinstance(message, EpisodeStart):
             self.trainer.buffer.start_episode(message.obs)
+            return
+        if isinstance(message, StageSwitch):
+            self.learner.enter_stage(message.stage, keep=message.keep)
+            if message.reset_seed is not None:
+                self.trainer.reinitialise(message.reset_seed)
+            self.learner.world_model_version = self.trainer.iterations
+            self._dirty = True
+            self._publish(force=True)
             return
         if isinstance(message, EpisodeEnd):
             if message.train and self.error is None:

@@ -59,23 +59,26 @@ class LockstepSession:
     Args:
         config: a ServeConfig with clock "lockstep".
         channel: where the API puts the teachers' answers.
+        world_model_init: a world model to start from, as ``SeedRun``'s (session.json names it).
     """
 
     def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
-                 metadata: dict | None = None) -> None:
+                 metadata: dict | None = None, world_model_init=None) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()
         self.teachers = TeacherHub()
         simulate = config.simulate_config()
         self.references = reference_returns(simulate)  # the normalisation's 0 and 1, as simulate's
-        self.run = SeedRun(simulate, config.seed)
+        self.run = SeedRun(simulate, config.seed, world_model_init)
         self.env = self.run.env
         self.action_dim = self.env.action_dim
         self.id = new_session_id(config.env, config.method)
         self.folder = Path(config.sessions_dir) / self.id
         self.recorder = Recorder(self.folder, {
             "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-            "clock": "lockstep", "config": config.to_dict(), "versions": _versions(), **(metadata or {}),
+            "clock": "lockstep", "config": config.to_dict(), "versions": _versions(),
+            "world_model_init": world_model_init.record() if world_model_init is not None else None,
+            **({"stages": [self._stage_record()]} if self.run.curriculum else {}), **(metadata or {}),
         })
         self.learner = _LearnerView(self.run)
         self.episodes: list[EpisodeSummary] = []
@@ -165,14 +168,14 @@ class LockstepSession:
             self._announced_episode = run.episode
             context = teacher_context(self.env) if self.config.allow_scripted_teacher else None
             self.teachers.announce({"type": "episode", "episode": run.episode, "context": context})
-        state = run.state
+        state, stage = run.state, run.stage
         agent_action = run.begin_step()
         step, obs = run.step, run.obs
         episode_step = step - (self.episodes[-1].end_step if self.episodes else 0) - 1
         t_wall = time.time()
         self.channel.expect(step)
         self.teachers.announce(step_message(step, run.episode, episode_step, agent_action, False, obs,
-                                            state if self.config.allow_scripted_teacher else None))
+                                            state if self.config.allow_scripted_teacher else None, run.taught))
         feedback = self._wait_answer(step)
         t_take = time.time()
         correction = self._interpret(feedback)
@@ -196,7 +199,13 @@ class LockstepSession:
             "client": feedback.client if feedback is not None and gave else "",
             "teacher_erred": bool(gave and correction.erred),
             "reward": outcome["reward"], "state": state,
+            **({"stage": run.curriculum.stages[stage].name} if run.curriculum else {}),
         })
+        if run.stage != stage:  # the stage's last step: the next one has begun
+            records = list(self.recorder.metadata.get("stages", [])) + [self._stage_record()]
+            self.recorder.update_metadata({"stages": records})
+            self.recorder.event({"type": "stage", "stage": run.stage_name, "index": run.stage, "step": step,
+                                 "wall": time.time()})
         if outcome["episode_end"] is not None:
             terminal = outcome["terminal"]
             self.recorder.terminal(run.episode - 1, _to_uint8(terminal["obs"]), terminated=terminal["terminated"],
@@ -210,6 +219,19 @@ class LockstepSession:
         if outcome["evaluated"] is not None:
             self._evaluation(outcome["evaluated"])
         self.view = self._view(frames_before, feedback if gave else None)
+
+    @property
+    def stage_info(self) -> dict | None:
+        """The current stage, as a real-time session's ``stage_info``."""
+        return None if self.run.curriculum is None else self.run.curriculum.info(self.run.stage)
+
+    def next_stage(self) -> bool:  # a lockstep run moves on at its stages' steps
+        self.recorder.event({"type": "ignored", "what": "next_stage", "wall": time.time(), "step": self.step})
+        return False
+
+    def _stage_record(self) -> dict:
+        run = self.run
+        return {**run.curriculum.stages[run.stage].record(), "start_step": run.step}
 
     def _wait_answer(self, step: int) -> Feedback | None:
         """The teachers' answer to ``step``; waits while none is connected, at most answer_timeout

@@ -24,10 +24,11 @@ import torch
 from studio.buffers import History
 from studio.config import ServeConfig
 from studio.envs import make_env
+from studio.envs.stages import Curriculum, curriculum_for, mask_feedback
 from studio.model import Actor, Network
 from studio.runtime import checkpoint
 from studio.runtime.feedback import Feedback, FeedbackChannel
-from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StepMessage
+from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage
 from studio.runtime.teachers import TeacherHub
 from studio.teachers.mirror import teacher_context
 from studio.learners import PolicyStep
@@ -77,17 +78,30 @@ class TeachingSession:
         resume: an existing session folder to continue (``studio serve --resume``): its learner
             checkpoint (network, optimisers, buffers), step and episode counters and curves; new
             steps are appended to it.
+        world_model_init: a world model to start from (``studio serve --world-model``, a new
+            session only); session.json names it (``world_model_init``: null for a cold start).
     """
 
     def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
-                 resume: Path | None = None, metadata: dict | None = None) -> None:
+                 resume: Path | None = None, metadata: dict | None = None, world_model_init=None) -> None:
+        if resume is not None and world_model_init is not None:
+            raise ValueError("a resumed session goes on with its checkpoint's world model")
         self.config = config
         self.channel = channel or FeedbackChannel()
         self.teachers = TeacherHub()  # scripted teachers over /ws/teacher; answers apply to the next step
         torch.manual_seed(config.seed)
         self.env = make_env(config.env, episode_steps=config.episode_steps)
         self.action_dim = self.env.action_dim
-        self.network = Network(config.model, self.action_dim)
+        # stages (studio.envs.stages): the teacher's Next stage button moves on, between two episodes
+        self.curriculum: Curriculum | None = None
+        self.stage = 0
+        self._next_stage_requested = False
+        if config.curriculum is not None:
+            self.curriculum = curriculum_for(self.env, config.curriculum.stages)
+            self._remake_env()
+        self.network = Network(config.model, self.action_dim, self.curriculum.heads if self.curriculum else None)
+        if world_model_init is not None:  # before the learner thread copies the network
+            world_model_init.apply(self.network, env=config.env)
         self.actor = Actor(self.network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
         self.learner = LearnerThread(network=self.network, method=config.method, world_model=config.world_model,
                                      dcoach=config.dcoach, imitation=config.imitation, seed=config.seed)
@@ -100,7 +114,9 @@ class TeachingSession:
             self.folder = Path(config.sessions_dir) / self.id
             self.recorder = Recorder(self.folder, {
                 "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-                "config": config.to_dict(), "versions": _versions(), **(metadata or {}),
+                "config": config.to_dict(), "versions": _versions(),
+                "world_model_init": world_model_init.record() if world_model_init is not None else None,
+                **({"stages": [self._stage_record(0)]} if self.curriculum else {}), **(metadata or {}),
             })
         else:
             self.folder, self.id = Path(resume), Path(resume).name
@@ -141,6 +157,42 @@ class TeachingSession:
 
     def reset_episode(self) -> None:
         self._reset_requested = True
+
+    def next_stage(self) -> bool:
+        """End this episode; the next one begins the next stage. False where there is none."""
+        if self.curriculum is None or self.stage + 1 >= len(self.curriculum.stages):
+            return False
+        self._next_stage_requested = True
+        self._reset_requested = True
+        return True
+
+    @property
+    def stage_info(self) -> dict | None:
+        """The current stage for the page and /api/status: its name, index, what it teaches."""
+        return None if self.curriculum is None else self.curriculum.info(self.stage)
+
+    def _stage_record(self, index: int) -> dict:
+        return {**self.curriculum.stages[index].record(), "start_step": self.step if index else 0}
+
+    def _remake_env(self) -> None:
+        """The env with the current stage's options (the control loop's thread, between episodes)."""
+        self.env.close()
+        self.env = make_env(self.config.env, episode_steps=self.config.episode_steps,
+                            options=self.curriculum.stages[self.stage].env_options)
+
+    def _enter_next_stage(self) -> None:
+        keep = self.config.curriculum.keep
+        options = self.curriculum.stages[self.stage].env_options
+        self.stage += 1
+        reset = self.config.curriculum.world_model == "reset"
+        seed = int(np.random.SeedSequence([self.config.seed, 4, self.stage]).generate_state(1)[0]) if reset else None
+        self.learner.inbox.put(StageSwitch(self.stage, keep, seed))
+        if self.curriculum.stages[self.stage].env_options != options:
+            self._remake_env()
+        records = list(self.recorder.metadata.get("stages", [])) + [self._stage_record(self.stage)]
+        self.recorder.update_metadata({"stages": records})
+        self.recorder.event({"type": "stage", "stage": self.curriculum.stages[self.stage].name, "index": self.stage,
+                             "step": self.step, "wall": time.time()})
 
     def evaluate(self) -> None:
         """End this episode; the next one is the policy alone (nothing learns)."""
@@ -229,6 +281,9 @@ class TeachingSession:
         if restored:
             self.learner.restore(self.checkpoint_path)
             self.network.load_state_dict(self.learner.network.state_dict())
+            if self.curriculum is not None and self.learner.learner.stage != self.stage:  # the stage it had reached
+                self.stage = self.learner.learner.stage
+                self._remake_env()
         # steps that happened but were lost with the crash's last second keep their numbers: the
         # count goes on after the latest step anything recorded (steps, episodes, the checkpoint)
         if self.episodes:
@@ -253,6 +308,9 @@ class TeachingSession:
             self._reset_requested = False
             if self.episode_step > 0:
                 self._end_episode()
+            if self._next_stage_requested:
+                self._next_stage_requested = False
+                self._enter_next_stage()
             evaluating, self._evaluate_next = self._evaluate_next, False
             self._start_episode(evaluating=evaluating)
         self._load_snapshot()
@@ -260,14 +318,19 @@ class TeachingSession:
         t_wall = time.time()
         obs, scene = self.obs, self.env.last_frame
         agent_action = self.actor.act(obs)
+        taught = None
+        if self.curriculum is not None:
+            agent_action, taught = self.curriculum.apply(agent_action, self.stage), self.curriculum.taught(self.stage)
         if self.teachers.count():
             self.teachers.announce(step_message(self.step, self.episode, self.episode_step, agent_action, self.evaluating, obs,
-                                                self.state if self.config.allow_scripted_teacher else None))
+                                                self.state if self.config.allow_scripted_teacher else None, taught))
         feedback = self.channel.take(self.step)
         t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:
             feedback = None  # the policy acts alone
         h, teacher_action = self._interpret(feedback)
+        if taught is not None:  # the keys of dims this stage does not teach do nothing
+            h, teacher_action = mask_feedback(h, teacher_action, taught, agent_action)
         executed = self.learner.learner.executed_action(agent_action, teacher_action, self.step)
         frames, actions, valid = self.history.snapshot()
         predicted = self.actor.commit(executed, predict=True)
@@ -302,6 +365,7 @@ class TeachingSession:
             "client": feedback.client if feedback is not None and gave else "",
             "teacher_erred": bool(feedback is not None and gave and feedback.erred),
             "reward": reward, "state": self.state,
+            **({"stage": self.curriculum.stages[self.stage].name} if self.curriculum else {}),
         })
         self.state = info["state"]
         self.milestones.step(self.state, gave, self.episode, self.step)
@@ -338,13 +402,16 @@ def episode_row(summary: EpisodeSummary, duration: float) -> dict:
 
 
 def step_message(step: int, episode: int, episode_step: int, agent_action: np.ndarray, evaluating: bool,
-                 obs: np.ndarray, state: np.ndarray | None) -> dict:
+                 obs: np.ndarray, state: np.ndarray | None, taught: np.ndarray | None = None) -> dict:
     """A step's announcement to the scripted teachers (``/ws/teacher``). ``obs`` travels under a
-    private key: the API encodes it as a PNG only for a client that asked for it."""
+    private key: the API encodes it as a PNG only for a client that asked for it. ``taught``: with
+    stages, which dims the current stage teaches (a teacher corrects only those)."""
     message = {"type": "step", "step": step, "episode": episode, "t": episode_step,
                "agent_action": [float(a) for a in agent_action], "evaluating": evaluating, "_obs": obs}
     if state is not None:
         message["state"] = [float(v) for v in state]
+    if taught is not None:
+        message["taught"] = [bool(t) for t in taught]
     return message
 
 

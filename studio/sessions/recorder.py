@@ -1,9 +1,12 @@
 """The recorder: owns one session folder and writes it while the session runs, from its own thread.
 
     sessions/<id>/
-      session.json    metadata and config; status running -> complete (atomic rewrite)
+      session.json    metadata and config (world_model_init: the world model it started from, or
+                      null; with stages, stages: each begun stage with its start_step); status
+                      running -> complete (atomic rewrite)
       steps/NNNNNN.npz  the steps of about one second each (obs, actions, feedback, reward,
-                      true state, predicted frame, times), written to a temporary name and renamed
+                      true state, predicted frame, times; with stages, the stage's name), written
+                      to a temporary name and renamed
       episodes.csv    one row per episode, appended and flushed
       events.jsonl    key/button/client events with latency timestamps, appended and flushed
       terminal/NNNNNN.npz  each finished episode's last observation (after its last action) and
@@ -144,6 +147,10 @@ class Recorder:
     def event(self, event: dict) -> None:
         self._queue.put(("event", event))
 
+    def update_metadata(self, fields: dict) -> None:
+        """Merge ``fields`` into session.json (rewritten atomically), e.g. a stage that began."""
+        self._queue.put(("metadata", dict(fields)))
+
     def terminal(self, episode: int, obs: np.ndarray, *, terminated: bool, truncated: bool) -> None:
         """The observation an episode ended on, and how it ended."""
         self._queue.put(("terminal", (episode, np.asarray(obs), bool(terminated), bool(truncated))))
@@ -172,6 +179,9 @@ class Recorder:
                     self._events.flush()
                 elif kind == "terminal":
                     self._write_terminal(*payload)
+                elif kind == "metadata":
+                    self.metadata.update(payload)
+                    write_json_atomic(self.folder / "session.json", self.metadata)
                 elif kind == "close":
                     self._flush_steps()
                     self._episodes.close()

@@ -113,8 +113,11 @@ class SimulatedTeacher:
         """The oracle's action, normalised to [-1, 1]."""
         return env.normalize_action(self.oracle(env.env))
 
-    def correct(self, env: ImageObservation, agent_action: np.ndarray, step: int) -> Correction:
-        """This step's answer for the teacher's learning rule."""
+    def correct(self, env: ImageObservation, agent_action: np.ndarray, step: int,
+                taught: np.ndarray | None = None) -> Correction:
+        """This step's answer for the teacher's learning rule. ``taught`` (A,) bool: a stage's taught
+        dims (studio.envs.stages), the only ones the teacher judges and corrects; a demonstration
+        keeps the agent's action elsewhere (which holds the stage's held values). None: every dim."""
         agent_action = np.asarray(agent_action, dtype=np.float32)
         silent = Correction(np.zeros(len(agent_action), dtype=np.float32))
         self._seen.append((self.teacher_action(env), agent_action))
@@ -125,15 +128,17 @@ class SimulatedTeacher:
         if len(self._seen) <= self.config.delay:
             return silent
         teacher, agent = self._seen.popleft()
+        if taught is not None:  # a dim the teacher does not judge is never a gap
+            teacher = np.where(taught, teacher, agent).astype(np.float32)
         if self.method == "dagger":
-            return self._demonstrate(teacher, np.zeros_like(teacher), bool(erring[0]), noise)
+            return self._kept(self._demonstrate(teacher, np.zeros_like(teacher), bool(erring[0]), noise), taught, agent)
         if draws[0] >= self.probability(step):
             return silent
         gap = teacher - agent
         if self.method == "hg_dagger":
             if not np.any(np.abs(gap) > self.config.takeover_threshold):
                 return silent
-            return self._demonstrate(teacher, agent, bool(erring[0]), noise)
+            return self._kept(self._demonstrate(teacher, agent, bool(erring[0]), noise), taught, agent)
         h = np.where(np.abs(gap) > self.config.deadband, np.sign(gap), 0.0)
         flip = erring & (h != 0)
         return Correction(np.where(flip, -h, h).astype(np.float32), erred=bool(flip.any()))
@@ -144,6 +149,14 @@ class SimulatedTeacher:
         if noise is not None:
             action = np.clip(action + self.config.demo_noise * noise, -1.0, 1.0).astype(np.float32)
         return Correction(np.zeros(len(teacher), dtype=np.float32), action, erred=erring)
+
+    @staticmethod
+    def _kept(correction: Correction, taught: np.ndarray | None, agent: np.ndarray) -> Correction:
+        """A demonstration with the agent's action on the dims outside ``taught`` (mistakes and noise
+        only ever touch the taught dims)."""
+        if taught is None:
+            return correction
+        return correction._replace(action=np.where(taught, correction.action, agent).astype(np.float32))
 
     def feedback(self, env: ImageObservation, agent_action: np.ndarray, step: int) -> np.ndarray:
         """D-COACH's h in {-1, 0, 1}^A for this step (zeros when the teacher stays silent)."""

@@ -130,6 +130,11 @@ class StudioApp:
         self.predicted_image = gui.add_image(small, label=PREDICTED_LABEL, format="png")
         with gui.add_folder("Teach"):
             self.help = gui.add_markdown("")
+            # stages (studio.envs.stages): shown only for a session that has them
+            self.stage_text = gui.add_markdown("", visible=False)
+            self.next_stage_button = gui.add_button("Next stage", visible=False,
+                                                    hint="End this episode; the next one teaches the next stage")
+            self.next_stage_button.on_click(lambda _: self.session and self.session.next_stage())
             self._buttons_folder = gui.add_folder("Corrections (hold)")
             self._correction_buttons: list = []
         with gui.add_folder("Run"):
@@ -181,6 +186,7 @@ class StudioApp:
         with self._buttons_folder:
             self._correction_buttons = [self.server.gui.add_button(c.label) for c in self._controls]
         self.help.content = help_text(session.config.method, session.config.env, session.action_dim)
+        self._publish_stage(session)
 
     def _inject_script(self) -> None:
         """Send the page script (keys, button holds, layout) to every client, current and future."""
@@ -307,6 +313,7 @@ class StudioApp:
             + prediction_line(session.prediction_quality)
         )
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
+        self._publish_stage(session)
         learned = describe(session.milestones.best)
         _set(self.learned, "content", learned)
         _set(self.learned, "visible", bool(learned))
@@ -318,6 +325,22 @@ class StudioApp:
         elif checkpoint_error is not None:
             _set(self.banner, "content", f"<span style='color:#e8590c'>**The learner's state is not being saved** "
                                          f"(the steps still are): {checkpoint_error}</span>")
+
+    def _publish_stage(self, session: TeachingSession) -> None:
+        """The stage line, the Next stage button, and which correction buttons count in this stage."""
+        stage = getattr(session, "stage_info", None)
+        _set(self.stage_text, "visible", stage is not None)
+        _set(self.next_stage_button, "visible", stage is not None and session.config.clock == "realtime")
+        if stage is None:
+            return
+        taught = stage["taught"]
+        keys = ", ".join(_key_label(c) for c in self._controls if np.any(c.h[taught] != 0))
+        then = f" Next: **{stage['next']}**." if stage["next"] else " This is the last stage."
+        _set(self.stage_text, "content", f"**Stage {stage['index'] + 1} of {stage['count']}: {stage['name']}** \u00b7 "
+                                         f"{stage['description'] or 'teaches action ' + str(taught)}  \nactive keys: {keys}.{then}")
+        _set(self.next_stage_button, "disabled", stage["next"] is None)
+        for control, button in zip(self._controls, self._correction_buttons):
+            _set(button, "disabled", not bool(np.any(control.h[taught] != 0)))
 
     def _publish_episodes(self, session: TeachingSession) -> None:
         episodes = list(session.episodes)
@@ -423,6 +446,13 @@ def _padded_range(*series: np.ndarray) -> list[float]:
     return [low - pad, high + pad]
 
 
+def _key_label(control) -> str:
+    """A control's key and what it does, e.g. '\u2190 move left'."""
+    from studio.runtime.keys import KEY_SYMBOLS, _plain
+
+    return f"{KEY_SYMBOLS.get(control.key, control.key)} {_plain(control.label)}"
+
+
 def _set(handle, attribute: str, value) -> None:
     if getattr(handle, attribute) != value:
         setattr(handle, attribute, value)
@@ -432,4 +462,24 @@ def _replace_task(config: ServeConfig, env: str, method: str) -> ServeConfig:
     from studio.config import serve_config
 
     keep = {k: getattr(config, k) for k in ("seed", "hz", "sessions_dir", "participant", "record_predictions")}
-    return serve_config(env=env, method=method, model=config.model, world_model=config.world_model, **keep)
+    return serve_config(env=env, method=method, model=config.model, world_model=config.world_model,
+                        curriculum=_all_stages(env, config.curriculum), **keep)
+
+
+def _all_stages(env: str, previous):
+    """A new real-time session teaches all the stages its env declares (None for an env without),
+    kept and carried over as the last session's were."""
+    import dataclasses
+
+    from studio.config import CurriculumConfig
+    from studio.envs import make_env
+    from studio.envs.stages import declared_stages
+
+    made = make_env(env)
+    try:
+        names = tuple((stage.name, None) for stage in declared_stages(made))
+    finally:
+        made.close()
+    if not names:
+        return None
+    return dataclasses.replace(previous, stages=names) if previous is not None else CurriculumConfig(stages=names)
