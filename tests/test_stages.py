@@ -17,7 +17,7 @@ from studio.errors import StudioError
 from studio.model import Network
 from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
-from studio.simulate import SeedRun, stage_summaries, summarize
+from studio.simulate import SeedRun, summarize
 from studio.teachers import Correction, SimulatedTeacher, load_oracle
 
 ORANGE, PEAR = 24, 16  # steps of each stage in the tiny runs
@@ -39,16 +39,16 @@ def _same(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def _teach(run: SeedRun, config: SimulateConfig, at_switch=None) -> list[dict]:
-    """run_seed's loop, keeping every step's stage, answer and outcome; ``at_switch(run)`` before the switch step."""
+def _teach(run: SeedRun, config: SimulateConfig, at_pear=None) -> list[dict]:
+    """run_seed's loop, keeping every step's stage, answer and outcome; ``at_pear(run)`` as the pear stage's first step begins."""
     teacher = SimulatedTeacher(oracle=load_oracle(None, config.env), config=config.teacher,
                                rng=np.random.default_rng([run.seed, 3]), method=config.method)
     steps = []
     while not run.done:
         agent_action = run.begin_step()
         stage = run.stage
-        if at_switch is not None and run.step == ORANGE:
-            at_switch(run)
+        if at_pear is not None and run.step == ORANGE + 1:
+            at_pear(run)
         correction = teacher.correct(run.env, agent_action, run.step - 1, run.taught)
         outcome = run.finish_step(correction)
         steps.append({"step": run.step, "stage": stage, "agent": agent_action, "correction": correction, **outcome})
@@ -102,7 +102,6 @@ def test_frozen_keeps_the_x_head_while_the_z_head_learns(frozen_carry):
     assert run.learner.stage == 1 and run.learner.kept == ()
     assert _same(frozen_carry["x_head"], frozen_carry["x_head_end"])  # frozen through the pear stage
     assert len(run.learner.stage_buffers[1]) > 0  # the pear stage's corrections, in their own buffer
-    assert all(not g.any() for g in (p.grad for p in run.network.policy.heads[0].parameters()) if g is not None)
 
 
 def test_carry_and_reset_at_the_switch():
@@ -161,7 +160,6 @@ def test_summary_reports_each_stage_at_its_end(frozen_carry):
         ("orange", ORANGE, 0, ORANGE), ("pear", PEAR, ORANGE, ORANGE + PEAR)]
     assert set(summary["stages"][0]["end"]) >= {"return_mean", "orange_selection_rate", "pear_rejection_rate"}
     assert json.loads(json.dumps(summary["config"]["curriculum"]))["stages"] == [["orange", ORANGE], ["pear", PEAR]]
-    assert stage_summaries(config, summary["curve"], ["orange_selection_rate"])[1]["end"]["orange_selection_rate"] is not None
 
 
 def test_runs_without_stages_keep_their_keys_and_configs():

@@ -95,8 +95,10 @@ class Decoder(nn.Module):
     """(B, state_units) -> (B, 64, 64): FC4 256 tanh, DC1 8, DC2 16 (ReLU + LayerNorm), DC3 1.
 
     ``target="frame"``: DC3's sigmoid gives the frame itself (the paper). ``target="delta"``: DC3's
-    tanh gives the change from the current frame, and DC3 starts at zero, so the first prediction
-    is the current frame ("nothing moves") and training can only learn the motion from there.
+    tanh gives the change from the current frame, which is added to it, so the decoder only has to
+    learn what moves. (A DC3 started at zero would predict "nothing moves" from the first step, but
+    its zero weights pass no gradient back and the model stays at the copy: measured in
+    BENCHMARKS.md, issue 13. It starts Glorot-initialised like the rest.)
     """
 
     def __init__(self, state_units: int, target: str = "frame") -> None:
