@@ -199,6 +199,8 @@ class Network(nn.Module):
             head over every dim (``PolicyHead``, state_dict keys ``policy.layers.*``).
     """
 
+    heads: tuple[tuple[int, ...], ...] | None = None  # (a class default: networks pickled before stages lack it)
+
     def __init__(self, config: ModelConfig, action_dim: int, heads: tuple[tuple[int, ...], ...] | None = None) -> None:
         super().__init__()
         self.config = config
