@@ -16,7 +16,7 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
-WM_TARGETS = ("delta", "frame")
+WM_TARGETS = ("delta", "warp", "frame")
 ERROR_MODELS = ("step", "burst")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner

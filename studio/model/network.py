@@ -10,6 +10,7 @@ and a policy head that reads its state representation.
     p_t = Dec(FC4 tanh(FC3([h_t, z_t])))  --> predicted o_{t+1}      (what the world model learns)
 
 ``wm_target="delta"`` (the default) makes the decoder output the change: p_t = o_t + Dec(...).
+``wm_target="warp"`` moves the current frame's pixels by a predicted flow and adds a change.
 ``wm_target="frame"`` is the paper's network: p_t = Dec(...) through a sigmoid.
 
 ``arch="mless"`` drops the recurrence: s_t = FC3(z_t) and the decoder reconstructs o_t.
@@ -92,35 +93,51 @@ class FloatTanh(nn.Module):
 
 
 class Decoder(nn.Module):
-    """(B, state_units) -> (B, 64, 64): FC4 256 tanh, DC1 8, DC2 16 (ReLU + LayerNorm), DC3 1.
+    """(B, state_units) -> (B, 64, 64): FC4 256 tanh, DC1 8, DC2 16 (ReLU + LayerNorm), DC3.
 
-    ``target="frame"``: DC3's sigmoid gives the frame itself (the paper). ``target="delta"``: DC3's
-    tanh gives the change from the current frame, which is added to it, so the decoder only has to
-    learn what moves. (A DC3 started at zero would predict "nothing moves" from the first step, but
-    its zero weights pass no gradient back and the model stays at the copy: measured in
-    BENCHMARKS.md, issue 13. It starts Glorot-initialised like the rest.)
+    ``target="frame"``: DC3 gives one channel through a sigmoid, the frame itself (the paper).
+    ``target="delta"``: DC3's one channel through a tanh is the change from the current frame, which
+    is added to it, so the decoder only has to learn what moves. (A DC3 started at zero would predict
+    "nothing moves" from the first step, but its zero weights pass no gradient back and the model stays
+    at the copy: measured in BENCHMARKS.md, issue 13. It starts Glorot-initialised like the rest.)
+    ``target="warp"``: DC3 gives three channels: where each pixel of the next frame comes from in the
+    current one (a displacement of up to ``MAX_FLOW`` pixels, sampled bilinearly), plus a change added
+    after the move. Moving picture detail then needs no room in the 256-unit code: the code has to
+    carry the motion, which is what the policy needs to know too.
     """
+
+    MAX_FLOW = 4.0  # pixels of the 64x64 frame
 
     def __init__(self, state_units: int, target: str = "frame") -> None:
         super().__init__()
         self.target = target
+        channels = 3 if target == "warp" else 1
         self.fc = nn.Sequential(nn.Linear(state_units, ENCODING), nn.Tanh())
         self.layers = nn.Sequential(
             nn.ConvTranspose2d(4, 8, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
             nn.ConvTranspose2d(8, 16, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
-            nn.ConvTranspose2d(16, 1, 3, stride=2, padding=1, output_padding=1),
-            FloatTanh() if target == "delta" else FloatSigmoid(),
+            nn.ConvTranspose2d(16, channels, 3, stride=2, padding=1, output_padding=1),
+            FloatSigmoid() if target == "frame" else FloatTanh(),
         )
 
     def forward(self, state: torch.Tensor, current: torch.Tensor | None = None) -> torch.Tensor:
-        """The predicted frame; ``current`` (B, 64, 64), the frame the change is added to, is needed
-        for ``target="delta"``."""
-        out = self.layers(self.fc(state).view(-1, 4, 8, 8)).squeeze(1)
+        """The predicted frame; ``current`` (B, 64, 64), the frame the change is made to, is needed
+        for the ``delta`` and ``warp`` targets."""
+        out = self.layers(self.fc(state).view(-1, 4, 8, 8))
+        if self.target == "frame":
+            return out.squeeze(1)
+        if current is None:
+            raise ValueError(f"a {self.target} decoder needs the current frame")
+        current = current.float()
         if self.target == "delta":
-            if current is None:
-                raise ValueError("a delta decoder needs the current frame")
-            return current.float() + out
-        return out
+            return current + out.squeeze(1)
+        side = current.shape[-1]
+        base = torch.linspace(-1.0, 1.0, side, dtype=torch.float32)
+        grid = torch.stack(torch.meshgrid(base, base, indexing="xy"), dim=-1)  # (64, 64, 2): x, y
+        flow = out[:, :2].permute(0, 2, 3, 1) * (2.0 * self.MAX_FLOW / (side - 1))
+        moved = nn.functional.grid_sample(current.unsqueeze(1), grid + flow, mode="bilinear",
+                                          padding_mode="border", align_corners=True)
+        return moved.squeeze(1) + out[:, 2]
 
 
 class PolicyHead(nn.Module):
@@ -214,8 +231,8 @@ class Network(nn.Module):
             self.fc_state = nn.Sequential(nn.Linear(config.lstm_units + ENCODING, config.state_units), nn.Tanh())  # FC3
         else:
             self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
-        self.predicts_change = self.recurrent and config.wm_target == "delta"  # M-less reconstructs o_t
-        self.decoder = Decoder(config.state_units, "delta" if self.predicts_change else "frame")
+        self.predicts_change = self.recurrent and config.wm_target != "frame"  # M-less reconstructs o_t
+        self.decoder = Decoder(config.state_units, config.wm_target if self.predicts_change else "frame")
         self.heads = heads
         if heads is None:
             self.policy = PolicyHead(config.state_units, config.policy_units, action_dim)
