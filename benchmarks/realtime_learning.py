@@ -50,7 +50,8 @@ def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int)
     """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
     from studio.config import SimulateConfig
     from studio.runtime import checkpoint
-    from studio.simulate import evaluate_policy, normalize, reference_returns
+    from studio.curves import normalize
+    from studio.runtime.evaluation import evaluate_policy, reference_returns
     from studio.envs import make_env
 
     latest = checkpoint.latest(folder / "checkpoints")

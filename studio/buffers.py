@@ -7,6 +7,11 @@ Frames are stored as uint8 (64x64 = 4 KiB each) and returned as float32 in [0, 1
     FeedbackBuffer  each correction with its raw history (last tau frames and actions and the
                     current frame), so s_t is recomputed with the current world model
                     -> FeedbackBatch
+    History         the current episode's last tau frames and actions (a PolicyStep's history)
+
+In the key press -> learner update flow, a correction reaches the FeedbackBuffer with the History
+it was given in; in the env step -> browser frame flow, each frame enters the SequenceBuffer (and
+the History) as ``studio.envs.to_uint8`` stores it, the same rounding the session folder keeps.
 """
 
 from __future__ import annotations
@@ -16,9 +21,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-
-def _to_uint8(obs: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(np.asarray(obs) * 255.0), 0, 255).astype(np.uint8)
+from studio.envs.wrappers import to_uint8
 
 
 def _to_float(frames: np.ndarray) -> torch.Tensor:
@@ -40,7 +43,8 @@ class FeedbackBatch(NamedTuple):
 class History:
     """The current episode's last tau frames and actions, for building feedback samples.
 
-    ``push_frame(o_t)`` at each observation; ``push_action(a_t)`` once a_t was executed.
+    ``reset(o_0)`` at each episode's start; ``push(a_t, o_{t+1})`` once a_t was executed;
+    ``snapshot()`` gives copies of (frames, actions, valid) for a PolicyStep.
     """
 
     def __init__(self, length: int, action_dim: int, image_size: int = 64) -> None:
@@ -53,7 +57,7 @@ class History:
         self.frames[:] = 0
         self.actions[:] = 0
         self.valid[:] = 0
-        self.frames[-1] = _to_uint8(obs)
+        self.frames[-1] = to_uint8(obs)
 
     def push(self, action: np.ndarray, next_obs: np.ndarray) -> None:
         """Record that a_t was executed and o_{t+1} observed."""
@@ -62,7 +66,7 @@ class History:
         self.valid = np.roll(self.valid, -1)
         self.actions[-1] = action
         self.valid[-1] = 1.0
-        self.frames[-1] = _to_uint8(next_obs)
+        self.frames[-1] = to_uint8(next_obs)
 
     def snapshot(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return self.frames.copy(), self.actions.copy(), self.valid.copy()
@@ -129,7 +133,7 @@ class SequenceBuffer(_CompactPickle):
 
     def _write(self, obs: np.ndarray) -> None:
         i = self.total % self.capacity
-        self.frames[i] = _to_uint8(obs)
+        self.frames[i] = to_uint8(obs)
         self.actions[i] = 0.0
         self.has_action[i] = False
         self.episode[i] = self._episode

@@ -1,31 +1,36 @@
 """The `studio` command: one entry point, one subcommand per job.
 
 Bad input (unknown env, wrong flag value) prints ``studio: error: ...`` and exits with code 2.
+
+The flags that set a config field are built from the typed configs (``studio.flags``): their help
+is the field's docstring in studio/config.py, their default the field's (or each task's, from
+``TASK_DEFAULTS``), their type its annotation, and the config is built back from the parsed values
+(``flags.build``). Only a command's own options (--out, --quiet, --seeds as a count, --world-model,
+ports, ...) are written here. Why an argparse builder rather than ``tyro.cli(Config)``: tyro is not
+installed (a new dependency), and it derives flag names from the nested field paths
+(``--teacher.decay``) with its own error messages, while scripts, tests and benchmarks call the
+existing names (--lambda, --policy-lr, --feedback-buffer) and match the existing argparse errors;
+a builder over ``dataclasses.fields`` keeps both and still reads the help from the configs.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
 from pathlib import Path
 
+from studio import flags
 from studio.errors import StudioError
-
 
 WORLD_MODEL_HELP = ("start from a saved world model (encoder, LSTM, decoder; the policy starts fresh): a `studio pretrain` file, "
                     "a simulate run's OUT/networks/seed-N.pt, or a served session's folder (its last checkpoint), made with "
                     "this run's env and network settings. Default: from nothing, as the paper")
-WM_TARGET_HELP = ("what the world model's decoder predicts: delta, the change from the current frame (it starts as "
-                  "'nothing moves'), or frame, the next frame itself (the paper's network)")
-PRECISION_HELP = ("arithmetic of the learner's training passes: bf16 (bfloat16 autocast, about 1.5x faster where the CPU "
-                  "has native bfloat16), fp32, or auto (bf16 where native, else fp32)")
 
 
 def _simulate_parser(sub) -> None:
-    from studio.config import ARCHS, METHODS, PRECISIONS, WM_SCHEDULES, ModelConfig, WorldModelConfig, WM_TARGETS
-
     p = sub.add_parser(
         "simulate",
         help="train with a simulated teacher, headless; write curves and a summary",
@@ -34,77 +39,19 @@ def _simulate_parser(sub) -> None:
             "for several seeds. Every --eval-every steps the policy is evaluated alone on fixed "
             "evaluation seeds. Writes OUT/summary.json, OUT/curves.csv and OUT/curves.png."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
-    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id (module:EnvName-v0 too)")
-    p.add_argument("--method", default="dcoach", choices=METHODS, help="learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger (the teacher labels every step)")
-    p.add_argument("--arch", default="full", choices=ARCHS, help="full LSTM world model, mless (memoryless) or dpl (no world-model training)")
-    p.add_argument("--wm-target", default=ModelConfig.wm_target, choices=WM_TARGETS, help=WM_TARGET_HELP)
-    p.add_argument("--actor-memory", default="episode", choices=("episode", "window"),
-                   help="episode: the actor's LSTM state runs from the episode start (the paper); window: recomputed over the last 10 steps, as in training")
-    p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
-                   help="on: the LSTM reads the executed action (the paper); off: zeros in its place, an ablation "
-                        "whose features cannot carry the agent's own past actions")
-    p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
-    p.add_argument("--actor-lag", type=int, default=0,
-                   help="steps by which the agent's acting weights lag the learner's (studio serve's: 1 at the median, 2 at p90)")
-    p.add_argument("--steps", type=int, default=None, help="training steps per seed (default 7000; with --stages their sum)")
+    flags.add_group(p, flags.SIMULATE)
     p.add_argument("--seeds", type=int, default=5, help="number of seeds (first-seed, first-seed+1, ...)")
     p.add_argument("--first-seed", type=int, default=0, help="the first seed")
     p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--eval-every", type=int, default=500, help="steps between evaluations")
-    p.add_argument("--eval-episodes", type=int, default=3, help="episodes per evaluation")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (one torch thread each)")
-    p.add_argument("--oracle", default=None, help="teacher's oracle: a task name or module:function(env) -> action in env units")
-    p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's, 400 for pendulum and mountaincar)")
-    wm = p.add_argument_group("world model")
-    wm.add_argument("--wm-updates-per-step", type=float, default=None,
-                    help="a fixed rate of world-model iterations per env step, policy updates free; default: studio serve's "
-                         "real-time learner budget (studio/config.py LearnerCosts) less what the policy's updates cost")
-    wm.add_argument("--feature-refresh", type=int, default=WorldModelConfig.feature_refresh,
-                    help="recompute a stored correction's features once the world model has made more than this many "
-                         "iterations since (0: after any change, as the paper)")
-    wm.add_argument("--policy-share", type=float, default=WorldModelConfig.policy_share,
-                    help="replay updates are declined while the policy has taken more than this share of the learner's recent time")
-    wm.add_argument("--wm-schedule", default="continuous", choices=WM_SCHEDULES,
-                    help="continuous (spread over steps) or episode_end (the reference: a burst after each episode)")
-    wm.add_argument("--wm-episode-end-iterations", type=int, default=500, help="iterations per burst with --wm-schedule episode_end")
-    wm.add_argument("--wm-loss", default="last", choices=("last", "all"), help="loss on the last step of each sequence, or all steps")
+    flags.add_group(p, flags.MODEL)
+    wm = flags.add_group(p, flags.WORLD_MODEL)
     wm.add_argument("--world-model", type=Path, default=None, metavar="PATH",
                     help=WORLD_MODEL_HELP + "; summary.json records it (world_model_init)")
-    dc = p.add_argument_group("D-COACH")
-    dc.add_argument("--error-magnitude", type=float, default=None,
-                    help="e: size of one correction in normalised action units (default per task: pendulum 0.5, else 1)")
-    dc.add_argument("--policy-lr", type=float, default=None, help="SGD learning rate of the policy (default 0.003)")
-    dc.add_argument("--feedback-buffer", type=int, default=None,
-                    help="corrections kept for replay (default per task: pendulum 5000, else 1000)")
-    dc.add_argument("--replay-batch", type=int, default=None, help="corrections per replay mini-batch (default 8)")
-    dc.add_argument("--replay-every", type=int, default=None, help="b: one more replay mini-batch every b steps (default per task: pendulum 1, else 10)")
-    im = p.add_argument_group("HG-DAgger and DAgger")
-    im.add_argument("--imitation-optimizer", default=None, choices=("sgd", "adam"),
-                    help="optimiser of the policy (default sgd, as D-COACH; the reference used adam at 5e-4)")
-    im.add_argument("--imitation-lr", type=float, default=None, help="learning rate of the policy (default 0.003)")
-    im.add_argument("--imitation-buffer", type=int, default=None,
-                    help="labelled samples kept in the dataset D (default per task: 1000, carracing 2000)")
-    im.add_argument("--imitation-batch", type=int, default=None, help="samples per mini-batch (default per task: pendulum 8, else 20)")
-    im.add_argument("--imitation-iterations", type=int, default=None,
-                    help="mini-batch updates after each episode (default per task: pendulum 500, mountaincar 300, carracing 1000)")
-    im.add_argument("--imitation-updates-per-step", type=float, default=None,
-                    help="mini-batch updates per step during episodes too (default 0: only at episode ends, as the reference)")
-    im.add_argument("--imitation-loss", default=None, choices=("action", "preactivation"),
-                    help="action: MSE on the tanh output (the paper's, default); preactivation: MSE before the tanh "
-                         "against atanh of the label clipped to +-0.95 (no vanishing gradient when saturated)")
-    im.add_argument("--beta-decay", type=float, default=None,
-                    help="DAgger: the teacher's action is executed with probability exp(-beta_decay*t) (default: the task's lambda)")
-    t = p.add_argument_group("simulated teacher")
-    t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0 (default 0.6)")
-    t.add_argument("--lambda", dest="decay", type=float, default=None,
-                   help="decay of the probability alpha*exp(-lambda*t) (default per task: pendulum 3e-4, mountaincar 7e-4)")
-    t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband (default 0.1)")
-    _add_mistake_flags(t)
-    t.add_argument("--delay", type=int, default=None, help="reaction delay in steps (default 0; humans: 4-6 at 20 Hz)")
-    t.add_argument("--takeover-threshold", type=float, default=None,
-                   help="HG-DAgger: the teacher takes over where its action differs from the agent's by more than this (default 0.2)")
+    flags.add_group(p, flags.DCOACH)
+    flags.add_group(p, flags.IMITATION)
+    flags.add_group(p, flags.TEACHER)
     _add_stage_flags(p, "NAME:STEPS,...: teach the env's declared stages in turn for that many steps each "
                         "(e.g. conveyor: orange:6000,pear:3000); summary.json reports each stage's end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -113,24 +60,17 @@ def _simulate_parser(sub) -> None:
 
 def _add_stage_flags(p, stages_help: str) -> None:
     """--stages and its two options, the same for simulate and serve (CurriculumConfig's fields)."""
-    from studio.config import STAGE_KEEPS, STAGE_WORLD_MODELS
-
-    g = p.add_argument_group("stages (a curriculum, one part of the action at a time; docs/custom-env.md)")
+    g = flags.add_group(p, flags.STAGES)
     g.add_argument("--stages", default=None, help=stages_help)
-    g.add_argument("--stage-keep", default="frozen", choices=STAGE_KEEPS,
-                   help="the policy heads of finished stages: frozen, or learning (each goes on fitting its own stage's corrections)")
-    g.add_argument("--stage-world-model", default="carry", choices=STAGE_WORLD_MODELS,
-                   help="at a stage switch, carry the world model over (the paper) or reset it and its optimiser (a comparison)")
 
 
 def _curriculum(args, *, steps: bool):
     """The CurriculumConfig of --stages (None without it), checked against the env's declared stages."""
-    from studio.config import CurriculumConfig
     from studio.envs import make_env
     from studio.envs.stages import declared_stages, parse_stages
 
     if args.stages is None:
-        if args.stage_keep != "frozen" or args.stage_world_model != "carry":
+        if any(getattr(args, dest) != default for dest, default in flags.defaults(flags.STAGES).items()):
             raise StudioError("--stage-keep and --stage-world-model apply with --stages only")
         return None
     env = make_env(args.env, episode_steps=args.episode_steps)
@@ -138,7 +78,7 @@ def _curriculum(args, *, steps: bool):
         plan = parse_stages(args.stages, declared_stages(env), steps=steps)
     finally:
         env.close()
-    return CurriculumConfig(stages=plan, keep=args.stage_keep, world_model=args.stage_world_model)
+    return flags.build(args, flags.STAGES, flags.STAGES.config(stages=plan))
 
 
 def _sweep_parser(sub) -> None:
@@ -152,7 +92,7 @@ def _sweep_parser(sub) -> None:
             "Finished runs are never redone: after Ctrl-C, a kill or a lost worker, the same command continues. "
             "Report with `studio report OUT`."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("spec", type=Path, metavar="SPEC", help="the sweep's TOML file")
     p.add_argument("--out", type=Path, required=True, help="the sweep folder (created; reused to continue)")
@@ -190,7 +130,7 @@ def _run_sweep(args) -> int:
 
 
 def _run_simulate(args) -> int:
-    from studio.config import ModelConfig, SimulateConfig, WorldModelConfig, override, task_defaults
+    from studio.config import SimulateConfig, task_defaults
     from studio.envs import make_env
     from studio.simulate import run, write_outputs
     from studio.teachers import check_oracle, load_oracle
@@ -199,35 +139,18 @@ def _run_simulate(args) -> int:
         raise StudioError(f"--seeds must be >= 1, got {args.seeds}")
     defaults = task_defaults(args.env)
     curriculum = _curriculum(args, steps=True)
-    steps = args.steps if args.steps is not None else curriculum.total_steps if curriculum is not None else 7000
+    top = flags.values(args, flags.SIMULATE)
+    if top["steps"] is None:
+        top["steps"] = curriculum.total_steps if curriculum is not None else SimulateConfig.steps
     config = SimulateConfig(
-        env=args.env,
-        method=args.method,
-        steps=steps,
+        **top,
         curriculum=curriculum,
         seeds=tuple(range(args.first_seed, args.first_seed + args.seeds)),
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        workers=args.workers,
-        oracle=args.oracle,
-        episode_steps=args.episode_steps,
-        actor_lag=args.actor_lag,
-        model=ModelConfig(arch=args.arch, actor_memory=args.actor_memory, lstm_actions=args.lstm_actions == "on",
-                          wm_target=args.wm_target, precision=args.precision),
-        world_model=WorldModelConfig(
-            updates_per_step=args.wm_updates_per_step, schedule=args.wm_schedule,
-            feature_refresh=args.feature_refresh, policy_share=args.policy_share,
-            episode_end_iterations=args.wm_episode_end_iterations, loss_steps=args.wm_loss,
-        ),
-        dcoach=override(defaults.dcoach, error_magnitude=args.error_magnitude, learning_rate=args.policy_lr,
-                        buffer_capacity=args.feedback_buffer, replay_batch=args.replay_batch,
-                        replay_every=args.replay_every),
-        imitation=override(defaults.imitation, optimizer=args.imitation_optimizer, learning_rate=args.imitation_lr, buffer_capacity=args.imitation_buffer,
-                           batch=args.imitation_batch, episode_end_iterations=args.imitation_iterations,
-                           updates_per_step=args.imitation_updates_per_step, loss=args.imitation_loss,
-                           beta_decay=args.beta_decay),
-        teacher=override(defaults.teacher, alpha=args.alpha, decay=args.decay, deadband=args.deadband,
-                         delay=args.delay, takeover_threshold=args.takeover_threshold, **_mistake_values(args)),
+        model=flags.build(args, flags.MODEL),
+        world_model=flags.build(args, flags.WORLD_MODEL),
+        dcoach=flags.build(args, flags.DCOACH, defaults.dcoach),
+        imitation=flags.build(args, flags.IMITATION, defaults.imitation),
+        teacher=flags.build(args, flags.TEACHER, defaults.teacher),
     )
     env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle, world model or --out
     try:
@@ -257,10 +180,15 @@ def _world_model_init(path: Path | None, env: str, model, action_dim: int):
     return init
 
 
-def _pretrain_parser(sub) -> None:
-    from studio.config import PRECISIONS, ModelConfig, WorldModelConfig, WM_TARGETS
-    from studio.pretrain import NOISES, PretrainConfig
+PRETRAIN_MODEL = flags.MODEL.only("arch", "wm_target", "lstm_actions", "precision", arch={
+    "choices": ("full", "mless"), "help": "The network the world model is part of: full or mless."},
+    lstm_actions={"extra": "it must match the run that starts from it"})
+PRETRAIN_WORLD_MODEL = flags.WORLD_MODEL.only("updates_per_step", "loss_steps", updates_per_step={
+    "default": 1.0, "help": "World-model iterations per exploration step (no teacher, no policy: the world model has "
+                            "the learner to itself)."})
 
+
+def _pretrain_parser(sub) -> None:
     p = sub.add_parser(
         "pretrain",
         help="train a world model alone on random exploration (no teacher), to start simulate or serve from",
@@ -273,30 +201,12 @@ def _pretrain_parser(sub) -> None:
             "FILE` and `studio serve --world-model FILE` start from; the policy always starts fresh. The same command "
             "gives the same file. An extension: the paper's world model starts from nothing."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
-    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id (module:EnvName-v0 too)")
-    p.add_argument("--steps", type=int, default=PretrainConfig.steps, help="exploration steps")
-    p.add_argument("--seed", type=int, default=PretrainConfig.seed, help="seed of the network, the exploration and the sampling")
+    flags.add_group(p, flags.PRETRAIN)
     p.add_argument("--out", type=Path, default=None, help="the file to write; none given: world-models/ENV-sSEED.pt")
-    p.add_argument("--noise", default=PretrainConfig.noise, choices=NOISES,
-                   help="ou: Ornstein-Uhlenbeck pushes that last about --noise-steps steps; held: a uniform random action "
-                        "held for a random number of steps (mean --noise-steps); uniform: a new one every step (explores little)")
-    p.add_argument("--noise-scale", type=float, default=PretrainConfig.noise_scale,
-                   help="spread of the actions in normalised units (ou: its standard deviation; held, uniform: the range +-scale)")
-    p.add_argument("--noise-steps", type=float, default=PretrainConfig.noise_steps,
-                   help="how many steps an action lasts (ou: the correlation time; held: the mean hold)")
-    p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
-    p.add_argument("--eval-episodes", type=int, default=PretrainConfig.eval_episodes,
-                   help="held-out episodes (simulate's evaluation env seeds) for the prediction quality")
-    p.add_argument("--arch", default="full", choices=("full", "mless"), help="the network the world model is part of")
-    p.add_argument("--wm-target", default=ModelConfig.wm_target, choices=WM_TARGETS, help=WM_TARGET_HELP)
-    p.add_argument("--lstm-actions", default="on", choices=("on", "off"),
-                   help="on: the LSTM reads the executed action (the paper); off: zeros (must match the run that starts from it)")
-    p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
-    p.add_argument("--wm-updates-per-step", type=float, default=1.0, help="world-model iterations per exploration step")
-    p.add_argument("--wm-loss", default=WorldModelConfig.loss_steps, choices=("last", "all"),
-                   help="loss on the last step of each sequence, or all steps")
+    flags.add_group(p, PRETRAIN_MODEL)
+    flags.add_group(p, PRETRAIN_WORLD_MODEL)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=_run_pretrain)
 
@@ -304,17 +214,12 @@ def _pretrain_parser(sub) -> None:
 def _run_pretrain(args) -> int:
     import re
 
-    from studio.config import ModelConfig, WorldModelConfig
+    from studio.config import PretrainConfig
     from studio.envs import make_env
-    from studio.pretrain import PretrainConfig, describe, pretrain, save
+    from studio.pretrain import describe, pretrain, save
 
-    config = PretrainConfig(
-        env=args.env, steps=args.steps, seed=args.seed, noise=args.noise, noise_scale=args.noise_scale,
-        noise_steps=args.noise_steps, episode_steps=args.episode_steps, eval_episodes=args.eval_episodes,
-        model=ModelConfig(arch=args.arch, lstm_actions=args.lstm_actions == "on", wm_target=args.wm_target,
-                          precision=args.precision),
-        world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, loss_steps=args.wm_loss),
-    )
+    config = PretrainConfig(**flags.values(args, flags.PRETRAIN), model=flags.build(args, PRETRAIN_MODEL),
+                            world_model=flags.build(args, PRETRAIN_WORLD_MODEL))
     make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
     out = args.out or Path("world-models") / f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', config.env)}-s{config.seed}.pt"
     if out.is_dir():
@@ -327,29 +232,6 @@ def _run_pretrain(args) -> int:
                       **saved["quality"]}))
     print(f"wrote {out}; start from it with `studio simulate --world-model {out}` or `studio serve --world-model {out}`")
     return 0
-
-
-def _add_mistake_flags(group) -> None:
-    """The teacher's mistakes, the same flags for simulate and teach (TeacherConfig's fields)."""
-    from studio.config import ERROR_MODELS
-
-    group.add_argument("--error-prob", type=float, default=None,
-                       help="fraction of answers that are mistakes: D-COACH's sign flips, HG-DAgger's demonstration is "
-                            "mirrored about the agent's action, DAgger's about 0 (default 0)")
-    group.add_argument("--error-model", default=None, choices=ERROR_MODELS,
-                       help="step: each answer errs independently (default); burst: mistakes come in runs of mean length "
-                            "--error-burst-steps, the same long-run fraction")
-    group.add_argument("--error-burst-steps", type=float, default=None,
-                       help="burst model: mean length of a run of mistakes in steps (default 20: 1 s at 20 Hz)")
-    group.add_argument("--error-until-step", type=int, default=None,
-                       help="mistakes only before this step: a teacher who stops erring (default: all along)")
-    group.add_argument("--demo-noise", type=float, default=None,
-                       help="HG-DAgger, DAgger: Gaussian noise sigma on demonstrated actions, normalised units (default 0)")
-
-
-def _mistake_values(args) -> dict:
-    return {"error_prob": args.error_prob, "error_model": args.error_model, "error_burst_steps": args.error_burst_steps,
-            "error_until_step": args.error_until_step, "demo_noise": args.demo_noise}
 
 
 def _check_output_folder(out: Path) -> None:
@@ -365,9 +247,14 @@ def _check_output_folder(out: Path) -> None:
         raise StudioError(f"--out {out} is not writable: {exc.strerror}") from None
 
 
-def _serve_parser(sub) -> None:
-    from studio.config import ARCHS, CLOCKS, METHODS, PRECISIONS, ModelConfig, WorldModelConfig, WM_TARGETS
+SERVE_MODEL = flags.MODEL.only("arch", "wm_target", "precision")
+SERVE_WORLD_MODEL = flags.WORLD_MODEL.only("feature_refresh", "policy_share")
+SERVE_LOCKSTEP_WORLD_MODEL = flags.WORLD_MODEL.only("updates_per_step", updates_per_step={
+    "extra": "lockstep only: in real time the world model trains with whatever time the policy leaves"})
+SERVE_GROUPS = (flags.SERVE, SERVE_MODEL, SERVE_WORLD_MODEL, flags.SERVE_AUTOMATION, SERVE_LOCKSTEP_WORLD_MODEL, flags.STAGES)
 
+
+def _serve_parser(sub) -> None:
     p = sub.add_parser(
         "serve",
         help="the teaching studio in the browser (http://127.0.0.1:8080)",
@@ -376,20 +263,11 @@ def _serve_parser(sub) -> None:
             "arrow keys or the on-screen buttons (hold = keep correcting). The world model and the policy learn "
             "in a background thread. Every session is recorded under --sessions. Stop with Ctrl-C."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
-    p.add_argument("--env", default="pendulum", help="pendulum, mountaincar, carracing, or any gymnasium id")
-    p.add_argument("--method", default="dcoach", choices=METHODS,
-                   help="dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher "
-                        "labels every step (--clock lockstep only)")
-    p.add_argument("--arch", default="full", choices=ARCHS, help="network variant")
-    p.add_argument("--wm-target", default=ModelConfig.wm_target, choices=WM_TARGETS, help=WM_TARGET_HELP)
-    p.add_argument("--precision", default=ModelConfig.precision, choices=PRECISIONS, help=PRECISION_HELP)
-    p.add_argument("--feature-refresh", type=int, default=WorldModelConfig.feature_refresh,
-                   help="recompute a stored correction's features once the world model has made more than this many iterations since")
-    p.add_argument("--policy-share", type=float, default=WorldModelConfig.policy_share,
-                   help="replay updates wait while the policy has taken more than this share of the learner's recent time")
-    p.add_argument("--seed", type=int, default=0, help="seed of the network, the learners and the episodes")
+    flags.add_group(p, flags.SERVE)
+    flags.add_group(p, SERVE_MODEL)
+    flags.add_group(p, SERVE_WORLD_MODEL)
     p.add_argument("--host", default="127.0.0.1",
                    help="address the API listens on; anything but loopback needs --token (the browser UI stays on 127.0.0.1)")
     p.add_argument("--token", default=None,
@@ -397,10 +275,6 @@ def _serve_parser(sub) -> None:
                         "default: the STUDIO_TOKEN environment variable, if set")
     p.add_argument("--port", type=int, default=8080, help="port of the browser UI")
     p.add_argument("--api-port", type=int, default=8081, help="port of the API (the page's key channel)")
-    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="folder that receives the session folders")
-    p.add_argument("--participant", default=None, help="pseudonymous participant id recorded with the session")
-    p.add_argument("--hz", type=float, default=20.0, help="control-loop rate")
-    p.add_argument("--episode-steps", type=int, default=None, help="episode length (default: the task's)")
     p.add_argument("--world-model", type=Path, default=None, metavar="PATH",
                    help=WORLD_MODEL_HELP + "; session.json records it (world_model_init). Not with --resume or --study")
     p.add_argument("--resume", default=None, metavar="SESSION_ID",
@@ -416,21 +290,9 @@ def _serve_parser(sub) -> None:
                     help="a dry run, kept apart from the participants: progress in studies/NAME/pilot/participants, sessions "
                          "in studies/NAME/pilot/sessions; status and report leave it out (report --pilot shows it). "
                          "Needed with --clock lockstep or --allow-scripted-teacher: a scripted teacher is no participant")
-    auto = p.add_argument_group("scripted teachers and automation (see `studio teach`)")
-    auto.add_argument("--clock", default="realtime", choices=CLOCKS,
-                      help="realtime: a fixed --hz clock that never waits; lockstep: each step waits for the scripted teacher's "
-                           "answer and learns exactly as `studio simulate` does, as fast as the CPU allows (implies --no-browser-ui)")
-    auto.add_argument("--allow-scripted-teacher", action="store_true",
-                      help="send the true state to /ws/teacher clients (an oracle needs it); never use it with a human teacher")
+    auto = flags.add_group(p, flags.SERVE_AUTOMATION)
     auto.add_argument("--no-browser-ui", action="store_true", help="run only the API (no viser page on --port)")
-    auto.add_argument("--answer-timeout", type=float, default=5.0,
-                      help="lockstep: seconds a step waits for a connected teacher's answer before going on without one")
-    auto.add_argument("--steps", type=int, default=None, help="lockstep: stop after this many steps (default: run until Ctrl-C)")
-    auto.add_argument("--eval-every", type=int, default=500, help="lockstep: evaluate the policy alone every this many steps")
-    auto.add_argument("--eval-episodes", type=int, default=3, help="lockstep: episodes per evaluation (the simulate seeds)")
-    auto.add_argument("--wm-updates-per-step", type=float, default=None,
-                      help="lockstep: a fixed rate of world-model iterations per step, as simulate's flag (default: simulate's "
-                           "real-time budget; real time trains it with whatever the policy leaves)")
+    flags.add_group(auto, SERVE_LOCKSTEP_WORLD_MODEL)
     _add_stage_flags(p, "real time: NAME,NAME (default: all the env's declared stages, in order; 'none' for none), moved on "
                         "with the page's Next stage button; lockstep: NAME:STEPS,... as simulate (default none)")
     p.set_defaults(run=_run_serve)
@@ -439,7 +301,7 @@ def _serve_parser(sub) -> None:
 def _run_serve(args) -> int:
     import re
 
-    from studio.config import ModelConfig, WorldModelConfig, serve_config
+    from studio.config import serve_config
     from studio.envs import make_env
     from studio.serve import is_loopback, serve
 
@@ -479,19 +341,19 @@ def _run_serve(args) -> int:
     if args.stages == "none":
         args.stages = None
     curriculum = _curriculum(args, steps=args.clock == "lockstep")
-    config = serve_config(env=args.env, method=args.method, seed=args.seed, hz=args.hz, episode_steps=args.episode_steps,
-                          curriculum=curriculum,
-                          sessions_dir=str(args.sessions), participant=args.participant,
-                          model=ModelConfig(arch=args.arch, wm_target=args.wm_target, precision=args.precision), clock=args.clock,
-                          allow_scripted_teacher=args.allow_scripted_teacher, answer_timeout=args.answer_timeout,
-                          steps=args.steps if args.steps is not None or curriculum is None else curriculum.total_steps,
-                          eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-                          world_model=WorldModelConfig(updates_per_step=args.wm_updates_per_step, feature_refresh=args.feature_refresh,
-                                                       policy_share=args.policy_share))
+    own = {**flags.values(args, flags.SERVE), **flags.values(args, flags.SERVE_AUTOMATION)}
+    own["sessions_dir"] = str(own["sessions_dir"])
+    if own["steps"] is None and curriculum is not None:
+        own["steps"] = curriculum.total_steps
+    config = serve_config(**own, curriculum=curriculum, model=flags.build(args, SERVE_MODEL),
+                          world_model=flags.build(args, SERVE_LOCKSTEP_WORLD_MODEL, flags.build(args, SERVE_WORLD_MODEL)))
     world_model_init = _world_model_init(args.world_model, config.env, config.model, action_dim)
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
           browser_ui=not args.no_browser_ui and args.clock == "realtime", world_model_init=world_model_init)
     return 0
+
+
+TEACH_TEACHER = dataclasses.replace(flags.TEACHER, title="simulated teacher (defaults: the task's, as studio simulate)")
 
 
 def _teach_parser(sub) -> None:
@@ -505,7 +367,7 @@ def _teach_parser(sub) -> None:
             "With `studio serve --clock lockstep` the pair reproduces a `studio simulate` run of the same seed. "
             "Reconnects when the server restarts; ends when the session ends."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("--url", default="http://127.0.0.1:8081", help="the server's API address (studio serve --api-port)")
     p.add_argument("--oracle", default=None,
@@ -515,13 +377,7 @@ def _teach_parser(sub) -> None:
     p.add_argument("--wait-seconds", type=float, default=60.0, help="give up after this long without reaching the server")
     p.add_argument("--follow", action="store_true",
                    help="after a session ends, teach the server's next one too (a study's phases); end when the server goes")
-    t = p.add_argument_group("simulated teacher (defaults: the task's, as studio simulate)")
-    t.add_argument("--alpha", type=float, default=None, help="feedback probability at t=0")
-    t.add_argument("--lambda", dest="decay", type=float, default=None, help="decay of the probability alpha*exp(-lambda*t)")
-    t.add_argument("--deadband", type=float, default=None, help="no feedback when |a_teacher - a_agent| <= deadband")
-    _add_mistake_flags(t)
-    t.add_argument("--delay", type=int, default=None, help="reaction delay in steps")
-    t.add_argument("--takeover-threshold", type=float, default=None, help="HG-DAgger: take over above this action gap")
+    flags.add_group(p, TEACH_TEACHER)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=_run_teach)
 
@@ -532,9 +388,7 @@ def _run_teach(args) -> int:
 
     if args.wait_seconds <= 0:
         raise StudioError(f"--wait-seconds must be > 0, got {args.wait_seconds}")
-    overrides = {k: v for k, v in (("alpha", args.alpha), ("decay", args.decay), ("deadband", args.deadband),
-                                   ("delay", args.delay), ("takeover_threshold", args.takeover_threshold),
-                                   *_mistake_values(args).items()) if v is not None}
+    overrides = {k: v for k, v in flags.values(args, TEACH_TEACHER).items() if v is not None}
     override(TeacherConfig(), **overrides)  # fail fast on bad values, before connecting
     token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
     return teach(TeachOptions(url=args.url, oracle=args.oracle, teacher=overrides, seed=args.seed, token=token,
@@ -548,7 +402,7 @@ def _sessions_parser(sub) -> None:
         description=("List the session folders under --sessions, oldest first. A session whose process died without "
                      "closing it shows as 'crashed' (its folder is complete up to its last second); one whose "
                      "session.json cannot be read shows as 'unreadable' with the reason."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
     p.add_argument("--json", action="store_true", help="print JSON (one list) instead of a table")
@@ -593,7 +447,7 @@ def _export_parser(sub) -> None:
                      "images) under OUT, loadable with minari.load_dataset(ID) once MINARI_DATASETS_PATH=OUT; "
                      "feedback, teacher source and predicted frames are in its infos. Crashed sessions export as far "
                      "as they were recorded."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
     p.add_argument("--format", default="csv", choices=FORMATS)
@@ -620,9 +474,10 @@ def _run_export(args) -> int:
     return 0
 
 
-def _changed(args, **defaults) -> list[str]:
-    """The flags among ``defaults`` (serve's own defaults) that the user set to something else."""
-    return ["--" + name.replace("_", "-") for name, default in defaults.items() if getattr(args, name) != default]
+def _changed(args, *dests: str) -> list[str]:
+    """The serve flags among ``dests`` that the user set to something other than their default."""
+    defaults = flags.defaults(*SERVE_GROUPS)
+    return ["--" + dest.replace("_", "-") for dest in dests if getattr(args, dest) != defaults[dest]]
 
 
 def _study_serve(args, token: str | None) -> int:
@@ -635,7 +490,7 @@ def _study_serve(args, token: str | None) -> int:
     if args.participant is None:
         raise StudioError(f"--study {args.study} needs --participant (one of {', '.join(study.participants)})")
     order = study.order(args.participant)  # a clear error for an unknown or malformed id
-    chosen = _changed(args, env="pendulum", method="dcoach", steps=None)
+    chosen = _changed(args, "env", "method", "steps")
     if chosen:
         raise StudioError(f"--study takes the env, methods and durations from the study file: drop {', '.join(chosen)}")
     _refuse_unpinned(args, study)
@@ -695,15 +550,12 @@ def _refuse_unpinned(args, study) -> None:
 
 
 def _resume_serve(args, token: str | None) -> int:
-    import dataclasses
-
-    from studio.config import ModelConfig, WorldModelConfig, serve_config_from_dict
+    from studio.config import serve_config_from_dict
     from studio.serve import serve
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
-    chosen = _changed(args, env="pendulum", method="dcoach", arch="full", seed=0, episode_steps=None, clock="realtime",
-                      precision=ModelConfig.precision, feature_refresh=WorldModelConfig.feature_refresh,
-                      policy_share=WorldModelConfig.policy_share)
+    chosen = _changed(args, "env", "method", "arch", "seed", "episode_steps", "clock", "precision", "feature_refresh",
+                      "policy_share")
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)
@@ -738,7 +590,7 @@ def _study_parser(sub) -> None:
                      "(arch, precision, hz, world-model rate, feature refresh, policy share; a seed per participant): "
                      "`serve --study` takes them from the file and refuses flags that say otherwise. Edit it by hand "
                      "if you like (before anyone takes part): every load checks it."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     init.add_argument("name", help="the study's name (1-64 of A-Z a-z 0-9 _ -)")
     init.add_argument("--participants", type=int, default=8, help="number of participants")
@@ -756,7 +608,7 @@ def _study_parser(sub) -> None:
     init.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     init.set_defaults(run=_run_study_init)
     show = actions.add_parser("show", help="check a study file; print its settings, orders and the time per participant",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                              formatter_class=flags.HelpFormatter)
     show.add_argument("name")
     show.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     show.set_defaults(run=_run_study_show)
@@ -765,7 +617,7 @@ def _study_parser(sub) -> None:
         description=("A table of the study's participants: the phase each reached (or not started, or withdrawn), the "
                      "sessions recorded, the minutes taught in them, and how many answers are in (naming the missing). "
                      "Pilot runs are left out; --pilot shows them instead."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=flags.HelpFormatter)
     status.add_argument("name")
     status.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
     status.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder of the recorded sessions")
@@ -777,7 +629,7 @@ def _study_parser(sub) -> None:
                      "recorded for them in this study, after a y/N confirmation. studies/NAME/withdrawals.json keeps the "
                      "pseudonymous id and the time, no data; status and the report show the withdrawal, and serve refuses "
                      "the id afterwards. Reports written before still hold the data: write them again."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        formatter_class=flags.HelpFormatter)
     withdraw.add_argument("name")
     withdraw.add_argument("participant", metavar="PARTICIPANT", help="the pseudonymous id, e.g. P03")
     withdraw.add_argument("--yes", action="store_true", help="do not ask for confirmation")
@@ -813,8 +665,6 @@ def _pins(study) -> str:
 
 
 def _run_study_show(args) -> int:
-    import dataclasses
-
     from studio.study.config import STUDY_VERSION, load_study
     from studio.study.estimate import format_estimate
 
@@ -885,7 +735,7 @@ def _replay_parser(sub) -> None:
                      "model's prediction at each step, the agent's and the executed action, the feedback and who gave it, "
                      "a feedback timeline and the return per episode, with a slider, play, and jumps between corrections. "
                      "Crashed sessions replay as far as they were recorded. Ctrl-C stops."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
     p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
@@ -899,14 +749,14 @@ def _run_replay(args) -> int:
     import threading
     import webbrowser
 
-    from studio.serve import _check_port_free
+    from studio.serve import check_port_free
     from studio.sessions.catalog import session_folder
     from studio.ui.replay import ReplayApp
 
     folder = session_folder(args.sessions, args.session)
     if not 1 <= args.port <= 65535:
         raise StudioError(f"--port must be in 1..65535, got {args.port}")
-    _check_port_free("127.0.0.1", args.port, "--port")
+    check_port_free("127.0.0.1", args.port, "--port")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -937,7 +787,7 @@ def _report_parser(sub) -> None:
             "configuration the seeds pooled, 95 % bootstrap intervals, one curves_ENV.png per env, and table.md with the "
             "paper's numbers beside ours."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR",
                    help="folders written by `studio simulate --out`, or one folder written by `studio sweep --out` (its "
@@ -1016,7 +866,7 @@ def _eval_parser(sub) -> None:
                      "network of its last evaluation, OUT/networks/seed-N.pt: with as many episodes as the run's "
                      "--eval-episodes it gives that evaluation's returns again), a session folder, or a session id "
                      "under --sessions (its last checkpoint). Prints one JSON object."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=flags.HelpFormatter,
     )
     p.add_argument("source", metavar="RUN_OR_SESSION", help="a simulate --out folder, a session folder, or a session id")
     p.add_argument("--episodes", type=int, default=3, help="evaluation episodes (seeds 1000000, 1000001, ...)")

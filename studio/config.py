@@ -18,6 +18,10 @@ WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
 WM_TARGETS = ("delta", "warp", "frame")
 ERROR_MODELS = ("step", "burst")
+ACTOR_MEMORIES = ("episode", "window")
+WM_LOSSES = ("last", "all")
+IMITATION_OPTIMIZERS = ("sgd", "adam")
+IMITATION_LOSSES = ("action", "preactivation")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
 # thread's time while serving with the page open (x86_64, 2 cores, AVX512-BF16/AMX, torch 2.13, one
@@ -127,7 +131,7 @@ class ModelConfig:
     """'episode': the actor's LSTM state runs from the episode start (the paper); 'window': it is
     recomputed each step over the last tau steps, as in training."""
     lstm_actions: bool = True
-    """Feed the executed action to the LSTM through FC1 (the paper). False feeds zeros instead, an
+    """Feed the executed action to the LSTM through FC1 (the paper). Off (False) feeds zeros instead, an
     ablation: the features then cannot carry the agent's own past actions."""
     wm_target: str = "frame"
     """What the world model's decoder outputs: 'delta', the change from the current frame to the
@@ -137,13 +141,13 @@ class ModelConfig:
     precision: str = "auto"
     """Arithmetic of the learner's passes (world-model iterations, recomputed policy features):
     'bf16' autocasts matrix products and convolutions to bfloat16 (losses and the policy head stay
-    float32), 'fp32' keeps float32, 'auto' picks bf16 where the CPU has native bfloat16 (AVX512-BF16
+    float32; about 1.5x faster where the CPU has native bfloat16), 'fp32' keeps float32, 'auto' picks bf16 where the CPU has native bfloat16 (AVX512-BF16
     or AMX) and fp32 elsewhere. The actor always acts in float32."""
 
     def __post_init__(self) -> None:
         _check(self.precision in PRECISIONS, f"unknown --precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
-        _check(self.actor_memory in ("episode", "window"), "--actor-memory must be 'episode' or 'window'")
+        _check(self.actor_memory in ACTOR_MEMORIES, "--actor-memory must be 'episode' or 'window'")
         _check(self.wm_target in WM_TARGETS, f"unknown --wm-target {self.wm_target!r}: choose one of {', '.join(WM_TARGETS)}")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")
 
@@ -185,7 +189,7 @@ class WorldModelConfig:
     def __post_init__(self) -> None:
         _check(self.sequence_length >= 1, "sequence_length must be >= 1")
         _check(self.batch_sequences >= 1, "batch_sequences must be >= 1")
-        _check(self.loss_steps in ("last", "all"), "loss_steps must be 'last' or 'all'")
+        _check(self.loss_steps in WM_LOSSES, "loss_steps must be 'last' or 'all'")
         _check(
             self.updates_per_step is None or (math.isfinite(self.updates_per_step) and self.updates_per_step >= 0),
             f"--wm-updates-per-step must be a number >= 0, got {self.updates_per_step}",
@@ -253,7 +257,7 @@ class ImitationConfig:
     """DAgger: the teacher's action is executed with probability beta = exp(-beta_decay * t)."""
 
     def __post_init__(self) -> None:
-        _check(self.optimizer in ("sgd", "adam"), f"--imitation-optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
+        _check(self.optimizer in IMITATION_OPTIMIZERS, f"--imitation-optimizer must be 'sgd' or 'adam', got {self.optimizer!r}")
         _check(self.learning_rate > 0, "the imitation learning rate must be > 0")
         _check(self.buffer_capacity >= 1, f"--imitation-buffer must be >= 1, got {self.buffer_capacity}")
         _check(self.replay_start >= 1, "replay_start must be >= 1")
@@ -261,7 +265,7 @@ class ImitationConfig:
         _check(self.episode_end_iterations >= 0, f"--imitation-iterations must be >= 0, got {self.episode_end_iterations}")
         _check(math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
                f"--imitation-updates-per-step must be a number >= 0, got {self.updates_per_step}")
-        _check(self.loss in ("action", "preactivation"), f"--imitation-loss must be 'action' or 'preactivation', got {self.loss!r}")
+        _check(self.loss in IMITATION_LOSSES, f"--imitation-loss must be 'action' or 'preactivation', got {self.loss!r}")
         _check(math.isfinite(self.beta_decay) and self.beta_decay >= 0, f"--beta-decay must be >= 0, got {self.beta_decay}")
 
 
@@ -355,14 +359,24 @@ class SimulateConfig:
     """`studio simulate`: a simulated teacher trains several seeds headless."""
 
     env: str = "pendulum"
+    """pendulum, mountaincar, carracing, conveyor, or any gymnasium id (module:EnvName-v0 too)."""
     method: str = "dcoach"
+    """The learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger
+    (the teacher labels every step)."""
     steps: int = 7000
+    """Training steps per seed (with stages: their sum)."""
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)
+    """The seeds, one run each."""
     eval_every: int = 500
+    """Steps between evaluations of the policy alone."""
     eval_episodes: int = 3
+    """Episodes per evaluation (env seeds 1000000, 1000001, ...)."""
     workers: int = 1
+    """Parallel processes (one torch thread each)."""
     oracle: str | None = None
+    """The teacher's oracle: a task name or module:function(env) -> action in env units; None: the env's."""
     episode_steps: int | None = None
+    """Episode length; None: the task's (400 for pendulum and mountaincar)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
@@ -394,18 +408,74 @@ class SimulateConfig:
         return _without_empty_curriculum(dataclasses.asdict(self))
 
 
+NOISES = ("ou", "held", "uniform")  # studio pretrain's exploration
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """`studio pretrain`: the world model alone, on exploration with no teacher."""
+
+    env: str = "pendulum"
+    """pendulum, mountaincar, carracing, conveyor, or any gymnasium id (module:EnvName-v0 too)."""
+    steps: int = 7000
+    """Exploration steps (each one a stored transition)."""
+    seed: int = 0
+    """Seed of the network, the exploration and the sampling."""
+    noise: str = "ou"
+    """'ou': Ornstein-Uhlenbeck noise, a_{t+1} = a_t - a_t / T + scale * sqrt(2 / T) * N(0, 1), clipped
+    (smooth pushes that last about T steps, enough to swing a pendulum); 'held': a uniform action in
+    [-scale, scale] held for a geometric number of steps of mean T; 'uniform': a new uniform action
+    every step (the normalisation's random policy, which barely leaves the start)."""
+    noise_scale: float = 0.7
+    """The spread of the actions in normalised units (OU: its stationary standard deviation)."""
+    noise_steps: float = 10.0
+    """T: how many steps an action lasts (OU: its correlation time; held: the mean hold)."""
+    episode_steps: int | None = None
+    """Episode length; None: the task's."""
+    eval_episodes: int = 3
+    """Held-out episodes for the prediction quality at the end."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    world_model: WorldModelConfig = field(default_factory=lambda: WorldModelConfig(updates_per_step=1.0))
+    """Its ``updates_per_step`` is the iterations per exploration step (no teacher, no policy: the
+    world model has the learner to itself)."""
+
+    def __post_init__(self) -> None:
+        _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
+        _check(self.seed >= 0, f"--seed must be >= 0, got {self.seed}")
+        _check(self.noise in NOISES, f"unknown --noise {self.noise!r}: choose one of {', '.join(NOISES)}")
+        _check(math.isfinite(self.noise_scale) and 0 < self.noise_scale <= 1, f"--noise-scale must be in (0, 1], got {self.noise_scale}")
+        _check(math.isfinite(self.noise_steps) and self.noise_steps >= 1, f"--noise-steps must be >= 1, got {self.noise_steps}")
+        _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
+        _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
+        _check(self.model.arch != "dpl", "--arch dpl never trains the world model: pretrain --arch full (or mless)")
+        _check(self.steps > self.world_model.min_transitions,
+               f"--steps must exceed the {self.world_model.min_transitions} transitions the world model's training waits for, got {self.steps}")
+        _check(self.world_model.updates_per_step is not None and self.world_model.updates_per_step > 0,
+               f"--wm-updates-per-step must be > 0, got {self.world_model.updates_per_step}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
 @dataclass(frozen=True)
 class ServeConfig:
     """`studio serve`: one teaching session at a time, driven from the browser."""
 
     env: str = "pendulum"
+    """pendulum, mountaincar, carracing, conveyor, or any gymnasium id (module:EnvName-v0 too)."""
     method: str = "dcoach"
+    """dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher
+    labels every step (--clock lockstep only)."""
     seed: int = 0
+    """Seed of the network, the learners and the episodes."""
     hz: float = 20.0
     """Control-loop rate (the paper's 0.05 s steps)."""
     episode_steps: int | None = None
+    """Episode length; None: the task's."""
     sessions_dir: str = "sessions"
+    """The folder that receives the session folders."""
     participant: str | None = None
+    """Pseudonymous participant id recorded with the session."""
     model: ModelConfig = field(default_factory=ModelConfig)
     world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
@@ -423,7 +493,9 @@ class ServeConfig:
     steps: int | None = None
     """Lockstep: end the session after this many steps (None: run until stopped)."""
     eval_every: int = 500
+    """Lockstep: evaluate the policy alone every this many steps."""
     eval_episodes: int = 3
+    """Lockstep: episodes per evaluation (simulate's evaluation seeds)."""
     curriculum: CurriculumConfig | None = None
     """Stages: lockstep with each stage's steps (as simulate), real time with names only (the Next stage button)."""
 

@@ -143,7 +143,7 @@ def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[
     The env's success rates, where it declares some, go to ``policy.success_rates``."""
     from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
     from studio.envs import make_env
-    from studio.simulate import evaluate_policy, success_rates
+    from studio.runtime.evaluation import evaluate_policy, success_rates
 
     config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
                             model=ModelConfig(actor_memory=policy.actor_memory),

@@ -27,66 +27,15 @@ import dataclasses
 import math
 import os
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from studio.config import ModelConfig, WorldModelConfig
-from studio.errors import StudioError
+from studio.config import PretrainConfig  # the command's config lives with the others (no torch to build the CLI)
 
-NOISES = ("ou", "held", "uniform")
 HELD_OUT_STREAM = 5  # the held-out episodes' exploration: np.random.default_rng([k, HELD_OUT_STREAM])
 PROGRESS_EVERY = 50
-
-
-def _check(condition: bool, message: str) -> None:
-    if not condition:
-        raise StudioError(message)
-
-
-@dataclass(frozen=True)
-class PretrainConfig:
-    """`studio pretrain`: the world model alone, on exploration with no teacher."""
-
-    env: str = "pendulum"
-    steps: int = 7000
-    """Exploration steps (each one a stored transition)."""
-    seed: int = 0
-    noise: str = "ou"
-    """'ou': Ornstein-Uhlenbeck noise, a_{t+1} = a_t - a_t / T + scale * sqrt(2 / T) * N(0, 1), clipped
-    (smooth pushes that last about T steps, enough to swing a pendulum); 'held': a uniform action in
-    [-scale, scale] held for a geometric number of steps of mean T; 'uniform': a new uniform action
-    every step (the normalisation's random policy, which barely leaves the start)."""
-    noise_scale: float = 0.7
-    """The spread of the actions in normalised units (OU: its stationary standard deviation)."""
-    noise_steps: float = 10.0
-    """T: how many steps an action lasts (OU: its correlation time; held: the mean hold)."""
-    episode_steps: int | None = None
-    eval_episodes: int = 3
-    """Held-out episodes for the prediction quality at the end."""
-    model: ModelConfig = field(default_factory=ModelConfig)
-    world_model: WorldModelConfig = field(default_factory=lambda: WorldModelConfig(updates_per_step=1.0))
-    """Its ``updates_per_step`` is the iterations per exploration step (no teacher, no policy: the
-    world model has the learner to itself)."""
-
-    def __post_init__(self) -> None:
-        _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
-        _check(self.seed >= 0, f"--seed must be >= 0, got {self.seed}")
-        _check(self.noise in NOISES, f"unknown --noise {self.noise!r}: choose one of {', '.join(NOISES)}")
-        _check(math.isfinite(self.noise_scale) and 0 < self.noise_scale <= 1, f"--noise-scale must be in (0, 1], got {self.noise_scale}")
-        _check(math.isfinite(self.noise_steps) and self.noise_steps >= 1, f"--noise-steps must be >= 1, got {self.noise_steps}")
-        _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
-        _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
-        _check(self.model.arch != "dpl", "--arch dpl never trains the world model: pretrain --arch full (or mless)")
-        _check(self.steps > self.world_model.min_transitions,
-               f"--steps must exceed the {self.world_model.min_transitions} transitions the world model's training waits for, got {self.steps}")
-        _check(self.world_model.updates_per_step is not None and self.world_model.updates_per_step > 0,
-               f"--wm-updates-per-step must be > 0, got {self.world_model.updates_per_step}")
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 class Exploration:
@@ -137,7 +86,7 @@ def held_out_quality(network, env, config: PretrainConfig) -> dict:
     and every pretrain seed), beside copying the frame and the mean frame (``PredictionQuality``)."""
     from studio.learners.world_model import PredictionQuality
     from studio.model import Actor
-    from studio.simulate import EVAL_SEED_BASE
+    from studio.runtime.evaluation import EVAL_SEED_BASE
 
     quality = PredictionQuality(reconstructs=network.config.arch == "mless")
     actor = Actor(network, memory=config.model.actor_memory, window=config.world_model.sequence_length)

@@ -22,12 +22,11 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from studio.curves import REACHED, curve_mean, normalize, plot_curves, steps_to_reach
 from studio.errors import StudioError
-from studio.simulate import normalize, plot_curves
 
 SUMMARY = "summary.json"
 CURVES = "curves.csv"
-REACHED = 0.9  # the normalised mean that counts as "reached the oracle" in steps_to_reach
 
 COLUMNS = ("run", "env", "method", "arch", "seeds", "steps", "final_normalized_mean", "final_normalized_min",
            "final_normalized_max", "curve_normalized_mean", "final_return_mean", "feedback_steps_mean", "steps_to_reach", "wall_minutes",
@@ -98,18 +97,6 @@ def load_runs(paths: list[Path], reference: Path | None = None) -> tuple[list[Ru
         if abs(ref["final_return_mean"] - ref["random_return"]) < 1e-9:
             raise StudioError(f"--normalize-to {reference}: its final return equals the random return, nothing to normalise to")
     return runs, reference_run
-
-
-def steps_to_reach(summary: dict, threshold: float = REACHED) -> int | None:
-    """The first evaluation step whose normalised mean is >= threshold; None if none is."""
-    return next((p["step"] for p in summary["curve"] if p["normalized_mean"] >= threshold), None)
-
-
-def curve_mean(summary: dict) -> float:
-    """The normalised mean averaged over every evaluation after step 0: the area under the learning
-    curve, steadier than the last point when single evaluations swing (car racing's do)."""
-    later = [p["normalized_mean"] for p in summary["curve"] if p["step"] > 0]
-    return float(sum(later) / len(later)) if later else float(summary["curve"][-1]["normalized_mean"])
 
 
 def run_row(run: Run, reference: Run | None) -> dict:

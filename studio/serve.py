@@ -2,6 +2,12 @@
 
 With ``browser_ui=False`` (``--no-browser-ui``, implied by ``--clock lockstep``) only the API
 runs: a ``HeadlessStudio`` holds the session instead of the viser app.
+
+It starts both data flows and stands on neither: the key press -> learner update flow runs from
+the API through the session (``studio.runtime.protocol.Session``: its ``controls`` and
+``channel``) to its learner, and the env step -> browser frame flow from the session's loop
+through the UI publisher to viser. Both sessions, real time and lockstep, are made here
+(``make_session``).
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ def _factory(resume, world_model_init=None):
 
 
 class HeadlessStudio:
-    """What the API needs of the studio when no browser UI runs: the session and its controls.
+    """What the API needs of the studio when no browser UI runs: the current session.
 
     With a ``study`` (a StudyRunner's arguments: the Study, the participant, the studies folder
     and, for a dry run, ``"pilot": True``)
@@ -62,7 +68,6 @@ class HeadlessStudio:
         self.sessions_dir = config.sessions_dir
         self.study_runner = None
         self.session = None
-        self._controls = []
         if study is None:
             self._use(make_session(config, resume=resume, world_model_init=world_model_init))
             return
@@ -72,17 +77,7 @@ class HeadlessStudio:
                                         make_session=make_session, on_session=self._use, pilot=bool(study.get("pilot")))
 
     def _use(self, session) -> None:
-        from studio.runtime.keys import controls
-
-        self._controls = controls(session.config.env, session.action_dim)
         self.session = session
-
-    def control_map(self) -> dict:
-        return {c.key: c for c in self._controls}
-
-    def controls_for_page(self) -> dict:
-        return {"keys": {c.key: c.label for c in self._controls}, "buttons": {c.label: c.key for c in self._controls},
-                "method": self.session.config.method}
 
     def close(self) -> None:
         if self.study_runner is not None:
@@ -94,7 +89,7 @@ class HeadlessStudio:
 class StudioServer:
     """The UI, the API and the current session, started and stopped together.
 
-    ``ui.session`` is the current TeachingSession (tests and the API read it). ``host`` is where the
+    ``ui.session`` is the current session (tests and the API read it). ``host`` is where the
     API listens; the browser UI always listens on loopback (it holds the token in its page script).
     With a ``token`` every API request and websocket must present it. ``world_model_init``: the
     world model new sessions start from (``studio serve --world-model``).
@@ -122,8 +117,8 @@ class StudioServer:
         keep_freed_memory()
         sys.setswitchinterval(0.001)  # measured: keeps the 20 Hz loop's p99 period near 51 ms beside the learner
         if self.browser_ui:
-            _check_port_free(self.ui_host, self.port, "--port")
-        _check_port_free(self.host, self.api_port, "--api-port")
+            check_port_free(self.ui_host, self.port, "--port")
+        check_port_free(self.host, self.api_port, "--api-port")
         if self.browser_ui:
             from studio.ui.app import StudioApp
 
@@ -214,15 +209,16 @@ def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api
             where = f"the API on {server.api_url}  ({what}; no browser UI"
         verb = f"continuing {server.session.folder} after step {server.session.resumed_from}" if resume else f"recording to {server.session.folder}"
         print(f"studio: serving {where}; {verb}; Ctrl-C stops)", flush=True)
-        finished = getattr(server.session, "finished", None)
+        finished = server.session.finished  # a real-time session never finishes by itself
         while not stop.wait(0.2):
-            if finished is not None and finished.is_set():
+            if finished.is_set():
                 time.sleep(1.0)  # the teachers read the end message before the server goes
                 print(f"studio: the session ran its {config.steps} steps; recorded in {server.session.folder}", flush=True)
                 break
 
 
-def _check_port_free(host: str, port: int, flag: str) -> None:
+def check_port_free(host: str, port: int, flag: str) -> None:
+    """StudioError, naming ``flag``, where nothing can listen on ``host:port`` (another studio, say)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:

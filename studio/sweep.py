@@ -402,7 +402,8 @@ def run_one(config: SimulateConfig) -> tuple[dict, list[dict]]:
     """
     import torch
 
-    from studio.simulate import reference_returns, run_seed, summarize
+    from studio.runtime.evaluation import reference_returns
+    from studio.simulate import run_seed, summarize
 
     torch.set_num_threads(1)
     started = time.perf_counter()

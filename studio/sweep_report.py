@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 
 from studio import paper
+from studio.curves import REACHED, normalize
 from studio.errors import StudioError
 from studio.sweep import RUN_FILE, RUNS, SWEEP_FILE
 
-REACHED = 0.9  # as studio.report: the normalised mean that counts as reaching the oracle
 RESAMPLES = 10_000
 LEVEL = 0.95
 COLUMNS = ("configuration", "label", "env", "method", "arch", "point", "seeds", "seeds_planned", "steps",
@@ -152,7 +152,7 @@ def configuration_row(c: Configuration, configurations: list[Configuration]) -> 
         ref_return = float(np.mean([s["final_return_mean"] for s in reference.summaries]))
         ref_random = reference.summaries[0]["random_return"]
         if abs(ref_return - ref_random) > 1e-9:
-            vs_reference = (final_return - ref_random) / (ref_return - ref_random)
+            vs_reference = normalize(final_return, {"oracle_return": ref_return, "random_return": ref_random})
     reached = next((step for step, value in zip(c.steps, mean_curve) if value >= REACHED), None)
     return {
         "configuration": c.key, "label": c.label, "env": c.env, "method": c.method, "arch": c.arch, "point": c.point,

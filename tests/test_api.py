@@ -1,13 +1,19 @@
 """The API server: status, and a browser key channel that bad messages cannot break."""
 
+import contextlib
 import json
+import logging
 import time
 import urllib.request
 
 import pytest
 from helpers import free_port
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from studio.api import create_app, validation
+from studio.api.protocol import WS_MAX_BYTES
+from studio.api.server import API_LOGGERS
 from studio.config import serve_config
 from studio.serve import StudioServer
 
@@ -69,27 +75,105 @@ def test_a_bad_message_gets_an_error_and_changes_nothing(server, message, compla
         assert server.session.step >= step  # still stepping
 
 
+@contextlib.contextmanager
+def _server_log():
+    """Every record the API's loggers (which do not propagate) and the root logger take meanwhile,
+    formatted as the server would write them (a traceback included)."""
+    lines: list[str] = []
+
+    class Keep(logging.Handler):
+        def emit(self, record):
+            lines.append(logging.Formatter("%(name)s %(levelname)s: %(message)s").format(record))
+
+    keep = Keep(logging.DEBUG)
+    loggers = [logging.getLogger(name) for name in (*API_LOGGERS, "")]
+    for logger in loggers:
+        logger.addHandler(keep)
+    try:
+        yield lines
+    finally:
+        for logger in loggers:
+            logger.removeHandler(keep)
+
+
+# frames neither websocket can use: each gets an error reply, and the connection goes on
+JUNK = [b"\x00\x01binary", b"", b"\xff\xfe", "", "\u0000", "{", "[]", '"press"', "null", "1e999", "NaN",
+        json.dumps({"type": None}), json.dumps({"type": [1]}), json.dumps({"type": {"a": 1}}),
+        json.dumps({"type": "press", "control": [1]}), json.dumps({"type": "press", "control": {"k": 1}}),
+        json.dumps({"type": "feedback", "step": [1], "h": [1]}), json.dumps({"type": "feedback", "step": 1, "h": {"0": 1}}),
+        '{"type": "press", "control": "ArrowRight", "t": ' + "9" * 400 + "}",
+        '{"type": "feedback", "step": 1, "h": [' + "9" * 400 + "]}",
+        '{"type": "feedback", "step": 1, "h": [1], "t": ' + "9" * 400 + "}",
+        '{"type": "press", "control": "ArrowRight", "source": ["keyboard"]}',
+        "x" * 70_000]
+
+
 def test_binary_frames_and_junk_get_error_replies_on_both_websockets_and_no_traceback(server, capfd):
-    with _socket(server, "tab-binary") as ws:
-        assert json.loads(ws.recv(timeout=10))["type"] == "controls"
-        for frame in (b"\x00\x01binary", b"", "\u0000", json.dumps({"type": None})):
-            ws.send(frame)
-            reply = json.loads(ws.recv(timeout=10))
-            assert reply["type"] == "error", (frame, reply)
-        ws.send(json.dumps({"type": "press", "control": "ArrowRight"}))  # and the connection still works
-        deadline = time.monotonic() + 5
-        while not server.session.channel.held() and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert server.session.channel.held() == ["browser:tab-binary:ArrowRight"]
-    with connect(f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=junk", open_timeout=10) as ws:
-        assert json.loads(ws.recv(timeout=10))["type"] == "hello"
-        for frame in (b"\xff\xfe", "{", "[]"):
-            ws.send(frame)
+    with _server_log() as logged:
+        with _socket(server, "tab-binary") as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] == "controls"
+            for frame in JUNK:
+                ws.send(frame)
+                reply = json.loads(ws.recv(timeout=10))
+                assert reply["type"] == "error" and reply["message"], (frame[:80], reply)
+            ws.send(json.dumps({"type": "press", "control": "ArrowRight"}))  # and the connection still works
+            deadline = time.monotonic() + 5
+            while not server.session.channel.held() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert server.session.channel.held() == ["browser:tab-binary:ArrowRight"]
+        with connect(f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=junk", open_timeout=10) as ws:
+            assert json.loads(ws.recv(timeout=10))["type"] == "hello"
+            for frame in JUNK:
+                ws.send(frame)
+                while (reply := json.loads(ws.recv(timeout=10)))["type"] != "error":
+                    pass  # step announcements come in between
+                assert reply["message"], (frame[:80], reply)
+            ws.send(json.dumps({"type": "action", "step": 1, "action": [0.5]}))  # and it still checks answers
             while (reply := json.loads(ws.recv(timeout=10)))["type"] != "error":
-                pass  # step announcements come in between
-    time.sleep(0.5)
-    logged = capfd.readouterr().err
-    assert "Traceback" not in logged and "KeyError" not in logged, logged[-2000:]
+                pass
+            assert "answer with type 'feedback'" in reply["message"]
+            assert any(c.startswith("teacher:junk:") for c in server.session.teachers.clients())
+        # what the websocket itself refuses (past its size limit; a text frame that is not UTF-8) closes it
+        for path in ("/ws/browser?client=tab-huge", "/ws/teacher?client=huge"):
+            for frame, text, code in (("x" * (WS_MAX_BYTES + 1), True, 1009), (b"\xff\xfe", True, 1007)):
+                with connect(f"ws://127.0.0.1:{server.api_port}{path}", open_timeout=10, max_size=None) as ws:
+                    ws.recv(timeout=10)
+                    ws.send(frame, text=text)
+                    with pytest.raises(ConnectionClosed) as closed:
+                        while True:
+                            ws.recv(timeout=10)
+                    assert closed.value.rcvd is None or closed.value.rcvd.code == code, (path, code, closed.value)
+        time.sleep(0.5)
+    text = "\n".join(logged)
+    assert "Traceback" not in text and "Exception in ASGI" not in text, text[-2000:]
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and "KeyError" not in err, err[-2000:]
+
+
+def test_every_message_check_refuses_junk_with_a_bad_message_only():
+    for frame in JUNK:
+        text = frame if isinstance(frame, str) else None
+        checks = [lambda: validation.frame_text({"type": "websocket.receive", "bytes": frame})] if text is None else [
+            lambda: validation.teacher_answer(text, method="dcoach", action_dim=1),
+            lambda: validation.browser_message(text, controls={"ArrowLeft": None, "ArrowRight": None})]
+        for check in checks:
+            with pytest.raises(validation.BadMessage):
+                check()
+    answer = validation.teacher_answer('{"type": "feedback", "step": 3, "h": [-1, 1], "t": 5, "erred": true}',
+                                       method="dcoach", action_dim=2)
+    assert answer.kind == "feedback" and answer.step == 3 and answer.h.tolist() == [-1.0, 1.0] and answer.erred
+    press = validation.browser_message('{"type": "press", "control": "ArrowLeft"}', controls={"ArrowLeft": None})
+    assert press == ("press", "ArrowLeft", "keyboard", None)
+
+
+def test_the_openapi_description_lists_every_path_and_the_websockets():
+    spec = create_app(object()).openapi()
+    assert set(spec["paths"]) == {"/api/status", "/api/study", "/api/study/answer", "/api/study/pause", "/api/sessions",
+                                  "/api/sessions/{session_id}", "/api/sessions/{session_id}/files/{name}"}
+    description = spec["info"]["description"]
+    for part in ("/ws/teacher", "/ws/browser", '"type": "feedback"', '"type": "action"', '"type": "none"', "hello",
+                 "episode", "evaluation", '"type": "controls"', '"type": "press"|"release"', "erred", "--token"):
+        assert part in description, part
 
 
 def test_a_bad_client_id_is_refused(server):

@@ -12,7 +12,7 @@ import pytest
 
 from studio.envs import make_env
 from studio.envs import conveyor as belt
-from studio.simulate import success_rates
+from studio.runtime.evaluation import success_rates
 from studio.teachers import ORACLES
 from studio.teachers.mirror import MirrorEnv
 

@@ -11,7 +11,8 @@ from studio.config import ImitationConfig, ModelConfig, SimulateConfig, TeacherC
 from studio.envs import make_env
 from studio.learners import DAgger, HGDAgger, PolicyStep
 from studio.model import Network
-from studio.simulate import EVAL_SEED_BASE, _episode_return, run_seed
+from studio.runtime.evaluation import EVAL_SEED_BASE, episode_return
+from studio.simulate import run_seed
 from studio.teachers import ORACLES, SimulatedTeacher
 
 
@@ -131,7 +132,7 @@ def test_short_runs_bring_the_agent_to_the_teacher(method):
         assert all(e["feedback_steps"] == 50 for e in episodes)  # DAgger labels every step
     # evaluated alone, the trained agent acts like the teacher; the frozen one does not
     env = make_env("pendulum", episode_steps=50)
-    steady = _episode_return(env, EVAL_SEED_BASE, lambda _: env.normalize_action(steady_oracle(env)))
+    steady = episode_return(env, EVAL_SEED_BASE, lambda _: env.normalize_action(steady_oracle(env)))
     learned, stuck = learning["curve"][-1]["returns"][0], frozen["curve"][-1]["returns"][0]
     assert abs(learned - steady) < 0.2 * abs(stuck - steady)
 

@@ -2,6 +2,8 @@
 
 import csv
 import json
+import subprocess
+import sys
 
 import pytest
 
@@ -12,6 +14,15 @@ from studio.simulate import run, write_outputs
 TINY = dict(env="pendulum", steps=40, eval_every=20, eval_episodes=1, episode_steps=20,
             world_model=WorldModelConfig(updates_per_step=0.0),  # no world-model training: not what is tested
             imitation=ImitationConfig(episode_end_iterations=5, replay_start=5))
+
+
+def test_drawing_a_report_never_loads_torch():
+    """report and the sweep report read summary.json files: their import leaves torch and the learners out."""
+    code = ("import sys, studio.report, studio.sweep_report, studio.curves; "
+            "loaded = [m for m in ('torch', 'studio.simulate', 'studio.learners') if m in sys.modules]; "
+            "assert not loaded, loaded")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
 
 
 @pytest.fixture(scope="module")

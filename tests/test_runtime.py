@@ -46,7 +46,8 @@ def test_the_last_control_pressed_wins_and_a_closed_tab_releases_its_keys():
 
 def test_a_scripted_answer_applies_to_its_step_only():
     channel = FeedbackChannel()
-    channel.submit(5, client="bot", source="scripted", h=[1.0])
+    channel.expect(5)  # lockstep: step 5 waits on its answer
+    assert channel.answer(5, client="bot", source="scripted", h=[1.0])
     assert channel.take(4) is None
     assert channel.take(5).source == "scripted"
     assert channel.take(6) is None

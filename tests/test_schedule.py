@@ -11,7 +11,7 @@ from studio.learners import PolicyStep, make_learner
 from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Network
 from studio.runtime.learner_thread import EpisodeStart, LearnerThread, StepMessage
-from studio.simulate import LearnerBudget
+from studio.runtime.seed_run import LearnerBudget
 
 
 def test_replays_stop_once_the_policy_has_its_share_and_resume_as_it_decays():

@@ -156,7 +156,7 @@ def test_a_custom_env_with_its_own_oracle():
 def test_an_actor_lag_acts_on_old_weights_and_stays_reproducible():
     """With --actor-lag the agent acts on the weights of a few steps ago (as serve's actor acts on
     the last published snapshot): the corrections it earns differ, and a rerun is identical."""
-    from studio.simulate import SeedRun
+    from studio.runtime.seed_run import SeedRun
     from studio.teachers import Correction
 
     config = SimulateConfig(**TINY, actor_lag=3)
@@ -176,7 +176,7 @@ def test_an_actor_lag_acts_on_old_weights_and_stays_reproducible():
 
 
 def test_prediction_quality_is_measured_beside_its_two_baselines():
-    from studio.simulate import PredictionQuality
+    from studio.learners.world_model import PredictionQuality
 
     quality = PredictionQuality()
     frames = [np.full((2, 2), v) for v in (0.0, 0.2, 0.4)]
@@ -196,7 +196,8 @@ def test_measuring_the_predictions_leaves_the_evaluation_returns_alone():
     from studio.config import SimulateConfig
     from studio.envs import make_env
     from studio.model import Network
-    from studio.simulate import PredictionQuality, evaluate_policy
+    from studio.learners.world_model import PredictionQuality
+    from studio.runtime.evaluation import evaluate_policy
 
     config = SimulateConfig(env="mountaincar", episode_steps=30)
     env = make_env("mountaincar", episode_steps=30)

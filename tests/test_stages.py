@@ -15,9 +15,10 @@ from studio.envs import make_env
 from studio.envs.stages import Curriculum, Stage, declared_stages, parse_stages
 from studio.errors import StudioError
 from studio.model import Network
+from studio.runtime.seed_run import SeedRun
 from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
-from studio.simulate import SeedRun, summarize
+from studio.simulate import summarize
 from studio.teachers import Correction, SimulatedTeacher, load_oracle
 
 ORANGE, PEAR = 24, 16  # steps of each stage in the tiny runs

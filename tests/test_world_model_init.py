@@ -20,7 +20,8 @@ from studio.learners.world_model_io import NOT_WORLD_MODEL, load_world_model, wo
 from studio.model import Network
 from studio.pretrain import PretrainConfig, held_out_quality, pretrain
 from studio.runtime import checkpoint
-from studio.simulate import NETWORK_FORMAT, SeedRun, save_network
+from studio.runtime.seed_run import SeedRun
+from studio.simulate import NETWORK_FORMAT, save_network
 
 EPISODE = 30
 # the paper's network (its decoder outputs the frame: an untrained one is far off, so a tiny budget shows)

@@ -1,5 +1,5 @@
-"""The API server of `studio serve` (FastAPI on uvicorn): status, the browser key channel, and
-(later) the teacher websocket and session downloads."""
+"""The API server of `studio serve` (FastAPI on uvicorn): status, the recorded sessions, the study,
+the teacher and browser websockets. The wire protocol is described once, in ``studio.api.protocol``."""
 
-from studio.api.app import ApiServer as ApiServer
 from studio.api.app import create_app as create_app
+from studio.api.server import ApiServer as ApiServer

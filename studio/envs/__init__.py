@@ -5,3 +5,4 @@ from studio.envs.tasks import TASKS as TASKS
 from studio.envs.tasks import make_env as make_env
 from studio.envs.wrappers import ImageObservation as ImageObservation
 from studio.envs.wrappers import to_observation as to_observation
+from studio.envs.wrappers import to_uint8 as to_uint8

@@ -6,7 +6,9 @@ space, seen as 64x64 grayscale frames and driven by actions normalised to [-1, 1
                 (or, with frame_source="obs", the env's own image observation)
 
 The true (unoccluded) state goes into ``info["state"]`` for teachers; the last full-colour frame,
-before the frame transform, is ``wrapper.last_frame`` for the UI.
+before the frame transform, is ``wrapper.last_frame`` for the UI. This is where the env step ->
+browser frame flow begins; ``to_uint8`` turns a frame back into the pixels that buffers, session
+folders and the pages store and show.
 """
 
 from __future__ import annotations
@@ -32,6 +34,12 @@ def to_observation(frame: np.ndarray, size: int = 64) -> np.ndarray:
     """
     small = cv2.resize(np.ascontiguousarray(frame), (size, size), interpolation=cv2.INTER_AREA)
     return (small.astype(np.float32).mean(axis=2) / 255.0).astype(np.float32)
+
+
+def to_uint8(frame: np.ndarray) -> np.ndarray:
+    """A frame of floats in [0, 1] (an observation, a predicted frame) as uint8 pixels, rounded to the
+    nearest of 0..255 (so a frame made by ``to_observation`` and stored comes back as it was)."""
+    return np.clip(np.rint(np.asarray(frame) * 255.0), 0, 255).astype(np.uint8)
 
 
 class ImageObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):

@@ -4,6 +4,10 @@ Each control step the loop asks the learner which action to execute (``executed_
 agent's, or the teacher's where the rule lets the teacher drive), then hands it the step
 (``update``). A public method does the bookkeeping and calls the rule's ``_update()``
 (template method); ``end_episode()`` is where rules that train in bursts do so.
+
+In the key press -> learner update flow the learner is the end: what a key or an answer means
+(h or an action) is decided before it (``studio.runtime.keys``); the rule decides what it does
+with it (``executed_action``: HG-DAgger executes the teacher's action) and learns from it.
 """
 
 from __future__ import annotations
@@ -43,8 +47,13 @@ def _nothing() -> None:
     pass
 
 
+def is_correction(h: np.ndarray, teacher_action: np.ndarray | None) -> bool:
+    """Whether a step's feedback corrects: a teacher action, or an h that is not all zeros."""
+    return teacher_action is not None or bool(np.any(h != 0))
+
+
 def has_feedback(step: PolicyStep) -> bool:
-    return step.teacher_action is not None or bool(np.any(step.feedback != 0))
+    return is_correction(step.feedback, step.teacher_action)
 
 
 class Learner:

@@ -2,7 +2,7 @@
 
 Every step adds (history, a_teacher) to D. The executed action is the teacher's with probability
 beta = exp(-beta_decay * t), else the agent's, so the agent gradually takes over the states it
-visits itself. Training is HG-DAgger's: Adam on D after each episode. Only sensible with a
+visits itself. Training is HG-DAgger's: SGD (or Adam) on D after each episode. Only sensible with a
 simulated teacher, which can answer every step.
 """
 

@@ -1,8 +1,9 @@
 """HG-DAgger (docs/method.md, Algorithm 1): learning from the teacher's interventions.
 
 While the teacher intervenes its action is executed, and (history, a_teacher) is aggregated into
-D; steps without an intervention teach nothing. The policy fits D by Adam on 0.5 * MSE, in
-mini-batches after each episode (the reference) and, optionally, a few per step. Labels are in
+D; steps without an intervention teach nothing. The policy fits D on 0.5 * MSE by SGD (or Adam,
+``ImitationConfig.optimizer``), in mini-batches after each episode (the reference) and, optionally,
+a few per step. Labels are in
 the policy's normalised action space, the same [-1, 1] as its tanh output.
 """
 

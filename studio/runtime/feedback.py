@@ -3,12 +3,15 @@
 Browser keys and on-screen buttons *hold*: a press keeps giving the same feedback on every step
 until its release, and the last control pressed wins while several are held. A press released
 before the control loop took it (a tap shorter than a step) still counts once. A scripted teacher
-answers a given step with ``submit`` (lockstep: the loop waits for it with ``wait_answer``) or,
-in real time, the next step the loop takes with ``submit_next``. Every method is O(1) and never blocks on learning, so UI
-and network callbacks can call it directly.
+answers the step a lockstep session waits on with ``answer`` (after the loop's ``expect``; the loop
+waits for it with ``wait_answer``) or, in real time, the next step the loop takes with
+``submit_next``. Every method is O(1) and never blocks on learning, so UI and network callbacks
+can call it directly.
 
-What a correction carries is the learning rule's business: D-COACH's h in {-1, 0, 1}^A, or a
-teacher action in [-1, 1]^A for HG-DAgger (see ``studio.runtime.keys``).
+In the key press -> learner update flow it is the hand-over between the API's threads and the
+session's loop: presses and answers in, ``take(step)`` out, once per step. What a correction carries
+and means is decided in ``studio.runtime.keys`` (D-COACH's h in {-1, 0, 1}^A, or a teacher action
+in [-1, 1]^A for HG-DAgger; ``keys.interpret``).
 """
 
 from __future__ import annotations
@@ -94,14 +97,6 @@ class FeedbackChannel:
             self._holds.clear()
             self._answers.clear()
             self._next = None
-
-    def submit(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
-               action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> None:
-        """A one-shot answer for ``step`` (a scripted teacher's)."""
-        feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time(), erred=erred)
-        with self._lock:
-            self._answers[step] = feedback
-            self._answered.notify_all()
 
     def submit_next(self, *, client: str, source: str, h: np.ndarray | None = None,
                     action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> None:

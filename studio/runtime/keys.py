@@ -1,11 +1,19 @@
-"""What a key or an on-screen button means, per env and learning rule.
+"""What a key, an on-screen button or a teacher's answer means, per env and learning rule: the one
+place that decides it.
 
 Two controls per action dimension. For D-COACH a control gives h (push the action this way);
-for HG-DAgger it is a teleoperation command, the action executed and imitated while it is held
-(normalised units: -1 and +1 are the env's action bounds).
+for HG-DAgger (and DAgger) it is a teleoperation command, the action executed and imitated while
+it is held (normalised units: -1 and +1 are the env's action bounds).
 
     dimension 0: ArrowLeft / ArrowRight     dimension 1: ArrowDown / ArrowUp
     dimension 2: KeyS / KeyW                 (Car Racing: the reference's four-arrow mapping)
+
+Its place in the key press -> learner update flow: a session's ``controls`` (``Controls``, built
+here from its task and method) tell the API what a pressed key puts into the FeedbackChannel and
+tell the page (through the API) which keys and buttons there are; at each step the control loop
+turns what it took from the channel into the learning rule's ``Correction`` with ``interpret``.
+What the rule then does with it (HG-DAgger executes the teacher's action) is the rule's business
+(``studio.learners``).
 """
 
 from __future__ import annotations
@@ -13,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+
+from studio.teachers.simulated import Correction
 
 KEYS_PER_DIMENSION = (("ArrowLeft", "ArrowRight"), ("ArrowDown", "ArrowUp"), ("KeyS", "KeyW"))
 KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u2193", "ArrowUp": "\u2191",
@@ -47,7 +57,22 @@ class Control:
 
     def feedback(self, method: str) -> dict:
         """The FeedbackChannel arguments this control gives under ``method``."""
-        return {"action": self.action} if method == "hg_dagger" else {"h": self.h}
+        return {"action": self.action} if reads_action(method) else {"h": self.h}
+
+    @property
+    def plain_label(self) -> str:
+        """The button's label without its arrow and key, e.g. 'move left'."""
+        return self.label.split(" (")[0].strip(" \u25c0\u25b6\u25b2\u25bc")
+
+    @property
+    def key_label(self) -> str:
+        """The key and what it does, e.g. '\u2190 move left'."""
+        return f"{KEY_SYMBOLS.get(self.key, self.key)} {self.plain_label}"
+
+
+def reads_action(method: str) -> bool:
+    """Whether ``method`` takes the teacher's action (HG-DAgger, DAgger); D-COACH takes h."""
+    return method != "dcoach"
 
 
 def controls(env: str, action_dim: int) -> list[Control]:
@@ -68,13 +93,9 @@ def controls(env: str, action_dim: int) -> list[Control]:
     return result
 
 
-def _plain(label: str) -> str:
-    return label.split(" (")[0].strip(" \u25c0\u25b6\u25b2\u25bc")
-
-
 def help_text(method: str, env: str, action_dim: int) -> str:
     """What the keys do, for a newcomer (Markdown)."""
-    keys = ", ".join(f"**{KEY_SYMBOLS.get(c.key, c.key)}** {_plain(c.label)}" for c in controls(env, action_dim))
+    keys = ", ".join(f"**{KEY_SYMBOLS.get(c.key, c.key)}** {c.plain_label}" for c in controls(env, action_dim))
     if method == "hg_dagger":
         return ("**HG-DAgger: take over and drive.** While you hold a key (or a button), your command is "
                 f"executed instead of the agent's, and the agent learns to imitate it after each episode. Keys: {keys}. "
@@ -82,3 +103,43 @@ def help_text(method: str, env: str, action_dim: int) -> str:
     return ("**D-COACH: push the action this way.** While you hold a key (or a button), the agent's action "
             f"is nudged in that direction on every step, and it learns from it at once. Keys: {keys}. "
             "Say *which way*, not how much; let go when it behaves.")
+
+
+class Controls:
+    """A session's keys and buttons: its env's controls under its method (``session.controls``).
+
+    Args:
+        env, method, action_dim: the session's task and learning rule.
+    """
+
+    def __init__(self, env: str, method: str, action_dim: int) -> None:
+        self.env, self.method, self.action_dim = env, method, action_dim
+        self.all: tuple[Control, ...] = tuple(controls(env, action_dim))
+        self.by_key: dict[str, Control] = {c.key: c for c in self.all}  # key code -> Control
+
+    @property
+    def help(self) -> str:
+        """What the keys do, for a newcomer (Markdown)."""
+        return help_text(self.method, self.env, self.action_dim)
+
+    def for_page(self) -> dict:
+        """key code -> button label and button label -> key code, and the method: the ``controls``
+        message the page script (web_assets/studio.js) gets over /ws/browser."""
+        return {"keys": {c.key: c.label for c in self.all}, "buttons": {c.label: c.key for c in self.all},
+                "method": self.method}
+
+
+def interpret(feedback, *, method: str, action_dim: int) -> Correction:
+    """What the control loop took from the FeedbackChannel (a ``Feedback`` or None), as the learning
+    rule's Correction: D-COACH reads h (its signs), HG-DAgger and DAgger an action (clipped to
+    [-1, 1]); anything else, or the wrong size, is no correction. ``erred`` is carried over."""
+    silent = Correction(np.zeros(action_dim, np.float32))
+    if feedback is None:
+        return silent
+    if reads_action(method):
+        if feedback.action is None or feedback.action.shape != (action_dim,):
+            return silent
+        return silent._replace(action=np.clip(feedback.action, -1, 1).astype(np.float32), erred=feedback.erred)
+    if feedback.h is None or feedback.h.shape != (action_dim,):
+        return silent
+    return Correction(np.clip(np.sign(feedback.h), -1, 1).astype(np.float32), erred=feedback.erred)

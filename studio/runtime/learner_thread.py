@@ -12,6 +12,10 @@ recent time is at most ``WorldModelConfig.policy_share``; the world model gets t
 are also declined while the thread is more than MAX_BACKLOG_STEPS behind the control loop, so the
 backlog stays bounded and a correction reaches the published weights within a fraction of a
 second; at stop the backlog is drained without replays, so Ctrl-C ends a session in seconds.
+
+In the key press -> learner update flow it is the last hop (the control loop's StepMessage -> the
+learning rule -> published weights -> the actor, the step after); the env step -> browser frame
+flow never waits for it. The sessions' ``learner`` (``protocol.LearnerView``) is read from it.
 """
 
 from __future__ import annotations
@@ -210,6 +214,10 @@ class LearnerThread:
     @property
     def wm_iterations(self) -> int:
         return self.trainer.iterations
+
+    @property
+    def policy_updates(self) -> int:
+        return self.learner.updates
 
     @property
     def backlog_steps(self) -> int:

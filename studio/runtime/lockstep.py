@@ -11,8 +11,10 @@ same curve, and automated runs go as fast as the CPU (not a 20 Hz clock) allows.
            wait for the answer to this step (at most answer_timeout seconds, else none)
            run.finish_step(answer) -> record the step, episodes, evaluations
 
-It offers what the API reads of a real-time session (``view``, ``episodes``, ``running``,
-``error``, ``learner.wm_iterations``), and ``evaluations`` besides.
+It implements ``studio.runtime.protocol.Session``, as the real-time session does, and records
+through the same ``SessionLog``. In the key press -> learner update flow the "press" is the
+teacher's answer to the step the loop waits on (``FeedbackChannel.answer``); the env step ->
+browser frame flow ends at ``view`` (`studio serve` shows no browser UI for a lockstep session).
 """
 
 from __future__ import annotations
@@ -26,22 +28,27 @@ import numpy as np
 
 from studio.config import ServeConfig
 from studio.runtime.feedback import Feedback, FeedbackChannel
-from studio.runtime.session import EpisodeSummary, View, _to_uint8, _versions, episode_row, step_message
-from studio.runtime.teachers import TeacherHub
+from studio.runtime.keys import Controls, interpret
+from studio.runtime.milestones import MilestoneTracker
+from studio.runtime.protocol import EpisodeSummary, View
+from studio.runtime.record import SessionLog, session_metadata
+from studio.runtime.teacher_hub import TeacherHub, step_message
 from studio.sessions import Recorder, new_session_id
-from studio.simulate import QUALITY_FIELDS, SeedRun, normalize, reference_returns
-from studio.teachers import Correction
+from studio.curves import QUALITY_FIELDS, normalize
+from studio.runtime.evaluation import reference_returns
+from studio.runtime.seed_run import SeedRun
 from studio.teachers.mirror import teacher_context
 
 WAIT_SLICE = 0.05  # seconds between checks for a stop or a teacher while waiting
 
 
-class _LearnerView:
-    """What the API reads of a real-time session's learner thread, for the run's learners."""
+class _RunLearner:
+    """The run's learners, read as a real-time session's learner thread is (a ``protocol.LearnerView``)."""
 
     def __init__(self, run: SeedRun) -> None:
         self._run = run
         self.error: str | None = None
+        self.checkpoint_error: str | None = None  # a lockstep run writes no learner checkpoints
         self.received: deque = deque(maxlen=100_000)  # (step, h, teacher action) of each step with feedback
 
     @property
@@ -49,12 +56,20 @@ class _LearnerView:
         return self._run.world_model.trainer.iterations
 
     @property
+    def policy_updates(self) -> int:
+        return self._run.learner.updates
+
+    @property
     def loss_curve(self) -> list:
         return []
 
+    def stats(self) -> None:  # the run's counters are in its "finished" event
+        return None
+
 
 class LockstepSession:
-    """A lockstep session from creation to ``close()`` (or to its ``steps``, when it closes itself).
+    """A lockstep session from creation to ``close()`` (or to its ``steps``, when it closes itself);
+    a ``studio.runtime.protocol.Session``.
 
     Args:
         config: a ServeConfig with clock "lockstep".
@@ -72,21 +87,22 @@ class LockstepSession:
         self.run = SeedRun(simulate, config.seed, world_model_init)
         self.env = self.run.env
         self.action_dim = self.env.action_dim
+        self.controls = Controls(config.env, config.method, self.action_dim)
         self.id = new_session_id(config.env, config.method)
         self.folder = Path(config.sessions_dir) / self.id
-        self.recorder = Recorder(self.folder, {
-            "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-            "clock": "lockstep", "config": config.to_dict(), "versions": _versions(),
-            "world_model_init": world_model_init.record() if world_model_init is not None else None,
-            **({"stages": [self._stage_record()]} if self.run.curriculum else {}), **(metadata or {}),
-        })
-        self.learner = _LearnerView(self.run)
+        self.recorder = Recorder(self.folder, session_metadata(
+            config, self.id, world_model_init=world_model_init,
+            stages=[self._stage_record()] if self.run.curriculum else None, extra=metadata))
+        # the teacher answers every step (silence too): only the answers that corrected are events
+        self.log = SessionLog(self.recorder, action_dim=self.action_dim, every_feedback=False, record_predictions=False)
+        self.learner = _RunLearner(self.run)
+        self.milestones = MilestoneTracker(config.env, config.hz)
         self.episodes: list[EpisodeSummary] = []
         self.evaluations: list[dict] = []
-        self.periods: deque = deque(maxlen=100_000)
-        self.applied: deque = deque(maxlen=100_000)
+        self.resumed_from: int | None = None  # a lockstep run always starts from its beginning
         self.timeouts = 0
         self.finished = threading.Event()
+        self.view_changed = threading.Event()  # set at every new View
         self._finishing = threading.Lock()
         self._running = threading.Event()
         if start_running:
@@ -96,6 +112,7 @@ class LockstepSession:
         self._announced_episode = 0
         self._evaluation(self.run.curve[0])
         self.view = self._view(None, None)
+        self.view_changed.set()
         self._thread = threading.Thread(target=self._loop, name="lockstep-loop", daemon=True)
         self._thread.start()
 
@@ -143,17 +160,11 @@ class LockstepSession:
 
     # -- the loop --------------------------------------------------------------------------
     def _loop(self) -> None:
-        last = None
         try:
             while not self._stop.is_set() and not self.run.done:
                 if not self._running.is_set() or self.teachers.count() == 0:
-                    last = None
                     self._stop.wait(WAIT_SLICE)
                     continue
-                now = time.monotonic()
-                if last is not None:
-                    self.periods.append(now - last)
-                last = now
                 self._tick()
         except Exception as exc:  # the env or the learner failed: stop stepping, keep what is recorded
             self.learner.error = f"lockstep loop stopped: {type(exc).__name__}: {exc}"
@@ -178,47 +189,36 @@ class LockstepSession:
                                             state if self.config.allow_scripted_teacher else None, run.taught))
         feedback = self._wait_answer(step)
         t_take = time.time()
-        correction = self._interpret(feedback)
+        correction = interpret(feedback, method=self.config.method, action_dim=self.action_dim)
         frames_before = self.env.last_frame
         outcome = run.finish_step(correction)
+        t_frame = time.time()
         gave = outcome["gave"]
-        if feedback is not None and gave:
-            self.applied.append((feedback.t_client, feedback.t_server, t_take, step))
-            self.recorder.event({"type": "applied", "step": step, "source": feedback.source, "client": feedback.client,
-                                 "control": feedback.control, "t_client": feedback.t_client, "t_server": feedback.t_server,
-                                 "t_step": t_take, "used": gave})
         if gave:
             self.learner.received.append((step, correction.h.copy(), correction.action))
-        self.recorder.step({
-            "step": step, "episode": run.episode if outcome["episode_end"] is None else run.episode - 1,
-            "t": episode_step, "wall": t_wall, "eval": False, "obs": _to_uint8(obs), "predicted": np.zeros((1, 1), np.uint8),
-            "agent_action": agent_action, "executed_action": np.asarray(outcome["executed"], np.float32),
-            "h": correction.h, "teacher_action": correction.action if correction.action is not None
-            else np.full(self.action_dim, np.nan, np.float32),
-            "source": feedback.source if feedback is not None and gave else "",
-            "client": feedback.client if feedback is not None and gave else "",
-            "teacher_erred": bool(gave and correction.erred),
-            "reward": outcome["reward"], "state": state,
-            **({"stage": run.curriculum.stages[stage].name} if run.curriculum else {}),
-        })
+        episode = run.episode if outcome["episode_end"] is None else run.episode - 1
+        self.log.step(step=step, episode=episode, t=episode_step, wall=t_wall, evaluating=False, obs=obs, predicted=None,
+                      agent_action=agent_action, executed=outcome["executed"], correction=correction, feedback=feedback,
+                      gave=gave, reward=outcome["reward"], state=state,
+                      stage=run.curriculum.stages[stage].name if run.curriculum else None, t_take=t_take, t_frame=t_frame)
+        if outcome["episode_end"] is None:  # the page's sign reads the state after the step (an episode's
+            self.milestones.step(run.state, gave, episode, step)  # last one: run.state is the next one's start)
         if run.stage != stage:  # the stage's last step: the next one has begun
-            records = list(self.recorder.metadata.get("stages", [])) + [self._stage_record()]
-            self.recorder.update_metadata({"stages": records})
-            self.recorder.event({"type": "stage", "stage": run.stage_name, "index": run.stage, "step": step,
-                                 "wall": time.time()})
+            self.log.stage_begun(self._stage_record(), index=run.stage, step=step)
         if outcome["episode_end"] is not None:
             terminal = outcome["terminal"]
-            self.recorder.terminal(run.episode - 1, _to_uint8(terminal["obs"]), terminated=terminal["terminated"],
-                                   truncated=terminal["truncated"])
+            self.log.terminal(run.episode - 1, terminal["obs"], terminated=terminal["terminated"],
+                              truncated=terminal["truncated"])
             end = outcome["episode_end"]
             previous_end = self.episodes[-1].end_step if self.episodes else 0
             summary = EpisodeSummary(run.episode - 1, False, end["return"], step - previous_end, end["feedback_steps"], step)
             self.episodes.append(summary)
-            self.recorder.episode(episode_row(summary, time.time() - self._episode_started))
+            self.log.episode_end(summary, time.time() - self._episode_started)
             self._episode_started = time.time()
         if outcome["evaluated"] is not None:
             self._evaluation(outcome["evaluated"])
         self.view = self._view(frames_before, feedback if gave else None)
+        self.view_changed.set()
 
     @property
     def stage_info(self) -> dict | None:
@@ -249,16 +249,6 @@ class LockstepSession:
                         self.recorder.event({"type": "timeout", "step": step, "wall": time.time()})
                     return late
         return self.channel.take(step)
-
-    def _interpret(self, feedback: Feedback | None) -> Correction:
-        """The API checked the answer; here it becomes the learning rule's Correction."""
-        silent = Correction(np.zeros(self.action_dim, np.float32))
-        if feedback is None:
-            return silent
-        if self.config.method == "dcoach":
-            return silent if feedback.h is None else Correction(feedback.h.astype(np.float32), erred=feedback.erred)
-        return silent if feedback.action is None else silent._replace(action=feedback.action.astype(np.float32),
-                                                                      erred=feedback.erred)
 
     def _evaluation(self, point: dict) -> None:
         mean = float(np.mean(point["returns"]))

@@ -1,21 +1,20 @@
-"""One teaching session of `studio serve`: env, actor, control loop, learner thread and recorder.
+"""One real-time teaching session of `studio serve`: env, actor, control loop, learner thread and recorder.
 
     FeedbackChannel --take(step)--> control loop (fixed-rate clock; owns env + the actor's network)
-        act -> (D-COACH h | HG-DAgger takeover) -> predicted frame -> env.step -> publish a View
-        -> StepMessage to the learner thread, a step record to the recorder
+        act -> keys.interpret (D-COACH h | HG-DAgger takeover) -> predicted frame -> env.step
+        -> publish a View -> StepMessage to the learner thread, the step to the SessionLog
     learner thread -> weight snapshots -> loaded by the control loop between steps
 
-The control loop never waits for learning. ``View`` is what the UI reads: the latest frames,
-counters and curves, replaced (never mutated) every step.
+The control loop never waits for learning. It implements ``studio.runtime.protocol.Session``, what
+the UI, the API and the study runner read; ``View`` is the latest frames, counters and curves,
+replaced (never mutated) every step. Both data flows (key press -> learner update, env step ->
+browser frame) run through its control loop: docs/design.md draws them.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import threading
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -27,49 +26,23 @@ from studio.envs import make_env
 from studio.envs.stages import Curriculum, curriculum_for, mask_feedback
 from studio.model import Actor, Network
 from studio.runtime import checkpoint
-from studio.runtime.feedback import Feedback, FeedbackChannel
+from studio.runtime.feedback import FeedbackChannel
+from studio.runtime.keys import Controls, interpret
 from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage
-from studio.runtime.teachers import TeacherHub
+from studio.runtime.teacher_hub import TeacherHub, step_message
 from studio.teachers.mirror import teacher_context
 from studio.learners import PolicyStep
+from studio.learners.base import is_correction
 from studio.learners.world_model import PredictionQuality
 from studio.runtime.milestones import MilestoneTracker
+from studio.runtime.protocol import EpisodeSummary, View
+from studio.runtime.record import SessionLog, session_metadata
 from studio.sessions import Recorder, new_session_id
 from studio.sessions.catalog import read_columns, read_episode_rows, read_metadata
 
-PERIODS_KEPT = 20 * 60 * 15  # control-loop periods kept for the benchmark (15 minutes at 20 Hz)
-
-
-@dataclasses.dataclass(frozen=True)
-class View:
-    """What the UI shows, as of one step."""
-
-    step: int
-    episode: int
-    episode_step: int
-    evaluating: bool
-    running: bool
-    scene: np.ndarray  # the env's colour frame (H, W, 3) uint8
-    obs: np.ndarray  # the network's input (64, 64) float in [0, 1]
-    predicted: np.ndarray | None  # the world model's predicted next frame (64, 64)
-    agent_action: np.ndarray
-    executed_action: np.ndarray
-    feedback: Feedback | None
-    taught_seconds: float
-
-
-@dataclasses.dataclass(frozen=True)
-class EpisodeSummary:
-    episode: int
-    evaluation: bool
-    ret: float
-    length: int
-    feedback_steps: int
-    end_step: int
-
 
 class TeachingSession:
-    """A session from creation to ``close()``.
+    """A real-time session from creation to ``close()`` (a ``studio.runtime.protocol.Session``).
 
     Args:
         config: env, method, seed, rate, model and learning configs.
@@ -92,6 +65,7 @@ class TeachingSession:
         torch.manual_seed(config.seed)
         self.env = make_env(config.env, episode_steps=config.episode_steps)
         self.action_dim = self.env.action_dim
+        self.controls = Controls(config.env, config.method, self.action_dim)
         # stages (studio.envs.stages): the teacher's Next stage button moves on, between two episodes
         self.curriculum: Curriculum | None = None
         self.stage = 0
@@ -112,21 +86,21 @@ class TeachingSession:
         if resume is None:
             self.id = new_session_id(config.env, config.method)
             self.folder = Path(config.sessions_dir) / self.id
-            self.recorder = Recorder(self.folder, {
-                "id": self.id, "env": config.env, "method": config.method, "participant": config.participant,
-                "config": config.to_dict(), "versions": _versions(),
-                "world_model_init": world_model_init.record() if world_model_init is not None else None,
-                **({"stages": [self._stage_record(0)]} if self.curriculum else {}), **(metadata or {}),
-            })
+            self.recorder = Recorder(self.folder, session_metadata(
+                config, self.id, world_model_init=world_model_init,
+                stages=[self._stage_record(0)] if self.curriculum else None, extra=metadata))
         else:
             self.folder, self.id = Path(resume), Path(resume).name
             self.recorder = Recorder(self.folder, read_metadata(self.folder), resume=True)
+        self.log = SessionLog(self.recorder, action_dim=self.action_dim, every_feedback=True,
+                              record_predictions=config.record_predictions)
         self.checkpoint_path = self.folder / "checkpoints"
         self.learner.on_publish = lambda version, step, wall: self.recorder.event(
             {"type": "weights", "version": version, "step": step, "wall": wall})
         self.episodes: list[EpisodeSummary] = []
-        self.periods: deque = deque(maxlen=PERIODS_KEPT)
-        self.applied: deque = deque(maxlen=100_000)  # (t_client ms, t_server s, t_step s, step) per applied feedback
+        self.evaluations: list[dict] = []  # a real-time session evaluates on request, as episodes
+        self.finished = threading.Event()  # never set: a real-time session runs until it is closed
+        self.resumed_from: int | None = None
         self.step = 0
         self.episode = 0
         self._snapshot_version = 0
@@ -136,7 +110,6 @@ class TeachingSession:
         self._stop = threading.Event()
         self._evaluate_next = False
         self._reset_requested = False
-        self._lock = threading.Lock()
         self._taught = 0.0
         self.view_changed = threading.Event()  # set at every new View: the UI publishes each step once
         if resume is not None:
@@ -150,6 +123,10 @@ class TeachingSession:
     @property
     def running(self) -> bool:
         return self._running.is_set()
+
+    @property
+    def waiting_for_teacher(self) -> bool:  # the loop keeps its clock, teacher or none
+        return False
 
     def set_running(self, running: bool) -> None:
         (self._running.set if running else self._running.clear)()
@@ -189,10 +166,7 @@ class TeachingSession:
         self.learner.inbox.put(StageSwitch(self.stage, keep, seed))
         if self.curriculum.stages[self.stage].env_options != options:
             self._remake_env()
-        records = list(self.recorder.metadata.get("stages", [])) + [self._stage_record(self.stage)]
-        self.recorder.update_metadata({"stages": records})
-        self.recorder.event({"type": "stage", "stage": self.curriculum.stages[self.stage].name, "index": self.stage,
-                             "step": self.step, "wall": time.time()})
+        self.log.stage_begun(self._stage_record(self.stage), index=self.stage, step=self.step)
 
     def evaluate(self) -> None:
         """End this episode; the next one is the policy alone (nothing learns)."""
@@ -215,21 +189,14 @@ class TeachingSession:
     def _loop(self) -> None:
         period = 1.0 / self.config.hz
         deadline = time.monotonic()
-        last_tick = None
         while not self._stop.is_set():
             deadline += period
-            now = time.monotonic()
             if self._running.is_set():
-                if last_tick is not None:
-                    self.periods.append(now - last_tick)
-                last_tick = now
                 try:
                     self._tick()
                 except Exception as exc:  # the env itself failed: stop stepping, keep what is recorded
                     self.learner.error = f"control loop stopped: {type(exc).__name__}: {exc}"
                     self._running.clear()
-            else:
-                last_tick = None
             delay = deadline - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -264,7 +231,7 @@ class TeachingSession:
         self.learner.inbox.put(EpisodeEnd(train=not self.evaluating))
         if not self.evaluating:
             self.learner.inbox.put(Checkpoint(self.checkpoint_path))
-        self.recorder.episode(episode_row(summary, time.time() - self.episode_started))
+        self.log.episode_end(summary, time.time() - self.episode_started)
 
     def _continue(self) -> None:
         """Pick up a recorded session: counters and curves from its folder, the learner from its
@@ -328,9 +295,11 @@ class TeachingSession:
         t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:
             feedback = None  # the policy acts alone
-        h, teacher_action = self._interpret(feedback)
+        correction = interpret(feedback, method=self.config.method, action_dim=self.action_dim)
         if taught is not None:  # the keys of dims this stage does not teach do nothing
-            h, teacher_action = mask_feedback(h, teacher_action, taught, agent_action)
+            h, action = mask_feedback(correction.h, correction.action, taught, agent_action)
+            correction = correction._replace(h=h, action=action)
+        h, teacher_action = correction.h, correction.action
         executed = self.learner.learner.executed_action(agent_action, teacher_action, self.step)
         frames, actions, valid = self.history.snapshot()
         predicted = self.actor.commit(executed, predict=True)
@@ -339,7 +308,7 @@ class TeachingSession:
         if predicted is not None:
             self._quality.add(obs, predicted, next_obs)
         self.history.push(executed, next_obs)
-        gave = teacher_action is not None or bool(np.any(h != 0))
+        gave = is_correction(h, teacher_action)
         policy_step = None
         if not self.evaluating:
             policy_step = PolicyStep(frames, actions, valid, agent_action, h, self.step, teacher_action)
@@ -348,25 +317,11 @@ class TeachingSession:
             self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
             self.learner.sent_step = self.step
             self._taught += 1.0 / self.config.hz
-        if feedback is not None:
-            self.applied.append((feedback.t_client, feedback.t_server, t_take, self.step))
-            self.recorder.event({"type": "applied", "step": self.step, "source": feedback.source,
-                                 "client": feedback.client, "control": feedback.control,
-                                 "t_client": feedback.t_client, "t_server": feedback.t_server,
-                                 "t_step": t_take, "t_frame": t_applied, "used": gave})
-        self.recorder.step({
-            "step": self.step, "episode": self.episode, "t": self.episode_step, "wall": t_wall,
-            "eval": self.evaluating, "obs": _to_uint8(obs),
-            "predicted": _to_uint8(predicted) if self.config.record_predictions and predicted is not None
-            else np.zeros((1, 1), np.uint8),
-            "agent_action": agent_action, "executed_action": np.asarray(executed, np.float32),
-            "h": h, "teacher_action": teacher_action if teacher_action is not None else np.full(self.action_dim, np.nan, np.float32),
-            "source": feedback.source if feedback is not None and gave else "",
-            "client": feedback.client if feedback is not None and gave else "",
-            "teacher_erred": bool(feedback is not None and gave and feedback.erred),
-            "reward": reward, "state": self.state,
-            **({"stage": self.curriculum.stages[self.stage].name} if self.curriculum else {}),
-        })
+        self.log.step(step=self.step, episode=self.episode, t=self.episode_step, wall=t_wall, evaluating=self.evaluating,
+                      obs=obs, predicted=predicted, agent_action=agent_action, executed=executed, correction=correction,
+                      feedback=feedback, gave=gave, reward=reward, state=self.state,
+                      stage=self.curriculum.stages[self.stage].name if self.curriculum else None,
+                      t_take=t_take, t_frame=t_applied)
         self.state = info["state"]
         self.milestones.step(self.state, gave, self.episode, self.step)
         self.episode_step += 1
@@ -377,57 +332,6 @@ class TeachingSession:
                          agent_action, np.asarray(executed, np.float32), feedback if gave else None, self._taught)
         self.view_changed.set()
         if terminated or truncated:
-            self.recorder.terminal(self.episode, _to_uint8(next_obs), terminated=terminated, truncated=truncated)
+            self.log.terminal(self.episode, next_obs, terminated=terminated, truncated=truncated)
             self._end_episode()
             self._start_episode(evaluating=False)
-
-    def _interpret(self, feedback: Feedback | None) -> tuple[np.ndarray, np.ndarray | None]:
-        """D-COACH reads h, HG-DAgger an action; anything else (or the wrong size) is ignored."""
-        h = np.zeros(self.action_dim, np.float32)
-        if feedback is None:
-            return h, None
-        if self.config.method == "dcoach" and feedback.h is not None and feedback.h.shape == (self.action_dim,):
-            return np.clip(np.sign(feedback.h), -1, 1).astype(np.float32), None
-        if self.config.method != "dcoach" and feedback.action is not None and feedback.action.shape == (self.action_dim,):
-            return h, np.clip(feedback.action, -1, 1).astype(np.float32)
-        return h, None
-
-
-def episode_row(summary: EpisodeSummary, duration: float) -> dict:
-    """A row of episodes.csv."""
-    return {"episode": summary.episode, "eval": int(summary.evaluation), "return": round(summary.ret, 4),
-            "length": summary.length, "feedback_steps": summary.feedback_steps,
-            "first_step": summary.end_step - summary.length + 1, "duration_s": round(duration, 3),
-            "wall_end": round(time.time(), 3)}
-
-
-def step_message(step: int, episode: int, episode_step: int, agent_action: np.ndarray, evaluating: bool,
-                 obs: np.ndarray, state: np.ndarray | None, taught: np.ndarray | None = None) -> dict:
-    """A step's announcement to the scripted teachers (``/ws/teacher``). ``obs`` travels under a
-    private key: the API encodes it as a PNG only for a client that asked for it. ``taught``: with
-    stages, which dims the current stage teaches (a teacher corrects only those)."""
-    message = {"type": "step", "step": step, "episode": episode, "t": episode_step,
-               "agent_action": [float(a) for a in agent_action], "evaluating": evaluating, "_obs": obs}
-    if state is not None:
-        message["state"] = [float(v) for v in state]
-    if taught is not None:
-        message["taught"] = [bool(t) for t in taught]
-    return message
-
-
-def _to_uint8(frame: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(np.asarray(frame) * 255.0), 0, 255).astype(np.uint8)
-
-
-def _versions() -> dict:
-    import gymnasium
-    import viser
-
-    import studio
-
-    return {"studio": getattr(studio, "__version__", "0"), "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__, "viser": viser.__version__, "numpy": np.__version__}
-
-
-def finite(value: float) -> float | None:
-    return value if math.isfinite(value) else None

@@ -8,6 +8,10 @@ study, condition, phase and pilot flag recorded in session.json), counts down th
 taught (a paused session's clock stops), and at the limit closes the session and moves on. After a
 crash the runner starts at the recorded phase; a teaching phase resumes its own session (its
 learner checkpoint and the time already taught).
+
+It stands beside the two data flows, not on them: it reads what any session offers
+(``studio.runtime.protocol.Session``: ``view.taught_seconds``, ``running``, ``finished``) and hands
+each new session to the UI, which the key presses and the frames then go through.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ class StudyRunner:
         studies: the folder of the studies (progress files).
         base: the serve config the sessions start from (sessions folder, clock, API settings); what
             the study pins replaces its own values.
-        make_session: ``(config, resume=folder|None, metadata=dict) -> session``.
+        make_session: ``(config, resume=folder|None, metadata=dict) -> Session``.
         on_session: called with each new session (the UI switches to it).
         pilot: a pilot run: progress under studies/NAME/pilot (``base`` should record its sessions
             under studies/NAME/pilot/sessions), never among the participants.
@@ -153,8 +157,7 @@ class StudyRunner:
                     session = self.session
                     if self.protocol.kind not in ("practice", "teach") or session is None:
                         continue
-                    finished = getattr(session, "finished", None)
-                    if session.view.taught_seconds >= self.limit() or (finished is not None and finished.is_set()):
+                    if session.view.taught_seconds >= self.limit() or session.finished.is_set():
                         session.close()
                         self.protocol.finish_session()
                         if self.protocol.kind in ("practice", "teach"):

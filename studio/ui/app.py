@@ -1,4 +1,5 @@
-"""The browser studio: a viser page over the current TeachingSession. No learning code here.
+"""The browser studio: a viser page over the current session (a ``studio.runtime.protocol.Session``).
+No learning code here.
 
     left   three large frames side by side: the scene as the teacher sees it, the network's 64x64
            input, the world model's predicted next frame (web_assets/studio.js lays them out)
@@ -8,7 +9,13 @@
 Keys and button holds travel from the page's script (web_assets/studio.js) over the API
 server's /ws/browser websocket into the FeedbackChannel, with press *and* release, so a held key
 corrects every step until it is released; the script also stops the arrow keys from moving
-viser's camera. UI callbacks only flip flags or write to the channel (O(1)).
+viser's camera. UI callbacks only flip flags or write to the channel (O(1)). What the keys and
+buttons are, and what they mean, is the session's (``session.controls``); the page script gets
+them from the API, which asks the session too.
+
+In the env step -> browser frame flow this is the last hop before viser: the UI publisher thread
+waits for the session's ``view_changed``, then sends the View's three images, the status line and
+the curves.
 """
 
 from __future__ import annotations
@@ -27,11 +34,11 @@ import viser.uplot
 from viser import _messages
 
 from studio.config import SERVE_METHODS, ServeConfig
-from studio.envs import TASKS
-from studio.runtime.keys import controls, help_text
+from studio.envs import TASKS, to_uint8
 from studio.runtime.milestones import describe
-from studio.runtime.session import TeachingSession
+from studio.runtime.protocol import Session
 from studio.threads import lower_thread_priority
+from studio.ui.plots import NOT_TIME, uplot_scales
 
 SCENE_LABEL = "Scene (what you see)"
 INPUT_LABEL = "Agent's input (64x64)"
@@ -44,7 +51,6 @@ LOSS_LEGEND = "dashed: copying the frame, on the last episode; below it, the mod
 IMAGE_SIDE = 256  # the scene's longer side in pixels; the page scales every frame to its slot
 METHOD_NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger"}
 STATUS_SECONDS = 0.25
-_NOT_TIME = {"x": {"time": False}}
 # uPlot's y axis is 50 px wide by default, and "-3,400" is wider: the minus sign was cut off
 _AXES = ({}, {"size": 72})
 LOSS_SECONDS = 1.0
@@ -62,7 +68,7 @@ def _gray(frame: np.ndarray) -> np.ndarray:
     Sent as a 64x64 PNG (lossless, ~3 KB) and upscaled by the browser with pixelated rendering
     (web_assets/studio.css): a fraction of the encoding, bytes and decoding of a big JPEG.
     """
-    gray = np.clip(np.rint(np.asarray(frame) * 255.0), 0, 255).astype(np.uint8)
+    gray = to_uint8(frame)
     return np.repeat(gray[:, :, None], 3, axis=2)
 
 
@@ -78,7 +84,7 @@ class StudioApp:
     """The viser server, its panels, and the thread that publishes the session's View.
 
     Args:
-        session_factory: builds a TeachingSession for a ServeConfig (a new session on env/method change).
+        session_factory: builds a session for a ServeConfig (a new session on env/method change).
         config: the first session's config.
         host, port: where viser listens.
         api_port: the API server's port, for the page's key script.
@@ -97,7 +103,7 @@ class StudioApp:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
                                         titlebar_content=None)
-        self.session: TeachingSession | None = None if study is not None else session_factory(config)
+        self.session: Session | None = None if study is not None else session_factory(config)
         self._switching = threading.Lock()
         self._stop = threading.Event()
         self._study = study
@@ -160,17 +166,17 @@ class StudioApp:
                         {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}},
                         {"label": "expert", "stroke": "#2b8a3e", "width": 1.5, "dash": (8, 5), "points": {"show": False}},
                         {"label": "random", "stroke": "#868e96", "width": 1.5, "dash": (2, 4), "points": {"show": False}}),
-                title=RETURN_TITLE, aspect=1.6, scales=_NOT_TIME, axes=_AXES)
+                title=RETURN_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
             self.feedback_plot = gui.add_uplot(
                 data=(np.zeros(0), np.zeros(0)),
                 series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2}),
-                title=FEEDBACK_TITLE, aspect=1.6, scales=_NOT_TIME, axes=_AXES)
+                title=FEEDBACK_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
             self.loss_plot = gui.add_uplot(
                 data=(np.zeros(0),) * 3,
                 series=({"label": "iteration"}, {"label": "loss", "stroke": "#862e9c", "width": 2},
                         {"label": "copying the frame", "stroke": "#868e96", "width": 1.5, "dash": (8, 5),
                          "points": {"show": False}}),
-                title=LOSS_TITLE, aspect=1.6, scales=_NOT_TIME, axes=_AXES)
+                title=LOSS_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
         self._rebuild_controls()
 
     def _rebuild_controls(self) -> None:
@@ -178,14 +184,13 @@ class StudioApp:
             button.remove()
         self._correction_buttons = []
         session = self.session
+        self._button_controls = session.controls.all if session is not None else ()  # what the buttons were made for
         if session is None:
-            self._controls = []
             self.help.content = ""
             return
-        self._controls = controls(session.config.env, session.action_dim)
         with self._buttons_folder:
-            self._correction_buttons = [self.server.gui.add_button(c.label) for c in self._controls]
-        self.help.content = help_text(session.config.method, session.config.env, session.action_dim)
+            self._correction_buttons = [self.server.gui.add_button(c.label) for c in self._button_controls]
+        self.help.content = session.controls.help
         self._publish_stage(session)
 
     def _inject_script(self) -> None:
@@ -201,15 +206,6 @@ class StudioApp:
         source = web_asset("studio.js").replace("__STUDIO_CONFIG__", json.dumps(config))
         source = source.replace("__STUDIO_CSS__", json.dumps(web_asset("studio.css")))
         self.server._websock_server.queue_message(_messages.RunJavascriptMessage(source=source))
-
-    def control_map(self) -> dict:
-        """key code -> Control of the current session."""
-        return {c.key: c for c in self._controls}
-
-    def controls_for_page(self) -> dict:
-        """key code -> control and button label -> key code, for the page script (via the API)."""
-        return {"keys": {c.key: c.label for c in self._controls}, "buttons": {c.label: c.key for c in self._controls},
-                "method": self.session.config.method if self.session is not None else None}
 
     def _use_session(self, session) -> None:
         """A study's next session (from the StudyRunner's thread)."""
@@ -273,18 +269,14 @@ class StudioApp:
                         quality = session.prediction_quality or {}
                         copy = np.full(x.shape, quality.get("copy_eval_loss") or math.nan, np.float64)
                         self.loss_plot.data = (x, y, copy)
-                        _set(self.loss_plot, "scales", _scales(x, y, copy))
+                        _set(self.loss_plot, "scales", uplot_scales(x, y, copy))
             except Exception as exc:  # a UI glitch must never stop the session
                 self.banner.content = f"**UI error:** {type(exc).__name__}: {exc}"
                 self.banner.visible = True
             # wait for the next step's View (polling at the loop's own rate skipped a frame whenever
             # the two clocks drifted past each other)
-            changed = getattr(session, "view_changed", None)
-            if changed is not None:
-                changed.wait(timeout=STATUS_SECONDS)
-                changed.clear()
-            else:
-                time.sleep(max(0.0, 1.0 / session.config.hz - (time.monotonic() - started)))
+            session.view_changed.wait(timeout=STATUS_SECONDS)
+            session.view_changed.clear()
 
     def _want_references(self, config: ServeConfig) -> None:
         key = _reference_key(config)
@@ -299,7 +291,7 @@ class StudioApp:
 
         threading.Thread(target=work, name="ui-references", daemon=True).start()
 
-    def _publish_status(self, session: TeachingSession, view) -> None:
+    def _publish_status(self, session: Session, view) -> None:
         config = session.config
         taught = int(view.taught_seconds)
         mode = "evaluating (the policy alone)" if view.evaluating else ("teaching" if session.running else "paused")
@@ -309,7 +301,7 @@ class StudioApp:
             f"**{config.env}** \u00b7 **{METHOD_NAMES[config.method]}** \u00b7 {mode}  \n"
             f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
             f"time taught {taught // 60}:{taught % 60:02d}  \n"
-            f"world model: {learner.wm_iterations} iterations{loss} \u00b7 policy updates {learner.learner.updates}"
+            f"world model: {learner.wm_iterations} iterations{loss} \u00b7 policy updates {learner.policy_updates}"
             + prediction_line(session.prediction_quality)
         )
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
@@ -326,23 +318,23 @@ class StudioApp:
             _set(self.banner, "content", f"<span style='color:#e8590c'>**The learner's state is not being saved** "
                                          f"(the steps still are): {checkpoint_error}</span>")
 
-    def _publish_stage(self, session: TeachingSession) -> None:
+    def _publish_stage(self, session: Session) -> None:
         """The stage line, the Next stage button, and which correction buttons count in this stage."""
-        stage = getattr(session, "stage_info", None)
+        stage = session.stage_info
         _set(self.stage_text, "visible", stage is not None)
         _set(self.next_stage_button, "visible", stage is not None and session.config.clock == "realtime")
         if stage is None:
             return
         taught = stage["taught"]
-        keys = ", ".join(_key_label(c) for c in self._controls if np.any(c.h[taught] != 0))
+        keys = ", ".join(c.key_label for c in self._button_controls if np.any(c.h[taught] != 0))
         then = f" Next: **{stage['next']}**." if stage["next"] else " This is the last stage."
         _set(self.stage_text, "content", f"**Stage {stage['index'] + 1} of {stage['count']}: {stage['name']}** \u00b7 "
                                          f"{stage['description'] or 'teaches action ' + str(taught)}  \nactive keys: {keys}.{then}")
         _set(self.next_stage_button, "disabled", stage["next"] is None)
-        for control, button in zip(self._controls, self._correction_buttons):
+        for control, button in zip(self._button_controls, self._correction_buttons):
             _set(button, "disabled", not bool(np.any(control.h[taught] != 0)))
 
-    def _publish_episodes(self, session: TeachingSession) -> None:
+    def _publish_episodes(self, session: Session) -> None:
         episodes = list(session.episodes)
         references = self._references.get(_reference_key(session.config))
         # episode 0 carries only the reference lines, so that they are lines from the first episode on
@@ -352,12 +344,12 @@ class StudioApp:
         expert, random = (np.full(x.shape, value, np.float64) for value in
                           ((references["oracle_return"], references["random_return"]) if references else (math.nan, math.nan)))
         self.return_plot.data = (x, train, evaluation, expert, random)
-        _set(self.return_plot, "scales", _scales(x, train, evaluation, expert, random))
+        _set(self.return_plot, "scales", uplot_scales(x, train, evaluation, expert, random))
         trained = [e for e in episodes if not e.evaluation]
         feedback_x = np.array([e.episode for e in trained], np.float64)
         feedback_y = np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64)
         self.feedback_plot.data = (feedback_x, feedback_y)
-        _set(self.feedback_plot, "scales", _scales(feedback_x, feedback_y))
+        _set(self.feedback_plot, "scales", uplot_scales(feedback_x, feedback_y))
 
     def close(self) -> None:
         self._stop.set()
@@ -430,30 +422,6 @@ def _reference_returns(config: ServeConfig) -> dict | None:
     except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
         print(f"studio: the return curve has no reference lines: {type(exc).__name__}: {exc}", file=sys.stderr)
         return None
-
-
-def _scales(x: np.ndarray, *ys: np.ndarray) -> dict:
-    """Both axes' ranges, set by the server: uPlot in viser keeps the x range it found in the data a
-    plot was created with (empty, here) and takes NaN (our gaps) for a value when it ranges y itself."""
-    x_range = [float(np.min(x)) - 0.5, float(np.max(x)) + 0.5] if x.size else [0.0, 1.0]
-    return {"x": {"time": False, "auto": False, "range": x_range}, "y": {"auto": False, "range": _padded_range(*ys)}}
-
-
-def _padded_range(*series: np.ndarray) -> list[float]:
-    values = np.concatenate([np.asarray(v, np.float64) for v in series]) if series else np.zeros(0)
-    values = values[np.isfinite(values)]
-    if values.size == 0:
-        return [0.0, 1.0]
-    low, high = float(values.min()), float(values.max())
-    pad = max(1e-3, 0.05 * (high - low), 0.05 * abs(high))
-    return [low - pad, high + pad]
-
-
-def _key_label(control) -> str:
-    """A control's key and what it does, e.g. '\u2190 move left'."""
-    from studio.runtime.keys import KEY_SYMBOLS, _plain
-
-    return f"{KEY_SYMBOLS.get(control.key, control.key)} {_plain(control.label)}"
 
 
 def _set(handle, attribute: str, value) -> None:

@@ -6,6 +6,10 @@ whom); below, the feedback timeline of the whole session (h per action dimension
 action, a marker at the slider's step) and the return per episode. Play runs it at the recorded
 rate; "next / previous correction" jump between the steps that were corrected.
 Works on any session folder, crashed ones included (as far as they were recorded).
+
+It is the two data flows read back afterwards: the steps' records (``studio.runtime.record.StepRecord``,
+written by either session clock) stand in for the live View, and the ``h`` / ``teacher_action``
+columns for the key presses that reached the learner. No learning code here.
 """
 
 from __future__ import annotations
@@ -20,10 +24,11 @@ import cv2
 import numpy as np
 import viser
 
+from studio.envs import to_uint8
 from studio.errors import StudioError
 from studio.sessions.catalog import effective_status, read_episode_rows, read_metadata
 from studio.sessions.recorder import read_steps
-from studio.ui.app import _NOT_TIME, _scales
+from studio.ui.plots import NOT_TIME, uplot_scales
 
 SIDE = 256  # pixels of each frame on the page (nearest-neighbour: the network's own pixels)
 PALETTE = ("#1c7ed6", "#e8590c", "#2f9e44")
@@ -32,7 +37,7 @@ PALETTE = ("#1c7ed6", "#e8590c", "#2f9e44")
 def _frame(frame: np.ndarray) -> np.ndarray:
     gray = np.asarray(frame)
     if gray.dtype != np.uint8:
-        gray = np.clip(np.rint(gray * 255.0), 0, 255).astype(np.uint8)
+        gray = to_uint8(gray)
     if gray.shape[:2] != (64, 64):
         gray = np.zeros((64, 64), np.uint8)  # predictions were not recorded
     return cv2.resize(np.repeat(gray[:, :, None], 3, axis=2), (SIDE, SIDE), interpolation=cv2.INTER_NEAREST)
@@ -99,7 +104,7 @@ class ReplayApp:
         data.append(self._now)
         self._timeline_data = data
         self.timeline = gui.add_uplot(data=tuple(data), series=tuple(series), title="Feedback timeline", aspect=2.0,
-                                      scales={**_scales(steps, np.array([-1.2, 1.2])), **_NOT_TIME})
+                                      scales={**uplot_scales(steps, np.array([-1.2, 1.2])), **NOT_TIME})
         rows = read_episode_rows(self.folder)
         x = np.array([r["episode"] for r in rows], np.float64)
         train = np.array([r["return"] if not r["eval"] else np.nan for r in rows], np.float64)
@@ -107,7 +112,7 @@ class ReplayApp:
         gui.add_uplot(data=(x, train, evaluation),
                       series=({"label": "episode"}, {"label": "training", "stroke": "#1c7ed6", "width": 2},
                               {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}}),
-                      title="Return per episode", aspect=1.6, scales=_scales(x, train, evaluation))
+                      title="Return per episode", aspect=1.6, scales=uplot_scales(x, train, evaluation))
 
     # -- what the page shows ------------------------------------------------------------------
     def show(self, index: int) -> None:

@@ -1,16 +1,20 @@
 """The scripted teachers connected to a session over ``/ws/teacher``, and what they are told.
 
-The session announces every step (and every episode's start, and evaluations) with
-``announce``; each connected teacher has a ``deliver`` callback that must never block (the API
-puts the message on the client's bounded queue from the event loop). A teacher that joins late
+The session announces every step (``step_message``; and every episode's start, and evaluations)
+with ``announce``; each connected teacher has a ``deliver`` callback that must never block (the
+API puts the message on the client's bounded queue from the event loop). A teacher that joins late
 gets the current episode's and step's messages at once, so a lockstep session waiting for an
-answer goes on when a teacher reconnects.
+answer goes on when a teacher reconnects. The teacher's answer comes back the other way, through
+the API into the session's FeedbackChannel: in the key press -> learner update flow it stands in
+for the key press. (Not to be confused with ``studio.teachers``, the simulated teachers themselves.)
 """
 
 from __future__ import annotations
 
 import threading
 from typing import Callable
+
+import numpy as np
 
 Deliver = Callable[[dict], None]
 
@@ -57,3 +61,17 @@ class TeacherHub:
             targets = list(self._teachers.values())
         for deliver in targets:
             deliver(message)
+
+
+def step_message(step: int, episode: int, episode_step: int, agent_action: np.ndarray, evaluating: bool,
+                 obs: np.ndarray, state: np.ndarray | None, taught: np.ndarray | None = None) -> dict:
+    """A step's announcement to the scripted teachers (``/ws/teacher``). ``obs`` travels under a
+    private key: the API encodes it as a PNG only for a client that asked for it. ``taught``: with
+    stages, which dims the current stage teaches (a teacher corrects only those)."""
+    message = {"type": "step", "step": step, "episode": episode, "t": episode_step,
+               "agent_action": [float(a) for a in agent_action], "evaluating": evaluating, "_obs": obs}
+    if state is not None:
+        message["state"] = [float(v) for v in state]
+    if taught is not None:
+        message["taught"] = [bool(t) for t in taught]
+    return message

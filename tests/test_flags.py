@@ -1,0 +1,52 @@
+"""The flags built from the configs: help from the field docstrings, per-task defaults, the configs back."""
+
+import argparse
+import contextlib
+import io
+import subprocess
+import sys
+
+from studio import flags
+from studio.cli import build_parser
+from studio.config import DCoachConfig, ModelConfig, TeacherConfig, task_defaults
+
+
+def _help(*command: str) -> str:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+        build_parser().parse_args([*command, "--help"])
+    return " ".join(out.getvalue().split())
+
+
+def test_field_docstrings_are_read_from_the_source():
+    docs = flags.field_docs(TeacherConfig)
+    assert docs["alpha"] == "Feedback probability at t = 0."
+    assert docs["decay"].startswith("lambda: the probability decays")
+    assert "\n" not in docs["error_prob"] and "  " not in docs["error_prob"]
+
+
+def test_simulate_help_is_the_config_docstrings_with_each_tasks_defaults():
+    text = _help("simulate")
+    for cls in (ModelConfig, DCoachConfig, TeacherConfig):
+        for field in ("arch", "error_magnitude", "deadband"):
+            if field in flags.field_docs(cls):
+                assert flags.field_docs(cls)[field].replace("``", "") in text, field
+    assert "Corrections kept for replay. (default: 1000; pendulum 5000, carracing 2000)" in text
+    assert "(default: 3e-4; mountaincar 7e-4, carracing 1e-4)" in text  # --beta-decay: car racing's is not its lambda
+    assert "(default: None)" not in text and "(default: False)" not in text
+
+
+def test_parsed_flags_build_the_configs_over_the_task_defaults():
+    parser = argparse.ArgumentParser()
+    flags.add_group(parser, flags.DCOACH)
+    flags.add_group(parser, flags.MODEL)
+    args = parser.parse_args(["--replay-every", "3", "--lstm-actions", "off"])
+    dcoach = flags.build(args, flags.DCOACH, task_defaults("pendulum").dcoach)
+    assert dcoach.replay_every == 3 and dcoach.buffer_capacity == 5000 and dcoach.error_magnitude == 0.5
+    assert flags.build(args, flags.MODEL) == ModelConfig(lstm_actions=False)
+
+
+def test_the_cli_builds_its_parser_without_torch():
+    code = "import sys; from studio.cli import build_parser; build_parser(); assert 'torch' not in sys.modules"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
