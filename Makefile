@@ -32,6 +32,7 @@ chromium:
 	fi
 
 test: $(STAMP) chromium
+	$(BIN)/ruff check studio tests benchmarks examples docs
 	$(BIN)/python -m pytest -q
 
 serve: $(STAMP)

@@ -363,7 +363,7 @@ def main() -> None:
                 break
             except OSError:
                 if server.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit(f"studio serve did not start: {' '.join(command)}")
+                    raise SystemExit(f"studio serve did not start: {' '.join(command)}") from None
                 time.sleep(0.5)
         if args.extra_load:
             competitor_folder = Path(tempfile.mkdtemp(prefix="studio-realtime-load-"))

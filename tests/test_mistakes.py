@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from helpers import free_port
 
-from studio.config import ImitationConfig, TeacherConfig, WorldModelConfig, override, serve_config, task_defaults
+from studio.config import TeacherConfig, WorldModelConfig, override, serve_config, task_defaults
 from studio.errors import StudioError
 from studio.teachers import SimulatedTeacher
 from studio.teachers.simulated import ErrorModel

@@ -4,7 +4,7 @@ import dataclasses
 
 import numpy as np
 import torch
-from helpers import filled_history, wait_until
+from helpers import filled_history
 
 from studio.config import DCoachConfig, ImitationConfig, LearnerCosts, ModelConfig, WorldModelConfig
 from studio.learners import PolicyStep, make_learner

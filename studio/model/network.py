@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 from typing import NamedTuple
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -416,7 +417,7 @@ class Actor:
         self._actions: list[torch.Tensor] = []
 
     @torch.inference_mode()
-    def act(self, obs) -> "np.ndarray":
+    def act(self, obs) -> np.ndarray:
         """obs (64, 64) float in [0, 1] -> the agent's action (A,) in [-1, 1] as numpy."""
         frame = torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)
         self._frame = frame

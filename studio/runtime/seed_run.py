@@ -265,7 +265,6 @@ class SeedRun:
     def begin_step(self) -> np.ndarray:
         """Step ``step + 1`` begins: the agent's action for it."""
         self.step += 1
-        wm_config = self.config.world_model
         if (self.step - 1) % CHUNK == 0:
             self._sync_world_model()
             iterations = self.budget.chunk(CHUNK, now=(self.step - 1) / CONTROL_HZ)
