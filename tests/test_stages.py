@@ -233,6 +233,9 @@ def test_a_served_session_records_its_stages_and_the_next_stage_button_moves_on(
         assert session.next_stage()
         assert _wait(lambda: session.stage == 1)
         switched = session.step
+        # the learner may still be fitting stage 0's last corrections: the x head is frozen from the
+        # moment it handles the switch, not from the loop's
+        assert _wait(lambda: session.learner.learner.stage == 1)
         x_head = _weights(session.learner.network.policy.heads[0])
         session.channel.press(client="t", control="ArrowUp", source="keyboard", h=[0.0, 1.0])
         assert _wait(lambda: session.step >= switched + 15)

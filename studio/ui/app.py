@@ -111,6 +111,7 @@ class StudioApp:
         # seeds, the return curve's reference lines; worked out once per task in a background thread
         self._references: dict = {}
         self._references_pending: set = set()
+        self._reference_threads: list[threading.Thread] = []
         self._build()
         self._inject_script()
         if study is not None:
@@ -286,10 +287,15 @@ class StudioApp:
 
         def work() -> None:
             lower_thread_priority(REFERENCE_NICE)
-            self._references[key] = _reference_returns(config)
+            references = _reference_returns(config, self._stop)
+            if references is _STOPPED:
+                return
+            self._references[key] = references
             self._last_episodes = -1  # the return curve is drawn again, with its lines
 
-        threading.Thread(target=work, name="ui-references", daemon=True).start()
+        thread = threading.Thread(target=work, name="ui-references", daemon=True)
+        self._reference_threads.append(thread)
+        thread.start()
 
     def _publish_status(self, session: Session, view) -> None:
         config = session.config
@@ -354,6 +360,8 @@ class StudioApp:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
+        for thread in self._reference_threads:  # they stop within an env step of _stop (OpenCV must not
+            thread.join(timeout=5)              # be mid-call while the interpreter exits: an abort)
         if self.study_runner is not None:
             self.study_runner.close()
         elif self.session is not None:
@@ -408,15 +416,21 @@ def _reference_key(config: ServeConfig) -> tuple:
     return config.env, config.episode_steps
 
 
-def _reference_returns(config: ServeConfig) -> dict | None:
+_STOPPED = object()
+
+
+def _reference_returns(config: ServeConfig, stop: threading.Event) -> dict | None:
     """The expert's (the oracle's) and a random policy's mean returns on simulate's evaluation seeds,
-    the same 1 and 0 that simulate normalises by; None for an env without an oracle."""
+    the same 1 and 0 that simulate normalises by; None for an env without an oracle; ``_STOPPED``
+    once ``stop`` is set."""
     from studio.config import SimulateConfig
     from studio.errors import StudioError
-    from studio.simulate import reference_returns
+    from studio.runtime.evaluation import Stopped, reference_returns
 
     try:
-        return reference_returns(SimulateConfig(env=config.env, episode_steps=config.episode_steps))
+        return reference_returns(SimulateConfig(env=config.env, episode_steps=config.episode_steps), stop)
+    except Stopped:
+        return _STOPPED
     except StudioError:  # no oracle for this env: no lines
         return None
     except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
