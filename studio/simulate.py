@@ -1,6 +1,6 @@
 """`studio simulate`: a simulated teacher trains the agent from pixels, headless, for N seeds.
 
-Read straight down: the config (built from the flags by studio/cli.py) -> each seed's run
+Read straight down: the config (built from the flags by studio/commands/simulate.py) -> each seed's run
 (``run_seed``: a ``studio.runtime.seed_run.SeedRun`` answered by a ``SimulatedTeacher``, in
 ``config.workers`` processes) beside the oracle's and a random policy's returns -> ``summarize``
 (the curve pooled over seeds, ``studio.curves``) -> ``write_outputs``.
