@@ -32,9 +32,7 @@ import json
 import os
 import platform
 import shlex
-import subprocess
 import sys
-import time
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -42,7 +40,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from learning import studio_command  # noqa: E402
+from cells import run_cells  # noqa: E402
 from record import append_row  # noqa: E402
 
 CELLS = (("full", "carry"), ("mless", "carry"), ("full", "reset"))
@@ -75,10 +73,6 @@ class Cell:
                 "--workers", "1", "--out", str(out), "--quiet"]
 
 
-def _niced() -> None:
-    os.nice(19)
-
-
 def _summary(cell: Cell, out: Path) -> dict | None:
     """The cell's summary.json if it holds this cell's finished run."""
     try:
@@ -91,36 +85,6 @@ def _summary(cell: Cell, out: Path) -> dict | None:
             and curriculum.get("world_model") == cell.world_model and summary["eval_every"] == cell.eval_every
             and summary["eval_episodes"] == cell.eval_episodes)
     return summary if same else None
-
-
-def run_cells(cells: list[Cell], root: Path, workers: int) -> list[str]:
-    """Run the cells not done yet, ``workers`` processes at a time at nice 19; returns the failures."""
-    todo = [c for c in cells if _summary(c, root / c.name) is None]
-    print(f"{len(cells) - len(todo)} of {len(cells)} cells already done; running {len(todo)} with {workers} worker(s)", flush=True)
-    running: list[tuple[Cell, subprocess.Popen, float]] = []
-    failed = []
-    while todo or running:
-        while todo and len(running) < workers:
-            cell = todo.pop(0)
-            out = root / cell.name
-            out.mkdir(parents=True, exist_ok=True)
-            argv = [*studio_command(), *cell.simulate_args(out)]
-            print(f"start {cell.name}: studio {shlex.join(argv[len(studio_command()):])}", flush=True)
-            with open(out / "run.log", "w") as log:
-                running.append((cell, subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
-                                                       preexec_fn=_niced), time.perf_counter()))
-        time.sleep(1.0)
-        for entry in [e for e in running if e[1].poll() is not None]:
-            cell, process, started = entry
-            running.remove(entry)
-            minutes = (time.perf_counter() - started) / 60
-            if process.returncode != 0:
-                failed.append(cell.name)
-                tail = (root / cell.name / "run.log").read_text()[-2000:]
-                print(f"FAILED {cell.name} ({process.returncode}) after {minutes:.1f} min:\n{tail}", flush=True)
-            else:
-                print(f"done  {cell.name} in {minutes:.1f} min", flush=True)
-    return failed
 
 
 def steps_to_pear_target(summary: dict) -> int | None:
@@ -187,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         for cell in cells:
             print("nice -n 19 studio " + shlex.join(cell.simulate_args(root / cell.name)))
         return 0
-    failed = [] if args.report_only else run_cells(cells, root, args.workers)
+    failed = [] if args.report_only else run_cells(cells, folder=lambda c: root / c.name, done=lambda c, out: _summary(c, out) is not None, workers=args.workers)
     rows = [row for cell in cells if (row := row_of(cell, root / cell.name)) is not None]
     if not rows:
         print(f"no finished cells under {root}", file=sys.stderr)

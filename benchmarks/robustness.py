@@ -35,9 +35,7 @@ import json
 import os
 import platform
 import shlex
-import subprocess
 import sys
-import time
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -45,7 +43,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from learning import studio_command  # noqa: E402
+from cells import run_cells  # noqa: E402
 from record import append_row  # noqa: E402
 
 BUDGETS = {"mountaincar": (2000, 250), "pendulum": (7000, 500)}  # steps, evaluated every
@@ -114,10 +112,6 @@ def grid(tasks: list[str], methods: list[str], probs: list[float], models: list[
     return cells
 
 
-def _niced() -> None:
-    os.nice(19)
-
-
 def _done(cell: Cell, out: Path) -> bool:
     """Whether ``out`` already holds this cell's finished run (same steps, seeds and mistakes)."""
     try:
@@ -129,37 +123,6 @@ def _done(cell: Cell, out: Path) -> bool:
             and teacher["error_prob"] == cell.prob and teacher.get("error_until_step") == cell.until
             and teacher.get("error_model", "step") == cell.model
             and (cell.model != "burst" or teacher.get("error_burst_steps") == cell.burst_steps))
-
-
-def run_cells(cells: list[Cell], root: Path, workers: int) -> list[str]:
-    """Run the cells not done yet, ``workers`` processes at a time at nice 19; returns the failures."""
-    todo = [c for c in cells if not _done(c, root / c.task / c.name)]
-    print(f"{len(cells) - len(todo)} of {len(cells)} cells already done; running {len(todo)} with {workers} worker(s)", flush=True)
-    running: list[tuple[Cell, subprocess.Popen, float]] = []
-    failed = []
-    while todo or running:
-        while todo and len(running) < workers:
-            cell = todo.pop(0)
-            out = root / cell.task / cell.name
-            out.mkdir(parents=True, exist_ok=True)
-            argv = [*studio_command(), *cell.simulate_args(out)]
-            print(f"start {cell.task}/{cell.name}: studio {shlex.join(argv[len(studio_command()):])}", flush=True)
-            log = open(out / "run.log", "w")
-            running.append((cell, subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_niced),
-                            time.perf_counter()))
-            log.close()
-        time.sleep(1.0)
-        for entry in [e for e in running if e[1].poll() is not None]:
-            cell, process, started = entry
-            running.remove(entry)
-            minutes = (time.perf_counter() - started) / 60
-            if process.returncode != 0:
-                failed.append(f"{cell.task}/{cell.name}")
-                tail = (root / cell.task / cell.name / "run.log").read_text()[-2000:]
-                print(f"FAILED {cell.task}/{cell.name} ({process.returncode}) after {minutes:.1f} min:\n{tail}", flush=True)
-            else:
-                print(f"done  {cell.task}/{cell.name} in {minutes:.1f} min", flush=True)
-    return failed
 
 
 def row_of(cell: Cell, out: Path) -> dict | None:
@@ -292,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         for cell in cells:
             print("studio " + shlex.join(cell.simulate_args(root / cell.task / cell.name)))
         return 0
-    failed = [] if args.report_only else run_cells(cells, root, args.workers)
+    failed = [] if args.report_only else run_cells(cells, folder=lambda c: root / c.task / c.name, done=_done, workers=args.workers)
     rows = [row for cell in cells if (row := row_of(cell, root / cell.task / cell.name)) is not None]
     if not rows:
         print(f"no finished cells under {root}", file=sys.stderr)
