@@ -35,6 +35,17 @@ def _recv(ws, kind, timeout=20.0):
             return message
 
 
+def _recv_kinds(ws, kinds, timeout=20.0):
+    """The first message of each type in ``kinds``, whatever order they come in (others are skipped)."""
+    deadline = time.monotonic() + timeout
+    got = {}
+    while len(got) < len(kinds):
+        message = json.loads(ws.recv(timeout=max(deadline - time.monotonic(), 0.01)))
+        if message["type"] in kinds:
+            got.setdefault(message["type"], message)
+    return got
+
+
 def _events(session):
     return [json.loads(line) for line in (session.folder / "events.jsonl").read_text().splitlines()]
 
@@ -97,8 +108,10 @@ def test_bad_teacher_messages_get_an_error_and_change_nothing(tmp_path):
                 ws.send(json.dumps({"type": "feedback", "step": step, "h": h} if h is not None else {"type": "none", "step": step}))
                 sent[step] = h
                 ws.send(json.dumps({"type": "feedback", "step": step, "h": [-1]}))  # a duplicate
-                assert "does not await" in _recv(ws, "error")["message"]
-                assert _recv(ws, "step")["step"] == step + 1
+                # the next step's announcement and the duplicate's error race each other: take both, either order
+                got = _recv_kinds(ws, ("error", "step"))
+                assert "does not await" in got["error"]["message"]
+                assert got["step"]["step"] == step + 1
 
             # 100 rapid connects and disconnects, some without reading a thing
             for k in range(100):
