@@ -27,3 +27,14 @@ def append_row(section: str, header: list[str], cells: list[str]) -> None:
         else:
             lines.insert(last_row + 1, row)
     BENCHMARKS.write_text("\n".join(lines) + "\n")
+
+
+def cpu_name() -> str:
+    """The CPU's model name (Linux), e.g. "AMD EPYC"; rows from different CPUs are not comparable."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"

@@ -3,13 +3,15 @@
     python benchmarks/wm_throughput.py [--seconds 20] [--learn-iterations 300] [--no-record]
 
 Each variant runs in its own process (one torch thread, nothing else of studio's running), on the
-same pendulum frames:
+same frames of one task (--env; pendulum by default), gathered with smooth random actions:
 
     previous  the code before this benchmark's change: float32, the LSTMCell stepped in a Python
               loop, Adam's per-tensor loop, glibc's default allocator settings
     fp32      today's float32 path: one fused LSTM call, fused Adam, freed memory kept for reuse
     bf16      the same under bfloat16 autocast (where the CPU has native bfloat16)
-    bf16-all  bf16 with the loss on every step of each sequence (10x the supervised frames)
+    *-all     the loss on every step of each sequence (10x the supervised frames)
+    *-encK    the encoder's gradient from the last K frames of each sequence only
+              (--wm-encoder-grad-steps K); the earlier frames encoded without one
 
 Speed: ms per iteration (20 sequences x 10 steps), sequences and supervised frames per second.
 Learning: --learn-iterations iterations from the same initial weights and the same sampled
@@ -38,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-VARIANTS = ("previous", "fp32", "bf16", "bf16-all")
+VARIANTS = ("previous", "fp32", "bf16", "fp32-all", "bf16-all", "fp32-enc1", "fp32-enc2", "fp32-enc3", "bf16-enc2")
 
 
 def collect(env_name: str, steps: int, seed: int):
@@ -89,7 +91,7 @@ def held_out_losses(network, buffer) -> tuple[float, float]:
     return model, copy
 
 
-def run_variant(variant: str, seconds: float, learn_iterations: int) -> dict:
+def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = "pendulum") -> dict:
     """One variant, in this process (the parent starts a process per variant)."""
     from studio.config import ModelConfig
     from studio.model import Network
@@ -100,11 +102,12 @@ def run_variant(variant: str, seconds: float, learn_iterations: int) -> dict:
         keep_freed_memory()
     precision = "bf16" if variant.startswith("bf16") else "fp32"
     loss_steps = "all" if variant.endswith("-all") else "last"
-    train_buffer, test_buffer = collect("pendulum", 2000, 0), collect("pendulum", 800, 1)
+    encoder_grad_steps = int(variant.split("-enc")[1]) if "-enc" in variant else 0
+    train_buffer, test_buffer = collect(env, 2000, 0), collect(env, 800, 1)
 
     def make():
         torch.manual_seed(0)
-        network = Network(ModelConfig(precision=precision), 1)
+        network = Network(ModelConfig(precision=precision), train_buffer.actions.shape[1])
         fused = variant != "previous"
         return network, torch.optim.Adam(network.world_model_parameters(), lr=5e-4, fused=fused)
 
@@ -113,7 +116,7 @@ def run_variant(variant: str, seconds: float, learn_iterations: int) -> dict:
             loss = previous_loss(network, batch.frames, batch.actions)
         else:
             with network.training_precision():
-                loss = network.world_model_loss(batch.frames, batch.actions, loss_steps)
+                loss = network.world_model_loss(batch.frames, batch.actions, loss_steps, encoder_grad_steps)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -149,22 +152,23 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="CPU seconds of the speed measurement per variant")
     parser.add_argument("--learn-iterations", type=int, default=300, help="iterations of the learning comparison per variant")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--env", default="pendulum", help="the task whose frames (random smooth actions) train the model")
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
     parser.add_argument("--variant", default=None, help=argparse.SUPPRESS)  # internal: run one variant here
     args = parser.parse_args()
     if args.variant is not None:
-        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations)))
+        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations, args.env)))
         return
     results = []
     for variant in args.variants:
         out = subprocess.run([sys.executable, __file__, "--variant", variant, "--seconds", str(args.seconds),
-                              "--learn-iterations", str(args.learn_iterations)], capture_output=True, text=True, check=True)
+                              "--learn-iterations", str(args.learn_iterations), "--env", args.env], capture_output=True, text=True, check=True)
         results.append(json.loads(out.stdout.strip().splitlines()[-1]))
         print(results[-1], file=sys.stderr)
     base = next((r for r in results if r["variant"] == "previous"), results[0])
     for r in results:
         r["speedup"] = base["ms_per_iteration"] / r["ms_per_iteration"]
-    figures = "; ".join(
+    figures = f"{args.env}: " + "; ".join(
         f"{r['variant']}: {r['ms_per_iteration']:.1f} ms/it ({r['speedup']:.2f}x), {r['sequences_per_second']:.0f} seq/s, "
         f"{r['supervised_frames_per_second']:.0f} supervised frames/s; held-out loss after {args.learn_iterations} it "
         f"{r['held_out_loss']:.5f} (start {r['held_out_loss_start']:.4f}, copy {r['copy_loss']:.5f}) in {r['learn_seconds']:.1f} CPU s"
@@ -172,12 +176,12 @@ def main() -> None:
     print(json.dumps(results, indent=1))
     print(figures)
     if not args.no_record:
-        from record import append_row
+        from record import append_row, cpu_name
 
         command = "python benchmarks/wm_throughput.py " + " ".join(sys.argv[1:])
         append_row("World-model iteration speed (`benchmarks/wm_throughput.py`)", ["date", "command", "machine", "figures"],
                    [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, 1 torch thread, "
+                    f"{platform.machine()} {cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, 1 torch thread, "
                     f"native bf16: {torch.cpu._is_avx512_bf16_supported()}", figures])
 
 

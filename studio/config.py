@@ -164,6 +164,12 @@ class WorldModelConfig:
     """Adam learning rate of the world model."""
     loss_steps: str = "last"
     """'last': loss on the last step of each sequence (ref); 'all': every step (~2x the compute)."""
+    encoder_grad_steps: int = 2
+    """With the last-step loss, the encoder learns from the encodings of each sequence's last this
+    many frames; the earlier ones are encoded without a gradient (0: from every frame, the paper).
+    The LSTM and everything after it learn from the whole sequence either way. The encoder's
+    backward pass was most of an iteration's cost, and learning per iteration did not change
+    (benchmarks/wm_throughput.py)."""
     updates_per_step: float | None = None
     """World-model iterations per environment step (fractions accumulate). None (the default):
     what is left of studio serve's real-time learner budget after the policy's updates
@@ -194,6 +200,7 @@ class WorldModelConfig:
             self.updates_per_step is None or (math.isfinite(self.updates_per_step) and self.updates_per_step >= 0),
             f"--wm-updates-per-step must be a number >= 0, got {self.updates_per_step}",
         )
+        _check(self.encoder_grad_steps >= 0, f"--wm-encoder-grad-steps must be >= 0, got {self.encoder_grad_steps}")
         _check(self.feature_refresh >= 0, f"--feature-refresh must be >= 0, got {self.feature_refresh}")
         _check(0 < self.policy_share <= 1, f"--policy-share must be in (0, 1], got {self.policy_share}")
         _check(

@@ -247,6 +247,7 @@ WORLD_MODEL = FlagGroup(WorldModelConfig, (
     Flag("schedule", "--wm-schedule", choices=WM_SCHEDULES),
     Flag("episode_end_iterations", "--wm-episode-end-iterations"),
     Flag("loss_steps", "--wm-loss", choices=WM_LOSSES),
+    Flag("encoder_grad_steps", "--wm-encoder-grad-steps"),
 ), title="world model")
 DCOACH = FlagGroup(DCoachConfig, (
     Flag("error_magnitude"),

@@ -158,6 +158,58 @@ def test_world_model_loss_falls_on_a_moving_dot():
     assert final < 0.5 * initial, (initial, final)
 
 
+def test_the_encoder_learns_from_the_last_frames_only_and_the_rest_from_all():
+    """--wm-encoder-grad-steps 2: the same loss, the same gradients for everything after the
+    encoder, and the encoder's gradient as if the earlier frames' encodings were constants."""
+    torch.manual_seed(3)
+    net = Network(ModelConfig(), action_dim=1)
+    frames, actions = torch.rand(6, 11, 64, 64), torch.rand(6, 10, 1) * 2 - 1
+
+    def gradients(loss):
+        net.zero_grad()
+        loss.backward()
+        return loss.item(), {name: p.grad.clone() for name, p in net.named_parameters() if p.grad is not None}
+
+    loss_all, all_steps = gradients(net.world_model_loss(frames, actions, "last", 0))
+    loss_two, two_steps = gradients(net.world_model_loss(frames, actions, "last", 2))
+    z = net._encode_sequence(frames[:, :-1])
+    z = torch.cat([z[:, :-2].detach(), z[:, -2:]], dim=1)  # the reference: early encodings as constants
+    hs, _ = net._hidden_sequence(z, actions)
+    _, reference = gradients(torch.mean((net.decoder(net.represent(z[:, -1], hs[:, -1]), frames[:, -2]) - frames[:, -1]) ** 2))
+    assert loss_two == pytest.approx(loss_all, rel=1e-5)
+    assert set(two_steps) == set(all_steps) == set(reference)
+    for name, grad in two_steps.items():
+        torch.testing.assert_close(grad, reference[name], atol=1e-6, rtol=1e-4)
+        if not name.startswith("encoder."):
+            torch.testing.assert_close(grad, all_steps[name], atol=1e-6, rtol=1e-4)
+    encoder = [n for n in two_steps if n.startswith("encoder.")]
+    differ = sum(float(torch.linalg.vector_norm(two_steps[n] - all_steps[n])) for n in encoder)
+    assert differ > 1e-4 * sum(float(torch.linalg.vector_norm(all_steps[n])) for n in encoder)
+
+
+def test_with_the_encoder_learning_from_the_last_frame_a_moving_dot_is_learned_as_well():
+    """Which way the dot moves shows only across frames. With the encoder's gradient from the last
+    frame alone, 150 iterations lower the loss as far as with it from every frame (within 25 %)."""
+    test_frames = _moving_dot_batch(np.random.default_rng(99), 16, 7)
+    finals = {}
+    for grad_steps in (0, 1):
+        torch.manual_seed(0)
+        rng = np.random.default_rng(0)
+        net = Network(ModelConfig(), action_dim=1)
+        optimizer = torch.optim.Adam(net.world_model_parameters(), lr=5e-4)
+        with torch.no_grad():
+            initial = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
+        for _ in range(150):
+            loss = net.world_model_loss(_moving_dot_batch(rng, 16, 7), torch.zeros(16, 6, 1), "last", grad_steps)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        with torch.no_grad():
+            finals[grad_steps] = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
+    assert finals[1] < 0.5 * initial, (initial, finals)
+    assert finals[1] <= 1.25 * finals[0], finals
+
+
 def _cell_loop_state(net, z, actions, valid):
     """The LSTM stepped cell by cell, the state held at zero through padding (the reference)."""
     inputs = torch.cat([net._action_input(actions), net.fc_obs(z)], dim=2)

@@ -77,7 +77,8 @@ class WorldModelTrainer:
             if batch is None:
                 break
             with self.network.training_precision():
-                loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps)
+                loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps,
+                                                     self.config.encoder_grad_steps)
             if between is not None:
                 between()
             self.optimizer.zero_grad(set_to_none=True)

@@ -9,9 +9,9 @@ and a policy head that reads its state representation.
     s_t = FC3 tanh([h_{t-1}, z_t]) (1000) --> Policy --> a_t        (what the policy acts on)
     p_t = Dec(FC4 tanh(FC3([h_t, z_t])))  --> predicted o_{t+1}      (what the world model learns)
 
-``wm_target="delta"`` (the default) makes the decoder output the change: p_t = o_t + Dec(...).
+``wm_target="frame"`` (the default) is the paper's network: p_t = Dec(...) through a sigmoid.
+``wm_target="delta"`` makes the decoder output the change: p_t = o_t + Dec(...).
 ``wm_target="warp"`` moves the current frame's pixels by a predicted flow and adds a change.
-``wm_target="frame"`` is the paper's network: p_t = Dec(...) through a sigmoid.
 
 ``arch="mless"`` drops the recurrence: s_t = FC3(z_t) and the decoder reconstructs o_t.
 ``arch="dpl"`` keeps the Full network but never trains the transition model; the policy's loss
@@ -30,6 +30,7 @@ from torch import nn
 from studio.config import PRECISIONS, ModelConfig
 
 ENCODING = 4 * 8 * 8  # C3's 4 channels at 8x8
+ENCODE_CHUNK = 48  # frames per encoder call where no gradient is kept
 
 
 def bf16_is_fast() -> bool:
@@ -77,8 +78,8 @@ class Encoder(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.layers = nn.Sequential(
-            nn.Conv2d(1, 16, 3, stride=2, padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
-            nn.Conv2d(16, 8, 3, stride=2, padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
+            nn.Conv2d(1, 16, 3, stride=2, padding=1), nn.ReLU(inplace=True), nn.LayerNorm([16, 32, 32]),
+            nn.Conv2d(16, 8, 3, stride=2, padding=1), nn.ReLU(inplace=True), nn.LayerNorm([8, 16, 16]),
             nn.Conv2d(8, 4, 3, stride=2, padding=1), nn.Sigmoid(),
         )
 
@@ -341,17 +342,34 @@ class Network(nn.Module):
         batch, steps = frames.shape[:2]
         return self.encoder(frames.reshape(batch * steps, *frames.shape[2:])).view(batch, steps, ENCODING)
 
-    def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last") -> torch.Tensor:
+    def _encode_truncated(self, frames: torch.Tensor, grad_steps: int) -> torch.Tensor:
+        """``_encode_sequence``, with the encoder's gradient kept for the last ``grad_steps`` frames
+        only (0: all). The encoder's backward pass is most of an iteration's cost, and in a last-step
+        loss the latest frames carry most of its gradient (benchmarks/wm_throughput.py)."""
+        steps = frames.shape[1]
+        if grad_steps <= 0 or grad_steps >= steps or not torch.is_grad_enabled():
+            return self._encode_sequence(frames)
+        batch, early_steps = frames.shape[0], steps - grad_steps
+        with torch.no_grad():  # in chunks whose activations stay in the CPU's cache (about 20 % faster here)
+            flat = frames[:, :early_steps].reshape(batch * early_steps, *frames.shape[2:])
+            early = torch.cat([self.encoder(chunk) for chunk in flat.split(ENCODE_CHUNK)]).view(batch, early_steps, ENCODING)
+        return torch.cat([early, self._encode_sequence(frames[:, early_steps:])], dim=1)
+
+    def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last",
+                         encoder_grad_steps: int = 0) -> torch.Tensor:
         """MSE of the predicted next frames.
 
         Args:
             frames: (B, T+1, 64, 64) o_0..o_T from one episode. actions: (B, T, A) a_0..a_{T-1}.
             loss_steps: 'last' (predict o_T only) or 'all' (predict o_1..o_T).
+            encoder_grad_steps: with 'last', the encoder learns from the encodings of the last this
+                many frames only; the earlier ones are encoded without a gradient (0: from all).
+                Everything after the encoder still learns from the whole sequence.
         """
         if not self.recurrent:  # memoryless autoencoder: reconstruct the frames themselves
             target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
-        z = self._encode_sequence(frames[:, :-1])
+        z = self._encode_truncated(frames[:, :-1], encoder_grad_steps if loss_steps == "last" else 0)
         hs, _ = self._hidden_sequence(z, actions)
         if loss_steps == "last":
             s, current, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -2], frames[:, -1]
