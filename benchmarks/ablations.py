@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -32,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from learning import RESULTS, studio_command  # noqa: E402
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 SECTION = "Car racing ablations of D-COACH-Full (`benchmarks/ablations.py`)"
 HEADER = ["date", "command", "machine", "run", "changed", "figures", "report"]
@@ -114,7 +113,7 @@ def main() -> None:
         extra = ABLATIONS[row["run"]][4]
         append_row(SECTION, HEADER, [
             f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{benchmark}`; the run: `{command_of(summary, run, [*EVAL, *extra])}`",
-            f"{platform.machine()}, {os.cpu_count()} cores", row["run"], ABLATIONS[row["run"]][5], text,
+            f"{machine()}", row["run"], ABLATIONS[row["run"]][5], text,
             f"[table.md]({link}/table.md), [curves.png]({link}/curves.png)",
         ])
 

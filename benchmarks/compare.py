@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -35,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from learning import RESULTS, studio_command  # noqa: E402
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 from studio import paper  # noqa: E402
 
@@ -134,7 +133,7 @@ def main() -> None:
             append_row(SECTION, HEADER, [
                 f"{datetime.now(timezone.utc):%Y-%m-%d}",
                 f"`{benchmark}`" + (f"; the sweep: `{sweep_command}`" if sweep_command else ""),
-                f"{platform.machine()}, {os.cpu_count()} cores", row["label"], text, anchor,
+                f"{machine()}", row["label"], text, anchor,
                 f"[table.md]({link}/table.md), [curves]({link}/{result['plots'][row['env']]})",
             ])
 

@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shlex
 import sys
 from dataclasses import asdict, dataclass
@@ -41,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from cells import run_cells  # noqa: E402
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 CELLS = (("full", "carry"), ("mless", "carry"), ("full", "reset"))
 PEAR_TARGET = 0.95
@@ -124,9 +122,9 @@ def table(rows: list[dict]) -> str:
 
 
 def record(rows: list[dict], command: str, out: Path) -> None:
-    date, machine = f"{datetime.now(timezone.utc):%Y-%m-%d}", f"{platform.machine()}, {os.cpu_count()} cores"
+    date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
     for r in rows:
-        append_row(SECTION, HEADER, [date, f"`{command}`", machine, r["arch"], r["world_model"],
+        append_row(SECTION, HEADER, [date, f"`{command}`", host, r["arch"], r["world_model"],
                                      f"{r['stages']}, {r['seeds']} seeds", _rate(r["orange_end_1"]), _rate(r["orange_end_2"]),
                                      _rate(r["pear_end_2"]), str(r["steps_to_pear"] or "not reached"), f"{out}/table.md"])
 

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -24,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 
@@ -94,7 +92,7 @@ def main() -> None:
             append_row(
                 "Learning (`benchmarks/learning.py`)",
                 ["date", "command", "machine", "figures", "plot"],
-                [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command}`", f"{platform.machine()}, {os.cpu_count()} cores",
+                [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command}`", f"{machine()}",
                  text, f"[curves.png](benchmarks/results/{name}/curves.png)"],
             )
 

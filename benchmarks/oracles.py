@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
@@ -24,7 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 from studio.envs import make_env  # noqa: E402
 from studio.teachers import ORACLES  # noqa: E402
@@ -81,7 +80,7 @@ def main() -> None:
         if not args.no_record:
             append_row("Oracle teachers (`benchmarks/oracles.py`)", ["date", "command", "machine", "task", "figures"],
                        [f"{datetime.now(timezone.utc):%Y-%m-%d}", command,
-                        f"{platform.machine()}, {os.cpu_count()} cores", name, figures])
+                        f"{machine()}", name, figures])
 
 
 if __name__ == "__main__":

@@ -27,7 +27,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import shutil
 import signal
 import subprocess
@@ -45,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 HOLD_EVERY, HOLD_FOR = 2.0, 0.5
 POLL_EVERY = 0.25  # seconds between /api/status polls in the measured window
@@ -506,7 +505,7 @@ def main() -> None:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
         append_row("Real time in the browser (`benchmarks/realtime.py`)", ["date", "command", "machine", "figures"],
                    [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{platform.machine()}, {os.cpu_count()} cores, {args.env}/{args.method}", text])
+                    f"{machine()}, {args.env}/{args.method}", text])
 
 
 if __name__ == "__main__":

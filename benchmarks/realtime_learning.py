@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import signal
 import subprocess
 import sys
@@ -195,12 +193,12 @@ def main() -> None:
     print(json.dumps(summary, indent=2))
     print(text, file=sys.stderr)
     if not args.no_record:
-        from record import append_row
+        from record import append_row, machine
 
         command = "python benchmarks/realtime_learning.py " + " ".join(a for a in sys.argv[1:])
         append_row("Teaching in real time (`benchmarks/realtime_learning.py`)", ["date", "command", "machine", "figures"],
                    [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{platform.machine()}, {os.cpu_count()} cores, {args.env}/{args.method}, seed {args.seed}", text])
+                    f"{machine()}, {args.env}/{args.method}, seed {args.seed}", text])
 
 
 if __name__ == "__main__":

@@ -38,3 +38,11 @@ def cpu_name() -> str:
     except OSError:
         pass
     return "unknown CPU"
+
+
+def machine() -> str:
+    """The machine column of a row: architecture, CPU model and core count."""
+    import os
+    import platform
+
+    return f"{platform.machine()} {cpu_name()}, {os.cpu_count()} cores"

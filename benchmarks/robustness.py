@@ -32,8 +32,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shlex
 import sys
 from dataclasses import asdict, dataclass
@@ -44,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from cells import run_cells  # noqa: E402
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 BUDGETS = {"mountaincar": (2000, 250), "pendulum": (7000, 500)}  # steps, evaluated every
 METHODS = ("dcoach", "hg_dagger")
@@ -201,14 +199,14 @@ def table(rows: list[dict]) -> str:
 
 def record(rows: list[dict], command: str, out: Path) -> None:
     """One BENCHMARKS.md row per task, method and mistake model (p = 0 in every one)."""
-    date, machine = f"{datetime.now(timezone.utc):%Y-%m-%d}", f"{platform.machine()}, {os.cpu_count()} cores"
+    date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
     for task in dict.fromkeys(r["task"] for r in rows):
         for series in dict.fromkeys(r["series"] for r in rows if r["task"] == task and r["prob"] > 0):
             points = _series_points(rows, task, series, series.split()[0])
             figures = "; ".join(f"p {p['prob']:g}: **{p['final_normalized_mean']:.3f}** [{p['final_normalized_min']:.2f}, "
                                 f"{p['final_normalized_max']:.2f}]" for p in points)
             mistakes = ", ".join(f"{p['mistakes_mean']:.0f}" for p in points)
-            append_row(SECTION, HEADER, [date, f"`{command}`", machine, f"{task}, {points[0]['steps']} steps, {points[0]['seeds']} seeds",
+            append_row(SECTION, HEADER, [date, f"`{command}`", host, f"{task}, {points[0]['steps']} steps, {points[0]['seeds']} seeds",
                                          series.split()[0], " ".join(series.split()[1:]), figures, mistakes,
                                          f"{out}/table.md, {out}/robustness.png"])
 

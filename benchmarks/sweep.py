@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -35,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from learning import studio_command  # noqa: E402
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 SECTION = "Sweep backends (`benchmarks/sweep.py`)"
 HEADER = ["date", "command", "machine", "runs", "wall local 1 / local 2 / ray 2 (s)", "speedup local 2 / ray 2",
@@ -113,7 +111,7 @@ def main() -> None:
                     f"ray.init {overhead['init_seconds']:.1f} s; no-op task {overhead['noop_task_ms']:.1f} ms")
         append_row(SECTION, HEADER, [
             f"{datetime.now(timezone.utc):%Y-%m-%d}", "`python benchmarks/sweep.py " + shlex.join(sys.argv[1:]) + "`",
-            f"{platform.machine()}, {os.cpu_count()} cores", f"{runs} x {args.steps} steps", walls, speedups, ray_text,
+            f"{machine()}", f"{runs} x {args.steps} steps", walls, speedups, ray_text,
             str(identical),
         ])
 

@@ -27,7 +27,6 @@ import argparse
 import csv
 import json
 import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -40,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from learning import RESULTS, studio_command  # noqa: E402
-from record import append_row  # noqa: E402
+from record import append_row, machine  # noqa: E402
 
 SECTION = "Warm start: a world model pretrained without a teacher (issue 13, an extension)"
 HEADER = ["date", "command", "machine", "task", "cold", "warm", "pretrained world model", "runs"]
@@ -175,7 +174,7 @@ def main() -> None:
         if args.record:
             link = _shown(out / task)
             append_row(SECTION, HEADER, [
-                f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{benchmark}`", f"{platform.machine()}, {os.cpu_count()} cores",
+                f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{benchmark}`", f"{machine()}",
                 f"{task} D-COACH-Full, {tasks[task]} steps, {args.seeds} seeds", describe(cold), describe(warm), model,
                 f"[cold]({link}/cold/summary.json), [warm]({link}/warm/summary.json)",
             ])

@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -163,7 +162,9 @@ def main() -> None:
             else:
                 print(line, flush=True)
     command = "python benchmarks/wm_targets.py " + " ".join(a for a in sys.argv[1:])
-    date, machine = f"{datetime.now(timezone.utc):%Y-%m-%d}", f"{platform.machine()}, {os.cpu_count()} cores"
+    from record import machine
+
+    date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
     for target in targets:
         rows = results.get(target)
         if not rows:
@@ -176,7 +177,7 @@ def main() -> None:
         if args.record:
             from record import append_row
 
-            append_row(SECTION, HEADER, [date, f"`{command}`", machine, args.env, target, ratios, figures, f"{end['seconds']:.0f}"])
+            append_row(SECTION, HEADER, [date, f"`{command}`", host, args.env, target, ratios, figures, f"{end['seconds']:.0f}"])
 
 
 if __name__ == "__main__":

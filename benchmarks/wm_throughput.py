@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -176,12 +175,12 @@ def main() -> None:
     print(json.dumps(results, indent=1))
     print(figures)
     if not args.no_record:
-        from record import append_row, cpu_name
+        from record import append_row, machine
 
         command = "python benchmarks/wm_throughput.py " + " ".join(sys.argv[1:])
         append_row("World-model iteration speed (`benchmarks/wm_throughput.py`)", ["date", "command", "machine", "figures"],
                    [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{platform.machine()} {cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, 1 torch thread, "
+                    f"{machine()}, torch {torch.__version__}, 1 torch thread, "
                     f"native bf16: {torch.cpu._is_avx512_bf16_supported()}", figures])
 
 

@@ -24,33 +24,37 @@ IMITATION_OPTIMIZERS = ("sgd", "adam")
 IMITATION_LOSSES = ("action", "preactivation")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
-# thread's time while serving with the page open (x86_64, 2 cores, AVX512-BF16/AMX, torch 2.13, one
-# torch thread, bf16 autocast): its own compute plus the waits for a core and the interpreter that
-# the control loop, viser and the browser cause. The world model's 67.5 ms is 1.35x its cost alone
-# (benchmarks/wm_throughput.py), and the policy's costs are scaled by the same factor.
+# thread's time while serving with the page open (x86_64 AMD EPYC, 2 cores, AVX2 without native
+# bfloat16, so float32; torch 2.13, one torch thread): its own compute plus the waits for a core and
+# the interpreter that the control loop, viser and the browser cause. The world model's 51.4 ms is
+# 1.18x its cost alone (benchmarks/wm_throughput.py: 43.6 ms), and the all-step iteration is scaled
+# from the last-step one by their ratio alone (3.54).
 # `studio simulate` spends exactly this budget, deterministically: each step adds ``ms_per_step``,
 # every policy update and recomputed feature row is charged at its cost, and what is left buys
 # world-model iterations. Calibrated from `python benchmarks/realtime.py --json` (the learner's
 # time split, its updates, recomputed features and iterations per step while the page is open and
-# a key is held a quarter of the time) and the alone costs of benchmarks/wm_throughput.py;
-# BENCHMARKS.md has the runs and the arithmetic. Re-measure when the costs change.
+# a key is held a quarter of the time); BENCHMARKS.md has the runs and the arithmetic. Re-measure
+# when the costs change, and on a machine unlike this one.
 
 
 @dataclass(frozen=True)
 class LearnerCosts:
-    """The learner budget `studio simulate` models (milliseconds of one core)."""
+    """The learner budget `studio simulate` models (milliseconds of one core), calibrated from
+    `benchmarks/realtime.py --json` with the page open and a key held 0.5 s in every 2 s (2026-12-16,
+    a 2-core AMD EPYC without native bfloat16, so float32; BENCHMARKS.md shows the arithmetic)."""
 
     ms_per_step: float = 48.3
     """Learner time per control step that studio serve's learner thread gets while a person teaches."""
-    wm_iteration_ms: float = 67.5
-    """One world-model iteration (20 sequences x 10 steps, last-step loss)."""
-    wm_all_steps_ms: float = 157.0
+    wm_iteration_ms: float = 51.4
+    """One world-model iteration (20 sequences x 10 steps, last-step loss, the encoder learning
+    from the last 2 frames)."""
+    wm_all_steps_ms: float = 182.0
     """One world-model iteration with the loss on every step (--wm-loss all)."""
-    policy_update_ms: float = 4.5
+    policy_update_ms: float = 4.1
     """One policy update on cached features (a correction's own update or a replay mini-batch)."""
-    feature_ms: float = 1.15
+    feature_ms: float = 1.05
     """Recomputing one stored sample's state representation from its raw history."""
-    step_ms: float = 6.2
+    step_ms: float = 5.7
     """Handling one step's record (buffers, bookkeeping, waits for the interpreter beside the UI)."""
 
     def wm_ms(self, loss_steps: str) -> float:
