@@ -204,7 +204,8 @@ def test_a_newcomer_sees_the_guide_the_reference_lines_whole_labels_and_the_lear
     page.get_by_text("reached the flag with your help").wait_for(timeout=10_000)
 
     # the reference lines reach the curve under the frames: the expert's dashed green
-    assert wait_until(lambda: server.ui._references.get(("mountaincar", 400)) is not None, 30)
+    # (computed at nice 19 beside the session: give a loaded machine time)
+    assert wait_until(lambda: server.ui._references.get(("mountaincar", 400)) is not None, 120)
     page.wait_for_function(f"({_pixels_of('Return per episode', (0x2b, 0x8a, 0x3e), 30)})() > 10", timeout=15_000)
     # the y axis leaves room for the widest return label (uPlot's default 50 px cut the minus sign off)
     room = page.evaluate("""() => {
