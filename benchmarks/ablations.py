@@ -113,7 +113,7 @@ def main() -> None:
         extra = ABLATIONS[row["run"]][4]
         append_row(SECTION, HEADER, [
             f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{benchmark}`; the run: `{command_of(summary, run, [*EVAL, *extra])}`",
-            f"{machine()}", row["run"], ABLATIONS[row["run"]][5], text,
+            machine(), row["run"], ABLATIONS[row["run"]][5], text,
             f"[table.md]({link}/table.md), [curves.png]({link}/curves.png)",
         ])
 

@@ -133,7 +133,7 @@ def main() -> None:
             append_row(SECTION, HEADER, [
                 f"{datetime.now(timezone.utc):%Y-%m-%d}",
                 f"`{benchmark}`" + (f"; the sweep: `{sweep_command}`" if sweep_command else ""),
-                f"{machine()}", row["label"], text, anchor,
+                machine(), row["label"], text, anchor,
                 f"[table.md]({link}/table.md), [curves]({link}/{result['plots'][row['env']]})",
             ])
 

@@ -92,7 +92,7 @@ def main() -> None:
             append_row(
                 "Learning (`benchmarks/learning.py`)",
                 ["date", "command", "machine", "figures", "plot"],
-                [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command}`", f"{machine()}",
+                [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command}`", machine(),
                  text, f"[curves.png](benchmarks/results/{name}/curves.png)"],
             )
 

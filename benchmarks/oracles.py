@@ -80,7 +80,7 @@ def main() -> None:
         if not args.no_record:
             append_row("Oracle teachers (`benchmarks/oracles.py`)", ["date", "command", "machine", "task", "figures"],
                        [f"{datetime.now(timezone.utc):%Y-%m-%d}", command,
-                        f"{machine()}", name, figures])
+                        machine(), name, figures])
 
 
 if __name__ == "__main__":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import platform
 from pathlib import Path
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
@@ -42,7 +44,4 @@ def cpu_name() -> str:
 
 def machine() -> str:
     """The machine column of a row: architecture, CPU model and core count."""
-    import os
-    import platform
-
     return f"{platform.machine()} {cpu_name()}, {os.cpu_count()} cores"

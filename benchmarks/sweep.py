@@ -111,7 +111,7 @@ def main() -> None:
                     f"ray.init {overhead['init_seconds']:.1f} s; no-op task {overhead['noop_task_ms']:.1f} ms")
         append_row(SECTION, HEADER, [
             f"{datetime.now(timezone.utc):%Y-%m-%d}", "`python benchmarks/sweep.py " + shlex.join(sys.argv[1:]) + "`",
-            f"{machine()}", f"{runs} x {args.steps} steps", walls, speedups, ray_text,
+            machine(), f"{runs} x {args.steps} steps", walls, speedups, ray_text,
             str(identical),
         ])
 

@@ -162,7 +162,7 @@ def main() -> None:
             else:
                 print(line, flush=True)
     command = "python benchmarks/wm_targets.py " + " ".join(a for a in sys.argv[1:])
-    from record import machine
+    from record import append_row, machine
 
     date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
     for target in targets:
@@ -175,8 +175,6 @@ def main() -> None:
         figures = f"{end['wm_eval_loss']:.2e}, {end['copy_eval_loss']:.2e}"
         print(f"{args.env} {target}: wm/copy {ratios}; end {figures}; {end['seconds']:.0f} s")
         if args.record:
-            from record import append_row
-
             append_row(SECTION, HEADER, [date, f"`{command}`", host, args.env, target, ratios, figures, f"{end['seconds']:.0f}"])
 
 

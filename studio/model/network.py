@@ -338,9 +338,12 @@ class Network(nn.Module):
             h, c = h.index_copy(0, rows, last.h.to(h.dtype)), c.index_copy(0, rows, last.c.to(c.dtype))
         return LSTMState(h, c)
 
-    def _encode_sequence(self, frames: torch.Tensor) -> torch.Tensor:
+    def _encode_sequence(self, frames: torch.Tensor, chunk: int | None = None) -> torch.Tensor:
+        """(B, T, 64, 64) -> (B, T, 256); ``chunk``: at most this many frames per encoder call."""
         batch, steps = frames.shape[:2]
-        return self.encoder(frames.reshape(batch * steps, *frames.shape[2:])).view(batch, steps, ENCODING)
+        flat = frames.reshape(batch * steps, *frames.shape[2:])
+        z = self.encoder(flat) if chunk is None else torch.cat([self.encoder(part) for part in flat.split(chunk)])
+        return z.view(batch, steps, ENCODING)
 
     def _encode_truncated(self, frames: torch.Tensor, grad_steps: int) -> torch.Tensor:
         """``_encode_sequence``, with the encoder's gradient kept for the last ``grad_steps`` frames
@@ -349,10 +352,9 @@ class Network(nn.Module):
         steps = frames.shape[1]
         if grad_steps <= 0 or grad_steps >= steps or not torch.is_grad_enabled():
             return self._encode_sequence(frames)
-        batch, early_steps = frames.shape[0], steps - grad_steps
+        early_steps = steps - grad_steps
         with torch.no_grad():  # in chunks whose activations stay in the CPU's cache (about 20 % faster here)
-            flat = frames[:, :early_steps].reshape(batch * early_steps, *frames.shape[2:])
-            early = torch.cat([self.encoder(chunk) for chunk in flat.split(ENCODE_CHUNK)]).view(batch, early_steps, ENCODING)
+            early = self._encode_sequence(frames[:, :early_steps], chunk=ENCODE_CHUNK)
         return torch.cat([early, self._encode_sequence(frames[:, early_steps:])], dim=1)
 
     def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last",
