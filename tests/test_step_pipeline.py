@@ -72,7 +72,7 @@ def test_both_clocks_record_the_same_step_and_applied_fields(tmp_path):
     fields = {name: {frozenset(e) for e in events} for name, events in applied.items()}
     assert len(fields["realtime"]) == 1 and fields["realtime"] == fields["lockstep"]
     assert "t_frame" in next(iter(fields["lockstep"]))
-    # a lockstep teacher answers every step: only its corrections are events, each one used
+    # a lockstep teacher answers every step: its silences are no events, its corrections are, each one used
     assert [e["step"] for e in applied["lockstep"]] == list(range(3, 31, 3)) and all(e["used"] for e in applied["lockstep"])
     for session in (realtime, lockstep):
         metadata = json.loads((session.folder / "session.json").read_text())

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import re
 
+from studio.runtime.feedback import ANSWER_WINDOW  # the sessions check it; the protocol states it
+
 CLIENT_ID = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")  # ?client=NAME on both websockets
 MAX_BROWSER_MESSAGE = 4096  # characters
 MAX_TEACHER_MESSAGE = 65_536  # characters
 MAX_BODY = 65_536  # bytes of an HTTP request body (the study's answers)
 WS_MAX_BYTES = 4 << 20  # a frame the websocket itself takes; larger ones close it (1009), smaller ones get an error reply
 OUTBOX = 256  # messages queued for a teacher that reads slowly; beyond that its oldest are dropped
-REALTIME_WINDOW = 3  # real time: an answer may be for any of the last 3 steps announced
 
 # close codes
 POLICY_VIOLATION = 1008  # a wrong token (before the handshake completes: 403) or a bad query parameter
@@ -59,7 +60,7 @@ Teacher -> server, answering a step (at most {MAX_TEACHER_MESSAGE} characters):
 `h` and `action` hold one value per action dimension. Optional: `"t"`, the client's time (ms since the epoch), and
 `"erred": true`, which marks an answer as one of a simulated teacher's deliberate mistakes (`studio teach
 --error-prob`); the session records it as the step's `teacher_erred`. With `--clock lockstep` each step waits
-for one answer to it (up to `--answer-timeout`); in real time an answer for one of the last {REALTIME_WINDOW} steps announced
+for one answer to it (up to `--answer-timeout`); in real time an answer for one of the last {ANSWER_WINDOW} steps announced
 applies to the next step decided. An answer for a past, future or already answered step gets an `error` too.
 
 **`WS /ws/browser?client=TAB[&token=TOKEN]`**: the page's keys and buttons (`studio/web_assets/studio.js`).

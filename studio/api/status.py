@@ -30,9 +30,9 @@ def status(request: Request) -> dict:
     stage = session.stage_info
     if stage is not None:  # with stages: the current one (studio.envs.stages)
         status["stage"] = stage
-    if session.config.clock == "lockstep":  # its course: the scheduled evaluations, done or waiting
-        status.update(evaluations=session.evaluations, finished=session.finished.is_set(),
-                      waiting_for_teacher=session.waiting_for_teacher, steps=session.config.steps)
+    course = session.course()
+    if course is not None:  # lockstep: the scheduled evaluations, done or waiting
+        status.update(course)
     if runner is not None:
         status["study"] = runner.state()
     return status

@@ -5,8 +5,8 @@
 session's TeacherHub.announce(message)        any thread
   -> deliver(message): loop.call_soon_threadsafe  never blocks the session
   -> outbox (bounded; a slow reader loses its oldest)  -> send_loop -> the client
-client frame -> validation.teacher_answer -> _apply: the step check, then the session's channel
-  (lockstep: the step waited on, once; real time: one of the last REALTIME_WINDOW steps, for the next step)
+client frame -> validation.teacher_answer -> _apply -> session.answer: the step check, then its channel
+  (lockstep: the step waited on, once; real time: one of the last ANSWER_WINDOW steps, for the next step)
 ```
 """
 
@@ -21,9 +21,10 @@ import cv2
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from studio.api.access import open_websocket
-from studio.api.protocol import OUTBOX, REALTIME_WINDOW, SERVICE_RESTART
+from studio.api.protocol import OUTBOX, SERVICE_RESTART
 from studio.api.validation import BadMessage, TeacherAnswer, frame_text, teacher_answer
 from studio.envs import to_uint8
+from studio.runtime.feedback import AnswerRefused
 
 router = APIRouter()
 
@@ -105,26 +106,16 @@ def _hello(session, client_id: str) -> dict:
 
 
 def _apply(session, client_id: str, answer: TeacherAnswer) -> None:
-    """Hand a well-formed answer to the session if its step may be answered now; else BadMessage
-    (and nothing changes)."""
+    """Hand a well-formed answer to the session (``Session.answer``: it says whether the step may
+    be answered now); BadMessage with its reason if not (and nothing changes)."""
     announced = session.teachers.last_step
     if announced is None:
         raise BadMessage("no step has been announced yet")
-    current = announced["step"]
-    if answer.step > current:
-        raise BadMessage(f"step {answer.step} is in the future (the latest step is {current})")
-    given = {"client": client_id, "source": "scripted", "h": answer.h, "action": answer.action,
-             "t_client": answer.t_client, "erred": answer.erred}
-    if session.config.clock == "lockstep":
-        if not session.channel.answer(answer.step, **given):
-            raise BadMessage(f"step {answer.step} does not await an answer (the session waits on step {current}; "
-                             "each step takes one answer)")
-        return
-    if answer.step <= current - REALTIME_WINDOW:
-        raise BadMessage(f"step {answer.step} is too old (the latest step is {current}; answers apply to the next step taken)")
-    if announced.get("evaluating") or answer.kind == "none":
-        return  # an evaluation episode (the policy acts alone) or silence: nothing to apply
-    session.channel.submit_next(**given)
+    try:
+        session.answer(answer.step, announced, client=client_id, source="scripted", h=answer.h, action=answer.action,
+                       t_client=answer.t_client, erred=answer.erred)
+    except AnswerRefused as exc:
+        raise BadMessage(str(exc)) from None
 
 
 def _encode(message: dict, *, png: bool) -> str:

@@ -24,6 +24,13 @@ import time
 import numpy as np
 
 
+ANSWER_WINDOW = 3  # real time: a scripted answer may be for any of the last 3 steps announced
+
+
+class AnswerRefused(ValueError):
+    """A scripted teacher's answer the session cannot take; the message says why (nothing changed)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Feedback:
     """One correction as the control loop applied it.
@@ -44,6 +51,11 @@ class Feedback:
     t_server: float
     step: int = -1
     erred: bool = False
+
+    @property
+    def silent(self) -> bool:
+        """A teacher's "nothing this step": no action and no direction (h absent or all zero)."""
+        return self.action is None and (self.h is None or not self.h.any())
 
 
 @dataclasses.dataclass

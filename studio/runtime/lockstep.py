@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from studio.config import ServeConfig
-from studio.runtime.feedback import Feedback, FeedbackChannel
+from studio.runtime.feedback import AnswerRefused, Feedback, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
 from studio.runtime.milestones import MilestoneTracker
 from studio.runtime.protocol import EpisodeSummary, View
@@ -94,7 +94,7 @@ class LockstepSession:
             config, self.id, world_model_init=world_model_init,
             stages=[self._stage_record()] if self.run.curriculum else None, extra=metadata))
         # the teacher answers every step (silence too): only the answers that corrected are events
-        self.log = SessionLog(self.recorder, action_dim=self.action_dim, every_feedback=False, record_predictions=False)
+        self.log = SessionLog(self.recorder, action_dim=self.action_dim, record_predictions=False)
         self.learner = _RunLearner(self.run)
         self.milestones = MilestoneTracker(config.env, config.hz)
         self.episodes: list[EpisodeSummary] = []
@@ -142,6 +142,19 @@ class LockstepSession:
     def set_running(self, running: bool) -> None:
         (self._running.set if running else self._running.clear)()
         self.recorder.event({"type": "run" if running else "pause", "wall": time.time(), "step": self.step})
+
+    def answer(self, step: int, latest: dict, **given) -> None:
+        """The one answer to the step the run waits on (``Session.answer``)."""
+        current = latest["step"]
+        if step > current:
+            raise AnswerRefused(f"step {step} is in the future (the latest step is {current})")
+        if not self.channel.answer(step, **given):
+            raise AnswerRefused(f"step {step} does not await an answer (the session waits on step {current}; "
+                                "each step takes one answer)")
+
+    def course(self) -> dict:
+        return {"evaluations": self.evaluations, "finished": self.finished.is_set(),
+                "waiting_for_teacher": self.waiting_for_teacher, "steps": self.config.steps}
 
     def reset_episode(self) -> None:  # a lockstep run is the simulate run: its episodes end on their own
         self.recorder.event({"type": "ignored", "what": "reset_episode", "wall": time.time(), "step": self.step})

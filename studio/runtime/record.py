@@ -94,16 +94,12 @@ class SessionLog:
     Args:
         recorder: the session folder's recorder.
         action_dim: action dimensions.
-        every_feedback: True (real time): every press or answer the loop took is an ``applied`` event,
-            its ``used`` saying whether it corrected (a stage may ignore a key). False (lockstep: the
-            teacher answers every step, silence included): only the answers that corrected are.
         record_predictions: keep each step's predicted frame (``ServeConfig.record_predictions``).
     """
 
-    def __init__(self, recorder: Recorder, *, action_dim: int, every_feedback: bool, record_predictions: bool) -> None:
+    def __init__(self, recorder: Recorder, *, action_dim: int, record_predictions: bool) -> None:
         self.recorder = recorder
         self.action_dim = action_dim
-        self.every_feedback = every_feedback
         self.record_predictions = record_predictions
 
     def step(self, *, step: int, episode: int, t: int, wall: float, evaluating: bool, obs: np.ndarray,
@@ -112,10 +108,12 @@ class SessionLog:
              t_take: float, t_frame: float) -> StepRecord:
         """Record one step: the ``applied`` event of its feedback, then its StepRecord.
 
+        Every press or answer the loop took, on either clock, is an ``applied`` event, its ``used``
+        saying whether it corrected (a stage may ignore a key); a lockstep teacher's silence is none.
         ``correction``: what the learning rule got (``keys.interpret``), ``gave``: whether it
         corrected; ``t_take``: when the step's feedback was decided, ``t_frame``: when the env had
         stepped (both time.time())."""
-        if feedback is not None and (gave or self.every_feedback):
+        if feedback is not None and not feedback.silent:
             self.recorder.event({"type": "applied", "step": step, "source": feedback.source, "client": feedback.client,
                                  "control": feedback.control, "t_client": feedback.t_client,
                                  "t_server": feedback.t_server, "t_step": t_take, "t_frame": t_frame, "used": gave})

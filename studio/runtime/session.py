@@ -26,7 +26,7 @@ from studio.envs import make_env
 from studio.envs.stages import Curriculum, curriculum_for, mask_feedback
 from studio.model import Actor, Network
 from studio.runtime import checkpoint
-from studio.runtime.feedback import FeedbackChannel
+from studio.runtime.feedback import ANSWER_WINDOW, AnswerRefused, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
 from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage
 from studio.runtime.teacher_hub import TeacherHub, step_message
@@ -92,7 +92,7 @@ class TeachingSession:
         else:
             self.folder, self.id = Path(resume), Path(resume).name
             self.recorder = Recorder(self.folder, read_metadata(self.folder), resume=True)
-        self.log = SessionLog(self.recorder, action_dim=self.action_dim, every_feedback=True,
+        self.log = SessionLog(self.recorder, action_dim=self.action_dim,
                               record_predictions=config.record_predictions)
         self.checkpoint_path = self.folder / "checkpoints"
         self.learner.on_publish = lambda version, step, wall: self.recorder.event(
@@ -131,6 +131,20 @@ class TeachingSession:
     def set_running(self, running: bool) -> None:
         (self._running.set if running else self._running.clear)()
         self.recorder.event({"type": "run" if running else "pause", "wall": time.time(), "step": self.step})
+
+    def answer(self, step: int, latest: dict, **given) -> None:
+        """A scripted teacher's answer, for the next step the loop takes (``Session.answer``)."""
+        current = latest["step"]
+        if step > current:
+            raise AnswerRefused(f"step {step} is in the future (the latest step is {current})")
+        if step <= current - ANSWER_WINDOW:
+            raise AnswerRefused(f"step {step} is too old (the latest step is {current}; answers apply to the next step taken)")
+        if latest.get("evaluating") or (given["h"] is None and given["action"] is None):
+            return  # an evaluation episode (the policy acts alone) or silence: nothing to apply
+        self.channel.submit_next(**given)
+
+    def course(self) -> None:  # real time runs until it is closed
+        return None
 
     def reset_episode(self) -> None:
         self._reset_requested = True
