@@ -6,7 +6,7 @@ import sys
 
 from helpers import record_session
 
-from studio.study.config import new_study, write_study
+from studio.study.config import StudyPlan, new_study, write_study
 
 
 def _studio(*args):
@@ -53,8 +53,7 @@ def test_damaged_session_files_get_clear_messages_and_stay_as_they_were(tmp_path
 
 def test_a_study_with_an_unknown_participant_or_a_broken_file(tmp_path):
     studies = tmp_path / "studies"
-    write_study(studies, new_study("pilot", participants=2, conditions=("dcoach", "hg_dagger"), env="pendulum",
-                                   time_limit_s=60, practice_s=0, episode_seconds=5))
+    write_study(studies, new_study("pilot", StudyPlan(participants=2, time_limit_s=60, practice_s=0, episode_seconds=5)))
     for participant, complaint in (("P09", "not in study"), ("../P01", "use 1-32 letters"), ("Alice", "bad participant id")):
         result = _studio("serve", "--study", "pilot", "--participant", participant, "--studies", str(studies),
                          "--sessions", str(tmp_path / "sessions"), "--no-browser-ui")

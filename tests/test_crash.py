@@ -63,12 +63,12 @@ def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
     finally:
         del os.environ["MINARI_DATASETS_PATH"]
     # the study report reads it too (as a participant's teaching session)
-    from studio.study.config import new_study, write_study
+    from studio.study.config import StudyPlan, new_study, write_study
     from studio.study.protocol import Protocol
     from studio.study.report import write_study_report
 
-    study = new_study("crash", participants=1, conditions=("dcoach",), env="pendulum", time_limit_s=60, practice_s=0,
-                      episode_seconds=1.5)
+    study = new_study("crash", StudyPlan(participants=1, conditions="dcoach", time_limit_s=60, practice_s=0,
+                                         episode_seconds=1.5))
     write_study(tmp_path / "studies", study)
     protocol = Protocol(study, "P01", tmp_path / "studies")
     protocol.answer("consent", {"agree": True})

@@ -1,6 +1,7 @@
 """The study file: counterbalanced orders, pseudonymous ids, and clear errors for a broken file."""
 
 import copy
+import dataclasses
 import json
 import subprocess
 import sys
@@ -10,14 +11,11 @@ from itertools import permutations
 import pytest
 
 from studio.errors import StudioError
-from studio.study.config import counterbalanced_orders, load_study, new_study, validate, write_study
+from studio.study.config import StudyPlan, counterbalanced_orders, load_study, new_study, validate, write_study
 
 
 def _study(**values):
-    options = dict(participants=8, conditions=("dcoach", "hg_dagger"), env="pendulum", time_limit_s=500,
-                   practice_s=60, episode_seconds=20)
-    options.update(values)
-    return new_study("pilot", **options)
+    return new_study("pilot", StudyPlan(**values))  # the defaults: 8 participants, dcoach and hg_dagger, the paper's times
 
 
 def test_two_conditions_alternate_ab_ba_evenly():
@@ -112,3 +110,38 @@ def test_the_cli_writes_shows_and_explains(tmp_path):
                             (("init", "p2", "--participants", "0"), "--participants")):
         result = studio(*args)
         assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr
+
+
+def test_study_init_flags_are_the_study_plans_fields(tmp_path):
+    import contextlib
+    import io
+
+    from studio import flags
+    from studio.cli import build_parser, main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
+        build_parser().parse_args(["study", "init", "--help"])
+    text = " ".join(out.getvalue().split())
+    docs = flags.field_docs(StudyPlan)
+    assert set(docs) == {f.name for f in dataclasses.fields(StudyPlan)}  # every field has its docstring
+    assert f"--time-limit TIME_LIMIT {docs['time_limit_s']} (default: 500)" in text
+    assert f"--practice PRACTICE {docs['practice_s']} (default: 60)" in text
+    assert f"--conditions CONDITIONS {docs['conditions']} (default: dcoach,hg_dagger)" in text
+    assert f"--seed-per-participant {docs['seed_per_participant']}" in text
+    for default in ("(default: 8)", "(default: 500)", "(default: 20)", "(default: full)"):
+        assert text.count(default) == (2 if default == "(default: 20)" else 1), default  # --episode-seconds and --hz: 20
+    assert "(default: None)" not in text and "(default: False)" not in text
+
+    assert main(["study", "init", "mine", "--studies", str(tmp_path), "--participants", "3", "--conditions", "hg_dagger, dcoach",
+                 "--env", "mountaincar", "--time-limit", "90", "--practice", "0", "--episode-seconds", "5", "--arch", "mless",
+                 "--hz", "10", "--seed", "4", "--seed-per-participant"]) == 0
+    study = load_study(tmp_path, "mine")
+    assert study == new_study("mine", StudyPlan(participants=3, conditions="hg_dagger,dcoach", env="mountaincar", time_limit_s=90,
+                                                practice_s=0, episode_seconds=5, arch="mless", hz=10, seed=4,
+                                                seed_per_participant=True))
+    assert (list(study.participants), study.conditions, study.env) == (["P01", "P02", "P03"], ("hg_dagger", "dcoach"), "mountaincar")
+    assert (study.time_limit_s, study.practice_s, study.episode_steps) == (90.0, 0.0, 50)
+    assert (study.settings.arch, study.settings.hz, [study.seed(p) for p in study.participants]) == ("mless", 10.0, [4, 5, 6])
+    assert main(["study", "init", "plain", "--studies", str(tmp_path)]) == 0
+    assert load_study(tmp_path, "plain") == new_study("plain", StudyPlan())  # no flags: the plan's defaults

@@ -12,7 +12,7 @@ from study_fixtures import FORM, TLX, record_session, take_part
 
 from studio.config import serve_config
 from studio.errors import StudioError
-from studio.study.config import StudySettings, load_study, new_study, validate, write_study
+from studio.study.config import StudyPlan, StudySettings, load_study, new_study, validate, write_study
 from studio.study.estimate import estimate
 from studio.study.protocol import Protocol, participants_progress
 from studio.study.report import write_study_report
@@ -24,10 +24,9 @@ def _studio(*args, stdin=None):
     return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=120, input=stdin)
 
 
-def _setup(tmp_path, participants=3, **values):
-    options = dict(participants=participants, conditions=("dcoach", "hg_dagger"), env="pendulum", time_limit_s=60,
-                   practice_s=10, episode_seconds=5)
-    study = new_study("pilot", **{**options, **values})
+def _setup(tmp_path, participants=3, settings=None, **values):
+    plan = StudyPlan(**{**dict(participants=participants, time_limit_s=60, practice_s=10, episode_seconds=5), **values})
+    study = new_study("pilot", plan, settings=settings)
     studies, sessions = tmp_path / "studies", tmp_path / "sessions"
     write_study(studies, study)
     return study, studies, sessions
@@ -135,7 +134,7 @@ class _Session:
 
 
 def test_the_runner_applies_the_pinned_settings_and_marks_a_pilot(tmp_path):
-    study, studies, _ = _setup(tmp_path, settings=StudySettings(arch="mless", hz=10.0, feature_refresh=5), seed=7,
+    study, studies, _ = _setup(tmp_path, arch="mless", hz=10.0, settings=StudySettings(feature_refresh=5), seed=7,
                                seed_per_participant=True)
     made = []
     base = serve_config(sessions_dir=str(tmp_path / "pilot-sessions"))  # serve's defaults: 20 Hz, full, seed 0
@@ -160,7 +159,7 @@ def test_the_runner_applies_the_pinned_settings_and_marks_a_pilot(tmp_path):
 def test_serve_refuses_flags_that_contradict_the_study_file(tmp_path, capsys):
     from studio.cli import main  # in this process: serve imports torch, once
 
-    _, studies, sessions = _setup(tmp_path, settings=StudySettings(hz=10.0), seed=3)
+    _, studies, sessions = _setup(tmp_path, hz=10.0, seed=3)
     common = ["serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--sessions", str(sessions),
               "--no-browser-ui"]
     for flags, complaint in ((["--hz", "20"], "--hz 20.0 contradicts study pilot, which pins hz = 10.0"),  # serve's default, typed
@@ -178,8 +177,7 @@ def test_serve_refuses_flags_that_contradict_the_study_file(tmp_path, capsys):
 
 
 def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
-    data = new_study("old", participants=2, conditions=("dcoach", "hg_dagger"), env="pendulum", time_limit_s=60,
-                     practice_s=0, episode_seconds=5).to_dict()
+    data = new_study("old", StudyPlan(participants=2, time_limit_s=60, practice_s=0, episode_seconds=5)).to_dict()
     old = copy.deepcopy(data)
     old["version"] = 1
     del old["settings"]
@@ -214,8 +212,7 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
 
 
 def test_show_estimates_the_time_per_participant(tmp_path):
-    study = new_study("paper", participants=8, conditions=("dcoach", "hg_dagger"), env="pendulum", time_limit_s=500,
-                      practice_s=60, episode_seconds=20)
+    study = new_study("paper", StudyPlan())  # 8 participants, the paper's 500 s, 60 s practice, 20 s episodes
     parts = {p.what: p for p in estimate(study)}
     assert parts["teaching"].total_s == 1000 and parts["practice"].total_s == 120 and "10000 steps at 20 Hz" in parts["teaching"].detail
     allowances = 120 + 90 + 2 * 60 + 2 * 120 + 90 + 4 * 15  # consent, form, instructions, NASA-TLX, preference, starts

@@ -13,7 +13,7 @@ import pytest
 
 from studio.errors import StudioError
 from studio.sessions.recorder import Recorder
-from studio.study.config import new_study, write_study
+from studio.study.config import StudyPlan, new_study, write_study
 from studio.study.protocol import Protocol, phases
 from studio.study.report import episode_success, write_study_report
 
@@ -22,8 +22,7 @@ TLX = {"mental": 60, "physical": 10, "temporal": 45, "performance": 30, "effort"
 
 
 def _study(tmp_path, participants=2):
-    study = new_study("pilot", participants=participants, conditions=("dcoach", "hg_dagger"), env="pendulum",
-                      time_limit_s=60, practice_s=10, episode_seconds=5)
+    study = new_study("pilot", StudyPlan(participants=participants, time_limit_s=60, practice_s=10, episode_seconds=5))
     write_study(tmp_path / "studies", study)
     return study
 

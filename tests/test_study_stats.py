@@ -11,7 +11,7 @@ from scipy import stats as scipy_stats
 from study_fixtures import TLX, take_part
 
 from studio.study import stats
-from studio.study.config import new_study, write_study
+from studio.study.config import StudyPlan, new_study, write_study
 from studio.study.report import write_study_report
 
 # eight participants, no ties and no zero differences (so scipy's "exact" distribution is the exact one)
@@ -89,8 +89,7 @@ def test_holm():
 
 
 def test_the_report_tests_eight_participants(tmp_path):
-    study = new_study("paired", participants=8, conditions=("dcoach", "hg_dagger"), env="pendulum", time_limit_s=60,
-                      practice_s=0, episode_seconds=5)
+    study = new_study("paired", StudyPlan(participants=8, time_limit_s=60, practice_s=0, episode_seconds=5))
     studies, sessions = tmp_path / "studies", tmp_path / "sessions"
     write_study(studies, study)
     for i, pid in enumerate(study.participants):

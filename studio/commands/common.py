@@ -1,4 +1,4 @@
-"""What several commands share: the output-folder check, --stages and --world-model."""
+"""What several commands share: --sessions and --studies, the output-folder check, --stages and --world-model."""
 
 from __future__ import annotations
 
@@ -11,6 +11,20 @@ from studio.errors import StudioError
 WORLD_MODEL_HELP = ("start from a saved world model (encoder, LSTM, decoder; the policy starts fresh): a `studio pretrain` file, "
                     "a simulate run's OUT/networks/seed-N.pt, or a served session's folder (its last checkpoint), made with "
                     "this run's env and network settings. Default: from nothing, as the paper")
+
+
+SESSIONS_HELP = "the folder that holds the session folders"
+STUDIES_HELP = "the folder that holds the studies"
+
+
+def add_sessions_flag(parser, help: str = SESSIONS_HELP) -> None:
+    """--sessions: the folder of the recorded sessions (default sessions/; ``args.sessions``, a Path)."""
+    parser.add_argument("--sessions", type=Path, default=Path("sessions"), help=help)
+
+
+def add_studies_flag(parser, help: str = STUDIES_HELP) -> None:
+    """--studies: the folder of the study folders (default studies/; ``args.studies``, a Path)."""
+    parser.add_argument("--studies", type=Path, default=Path("studies"), help=help)
 
 
 def check_output_folder(out: Path) -> None:

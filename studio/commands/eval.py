@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from studio import flags
+from studio.commands.common import add_sessions_flag
 from studio.errors import StudioError
 
 
@@ -26,7 +27,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="a simulate run's seed to evaluate (default: every seed)")
     p.add_argument("--video", type=Path, default=None, metavar="OUT.mp4",
                    help="write the scene of every episode to this mp4 (with several seeds: OUT-seedN.mp4)")
-    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
+    add_sessions_flag(p)
     p.set_defaults(run=run)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from studio import flags
-from studio.commands.common import check_output_folder
+from studio.commands.common import add_sessions_flag, check_output_folder
 
 
 def add_parser(sub) -> None:
@@ -23,7 +23,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
     p.add_argument("--format", default="csv", choices=FORMATS)
-    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
+    add_sessions_flag(p)
     p.add_argument("--out", type=Path, default=None, help="output folder (default: exports/SESSION_ID)")
     p.add_argument("--dataset-id", default=None, help="minari: the dataset id (default: studio/ENV/SESSION_ID-v0)")
     p.set_defaults(run=run)

@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from studio import flags
+from studio.commands.common import add_sessions_flag
 from studio.errors import StudioError
 
 
@@ -19,7 +18,7 @@ def add_parser(sub) -> None:
         formatter_class=flags.HelpFormatter,
     )
     p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
-    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
+    add_sessions_flag(p)
     p.add_argument("--port", type=int, default=8080, help="port of the page")
     p.add_argument("--open", action="store_true", help="also open the page in this machine's web browser")
     p.set_defaults(run=run)

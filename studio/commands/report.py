@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from studio import flags
-from studio.commands.common import check_output_folder
+from studio.commands.common import add_sessions_flag, add_studies_flag, check_output_folder
 from studio.errors import StudioError
 
 
@@ -34,8 +34,8 @@ def add_parser(sub) -> None:
     p.add_argument("--study", default=None, metavar="NAME",
                    help="report a user study instead: learning curves and success per condition, feedback, NASA-TLX, "
                         "preferences, tidy CSVs (see --studies, --sessions)")
-    p.add_argument("--studies", type=Path, default=Path("studies"), help="with --study: the folder that holds the studies")
-    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="with --study: the folder of the recorded sessions")
+    add_studies_flag(p, "with --study: the folder that holds the studies")
+    add_sessions_flag(p, "with --study: the folder of the recorded sessions")
     p.add_argument("--pilot", action="store_true",
                    help="with --study: report the pilot runs (studies/NAME/pilot, their sessions in pilot/sessions) instead, marked as such")
     p.add_argument("--out", type=Path, default=None, help="output folder (required, except for a sweep folder)")

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 from studio import flags
+from studio.commands.common import add_sessions_flag
 from studio.errors import StudioError
 
 
@@ -18,7 +18,7 @@ def add_parser(sub) -> None:
                      "session.json cannot be read shows as 'unreadable' with the reason."),
         formatter_class=flags.HelpFormatter,
     )
-    p.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder that holds the session folders")
+    add_sessions_flag(p)
     p.add_argument("--json", action="store_true", help="print JSON (one list) instead of a table")
     p.set_defaults(run=run)
 

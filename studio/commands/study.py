@@ -4,22 +4,35 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 from studio import flags
+from studio.commands.common import add_sessions_flag, add_studies_flag
+from studio.config import ARCHS
 from studio.errors import StudioError
+from studio.study.config import StudyPlan
+
+STUDY_INIT = flags.FlagGroup(StudyPlan, (
+    flags.Flag("participants"),
+    flags.Flag("conditions"),
+    flags.Flag("env"),
+    flags.Flag("time_limit_s", "--time-limit"),
+    flags.Flag("practice_s", "--practice"),
+    flags.Flag("episode_seconds"),
+    flags.Flag("arch", choices=ARCHS),
+    flags.Flag("hz"),
+    flags.Flag("seed"),
+    flags.Flag("seed_per_participant"),
+))
 
 
 def add_parser(sub) -> None:
-    from studio.config import ARCHS
-
     p = sub.add_parser(
         "study",
         help="set up and run a user study: participants, counterbalanced conditions, progress, withdrawals",
         description=("Set up, follow and manage user studies. Each study is a folder under --studies with its study.json, "
                      "its participants' progress (participants/), who withdrew (withdrawals.json) and pilot runs (pilot/)."),
     )
-    actions = p.add_subparsers(dest="action", metavar="ACTION")
+    actions = p.add_subparsers(dest="action")
     actions.required = True
     init = actions.add_parser(
         "init", help="write a new study file",
@@ -32,24 +45,13 @@ def add_parser(sub) -> None:
         formatter_class=flags.HelpFormatter,
     )
     init.add_argument("name", help="the study's name (1-64 of A-Z a-z 0-9 _ -)")
-    init.add_argument("--participants", type=int, default=8, help="number of participants")
-    init.add_argument("--conditions", default="dcoach,hg_dagger", help="comma-separated methods, one condition each")
-    init.add_argument("--env", default="pendulum", help="the task every condition teaches")
-    init.add_argument("--time-limit", type=float, default=500.0, help="seconds of teaching per condition (the paper: 500)")
-    init.add_argument("--practice", type=float, default=60.0, help="seconds of practice before each condition")
-    init.add_argument("--episode-seconds", type=float, default=20.0, help="episode length in seconds (the paper: 20)")
-    init.add_argument("--arch", default="full", choices=ARCHS, help="the network every session uses (pinned)")
-    init.add_argument("--hz", type=float, default=20.0, help="the control rate every session runs at (pinned)")
-    init.add_argument("--seed", type=int, default=0, help="seed of the network and the episodes (pinned per participant)")
-    init.add_argument("--seed-per-participant", action="store_true",
-                      help="P01 gets --seed, P02 --seed + 1, ...; default: everyone the same seed, the same network and "
-                           "episodes, so that participants differ only in their teaching")
-    init.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    flags.add_group(init, STUDY_INIT)
+    add_studies_flag(init)
     init.set_defaults(run=run_init)
     show = actions.add_parser("show", help="check a study file; print its settings, orders and the time per participant",
                               formatter_class=flags.HelpFormatter)
     show.add_argument("name")
-    show.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    add_studies_flag(show)
     show.set_defaults(run=run_show)
     status = actions.add_parser(
         "status", help="each participant's phase, sessions, minutes taught and answers",
@@ -58,8 +60,8 @@ def add_parser(sub) -> None:
                      "Pilot runs are left out; --pilot shows them instead."),
         formatter_class=flags.HelpFormatter)
     status.add_argument("name")
-    status.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
-    status.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder of the recorded sessions")
+    add_studies_flag(status)
+    add_sessions_flag(status)
     status.add_argument("--pilot", action="store_true", help="show the pilot runs (studies/NAME/pilot) instead")
     status.set_defaults(run=run_status)
     withdraw = actions.add_parser(
@@ -72,21 +74,15 @@ def add_parser(sub) -> None:
     withdraw.add_argument("name")
     withdraw.add_argument("participant", metavar="PARTICIPANT", help="the pseudonymous id, e.g. P03")
     withdraw.add_argument("--yes", action="store_true", help="do not ask for confirmation")
-    withdraw.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
-    withdraw.add_argument("--sessions", type=Path, default=Path("sessions"), help="the folder of the recorded sessions")
+    add_studies_flag(withdraw)
+    add_sessions_flag(withdraw)
     withdraw.set_defaults(run=run_withdraw)
 
 
 def run_init(args) -> int:
-    from studio.study.config import StudySettings, new_study, write_study
+    from studio.study.config import new_study, write_study
 
-    conditions = tuple(c.strip() for c in args.conditions.split(",") if c.strip())
-    if args.seed < 0:
-        raise StudioError(f"--seed must be >= 0, got {args.seed}")
-    study = new_study(args.name, participants=args.participants, conditions=conditions, env=args.env,
-                      time_limit_s=args.time_limit, practice_s=args.practice, episode_seconds=args.episode_seconds,
-                      settings=StudySettings(arch=args.arch, hz=args.hz), seed=args.seed,
-                      seed_per_participant=args.seed_per_participant)
+    study = new_study(args.name, flags.build(args, STUDY_INIT))
     path = write_study(args.studies, study)
     print(f"wrote {path}: {len(study.participants)} participants, conditions {', '.join(study.conditions)}, "
           f"{study.time_limit_s:g} s each after {study.practice_s:g} s of practice, on {study.env}; pinned: "

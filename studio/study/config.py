@@ -30,7 +30,6 @@ import re
 from pathlib import Path
 
 from studio.config import ARCHS, METHODS, PRECISIONS
-from studio.envs import TASKS
 from studio.errors import StudioError
 
 STUDY_VERSION = 2
@@ -78,6 +77,40 @@ class StudySettings:
     wm_updates_per_step: float | None = None  # lockstep's fixed world-model rate; None: the learner budget
     feature_refresh: int = 20
     policy_share: float = 0.6
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyPlan:
+    """What `studio study init` is asked for; ``new_study`` makes the study of it (its flags:
+    studio/commands/study.py)."""
+
+    participants: int = 8
+    """Number of participants, pseudonymous ids P01..PNN (1-999)."""
+    conditions: str = "dcoach,hg_dagger"
+    """The methods compared, comma-separated, one condition each (dcoach, hg_dagger); every participant
+    teaches with each of them, in a counterbalanced order."""
+    env: str = "pendulum"
+    """The task every condition teaches."""
+    time_limit_s: float = 500.0
+    """Seconds of teaching per condition (the paper: 500)."""
+    practice_s: float = 60.0
+    """Seconds of practice before each condition (0: none)."""
+    episode_seconds: float = 20.0
+    """Episode length in seconds (the paper: 20); times hz, the episode length in steps (pinned)."""
+    arch: str = "full"
+    """The network every session uses (pinned)."""
+    hz: float = 20.0
+    """The control rate every session runs at (pinned)."""
+    seed: int = 0
+    """Seed of the network and the episodes (pinned per participant)."""
+    seed_per_participant: bool = False
+    """P01 gets --seed, P02 --seed + 1, ...; without it everyone gets the same seed, so the same network
+    and episodes, and participants differ only in their teaching."""
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The conditions as a tuple (blanks dropped)."""
+        return tuple(c.strip() for c in self.conditions.split(",") if c.strip())
 
 
 # the serve flag that sets each pinned value (seed and episode_steps come from the participant and
@@ -174,20 +207,27 @@ def counterbalanced_orders(conditions: tuple[str, ...], participants: int) -> li
     return [rows[i % len(rows)] for i in range(participants)]
 
 
-def new_study(name: str, *, participants: int, conditions: tuple[str, ...], env: str, time_limit_s: float,
-              practice_s: float, episode_seconds: float, settings: StudySettings | None = None, seed: int = 0,
-              seed_per_participant: bool = False) -> Study:
-    """A study whose participants all get ``seed`` (the same network and episodes for everyone, so
-    that they differ only in their teaching) or, with ``seed_per_participant``, seed, seed+1, ..."""
+def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettings | None = None) -> Study:
+    """The study ``plan`` asks for: its participants all get ``plan.seed`` (the same network and
+    episodes for everyone, so that they differ only in their teaching) or, with
+    ``plan.seed_per_participant``, seed, seed+1, ... ``settings``: the other pinned settings
+    (precision, world-model rate, feature refresh, policy share; default ``StudySettings()``'s); its
+    arch and hz are replaced by the plan's."""
     check_study_name(name)
-    if not 1 <= participants <= 999:
-        raise StudioError(f"--participants must be in 1..999, got {participants}")
-    width = 2 if participants < 100 else 3
-    ids = [f"P{i:0{width}d}" for i in range(1, participants + 1)]
-    seeds = {pid: seed + (i if seed_per_participant else 0) for i, pid in enumerate(ids)}
-    study = Study(name, env, tuple(conditions), float(time_limit_s), float(practice_s), float(episode_seconds),
+    if not 1 <= plan.participants <= 999:
+        raise StudioError(f"--participants must be in 1..999, got {plan.participants}")
+    if plan.seed < 0:
+        raise StudioError(f"--seed must be >= 0, got {plan.seed}")
+    conditions = plan.methods
+    if not conditions:
+        raise StudioError(f"--conditions must name at least one method ({', '.join(METHODS[:2])}), got {plan.conditions!r}")
+    settings = dataclasses.replace(settings or StudySettings(), arch=plan.arch, hz=float(plan.hz))
+    width = 2 if plan.participants < 100 else 3
+    ids = [f"P{i:0{width}d}" for i in range(1, plan.participants + 1)]
+    seeds = {pid: plan.seed + (i if plan.seed_per_participant else 0) for i, pid in enumerate(ids)}
+    study = Study(name, plan.env, conditions, float(plan.time_limit_s), float(plan.practice_s), float(plan.episode_seconds),
                   CONSENT_VERSION, CONSENT_TEXT, DEFAULT_FORM, TLX_SCALES,
-                  dict(zip(ids, counterbalanced_orders(tuple(conditions), participants))), settings or StudySettings(), seeds)
+                  dict(zip(ids, counterbalanced_orders(conditions, plan.participants))), settings, seeds)
     return validate(study.to_dict(), source="the new study")
 
 
@@ -214,6 +254,8 @@ def validate(data, *, source: str) -> Study:
     settings = _settings(data["settings"], fail) if version >= 2 else StudySettings()
     if not isinstance(data["name"], str) or not STUDY_NAME.match(data["name"]):
         fail(f"name {data['name']!r} must be 1-64 of A-Z a-z 0-9 _ -")
+    from studio.envs import TASKS  # here, not at the top: the CLI's parser imports this module (StudyPlan), not the envs
+
     if data["env"] not in TASKS:
         fail(f"env must be one of {', '.join(TASKS)}, got {data['env']!r}")
     conditions = data["conditions"]

@@ -14,12 +14,11 @@ from helpers import free_port, wait_until
 from studio.config import serve_config
 from studio.serve import StudioServer
 from studio.sessions.catalog import read_events, read_metadata, session_folder
-from studio.study.config import new_study, write_study
+from studio.study.config import StudyPlan, new_study, write_study
 
 
 def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_context):
-    study = new_study("pilot", participants=2, conditions=("dcoach", "hg_dagger"), env="pendulum", time_limit_s=3,
-                      practice_s=1, episode_seconds=1)
+    study = new_study("pilot", StudyPlan(participants=2, time_limit_s=3, practice_s=1, episode_seconds=1))
     write_study(tmp_path / "studies", study)
     config = serve_config(sessions_dir=str(tmp_path / "sessions"))
     server = StudioServer(config, port=free_port(), api_port=free_port(),
