@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 
 from studio import flags
-from studio.commands.common import (WORLD_MODEL_HELP, add_stage_flags, check_output_folder, curriculum_config,
+from studio.commands.common import (WORLD_MODEL_HELP, add_stage_flags, add_studies_flag, check_output_folder, curriculum_config,
                                     read_world_model_init)
 from studio.errors import StudioError
 
@@ -51,7 +51,7 @@ def add_parser(sub) -> None:
                     help="lead --participant through study NAME: consent, form, then per condition instructions, practice, "
                          "the timed session and NASA-TLX, then the preference, in the browser; a restart resumes at the "
                          "recorded step. With --no-browser-ui it is answered over the API (GET /api/study, POST /api/study/answer)")
-    st.add_argument("--studies", type=Path, default=Path("studies"), help="the folder that holds the studies")
+    add_studies_flag(st)
     st.add_argument("--pilot", action="store_true",
                     help="a dry run, kept apart from the participants: progress in studies/NAME/pilot/participants, sessions "
                          "in studies/NAME/pilot/sessions; status and report leave it out (report --pilot shows it). "
