@@ -15,6 +15,10 @@ and backlog from /api/status (polled every 0.25 s), CPU per server thread and pe
 memory from the server's VmHWM. The first --seconds give the period, latency, stream, learner and CPU
 figures; the session goes on to --memory-seconds for the peak memory.
 
+The server's control loop takes SCHED_FIFO where the OS permits (`studio serve --loop-priority`; the JSON's
+``loop_priority`` says what it got); --unprivileged runs the whole benchmark without the right to raise
+priorities, as on a user's desktop.
+
 --extra-load starts `studio simulate` beside the server for the whole run (a CPU-bound competitor at the
 benchmark's own priority); --server-arg (repeatable, write it as --server-arg=--wm-precision=fp32) is appended
 to the `studio serve` command line; --json prints one JSON object on stdout (NaN as null), everything else
@@ -331,9 +335,19 @@ def main() -> None:
                         help="run `studio simulate --env pendulum --steps 100000 --seeds 1` beside the server throughout")
     parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
                         help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
+    parser.add_argument("--unprivileged", action="store_true",
+                        help="run everything (the server, Chromium, the competitor) without the right to raise a "
+                             "thread's priority (CAP_SYS_NICE dropped with setpriv), as a user's desktop runs them: "
+                             "the control loop then cannot take SCHED_FIFO and Chromium cannot raise its threads to nice -8")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout; everything else on stderr")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
+    if args.unprivileged and os.environ.get("STUDIO_BENCHMARK_UNPRIVILEGED") != "1":
+        setpriv = shutil.which("setpriv")
+        if setpriv is None:
+            parser.error("--unprivileged needs setpriv (util-linux)")
+        os.environ["STUDIO_BENCHMARK_UNPRIVILEGED"] = "1"
+        os.execv(setpriv, [setpriv, "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", sys.executable, *sys.argv])
     if not 0 < args.hold_for <= args.hold_every:
         parser.error("need 0 < --hold-for <= --hold-every")
     log = sys.stderr if args.json else sys.stdout
@@ -456,7 +470,8 @@ def main() -> None:
     i50, i99, imax = percentiles(in_learner)
     lag50, lag99, lagmax = percentiles(backlog)
     threads = ", ".join(f"{name} {fmt(v, '.2f')}" for name, v in cpu_fractions.items() if not name.endswith(("_total", "_self")))
-    text = (f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
+    text = (f"control loop {first.get('loop_priority')}{' (unprivileged run)' if args.unprivileged else ''}; "
+            f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
             f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
             f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50); "
             f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
@@ -499,6 +514,7 @@ def main() -> None:
             "hold_every": args.hold_every, "hold_for": args.hold_for, "extra_load": args.extra_load,
             "extra_load_ended_early": competitor_exit is not None if args.extra_load else None,
             "server_args": args.server_arg, "error": final.get("error"),
+            "loop_priority": first.get("loop_priority"), "unprivileged": args.unprivileged,
         }
         print(json.dumps(clean(result), allow_nan=False))
     if not args.no_record:

@@ -481,6 +481,10 @@ class ServeConfig:
     """Seed of the network, the learners and the episodes."""
     hz: float = 20.0
     """Control-loop rate (the paper's 0.05 s steps)."""
+    loop_priority: str = "realtime"
+    """The control loop's scheduling: 'realtime' puts it under SCHED_FIFO where the OS permits (root,
+    CAP_SYS_NICE, or an rtprio limit in /etc/security/limits.conf), so it gets a core the moment it
+    wakes, and falls back to normal otherwise (/api/status says which it got); 'normal' never asks."""
     episode_steps: int | None = None
     """Episode length; None: the task's."""
     sessions_dir: str = "sessions"
@@ -524,6 +528,8 @@ class ServeConfig:
                f"unknown --method {self.method!r} for serve: choose one of {', '.join(methods)} "
                "(DAgger needs a teacher who answers every step: use --clock lockstep with a scripted teacher, or studio simulate)")
         _check(self.clock in CLOCKS, f"unknown --clock {self.clock!r}: choose one of {', '.join(CLOCKS)}")
+        _check(self.loop_priority in LOOP_PRIORITIES,
+               f"unknown --loop-priority {self.loop_priority!r}: choose one of {', '.join(LOOP_PRIORITIES)}")
         _check(0 < self.hz <= 100, f"--hz must be in (0, 100], got {self.hz}")
         _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
         _check(0 < self.answer_timeout <= 3600, f"--answer-timeout must be in (0, 3600] seconds, got {self.answer_timeout}")
@@ -560,6 +566,7 @@ def serve_config_from_dict(values: dict) -> "ServeConfig":
 
 SERVE_METHODS = ("dcoach", "hg_dagger")
 CLOCKS = ("realtime", "lockstep")
+LOOP_PRIORITIES = ("realtime", "normal")
 UNLIMITED_STEPS = 10**12
 
 

@@ -228,6 +228,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 # serve, pretrain and teach share (each command picks the ones it takes with FlagGroup.only)
 
 from studio.config import (ACTOR_MEMORIES, ARCHS, CLOCKS, IMITATION_LOSSES, IMITATION_OPTIMIZERS, ERROR_MODELS,  # noqa: E402
+                           LOOP_PRIORITIES,
                            METHODS, NOISES, PRECISIONS, STAGE_KEEPS, STAGE_WORLD_MODELS, WM_LOSSES, WM_SCHEDULES, WM_TARGETS,
                            CurriculumConfig, DCoachConfig, ImitationConfig, ModelConfig, PretrainConfig, ServeConfig,
                            SimulateConfig,
@@ -298,6 +299,7 @@ SERVE = FlagGroup(ServeConfig, (
     Flag("method", choices=METHODS),
     Flag("seed"),
     Flag("hz"),
+    Flag("loop_priority", choices=LOOP_PRIORITIES),
     Flag("episode_steps"),
     Flag("sessions_dir", "--sessions", type=Path),
     Flag("participant"),

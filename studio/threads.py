@@ -1,4 +1,5 @@
-"""Thread priorities: the learner and the recorder yield the CPU to the 20 Hz control loop."""
+"""Thread priorities: the learner and the recorder yield the CPU to the 20 Hz control loop, and the
+loop takes a real-time priority where the OS lets it."""
 
 from __future__ import annotations
 
@@ -18,6 +19,27 @@ def lower_thread_priority(nice: int) -> None:
         os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
     except (AttributeError, OSError):
         pass
+
+
+LOOP_RT_PRIORITY = 10  # SCHED_FIFO priority of the control loop: above every normal thread, below the kernel's own
+
+
+def realtime_thread_priority(priority: int = LOOP_RT_PRIORITY) -> str:
+    """Put the calling thread under SCHED_FIFO (Linux), so that it gets a core the moment its sleep
+    ends; returns "realtime", or "normal" where the OS refuses (a user without CAP_SYS_NICE or an
+    rtprio limit) or has no such policy.
+
+    Why: on two cores the learner and the browser keep both busy, and a woken normal thread waited
+    for a core: p99 16 ms past its deadline, most of the loop's jitter (a browser run as root also
+    raises its own threads to nice -8). Under SCHED_FIFO the wake-up is late by 0.05 ms
+    (BENCHMARKS.md, issue 11). The loop sleeps most of each period, so it cannot starve the rest;
+    the kernel's real-time throttling bounds it in any case.
+    """
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0: this thread
+        return "realtime"
+    except (AttributeError, OSError):
+        return "normal"
 
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters

@@ -1,12 +1,14 @@
 """The serve runtime without a browser: hold/release semantics, HG-DAgger takeover, learner errors."""
 
 import json
+import os
 import time
 
 import numpy as np
 import pytest
 
 from studio.config import serve_config
+from studio.errors import StudioError
 from studio.runtime.feedback import FeedbackChannel
 from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
@@ -240,3 +242,36 @@ def test_a_failed_checkpoint_is_reported_and_learning_goes_on(tmp_path):
     learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))  # a good one clears it
     assert _wait(lambda: learner.checkpoint_error is None)
     learner.stop()
+
+
+def _scheduler_of(session) -> int:
+    return os.sched_getscheduler(session._thread.native_id)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="no POSIX real-time scheduling here")
+def test_the_control_loop_takes_a_realtime_priority_where_permitted_and_says_what_it_got(tmp_path):
+    session = _session(tmp_path)
+    try:
+        assert _wait(lambda: session.step >= 2)
+        got, policy = session.loop_priority, _scheduler_of(session)
+    finally:
+        session.close()
+    try:  # may this process use SCHED_FIFO at all? (root or CAP_SYS_NICE: yes; most users: no)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        permitted = True
+    except OSError:
+        permitted = False
+    assert got == ("realtime" if permitted else "normal")
+    assert policy == (os.SCHED_FIFO if permitted else os.SCHED_OTHER)
+    events = [json.loads(line) for line in (session.folder / "events.jsonl").read_text().splitlines()]
+    assert [e["got"] for e in events if e["type"] == "loop_priority"] == [got]
+
+    normal = _session(tmp_path, loop_priority="normal")
+    try:
+        assert _wait(lambda: normal.step >= 2)
+        assert normal.loop_priority == "normal" and _scheduler_of(normal) == os.SCHED_OTHER
+    finally:
+        normal.close()
+    with pytest.raises(StudioError, match="loop-priority"):
+        serve_config(loop_priority="fast")

@@ -20,7 +20,7 @@ def status(request: Request) -> dict:
         return {"session": None, "study": runner.state() if runner is not None else None}
     view = session.view
     status = {"session": session.id, "env": session.config.env, "method": session.config.method,
-              "clock": session.config.clock, "step": view.step, "episode": view.episode, "running": session.running,
+              "clock": session.config.clock, "loop_priority": session.loop_priority, "step": view.step, "episode": view.episode, "running": session.running,
               "evaluating": view.evaluating, "error": session.error, "browsers": sorted(request.app.state.browsers),
               "teachers": session.teachers.clients(), "scripted_teacher_state": session.config.allow_scripted_teacher,
               "wm_iterations": session.learner.wm_iterations,

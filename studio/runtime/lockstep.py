@@ -101,6 +101,7 @@ class LockstepSession:
         self.evaluations: list[dict] = []
         self.resumed_from: int | None = None  # a lockstep run always starts from its beginning
         self.timeouts = 0
+        self.loop_priority = "normal"  # its loop waits on the teacher, not on a clock
         self.finished = threading.Event()
         self.view_changed = threading.Event()  # set at every new View
         self._finishing = threading.Lock()

@@ -108,6 +108,7 @@ class Session(Protocol):
     milestones: MilestoneTracker  # the page's "it has learned" sign
     finished: threading.Event  # set once it has run its course by itself (lockstep: its steps); real time: never
     resumed_from: int | None  # the step a resumed session went on after; None for a new one
+    loop_priority: str  # the control loop's scheduling: "realtime" (SCHED_FIFO) or "normal"
 
     @property
     def step(self) -> int:

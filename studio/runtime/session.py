@@ -39,6 +39,7 @@ from studio.runtime.protocol import EpisodeSummary, View
 from studio.runtime.record import SessionLog, session_metadata
 from studio.sessions import Recorder, new_session_id
 from studio.sessions.catalog import read_columns, read_episode_rows, read_metadata
+from studio.threads import realtime_thread_priority
 
 
 class TeachingSession:
@@ -116,6 +117,7 @@ class TeachingSession:
             self._continue()
         self._start_episode(evaluating=False)
         self.learner.start()
+        self.loop_priority = "normal"  # what the control loop's scheduling got ("realtime" once SCHED_FIFO took)
         self._thread = threading.Thread(target=self._loop, name="control-loop", daemon=True)
         self._thread.start()
 
@@ -201,6 +203,10 @@ class TeachingSession:
 
     # -- the control loop ------------------------------------------------------------------
     def _loop(self) -> None:
+        if self.config.loop_priority == "realtime":
+            self.loop_priority = realtime_thread_priority()
+        self.recorder.event({"type": "loop_priority", "got": self.loop_priority, "asked": self.config.loop_priority,
+                             "wall": time.time()})
         period = 1.0 / self.config.hz
         deadline = time.monotonic()
         while not self._stop.is_set():
