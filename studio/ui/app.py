@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
 import sys
 import threading
 import time
@@ -54,7 +56,7 @@ STATUS_SECONDS = 0.25
 # uPlot's y axis is 50 px wide by default, and "-3,400" is wider: the minus sign was cut off
 _AXES = ({}, {"size": 72})
 LOSS_SECONDS = 1.0
-REFERENCE_NICE = 19  # the reference lines are worked out at the lowest priority, beside the control loop
+REFERENCE_NICE = 19  # the reference lines are worked out at the lowest priority, in a child process
 
 
 def web_asset(name: str) -> str:
@@ -108,7 +110,7 @@ class StudioApp:
         self._stop = threading.Event()
         self._study = study
         # (env, episode steps) -> the expert's and a random policy's returns on simulate's evaluation
-        # seeds, the return curve's reference lines; worked out once per task in a background thread
+        # seeds, the return curve's reference lines; worked out once per task in a child process
         self._references: dict = {}
         self._references_pending: set = set()
         self._reference_threads: list[threading.Thread] = []
@@ -286,7 +288,7 @@ class StudioApp:
         self._references_pending.add(key)
 
         def work() -> None:
-            lower_thread_priority(REFERENCE_NICE)
+            lower_thread_priority(REFERENCE_NICE)  # it only waits on the child process
             references = _reference_returns(config, self._stop)
             if references is _STOPPED:
                 return
@@ -360,8 +362,8 @@ class StudioApp:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
-        for thread in self._reference_threads:  # they stop within an env step of _stop (OpenCV must not
-            thread.join(timeout=5)              # be mid-call while the interpreter exits: an abort)
+        for thread in self._reference_threads:  # each ends its child process within REFERENCE_POLL of _stop
+            thread.join(timeout=5)
         if self.study_runner is not None:
             self.study_runner.close()
         elif self.session is not None:
@@ -417,25 +419,63 @@ def _reference_key(config: ServeConfig) -> tuple:
 
 
 _STOPPED = object()
+REFERENCE_POLL = 0.2  # seconds between the waiting thread's looks at the child process and at stop
 
 
 def _reference_returns(config: ServeConfig, stop: threading.Event) -> dict | None:
     """The expert's (the oracle's) and a random policy's mean returns on simulate's evaluation seeds,
     the same 1 and 0 that simulate normalises by; None for an env without an oracle; ``_STOPPED``
-    once ``stop`` is set."""
+    once ``stop`` is set.
+
+    They are worked out in a child process at nice 19: its thousands of rendered env steps would
+    otherwise hold the server's GIL in short bursts for minutes, and a low-priority thread that the
+    CPU scheduler pauses while it holds the GIL stalls the control loop (measured: GIL waits of
+    10-30 ms at the loop's wake-up, BENCHMARKS.md issue 11)."""
+    context = multiprocessing.get_context("spawn")  # no fork of a process with running threads
+    receiver, sender = context.Pipe(duplex=False)
+    child = context.Process(target=_reference_child, args=(config.env, config.episode_steps, sender),
+                            name="studio-references", daemon=True)
+    child.start()
+    sender.close()
+    try:
+        while not stop.is_set():
+            if receiver.poll(REFERENCE_POLL):
+                kind, value = receiver.recv()
+                if kind == "error":
+                    print(f"studio: the return curve has no reference lines: {value}", file=sys.stderr)
+                    return None
+                return value
+            if not child.is_alive():
+                print(f"studio: the return curve has no reference lines: their process ended ({child.exitcode})",
+                      file=sys.stderr)
+                return None
+        return _STOPPED
+    except (EOFError, OSError):
+        return None
+    finally:
+        if child.is_alive():
+            child.terminate()
+        child.join(timeout=5)
+        receiver.close()
+
+
+def _reference_child(env: str, episode_steps: int | None, sender) -> None:
+    """The child process of ``_reference_returns``: sends ("ok", dict or None) or ("error", text)."""
+    os.nice(REFERENCE_NICE)
     from studio.config import SimulateConfig
     from studio.errors import StudioError
-    from studio.runtime.evaluation import Stopped, reference_returns
+    from studio.runtime.evaluation import reference_returns
 
     try:
-        return reference_returns(SimulateConfig(env=config.env, episode_steps=config.episode_steps), stop)
-    except Stopped:
-        return _STOPPED
+        result = ("ok", reference_returns(SimulateConfig(env=env, episode_steps=episode_steps)))
     except StudioError:  # no oracle for this env: no lines
-        return None
+        result = ("ok", None)
     except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
-        print(f"studio: the return curve has no reference lines: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return None
+        result = ("error", f"{type(exc).__name__}: {exc}")
+    try:
+        sender.send(result)
+    except OSError:  # the server went first
+        pass
 
 
 def _set(handle, attribute: str, value) -> None:
