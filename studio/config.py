@@ -287,7 +287,8 @@ class TeacherConfig:
     alpha: float = 0.6
     """Feedback probability at t = 0."""
     decay: float = 3e-4
-    """lambda: the probability decays as alpha * exp(-lambda * t), t in total steps."""
+    """lambda: the probability decays as alpha * exp(-lambda * t), t in total steps (with stages:
+    steps since the current stage began)."""
     deadband: float = 0.1
     """theta: no feedback where |a_teacher - a_agent| <= theta (normalised units)."""
     error_prob: float = 0.0

@@ -51,7 +51,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
                                rng=np.random.default_rng([seed, 3]), method=config.method)
     while not run.done:
         agent_action = run.begin_step()
-        outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1, run.taught))
+        outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1, run.taught, run.stage_start))
         if outcome["episode_end"] is not None:
             teacher.reset()
         if progress is not None and run.step % PROGRESS_EVERY == 0:

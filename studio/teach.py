@@ -96,7 +96,8 @@ class ScriptedTeacher:
             self.teacher.reset()
         self.mirror.set_state(message["state"])
         taught = np.asarray(message["taught"], bool) if "taught" in message else None  # a stage's dims (stages)
-        correction = self.teacher.correct(self.mirror, np.asarray(message["agent_action"], np.float32), step - 1, taught)
+        correction = self.teacher.correct(self.mirror, np.asarray(message["agent_action"], np.float32), step - 1, taught,
+                                          int(message.get("stage_start", 0)))
         if correction.action is not None:
             answer = {"type": "action", "step": step, "action": [float(a) for a in correction.action]}
         elif np.any(correction.h != 0):

@@ -101,6 +101,21 @@ def test_feedback_probability_decays_and_errors_flip_signs():
     assert liar.feedback(env, wanted - 0.5, 0)[0] == -1.0
 
 
+def test_with_stages_the_feedback_probability_decays_from_the_stages_start():
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    teacher = _teacher(alpha=0.8, decay=1e-3)
+    wanted = teacher.teacher_action(env)
+    taught = np.array([True])
+
+    def rate(step, stage_start):
+        return np.mean([teacher.correct(env, wanted - 0.5, step, taught, stage_start).h[0] != 0 for _ in range(2000)])
+
+    assert rate(5000, 0) == pytest.approx(0.8 * math.exp(-5.0), abs=0.02)  # a whole session: little is left
+    assert rate(5000, 5000) == pytest.approx(0.8, abs=0.04)  # a stage that begins now: the full rate again
+    assert rate(7000, 5000) == pytest.approx(0.8 * math.exp(-2.0), abs=0.03)
+
+
 def test_delay_judges_what_the_teacher_saw_earlier():
     env = make_env("pendulum")
     env.reset(seed=0)

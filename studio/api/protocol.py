@@ -45,7 +45,9 @@ Server -> teacher:
 - `episode` at each episode start (`context`: what a remote oracle needs once per episode, e.g. CarRacing's
   track; scripted sessions only).
 - `step` every step: `step`, `episode`, `t`, `agent_action` (in [-1, 1]), `evaluating`; `state` for scripted
-  sessions; `obs_png`, a base64 PNG of the 64x64 input, with `obs=png`.
+  sessions; `obs_png`, a base64 PNG of the 64x64 input, with `obs=png`; with stages, `taught` (one bool per action
+  dimension: the ones this stage teaches, the only ones to correct) and `stage_start` (the step the stage began
+  after: `studio teach`'s feedback probability decays from there).
 - `evaluation` (lockstep: returns on the fixed evaluation seeds), `end`, and `error` (`message`, and `step`:
   the session's latest step).
 

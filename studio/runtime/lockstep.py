@@ -200,7 +200,8 @@ class LockstepSession:
         t_wall = time.time()
         self.channel.expect(step)
         self.teachers.announce(step_message(step, run.episode, episode_step, agent_action, False, obs,
-                                            state if self.config.allow_scripted_teacher else None, run.taught))
+                                            state if self.config.allow_scripted_teacher else None, run.taught,
+                                            run.stage_start))
         feedback = self._wait_answer(step)
         t_take = time.time()
         correction = interpret(feedback, method=self.config.method, action_dim=self.action_dim)

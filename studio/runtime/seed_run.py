@@ -217,6 +217,11 @@ class SeedRun:
         return None if self.curriculum is None else self.curriculum.taught(self.stage)
 
     @property
+    def stage_start(self) -> int:
+        """The step the current stage began after (0: the first stage, or no stages)."""
+        return 0 if self.stage == 0 else self.stage_ends[self.stage - 1]
+
+    @property
     def stage_name(self) -> str | None:
         return None if self.curriculum is None else self.curriculum.stages[self.stage].name
 

@@ -70,6 +70,7 @@ class TeachingSession:
         # stages (studio.envs.stages): the teacher's Next stage button moves on, between two episodes
         self.curriculum: Curriculum | None = None
         self.stage = 0
+        self.stage_start = 0  # the step the current stage began after (scripted teachers' decay starts there)
         self._next_stage_requested = False
         if config.curriculum is not None:
             self.curriculum = curriculum_for(self.env, config.curriculum.stages)
@@ -177,6 +178,7 @@ class TeachingSession:
         keep = self.config.curriculum.keep
         options = self.curriculum.stages[self.stage].env_options
         self.stage += 1
+        self.stage_start = self.step
         reset = self.config.curriculum.world_model == "reset"
         seed = int(np.random.SeedSequence([self.config.seed, 4, self.stage]).generate_state(1)[0]) if reset else None
         self.learner.inbox.put(StageSwitch(self.stage, keep, seed))
@@ -271,6 +273,8 @@ class TeachingSession:
             if self.curriculum is not None and self.learner.learner.stage != self.stage:  # the stage it had reached
                 self.stage = self.learner.learner.stage
                 self._remake_env()
+                begun = [s.get("start_step") for s in self.recorder.metadata.get("stages", [])]
+                self.stage_start = int(begun[self.stage] or 0) if self.stage < len(begun) else 0
         # steps that happened but were lost with the crash's last second keep their numbers: the
         # count goes on after the latest step anything recorded (steps, episodes, the checkpoint)
         if self.episodes:
@@ -310,7 +314,8 @@ class TeachingSession:
             agent_action, taught = self.curriculum.apply(agent_action, self.stage), self.curriculum.taught(self.stage)
         if self.teachers.count():
             self.teachers.announce(step_message(self.step, self.episode, self.episode_step, agent_action, self.evaluating, obs,
-                                                self.state if self.config.allow_scripted_teacher else None, taught))
+                                                self.state if self.config.allow_scripted_teacher else None, taught,
+                                                self.stage_start))
         feedback = self.channel.take(self.step)
         t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:

@@ -114,10 +114,12 @@ class SimulatedTeacher:
         return env.normalize_action(self.oracle(env.env))
 
     def correct(self, env: ImageObservation, agent_action: np.ndarray, step: int,
-                taught: np.ndarray | None = None) -> Correction:
+                taught: np.ndarray | None = None, stage_start: int = 0) -> Correction:
         """This step's answer for the teacher's learning rule. ``taught`` (A,) bool: a stage's taught
         dims (studio.envs.stages), the only ones the teacher judges and corrects; a demonstration
-        keeps the agent's action elsewhere (which holds the stage's held values). None: every dim."""
+        keeps the agent's action elsewhere (which holds the stage's held values). None: every dim.
+        ``stage_start``: the step the current stage began after; the feedback probability decays
+        from there, so a new sub-task gets the teacher's full attention again."""
         agent_action = np.asarray(agent_action, dtype=np.float32)
         silent = Correction(np.zeros(len(agent_action), dtype=np.float32))
         self._seen.append((self.teacher_action(env), agent_action))
@@ -132,7 +134,7 @@ class SimulatedTeacher:
             teacher = np.where(taught, teacher, agent).astype(np.float32)
         if self.method == "dagger":
             return self._kept(self._demonstrate(teacher, np.zeros_like(teacher), bool(erring[0]), noise), taught, agent)
-        if draws[0] >= self.probability(step):
+        if draws[0] >= self.probability(step - stage_start):
             return silent
         gap = teacher - agent
         if self.method == "hg_dagger":
