@@ -4,6 +4,7 @@ teacher API, then the learned policy evaluated alone on `studio simulate`'s eval
 
     python benchmarks/realtime_learning.py [--steps 7000] [--env pendulum] [--method dcoach] [--seed 0]
                                            [--out DIR] [--no-browser] [--no-simulate] [--no-record]
+                                           [--server-arg=--flag=value ...]
 
 After --steps steps the teacher is stopped and the server gets SIGTERM; the time it takes to end is
 measured and every step must be in its session folder. The policy of the session's last
@@ -79,6 +80,8 @@ def main() -> None:
     parser.add_argument("--no-browser", action="store_true", help="no Chromium page (the server still runs its UI)")
     parser.add_argument("--no-simulate", action="store_true", help="skip the studio simulate comparison")
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
+    parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
+                        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
     args = parser.parse_args()
     if args.steps < 50:
         parser.error("--steps must be >= 50")
@@ -94,7 +97,7 @@ def main() -> None:
     port, api_port = free_port(), free_port()
     server = subprocess.Popen([str(bin_dir / "studio"), "serve", "--env", args.env, "--method", args.method, "--seed", str(args.seed),
                                "--port", str(port), "--api-port", str(api_port), "--sessions", str(sessions),
-                               "--allow-scripted-teacher"], cwd=ROOT, stdout=open(out / "serve.log", "w"), stderr=subprocess.STDOUT)
+                               "--allow-scripted-teacher", *args.server_arg], cwd=ROOT, stdout=open(out / "serve.log", "w"), stderr=subprocess.STDOUT)
     teacher = None
     playwright = context = None
     try:
