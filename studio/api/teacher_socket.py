@@ -111,6 +111,8 @@ def _apply(session, client_id: str, answer: TeacherAnswer) -> None:
     announced = session.teachers.last_step
     if announced is None:
         raise BadMessage("no step has been announced yet")
+    if answer.step > announced["step"]:  # on either clock
+        raise BadMessage(f"step {answer.step} is in the future (the latest step is {announced['step']})")
     try:
         session.answer(answer.step, announced, client=client_id, source="scripted", h=answer.h, action=answer.action,
                        t_client=answer.t_client, erred=answer.erred)

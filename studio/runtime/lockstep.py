@@ -93,7 +93,7 @@ class LockstepSession:
         self.recorder = Recorder(self.folder, session_metadata(
             config, self.id, world_model_init=world_model_init,
             stages=[self._stage_record()] if self.run.curriculum else None, extra=metadata))
-        # the teacher answers every step (silence too): only the answers that corrected are events
+        # the teacher answers every step: its silences are no events, every other answer is (SessionLog.step)
         self.log = SessionLog(self.recorder, action_dim=self.action_dim, record_predictions=False)
         self.learner = _RunLearner(self.run)
         self.milestones = MilestoneTracker(config.env, config.hz)
@@ -146,11 +146,8 @@ class LockstepSession:
 
     def answer(self, step: int, latest: dict, **given) -> None:
         """The one answer to the step the run waits on (``Session.answer``)."""
-        current = latest["step"]
-        if step > current:
-            raise AnswerRefused(f"step {step} is in the future (the latest step is {current})")
         if not self.channel.answer(step, **given):
-            raise AnswerRefused(f"step {step} does not await an answer (the session waits on step {current}; "
+            raise AnswerRefused(f"step {step} does not await an answer (the session waits on step {latest['step']}; "
                                 "each step takes one answer)")
 
     def course(self) -> dict:

@@ -138,8 +138,6 @@ class TeachingSession:
     def answer(self, step: int, latest: dict, **given) -> None:
         """A scripted teacher's answer, for the next step the loop takes (``Session.answer``)."""
         current = latest["step"]
-        if step > current:
-            raise AnswerRefused(f"step {step} is in the future (the latest step is {current})")
         if step <= current - ANSWER_WINDOW:
             raise AnswerRefused(f"step {step} is too old (the latest step is {current}; answers apply to the next step taken)")
         if latest.get("evaluating") or (given["h"] is None and given["action"] is None):
