@@ -8,7 +8,6 @@ and a uniform-random policy on the same seeds give the normalisation's 1 and 0
 
 from __future__ import annotations
 
-import threading
 
 from typing import Callable
 
@@ -122,32 +121,18 @@ def preview_predictions(network: Network, env: ImageObservation, config: Simulat
     return to_uint8(np.stack([real, predicted]))
 
 
-class Stopped(Exception):
-    """``reference_returns`` was asked to stop (its owner is shutting down)."""
-
-
-def reference_returns(config: SimulateConfig, stop: threading.Event | None = None) -> dict:
+def reference_returns(config: SimulateConfig) -> dict:
     """Oracle and uniform-random returns on the evaluation seeds (the normalisation's 1 and 0).
-
-    ``stop``: checked before every env step; once set, the env is closed and ``Stopped`` raised (a
-    served page computes these in a background thread that must end before the interpreter does)."""
+    A served page has them worked out in a child process (studio.ui.app)."""
     env = make_env(config.env, episode_steps=config.episode_steps)
     oracle = load_oracle(config.oracle, config.env)
-
-    def checked(choose):
-        def step(obs):
-            if stop is not None and stop.is_set():
-                raise Stopped
-            return choose(obs)
-        return step
-
     oracle_returns, random_returns = [], []
     try:
         for k in range(config.eval_episodes):
-            oracle_returns.append(episode_return(env, EVAL_SEED_BASE + k, checked(lambda _: env.normalize_action(oracle(env.env)))))
+            oracle_returns.append(episode_return(env, EVAL_SEED_BASE + k, lambda _: env.normalize_action(oracle(env.env))))
             rng = np.random.default_rng(k)
             random_returns.append(episode_return(
-                env, EVAL_SEED_BASE + k, checked(lambda _, rng=rng: rng.uniform(-1, 1, env.action_dim).astype(np.float32))))
+                env, EVAL_SEED_BASE + k, lambda _, rng=rng: rng.uniform(-1, 1, env.action_dim).astype(np.float32)))
     finally:
         env.close()
     return {"oracle_return": float(np.mean(oracle_returns)), "random_return": float(np.mean(random_returns))}

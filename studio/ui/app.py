@@ -39,7 +39,6 @@ from studio.config import SERVE_METHODS, ServeConfig
 from studio.envs import TASKS, to_uint8
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
-from studio.threads import lower_thread_priority
 from studio.ui.plots import NOT_TIME, uplot_scales
 
 SCENE_LABEL = "Scene (what you see)"
@@ -288,7 +287,6 @@ class StudioApp:
         self._references_pending.add(key)
 
         def work() -> None:
-            lower_thread_priority(REFERENCE_NICE)  # it only waits on the child process
             references = _reference_returns(config, self._stop)
             if references is _STOPPED:
                 return
