@@ -56,9 +56,29 @@ class LearnerCosts:
     """Recomputing one stored sample's state representation from its raw history."""
     step_ms: float = 5.7
     """Handling one step's record (buffers, bookkeeping, waits for the interpreter beside the UI)."""
+    # How the costs grow with the sequence length tau (class constants, not fields, so the configs
+    # and sweep hashes of runs at the calibrated tau stay as they were). ``calibrated_tau``: the tau
+    # the costs above were measured at.
+    calibrated_tau = 10
+    wm_per_step_share = 0.44
+    """Of a world-model iteration at ``calibrated_tau``, the share that grows in proportion to tau (the
+    encodings without a gradient and the LSTM; the decoder, the last frames' encoder passes and Adam
+    do not): 48 ms at tau 10, 112 ms at 40, one thread (BENCHMARKS.md, the orange selector's memory)."""
+    feature_per_step_share = 0.84
+    """Of a recomputed feature row at ``calibrated_tau``, the share that grows in proportion to tau
+    (1.9 ms at tau 10, 6.5 ms at 40)."""
 
-    def wm_ms(self, loss_steps: str) -> float:
-        return self.wm_iteration_ms if loss_steps == "last" else self.wm_all_steps_ms
+    def _scale(self, share: float, tau: int) -> float:
+        return (1.0 - share) + share * tau / self.calibrated_tau
+
+    def wm_ms(self, loss_steps: str, tau: int | None = None) -> float:
+        """One world-model iteration on sequences of ``tau`` steps (None: ``calibrated_tau``)."""
+        base = self.wm_iteration_ms if loss_steps == "last" else self.wm_all_steps_ms
+        return base * self._scale(self.wm_per_step_share, tau or self.calibrated_tau)
+
+    def row_ms(self, tau: int | None = None) -> float:
+        """Recomputing one stored sample's state representation from a history of ``tau`` steps."""
+        return self.feature_ms * self._scale(self.feature_per_step_share, tau or self.calibrated_tau)
 
     def __post_init__(self) -> None:
         for name in ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms", "step_ms"):
@@ -161,7 +181,9 @@ class WorldModelConfig:
     """Online temporal feature learning (Algorithm 3): how the world model is trained."""
 
     sequence_length: int = 10
-    """tau: steps per training sequence; sequences never cross an episode boundary."""
+    """tau: steps per training sequence (sequences never cross an episode boundary), and the history a
+    stored correction keeps to recompute its state representation. A task whose policy must remember
+    further back than tau steps needs a longer one; the costs grow with it."""
     batch_sequences: int = 20
     """Sequences per world-model iteration."""
     learning_rate: float = 5e-4

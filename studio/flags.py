@@ -242,6 +242,7 @@ MODEL = FlagGroup(ModelConfig, (
     Flag("precision", choices=PRECISIONS),
 ))
 WORLD_MODEL = FlagGroup(WorldModelConfig, (
+    Flag("sequence_length", "--tau"),
     Flag("updates_per_step", "--wm-updates-per-step"),
     Flag("feature_refresh"),
     Flag("policy_share"),

@@ -131,7 +131,7 @@ class LearnerBudget:
         """The policy's cost since the last call, ``steps`` step records handled."""
         updates, features = self.learner.updates - self._updates, self.learner.features_computed - self._features
         self._updates, self._features = self.learner.updates, self.learner.features_computed
-        return steps * self.costs.step_ms + updates * self.costs.policy_update_ms + features * self.costs.feature_ms
+        return steps * self.costs.step_ms + updates * self.costs.policy_update_ms + features * self.costs.row_ms(self.wm_config.sequence_length)
 
     def chunk(self, steps: int, now: float) -> int:
         """World-model iterations for the next ``steps`` steps."""
@@ -146,7 +146,7 @@ class LearnerBudget:
         self.split.charge(POLICY, policy / 1000.0, now)
         self.ms += earned - policy
         if self.enabled and self.wm_config.schedule == "continuous":
-            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps)
+            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self.wm_config.sequence_length)
             whole = max(0, int(self.ms // wm_ms))
             self.ms -= whole * wm_ms
         else:
