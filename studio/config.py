@@ -67,14 +67,18 @@ class LearnerCosts:
     feature_per_step_share = 0.84
     """Of a recomputed feature row at ``calibrated_tau``, the share that grows in proportion to tau
     (1.9 ms at tau 10, 6.5 ms at 40)."""
+    recall_share = 0.2
+    """What the recall decoder (--recall-steps) adds to an iteration, as a share of one at
+    ``calibrated_tau`` (9.4 ms against 45 ms)."""
 
     def _scale(self, share: float, tau: int) -> float:
         return (1.0 - share) + share * tau / self.calibrated_tau
 
-    def wm_ms(self, loss_steps: str, tau: int | None = None) -> float:
-        """One world-model iteration on sequences of ``tau`` steps (None: ``calibrated_tau``)."""
+    def wm_ms(self, loss_steps: str, tau: int | None = None, recall: bool = False) -> float:
+        """One world-model iteration on sequences of ``tau`` steps (None: ``calibrated_tau``), with
+        the recall decoder or without."""
         base = self.wm_iteration_ms if loss_steps == "last" else self.wm_all_steps_ms
-        return base * self._scale(self.wm_per_step_share, tau or self.calibrated_tau)
+        return base * self._scale(self.wm_per_step_share, tau or self.calibrated_tau) + recall * self.recall_share * self.wm_iteration_ms
 
     def row_ms(self, tau: int | None = None) -> float:
         """Recomputing one stored sample's state representation from a history of ``tau`` steps."""
@@ -88,6 +92,12 @@ class LearnerCosts:
 def _check(condition: bool, message: str) -> None:
     if not condition:
         raise StudioError(message)
+
+
+def _check_recall(model, world_model) -> None:
+    _check(model.recall_steps < world_model.sequence_length,
+           f"--recall-steps {model.recall_steps} needs --tau above it (the recalled frame must lie in each training "
+           f"sequence), got --tau {world_model.sequence_length}")
 
 
 STAGE_KEEPS = ("frozen", "learning")
@@ -157,6 +167,12 @@ class ModelConfig:
     lstm_actions: bool = True
     """Feed the executed action to the LSTM through FC1 (the paper). Off (False) feeds zeros instead, an
     ablation: the features then cannot carry the agent's own past actions."""
+    recall_steps: int = 0
+    """The world model also reconstructs, from the state representation, the frame this many steps
+    before the current one (0: off, the paper's network). Predicting the next frame never asks the
+    LSTM to keep what has left the camera; recalling a past frame does, so a policy can act on it
+    (the orange selector: an orange leaves the camera 30 steps before it reaches the arm). Needs a
+    sequence length (--tau) above it."""
     wm_target: str = "frame"
     """What the world model's decoder outputs: 'delta', the change from the current frame to the
     next, added to the current frame (the prediction starts as "nothing moves" and learns the
@@ -173,6 +189,7 @@ class ModelConfig:
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
         _check(self.actor_memory in ACTOR_MEMORIES, "--actor-memory must be 'episode' or 'window'")
         _check(self.wm_target in WM_TARGETS, f"unknown --wm-target {self.wm_target!r}: choose one of {', '.join(WM_TARGETS)}")
+        _check(self.recall_steps >= 0, f"--recall-steps must be >= 0, got {self.recall_steps}")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")
 
 
@@ -425,6 +442,7 @@ class SimulateConfig:
     """Stages with their steps (None: the whole task at once, as the paper's other tasks)."""
 
     def __post_init__(self) -> None:
+        _check_recall(self.model, self.world_model)
         _check(self.curriculum is None or self.curriculum.total_steps == self.steps,
                f"--stages: the stages' steps add up to {self.curriculum and self.curriculum.total_steps}, --steps is {self.steps}: "
                "drop --steps or make it their sum")
@@ -474,6 +492,7 @@ class PretrainConfig:
     world model has the learner to itself)."""
 
     def __post_init__(self) -> None:
+        _check_recall(self.model, self.world_model)
         _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
         _check(self.seed >= 0, f"--seed must be >= 0, got {self.seed}")
         _check(self.noise in NOISES, f"unknown --noise {self.noise!r}: choose one of {', '.join(NOISES)}")
@@ -538,6 +557,7 @@ class ServeConfig:
     """Stages: lockstep with each stage's steps (as simulate), real time with names only (the Next stage button)."""
 
     def __post_init__(self) -> None:
+        _check_recall(self.model, self.world_model)
         if self.curriculum is not None:
             counted = self.curriculum.total_steps
             if self.clock == "lockstep":

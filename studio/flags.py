@@ -237,6 +237,7 @@ from studio.config import (ACTOR_MEMORIES, ARCHS, CLOCKS, IMITATION_LOSSES, IMIT
 MODEL = FlagGroup(ModelConfig, (
     Flag("arch", choices=ARCHS),
     Flag("wm_target", choices=WM_TARGETS),
+    Flag("recall_steps"),
     Flag("actor_memory", choices=ACTOR_MEMORIES),
     Flag("lstm_actions", onoff=True),
     Flag("precision", choices=PRECISIONS),

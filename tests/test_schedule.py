@@ -54,6 +54,18 @@ def test_simulate_charges_policy_updates_so_more_corrections_mean_less_world_mod
     assert iterations[10] <= 20 * 10 * 40.0 / 50.0  # never more than the whole budget buys
 
 
+def test_a_longer_tau_buys_fewer_world_model_iterations_at_the_calibrated_tau_costs():
+    costs = LearnerCosts()
+    assert costs.wm_ms("last", costs.calibrated_tau) == costs.wm_ms("last") == costs.wm_iteration_ms
+    assert costs.row_ms(costs.calibrated_tau) == costs.feature_ms
+    assert costs.wm_ms("last", 40) > 2 * costs.wm_iteration_ms and costs.row_ms(40) > 3 * costs.feature_ms
+    iterations = {}
+    for tau in (10, 40):
+        budget = LearnerBudget(costs, WorldModelConfig(sequence_length=tau), _dcoach(), enabled=True)
+        iterations[tau] = sum(budget.chunk(10, now=float(k)) for k in range(50))
+    assert 0 < iterations[40] < iterations[10] / 2
+
+
 def test_a_fixed_rate_ignores_the_policys_cost():
     learner = _dcoach()
     budget = LearnerBudget(LearnerCosts(), WorldModelConfig(updates_per_step=0.25), learner, enabled=True)

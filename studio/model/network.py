@@ -235,6 +235,9 @@ class Network(nn.Module):
             self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
         self.predicts_change = self.recurrent and config.wm_target != "frame"  # M-less reconstructs o_t
         self.decoder = Decoder(config.state_units, config.wm_target if self.predicts_change else "frame")
+        self.recall_steps = config.recall_steps if self.recurrent else 0
+        if self.recall_steps:  # the frame recall_steps before the current one, from the same state
+            self.recall = Decoder(config.state_units, "frame")
         self.heads = heads
         if heads is None:
             self.policy = PolicyHead(config.state_units, config.policy_units, action_dim)
@@ -373,13 +376,20 @@ class Network(nn.Module):
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
         z = self._encode_truncated(frames[:, :-1], encoder_grad_steps if loss_steps == "last" else 0)
         hs, _ = self._hidden_sequence(z, actions)
+        last = self.represent(z[:, -1], hs[:, -1])
         if loss_steps == "last":
-            s, current, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -2], frames[:, -1]
+            s, current, target = last, frames[:, -2], frames[:, -1]
         else:
             s = self.represent(z.reshape(-1, ENCODING), hs.reshape(-1, hs.shape[2]))
             current = frames[:, :-1].reshape(-1, *frames.shape[2:])
             target = frames[:, 1:].reshape(-1, *frames.shape[2:])
-        return torch.mean((self.decoder(s, current) - target) ** 2)
+        loss = torch.mean((self.decoder(s, current) - target) ** 2)
+        if getattr(self, "recall_steps", 0):  # at the last step: the frame recall_steps before the current one
+            if frames.shape[1] < self.recall_steps + 2:
+                raise ValueError(f"recalling {self.recall_steps} steps back needs sequences longer than that "
+                                 f"(got {frames.shape[1] - 1} steps)")
+            loss = loss + torch.mean((self.recall(last) - frames[:, -2 - self.recall_steps]) ** 2)
+        return loss
 
     def window_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
         """Encode a raw history and run the LSTM over it from a zero state.

@@ -146,7 +146,8 @@ class LearnerBudget:
         self.split.charge(POLICY, policy / 1000.0, now)
         self.ms += earned - policy
         if self.enabled and self.wm_config.schedule == "continuous":
-            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self.wm_config.sequence_length)
+            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self.wm_config.sequence_length,
+                                     recall=getattr(self.learner.network, "recall_steps", 0) > 0)
             whole = max(0, int(self.ms // wm_ms))
             self.ms -= whole * wm_ms
         else:
