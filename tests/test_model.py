@@ -288,3 +288,59 @@ def test_bf16_training_learns_the_next_frame_as_fp32_does():
         finals[precision] = (first, trainer.train(5))
     assert finals["bf16"][1] < 0.6 * finals["bf16"][0]
     assert finals["bf16"][1] <= 1.2 * finals["fp32"][1]
+
+
+ITERATIONS = 200
+
+
+def _flash_batch(rng, batch, steps, flash_at):
+    """(batch, steps + 1, 64, 64): a dark picture, with a bright bar at a random column in frame ``flash_at`` only."""
+    frames = np.full((batch, steps + 1, 64, 64), 0.25, np.float32)
+    for row, x in enumerate(rng.integers(8, 56, size=batch)):
+        frames[row, flash_at, :, x - 6 : x + 6] = 0.9
+    return torch.from_numpy(frames)
+
+
+def test_recall_keeps_a_bar_that_has_left_the_picture_and_the_next_frame_alone_does_not():
+    from studio.model.network import Decoder
+
+    steps, recall = 6, 4  # the bar is in frame 1 only; the current frame is 5, the recalled one 5 - 4 = 1
+    with pytest.raises(ValueError, match="longer"):
+        Network(ModelConfig(recall_steps=recall), action_dim=1).world_model_loss(
+            _flash_batch(np.random.default_rng(0), 2, 4, 1), torch.zeros(2, 4, 1))
+    test_frames = _flash_batch(np.random.default_rng(99), 32, steps, 1)
+    target = test_frames[:, 1]
+    mean_error = torch.mean((target - target.mean(0)) ** 2).item()  # the best guess that remembers nothing
+    errors = {}
+    for k in (recall, 0):  # with the recall term, and the paper's loss (the next frame only)
+        torch.manual_seed(0)
+        rng = np.random.default_rng(0)
+        net = Network(ModelConfig(recall_steps=k), action_dim=1)
+        optimizer = torch.optim.Adam(net.world_model_parameters(), lr=5e-4)
+        for _ in range(ITERATIONS):
+            loss = net.world_model_loss(_flash_batch(rng, 16, steps, 1), torch.zeros(16, steps, 1))
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        if k == 0:  # what the paper's features remember: a recall decoder fitted on them, frozen
+            net.recall = Decoder(net.config.state_units, "frame")
+            head = torch.optim.Adam(net.recall.parameters(), lr=5e-4)
+            for _ in range(ITERATIONS):
+                frames = _flash_batch(rng, 16, steps, 1)
+                with torch.no_grad():
+                    state = _last_state(net, frames)
+                loss = torch.mean((net.recall(state) - frames[:, 1]) ** 2)
+                head.zero_grad()
+                loss.backward()
+                head.step()
+        with torch.no_grad():
+            errors[k] = torch.mean((net.recall(_last_state(net, test_frames)) - target) ** 2).item()
+    assert errors[recall] < 0.5 * mean_error, (errors, mean_error)
+    assert errors[0] > 0.8 * mean_error, (errors, mean_error)
+
+
+def _last_state(net, frames):
+    """The state representation at the last step of each sequence (no actions)."""
+    z = net._encode_sequence(frames[:, :-1])
+    hs, _ = net._hidden_sequence(z, torch.zeros(frames.shape[0], frames.shape[1] - 1, 1))
+    return net.represent(z[:, -1], hs[:, -1])
