@@ -128,6 +128,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="world-model iterations at which to probe")
     parser.add_argument("--train-episodes", type=int, default=6)
     parser.add_argument("--test-episodes", type=int, default=2)
+    parser.add_argument("--recall-weight", type=float, default=1.0, help="the recall term's weight")
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per episode")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-mless", action="store_true", help="skip the M-less representation")
@@ -163,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     for arch, tau, recall in models:
         torch.manual_seed(args.seed)
         network = Network(ModelConfig(arch=arch, recall_steps=recall), action_dim=2)
-        trainer = WorldModelTrainer(network=network, config=WorldModelConfig(sequence_length=tau),
+        trainer = WorldModelTrainer(network=network, config=WorldModelConfig(sequence_length=tau, recall_weight=args.recall_weight),
                                     rng=np.random.default_rng(args.seed))
         for episode in train:
             trainer.buffer.start_episode(episode["frames"][0])
@@ -179,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
             for memory in ("episode", "window") if arch == "full" else ("episode",):
                 x = {id(e): features(network, e, memory, window=tau) for e in episodes}
                 r2, hidden, mlp = r2_both(x, fit, valid, test, args.seed)
-                name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall}' * bool(recall)} ({memory})"
+                name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)} ({memory})"
                 rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp))
                 print(f"{name:24s} iterations {iterations:5d} ({seconds:4.0f} s)  R2 ridge {r2:+.2f} "
                       f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)

@@ -213,6 +213,8 @@ class WorldModelConfig:
     The LSTM and everything after it learn from the whole sequence either way. The encoder's
     backward pass was most of an iteration's cost, and learning per iteration did not change
     (benchmarks/wm_throughput.py)."""
+    recall_weight: float = 1.0
+    """With --recall-steps: the recall term's weight in the world-model loss, beside the next frame's."""
     updates_per_step: float | None = None
     """World-model iterations per environment step (fractions accumulate). None (the default):
     what is left of studio serve's real-time learner budget after the policy's updates
@@ -238,6 +240,7 @@ class WorldModelConfig:
     def __post_init__(self) -> None:
         _check(self.sequence_length >= 1, "sequence_length must be >= 1")
         _check(self.batch_sequences >= 1, "batch_sequences must be >= 1")
+        _check(math.isfinite(self.recall_weight) and self.recall_weight >= 0, f"--recall-weight must be >= 0, got {self.recall_weight}")
         _check(self.loss_steps in WM_LOSSES, "loss_steps must be 'last' or 'all'")
         _check(
             self.updates_per_step is None or (math.isfinite(self.updates_per_step) and self.updates_per_step >= 0),
@@ -377,6 +380,8 @@ class TaskDefaults:
     teacher: TeacherConfig = field(default_factory=TeacherConfig)
     dcoach: DCoachConfig = field(default_factory=DCoachConfig)
     imitation: ImitationConfig = field(default_factory=ImitationConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
 
 
 # lambda as in the authors' short tasks (3e-4..7e-4). Pendulum departs from the reference's
@@ -614,6 +619,8 @@ UNLIMITED_STEPS = 10**12
 
 
 def serve_config(env: str = "pendulum", method: str = "dcoach", **values) -> ServeConfig:
-    """A ServeConfig with the task's defaults for the learning rules."""
+    """A ServeConfig with the task's defaults for the learning rules, the network and the world model
+    (``model`` and ``world_model`` in ``values`` replace the task's)."""
     defaults = task_defaults(env)
+    values = {"model": defaults.model, "world_model": defaults.world_model, **values}
     return ServeConfig(env=env, method=method, dcoach=defaults.dcoach, imitation=defaults.imitation, **values)

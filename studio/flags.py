@@ -80,7 +80,8 @@ class FlagGroup:
     title: str | None = None
     """The help's section title; None: among the command's own flags."""
     per_task: str | None = None
-    """The ``TaskDefaults`` attribute holding this config per task (teacher, dcoach, imitation); every
+    """The ``TaskDefaults`` attribute holding this config per task (teacher, dcoach, imitation, model,
+    world_model); every
     flag is then None unless given, and ``build`` starts from the task's config."""
 
     def only(self, *fields: str, title: str | None = None, **changes: dict) -> "FlagGroup":
@@ -241,9 +242,10 @@ MODEL = FlagGroup(ModelConfig, (
     Flag("actor_memory", choices=ACTOR_MEMORIES),
     Flag("lstm_actions", onoff=True),
     Flag("precision", choices=PRECISIONS),
-))
+), per_task="model")
 WORLD_MODEL = FlagGroup(WorldModelConfig, (
     Flag("sequence_length", "--tau"),
+    Flag("recall_weight"),
     Flag("updates_per_step", "--wm-updates-per-step"),
     Flag("feature_refresh"),
     Flag("policy_share"),
@@ -251,7 +253,7 @@ WORLD_MODEL = FlagGroup(WorldModelConfig, (
     Flag("episode_end_iterations", "--wm-episode-end-iterations"),
     Flag("loss_steps", "--wm-loss", choices=WM_LOSSES),
     Flag("encoder_grad_steps", "--wm-encoder-grad-steps"),
-), title="world model")
+), title="world model", per_task="world_model")
 DCOACH = FlagGroup(DCoachConfig, (
     Flag("error_magnitude"),
     Flag("learning_rate", "--policy-lr"),

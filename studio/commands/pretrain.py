@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -9,10 +10,12 @@ from studio import flags
 from studio.commands.common import check_output_folder
 from studio.errors import StudioError
 
-PRETRAIN_MODEL = flags.MODEL.only("arch", "wm_target", "lstm_actions", "precision", arch={
+# not per task: every flag has its default, and the task's own values of the rest (its tau, its recall)
+# come from the base the config is built on
+PRETRAIN_MODEL = dataclasses.replace(flags.MODEL, per_task=None).only("arch", "wm_target", "lstm_actions", "precision", arch={
     "choices": ("full", "mless"), "help": "The network the world model is part of: full or mless."},
     lstm_actions={"extra": "it must match the run that starts from it"})
-PRETRAIN_WORLD_MODEL = flags.WORLD_MODEL.only("updates_per_step", "loss_steps", updates_per_step={
+PRETRAIN_WORLD_MODEL = dataclasses.replace(flags.WORLD_MODEL, per_task=None).only("updates_per_step", "loss_steps", updates_per_step={
     "default": 1.0, "help": "World-model iterations per exploration step (no teacher, no policy: the world model has "
                             "the learner to itself)."})
 
@@ -43,12 +46,13 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import re
 
-    from studio.config import PretrainConfig
+    from studio.config import PretrainConfig, task_defaults
     from studio.envs import make_env
     from studio.pretrain import describe, pretrain, save
 
-    config = PretrainConfig(**flags.values(args, flags.PRETRAIN), model=flags.build(args, PRETRAIN_MODEL),
-                            world_model=flags.build(args, PRETRAIN_WORLD_MODEL))
+    defaults = task_defaults(args.env)
+    config = PretrainConfig(**flags.values(args, flags.PRETRAIN), model=flags.build(args, PRETRAIN_MODEL, defaults.model),
+                            world_model=flags.build(args, PRETRAIN_WORLD_MODEL, defaults.world_model))
     make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
     out = args.out or Path("world-models") / f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', config.env)}-s{config.seed}.pt"
     if out.is_dir():

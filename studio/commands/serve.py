@@ -67,7 +67,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import re
 
-    from studio.config import serve_config
+    from studio.config import serve_config, task_defaults
     from studio.envs import make_env
     from studio.serve import is_loopback, serve
 
@@ -111,8 +111,10 @@ def run(args) -> int:
     own["sessions_dir"] = str(own["sessions_dir"])
     if own["steps"] is None and curriculum is not None:
         own["steps"] = curriculum.total_steps
-    config = serve_config(**own, curriculum=curriculum, model=flags.build(args, SERVE_MODEL),
-                          world_model=flags.build(args, SERVE_LOCKSTEP_WORLD_MODEL, flags.build(args, SERVE_WORLD_MODEL)))
+    defaults = task_defaults(args.env)
+    config = serve_config(**own, curriculum=curriculum, model=flags.build(args, SERVE_MODEL, defaults.model),
+                          world_model=flags.build(args, SERVE_LOCKSTEP_WORLD_MODEL,
+                                                  flags.build(args, SERVE_WORLD_MODEL, defaults.world_model)))
     world_model_init = read_world_model_init(args.world_model, config.env, config.model, action_dim)
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
           browser_ui=not args.no_browser_ui and args.clock == "realtime", world_model_init=world_model_init)

@@ -78,7 +78,7 @@ class WorldModelTrainer:
                 break
             with self.network.training_precision():
                 loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps,
-                                                     self.config.encoder_grad_steps)
+                                                     self.config.encoder_grad_steps, self.config.recall_weight)
             if between is not None:
                 between()
             self.optimizer.zero_grad(set_to_none=True)

@@ -361,7 +361,7 @@ class Network(nn.Module):
         return torch.cat([early, self._encode_sequence(frames[:, early_steps:])], dim=1)
 
     def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last",
-                         encoder_grad_steps: int = 0) -> torch.Tensor:
+                         encoder_grad_steps: int = 0, recall_weight: float = 1.0) -> torch.Tensor:
         """MSE of the predicted next frames.
 
         Args:
@@ -370,6 +370,7 @@ class Network(nn.Module):
             encoder_grad_steps: with 'last', the encoder learns from the encodings of the last this
                 many frames only; the earlier ones are encoded without a gradient (0: from all).
                 Everything after the encoder still learns from the whole sequence.
+            recall_weight: the recall term's weight beside the next frame's (``recall_steps`` > 0).
         """
         if not self.recurrent:  # memoryless autoencoder: reconstruct the frames themselves
             target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
@@ -388,7 +389,7 @@ class Network(nn.Module):
             if frames.shape[1] < self.recall_steps + 2:
                 raise ValueError(f"recalling {self.recall_steps} steps back needs sequences longer than that "
                                  f"(got {frames.shape[1] - 1} steps)")
-            loss = loss + torch.mean((self.recall(last) - frames[:, -2 - self.recall_steps]) ** 2)
+            loss = loss + recall_weight * torch.mean((self.recall(last) - frames[:, -2 - self.recall_steps]) ** 2)
         return loss
 
     def window_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:
