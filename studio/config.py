@@ -384,6 +384,13 @@ class TaskDefaults:
     world_model: WorldModelConfig = field(default_factory=WorldModelConfig)
 
 
+# The orange selector: an orange leaves the camera 30 steps before it reaches the arm, and the
+# paper's next-frame loss trains the LSTM to forget it (benchmarks/conveyor_probe.py: R2 of the
+# target x from the features -0.01 to 0.02). Recalling the frame 32 steps back keeps it (R2 0.5,
+# weighted 4x: sooner); the sequences must be longer than that. BENCHMARKS.md, "The orange
+# selector's memory".
+CONVEYOR_RECALL = 32
+
 # lambda as in the authors' short tasks (3e-4..7e-4). Pendulum departs from the reference's
 # D-COACH values (e 1, buffer 1000, replay every 10 steps): e = 0.5, because with e = 1 a single
 # correction of a balancing pendulum saturates the torque; a 5000-sample buffer, because ~1400
@@ -398,10 +405,13 @@ TASK_DEFAULTS = {
                                 ImitationConfig(episode_end_iterations=300, beta_decay=7e-4)),
     "carracing": TaskDefaults(TeacherConfig(alpha=0.6, decay=1e-5), DCoachConfig(buffer_capacity=2000),
                               ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4)),
+    "conveyor": TaskDefaults(model=ModelConfig(recall_steps=CONVEYOR_RECALL),
+                             world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0)),
 }
 
 
 def task_defaults(env: str) -> TaskDefaults:
+    """The settings ``env`` starts from (a plain TaskDefaults for an env without its own)."""
     return TASK_DEFAULTS.get(env, TaskDefaults())
 
 

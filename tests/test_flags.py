@@ -6,9 +6,12 @@ import io
 import subprocess
 import sys
 
+import pytest
+
 from studio import flags
 from studio.cli import build_parser
-from studio.config import DCoachConfig, ModelConfig, TeacherConfig, task_defaults
+from studio.config import (DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig, serve_config,
+                           task_defaults)
 
 
 def _help(*command: str) -> str:
@@ -44,6 +47,25 @@ def test_parsed_flags_build_the_configs_over_the_task_defaults():
     dcoach = flags.build(args, flags.DCOACH, task_defaults("pendulum").dcoach)
     assert dcoach.replay_every == 3 and dcoach.buffer_capacity == 5000 and dcoach.error_magnitude == 0.5
     assert flags.build(args, flags.MODEL) == ModelConfig(lstm_actions=False)
+
+
+def test_the_conveyor_starts_with_a_recalling_world_model_and_a_flag_undoes_it():
+    from studio.errors import StudioError
+
+    def simulate_config(*extra):
+        args = build_parser().parse_args(["simulate", "--env", "conveyor", "--out", "x", *extra])
+        defaults = task_defaults("conveyor")
+        return (flags.build(args, flags.MODEL, defaults.model), flags.build(args, flags.WORLD_MODEL, defaults.world_model))
+
+    model, world_model = simulate_config()
+    assert model.recall_steps == 32 and world_model.sequence_length == 36 and world_model.recall_weight == 4.0
+    model, world_model = simulate_config("--recall-steps", "0", "--tau", "10")  # the paper's network
+    assert model == ModelConfig() and world_model.sequence_length == 10
+    assert "(default: 10; conveyor 36)" in _help("simulate")
+    with pytest.raises(StudioError, match="--tau above it"):
+        SimulateConfig(env="conveyor", model=ModelConfig(recall_steps=32), world_model=WorldModelConfig(sequence_length=10))
+    config = serve_config(env="conveyor")  # a served session starts from the task's world model too
+    assert config.model.recall_steps == 32 and config.world_model.sequence_length == 36
 
 
 def test_the_cli_builds_its_parser_without_torch():
