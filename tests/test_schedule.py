@@ -64,6 +64,10 @@ def test_a_longer_tau_buys_fewer_world_model_iterations_at_the_calibrated_tau_co
         budget = LearnerBudget(costs, WorldModelConfig(sequence_length=tau), _dcoach(), enabled=True)
         iterations[tau] = sum(budget.chunk(10, now=float(k)) for k in range(50))
     assert 0 < iterations[40] < iterations[10] / 2
+    mless = make_learner("dcoach", network=Network(ModelConfig(arch="mless"), action_dim=2), dcoach=DCoachConfig(),
+                         imitation=ImitationConfig(), history=40, rng=np.random.default_rng(0))
+    budget = LearnerBudget(costs, WorldModelConfig(sequence_length=40), mless, enabled=True)
+    assert sum(budget.chunk(10, now=float(k)) for k in range(50)) == iterations[10]  # M-less encodes one frame either way
 
 
 def test_a_fixed_rate_ignores_the_policys_cost():

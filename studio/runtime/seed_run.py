@@ -124,6 +124,9 @@ class LearnerBudget:
         self.iterations = 0.0  # fixed rate: fractions carried over
         self._updates, self._features = learner.updates, learner.features_computed
         self._steps = 0  # steps of the chunk under way, charged at the next chunk
+        # the tau the costs scale with: M-less encodes one frame per sequence and per stored correction
+        # whatever tau is, so it pays the calibrated costs
+        self._tau = wm_config.sequence_length if learner.network.recurrent else None
         if self.fixed is None:
             learner.may_replay = self.split.may_replay
 
@@ -131,7 +134,7 @@ class LearnerBudget:
         """The policy's cost since the last call, ``steps`` step records handled."""
         updates, features = self.learner.updates - self._updates, self.learner.features_computed - self._features
         self._updates, self._features = self.learner.updates, self.learner.features_computed
-        return steps * self.costs.step_ms + updates * self.costs.policy_update_ms + features * self.costs.row_ms(self.wm_config.sequence_length)
+        return steps * self.costs.step_ms + updates * self.costs.policy_update_ms + features * self.costs.row_ms(self._tau)
 
     def chunk(self, steps: int, now: float) -> int:
         """World-model iterations for the next ``steps`` steps."""
@@ -146,7 +149,7 @@ class LearnerBudget:
         self.split.charge(POLICY, policy / 1000.0, now)
         self.ms += earned - policy
         if self.enabled and self.wm_config.schedule == "continuous":
-            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self.wm_config.sequence_length,
+            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self._tau,
                                      recall=getattr(self.learner.network, "recall_steps", 0) > 0)
             whole = max(0, int(self.ms // wm_ms))
             self.ms -= whole * wm_ms
