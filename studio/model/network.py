@@ -362,7 +362,8 @@ class Network(nn.Module):
 
     def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last",
                          encoder_grad_steps: int = 0, recall_weight: float = 1.0) -> torch.Tensor:
-        """MSE of the predicted next frames.
+        """MSE of the predicted next frames, plus (with ``recall_steps``) ``recall_weight`` times the
+        MSE of the frame recalled at each sequence's last step.
 
         Args:
             frames: (B, T+1, 64, 64) o_0..o_T from one episode. actions: (B, T, A) a_0..a_{T-1}.
@@ -377,13 +378,14 @@ class Network(nn.Module):
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
         z = self._encode_truncated(frames[:, :-1], encoder_grad_steps if loss_steps == "last" else 0)
         hs, _ = self._hidden_sequence(z, actions)
-        last = self.represent(z[:, -1], hs[:, -1])
         if loss_steps == "last":
-            s, current, target = last, frames[:, -2], frames[:, -1]
+            s, current, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -2], frames[:, -1]
+            last = s
         else:
             s = self.represent(z.reshape(-1, ENCODING), hs.reshape(-1, hs.shape[2]))
             current = frames[:, :-1].reshape(-1, *frames.shape[2:])
             target = frames[:, 1:].reshape(-1, *frames.shape[2:])
+            last = s.view(z.shape[0], z.shape[1], -1)[:, -1]
         loss = torch.mean((self.decoder(s, current) - target) ** 2)
         if getattr(self, "recall_steps", 0):  # at the last step: the frame recall_steps before the current one
             if frames.shape[1] < self.recall_steps + 2:
