@@ -94,7 +94,9 @@ def test_the_on_screen_button_holds_too(make_server, open_page):
     _caught_up(session)
     received = _steps_with_feedback(session, pressed_at - 5)
     steps = [step for step, _ in received]
-    assert all(h == [1.0] for _, h in received) and 12 <= len(received) <= 25, (received, pressed_at, released_at)
+    # a 1 s hold is about 20 steps; under load the release may reach the server later, and the hold must end there
+    assert all(h == [1.0] for _, h in received) and 12 <= len(received) <= max(25, released_at - pressed_at + 5), (
+        received, pressed_at, released_at)
     assert steps == list(range(steps[0], steps[-1] + 1))
     assert not _steps_with_feedback(session, released_at)
 
