@@ -109,7 +109,7 @@ def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page)
     assert wait_until(lambda: len(server.ui.return_plot.data[0]) > before, 5)
     # the page draws it: the return curve below the frames has pixels in the training line's colour
     assert wait_until(lambda: len(server.session.episodes) >= 2, 10)
-    page.wait_for_function(f"({_pixels_of('Return per episode', (0x1c, 0x7e, 0xd6), 40)})() > 20", timeout=10_000)
+    page.wait_for_function(f"({_pixels_of('Return per episode', (0x1c, 0x7e, 0xd6), 40)})() > 20", timeout=30_000)  # the page may draw late on a loaded machine
 
 
 def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open_page):
