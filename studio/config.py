@@ -95,7 +95,8 @@ def _check(condition: bool, message: str) -> None:
 
 
 def _check_recall(model, world_model) -> None:
-    _check(model.recall_steps < world_model.sequence_length,
+    """The recalled frame must lie in each training sequence (M-less has no recall: nothing to check)."""
+    _check(model.arch == "mless" or model.recall_steps < world_model.sequence_length,
            f"--recall-steps {model.recall_steps} needs --tau above it (the recalled frame must lie in each training "
            f"sequence), got --tau {world_model.sequence_length}")
 

@@ -64,6 +64,8 @@ def test_the_conveyor_starts_with_a_recalling_world_model_and_a_flag_undoes_it()
     assert "(default: 10; conveyor 36)" in _help("simulate")
     with pytest.raises(StudioError, match="--tau above it"):
         SimulateConfig(env="conveyor", model=ModelConfig(recall_steps=32), world_model=WorldModelConfig(sequence_length=10))
+    model, world_model = simulate_config("--arch", "mless", "--tau", "10")  # M-less recalls nothing: no --tau to match
+    SimulateConfig(env="conveyor", model=model, world_model=world_model)
     config = serve_config(env="conveyor")  # a served session starts from the task's world model too
     assert config.model.recall_steps == 32 and config.world_model.sequence_length == 36
 
