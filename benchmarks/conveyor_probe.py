@@ -1,6 +1,6 @@
 """Can the Full features remember an orange that has left the camera? A diagnostic for issue 14.
 
-    python benchmarks/conveyor_probe.py [--taus 10 40] [--iterations 0 1000 3000] [--train-episodes 6]
+    python benchmarks/conveyor_probe.py [--taus 10 40] [--iterations 0 1000 3000] [--train-episodes 6] [--lstm-units 150]
 
 On the orange selector the agent's camera shows the belt upstream of the arm; an orange leaves the
 window 30 steps before it crosses the working line, where the end effector must be. The x the
@@ -129,6 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--train-episodes", type=int, default=6)
     parser.add_argument("--test-episodes", type=int, default=2)
     parser.add_argument("--recall-weight", type=float, default=1.0, help="the recall term's weight")
+    parser.add_argument("--lstm-units", type=int, default=150, help="the LSTM's size (the paper's: 150)")
+    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "auto"),
+                        help="the world model's arithmetic (fp32 by default, so that rows from different CPUs compare)")
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per episode")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-mless", action="store_true", help="skip the M-less representation")
@@ -163,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     models = [("mless", 10, 0)] * (not args.no_mless) + [("full", tau, k) for tau in args.taus for k in args.recall if k < tau]
     for arch, tau, recall in models:
         torch.manual_seed(args.seed)
-        network = Network(ModelConfig(arch=arch, recall_steps=recall), action_dim=2)
+        network = Network(ModelConfig(arch=arch, recall_steps=recall, lstm_units=args.lstm_units, precision=args.precision), action_dim=2)
         trainer = WorldModelTrainer(network=network, config=WorldModelConfig(sequence_length=tau, recall_weight=args.recall_weight),
                                     rng=np.random.default_rng(args.seed))
         for episode in train:
@@ -180,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
             for memory in ("episode", "window") if arch == "full" else ("episode",):
                 x = {id(e): features(network, e, memory, window=tau) for e in episodes}
                 r2, hidden, mlp = r2_both(x, fit, valid, test, args.seed)
-                name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)} ({memory})"
+                units = f", LSTM {args.lstm_units}" * (args.lstm_units != 150)
+                name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)}{units} ({memory})"
                 rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp))
                 print(f"{name:24s} iterations {iterations:5d} ({seconds:4.0f} s)  R2 ridge {r2:+.2f} "
                       f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)

@@ -1,6 +1,6 @@
 """World-model iteration speed and learning per CPU-second, today's path beside the previous one.
 
-    python benchmarks/wm_throughput.py [--seconds 20] [--learn-iterations 300] [--no-record]
+    python benchmarks/wm_throughput.py [--seconds 20] [--rounds 3] [--learn-iterations 300] [--no-record]
 
 Each variant runs in its own process (one torch thread, nothing else of studio's running), on the
 same frames of one task (--env; pendulum by default), gathered with smooth random actions:
@@ -13,7 +13,8 @@ same frames of one task (--env; pendulum by default), gathered with smooth rando
     *-encK    the encoder's gradient from the last K frames of each sequence only
               (--wm-encoder-grad-steps K); the earlier frames encoded without one
 
-Speed: ms per iteration (20 sequences x 10 steps), sequences and supervised frames per second.
+Speed: ms per iteration (20 sequences x 10 steps), sequences and supervised frames per second;
+the median of --rounds measurements, taken in turn across the variants.
 Learning: --learn-iterations iterations from the same initial weights and the same sampled
 sequences, then the next-frame loss on a held-out episode beside copying the current frame; the
 learning figure per CPU-second is the loss drop per second of training. Appends a row to
@@ -39,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-VARIANTS = ("previous", "fp32", "bf16", "fp32-all", "bf16-all", "fp32-enc1", "fp32-enc2", "fp32-enc3", "bf16-enc2")
+VARIANTS = ("previous", "fp32", "bf16", "fp32-all", "bf16-all", "fp32-enc1", "fp32-enc2", "fp32-enc3", "bf16-enc1", "bf16-enc2")
 
 
 def collect(env_name: str, steps: int, seed: int):
@@ -90,8 +91,9 @@ def held_out_losses(network, buffer) -> tuple[float, float]:
     return model, copy
 
 
-def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = "pendulum") -> dict:
-    """One variant, in this process (the parent starts a process per variant)."""
+def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = "pendulum", part: str = "both") -> dict:
+    """One variant, in this process (the parent starts a process per variant and part): its speed
+    (``part`` 'speed'), its learning ('learn') or both."""
     from studio.config import ModelConfig
     from studio.model import Network
     from studio.threads import keep_freed_memory
@@ -121,15 +123,21 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = 
         optimizer.step()
         return loss.item()
 
-    network, optimizer = make()
-    batches = [train_buffer.sample(20, 10) for _ in range(16)]
-    for batch in batches[:3]:
-        iteration(network, optimizer, batch)
-    count, started = 0, time.process_time()
-    while time.process_time() - started < seconds:
-        iteration(network, optimizer, batches[count % len(batches)])
-        count += 1
-    ms = (time.process_time() - started) / count * 1000.0
+    result = {"variant": variant}
+    if part in ("speed", "both"):
+        network, optimizer = make()
+        batches = [train_buffer.sample(20, 10) for _ in range(16)]
+        for batch in batches[:3]:
+            iteration(network, optimizer, batch)
+        count, started = 0, time.process_time()
+        while time.process_time() - started < seconds:
+            iteration(network, optimizer, batches[count % len(batches)])
+            count += 1
+        ms = (time.process_time() - started) / count * 1000.0
+        supervised = 20 * (10 if loss_steps == "all" else 1)
+        result.update(ms_per_iteration=ms, sequences_per_second=20 * 1000.0 / ms, supervised_frames_per_second=supervised * 1000.0 / ms)
+    if part == "speed":
+        return result
 
     network, optimizer = make()
     train_buffer.rng = np.random.default_rng(7)  # every variant trains on the same sequences
@@ -139,36 +147,55 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = 
         iteration(network, optimizer, train_buffer.sample(20, 10))
     learn_seconds = time.process_time() - started
     end_loss, _ = held_out_losses(network, test_buffer)
-    supervised = 20 * (10 if loss_steps == "all" else 1)
-    return {"variant": variant, "ms_per_iteration": ms, "sequences_per_second": 20 * 1000.0 / ms,
-            "supervised_frames_per_second": supervised * 1000.0 / ms, "held_out_loss_start": start_loss,
-            "held_out_loss": end_loss, "copy_loss": copy_loss, "learn_seconds": learn_seconds,
-            "loss_drop_per_cpu_second": (start_loss - end_loss) / learn_seconds}
+    result.update(held_out_loss_start=start_loss, held_out_loss=end_loss, copy_loss=copy_loss, learn_seconds=learn_seconds,
+                  loss_drop_per_cpu_second=(start_loss - end_loss) / learn_seconds)
+    return result
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="CPU seconds of the speed measurement per variant")
+    parser.add_argument("--seconds", type=float, default=20.0, help="CPU seconds of each speed measurement per variant")
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="speed measurements per variant, taken in turn (variant A, B, ..., A, B, ...); the median is reported, "
+                             "so that a slow spell of a shared machine does not fall on one variant only")
     parser.add_argument("--learn-iterations", type=int, default=300, help="iterations of the learning comparison per variant")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--env", default="pendulum", help="the task whose frames (random smooth actions) train the model")
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
     parser.add_argument("--variant", default=None, help=argparse.SUPPRESS)  # internal: run one variant here
+    parser.add_argument("--part", default="both", choices=("speed", "learn", "both"), help=argparse.SUPPRESS)  # internal
     args = parser.parse_args()
+    if args.rounds < 1:
+        parser.error(f"--rounds must be >= 1, got {args.rounds}")
     if args.variant is not None:
-        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations, args.env)))
+        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations, args.env, args.part)))
         return
+
+    def child(variant: str, part: str) -> dict:
+        out = subprocess.run([sys.executable, __file__, "--variant", variant, "--part", part, "--seconds", str(args.seconds),
+                              "--learn-iterations", str(args.learn_iterations), "--env", args.env], capture_output=True, text=True, check=True)
+        result = json.loads(out.stdout.strip().splitlines()[-1])
+        print(result, file=sys.stderr)
+        return result
+
+    speeds = {variant: [] for variant in args.variants}
+    for _ in range(args.rounds):
+        for variant in args.variants:
+            speeds[variant].append(child(variant, "speed")["ms_per_iteration"])
     results = []
     for variant in args.variants:
-        out = subprocess.run([sys.executable, __file__, "--variant", variant, "--seconds", str(args.seconds),
-                              "--learn-iterations", str(args.learn_iterations), "--env", args.env], capture_output=True, text=True, check=True)
-        results.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        print(results[-1], file=sys.stderr)
+        result = child(variant, "learn")
+        ms = float(np.median(speeds[variant]))
+        supervised = 20 * (10 if variant.endswith("-all") else 1)
+        result.update(ms_per_iteration=ms, ms_per_iteration_rounds=speeds[variant], sequences_per_second=20 * 1000.0 / ms,
+                      supervised_frames_per_second=supervised * 1000.0 / ms)
+        results.append(result)
     base = next((r for r in results if r["variant"] == "previous"), results[0])
     for r in results:
         r["speedup"] = base["ms_per_iteration"] / r["ms_per_iteration"]
     figures = f"{args.env}: " + "; ".join(
-        f"{r['variant']}: {r['ms_per_iteration']:.1f} ms/it ({r['speedup']:.2f}x), {r['sequences_per_second']:.0f} seq/s, "
+        f"{r['variant']}: {r['ms_per_iteration']:.1f} ms/it ({r['speedup']:.2f}x; rounds "
+        f"{'/'.join(f'{ms:.1f}' for ms in r['ms_per_iteration_rounds'])}), {r['sequences_per_second']:.0f} seq/s, "
         f"{r['supervised_frames_per_second']:.0f} supervised frames/s; held-out loss after {args.learn_iterations} it "
         f"{r['held_out_loss']:.5f} (start {r['held_out_loss_start']:.4f}, copy {r['copy_loss']:.5f}) in {r['learn_seconds']:.1f} CPU s"
         for r in results)
