@@ -16,7 +16,7 @@ ARCHS = ("full", "mless", "dpl")
 METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
-WM_TARGETS = ("delta", "warp", "frame")
+WM_TARGETS = ("delta", "warp", "motion", "frame")
 ERROR_MODELS = ("step", "burst")
 ACTOR_MEMORIES = ("episode", "window")
 WM_LOSSES = ("last", "all")
@@ -177,8 +177,10 @@ class ModelConfig:
     wm_target: str = "frame"
     """What the world model's decoder outputs: 'delta', the change from the current frame to the
     next, added to the current frame (the prediction starts as "nothing moves" and learns the
-    motion); 'frame', the next frame itself through a sigmoid (the paper's network). M-less
-    reconstructs the current frame, so it ignores this."""
+    motion); 'warp', the current frame's pixels moved by a predicted flow, plus a change; 'motion',
+    the current frame moved as a whole by a predicted affine motion (for a camera that moves with
+    the agent, as car racing's does); 'frame', the next frame itself through a sigmoid (the paper's
+    network). M-less reconstructs the current frame, so it ignores this."""
     precision: str = "auto"
     """Arithmetic of the learner's passes (world-model iterations, recomputed policy features):
     'bf16' autocasts matrix products and convolutions to bfloat16 (losses and the policy head stay

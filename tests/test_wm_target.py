@@ -109,3 +109,46 @@ def test_the_world_model_learns_a_moving_dot_better_than_copying_it():
         trained = float(net.world_model_loss(test, no_actions))
     assert untrained > 2 * copy
     assert trained < 0.95 * copy
+
+
+def scrolling_texture(rng: np.random.Generator, batch: int, steps: int, side: int = 64) -> torch.Tensor:
+    """(batch, steps, side, side): a blurred random texture sliding down the picture at a constant
+    speed of 0.2-1.2 px a step, each sequence its own texture and speed: a camera moving over
+    the ground, as car racing's does. New texture enters at the top."""
+    import cv2
+
+    frames = np.zeros((batch, steps, side, side), np.float32)
+    for b in range(batch):
+        ground = cv2.GaussianBlur(rng.random((side * 2, side), dtype=np.float32), (0, 0), 2.0)
+        ground = (ground - ground.min()) / (np.ptp(ground) + 1e-6)
+        speed = rng.uniform(0.2, 1.2)
+        for t in range(steps):
+            shift = np.float32([[1, 0, 0], [0, 1, t * speed - side]])
+            frames[b, t] = cv2.warpAffine(ground, shift, (side, side), flags=cv2.INTER_LINEAR)
+    return torch.as_tensor(frames)
+
+
+def test_a_motion_decoder_starts_at_the_copy_and_learns_a_sliding_picture_better_than_copying_it():
+    """Only the last frames tell how fast the picture slides: beating the copy baseline means the
+    state has learned the speed, and the decoder the motion."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    net = Network(ModelConfig(wm_target="motion"), action_dim=1)
+    test = scrolling_texture(np.random.default_rng(99), 24, 11)
+    no_actions = torch.zeros(24, 10, 1)
+    copy = float(torch.mean((test[:, -2] - test[:, -1]) ** 2))
+    with torch.no_grad():
+        untrained = float(net.world_model_loss(test, no_actions))
+    assert untrained == pytest.approx(copy, rel=0.1)  # it starts (nearly) still
+    optimizer = torch.optim.Adam(net.world_model_parameters(), lr=1e-3)
+    train = scrolling_texture(rng, 200, 11)
+    for k in range(150):
+        rows = rng.choice(200, 20, replace=False)
+        with net.training_precision():
+            loss = net.world_model_loss(train[rows], torch.zeros(20, 10, 1), encoder_grad_steps=2)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        trained = float(net.world_model_loss(test, no_actions))
+    assert trained < 0.5 * copy, (trained, copy)

@@ -12,6 +12,8 @@ and a policy head that reads its state representation.
 ``wm_target="frame"`` (the default) is the paper's network: p_t = Dec(...) through a sigmoid.
 ``wm_target="delta"`` makes the decoder output the change: p_t = o_t + Dec(...).
 ``wm_target="warp"`` moves the current frame's pixels by a predicted flow and adds a change.
+``wm_target="motion"`` moves the current frame as a whole by a predicted affine motion (a camera
+that moves with the agent, as car racing's does).
 
 ``arch="mless"`` drops the recurrence: s_t = FC3(z_t) and the decoder reconstructs o_t.
 ``arch="dpl"`` keeps the Full network but never trains the transition model; the policy's loss
@@ -142,6 +144,51 @@ class Decoder(nn.Module):
         return moved.squeeze(1) + out[:, 2]
 
 
+class MotionDecoder(nn.Module):
+    """(B, state_units) and the current frame (B, 64, 64) -> the next frame: the current one moved
+    as a whole by an affine motion read from the state (FC4 256 tanh, then 6 numbers: rotation,
+    scale, shear and shift), sampled bilinearly.
+
+    A camera that moves with the agent sees the world slide under it: in car racing the next frame is
+    the current one shifted and turned by the car's own motion, a fraction of a pixel a step, plus a
+    strip of new road at the top. The frame and change decoders must redraw low-contrast textures
+    through a 256-unit code to get that right, and end above "nothing moves"; this one only has to
+    know the car's speed and turn, which is what the policy needs to know too. A learned per-pixel
+    share (``moving``, started near 1) says where the picture moves at all: the occluded half of
+    car racing's frame never does.
+
+    It starts at (nearly) no motion, so its first predictions are the copy baseline's.
+    """
+
+    MAX_MOTION = 0.25  # the largest change of each affine entry: shifts up to 8 px, turns up to about 14 degrees
+
+    def __init__(self, state_units: int) -> None:
+        super().__init__()
+        self.target = "motion"
+        self.fc = nn.Sequential(nn.Linear(state_units, ENCODING), nn.Tanh(), nn.Linear(ENCODING, 6))
+        self.moving = nn.Parameter(torch.full((64, 64), 4.0))  # logits: sigmoid(4) = 0.98 of each pixel moves
+        self.register_buffer("identity", torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), persistent=False)
+
+    def start_still(self) -> None:
+        """Shrink the motion layer's Glorot weights 1000x (after the network's initialisation), so
+        that the first motions are near zero but every weight still passes a gradient back."""
+        with torch.no_grad():
+            self.fc[-1].weight.mul_(0.001)
+            self.fc[-1].bias.zero_()
+
+    def forward(self, state: torch.Tensor, current: torch.Tensor | None = None) -> torch.Tensor:
+        if current is None:
+            raise ValueError("a motion decoder needs the current frame")
+        current = current.float()
+        offset = self.MAX_MOTION * torch.tanh(self.fc(state).float())
+        with torch.autocast("cpu", enabled=False):  # sampling positions need float32's resolution
+            theta = self.identity + offset.view(-1, 2, 3)
+            grid = nn.functional.affine_grid(theta, [current.shape[0], 1, *current.shape[1:]], align_corners=True)
+            moved = nn.functional.grid_sample(current.unsqueeze(1), grid, mode="bilinear", padding_mode="border",
+                                              align_corners=True).squeeze(1)
+            return current + torch.sigmoid(self.moving) * (moved - current)
+
+
 class PolicyHead(nn.Module):
     """(B, state_units) -> (B, action_dim) in [-1, 1]: LayerNorm, FC5 ReLU, FC6 ReLU, FC7 tanh."""
 
@@ -234,7 +281,10 @@ class Network(nn.Module):
         else:
             self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
         self.predicts_change = self.recurrent and config.wm_target != "frame"  # M-less reconstructs o_t
-        self.decoder = Decoder(config.state_units, config.wm_target if self.predicts_change else "frame")
+        if self.predicts_change and config.wm_target == "motion":
+            self.decoder = MotionDecoder(config.state_units)
+        else:
+            self.decoder = Decoder(config.state_units, config.wm_target if self.predicts_change else "frame")
         self.recall_steps = config.recall_steps if self.recurrent else 0
         if self.recall_steps:  # the frame recall_steps before the current one, from the same state
             self.recall = Decoder(config.state_units, "frame")
@@ -244,6 +294,8 @@ class Network(nn.Module):
         else:
             self.policy = StagedPolicy(config.state_units, config.policy_units, action_dim, heads)
         self.apply(_reference_init)
+        if isinstance(self.decoder, MotionDecoder):
+            self.decoder.start_still()
 
 
     # -- parameter groups ------------------------------------------------------------------
