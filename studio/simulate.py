@@ -8,7 +8,7 @@ Read straight down: the config (built from the flags by studio/commands/simulate
 Outputs (``write_outputs``)::
 
     OUT/summary.json   aggregate curve and run figures (fields named in the README)
-    OUT/curves.csv     one row per (seed, evaluation point)
+    OUT/curves.csv     one row per (seed, evaluation point): returns, and the world model's prediction quality
     OUT/curves.png     mean with a min-max band across seeds, oracle and random lines
     OUT/predictions.png  the first seed's world model at the end: real next frames above, its
                        predictions below, along an evaluation episode
@@ -162,12 +162,13 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     with open(out / "curves.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["seed", "step", "minutes_at_20hz", "return", "normalized", "eval_returns"])
+        writer.writerow(["seed", "step", "minutes_at_20hz", "return", "normalized", "eval_returns", *QUALITY_FIELDS])
         for r in results:
             for point in r["curve"]:
                 value = float(np.mean(point["returns"]))
+                quality = ["" if point.get(name) is None else f"{point[name]:.4e}" for name in QUALITY_FIELDS]
                 writer.writerow([r["seed"], point["step"], round(point["step"] / CONTROL_HZ / 60, 4), round(value, 4),
-                                 round(normalize(value, summary), 4), " ".join(f"{x:.3f}" for x in point["returns"])])
+                                 round(normalize(value, summary), 4), " ".join(f"{x:.3f}" for x in point["returns"]), *quality])
     plot_curves(out / "curves.png", [summary])
     write_preview(out / "predictions.png", results[0]["preview"])
     for r in results:

@@ -39,6 +39,9 @@ def test_cli_writes_valid_files(tmp_path):
     assert summary["oracle_return"] > summary["random_return"]
     rows = list(csv.DictReader(open(out / "curves.csv")))
     assert len(rows) == 2 * 3 and {r["seed"] for r in rows} == {"0", "1"}
+    last = [r for r in rows if int(r["step"]) == point["step"]]  # each seed's prediction quality, pooled in the summary
+    assert np.mean([float(r["wm_eval_loss"]) for r in last]) == pytest.approx(point["wm_eval_loss"], rel=1e-3)
+    assert np.mean([float(r["copy_eval_loss"]) for r in last]) == pytest.approx(point["copy_eval_loss"], rel=1e-3)
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert (out / "predictions.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
