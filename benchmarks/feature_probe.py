@@ -1,6 +1,6 @@
 """What do the Full and M-less features know about the occluded car? A diagnostic for issue 3.
 
-    python benchmarks/feature_probe.py [--iterations 0 300 900 2700] [--train-tracks 4] [--test-tracks 2]
+    python benchmarks/feature_probe.py [--iterations 0 300 900 2700] [--train-tracks 4] [--test-tracks 2] [--wm-target frame]
 
 On occluded Car Racing, M-less SRL learned better policies than Full in every method
 (BENCHMARKS.md, "Method comparison"). This asks whether the representation is the cause:
@@ -146,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="full-noactions: Full with zeros in place of the executed actions (--lstm-actions off)")
     parser.add_argument("--memories", nargs="+", default=["episode"], choices=("episode", "window"),
                         help="the Full actor's LSTM state: from the episode start, and/or over the last 10 steps")
+    parser.add_argument("--wm-target", default="frame", help="what the Full world models' decoder predicts (studio's --wm-target)")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     if args.train_tracks < 2 or args.test_tracks < 1 or sorted(args.iterations) != args.iterations or min(args.iterations) < 0:
@@ -175,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'last action':16s} R2 " + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
     for arch in args.archs:
         torch.manual_seed(args.seed)
-        model = ModelConfig(arch="full", lstm_actions=False) if arch == "full-noactions" else ModelConfig(arch=arch)
+        model = ModelConfig(arch="full", lstm_actions=False, wm_target=args.wm_target) if arch == "full-noactions" \
+            else ModelConfig(arch=arch, wm_target=args.wm_target)
         network = Network(model, action_dim=3)
         config = WorldModelConfig()
         trainer = WorldModelTrainer(network=network, config=config, rng=np.random.default_rng(args.seed))
@@ -194,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
             for memory in args.memories if arch != "mless" else ("episode",):
                 x = {id(e): features(network, e, memory) for e in episodes}
                 r2 = ridge_r2(stack(x, fit), targets(fit), x[id(valid)], valid["targets"], stack(x, test), targets(test))
-                name = arch if arch == "mless" else f"{arch} ({memory})"
+                target = f", {args.wm_target} target" * (args.wm_target != "frame")
+                name = arch if arch == "mless" else f"{arch}{target} ({memory})"
                 rows.append((name, iterations, loss, f"{baseline:.5f}", r2))
                 print(f"{name:16s} iterations {iterations:5d}  test loss {loss} (baseline {baseline:.5f})  R2 "
                       + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)

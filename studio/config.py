@@ -394,6 +394,11 @@ class TaskDefaults:
 # selector's memory".
 CONVEYOR_RECALL = 32
 
+# Car racing's camera moves with the car: the next frame is the current one slid and turned by a
+# fraction of a pixel. The frame, delta and warp decoders stay above copying the frame (1.2-69 x);
+# moving the whole frame by a predicted motion gets 0.59-0.63 x in a 6000-step run, every seed
+# (BENCHMARKS.md, "The motion target").
+#
 # lambda as in the authors' short tasks (3e-4..7e-4). Pendulum departs from the reference's
 # D-COACH values (e 1, buffer 1000, replay every 10 steps): e = 0.5, because with e = 1 a single
 # correction of a balancing pendulum saturates the torque; a 5000-sample buffer, because ~1400
@@ -407,7 +412,8 @@ TASK_DEFAULTS = {
     "mountaincar": TaskDefaults(TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig(),
                                 ImitationConfig(episode_end_iterations=300, beta_decay=7e-4)),
     "carracing": TaskDefaults(TeacherConfig(alpha=0.6, decay=1e-5), DCoachConfig(buffer_capacity=2000),
-                              ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4)),
+                              ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4),
+                              model=ModelConfig(wm_target="motion")),
     "conveyor": TaskDefaults(model=ModelConfig(recall_steps=CONVEYOR_RECALL),
                              world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0)),
 }

@@ -74,3 +74,14 @@ def test_the_cli_builds_its_parser_without_torch():
     code = "import sys; from studio.cli import build_parser; build_parser(); assert 'torch' not in sys.modules"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
+
+
+def test_car_racing_starts_with_the_motion_target_and_a_flag_gives_the_papers():
+    def model(env, *extra):
+        args = build_parser().parse_args(["simulate", "--env", env, "--out", "x", *extra])
+        return flags.build(args, flags.MODEL, task_defaults(env).model)
+
+    assert model("carracing").wm_target == "motion"
+    assert model("carracing", "--wm-target", "frame").wm_target == "frame"
+    assert model("pendulum").wm_target == "frame"
+    assert "carracing motion" in _help("simulate")
