@@ -91,9 +91,9 @@ def held_out_losses(network, buffer) -> tuple[float, float]:
     return model, copy
 
 
-def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = "pendulum", part: str = "both") -> dict:
-    """One variant, in this process (the parent starts a process per variant and part): its speed
-    (``part`` 'speed'), its learning ('learn') or both."""
+def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, part: str) -> dict:
+    """One part of one variant, in this process (the parent starts a process per variant and part):
+    its speed (``part`` 'speed': ms per iteration) or its learning ('learn')."""
     from studio.config import ModelConfig
     from studio.model import Network
     from studio.threads import keep_freed_memory
@@ -123,8 +123,7 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = 
         optimizer.step()
         return loss.item()
 
-    result = {"variant": variant}
-    if part in ("speed", "both"):
+    if part == "speed":
         network, optimizer = make()
         batches = [train_buffer.sample(20, 10) for _ in range(16)]
         for batch in batches[:3]:
@@ -133,11 +132,7 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = 
         while time.process_time() - started < seconds:
             iteration(network, optimizer, batches[count % len(batches)])
             count += 1
-        ms = (time.process_time() - started) / count * 1000.0
-        supervised = 20 * (10 if loss_steps == "all" else 1)
-        result.update(ms_per_iteration=ms, sequences_per_second=20 * 1000.0 / ms, supervised_frames_per_second=supervised * 1000.0 / ms)
-    if part == "speed":
-        return result
+        return {"variant": variant, "ms_per_iteration": (time.process_time() - started) / count * 1000.0}
 
     network, optimizer = make()
     train_buffer.rng = np.random.default_rng(7)  # every variant trains on the same sequences
@@ -147,9 +142,8 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str = 
         iteration(network, optimizer, train_buffer.sample(20, 10))
     learn_seconds = time.process_time() - started
     end_loss, _ = held_out_losses(network, test_buffer)
-    result.update(held_out_loss_start=start_loss, held_out_loss=end_loss, copy_loss=copy_loss, learn_seconds=learn_seconds,
-                  loss_drop_per_cpu_second=(start_loss - end_loss) / learn_seconds)
-    return result
+    return {"variant": variant, "held_out_loss_start": start_loss, "held_out_loss": end_loss, "copy_loss": copy_loss,
+            "learn_seconds": learn_seconds, "loss_drop_per_cpu_second": (start_loss - end_loss) / learn_seconds}
 
 
 def main() -> None:
@@ -163,7 +157,7 @@ def main() -> None:
     parser.add_argument("--env", default="pendulum", help="the task whose frames (random smooth actions) train the model")
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
     parser.add_argument("--variant", default=None, help=argparse.SUPPRESS)  # internal: run one variant here
-    parser.add_argument("--part", default="both", choices=("speed", "learn", "both"), help=argparse.SUPPRESS)  # internal
+    parser.add_argument("--part", default="speed", choices=("speed", "learn"), help=argparse.SUPPRESS)  # internal
     args = parser.parse_args()
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
