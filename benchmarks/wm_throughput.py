@@ -12,8 +12,12 @@ same frames of one task (--env; pendulum by default), gathered with smooth rando
     *-all     the loss on every step of each sequence (10x the supervised frames)
     *-encK    the encoder's gradient from the last K frames of each sequence only
               (--wm-encoder-grad-steps K); the earlier frames encoded without one
+    *-tK      20/K sequences of 10+K-1 steps, each predicting its last K frames (--wm-batch 20/K
+              --wm-targets K): as many predictions as 20 x 1, each with at least 10 steps of
+              history, from fewer encoded frames. bf16-enc2-t2 is the default.
 
-Speed: ms per iteration (20 sequences x 10 steps), sequences and supervised frames per second;
+Speed: ms per iteration (20 predictions: 20 sequences x 10 steps, or 10 x 11 with -t2), sequences and
+supervised frames per second;
 the median of --rounds measurements, taken in turn across the variants.
 Learning: --learn-iterations iterations from the same initial weights and the same sampled
 sequences, then the next-frame loss on a held-out episode beside copying the current frame; the
@@ -40,7 +44,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-VARIANTS = ("previous", "fp32", "bf16", "fp32-all", "bf16-all", "fp32-enc1", "fp32-enc2", "fp32-enc3", "bf16-enc1", "bf16-enc2")
+VARIANTS = ("previous", "fp32", "bf16", "fp32-all", "bf16-all", "fp32-enc1", "fp32-enc2", "fp32-enc3", "bf16-enc1", "bf16-enc2",
+            "fp32-enc2-t2", "bf16-enc2-t2", "bf16-enc3-t2", "bf16-enc3-t3")
+
+
+def design(variant: str) -> tuple[int, int, int]:
+    """(sequences, steps per sequence, predictions per sequence) of one variant's iteration."""
+    targets = int(variant.split("-t")[1]) if "-t" in variant else 1
+    return 20 // targets, 10 + targets - 1, targets
 
 
 def collect(env_name: str, steps: int, seed: int):
@@ -91,7 +102,7 @@ def held_out_losses(network, buffer) -> tuple[float, float]:
     return model, copy
 
 
-def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, part: str) -> dict:
+def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, part: str, lr: float = 5e-4) -> dict:
     """One part of one variant, in this process (the parent starts a process per variant and part):
     its speed (``part`` 'speed': ms per iteration) or its learning ('learn')."""
     from studio.config import ModelConfig
@@ -103,21 +114,22 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, p
         keep_freed_memory()
     precision = "bf16" if variant.startswith("bf16") else "fp32"
     loss_steps = "all" if variant.endswith("-all") else "last"
-    encoder_grad_steps = int(variant.split("-enc")[1]) if "-enc" in variant else 0
+    encoder_grad_steps = int(variant.split("-enc")[1].split("-")[0]) if "-enc" in variant else 0
+    sequences, length, targets = design(variant)
     train_buffer, test_buffer = collect(env, 2000, 0), collect(env, 800, 1)
 
     def make():
         torch.manual_seed(0)
         network = Network(ModelConfig(precision=precision), train_buffer.actions.shape[1])
         fused = variant != "previous"
-        return network, torch.optim.Adam(network.world_model_parameters(), lr=5e-4, fused=fused)
+        return network, torch.optim.Adam(network.world_model_parameters(), lr=lr, fused=fused)
 
     def iteration(network, optimizer, batch) -> float:
         if variant == "previous":
             loss = previous_loss(network, batch.frames, batch.actions)
         else:
             with network.training_precision():
-                loss = network.world_model_loss(batch.frames, batch.actions, loss_steps, encoder_grad_steps)
+                loss = network.world_model_loss(batch.frames, batch.actions, loss_steps, encoder_grad_steps, targets=targets)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -125,7 +137,7 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, p
 
     if part == "speed":
         network, optimizer = make()
-        batches = [train_buffer.sample(20, 10) for _ in range(16)]
+        batches = [train_buffer.sample(sequences, length) for _ in range(16)]
         for batch in batches[:3]:
             iteration(network, optimizer, batch)
         count, started = 0, time.process_time()
@@ -139,7 +151,7 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, p
     start_loss, copy_loss = held_out_losses(network, test_buffer)
     started = time.process_time()
     for _ in range(learn_iterations):
-        iteration(network, optimizer, train_buffer.sample(20, 10))
+        iteration(network, optimizer, train_buffer.sample(sequences, length))
     learn_seconds = time.process_time() - started
     end_loss, _ = held_out_losses(network, test_buffer)
     return {"variant": variant, "held_out_loss_start": start_loss, "held_out_loss": end_loss, "copy_loss": copy_loss,
@@ -154,6 +166,7 @@ def main() -> None:
                              "so that a slow spell of a shared machine does not fall on one variant only")
     parser.add_argument("--learn-iterations", type=int, default=300, help="iterations of the learning comparison per variant")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
+    parser.add_argument("--wm-lr", type=float, default=5e-4, help="the world model's Adam learning rate in every variant")
     parser.add_argument("--env", default="pendulum", help="the task whose frames (random smooth actions) train the model")
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
     parser.add_argument("--variant", default=None, help=argparse.SUPPRESS)  # internal: run one variant here
@@ -162,12 +175,13 @@ def main() -> None:
     if args.rounds < 1:
         parser.error(f"--rounds must be >= 1, got {args.rounds}")
     if args.variant is not None:
-        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations, args.env, args.part)))
+        print(json.dumps(run_variant(args.variant, args.seconds, args.learn_iterations, args.env, args.part, args.wm_lr)))
         return
 
     def child(variant: str, part: str) -> dict:
         out = subprocess.run([sys.executable, __file__, "--variant", variant, "--part", part, "--seconds", str(args.seconds),
-                              "--learn-iterations", str(args.learn_iterations), "--env", args.env], capture_output=True, text=True, check=True)
+                              "--learn-iterations", str(args.learn_iterations), "--env", args.env,
+                              "--wm-lr", str(args.wm_lr)], capture_output=True, text=True, check=True)
         result = json.loads(out.stdout.strip().splitlines()[-1])
         print(result, file=sys.stderr)
         return result
@@ -180,14 +194,15 @@ def main() -> None:
     for variant in args.variants:
         result = child(variant, "learn")
         ms = float(np.median(speeds[variant]))
-        supervised = 20 * (10 if variant.endswith("-all") else 1)
-        result.update(ms_per_iteration=ms, ms_per_iteration_rounds=speeds[variant], sequences_per_second=20 * 1000.0 / ms,
+        sequences, _, targets = design(variant)
+        supervised = 20 * 10 if variant.endswith("-all") else sequences * targets
+        result.update(ms_per_iteration=ms, ms_per_iteration_rounds=speeds[variant], sequences_per_second=sequences * 1000.0 / ms,
                       supervised_frames_per_second=supervised * 1000.0 / ms)
         results.append(result)
     base = next((r for r in results if r["variant"] == "previous"), results[0])
     for r in results:
         r["speedup"] = base["ms_per_iteration"] / r["ms_per_iteration"]
-    figures = f"{args.env}: " + "; ".join(
+    figures = f"{args.env}, world-model lr {args.wm_lr:g}: " + "; ".join(
         f"{r['variant']}: {r['ms_per_iteration']:.1f} ms/it ({r['speedup']:.2f}x; rounds "
         f"{'/'.join(f'{ms:.1f}' for ms in r['ms_per_iteration_rounds'])}), {r['sequences_per_second']:.0f} seq/s, "
         f"{r['supervised_frames_per_second']:.0f} supervised frames/s; held-out loss after {args.learn_iterations} it "

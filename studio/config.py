@@ -56,14 +56,18 @@ class LearnerCosts:
     """Recomputing one stored sample's state representation from its raw history."""
     step_ms: float = 5.7
     """Handling one step's record (buffers, bookkeeping, waits for the interpreter beside the UI)."""
-    # How the costs grow with the sequence length tau (class constants, not fields, so the configs
-    # and sweep hashes of runs at the calibrated tau stay as they were). ``calibrated_tau``: the tau
-    # the costs above were measured at.
+    # How the costs grow with the sequence length tau and the batch (class constants, not fields, so
+    # the configs and sweep hashes of runs at the calibrated design stay as they were). The costs above
+    # were measured at ``calibrated_tau``, ``calibrated_batch`` sequences and ``calibrated_targets``.
     calibrated_tau = 10
-    wm_per_step_share = 0.44
-    """Of a world-model iteration at ``calibrated_tau``, the share that grows in proportion to tau (the
-    encodings without a gradient and the LSTM; the decoder, the last frames' encoder passes and Adam
-    do not): 48 ms at tau 10, 112 ms at 40, one thread (BENCHMARKS.md, the orange selector's memory)."""
+    calibrated_batch = 10
+    calibrated_targets = 2
+    wm_per_step_share = 0.31
+    """Of a world-model iteration at the calibrated design, the share that grows with the frames
+    encoded (batch x sequence steps: the encodings without a gradient and the LSTM); the rest (the
+    decoder, the last frames' encoder passes, Adam) grows with the predictions (batch x targets):
+    31 ms at tau 10, 57 ms at tau 40, 40.5 ms for 20 sequences of 10 with 1 prediction each (bf16, one
+    thread, 2026-12-18)."""
     feature_per_step_share = 0.84
     """Of a recomputed feature row at ``calibrated_tau``, the share that grows in proportion to tau
     (1.9 ms at tau 10, 6.5 ms at 40)."""
@@ -74,11 +78,21 @@ class LearnerCosts:
     def _scale(self, share: float, tau: int) -> float:
         return (1.0 - share) + share * tau / self.calibrated_tau
 
-    def wm_ms(self, loss_steps: str, tau: int | None = None, recall: bool = False) -> float:
-        """One world-model iteration on sequences of ``tau`` steps (None: ``calibrated_tau``), with
-        the recall decoder or without."""
-        base = self.wm_iteration_ms if loss_steps == "last" else self.wm_all_steps_ms
-        return base * self._scale(self.wm_per_step_share, tau or self.calibrated_tau) + recall * self.recall_share * self.wm_iteration_ms
+    def wm_ms(self, loss_steps: str, tau: int | None = None, recall: bool = False, *,
+              batch: int | None = None, targets: int | None = None) -> float:
+        """One world-model iteration of ``batch`` sequences (None: ``calibrated_batch``) of ``tau``
+        steps (None: the memoryless autoencoder, whose cost does not depend on tau), each with
+        ``targets`` predictions (the last-step loss; None: ``calibrated_targets``), with the recall
+        decoder or without."""
+        batch, targets = batch or self.calibrated_batch, targets or self.calibrated_targets
+        if loss_steps != "last":
+            return self.wm_all_steps_ms * batch / self.calibrated_batch * self._scale(self.wm_per_step_share, tau or self.calibrated_tau)
+        predictions = batch * targets / (self.calibrated_batch * self.calibrated_targets)
+        if tau is None:
+            return self.wm_iteration_ms * predictions
+        encoded = batch * (tau + targets - 1) / (self.calibrated_batch * (self.calibrated_tau + self.calibrated_targets - 1))
+        share = self.wm_per_step_share
+        return self.wm_iteration_ms * ((1.0 - share) * predictions + share * encoded) + recall * self.recall_share * self.wm_iteration_ms * predictions
 
     def row_ms(self, tau: int | None = None) -> float:
         """Recomputing one stored sample's state representation from a history of ``tau`` steps."""
@@ -204,12 +218,17 @@ class WorldModelConfig:
     """tau: steps per training sequence (sequences never cross an episode boundary), and the history a
     stored correction keeps to recompute its state representation. A task whose policy must remember
     further back than tau steps needs a longer one; the costs grow with it."""
-    batch_sequences: int = 20
-    """Sequences per world-model iteration."""
+    batch_sequences: int = 10
+    """Sequences per world-model iteration (the paper: 20)."""
+    targets_per_sequence: int = 2
+    """With the last-step loss: how many of each sequence's last steps predict their next frame. The
+    sequences are this many steps minus one longer than tau, so that every prediction still sees at
+    least tau steps of history. 10 sequences with 2 predictions each supervise as many frames as the
+    paper's 20 with 1 (--wm-batch 20 --wm-targets 1), while encoding 110 frames rather than 200."""
     learning_rate: float = 5e-4
     """Adam learning rate of the world model."""
     loss_steps: str = "last"
-    """'last': loss on the last step of each sequence (ref); 'all': every step (~2x the compute)."""
+    """'last': loss on the last step(s) of each sequence (the paper); 'all': every step (~2x the compute)."""
     encoder_grad_steps: int = 2
     """With the last-step loss, the encoder learns from the encodings of each sequence's last this
     many frames; the earlier ones are encoded without a gradient (0: from every frame, the paper).
@@ -242,7 +261,9 @@ class WorldModelConfig:
 
     def __post_init__(self) -> None:
         _check(self.sequence_length >= 1, "sequence_length must be >= 1")
-        _check(self.batch_sequences >= 1, "batch_sequences must be >= 1")
+        _check(self.batch_sequences >= 1, f"--wm-batch must be >= 1, got {self.batch_sequences}")
+        _check(self.targets_per_sequence >= 1, f"--wm-targets must be >= 1, got {self.targets_per_sequence}")
+        _check(math.isfinite(self.learning_rate) and self.learning_rate > 0, f"--wm-lr must be > 0, got {self.learning_rate}")
         _check(math.isfinite(self.recall_weight) and self.recall_weight >= 0, f"--recall-weight must be >= 0, got {self.recall_weight}")
         _check(self.loss_steps in WM_LOSSES, "loss_steps must be 'last' or 'all'")
         _check(
@@ -256,8 +277,19 @@ class WorldModelConfig:
             self.schedule in WM_SCHEDULES,
             f"unknown --wm-schedule {self.schedule!r}: choose one of {', '.join(WM_SCHEDULES)}",
         )
-        _check(self.buffer_capacity > self.sequence_length, "buffer_capacity must exceed sequence_length")
+        _check(self.buffer_capacity > self.sampled_length, "buffer_capacity must exceed the training sequences' length")
         _check(self.episode_end_iterations >= 0, f"--wm-episode-end-iterations must be >= 0, got {self.episode_end_iterations}")
+
+    @property
+    def targets(self) -> int:
+        """Predictions per training sequence: ``targets_per_sequence`` with the last-step loss, 1 with
+        'all' (whose every step predicts)."""
+        return self.targets_per_sequence if self.loss_steps == "last" else 1
+
+    @property
+    def sampled_length(self) -> int:
+        """Steps per training sequence: tau, plus one for each prediction after the first."""
+        return self.sequence_length + self.targets - 1
 
 
 @dataclass(frozen=True)

@@ -245,6 +245,9 @@ MODEL = FlagGroup(ModelConfig, (
 ), per_task="model")
 WORLD_MODEL = FlagGroup(WorldModelConfig, (
     Flag("sequence_length", "--tau"),
+    Flag("batch_sequences", "--wm-batch"),
+    Flag("targets_per_sequence", "--wm-targets"),
+    Flag("learning_rate", "--wm-lr"),
     Flag("recall_weight"),
     Flag("updates_per_step", "--wm-updates-per-step"),
     Flag("feature_refresh"),

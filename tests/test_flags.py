@@ -85,3 +85,34 @@ def test_car_racing_starts_with_the_motion_target_and_a_flag_gives_the_papers():
     assert model("carracing", "--wm-target", "frame").wm_target == "frame"
     assert model("pendulum").wm_target == "frame"
     assert "carracing motion" in _help("simulate")
+
+
+def test_the_world_model_iterates_on_ten_sequences_of_two_predictions_and_flags_give_the_papers_twenty():
+    from studio.errors import StudioError
+    from studio.learners.world_model import WorldModelTrainer
+    from studio.model import Network
+
+    def world_model(*extra):
+        args = build_parser().parse_args(["simulate", "--env", "pendulum", "--out", "x", *extra])
+        return flags.build(args, flags.WORLD_MODEL, task_defaults("pendulum").world_model)
+
+    default, paper = world_model(), world_model("--wm-batch", "20", "--wm-targets", "1", "--wm-lr", "5e-4")
+    assert (default.batch_sequences, default.targets, default.sampled_length) == (10, 2, 11)
+    assert (paper.batch_sequences, paper.targets, paper.sampled_length, paper.learning_rate) == (20, 1, 10, 5e-4)
+    assert world_model("--wm-loss", "all").sampled_length == 10  # every step predicts: no longer sequences
+    for bad in (["--wm-targets", "0"], ["--wm-batch", "0"], ["--wm-lr", "-1"]):
+        with pytest.raises(StudioError, match=bad[0]):
+            world_model(*bad)
+
+    import numpy as np
+    import torch
+
+    trainer = WorldModelTrainer(network=Network(ModelConfig(), action_dim=1), config=default, rng=np.random.default_rng(0))
+    seen = []
+    sample = trainer.buffer.sample
+    trainer.buffer.sample = lambda batch, length, **kw: seen.append((batch, length)) or sample(batch, length, **kw)
+    trainer.buffer.start_episode(np.zeros((64, 64), np.float32))
+    for t in range(150):
+        trainer.buffer.add(np.zeros(1, np.float32), np.full((64, 64), t / 150, np.float32))
+    assert trainer.train(2) is not None and seen == [(10, 11), (10, 11)]
+    assert torch.isfinite(torch.tensor(trainer.last_loss))

@@ -210,6 +210,52 @@ def test_with_the_encoder_learning_from_the_last_frame_a_moving_dot_is_learned_a
     assert finals[1] <= 1.25 * finals[0], finals
 
 
+@pytest.mark.parametrize("config", [ModelConfig(), ModelConfig(wm_target="motion"), ModelConfig(recall_steps=3),
+                                    ModelConfig(arch="mless")], ids=["frame", "motion", "recall", "mless"])
+def test_each_of_a_sequences_predictions_is_the_papers_last_step_loss_of_a_shorter_sequence(config):
+    """--wm-targets 2: the prediction at the second-to-last step sees exactly what the paper's
+    last-step loss sees on the sequence one step shorter (the LSTM starts from zero at the same
+    frame), so the loss is the mean of the two."""
+    torch.manual_seed(4)
+    net = Network(config, action_dim=1)
+    frames, actions = torch.rand(5, 12, 64, 64), torch.rand(5, 11, 1) * 2 - 1
+    with torch.no_grad():
+        two = net.world_model_loss(frames, actions, "last", 2, targets=2).item()
+        last = net.world_model_loss(frames, actions, "last", 2).item()
+        shorter = net.world_model_loss(frames[:, :-1], actions[:, :-1], "last", 2).item()
+        three = net.world_model_loss(frames, actions, "last", 2, targets=3).item()
+        shortest = net.world_model_loss(frames[:, :-2], actions[:, :-2], "last", 2).item()
+    assert two == pytest.approx((last + shorter) / 2, rel=1e-5)
+    assert three == pytest.approx((last + shorter + shortest) / 3, rel=1e-5)
+    assert abs(last - shorter) > 1e-6 * last  # the two predictions are of different frames
+    with pytest.raises(ValueError, match="targets"):
+        net.world_model_loss(frames, actions, "last", 2, targets=12)
+
+
+def test_ten_sequences_with_two_predictions_learn_a_moving_dot_as_twenty_with_one_do():
+    """The default iteration (10 sequences, each predicting its last 2 frames) against the paper's
+    (20 sequences, the last frame), as many predictions each: within 30 % after 150 iterations."""
+    test_frames = _moving_dot_batch(np.random.default_rng(99), 16, 7)
+    finals = {}
+    for sequences, targets in ((20, 1), (10, 2)):
+        torch.manual_seed(0)
+        rng = np.random.default_rng(0)
+        net = Network(ModelConfig(), action_dim=1)
+        optimizer = torch.optim.Adam(net.world_model_parameters(), lr=5e-4)
+        with torch.no_grad():
+            initial = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
+        for _ in range(150):
+            frames = _moving_dot_batch(rng, sequences, 6 + targets)
+            loss = net.world_model_loss(frames, torch.zeros(sequences, 5 + targets, 1), "last", 2, targets=targets)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        with torch.no_grad():
+            finals[targets] = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
+    assert finals[2] < 0.5 * initial, (initial, finals)
+    assert finals[2] <= 1.3 * finals[1], finals
+
+
 def _cell_loop_state(net, z, actions, valid):
     """The LSTM stepped cell by cell, the state held at zero through padding (the reference)."""
     inputs = torch.cat([net._action_input(actions), net.fc_obs(z)], dim=2)

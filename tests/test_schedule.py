@@ -58,12 +58,12 @@ def test_a_longer_tau_buys_fewer_world_model_iterations_at_the_calibrated_tau_co
     costs = LearnerCosts()
     assert costs.wm_ms("last", costs.calibrated_tau) == costs.wm_ms("last") == costs.wm_iteration_ms
     assert costs.row_ms(costs.calibrated_tau) == costs.feature_ms
-    assert costs.wm_ms("last", 40) > 2 * costs.wm_iteration_ms and costs.row_ms(40) > 3 * costs.feature_ms
+    assert costs.wm_ms("last", 40) > 1.5 * costs.wm_iteration_ms and costs.row_ms(40) > 3 * costs.feature_ms
     iterations = {}
     for tau in (10, 40):
         budget = LearnerBudget(costs, WorldModelConfig(sequence_length=tau), _dcoach(), enabled=True)
         iterations[tau] = sum(budget.chunk(10, now=float(k)) for k in range(50))
-    assert 0 < iterations[40] < iterations[10] / 2
+    assert 0 < iterations[40] < iterations[10] / 1.5
     mless = make_learner("dcoach", network=Network(ModelConfig(arch="mless"), action_dim=2), dcoach=DCoachConfig(),
                          imitation=ImitationConfig(), history=40, rng=np.random.default_rng(0))
     budget = LearnerBudget(costs, WorldModelConfig(sequence_length=40), mless, enabled=True)
@@ -118,3 +118,15 @@ def test_a_learner_checkpoint_round_trips_without_its_scheduler(tmp_path):
     assert loaded.may_replay() and loaded.buffer.total == 3
     np.testing.assert_array_equal(loaded.buffer.features_at[:3], learner.buffer.features_at[:3])
     assert dataclasses.is_dataclass(LearnerCosts)
+
+
+def test_the_papers_twenty_sequences_of_one_prediction_cost_more_than_the_default_ten_of_two():
+    """As many predictions either way; the paper's design encodes 200 frames, the default 110."""
+    costs = LearnerCosts()
+    assert costs.wm_ms("last", 10, batch=20, targets=1) > 1.2 * costs.wm_ms("last", 10)
+    iterations = {}
+    for batch, targets in ((10, 2), (20, 1)):
+        config = WorldModelConfig(batch_sequences=batch, targets_per_sequence=targets)
+        budget = LearnerBudget(costs, config, _dcoach(), enabled=True)
+        iterations[batch] = sum(budget.chunk(10, now=float(k)) for k in range(50))
+    assert 0 < iterations[20] < iterations[10] / 1.2

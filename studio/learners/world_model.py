@@ -73,12 +73,13 @@ class WorldModelTrainer:
             return None
         losses = []
         for _ in range(iterations):
-            batch = self.buffer.sample(self.config.batch_sequences, self.config.sequence_length, upto=upto, margin=margin)
+            config = self.config
+            batch = self.buffer.sample(config.batch_sequences, config.sampled_length, upto=upto, margin=margin)
             if batch is None:
                 break
             with self.network.training_precision():
-                loss = self.network.world_model_loss(batch.frames, batch.actions, self.config.loss_steps,
-                                                     self.config.encoder_grad_steps, self.config.recall_weight)
+                loss = self.network.world_model_loss(batch.frames, batch.actions, config.loss_steps, config.encoder_grad_steps,
+                                                     config.recall_weight, config.targets)
             if between is not None:
                 between()
             self.optimizer.zero_grad(set_to_none=True)

@@ -413,37 +413,43 @@ class Network(nn.Module):
         return torch.cat([early, self._encode_sequence(frames[:, early_steps:])], dim=1)
 
     def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last",
-                         encoder_grad_steps: int = 0, recall_weight: float = 1.0) -> torch.Tensor:
+                         encoder_grad_steps: int = 0, recall_weight: float = 1.0, targets: int = 1) -> torch.Tensor:
         """MSE of the predicted next frames, plus (with ``recall_steps``) ``recall_weight`` times the
-        MSE of the frame recalled at each sequence's last step.
+        MSE of the frame recalled at each supervised step.
 
         Args:
             frames: (B, T+1, 64, 64) o_0..o_T from one episode. actions: (B, T, A) a_0..a_{T-1}.
-            loss_steps: 'last' (predict o_T only) or 'all' (predict o_1..o_T).
+            loss_steps: 'last' (predict the last ``targets`` frames) or 'all' (predict o_1..o_T).
             encoder_grad_steps: with 'last', the encoder learns from the encodings of the last this
                 many frames only; the earlier ones are encoded without a gradient (0: from all).
                 Everything after the encoder still learns from the whole sequence.
             recall_weight: the recall term's weight beside the next frame's (``recall_steps`` > 0).
+            targets: with 'last', predict o_{T-targets+1}..o_T, each from the LSTM's state over every
+                step before it, so that one encoded sequence supervises several steps (1: o_T only,
+                the paper's loss). The memoryless autoencoder reconstructs the last ``targets`` frames.
         """
+        steps = frames.shape[1] - 1
+        if loss_steps == "last" and not 1 <= targets <= steps:
+            raise ValueError(f"targets must be between 1 and the sequence's {steps} steps, got {targets}")
         if not self.recurrent:  # memoryless autoencoder: reconstruct the frames themselves
-            target = frames[:, -1] if loss_steps == "last" else frames.reshape(-1, *frames.shape[2:])
+            target = frames[:, -targets:] if loss_steps == "last" else frames
+            target = target.reshape(-1, *frames.shape[2:])
             return torch.mean((self.decoder(self.fc_state(self.encoder(target))) - target) ** 2)
         z = self._encode_truncated(frames[:, :-1], encoder_grad_steps if loss_steps == "last" else 0)
         hs, _ = self._hidden_sequence(z, actions)
-        if loss_steps == "last":
-            s, current, target = self.represent(z[:, -1], hs[:, -1]), frames[:, -2], frames[:, -1]
-            last = s
-        else:
-            s = self.represent(z.reshape(-1, ENCODING), hs.reshape(-1, hs.shape[2]))
-            current = frames[:, :-1].reshape(-1, *frames.shape[2:])
-            target = frames[:, 1:].reshape(-1, *frames.shape[2:])
-            last = s.view(z.shape[0], z.shape[1], -1)[:, -1]
+        supervised = targets if loss_steps == "last" else steps  # the last this many steps predict their next frame
+        s = self.represent(z[:, -supervised:].reshape(-1, ENCODING), hs[:, -supervised:].reshape(-1, hs.shape[2]))
+        current = frames[:, -supervised - 1:-1].reshape(-1, *frames.shape[2:])
+        target = frames[:, -supervised:].reshape(-1, *frames.shape[2:])
         loss = torch.mean((self.decoder(s, current) - target) ** 2)
-        if getattr(self, "recall_steps", 0):  # at the last step: the frame recall_steps before the current one
-            if frames.shape[1] < self.recall_steps + 2:
-                raise ValueError(f"recalling {self.recall_steps} steps back needs sequences longer than that "
-                                 f"(got {frames.shape[1] - 1} steps)")
-            loss = loss + recall_weight * torch.mean((self.recall(last) - frames[:, -2 - self.recall_steps]) ** 2)
+        if getattr(self, "recall_steps", 0):  # the frame recall_steps before each supervised step's current one
+            recalled = targets if loss_steps == "last" else 1
+            if steps < recalled + self.recall_steps:
+                raise ValueError(f"recalling {self.recall_steps} steps back at the last {recalled} steps needs sequences "
+                                 f"longer than that (at least {recalled + self.recall_steps} steps, got {steps})")
+            states = s.view(frames.shape[0], supervised, -1)[:, -recalled:].reshape(-1, s.shape[1])
+            remembered = frames[:, steps - recalled - self.recall_steps:steps - self.recall_steps]
+            loss = loss + recall_weight * torch.mean((self.recall(states) - remembered.reshape(-1, *frames.shape[2:])) ** 2)
         return loss
 
     def window_state(self, frames: torch.Tensor, actions: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, LSTMState]:

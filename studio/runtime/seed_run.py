@@ -150,7 +150,8 @@ class LearnerBudget:
         self.ms += earned - policy
         if self.enabled and self.wm_config.schedule == "continuous":
             wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self._tau,
-                                     recall=getattr(self.learner.network, "recall_steps", 0) > 0)
+                                     recall=getattr(self.learner.network, "recall_steps", 0) > 0,
+                                     batch=self.wm_config.batch_sequences, targets=self.wm_config.targets)
             whole = max(0, int(self.ms // wm_ms))
             self.ms -= whole * wm_ms
         else:
