@@ -40,21 +40,21 @@ IMITATION_LOSSES = ("action", "preactivation")
 @dataclass(frozen=True)
 class LearnerCosts:
     """The learner budget `studio simulate` models (milliseconds of one core), calibrated from
-    `benchmarks/realtime.py --json` with the page open and a key held 0.5 s in every 2 s (2026-12-16,
-    a 2-core AMD EPYC without native bfloat16, so float32; BENCHMARKS.md shows the arithmetic)."""
+    `benchmarks/realtime.py --json` with the page open and a key held 0.5 s in every 2 s (2026-12-18,
+    a 2-core Intel Xeon with AMX, so bfloat16; BENCHMARKS.md shows the arithmetic)."""
 
-    ms_per_step: float = 48.3
+    ms_per_step: float = 47.6
     """Learner time per control step that studio serve's learner thread gets while a person teaches."""
-    wm_iteration_ms: float = 51.4
-    """One world-model iteration (20 sequences x 10 steps, last-step loss, the encoder learning
-    from the last 2 frames)."""
-    wm_all_steps_ms: float = 182.0
-    """One world-model iteration with the loss on every step (--wm-loss all)."""
-    policy_update_ms: float = 4.1
+    wm_iteration_ms: float = 43.9
+    """One world-model iteration (10 sequences of 11 steps, each predicting its last 2 frames, the
+    encoder learning from the last 2 frames)."""
+    wm_all_steps_ms: float = 93.5
+    """One world-model iteration of 10 sequences with the loss on every step (--wm-loss all)."""
+    policy_update_ms: float = 5.65
     """One policy update on cached features (a correction's own update or a replay mini-batch)."""
-    feature_ms: float = 1.05
+    feature_ms: float = 1.45
     """Recomputing one stored sample's state representation from its raw history."""
-    step_ms: float = 5.7
+    step_ms: float = 7.85
     """Handling one step's record (buffers, bookkeeping, waits for the interpreter beside the UI)."""
     # How the costs grow with the sequence length tau and the batch (class constants, not fields, so
     # the configs and sweep hashes of runs at the calibrated design stay as they were). The costs above
@@ -71,9 +71,9 @@ class LearnerCosts:
     feature_per_step_share = 0.84
     """Of a recomputed feature row at ``calibrated_tau``, the share that grows in proportion to tau
     (1.9 ms at tau 10, 6.5 ms at 40)."""
-    recall_share = 0.2
-    """What the recall decoder (--recall-steps) adds to an iteration, as a share of one at
-    ``calibrated_tau`` (9.4 ms against 45 ms)."""
+    recall_share = 0.3
+    """What the recall decoder (--recall-steps) adds to an iteration, as a share of one at the
+    calibrated design (about 9.4 ms for 20 predictions, against 31 ms alone)."""
 
     def _scale(self, share: float, tau: int) -> float:
         return (1.0 - share) + share * tau / self.calibrated_tau
