@@ -159,6 +159,11 @@ def main() -> None:
     evaluation = evaluate_checkpoint(folder, args.env, args.method, args.eval_episodes)
     step_count = max(1, before_stop.get("step", args.steps))
     learner = before_stop.get("learner") or {}
+    # the learner's time split over the taught steps, from its own timers (as realtime.py reports it)
+    spent = {part: ((learner.get("seconds") or {}).get(part) or 0.0) - (((first.get("learner") or {}).get("seconds") or {}).get(part) or 0.0)
+             for part in ("world_model", "policy", "publish", "idle")}
+    total = sum(spent.values())
+    learner_split = {part: seconds / total for part, seconds in spent.items()} if total > 0 else None
     summary = {
         "env": args.env, "method": args.method, "arch": "full", "seeds": [args.seed], "steps": step_count,
         "oracle_return": evaluation["oracle_return"], "random_return": evaluation["random_return"],
@@ -169,7 +174,8 @@ def main() -> None:
         "eval_returns": evaluation["returns"], "feedback_steps_mean": evaluation["feedback_steps"],
         "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
         "policy_updates_per_step": evaluation["policy_updates"] / step_count,
-        "dropped_replays": learner.get("dropped_replays"), "taught_seconds": taught_seconds,
+        "dropped_replays": learner.get("dropped_replays"), "learner_split": learner_split,
+        "features_computed_per_step": (learner.get("features_computed") or 0) / step_count, "taught_seconds": taught_seconds,
         "shutdown_seconds": shutdown_seconds, "steps_recorded": steps_recorded,
         "steps_at_stop": before_stop.get("step"), "session_status": metadata.get("status"),
         "checkpoint_step": evaluation["checkpoint_step"], "browser": not args.no_browser, "session": str(folder),
@@ -188,7 +194,10 @@ def main() -> None:
     text = (f"{step_count} real-time steps ({taught_seconds:.0f} s, page {'open' if not args.no_browser else 'closed'}): "
             f"normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}); "
             f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step, "
-            f"{evaluation['feedback_steps']} corrected steps; SIGTERM -> exit {shutdown_seconds:.1f} s, "
+            f"{evaluation['feedback_steps']} corrected steps"
+            + ("; learner time world model/policy/publish/idle "
+               + "/".join(f"{100 * learner_split[part]:.0f}" for part in learner_split) + " %" if learner_split else "")
+            + f"; SIGTERM -> exit {shutdown_seconds:.1f} s, "
             f"{steps_recorded} steps recorded of {before_stop.get('step')}, status {metadata.get('status')}")
     if "simulate" in summary:
         text += (f"; studio simulate, same seed and steps: {summary['simulate']['final_normalized_mean']:.3f} "
