@@ -160,8 +160,10 @@ def main() -> None:
     step_count = max(1, before_stop.get("step", args.steps))
     learner = before_stop.get("learner") or {}
     # the learner's time split over the taught steps, from its own timers (as realtime.py reports it)
-    spent = {part: ((learner.get("seconds") or {}).get(part) or 0.0) - (((first.get("learner") or {}).get("seconds") or {}).get(part) or 0.0)
-             for part in ("world_model", "policy", "publish", "idle")}
+    from realtime import LEARNER_PARTS, difference, dig
+
+    spent = {part: difference(dig(before_stop, "learner", "seconds", part), dig(first, "learner", "seconds", part)) or 0.0
+             for part in LEARNER_PARTS}
     total = sum(spent.values())
     learner_split = {part: seconds / total for part, seconds in spent.items()} if total > 0 else None
     summary = {

@@ -187,27 +187,33 @@ def test_the_encoder_learns_from_the_last_frames_only_and_the_rest_from_all():
     assert differ > 1e-4 * sum(float(torch.linalg.vector_norm(all_steps[n])) for n in encoder)
 
 
+def _learn_moving_dots(sequences: int, grad_steps: int, targets: int = 1) -> tuple[float, float]:
+    """150 iterations on moving-dot sequences (each with 5 steps of history before its first
+    prediction) from the same initial weights; the held-out loss (16 sequences) before and after."""
+    test_frames = _moving_dot_batch(np.random.default_rng(99), 16, 7)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    net = Network(ModelConfig(), action_dim=1)
+    optimizer = torch.optim.Adam(net.world_model_parameters(), lr=5e-4)
+    with torch.no_grad():
+        initial = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
+    for _ in range(150):
+        frames = _moving_dot_batch(rng, sequences, 6 + targets)
+        loss = net.world_model_loss(frames, torch.zeros(sequences, 5 + targets, 1), "last", grad_steps, targets=targets)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        return initial, net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
+
+
 def test_with_the_encoder_learning_from_the_last_frame_a_moving_dot_is_learned_as_well():
     """Which way the dot moves shows only across frames. With the encoder's gradient from the last
     frame alone, 150 iterations lower the loss as far as with it from every frame (within 25 %)."""
-    test_frames = _moving_dot_batch(np.random.default_rng(99), 16, 7)
-    finals = {}
-    for grad_steps in (0, 1):
-        torch.manual_seed(0)
-        rng = np.random.default_rng(0)
-        net = Network(ModelConfig(), action_dim=1)
-        optimizer = torch.optim.Adam(net.world_model_parameters(), lr=5e-4)
-        with torch.no_grad():
-            initial = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
-        for _ in range(150):
-            loss = net.world_model_loss(_moving_dot_batch(rng, 16, 7), torch.zeros(16, 6, 1), "last", grad_steps)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        with torch.no_grad():
-            finals[grad_steps] = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
-    assert finals[1] < 0.5 * initial, (initial, finals)
-    assert finals[1] <= 1.25 * finals[0], finals
+    initial, every_frame = _learn_moving_dots(16, 0)
+    _, last_frame = _learn_moving_dots(16, 1)
+    assert last_frame < 0.5 * initial, (initial, last_frame)
+    assert last_frame <= 1.25 * every_frame, (every_frame, last_frame)
 
 
 @pytest.mark.parametrize("config", [ModelConfig(), ModelConfig(wm_target="motion"), ModelConfig(recall_steps=3),
@@ -235,25 +241,10 @@ def test_each_of_a_sequences_predictions_is_the_papers_last_step_loss_of_a_short
 def test_ten_sequences_with_two_predictions_learn_a_moving_dot_as_twenty_with_one_do():
     """The default iteration (10 sequences, each predicting its last 2 frames) against the paper's
     (20 sequences, the last frame), as many predictions each: within 30 % after 150 iterations."""
-    test_frames = _moving_dot_batch(np.random.default_rng(99), 16, 7)
-    finals = {}
-    for sequences, targets in ((20, 1), (10, 2)):
-        torch.manual_seed(0)
-        rng = np.random.default_rng(0)
-        net = Network(ModelConfig(), action_dim=1)
-        optimizer = torch.optim.Adam(net.world_model_parameters(), lr=5e-4)
-        with torch.no_grad():
-            initial = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
-        for _ in range(150):
-            frames = _moving_dot_batch(rng, sequences, 6 + targets)
-            loss = net.world_model_loss(frames, torch.zeros(sequences, 5 + targets, 1), "last", 2, targets=targets)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-        with torch.no_grad():
-            finals[targets] = net.world_model_loss(test_frames, torch.zeros(16, 6, 1)).item()
-    assert finals[2] < 0.5 * initial, (initial, finals)
-    assert finals[2] <= 1.3 * finals[1], finals
+    initial, paper = _learn_moving_dots(20, 2)
+    _, default = _learn_moving_dots(10, 2, targets=2)
+    assert default < 0.5 * initial, (initial, default)
+    assert default <= 1.3 * paper, (paper, default)
 
 
 def _cell_loop_state(net, z, actions, valid):

@@ -71,9 +71,8 @@ class WorldModelTrainer:
         """
         if not self.ready(upto):
             return None
-        losses = []
+        losses, config = [], self.config
         for _ in range(iterations):
-            config = self.config
             batch = self.buffer.sample(config.batch_sequences, config.sampled_length, upto=upto, margin=margin)
             if batch is None:
                 break
