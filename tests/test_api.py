@@ -6,6 +6,7 @@ import logging
 import time
 import urllib.request
 
+import numpy as np
 import pytest
 from helpers import free_port
 from websockets.exceptions import ConnectionClosed
@@ -171,9 +172,69 @@ def test_the_openapi_description_lists_every_path_and_the_websockets():
     assert set(spec["paths"]) == {"/api/status", "/api/study", "/api/study/answer", "/api/study/pause", "/api/sessions",
                                   "/api/sessions/{session_id}", "/api/sessions/{session_id}/files/{name}"}
     description = spec["info"]["description"]
-    for part in ("/ws/teacher", "/ws/browser", '"type": "feedback"', '"type": "action"', '"type": "none"', "hello",
+    for part in ("/ws/teacher", "/ws/browser", "/ws/frames", '"type": "feedback"', '"type": "action"', '"type": "none"', "hello",
                  "episode", "evaluation", '"type": "controls"', '"type": "press"|"release"', "erred", "--token"):
         assert part in description, part
+
+
+def test_the_frames_socket_streams_each_steps_frames_newest_first(server):
+    """/ws/frames sends one binary packet per step: the scene as JPEG, the input and the prediction as
+    the network's own gray pixels; steps only go forward."""
+    from studio.ui.frames import decode_frames
+
+    with connect(f"ws://127.0.0.1:{server.api_port}/ws/frames", open_timeout=10) as ws:
+        steps = []
+        for _ in range(8):
+            packet = ws.recv(timeout=10)
+            assert isinstance(packet, bytes)
+            header, images = decode_frames(packet)
+            steps.append(header["step"])
+            assert images["scene"].ndim == 3 and images["scene"].shape[2] == 3 and max(images["scene"].shape[:2]) == 256
+            assert images["input"].shape == (64, 64) and images["input"].dtype == np.uint8
+            if "predicted" in images:
+                assert images["predicted"].shape == (64, 64)
+        ws.send("anything")  # ignored: the socket goes on
+        assert decode_frames(ws.recv(timeout=10))[0]["step"] > steps[-1]
+    assert steps == sorted(steps) and len(set(steps)) == len(steps) and steps[-1] > steps[0]
+
+
+def test_frames_encode_and_decode_exactly_and_the_hub_keeps_only_the_newest():
+    import asyncio
+
+    from studio.envs import to_uint8
+    from studio.ui.frames import FrameHub, decode_frames, encode_frames
+
+    rng = np.random.default_rng(0)
+    obs = rng.random((64, 64), np.float32)
+    scene = np.full((120, 256, 3), (200, 40, 10), np.uint8)
+    header, images = decode_frames(encode_frames(7, scene, obs, None))
+    assert header["step"] == 7 and [p["slot"] for p in header["parts"]] == ["scene", "input"]
+    np.testing.assert_array_equal(images["input"], to_uint8(obs))
+    assert images["scene"].shape == scene.shape and np.abs(images["scene"].astype(int) - scene).max() < 8
+
+    hub = FrameHub()
+
+    async def scenario():
+        assert await hub.next(0, timeout=0.05) is None  # nothing yet
+        waiting = asyncio.ensure_future(hub.next(0, timeout=5))
+        await asyncio.sleep(0.01)
+        await asyncio.to_thread(hub.publish, b"one")  # from another thread, as the UI publisher does
+        assert await waiting == (1, b"one")
+        hub.publish(b"two")
+        hub.publish(b"three")
+        assert await hub.next(1, timeout=1) == (3, b"three")  # a slow reader skips to the newest
+
+    asyncio.run(scenario())
+
+
+def test_a_server_without_the_browser_ui_says_it_has_no_frames(tmp_path):
+    config = serve_config(sessions_dir=str(tmp_path / "sessions"), episode_steps=50)
+    with StudioServer(config, port=free_port(), api_port=free_port(), browser_ui=False) as headless:
+        with connect(f"ws://127.0.0.1:{headless.api_port}/ws/frames", open_timeout=10) as ws:
+            assert "no browser UI" in json.loads(ws.recv(timeout=10))["message"]
+            with pytest.raises(ConnectionClosed) as closed:
+                ws.recv(timeout=10)
+            assert closed.value.rcvd.code == 1003
 
 
 def test_a_bad_client_id_is_refused(server):
@@ -285,6 +346,11 @@ def test_with_a_token_the_websocket_is_refused_without_it(guarded):
             pass
     with connect(f"ws://127.0.0.1:{guarded.api_port}/ws/browser?client=tab-x&token={TOKEN}", open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "controls"
+    with pytest.raises(InvalidStatus):
+        with connect(f"ws://127.0.0.1:{guarded.api_port}/ws/frames", open_timeout=10):
+            pass
+    with connect(f"ws://127.0.0.1:{guarded.api_port}/ws/frames?token={TOKEN}", open_timeout=10) as ws:
+        assert isinstance(ws.recv(timeout=10), bytes)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -7,6 +7,7 @@
 | ``study`` | ``GET /api/study``, ``POST /api/study/answer``, ``POST /api/study/pause`` |
 | ``teacher_socket`` | ``WS /ws/teacher`` (scripted teachers) |
 | ``browser_socket`` | ``WS /ws/browser`` (the page script's keys and buttons) |
+| ``frames_socket`` | ``WS /ws/frames`` (the live frames the page draws) |
 
 Every client message is checked in ``validation``; the token in ``access``; uvicorn and the
 logging in ``server``. The routers read what they serve from ``app.state``: ``studio`` (the
@@ -22,11 +23,12 @@ from fastapi import FastAPI, Request
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 
-from studio.api import browser_socket, sessions, status, study, teacher_socket
+from studio.api import browser_socket, frames_socket, sessions, status, study, teacher_socket
 from studio.api.access import token_matches
 from studio.api.protocol import DESCRIPTION
 
-ROUTERS = (status.router, study.router, sessions.router, teacher_socket.router, browser_socket.router)
+ROUTERS = (status.router, study.router, sessions.router, teacher_socket.router, browser_socket.router,
+           frames_socket.router)
 
 
 def create_app(studio, token: str | None = None, page_origins: list[str] | None = None) -> FastAPI:

@@ -72,4 +72,10 @@ Browser -> server (at most {MAX_BROWSER_MESSAGE} characters): `{{"type": "press"
 Server -> browser: `{{"type": "controls", "keys": {{KEY: label}}, "buttons": {{label: KEY}}, "method": ...}}` on
 connecting and again whenever a new session changes them, and `error`. A held key gives feedback every step until
 its release; a closed connection releases everything that tab held.
+
+**`WS /ws/frames[?token=TOKEN]`**: the live frames the page draws (server -> browser only; what the client
+sends is ignored). Each message is binary, one step's frames: a 4-byte big-endian header length, the header
+(JSON `{{"step": N, "parts": [{{"slot": "scene"|"input"|"predicted", "format": "jpeg"|"gray", "width": W,
+"height": H, "bytes": B}}, ...]}}`), then each part's bytes in that order (`gray`: W x H raw 8-bit pixels). Only
+the newest step's frames are sent, so a slow tab skips frames. A server without the browser UI closes it (1003).
 """

@@ -13,9 +13,10 @@ viser's camera. UI callbacks only flip flags or write to the channel (O(1)). Wha
 buttons are, and what they mean, is the session's (``session.controls``); the page script gets
 them from the API, which asks the session too.
 
-In the env step -> browser frame flow this is the last hop before viser: the UI publisher thread
-waits for the session's ``view_changed``, then sends the View's three images, the status line and
-the curves.
+In the env step -> browser frame flow this is the last hop before the page: the UI publisher thread
+waits for the session's ``view_changed``, encodes the View's three frames into one packet for the
+API's ``WS /ws/frames`` (``studio.ui.frames``: the page draws them into canvases, far cheaper for the
+browser than viser images), and sends the status line and the curves through viser.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ import viser.uplot
 from viser import _messages
 
 from studio.config import SERVE_METHODS, ServeConfig
-from studio.envs import TASKS, to_uint8
+from studio.envs import TASKS
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
+from studio.ui.frames import FrameHub, encode_frames
 from studio.ui.plots import NOT_TIME, uplot_scales
 
 SCENE_LABEL = "Scene (what you see)"
@@ -61,16 +63,6 @@ REFERENCE_NICE = 19  # the reference lines are worked out at the lowest priority
 def web_asset(name: str) -> str:
     """A file of the package's web_assets (installed with the wheel, or the checkout's)."""
     return resources.files("studio").joinpath("web_assets", name).read_text(encoding="utf-8")
-
-
-def _gray(frame: np.ndarray) -> np.ndarray:
-    """A 64x64 float frame as a grayscale RGB image, exactly the network's pixels.
-
-    Sent as a 64x64 PNG (lossless, ~3 KB) and upscaled by the browser with pixelated rendering
-    (web_assets/studio.css): a fraction of the encoding, bytes and decoding of a big JPEG.
-    """
-    gray = to_uint8(frame)
-    return np.repeat(gray[:, :, None], 3, axis=2)
 
 
 def _fit(frame: np.ndarray, side: int = IMAGE_SIDE) -> np.ndarray:
@@ -104,6 +96,7 @@ class StudioApp:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
                                         titlebar_content=None)
+        self.frames = FrameHub()  # the live frames, read by the API's WS /ws/frames
         self.session: Session | None = None if study is not None else session_factory(config)
         self._switching = threading.Lock()
         self._stop = threading.Event()
@@ -130,12 +123,6 @@ class StudioApp:
         self.banner = gui.add_markdown("", visible=False)
         self.learned = gui.add_markdown("", visible=False)  # "it has learned" (studio.runtime.milestones)
         self.status = gui.add_markdown("starting ...")
-        # the page script shows these three large, side by side, left of the panel
-        blank = np.zeros((IMAGE_SIDE, IMAGE_SIDE, 3), np.uint8)
-        self.scene_image = gui.add_image(blank, label=SCENE_LABEL, format="jpeg", jpeg_quality=75)
-        small = np.zeros((64, 64, 3), np.uint8)
-        self.input_image = gui.add_image(small, label=INPUT_LABEL, format="png")
-        self.predicted_image = gui.add_image(small, label=PREDICTED_LABEL, format="png")
         with gui.add_folder("Teach"):
             self.help = gui.add_markdown("")
             # stages (studio.envs.stages): shown only for a session that has them
@@ -251,11 +238,7 @@ class StudioApp:
             try:
                 if view.step != last_step:
                     last_step = view.step
-                    with self.server.atomic():
-                        self.scene_image.image = _fit(view.scene)
-                        self.input_image.image = _gray(view.obs)
-                        if view.predicted is not None:
-                            self.predicted_image.image = _gray(view.predicted)
+                    self.frames.publish(encode_frames(view.step, _fit(view.scene), view.obs, view.predicted))
                 if started - last_status >= STATUS_SECONDS:
                     last_status = started
                     self._publish_status(session, view)

@@ -3,8 +3,9 @@
 //    websocket, stamped with the browser's event time, so a held key corrects every step until
 //    it is released. Arrow keys are swallowed here so that they never move viser's 3D camera.
 // 2. Layout: the three frames (scene, input, prediction) shown large, side by side, in the
-//    otherwise empty 3D area, mirrored from viser's own image elements; below them the live
-//    curves, copied from viser's uPlot canvases in the panel.
+//    otherwise empty 3D area, drawn into canvases from the API's /ws/frames websocket (one
+//    binary packet per step; far cheaper for the browser than viser images); below them the
+//    live curves, copied from viser's uPlot canvases in the panel.
 (function () {
   if (window.__studio) return;
   const CONFIG = __STUDIO_CONFIG__;
@@ -92,14 +93,17 @@
   const slots = {};
   for (const [label, slot] of Object.entries(CONFIG.images)) {
     const figure = document.createElement("figure");
-    const img = document.createElement("img");
-    img.id = "studio-" + slot;
-    img.alt = label;
+    const canvas = document.createElement("canvas");
+    canvas.id = "studio-" + slot;
+    canvas.className = "studio-frame";
+    canvas.setAttribute("role", "img");
+    canvas.setAttribute("aria-label", label);
+    canvas.width = canvas.height = 64;
     const caption = document.createElement("figcaption");
     caption.textContent = label;
-    figure.append(img, caption);
+    figure.append(canvas, caption);
     stage.appendChild(figure);
-    slots[label] = img;
+    slots[slot] = canvas;
     studio.frames[slot] = 0;
   }
   const badge = document.createElement("div");
@@ -145,19 +149,66 @@
     reopen.addEventListener("click", () => { guide.hidden = false; });
     stage.appendChild(reopen);
   }
-  function mirror() {
-    for (const img of document.querySelectorAll("img")) {
-      if (img.closest("#studio-stage")) continue;
-      const box = img.parentElement && img.parentElement.parentElement;
-      const label = box && box.firstElementChild && box.firstElementChild.textContent;
-      const target = label && slots[label];
-      if (!target) continue;
-      box.classList.add("studio-mirrored");
-      if (target.src !== img.src) {
-        target.src = img.src;
-        studio.frames[CONFIG.images[label]] += 1;
+  // -- the live frames: one binary packet per step from /ws/frames (studio.api.protocol) ------
+  const decoding = {};  // slot -> a JPEG decode is running
+  const waiting = {};  // slot -> the newest JPEG that came in meanwhile: drawn next, older ones are skipped
+  function drawGray(canvas, bytes, width, height) {
+    if (canvas.width !== width || canvas.height !== height) { canvas.width = width; canvas.height = height; }
+    const context = canvas.getContext("2d");
+    const image = context.createImageData(width, height);
+    const rgba = image.data;
+    for (let i = 0, j = 0; i < bytes.length; i += 1, j += 4) {
+      rgba[j] = rgba[j + 1] = rgba[j + 2] = bytes[i];
+      rgba[j + 3] = 255;
+    }
+    context.putImageData(image, 0, 0);
+  }
+  async function drawJpeg(canvas, bytes, width, height) {
+    const bitmap = await createImageBitmap(new Blob([bytes], { type: "image/jpeg" }));
+    if (canvas.width !== width || canvas.height !== height) { canvas.width = width; canvas.height = height; }
+    canvas.getContext("2d").drawImage(bitmap, 0, 0);
+    bitmap.close();
+  }
+  function decodeJpeg(slot, canvas, bytes, width, height) {
+    if (decoding[slot]) {
+      waiting[slot] = [canvas, bytes, width, height];
+      return;
+    }
+    decoding[slot] = true;
+    drawJpeg(canvas, bytes, width, height)
+      .then(() => { studio.frames[slot] += 1; })
+      .catch(() => { /* a frame that does not decode: the next one will */ })
+      .finally(() => {
+        decoding[slot] = false;
+        const next = waiting[slot];
+        delete waiting[slot];
+        if (next) decodeJpeg(slot, ...next);
+      });
+  }
+  function showFrames(buffer) {
+    const length = new DataView(buffer).getUint32(0);
+    const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 4, length)));
+    let at = 4 + length;
+    for (const part of header.parts) {
+      const bytes = new Uint8Array(buffer, at, part.bytes);
+      at += part.bytes;
+      const canvas = slots[part.slot];
+      if (!canvas) continue;
+      if (part.format === "gray") {
+        drawGray(canvas, bytes, part.width, part.height);
+        studio.frames[part.slot] += 1;
+      } else {
+        decodeJpeg(part.slot, canvas, bytes, part.width, part.height);
       }
     }
+    studio.step = header.step;
+  }
+  function connectFrames() {
+    const token = CONFIG.apiToken ? `?token=${encodeURIComponent(CONFIG.apiToken)}` : "";
+    const frames = new WebSocket(`ws://${location.hostname}:${CONFIG.apiPort}/ws/frames${token}`);
+    frames.binaryType = "arraybuffer";
+    frames.onmessage = (event) => { if (event.data instanceof ArrayBuffer) showFrames(event.data); };
+    frames.onclose = (event) => { if (event.code !== 1003) setTimeout(connectFrames, 1000); };
   }
   // the curves: viser's uPlot canvases (in the panel) copied twice a second into the stage
   const curves = document.createElement("div");
@@ -192,8 +243,8 @@
     }
   }
   setInterval(mirrorCurves, 500);
-  new MutationObserver(mirror).observe(document.body, { subtree: true, childList: true, attributes: true, attributeFilter: ["src"] });
   connect();
+  connectFrames();
 
   // -- a user study: the protocol's steps over the studio (studio serve --study) -------------
   if (!CONFIG.study) return;

@@ -27,14 +27,9 @@ def _image_pixels(selector, rgb, tolerance):
     (the frames' counterpart of test_studio's curve-pixel count)."""
     r, g, b = rgb
     return f"""() => {{
-      const img = document.querySelector('{selector}');
-      if (!img || !img.complete || !img.naturalWidth) return 0;
-      const canvas = document.createElement('canvas');
-      canvas.width = img.naturalWidth;
-      canvas.height = img.naturalHeight;
-      const context = canvas.getContext('2d');
-      context.drawImage(img, 0, 0);
-      const pixels = context.getImageData(0, 0, canvas.width, canvas.height).data;
+      const canvas = document.querySelector('{selector}');
+      if (!canvas || !canvas.width) return 0;
+      const pixels = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
       let count = 0;
       for (let i = 0; i < pixels.length; i += 4)
         if (Math.abs(pixels[i] - {r}) < {tolerance} && Math.abs(pixels[i + 1] - {g}) < {tolerance}

@@ -6,6 +6,9 @@ import time
 import numpy as np
 from helpers import wait_until
 
+from studio.envs import to_uint8
+from studio.ui.app import _fit
+
 
 def _steps_with_feedback(session, since_step):
     return [(step, h.tolist()) for step, h, _ in list(session.learner.received) if step > since_step]
@@ -36,6 +39,32 @@ def _pixels_of(title, rgb, tolerance):
     }}"""
 
 
+_CANVAS_PIXELS = "Array.from(document.querySelector('#studio-{slot}').getContext('2d').getImageData(0, 0, 64, 64).data)"
+
+
+def test_the_page_draws_the_networks_own_pixels(make_server, open_page):
+    """The input and predicted frames arrive over /ws/frames as raw gray pixels: paused, the page's
+    canvases hold exactly the session's last View, and the scene is the env's picture."""
+    server = make_server()
+    page = open_page(server)
+    session = server.session
+    assert wait_until(lambda: session.view.predicted is not None and page.evaluate("window.__studio.frames.predicted") > 3, 15)
+    session.set_running(False)
+    assert wait_until(lambda: page.evaluate("window.__studio.step") == session.view.step, 5)
+    time.sleep(0.3)  # the scene's JPEG decodes asynchronously
+    view = session.view
+    for slot, frame in (("input", view.obs), ("predicted", view.predicted)):
+        rgba = np.array(page.evaluate(_CANVAS_PIXELS.format(slot=slot)), np.uint8).reshape(64, 64, 4)
+        np.testing.assert_array_equal(rgba[..., 0], to_uint8(frame))
+        assert (rgba[..., 1] == rgba[..., 0]).all() and (rgba[..., 3] == 255).all()
+    expected = _fit(view.scene).astype(np.float64)
+    height, width = expected.shape[:2]
+    assert page.evaluate("[document.querySelector('#studio-scene').width, document.querySelector('#studio-scene').height]") == [width, height]
+    scene = np.array(page.evaluate(f"Array.from(document.querySelector('#studio-scene').getContext('2d')"
+                                   f".getImageData(0, 0, {width}, {height}).data)"), np.float64).reshape(height, width, 4)
+    assert np.abs(scene[..., :3] - expected).mean() < 4  # JPEG at quality 75
+
+
 def _camera(server):
     clients = list(server.ui.server.get_clients().values())
     return [tuple(np.round(c.camera.position, 6)) + tuple(np.round(c.camera.wxyz, 6)) for c in clients]
@@ -50,9 +79,10 @@ def test_frames_stream_and_a_held_key_corrects_every_step_until_release(make_ser
     time.sleep(1.5)
     later = page.evaluate("({...window.__studio.frames})")
     assert all(later[slot] > first[slot] + 5 for slot in ("scene", "input", "predicted")), (first, later)
-    src_a = page.get_attribute("#studio-scene", "src")
+    scene = "document.querySelector('#studio-scene').toDataURL()"
+    scene_a = page.evaluate(scene)
     time.sleep(0.3)
-    assert page.get_attribute("#studio-scene", "src") != src_a
+    assert page.evaluate(scene) != scene_a  # the pendulum moves
     camera_before = _camera(server)
 
     # hold ArrowRight for about a second
