@@ -55,6 +55,7 @@ POLL_EVERY = 0.25  # seconds between /api/status polls in the measured window
 CPU_EVERY = 4  # polls between CPU samples (threads and processes that end mid-window keep their last value)
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 LEARNER_PARTS = ("world_model", "policy", "publish", "idle")
+HZ = 20.0  # studio serve's default control rate
 
 
 def percentiles(values, qs=(50, 99, 100)) -> list[float]:
@@ -235,7 +236,7 @@ def note_status(answer: dict, backlog: list[float], thread_names: dict[int, str]
         thread_names.update({int(tid): str(name) for name, tid in threads.items() if number(tid) is not None})
 
 
-def bare_loop_periods(seconds: float, hz: float = 20.0) -> np.ndarray:
+def bare_loop_periods(seconds: float, hz: float = HZ) -> np.ndarray:
     """The machine's own floor: a loop that does nothing but keep a 20 Hz clock, with nothing else running.
 
     On a shared VM a plain ``time.sleep`` can overshoot by tens of milliseconds; the server's period is
@@ -321,6 +322,21 @@ def stop(process: subprocess.Popen | None, sig: int, timeout: float) -> None:
         process.wait()
 
 
+def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, log) -> None:
+    """This run's learner cost table (``LearnerCosts.measured``), with where it was measured, as JSON."""
+    from studio.config import LearnerCosts
+
+    costs = LearnerCosts.measured(period_ms=1000.0 / HZ, shares={k: v or 0.0 for k, v in split.items()},
+                                  wm_per_step=wm_per_step or 0.0, updates_per_step=updates_per_step or 0.0,
+                                  rows_per_step=rows_per_step or 0.0)
+    record = {**costs.to_dict(), "measured": {
+        "command": "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(timezone.utc):%Y-%m-%d}",
+        "machine": machine(), "learner_seconds": split, "wm_updates_per_step": wm_per_step,
+        "policy_updates_per_step": updates_per_step, "features_computed_per_step": rows_per_step}}
+    path.write_text(json.dumps(clean(record), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    print(f"wrote {path}: " + ", ".join(f"{k} {v:.2f}" for k, v in costs.to_dict().items()), file=log)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=120.0, help="the measured teaching session")
@@ -340,6 +356,9 @@ def main() -> None:
                              "thread's priority (CAP_SYS_NICE dropped with setpriv), as a user's desktop runs them: "
                              "the control loop then cannot take SCHED_FIFO and Chromium cannot raise its threads to nice -8")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout; everything else on stderr")
+    parser.add_argument("--write-costs", type=Path, default=None, metavar="FILE",
+                        help="work out this machine's learner cost table from the run (the arithmetic of the built-in "
+                             "one) and write it to FILE, for `studio simulate --learner-costs FILE`")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
     if args.unprivileged and os.environ.get("STUDIO_BENCHMARK_UNPRIVILEGED") != "1":
@@ -350,6 +369,9 @@ def main() -> None:
         os.execv(setpriv, [setpriv, "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", sys.executable, *sys.argv])
     if not 0 < args.hold_for <= args.hold_every:
         parser.error("need 0 < --hold-for <= --hold-every")
+    if args.write_costs is not None and (args.server_arg or args.extra_load or args.env != "pendulum" or args.method != "dcoach"):
+        parser.error("--write-costs measures the default server (pendulum, D-COACH, no --server-arg, no --extra-load), "
+                     "as the built-in table was")
     log = sys.stderr if args.json else sys.stdout
     floor = bare_loop_periods(args.floor_seconds) if args.floor_seconds > 0 else np.array([])
 
@@ -517,6 +539,9 @@ def main() -> None:
             "loop_priority": first.get("loop_priority"), "unprivileged": args.unprivileged,
         }
         print(json.dumps(clean(result), allow_nan=False))
+    if args.write_costs is not None:
+        write_costs(args.write_costs, split, wm_per_step=ratio(learner_wm, step_count),
+                    updates_per_step=ratio(policy_updates, step_count), rows_per_step=ratio(features, step_count), log=log)
     if not args.no_record:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
         append_row("Real time in the browser (`benchmarks/realtime.py`)", ["date", "command", "machine", "figures"],

@@ -4,7 +4,7 @@ teacher API, then the learned policy evaluated alone on `studio simulate`'s eval
 
     python benchmarks/realtime_learning.py [--steps 7000] [--env pendulum] [--method dcoach] [--seed 0]
                                            [--out DIR] [--no-browser] [--no-simulate] [--no-record]
-                                           [--server-arg=--flag=value ...]
+                                           [--server-arg=--flag=value ...] [--learner-costs FILE]
 
 After --steps steps the teacher is stopped and the server gets SIGTERM; the time it takes to end is
 measured and every step must be in its session folder. The policy of the session's last
@@ -82,6 +82,9 @@ def main() -> None:
     parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
     parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
                         help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
+    parser.add_argument("--learner-costs", type=Path, default=None, metavar="FILE",
+                        help="the simulate comparison spends this machine's learner budget (a `benchmarks/realtime.py "
+                             "--write-costs` file) instead of the built-in table's")
     args = parser.parse_args()
     if args.steps < 50:
         parser.error("--steps must be >= 50")
@@ -186,11 +189,13 @@ def main() -> None:
         sim_out = out / "simulate"
         subprocess.run([str(bin_dir / "studio"), "simulate", "--env", args.env, "--method", args.method, "--steps", str(step_count),
                         "--seeds", "1", "--first-seed", str(args.seed), "--eval-every", str(step_count),
-                        "--eval-episodes", str(args.eval_episodes), "--delay", "1", "--out", str(sim_out), "--quiet"], cwd=ROOT, check=True,
+                        "--eval-episodes", str(args.eval_episodes), "--delay", "1", "--out", str(sim_out), "--quiet",
+                        *(["--learner-costs", str(args.learner_costs.resolve())] if args.learner_costs else [])], cwd=ROOT, check=True,
                        stdout=subprocess.DEVNULL)
         simulated = json.loads((sim_out / "summary.json").read_text())
         summary["simulate"] = {k: simulated[k] for k in ("final_normalized_mean", "final_return_mean", "feedback_steps_mean",
                                                          "wm_updates_per_step")}
+        summary["simulate"]["learner_costs"] = str(args.learner_costs) if args.learner_costs else "built-in"
         summary["simulate_gap"] = evaluation["normalized"] - simulated["final_normalized_mean"]
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     text = (f"{step_count} real-time steps ({taught_seconds:.0f} s, page {'open' if not args.no_browser else 'closed'}): "
@@ -202,7 +207,8 @@ def main() -> None:
             + f"; SIGTERM -> exit {shutdown_seconds:.1f} s, "
             f"{steps_recorded} steps recorded of {before_stop.get('step')}, status {metadata.get('status')}")
     if "simulate" in summary:
-        text += (f"; studio simulate, same seed and steps: {summary['simulate']['final_normalized_mean']:.3f} "
+        text += (f"; studio simulate, same seed and steps ({summary['simulate']['learner_costs']} learner costs): "
+                 f"{summary['simulate']['final_normalized_mean']:.3f} "
                  f"(world model {summary['simulate']['wm_updates_per_step']:.3f} it/step), gap {summary['simulate_gap']:+.3f}")
     print(json.dumps(summary, indent=2))
     print(text, file=sys.stderr)

@@ -24,17 +24,14 @@ IMITATION_OPTIMIZERS = ("sgd", "adam")
 IMITATION_LOSSES = ("action", "preactivation")
 
 # What the learner's work costs and how much of it `studio serve` gets, in milliseconds of the learner
-# thread's time while serving with the page open (x86_64 AMD EPYC, 2 cores, AVX2 without native
-# bfloat16, so float32; torch 2.13, one torch thread): its own compute plus the waits for a core and
-# the interpreter that the control loop, viser and the browser cause. The world model's 51.4 ms is
-# 1.18x its cost alone (benchmarks/wm_throughput.py: 43.6 ms), and the all-step iteration is scaled
-# from the last-step one by their ratio alone (3.54).
-# `studio simulate` spends exactly this budget, deterministically: each step adds ``ms_per_step``,
-# every policy update and recomputed feature row is charged at its cost, and what is left buys
-# world-model iterations. Calibrated from `python benchmarks/realtime.py --json` (the learner's
-# time split, its updates, recomputed features and iterations per step while the page is open and
-# a key is held a quarter of the time); BENCHMARKS.md has the runs and the arithmetic. Re-measure
-# when the costs change, and on a machine unlike this one.
+# thread's time while serving with the page open: its own compute plus the waits for a core and the
+# interpreter that the control loop, viser and the browser cause. `studio simulate` spends exactly this
+# budget, deterministically: each step adds ``ms_per_step``, every policy update and recomputed feature
+# row is charged at its cost, and what is left buys world-model iterations. The defaults were measured
+# with `python benchmarks/realtime.py --json` (the learner's time split, its updates, recomputed features
+# and iterations per step while the page is open and a key is held a quarter of the time) on the 2-core
+# Intel machine; BENCHMARKS.md has the runs and the arithmetic. `realtime.py --write-costs FILE` does that
+# arithmetic for the machine it runs on, and `studio simulate --learner-costs FILE` spends that budget.
 
 
 @dataclass(frozen=True)
@@ -99,8 +96,54 @@ class LearnerCosts:
         return self.feature_ms * self._scale(self.feature_per_step_share, tau or self.calibrated_tau)
 
     def __post_init__(self) -> None:
-        for name in ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms", "step_ms"):
-            _check(getattr(self, name) > 0, f"learner cost {name} must be > 0")
+        for name in COST_FIELDS:
+            value = getattr(self, name)
+            _check(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0,
+                   f"learner cost {name} must be a number > 0, got {value!r}")
+
+    def policy_ms(self, updates: float, rows: float, steps: float = 1.0, tau: int | None = None) -> float:
+        """The policy's learner time for ``steps`` step records, ``updates`` policy updates and ``rows``
+        recomputed feature rows."""
+        return steps * self.step_ms + updates * self.policy_update_ms + rows * self.row_ms(tau)
+
+    @classmethod
+    def measured(cls, *, period_ms: float, shares: dict, wm_per_step: float, updates_per_step: float,
+                 rows_per_step: float) -> "LearnerCosts":
+        """The table a served session measures (the defaults' arithmetic, BENCHMARKS.md), at the
+        calibrated design (``calibrated_batch`` sequences of ``calibrated_tau``, ``calibrated_targets``
+        predictions each).
+
+        ``shares``: the learner's wall time by part (``world_model``, ``policy``, ``publish``, ``idle``,
+        summing to about 1). The learner gets the step's time less publishing and idling; an iteration
+        costs the world model's share of a step over the iterations per step; the all-step iteration
+        keeps the defaults' ratio to it; the policy's measured time per step is split between step
+        records, updates and feature rows in the defaults' proportions."""
+        _check(wm_per_step > 0, f"no world-model iterations were measured ({wm_per_step}): the costs cannot be worked out")
+        _check(shares.get("policy", 0) > 0, "no policy time was measured: the costs cannot be worked out")
+        default = cls()
+        wm_ms = shares["world_model"] * period_ms / wm_per_step
+        scale = shares["policy"] * period_ms / default.policy_ms(updates_per_step, rows_per_step)
+        return cls(ms_per_step=period_ms * (1.0 - shares.get("publish", 0.0) - shares.get("idle", 0.0)),
+                   wm_iteration_ms=wm_ms, wm_all_steps_ms=wm_ms * default.wm_all_steps_ms / default.wm_iteration_ms,
+                   policy_update_ms=scale * default.policy_update_ms, feature_ms=scale * default.feature_ms,
+                   step_ms=scale * default.step_ms)
+
+    def to_dict(self) -> dict:
+        return {name: getattr(self, name) for name in COST_FIELDS}
+
+
+COST_FIELDS = ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms", "step_ms")
+
+
+def learner_costs_from(values) -> LearnerCosts:
+    """A LearnerCosts from a mapping of its fields (a `--learner-costs` file; other keys, such as where it was
+    measured, are kept out), with a clear error for anything else."""
+    if not isinstance(values, dict):
+        raise StudioError(f"learner costs must be a JSON object of {', '.join(COST_FIELDS)}, got {type(values).__name__}")
+    missing = [name for name in COST_FIELDS if name not in values]
+    if missing:
+        raise StudioError(f"learner costs lack {', '.join(missing)} (a file written by benchmarks/realtime.py --write-costs has them all)")
+    return LearnerCosts(**{name: values[name] for name in COST_FIELDS})
 
 
 def _check(condition: bool, message: str) -> None:

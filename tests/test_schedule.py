@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import torch
+import pytest
 from helpers import filled_history
 
 from studio.config import DCoachConfig, ImitationConfig, LearnerCosts, ModelConfig, WorldModelConfig
@@ -130,3 +131,50 @@ def test_the_papers_twenty_sequences_of_one_prediction_cost_more_than_the_defaul
         budget = LearnerBudget(costs, config, _dcoach(), enabled=True)
         iterations[batch] = sum(budget.chunk(10, now=float(k)) for k in range(50))
     assert 0 < iterations[20] < iterations[10] / 1.2
+
+
+def test_the_measured_costs_arithmetic_gives_the_built_in_table_back_from_its_own_measurement():
+    """LearnerCosts.measured (benchmarks/realtime.py --write-costs) does the arithmetic the built-in table
+    was made with: session 13's realtime.py figures give the table back."""
+    measured = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.541, "policy": 0.407, "publish": 0.048, "idle": 0.0},
+                                     wm_per_step=0.616, updates_per_step=1.450, rows_per_step=2.948)
+    for name, value in LearnerCosts().to_dict().items():
+        assert abs(getattr(measured, name) - value) < 0.05, name
+    # a machine half as fast in the learner: each cost doubles and the policy's measured time is kept
+    slow = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.4, "policy": 0.55, "publish": 0.05, "idle": 0.0},
+                                 wm_per_step=0.2, updates_per_step=1.4, rows_per_step=3.0)
+    assert slow.wm_iteration_ms == pytest.approx(100.0)
+    assert slow.policy_ms(1.4, 3.0) == pytest.approx(0.55 * 50.0)
+
+
+def test_a_slower_machines_costs_buy_fewer_world_model_iterations_and_bad_files_are_refused(tmp_path):
+    import json
+
+    from studio.commands.common import read_learner_costs
+    from studio.errors import StudioError
+
+    default = LearnerCosts()
+    path = tmp_path / "costs.json"
+    # a machine half as fast: the learner still gets its share of each step, and everything costs twice as much
+    slower = {k: (v if k == "ms_per_step" else 2 * v) for k, v in default.to_dict().items()}
+    path.write_text(json.dumps({**slower, "measured": {"machine": "slow"}}))
+    slow = read_learner_costs(path)
+    assert slow.wm_iteration_ms == 2 * default.wm_iteration_ms and read_learner_costs(None) == default
+    iterations = {}
+    for name, costs in (("default", default), ("slow", slow)):
+        learner = _dcoach()
+        budget = LearnerBudget(costs, WorldModelConfig(), learner, enabled=True)
+        iterations[name] = 0
+        for chunk in range(30):
+            iterations[name] += budget.chunk(10, now=chunk * 0.5)
+            _corrections(learner, 10, every=4)
+    assert 0 < iterations["slow"] < 0.7 * iterations["default"], iterations
+    for text, complaint in (("{not json", "not JSON"), ("[1, 2]", "JSON object"),
+                            (json.dumps({"ms_per_step": 40}), "lack wm_iteration_ms"),
+                            (json.dumps({**default.to_dict(), "feature_ms": -1}), "feature_ms must be a number > 0"),
+                            (json.dumps({**default.to_dict(), "step_ms": "fast"}), "step_ms must be a number > 0")):
+        path.write_text(text)
+        with pytest.raises(StudioError, match=complaint):
+            read_learner_costs(path)
+    with pytest.raises(StudioError, match="cannot be read"):
+        read_learner_costs(tmp_path / "missing.json")

@@ -100,6 +100,7 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
         (["simulate", "--env", "studio.envs.tasks:studio/SwingUpPendulum-v0", "--out", str(tmp_path)], "no oracle"),
         (["simulate", "--oracle", "test_simulate:broken_oracle", "--out", str(tmp_path)], "1 finite number"),
         (["simulate", "--oracle", "test_simulate:failing_oracle", "--out", str(tmp_path)], "ZeroDivisionError"),
+        (["simulate", "--learner-costs", str(tmp_path.parent / "no-such-costs.json"), "--out", str(tmp_path)], "cannot be read"),
     ]
     for args, message in cases:
         result = _cli(*args)

@@ -75,3 +75,28 @@ def read_world_model_init(path: Path | None, env: str, model, action_dim: int):
           file=sys.stderr)
     return init
 
+
+
+LEARNER_COSTS_HELP = ("a JSON file of the learner's costs on your machine, written by `python benchmarks/realtime.py "
+                      "--write-costs FILE` (the page open, a key held): the run spends the learner budget that "
+                      "`studio serve` gets there instead of the built-in table's (measured on a 2-core Intel machine)")
+
+
+def read_learner_costs(path: Path | None):
+    """The LearnerCosts in ``path`` (None: the built-in table), or a StudioError that says what is wrong."""
+    import json
+
+    from studio.config import LearnerCosts, learner_costs_from
+
+    if path is None:
+        return LearnerCosts()
+    try:
+        values = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise StudioError(f"--learner-costs {path}: cannot be read ({exc.strerror or exc})") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise StudioError(f"--learner-costs {path}: not JSON ({exc})") from None
+    try:
+        return learner_costs_from(values)
+    except StudioError as exc:
+        raise StudioError(f"--learner-costs {path}: {exc}") from None

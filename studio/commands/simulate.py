@@ -6,8 +6,8 @@ import json
 from pathlib import Path
 
 from studio import flags
-from studio.commands.common import (WORLD_MODEL_HELP, add_stage_flags, check_output_folder, curriculum_config,
-                                    read_world_model_init)
+from studio.commands.common import (LEARNER_COSTS_HELP, WORLD_MODEL_HELP, add_stage_flags, check_output_folder,
+                                    curriculum_config, read_learner_costs, read_world_model_init)
 from studio.errors import StudioError
 
 
@@ -30,6 +30,8 @@ def add_parser(sub) -> None:
     wm = flags.add_group(p, flags.WORLD_MODEL)
     wm.add_argument("--world-model", type=Path, default=None, metavar="PATH",
                     help=WORLD_MODEL_HELP + "; summary.json records it (world_model_init)")
+    wm.add_argument("--learner-costs", type=Path, default=None, metavar="FILE",
+                    help=LEARNER_COSTS_HELP + "; summary.json records them (config.costs)")
     flags.add_group(p, flags.DCOACH)
     flags.add_group(p, flags.IMITATION)
     flags.add_group(p, flags.TEACHER)
@@ -61,6 +63,7 @@ def run(args) -> int:
         dcoach=flags.build(args, flags.DCOACH, defaults.dcoach),
         imitation=flags.build(args, flags.IMITATION, defaults.imitation),
         teacher=flags.build(args, flags.TEACHER, defaults.teacher),
+        costs=read_learner_costs(args.learner_costs),
     )
     env = make_env(config.env, episode_steps=config.episode_steps)  # fail fast: bad env id, oracle, world model or --out
     try:

@@ -134,7 +134,7 @@ class LearnerBudget:
         """The policy's cost since the last call, ``steps`` step records handled."""
         updates, features = self.learner.updates - self._updates, self.learner.features_computed - self._features
         self._updates, self._features = self.learner.updates, self.learner.features_computed
-        return steps * self.costs.step_ms + updates * self.costs.policy_update_ms + features * self.costs.row_ms(self._tau)
+        return self.costs.policy_ms(updates, features, steps, self._tau)
 
     def chunk(self, steps: int, now: float) -> int:
         """World-model iterations for the next ``steps`` steps."""
