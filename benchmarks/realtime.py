@@ -3,7 +3,7 @@ frames and bytes per second in the browser, world-model iterations while serving
 
     python benchmarks/realtime.py [--seconds 120] [--memory-seconds 600] [--floor-seconds 30] [--env pendulum]
                                   [--hold-every 2.0] [--hold-for 0.5] [--extra-load] [--server-arg=--flag=value ...]
-                                  [--json] [--no-record]
+                                  [--json] [--write-costs FILE] [--no-record]
 
 `studio serve` runs as its own process, exactly as a user starts it; a headless Chromium opens
 the page and holds ArrowRight for --hold-for s every --hold-every s, so D-COACH learns while the world
@@ -22,7 +22,9 @@ priorities, as on a user's desktop.
 --extra-load starts `studio simulate` beside the server for the whole run (a CPU-bound competitor at the
 benchmark's own priority); --server-arg (repeatable, write it as --server-arg=--wm-precision=fp32) is appended
 to the `studio serve` command line; --json prints one JSON object on stdout (NaN as null), everything else
-goes to stderr.
+goes to stderr. Chromium's CPU is split by process (renderer, gpu-process, browser, ...) as ``chromium:KIND``.
+--write-costs FILE works out this machine's learner cost table from the run (``LearnerCosts.measured``, the
+arithmetic of the built-in table) for `studio simulate --learner-costs FILE`.
 """
 
 from __future__ import annotations
@@ -135,6 +137,20 @@ def descendants(table: dict, root: int) -> set[int]:
     return found
 
 
+def chromium_kind(pid: int) -> str:
+    """A Chromium process's part: its --type (renderer, gpu-process, zygote, utility's sub-type) or "browser"."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            arguments = f.read().decode(errors="replace").split("\0")
+    except OSError:
+        return "gone"
+    kind = next((a.split("=", 1)[1] for a in arguments if a.startswith("--type=")), "browser")
+    if kind == "utility":
+        sub = next((a.split("=", 1)[1] for a in arguments if a.startswith("--utility-sub-type=")), "")
+        kind = sub.rsplit(".", 1)[-1] or kind
+    return kind
+
+
 class CpuWindow:
     """CPU ticks over the measured window of the server's threads, the server, the Playwright browser's
     processes, the competitor and this process. Each thread or process counts from its value at the start
@@ -175,7 +191,11 @@ class CpuWindow:
             _ppid, comm, start, value = table[pid]
             # the Playwright driver is node (comm "node-MainThread"); all else it starts is Chromium: the browser,
             # its zygotes, renderers, GPU and utility processes
-            self._see(("playwright_driver_total" if comm.startswith("node") else "chromium_total", pid, start), value)
+            if comm.startswith("node"):
+                self._see(("playwright_driver_total", pid, start), value)
+            else:
+                self._see(("chromium_total", pid, start), value)
+                self._see((f"chromium:{chromium_kind(pid)}", pid, start), value)
 
     def begin(self) -> None:
         self.sample()
@@ -491,7 +511,10 @@ def main() -> None:
     w50, w99, wmax = percentiles(to_weights)
     i50, i99, imax = percentiles(in_learner)
     lag50, lag99, lagmax = percentiles(backlog)
-    threads = ", ".join(f"{name} {fmt(v, '.2f')}" for name, v in cpu_fractions.items() if not name.endswith(("_total", "_self")))
+    threads = ", ".join(f"{name} {fmt(v, '.2f')}" for name, v in cpu_fractions.items()
+                        if not name.endswith(("_total", "_self")) and not name.startswith("chromium:"))
+    browser_parts = ", ".join(f"{name.split(':', 1)[1]} {fmt(v, '.2f')}" for name, v in cpu_fractions.items()
+                              if name.startswith("chromium:") and (v or 0) >= 0.005)
     text = (f"control loop {first.get('loop_priority')}{' (unprivileged run)' if args.unprivileged else ''}; "
             f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
             f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
@@ -505,7 +528,7 @@ def main() -> None:
             f"learner backlog p99/max {fmt(lag99, '.0f')}/{fmt(lagmax, '.0f')} steps; learner time world model/policy/publish/idle "
             + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS) + " %; "
             f"CPU (cores) server {fmt(cpu_fractions['server_total'], '.2f')} ({threads}), "
-            f"chromium {fmt(cpu_fractions['chromium_total'], '.2f')}, benchmark {fmt(cpu_fractions['benchmark_self'], '.2f')}"
+            f"chromium {fmt(cpu_fractions['chromium_total'], '.2f')} ({browser_parts}), benchmark {fmt(cpu_fractions['benchmark_self'], '.2f')}"
             + (f", competitor {fmt(cpu_fractions.get('competitor_total'), '.2f')}" if args.extra_load else "") + "; "
             f"peak memory {peak_mb:.0f} MB after {args.memory_seconds / 60:.1f} min (target < 1536)"
             + (f"; learner error: {final['error']}" if final.get("error") else ""))
