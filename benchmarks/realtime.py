@@ -141,7 +141,7 @@ def chromium_kind(pid: int) -> str:
     """A Chromium process's part: its --type (renderer, gpu-process, zygote, utility's sub-type) or "browser"."""
     try:
         with open(f"/proc/{pid}/cmdline", "rb") as f:
-            arguments = f.read().decode(errors="replace").split("\0")
+            arguments = f.read().decode(errors="replace").replace("\0", " ").split()  # Chromium rewrites its title
     except OSError:
         return "gone"
     kind = next((a.split("=", 1)[1] for a in arguments if a.startswith("--type=")), "browser")
