@@ -224,7 +224,11 @@ def test_frames_encode_and_decode_exactly_and_the_hub_keeps_only_the_newest():
         hub.publish(b"three")
         assert await hub.next(1, timeout=1) == (3, b"three")  # a slow reader skips to the newest
 
-    asyncio.run(scenario())
+    # a loop of its own in a thread of its own: a browser test's Playwright may hold this thread's
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        pool.submit(lambda: asyncio.run(scenario())).result(timeout=30)
 
 
 def test_a_server_without_the_browser_ui_says_it_has_no_frames(tmp_path):
