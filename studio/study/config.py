@@ -29,7 +29,7 @@ import math
 import re
 from pathlib import Path
 
-from studio.config import ARCHS, METHODS, PRECISIONS
+from studio.config import ARCHS, METHODS, PRECISIONS, WorldModelConfig
 from studio.errors import StudioError
 
 STUDY_VERSION = 2
@@ -207,11 +207,17 @@ def counterbalanced_orders(conditions: tuple[str, ...], participants: int) -> li
     return [rows[i % len(rows)] for i in range(participants)]
 
 
+def current_settings() -> StudySettings:
+    """The settings a new study pins: serve's defaults today (``StudySettings()`` keeps version 1's)."""
+    world_model = WorldModelConfig()
+    return StudySettings(feature_refresh=world_model.feature_refresh, policy_share=world_model.policy_share)
+
+
 def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettings | None = None) -> Study:
     """The study ``plan`` asks for: its participants all get ``plan.seed`` (the same network and
     episodes for everyone, so that they differ only in their teaching) or, with
     ``plan.seed_per_participant``, seed, seed+1, ... ``settings``: the other pinned settings
-    (precision, world-model rate, feature refresh, policy share; default ``StudySettings()``'s); its
+    (precision, world-model rate, feature refresh, policy share; default ``current_settings()``, serve's); its
     arch and hz are replaced by the plan's."""
     check_study_name(name)
     if not 1 <= plan.participants <= 999:
@@ -221,7 +227,7 @@ def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettin
     conditions = plan.methods
     if not conditions:
         raise StudioError(f"--conditions must name at least one method ({', '.join(METHODS[:2])}), got {plan.conditions!r}")
-    settings = dataclasses.replace(settings or StudySettings(), arch=plan.arch, hz=float(plan.hz))
+    settings = dataclasses.replace(settings or current_settings(), arch=plan.arch, hz=float(plan.hz))
     width = 2 if plan.participants < 100 else 3
     ids = [f"P{i:0{width}d}" for i in range(1, plan.participants + 1)]
     seeds = {pid: plan.seed + (i if plan.seed_per_participant else 0) for i, pid in enumerate(ids)}
