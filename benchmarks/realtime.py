@@ -301,6 +301,22 @@ def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarra
     return np.array(to_step), np.array(to_weights), np.array(in_learner), unmatched
 
 
+def press_hops(events: list[dict], sent: list[dict], t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per key press in the window, the first two hops of its way, in ms: in the page (the key event's time to
+    the page script sending it, ``at`` of ``window.__studio.sent``) and from there to the API server having
+    read it (the recorded ``press`` event's ``t_server``)."""
+    left = {m["t"]: m["at"] for m in sent if number(m.get("t")) is not None and number(m.get("at")) is not None}
+    in_page, to_server = [], []
+    for event in events:
+        t = event.get("t_client")
+        if event.get("type") != "press" or t not in left or number(event.get("t_server")) is None:
+            continue
+        if t0 <= event["t_server"] <= t1:
+            in_page.append(left[t] - t)
+            to_server.append(event["t_server"] * 1000.0 - left[t])
+    return np.array(in_page), np.array(to_server)
+
+
 def clean(value):
     """JSON-ready: NaN and infinities become None, numpy scalars plain numbers."""
     if isinstance(value, dict):
@@ -454,6 +470,7 @@ def main() -> None:
                 page.keyboard.up("ArrowRight")
                 time.sleep(args.hold_every - args.hold_for)
             frames = page.evaluate("window.__studio.frames.scene") - frames0
+            sent = page.evaluate("window.__studio.sent.filter((m) => m.type === 'press')")
             stream_bytes = received_bytes[0] - bytes0
             elapsed, t1 = time.monotonic() - started, time.time()
             poller.stop()
@@ -495,6 +512,7 @@ def main() -> None:
         except ValueError:
             pass
     latencies, to_weights, in_learner, unmatched = press_latencies(events, t0, t1)
+    in_page, to_server = press_hops(events, sent, t0, t1)
     wm_iterations, step_count = end["wm_iterations"] - start["wm_iterations"], end["step"] - start["step"]
     learner_seconds = learner_t1 - learner_t0
     policy_updates = difference(dig(end, "learner", "policy_updates"), dig(start, "learner", "policy_updates"))
@@ -508,6 +526,8 @@ def main() -> None:
     p50, p99, pmax = percentiles(periods_ms)
     f50, f99, fmax = percentiles(floor)
     l50, l99, lmax = percentiles(latencies)
+    pg50, pg99, pgmax = percentiles(in_page)
+    sv50, sv99, svmax = percentiles(to_server)
     w50, w99, wmax = percentiles(to_weights)
     i50, i99, imax = percentiles(in_learner)
     lag50, lag99, lagmax = percentiles(backlog)
@@ -518,7 +538,8 @@ def main() -> None:
     text = (f"control loop {first.get('loop_priority')}{' (unprivileged run)' if args.unprivileged else ''}; "
             f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
             f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
-            f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50); "
+            f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50; "
+            f"of it in the page {fmt(pg50)}/{fmt(pg99)}/{fmt(pgmax)}, page -> API server {fmt(sv50)}/{fmt(sv99)}/{fmt(svmax)}); "
             f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
             f" (from the end of the step: {fmt(i50)}/{fmt(i99)}/{fmt(imax)})"
             + (f" ({unmatched} without weights)" if unmatched else "") + "; "
@@ -538,6 +559,8 @@ def main() -> None:
             "period_p50_ms": p50, "period_p99_ms": p99, "period_max_ms": pmax,
             "floor_p50_ms": f50, "floor_p99_ms": f99, "floor_max_ms": fmax,
             "key_to_step_p50_ms": l50, "key_to_step_p99_ms": l99, "key_to_step_max_ms": lmax, "presses": len(latencies),
+            "key_in_page_p50_ms": pg50, "key_in_page_p99_ms": pg99, "key_in_page_max_ms": pgmax,
+            "page_to_server_p50_ms": sv50, "page_to_server_p99_ms": sv99, "page_to_server_max_ms": svmax,
             "correction_to_weights_p50_ms": w50, "correction_to_weights_p99_ms": w99, "correction_to_weights_max_ms": wmax,
             "step_to_weights_p50_ms": i50, "step_to_weights_p99_ms": i99, "step_to_weights_max_ms": imax,
             "presses_without_weights": unmatched,

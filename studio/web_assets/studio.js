@@ -32,7 +32,7 @@
     socket.onclose = () => { studio.connected = false; setBadge(); held.clear(); setTimeout(connect, 1000); };
   }
   function send(message) {
-    studio.sent.push(message);
+    studio.sent.push({ ...message, at: performance.timeOrigin + performance.now() });  // when it left the page
     if (socket && socket.readyState === 1) socket.send(JSON.stringify(message));
   }
   const eventTime = (event) => performance.timeOrigin + event.timeStamp;
