@@ -129,10 +129,10 @@ class LearnerCosts:
                    step_ms=scale * default.step_ms)
 
     def to_dict(self) -> dict:
-        return {name: getattr(self, name) for name in COST_FIELDS}
+        return dataclasses.asdict(self)
 
 
-COST_FIELDS = ("ms_per_step", "wm_iteration_ms", "wm_all_steps_ms", "policy_update_ms", "feature_ms", "step_ms")
+COST_FIELDS = tuple(f.name for f in dataclasses.fields(LearnerCosts))  # the six costs, in milliseconds
 
 
 def learner_costs_from(values) -> LearnerCosts:
