@@ -521,6 +521,10 @@ def main() -> None:
     features = difference(dig(end, "learner", "features_computed"), dig(start, "learner", "features_computed"))
     split = {part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
                          learner_seconds) for part in LEARNER_PARTS}
+    # of each part's wall time, the share the learner thread was on a core (the rest: waiting for a core or the GIL)
+    on_core = {part: ratio(difference(dig(end, "learner", "cpu_seconds", part), dig(start, "learner", "cpu_seconds", part)),
+                           difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)))
+               for part in ("world_model", "policy", "publish")}
     cpu_fractions = cpu.fractions(thread_names)
 
     p50, p99, pmax = percentiles(periods_ms)
@@ -547,7 +551,8 @@ def main() -> None:
             f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "
             f"{wm_iterations / max(1, step_count):.3f} per step; policy updates {fmt(ratio(policy_updates, step_count), '.3f')} per step; "
             f"learner backlog p99/max {fmt(lag99, '.0f')}/{fmt(lagmax, '.0f')} steps; learner time world model/policy/publish/idle "
-            + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS) + " %; "
+            + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS) + " %, on a core for "
+            + "/".join(fmt(on_core[part], ".0f", 100) for part in on_core) + " % of the first three; "
             f"CPU (cores) server {fmt(cpu_fractions['server_total'], '.2f')} ({threads}), "
             f"chromium {fmt(cpu_fractions['chromium_total'], '.2f')} ({browser_parts}), benchmark {fmt(cpu_fractions['benchmark_self'], '.2f')}"
             + (f", competitor {fmt(cpu_fractions.get('competitor_total'), '.2f')}" if args.extra_load else "") + "; "
@@ -573,7 +578,7 @@ def main() -> None:
             "features_computed_per_step": ratio(features, step_count),
             "learner_lag_steps_p50": lag50, "learner_lag_steps_p99": lag99, "learner_lag_steps_max": lagmax,
             "status_polls": poller.polls, "status_poll_failures": poller.failures,
-            "learner_seconds": split,
+            "learner_seconds": split, "learner_on_core": on_core,
             "cpu": cpu_fractions,
             "peak_memory_mb": peak_mb, "memory_seconds": args.memory_seconds,
             "shutdown_seconds": shutdown_seconds, "server_exit_code": server.returncode,

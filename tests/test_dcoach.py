@@ -1,6 +1,7 @@
 """The D-COACH rule: a correction moves the policy's action by the expected amount in h's direction."""
 
 import numpy as np
+import pytest
 import torch
 from helpers import filled_history, policy_action
 
@@ -140,3 +141,21 @@ def test_the_correction_is_announced_before_its_replays():
     assert learner.updates == 3  # the replays came after it
     learner.update(PolicyStep(frames, actions, valid, before, np.zeros(2, np.float32), step=2))
     assert len(seen) == 1  # a step without feedback announces nothing
+
+
+def test_the_fused_step_learns_what_autograd_learns():
+    """D-COACH fits with ``PolicyHead.sgd_step`` (fewer passes over the weights); the same corrections
+    and replays through autograd and torch's SGD end at the same policy."""
+    runs = []
+    for fused in (True, False):
+        net, learner, history = _setup(replay_start=2, replay_batch=4)
+        learner.fused = fused
+        frames, actions, valid = history.snapshot()
+        for step in range(12):
+            h = np.array([1.0 if step % 3 else -1.0, 0.0 if step % 2 else 1.0], np.float32)
+            learner.update(PolicyStep(frames, actions, valid, np.array([0.1 * (step % 4), -0.2], np.float32), h, step=step + 1))
+        runs.append((net, learner.updates, learner.last_loss))
+    (fused_net, fused_updates, fused_loss), (net, updates, loss) = runs
+    assert fused_updates == updates > 12 and fused_loss == pytest.approx(loss, rel=1e-4)
+    for a, b in zip(fused_net.policy.parameters(), net.policy.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

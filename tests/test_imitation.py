@@ -171,3 +171,19 @@ def test_the_preactivation_loss_pulls_a_saturated_output_back():
 def test_an_unknown_imitation_loss_is_refused():
     with pytest.raises(Exception, match="imitation-loss"):
         ImitationConfig(loss="hinge")
+
+
+@pytest.mark.parametrize("loss", ["action", "preactivation"])
+def test_the_fused_step_fits_each_imitation_loss_as_autograd_does(loss):
+    nets = []
+    for fused in (True, False):
+        net, learner, history = _setup(loss=loss, replay_start=1)
+        learner.fused = fused
+        frames, actions, valid = history.snapshot()
+        for step in range(6):
+            learner.buffer.add(frames, actions, valid, np.array([0.99 if step % 2 else -0.4, 0.3], np.float32))
+        learner.train(5)
+        assert learner.updates == 5
+        nets.append(net)
+    for a, b in zip(nets[0].policy.parameters(), nets[1].policy.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)

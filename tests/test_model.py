@@ -1,5 +1,7 @@
 """The network: shapes, the world model learns temporal structure, actor path = sequence path."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -381,3 +383,27 @@ def _last_state(net, frames):
     z = net._encode_sequence(frames[:, :-1])
     hs, _ = net._hidden_sequence(z, torch.zeros(frames.shape[0], frames.shape[1] - 1, 1))
     return net.represent(z[:, -1], hs[:, -1])
+
+
+@pytest.mark.parametrize("preactivation", [False, True])
+@pytest.mark.parametrize("batch, action_dim", [(1, 1), (8, 2)])
+def test_the_fused_sgd_step_is_autograd_and_torch_sgd(preactivation, batch, action_dim):
+    from studio.model.network import PolicyHead
+
+    torch.manual_seed(0)
+    fused = PolicyHead(40, 30, action_dim)
+    reference = copy.deepcopy(fused)
+    optimizer = torch.optim.SGD(reference.parameters(), lr=0.05)
+    generator = torch.Generator().manual_seed(1)
+    for _ in range(5):
+        state = torch.randn(batch, 40, generator=generator)
+        target = torch.rand(batch, action_dim, generator=generator) * 1.6 - 0.8
+        out = reference.preactivation(state) if preactivation else reference(state)
+        loss = 0.5 * torch.mean((out - target) ** 2)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        assert fused.sgd_step(state, target, 0.05, preactivation=preactivation) == pytest.approx(loss.item(), rel=1e-5)
+    for (name, a), b in zip(fused.named_parameters(), reference.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
+        assert a.grad is None  # no gradient is kept: nothing for a later autograd step to pick up

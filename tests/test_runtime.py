@@ -275,3 +275,44 @@ def test_the_control_loop_takes_a_realtime_priority_where_permitted_and_says_wha
         normal.close()
     with pytest.raises(StudioError, match="loop-priority"):
         serve_config(loop_priority="fast")
+
+
+def test_a_snapshot_is_the_learners_weights_and_shares_the_parts_that_did_not_change():
+    import torch
+
+    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.learners import PolicyStep
+    from studio.model import Network
+    from studio.runtime.learner_thread import EpisodeStart, LearnerThread, StepMessage
+
+    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach", world_model=WorldModelConfig(min_transitions=5),
+                            dcoach=DCoachConfig(replay_start=1), imitation=ImitationConfig(), seed=0)
+    rng = np.random.default_rng(0)
+    learner._handle(EpisodeStart(rng.random((64, 64), dtype=np.float32)))
+
+    def step(number, h):
+        policy_step = PolicyStep(rng.integers(0, 255, (11, 64, 64), dtype=np.uint8), np.zeros((10, 1), np.float32),
+                                 np.ones(10, np.float32), np.zeros(1, np.float32), np.array([h], np.float32), number)
+        learner._handle(StepMessage(policy_step, np.zeros(1, np.float32), rng.random((64, 64), dtype=np.float32)))
+
+    def publish():
+        learner._dirty = True
+        learner._publish(force=True)
+        version, state = learner.snapshot(0)
+        for name, tensor in learner.network.state_dict().items():
+            assert torch.equal(state[name], tensor) and state[name].data_ptr() != tensor.data_ptr(), name
+        return state
+
+    def shared(a, b):
+        return {name for name in a if a[name] is b[name]}
+
+    for number in range(1, 12):
+        step(number, 0.0)
+    first = publish()
+    step(12, 1.0)  # a correction: only the policy changes
+    after_policy = publish()
+    policy = {name for name in first if name.startswith("policy.")}
+    assert shared(first, after_policy) == set(first) - policy
+    learner._train_world_model()  # an iteration: only the world model changes
+    after_world_model = publish()
+    assert shared(after_policy, after_world_model) == policy

@@ -67,6 +67,9 @@ class Learner:
 
     buffer: FeedbackBuffer
 
+    # fit with ``PolicyHead.sgd_step`` where the rule and optimiser allow it (``_sgd_rate``); False: autograd always
+    fused = True
+
     def __init__(self, *, network: Network, feature_refresh: int = 0) -> None:
         self.network = network
         self.feature_refresh = feature_refresh
@@ -197,12 +200,35 @@ class Learner:
             return
         self._fit(self.buffer.sample_indices(batch))
 
+    def _sgd_target(self, targets: torch.Tensor) -> tuple[bool, torch.Tensor] | None:
+        """How ``PolicyHead.sgd_step`` fits this rule's loss: (on the pre-tanh output?, the target it
+        fits); None where the rule's loss has no such form (autograd fits it)."""
+        return (False, targets) if type(self)._head_loss is Learner._head_loss else None
+
+    def _sgd_rate(self) -> float | None:
+        """The learning rate where one fit can be ``PolicyHead.sgd_step``: one head, plain SGD (no
+        momentum, weight decay or maximising), a world model the policy loss does not train; else None."""
+        if not self.fused or self.network.heads is not None or self.network.policy_reaches_world_model:
+            return None
+        if type(self.optimizer) is not torch.optim.SGD or len(self.optimizer.param_groups) != 1:
+            return None
+        group = self.optimizer.param_groups[0]
+        if group.get("momentum") or group.get("weight_decay") or group.get("maximize"):
+            return None
+        return float(group["lr"])
+
     def _fit(self, indices: np.ndarray) -> float:
         """One optimiser step on ``_loss`` over the stored samples ``indices``."""
-        loss = self._loss(indices)
-        self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.optimizer.step()
+        rate = self._sgd_rate()
+        fused = None if rate is None else self._sgd_target(torch.from_numpy(self.buffer.targets[indices]))
+        if fused is not None:
+            preactivation, target = fused
+            self.last_loss = self.network.policy.sgd_step(self.states(indices), target, rate, preactivation=preactivation)
+        else:
+            loss = self._loss(indices)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            self.last_loss = loss.item()
         self.updates += 1
-        self.last_loss = loss.item()
         return self.last_loss

@@ -57,6 +57,11 @@ class HGDAgger(Learner):
         target = torch.atanh(targets.clamp(-LABEL_LIMIT, LABEL_LIMIT))
         return 0.5 * torch.mean((head.preactivation(states) - target) ** 2)
 
+    def _sgd_target(self, targets: torch.Tensor) -> tuple[bool, torch.Tensor] | None:
+        if self.config.loss == "action":
+            return False, targets
+        return True, torch.atanh(targets.clamp(-LABEL_LIMIT, LABEL_LIMIT))
+
     def train(self, iterations: int) -> None:
         """``iterations`` mini-batch updates on D (an episode-end fit is never declined)."""
         if len(self.buffer) < self.config.replay_start:

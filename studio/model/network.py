@@ -208,6 +208,41 @@ class PolicyHead(nn.Module):
         """FC7's output before the tanh: atanh of the action."""
         return self.layers[:-1](state)
 
+    @torch.no_grad()
+    def sgd_step(self, state: torch.Tensor, target: torch.Tensor, lr: float, *, preactivation: bool = False) -> float:
+        """One plain SGD step on 0.5 * MSE(head(state), target), or on FC7's pre-tanh output with
+        ``preactivation``; returns the loss before the step.
+
+        The same step as autograd and ``torch.optim.SGD`` (no momentum, no weight decay) to float
+        rounding, in fewer passes over the two 1000 x 1000 weights: their gradients are never
+        materialised, each is added into its weight by one in-place ``addmm_`` once every
+        gradient that reads the old weight is done. On one core at batch 8 that is 1.6-1.9x
+        faster than autograd, at batch 1 about 4x (the update is bound by memory, not arithmetic).
+        ``state`` carries no gradient (it comes from the world model under ``no_grad``).
+        """
+        norm, fc5, _, fc6, _, fc7, _ = self.layers
+        mean = state.mean(1, keepdim=True)
+        inv_std = torch.rsqrt(state.var(1, unbiased=False, keepdim=True) + norm.eps)
+        normed = (state - mean) * inv_std
+        x5 = torch.addcmul(norm.bias, normed, norm.weight)
+        x6 = torch.relu(nn.functional.linear(x5, fc5.weight, fc5.bias))
+        x7 = torch.relu(nn.functional.linear(x6, fc6.weight, fc6.bias))
+        z7 = nn.functional.linear(x7, fc7.weight, fc7.bias)
+        out = z7 if preactivation else torch.tanh(z7)
+        error = out - target
+        count = error.numel()
+        loss = 0.5 * float((error * error).sum()) / count
+        g7 = error / count if preactivation else error * (1.0 - out * out) / count  # dL/dz7
+        g6 = (g7 @ fc7.weight) * (x7 > 0)  # dL/dz6
+        g5 = (g6 @ fc6.weight) * (x6 > 0)  # dL/dz5
+        g_norm = g5 @ fc5.weight  # dL/dx5, for the LayerNorm's scale and shift
+        norm.weight.sub_((g_norm * normed).sum(0), alpha=lr)
+        norm.bias.sub_(g_norm.sum(0), alpha=lr)
+        for layer, grad, inputs in ((fc5, g5, x5), (fc6, g6, x6), (fc7, g7, x7)):
+            layer.weight.addmm_(grad.t(), inputs, alpha=-lr)
+            layer.bias.sub_(grad.sum(0), alpha=lr)
+        return loss
+
 
 class StagedPolicy(nn.Module):
     """One PolicyHead per stage (studio.envs.stages), each over the action dims its stage teaches:

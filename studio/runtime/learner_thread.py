@@ -50,6 +50,11 @@ PUBLISH_SECONDS = 0.1  # at most 10 weight snapshots a second reach the actor
 LOSS_EVERY = 10  # world-model iterations per point of the loss curve
 
 
+def _clock() -> tuple[float, float]:
+    """Now, as (wall seconds, this thread's CPU seconds)."""
+    return time.perf_counter(), time.thread_time()
+
+
 class LearnerError(RuntimeError):
     pass
 
@@ -118,8 +123,10 @@ class LearnerThread:
         self.corrections_sent = 0
         self.corrections_handled = 0
         self._held: deque = deque()  # messages taken out of the inbox mid-iteration, handled first after it
-        self._interrupted = 0.0  # seconds of the running iteration spent on other messages
+        self._interrupted = (0.0, 0.0)  # wall and CPU seconds of the running iteration spent on other messages
         self.seconds = {"world_model": 0.0, "policy": 0.0, "publish": 0.0, "idle": 0.0, "other": 0.0}
+        # the thread's own CPU time by the same parts: wall less CPU is time spent waiting for a core or the GIL
+        self.cpu_seconds = dict.fromkeys(self.seconds, 0.0)
         self._draining = False
         self._corrected = False  # a correction was learned since the last publish
         self.inbox: queue.Queue = queue.Queue()
@@ -131,6 +138,7 @@ class LearnerThread:
         self._loss_sum, self._loss_count = 0.0, 0
         self._lock = threading.Lock()
         self._snapshot: tuple[int, dict] | None = None
+        self._copies: dict[str, tuple[object, torch.Tensor]] = {}  # name -> (its part's mark when copied, the copy)
         self._version = 0
         self._dirty = False
         self._last_publish = 0.0
@@ -204,6 +212,7 @@ class LearnerThread:
         self.learner.may_replay = self._may_replay
         self.learner.on_correction_fitted = self._correction_fitted
         self.learner.world_model_version = self.trainer.iterations
+        self._copies.clear()
         self._dirty = True
 
     def _prepare(self) -> checkpoint.Prepared:
@@ -226,7 +235,7 @@ class LearnerThread:
 
     def stats(self) -> dict:
         """Counters for /api/status and the benchmarks (read from any thread)."""
-        return {"seconds": dict(self.seconds), "wm_iterations": self.trainer.iterations,
+        return {"seconds": dict(self.seconds), "cpu_seconds": dict(self.cpu_seconds), "wm_iterations": self.trainer.iterations,
                 "policy_updates": self.learner.updates, "features_computed": self.learner.features_computed,
                 "dropped_replays": self.learner.replays_dropped, "backlog_steps": self.backlog_steps,
                 "recent_policy_share": self._policy_share(), "checkpoint_error": self.checkpoint_error}
@@ -245,10 +254,13 @@ class LearnerThread:
         self._dirty = True
         self._publish(force=True)
 
-    def _spent(self, kind: str, started: float) -> None:
-        now = time.perf_counter()
-        self.seconds[kind] += now - started
-        self.split.charge({"policy": POLICY, "world_model": WORLD_MODEL}.get(kind, OTHER), now - started, now)
+    def _spent(self, kind: str, started: tuple[float, float], excluded: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Charge the time since ``started`` (``_clock()``), less ``excluded`` (wall, CPU), to ``kind``."""
+        now, cpu = _clock()
+        wall = now - started[0] - excluded[0]
+        self.seconds[kind] += wall
+        self.cpu_seconds[kind] += cpu - started[1] - excluded[1]
+        self.split.charge({"policy": POLICY, "world_model": WORLD_MODEL}.get(kind, OTHER), wall, now)
 
     def snapshot(self, since: int) -> tuple[int, dict] | None:
         """The latest published weights if newer than version ``since``."""
@@ -288,7 +300,7 @@ class LearnerThread:
     def _drain(self, *, block: bool) -> bool:
         handled = False
         while True:
-            waited = time.perf_counter()
+            waited = _clock()
             try:
                 if self._held:
                     message = self._held.popleft()
@@ -305,9 +317,9 @@ class LearnerThread:
 
     def _handle_timed(self, message, kind: str) -> None:
         """``_handle`` charged to ``kind``; a publish inside it (``_correction_fitted``) counts as publishing only."""
-        started, published = time.perf_counter(), self.seconds["publish"]
+        started, published = _clock(), (self.seconds["publish"], self.cpu_seconds["publish"])
         self._handle(message)
-        self._spent(kind, started + self.seconds["publish"] - published)
+        self._spent(kind, started, (self.seconds["publish"] - published[0], self.cpu_seconds["publish"] - published[1]))
 
     def _handle(self, message) -> None:
         if isinstance(message, Checkpoint):
@@ -328,6 +340,7 @@ class LearnerThread:
             self.learner.enter_stage(message.stage, keep=message.keep)
             if message.reset_seed is not None:
                 self.trainer.reinitialise(message.reset_seed)
+                self._copies.clear()  # new weights at the same iteration count
             self.learner.world_model_version = self.trainer.iterations
             self._dirty = True
             self._publish(force=True)
@@ -360,7 +373,7 @@ class LearnerThread:
         """Inside a world-model iteration: learn the corrections already sent, with the steps before
         them, so a correction does not wait for the rest of the iteration. A checkpoint or an
         episode's end is left for after the iteration (``_held``)."""
-        started = time.perf_counter()
+        started = _clock()
         while self.corrections_sent > self.corrections_handled and not self._held:
             try:
                 message = self.inbox.get_nowait()
@@ -372,13 +385,14 @@ class LearnerThread:
             self._handle_timed(message, "policy")
         if self._corrected:
             self._publish(force=True)
-        self._interrupted += time.perf_counter() - started
+        now, cpu = _clock()
+        self._interrupted = (self._interrupted[0] + now - started[0], self._interrupted[1] + cpu - started[1])
 
     def _train_world_model(self) -> None:
-        started = time.perf_counter()
-        self._interrupted = 0.0
+        started = _clock()
+        self._interrupted = (0.0, 0.0)
         loss = self.trainer.train(1, between=self._between_passes)
-        self._spent("world_model", started + self._interrupted)
+        self._spent("world_model", started, self._interrupted)
         self.learner.world_model_version = self.trainer.iterations
         if loss is None:
             return
@@ -395,13 +409,30 @@ class LearnerThread:
         if not math.isfinite(loss):
             raise LearnerError(f"the {what} loss is {loss}; learning stopped (the session goes on and is recorded)")
 
+    def _snapshot_state(self) -> dict:
+        """A copy of the network's weights for the actor. A part whose weights have not changed since
+        the last snapshot (the world model: no iteration since; the policy: no update since) keeps that
+        snapshot's copies, so a correction's publish copies the policy and not the world model, and an
+        iteration's the reverse. Snapshot tensors are never written, so two snapshots may share one."""
+        marks = {"world_model": self.trainer.iterations, "policy": self.learner.updates}
+        if self.network.policy_reaches_world_model:  # DPL: a policy update trains the encoder and LSTM too
+            marks["world_model"] = (self.trainer.iterations, self.learner.updates)
+        state = {}
+        for name, tensor in self.network.state_dict().items():
+            mark = marks["policy" if name.startswith("policy.") else "world_model"]
+            cached = self._copies.get(name)
+            if cached is None or cached[0] != mark:
+                cached = self._copies[name] = (mark, tensor.detach().clone())
+            state[name] = cached[1]
+        return state
+
     def _publish(self, force: bool = False) -> None:
         now = time.monotonic()
         if not self._dirty or (now - self._last_publish < PUBLISH_SECONDS and not force):
             return
-        started = time.perf_counter()
+        started = _clock()
         with torch.no_grad():
-            state = {k: v.detach().clone() for k, v in self.network.state_dict().items()}
+            state = self._snapshot_state()
         with self._lock:
             self._version += 1
             self._snapshot = (self._version, state)
