@@ -358,17 +358,21 @@ def stop(process: subprocess.Popen | None, sig: int, timeout: float) -> None:
         process.wait()
 
 
-def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, log) -> None:
-    """This run's learner cost table (``LearnerCosts.measured``), with where it was measured, as JSON."""
+def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, update_ms, row_ms, log) -> None:
+    """This run's learner cost table (``LearnerCosts.measured``, with the learner's timed updates and rows where
+    the server reports them), with where it was measured, as JSON."""
     from studio.config import LearnerCosts
 
+    timed = update_ms is not None and row_ms is not None
     costs = LearnerCosts.measured(period_ms=1000.0 / HZ, shares={k: v or 0.0 for k, v in split.items()},
                                   wm_per_step=wm_per_step or 0.0, updates_per_step=updates_per_step or 0.0,
-                                  rows_per_step=rows_per_step or 0.0)
+                                  rows_per_step=rows_per_step or 0.0, update_ms=update_ms if timed else None,
+                                  row_ms=row_ms if timed else None)
     record = {**costs.to_dict(), "measured": {
         "command": "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(timezone.utc):%Y-%m-%d}",
         "machine": machine(), "learner_seconds": split, "wm_updates_per_step": wm_per_step,
-        "policy_updates_per_step": updates_per_step, "features_computed_per_step": rows_per_step}}
+        "policy_updates_per_step": updates_per_step, "features_computed_per_step": rows_per_step,
+        "policy_update_ms": update_ms, "feature_row_ms": row_ms}}
     path.write_text(json.dumps(clean(record), indent=1, allow_nan=False) + "\n", encoding="utf-8")
     print(f"wrote {path}: " + ", ".join(f"{k} {v:.2f}" for k, v in costs.to_dict().items()), file=log)
 
@@ -519,6 +523,10 @@ def main() -> None:
     learner_wm = difference(dig(end, "learner", "wm_iterations"), dig(start, "learner", "wm_iterations"))
     dropped = difference(dig(end, "learner", "dropped_replays"), dig(start, "learner", "dropped_replays"))
     features = difference(dig(end, "learner", "features_computed"), dig(start, "learner", "features_computed"))
+    # the learner's own timers: wall ms per policy update (features excluded) and per recomputed feature row
+    update_ms = ratio(difference(dig(end, "learner", "update_seconds"), dig(start, "learner", "update_seconds")), policy_updates)
+    row_ms = ratio(difference(dig(end, "learner", "feature_seconds"), dig(start, "learner", "feature_seconds")), features)
+    update_ms, row_ms = (None if v is None else v * 1000.0 for v in (update_ms, row_ms))
     split = {part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
                          learner_seconds) for part in LEARNER_PARTS}
     # of each part's wall time, the share the learner thread was on a core (the rest: waiting for a core or the GIL)
@@ -549,7 +557,8 @@ def main() -> None:
             + (f" ({unmatched} without weights)" if unmatched else "") + "; "
             f"browser {frames / elapsed:.1f} frames/s (target >= 19), {stream_bytes / elapsed / 1024:.0f} KiB/s; "
             f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "
-            f"{wm_iterations / max(1, step_count):.3f} per step; policy updates {fmt(ratio(policy_updates, step_count), '.3f')} per step; "
+            f"{wm_iterations / max(1, step_count):.3f} per step; policy updates {fmt(ratio(policy_updates, step_count), '.3f')} per step "
+            f"({fmt(update_ms)} ms each, {fmt(ratio(features, step_count), '.2f')} feature rows per step at {fmt(row_ms)} ms); "
             f"learner backlog p99/max {fmt(lag99, '.0f')}/{fmt(lagmax, '.0f')} steps; learner time world model/policy/publish/idle "
             + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS) + " %, on a core for "
             + "/".join(fmt(on_core[part], ".0f", 100) for part in on_core) + " % of the first three; "
@@ -576,6 +585,7 @@ def main() -> None:
             "policy_updates_per_step": ratio(policy_updates, step_count),
             "dropped_replays": dropped,
             "features_computed_per_step": ratio(features, step_count),
+            "policy_update_ms": update_ms, "feature_row_ms": row_ms,
             "learner_lag_steps_p50": lag50, "learner_lag_steps_p99": lag99, "learner_lag_steps_max": lagmax,
             "status_polls": poller.polls, "status_poll_failures": poller.failures,
             "learner_seconds": split, "learner_on_core": on_core,
@@ -592,7 +602,8 @@ def main() -> None:
         print(json.dumps(clean(result), allow_nan=False))
     if args.write_costs is not None:
         write_costs(args.write_costs, split, wm_per_step=ratio(learner_wm, step_count),
-                    updates_per_step=ratio(policy_updates, step_count), rows_per_step=ratio(features, step_count), log=log)
+                    updates_per_step=ratio(policy_updates, step_count), rows_per_step=ratio(features, step_count),
+                    update_ms=update_ms, row_ms=row_ms, log=log)
     if not args.no_record:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
         append_row("Real time in the browser (`benchmarks/realtime.py`)", ["date", "command", "machine", "figures"],

@@ -47,8 +47,10 @@ class LearnerCosts:
     encoder learning from the last 2 frames)."""
     wm_all_steps_ms: float = 93.5
     """One world-model iteration of 10 sequences with the loss on every step (--wm-loss all)."""
-    policy_update_ms: float = 5.65
-    """One policy update on cached features (a correction's own update or a replay mini-batch)."""
+    policy_update_ms: float = 2.88
+    """One policy update on cached features (a correction's own update or a replay mini-batch): 5.65 ms
+    with autograd on that machine, times 0.51, what ``PolicyHead.sgd_step`` takes of autograd's time at
+    the pendulum's mix of batch sizes (`benchmarks/policy_update.py`, 2026-12-21, 2-core AMD EPYC)."""
     feature_ms: float = 1.45
     """Recomputing one stored sample's state representation from its raw history."""
     step_ms: float = 7.85
@@ -106,27 +108,38 @@ class LearnerCosts:
         recomputed feature rows."""
         return steps * self.step_ms + updates * self.policy_update_ms + rows * self.row_ms(tau)
 
+    # How `measured` splits the policy's time where a run did not time its updates and feature rows
+    # (session 13's arithmetic, which made the table above): step records, updates, rows in these proportions.
+    proportions = (7.85, 5.65, 1.45)
+
     @classmethod
     def measured(cls, *, period_ms: float, shares: dict, wm_per_step: float, updates_per_step: float,
-                 rows_per_step: float) -> "LearnerCosts":
-        """The table a served session measures (the defaults' arithmetic, BENCHMARKS.md), at the
-        calibrated design (``calibrated_batch`` sequences of ``calibrated_tau``, ``calibrated_targets``
-        predictions each).
+                 rows_per_step: float, update_ms: float | None = None, row_ms: float | None = None) -> "LearnerCosts":
+        """The table a served session measures (BENCHMARKS.md has the arithmetic), at the calibrated
+        design (``calibrated_batch`` sequences of ``calibrated_tau``, ``calibrated_targets`` predictions each).
 
         ``shares``: the learner's wall time by part (``world_model``, ``policy``, ``publish``, ``idle``,
         summing to about 1). The learner gets the step's time less publishing and idling; an iteration
         costs the world model's share of a step over the iterations per step; the all-step iteration
-        keeps the defaults' ratio to it; the policy's measured time per step is split between step
-        records, updates and feature rows in the defaults' proportions."""
+        keeps the defaults' ratio to it. ``update_ms`` and ``row_ms``: an update's and a recomputed
+        row's measured wall time (the learner's own timers); the rest of the policy's time per step is
+        the step records'. Without them the policy's time is split between step records, updates and
+        rows in ``proportions``."""
         _check(wm_per_step > 0, f"no world-model iterations were measured ({wm_per_step}): the costs cannot be worked out")
         _check(shares.get("policy", 0) > 0, "no policy time was measured: the costs cannot be worked out")
         default = cls()
         wm_ms = shares["world_model"] * period_ms / wm_per_step
-        scale = shares["policy"] * period_ms / default.policy_ms(updates_per_step, rows_per_step)
+        policy_ms = shares["policy"] * period_ms
+        if update_ms is None or row_ms is None:
+            step_share, update_share, row_share = cls.proportions
+            scale = policy_ms / (step_share + updates_per_step * update_share + rows_per_step * row_share)
+            step_ms, update_ms, row_ms = scale * step_share, scale * update_share, scale * row_share
+        else:
+            step_ms = policy_ms - updates_per_step * update_ms - rows_per_step * row_ms
+            _check(step_ms > 0, f"the updates and rows took more than the policy's measured time ({policy_ms:.2f} ms a step)")
         return cls(ms_per_step=period_ms * (1.0 - shares.get("publish", 0.0) - shares.get("idle", 0.0)),
                    wm_iteration_ms=wm_ms, wm_all_steps_ms=wm_ms * default.wm_all_steps_ms / default.wm_iteration_ms,
-                   policy_update_ms=scale * default.policy_update_ms, feature_ms=scale * default.feature_ms,
-                   step_ms=scale * default.step_ms)
+                   policy_update_ms=update_ms, feature_ms=row_ms, step_ms=step_ms)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

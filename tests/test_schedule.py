@@ -139,12 +139,21 @@ def test_the_measured_costs_arithmetic_gives_the_built_in_table_back_from_its_ow
     measured = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.541, "policy": 0.407, "publish": 0.048, "idle": 0.0},
                                      wm_per_step=0.616, updates_per_step=1.450, rows_per_step=2.948)
     for name, value in LearnerCosts().to_dict().items():
-        assert abs(getattr(measured, name) - value) < 0.05, name
+        # the update has since become PolicyHead.sgd_step: 0.51 of autograd's time (benchmarks/policy_update.py)
+        assert abs(getattr(measured, name) * (0.51 if name == "policy_update_ms" else 1.0) - value) < 0.05, name
     # a machine half as fast in the learner: each cost doubles and the policy's measured time is kept
     slow = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.4, "policy": 0.55, "publish": 0.05, "idle": 0.0},
                                  wm_per_step=0.2, updates_per_step=1.4, rows_per_step=3.0)
     assert slow.wm_iteration_ms == pytest.approx(100.0)
     assert slow.policy_ms(1.4, 3.0) == pytest.approx(0.55 * 50.0)
+    # with the updates and rows timed, the step records get the rest of the policy's time
+    timed = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.6, "policy": 0.35, "publish": 0.05, "idle": 0.0},
+                                  wm_per_step=0.6, updates_per_step=1.5, rows_per_step=1.0, update_ms=4.0, row_ms=1.5)
+    assert (timed.policy_update_ms, timed.feature_ms, timed.step_ms) == pytest.approx((4.0, 1.5, 17.5 - 6.0 - 1.5))
+    assert timed.policy_ms(1.5, 1.0) == pytest.approx(0.35 * 50.0)
+    with pytest.raises(ValueError, match="more than the policy"):
+        LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.6, "policy": 0.1, "publish": 0.0, "idle": 0.0},
+                              wm_per_step=0.6, updates_per_step=1.5, rows_per_step=1.0, update_ms=4.0, row_ms=1.5)
 
 
 def test_a_slower_machines_costs_buy_fewer_world_model_iterations_and_bad_files_are_refused(tmp_path):

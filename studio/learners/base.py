@@ -12,6 +12,7 @@ with it (``executed_action``: HG-DAgger executes the teacher's action) and learn
 
 from __future__ import annotations
 
+import time
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -78,6 +79,10 @@ class Learner:
         self.feedback_steps = 0
         self.features_computed = 0  # stored samples whose s_t was (re)computed from the raw history
         self.replays_dropped = 0  # replay updates a scheduler declined (``may_replay``)
+        # wall seconds in updates (features excluded) and in recomputing features: a served session's
+        # measured costs per update and per row (benchmarks/realtime.py --write-costs)
+        self.update_seconds = 0.0
+        self.feature_seconds = 0.0
         self.may_replay: Callable[[], bool] = _always  # a scheduler's rule (not saved with the learner)
         # called once a correction's own update is in the weights, before any replay: serve publishes
         # them then, so the actor does not wait for the replays (not saved with the learner)
@@ -97,6 +102,7 @@ class Learner:
     def __setstate__(self, state: dict) -> None:
         # checkpoints written before the feature cache lack its counters
         defaults = {"feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0,
+                    "update_seconds": 0.0, "feature_seconds": 0.0,
                     "stage": 0, "kept": (), "stage_buffers": []}
         self.__dict__.update({**defaults, **state, "may_replay": _always, "on_correction_fitted": _nothing})
 
@@ -164,12 +170,14 @@ class Learner:
         at = buffer.features_at[indices]
         stale = (at < 0) | (at < self.world_model_version - self.feature_refresh)
         if stale.any():
+            started = time.perf_counter()
             rows = np.unique(indices[stale])
             with torch.no_grad(), self.network.training_precision():
                 fresh = self.policy_states(buffer.batch(rows))
             buffer.features[rows] = fresh.float().numpy()
             buffer.features_at[rows] = self.world_model_version
             self.features_computed += len(rows)
+            self.feature_seconds += time.perf_counter() - started
         return torch.from_numpy(buffer.features[indices])
 
     def _loss(self, indices: np.ndarray) -> torch.Tensor:
@@ -219,6 +227,7 @@ class Learner:
 
     def _fit(self, indices: np.ndarray) -> float:
         """One optimiser step on ``_loss`` over the stored samples ``indices``."""
+        started, features = time.perf_counter(), self.feature_seconds
         rate = self._sgd_rate()
         fused = None if rate is None else self._sgd_target(torch.from_numpy(self.buffer.targets[indices]))
         if fused is not None:
@@ -231,4 +240,5 @@ class Learner:
             self.optimizer.step()
             self.last_loss = loss.item()
         self.updates += 1
+        self.update_seconds += time.perf_counter() - started - (self.feature_seconds - features)
         return self.last_loss

@@ -237,6 +237,7 @@ class LearnerThread:
         """Counters for /api/status and the benchmarks (read from any thread)."""
         return {"seconds": dict(self.seconds), "cpu_seconds": dict(self.cpu_seconds), "wm_iterations": self.trainer.iterations,
                 "policy_updates": self.learner.updates, "features_computed": self.learner.features_computed,
+                "update_seconds": self.learner.update_seconds, "feature_seconds": self.learner.feature_seconds,
                 "dropped_replays": self.learner.replays_dropped, "backlog_steps": self.backlog_steps,
                 "recent_policy_share": self._policy_share(), "checkpoint_error": self.checkpoint_error}
 
