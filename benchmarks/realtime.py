@@ -358,7 +358,8 @@ def stop(process: subprocess.Popen | None, sig: int, timeout: float) -> None:
         process.wait()
 
 
-def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, update_ms, row_ms, log) -> None:
+def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, update_ms, row_ms, log,
+                command: str | None = None) -> None:
     """This run's learner cost table (``LearnerCosts.measured``, with the learner's timed updates and rows where
     the server reports them), with where it was measured, as JSON."""
     from studio.config import LearnerCosts
@@ -369,7 +370,7 @@ def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_
                                   rows_per_step=rows_per_step or 0.0, update_ms=update_ms if timed else None,
                                   row_ms=row_ms if timed else None)
     record = {**costs.to_dict(), "measured": {
-        "command": "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(timezone.utc):%Y-%m-%d}",
+        "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(timezone.utc):%Y-%m-%d}",
         "machine": machine(), "learner_seconds": split, "wm_updates_per_step": wm_per_step,
         "policy_updates_per_step": updates_per_step, "features_computed_per_step": rows_per_step,
         "policy_update_ms": update_ms, "feature_row_ms": row_ms}}

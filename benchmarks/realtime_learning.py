@@ -85,6 +85,9 @@ def main() -> None:
     parser.add_argument("--learner-costs", type=Path, default=None, metavar="FILE",
                         help="the simulate comparison spends this machine's learner budget (a `benchmarks/realtime.py "
                              "--write-costs` file) instead of the built-in table's")
+    parser.add_argument("--write-costs", type=Path, default=None, metavar="FILE",
+                        help="write the learner cost table this teaching run measured (as `realtime.py --write-costs` does, "
+                             "from the learner's own timers); without --learner-costs the simulate comparison spends it")
     args = parser.parse_args()
     if args.steps < 50:
         parser.error("--steps must be >= 50")
@@ -185,6 +188,20 @@ def main() -> None:
         "steps_at_stop": before_stop.get("step"), "session_status": metadata.get("status"),
         "checkpoint_step": evaluation["checkpoint_step"], "browser": not args.no_browser, "session": str(folder),
     }
+    if args.write_costs is not None:
+        from realtime import write_costs
+
+        def delta(*keys):
+            return difference(dig(before_stop, "learner", *keys), dig(first, "learner", *keys))
+
+        updates, rows = delta("policy_updates"), delta("features_computed")
+        write_costs(args.write_costs, learner_split or {}, wm_per_step=(delta("wm_iterations") or 0) / step_count,
+                    updates_per_step=(updates or 0) / step_count, rows_per_step=(rows or 0) / step_count,
+                    update_ms=1000.0 * delta("update_seconds") / updates if updates and delta("update_seconds") is not None else None,
+                    row_ms=1000.0 * delta("feature_seconds") / rows if rows and delta("feature_seconds") is not None else None,
+                    log=sys.stderr, command="python benchmarks/realtime_learning.py " + " ".join(sys.argv[1:]))
+        if args.learner_costs is None:
+            args.learner_costs = args.write_costs
     if not args.no_simulate:
         sim_out = out / "simulate"
         subprocess.run([str(bin_dir / "studio"), "simulate", "--env", args.env, "--method", args.method, "--steps", str(step_count),

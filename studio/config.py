@@ -639,7 +639,8 @@ class ServeConfig:
     loop_priority: str = "realtime"
     """The control loop's scheduling: 'realtime' puts it under SCHED_FIFO where the OS permits (root,
     CAP_SYS_NICE, or an rtprio limit in /etc/security/limits.conf), so it gets a core the moment it
-    wakes, and falls back to normal otherwise (/api/status says which it got); 'normal' never asks."""
+    wakes, and falls back to normal otherwise (/api/status says which it got); 'normal' never asks. The
+    API's event loop, which reads the page's key presses, asks for the same one step below the loop."""
     episode_steps: int | None = None
     """Episode length; None: the task's."""
     sessions_dir: str = "sessions"

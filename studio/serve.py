@@ -131,7 +131,8 @@ class StudioServer:
             self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study, world_model_init=self.world_model_init)
         try:
             origins = [f"http://{host}:{self.port}" for host in ("127.0.0.1", "localhost")] if self.browser_ui else []
-            self.api = ApiServer(create_app(self.ui, token=self.token, page_origins=origins), host=self.host, port=self.api_port)
+            self.api = ApiServer(create_app(self.ui, token=self.token, page_origins=origins), host=self.host, port=self.api_port,
+                                 realtime=self.config.loop_priority == "realtime")
             self.api.start()
         except BaseException:
             self.ui.close()

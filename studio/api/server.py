@@ -23,6 +23,9 @@ import uvicorn
 from fastapi import FastAPI
 
 from studio.api.protocol import WS_MAX_BYTES
+from studio.threads import LOOP_RT_PRIORITY, realtime_thread_priority
+
+API_RT_PRIORITY = LOOP_RT_PRIORITY - 1
 
 API_LOGGERS = ("uvicorn", "uvicorn.error", "uvicorn.access", "fastapi", "studio.api")
 CLIENT_INPUT_ERRORS = ("Invalid UTF-8 sequence received from client.",)  # uvicorn's messages, logged with a traceback
@@ -61,11 +64,20 @@ def log_through_a_queue() -> None:
 class ApiServer:
     """uvicorn serving the app from a background thread."""
 
-    def __init__(self, app: FastAPI, *, host: str, port: int) -> None:
+    def __init__(self, app: FastAPI, *, host: str, port: int, realtime: bool = False) -> None:
         log_through_a_queue()
         self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", log_config=None,
                                                     ws_max_size=WS_MAX_BYTES))
-        self._thread = threading.Thread(target=self.server.run, name="api", daemon=True)
+        self.realtime = realtime
+        self.priority = "normal"  # what the event loop's thread got ("realtime" once SCHED_FIFO took)
+        self._thread = threading.Thread(target=self._run, name="api", daemon=True)
+
+    def _run(self) -> None:
+        # realtime: the event loop that reads the page's key presses gets a core the moment one arrives,
+        # one step below the control loop (synchronous endpoints run in worker threads at normal priority)
+        if self.realtime:
+            self.priority = realtime_thread_priority(API_RT_PRIORITY)
+        self.server.run()
 
     def start(self, timeout: float = 10.0) -> None:
         self._thread.start()
