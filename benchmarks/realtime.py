@@ -317,6 +317,17 @@ def press_hops(events: list[dict], sent: list[dict], t0: float, t1: float) -> tu
     return np.array(in_page), np.array(to_server)
 
 
+def timed_costs(start: dict, end: dict) -> tuple[float | None, float | None]:
+    """From two /api/status readings, the learner's own timers: wall ms per policy update (features
+    excluded) and per recomputed feature row (None where the server does not time them, or none ran)."""
+    def per(seconds: str, count: str) -> float | None:
+        value = ratio(difference(dig(end, "learner", seconds), dig(start, "learner", seconds)),
+                      difference(dig(end, "learner", count), dig(start, "learner", count)))
+        return None if value is None else value * 1000.0
+
+    return per("update_seconds", "policy_updates"), per("feature_seconds", "features_computed")
+
+
 def clean(value):
     """JSON-ready: NaN and infinities become None, numpy scalars plain numbers."""
     if isinstance(value, dict):
@@ -364,11 +375,9 @@ def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_
     the server reports them), with where it was measured, as JSON."""
     from studio.config import LearnerCosts
 
-    timed = update_ms is not None and row_ms is not None
     costs = LearnerCosts.measured(period_ms=1000.0 / HZ, shares={k: v or 0.0 for k, v in split.items()},
                                   wm_per_step=wm_per_step or 0.0, updates_per_step=updates_per_step or 0.0,
-                                  rows_per_step=rows_per_step or 0.0, update_ms=update_ms if timed else None,
-                                  row_ms=row_ms if timed else None)
+                                  rows_per_step=rows_per_step or 0.0, update_ms=update_ms, row_ms=row_ms)
     record = {**costs.to_dict(), "measured": {
         "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(timezone.utc):%Y-%m-%d}",
         "machine": machine(), "learner_seconds": split, "wm_updates_per_step": wm_per_step,
@@ -524,10 +533,7 @@ def main() -> None:
     learner_wm = difference(dig(end, "learner", "wm_iterations"), dig(start, "learner", "wm_iterations"))
     dropped = difference(dig(end, "learner", "dropped_replays"), dig(start, "learner", "dropped_replays"))
     features = difference(dig(end, "learner", "features_computed"), dig(start, "learner", "features_computed"))
-    # the learner's own timers: wall ms per policy update (features excluded) and per recomputed feature row
-    update_ms = ratio(difference(dig(end, "learner", "update_seconds"), dig(start, "learner", "update_seconds")), policy_updates)
-    row_ms = ratio(difference(dig(end, "learner", "feature_seconds"), dig(start, "learner", "feature_seconds")), features)
-    update_ms, row_ms = (None if v is None else v * 1000.0 for v in (update_ms, row_ms))
+    update_ms, row_ms = timed_costs(start, end)
     split = {part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
                          learner_seconds) for part in LEARNER_PARTS}
     # of each part's wall time, the share the learner thread was on a core (the rest: waiting for a core or the GIL)

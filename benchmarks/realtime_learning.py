@@ -189,16 +189,15 @@ def main() -> None:
         "checkpoint_step": evaluation["checkpoint_step"], "browser": not args.no_browser, "session": str(folder),
     }
     if args.write_costs is not None:
-        from realtime import write_costs
+        from realtime import timed_costs, write_costs
 
-        def delta(*keys):
-            return difference(dig(before_stop, "learner", *keys), dig(first, "learner", *keys))
+        def per_step(key):
+            return (difference(dig(before_stop, "learner", key), dig(first, "learner", key)) or 0) / step_count
 
-        updates, rows = delta("policy_updates"), delta("features_computed")
-        write_costs(args.write_costs, learner_split or {}, wm_per_step=(delta("wm_iterations") or 0) / step_count,
-                    updates_per_step=(updates or 0) / step_count, rows_per_step=(rows or 0) / step_count,
-                    update_ms=1000.0 * delta("update_seconds") / updates if updates and delta("update_seconds") is not None else None,
-                    row_ms=1000.0 * delta("feature_seconds") / rows if rows and delta("feature_seconds") is not None else None,
+        update_ms, row_ms = timed_costs(first, before_stop)
+        write_costs(args.write_costs, learner_split or {}, wm_per_step=per_step("wm_iterations"),
+                    updates_per_step=per_step("policy_updates"), rows_per_step=per_step("features_computed"),
+                    update_ms=update_ms, row_ms=row_ms,
                     log=sys.stderr, command="python benchmarks/realtime_learning.py " + " ".join(sys.argv[1:]))
         if args.learner_costs is None:
             args.learner_costs = args.write_costs

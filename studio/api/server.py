@@ -69,14 +69,13 @@ class ApiServer:
         self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", log_config=None,
                                                     ws_max_size=WS_MAX_BYTES))
         self.realtime = realtime
-        self.priority = "normal"  # what the event loop's thread got ("realtime" once SCHED_FIFO took)
         self._thread = threading.Thread(target=self._run, name="api", daemon=True)
 
     def _run(self) -> None:
         # realtime: the event loop that reads the page's key presses gets a core the moment one arrives,
         # one step below the control loop (synchronous endpoints run in worker threads at normal priority)
         if self.realtime:
-            self.priority = realtime_thread_priority(API_RT_PRIORITY)
+            realtime_thread_priority(API_RT_PRIORITY)
         self.server.run()
 
     def start(self, timeout: float = 10.0) -> None:
