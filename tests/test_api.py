@@ -211,6 +211,8 @@ def test_frames_encode_and_decode_exactly_and_the_hub_keeps_only_the_newest():
     assert header["step"] == 7 and [p["slot"] for p in header["parts"]] == ["scene", "input"]
     np.testing.assert_array_equal(images["input"], to_uint8(obs))
     assert images["scene"].shape == scene.shape and np.abs(images["scene"].astype(int) - scene).max() < 8
+    assert "status" not in header
+    assert decode_frames(encode_frames(8, scene, obs, obs, status="total steps 8 \u00b7 x"))[0]["status"] == "total steps 8 \u00b7 x"
 
     hub = FrameHub()
 

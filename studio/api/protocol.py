@@ -76,6 +76,7 @@ its release; a closed connection releases everything that tab held.
 **`WS /ws/frames[?token=TOKEN]`**: the live frames the page draws (server -> browser only; what the client
 sends is ignored). Each message is binary, one step's frames: a 4-byte big-endian header length, the header
 (JSON `{{"step": N, "parts": [{{"slot": "scene"|"input"|"predicted", "format": "jpeg"|"gray", "width": W,
-"height": H, "bytes": B}}, ...]}}`), then each part's bytes in that order (`gray`: W x H raw 8-bit pixels). Only
+"height": H, "bytes": B}}, ...], "status": "episode 3, step 120 · ..."}}`; `status`, the line of counters the page
+shows under the frames, may be absent), then each part's bytes in that order (`gray`: W x H raw 8-bit pixels). Only
 the newest step's frames are sent, so a slow tab skips frames. A server without the browser UI closes it (1003).
 """

@@ -122,7 +122,8 @@ class StudioApp:
         gui = self.server.gui
         self.banner = gui.add_markdown("", visible=False)
         self.learned = gui.add_markdown("", visible=False)  # "it has learned" (studio.runtime.milestones)
-        self.status = gui.add_markdown("starting ...")
+        self.status = gui.add_markdown("starting ...")  # env, method, mode, the world model's verdict
+        self._counters = ""  # steps, time taught, iterations, updates: shown by the page script (_publish_status)
         with gui.add_folder("Teach"):
             self.help = gui.add_markdown("")
             # stages (studio.envs.stages): shown only for a session that has them
@@ -236,12 +237,14 @@ class StudioApp:
             view = session.view
             self._want_references(session.config)
             try:
-                if view.step != last_step:
-                    last_step = view.step
-                    self.frames.publish(encode_frames(view.step, _fit(view.scene), view.obs, view.predicted))
+                counters = self._counters
                 if started - last_status >= STATUS_SECONDS:
                     last_status = started
                     self._publish_status(session, view)
+                if view.step != last_step or self._counters != counters:  # paused, the learner still counts up
+                    last_step = view.step
+                    self.frames.publish(encode_frames(view.step, _fit(view.scene), view.obs, view.predicted,
+                                                      status=self._counters))
                 if len(session.episodes) != self._last_episodes:
                     self._last_episodes = len(session.episodes)
                     self._publish_episodes(session)
@@ -286,13 +289,15 @@ class StudioApp:
         mode = "evaluating (the policy alone)" if view.evaluating else ("teaching" if session.running else "paused")
         learner = session.learner
         loss = f", loss {learner.loss_curve[-1][1]:.4f}" if learner.loss_curve else ""
-        self.status.content = (
-            f"**{config.env}** \u00b7 **{METHOD_NAMES[config.method]}** \u00b7 {mode}  \n"
-            f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
-            f"time taught {taught // 60}:{taught % 60:02d}  \n"
-            f"world model: {learner.wm_iterations} iterations{loss} \u00b7 policy updates {learner.policy_updates}"
-            + prediction_line(session.prediction_quality)
-        )
+        # The counters change with every step: they travel in the frames' packets and the page script
+        # writes them as plain text under the frames. Sent through viser's markdown 4 times a second,
+        # they cost the page's main thread 6-25 ms each, and a key press that came meanwhile waited
+        # (BENCHMARKS.md, issue 11). The panel's line changes only with the mode and each episode.
+        self._counters = (f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
+                          f"time taught {taught // 60}:{taught % 60:02d} \u00b7 world model: {learner.wm_iterations} "
+                          f"iterations{loss} \u00b7 policy updates {learner.policy_updates}")
+        _set(self.status, "content", f"**{config.env}** \u00b7 **{METHOD_NAMES[config.method]}** \u00b7 {mode}"
+                                     + prediction_line(session.prediction_quality))
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
         self._publish_stage(session)
         learned = describe(session.milestones.best)

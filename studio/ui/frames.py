@@ -6,9 +6,10 @@ where no images at all took 0.17 (BENCHMARKS.md, "the browser's share"). Here th
 encodes one packet per step and the page draws it into three canvases: the two 64x64 frames as raw
 gray pixels (no decoding), the scene as one JPEG.
 
-A packet: a 4-byte big-endian header length, the header (JSON: ``step`` and ``parts``, each
-``{"slot", "format", "width", "height", "bytes"}``, ``format`` ``gray`` or ``jpeg``), then each part's
-bytes in the header's order. A tab that falls behind gets the newest packet, never a queue of old ones.
+A packet: a 4-byte big-endian header length, the header (JSON: ``step``, ``parts``, each
+``{"slot", "format", "width", "height", "bytes"}``, ``format`` ``gray`` or ``jpeg``, and optionally
+``status``, the line of counters the page shows under the frames), then each part's bytes in the
+header's order. A tab that falls behind gets the newest packet, never a queue of old ones.
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ from studio.envs import to_uint8
 JPEG_QUALITY = 75
 
 
-def encode_frames(step: int, scene: np.ndarray, obs: np.ndarray, predicted: np.ndarray | None) -> bytes:
+def encode_frames(step: int, scene: np.ndarray, obs: np.ndarray, predicted: np.ndarray | None,
+                  status: str | None = None) -> bytes:
     """One packet: ``scene`` (H, W, 3) uint8 RGB as JPEG; ``obs`` and ``predicted`` (64, 64) floats in
-    [0, 1] as raw gray bytes (``predicted`` None: left out)."""
+    [0, 1] as raw gray bytes (``predicted`` None: left out); ``status``: the counters line (None: left out)."""
     parts, payloads = [], []
     ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(scene), cv2.COLOR_RGB2BGR),
                             [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
@@ -44,8 +46,11 @@ def encode_frames(step: int, scene: np.ndarray, obs: np.ndarray, predicted: np.n
         parts.append({"slot": slot, "format": "gray", "width": gray.shape[1], "height": gray.shape[0],
                       "bytes": gray.size})
         payloads.append(gray.tobytes())
-    header = json.dumps({"step": int(step), "parts": parts}).encode()
-    return b"".join([struct.pack(">I", len(header)), header, *payloads])
+    header = {"step": int(step), "parts": parts}
+    if status is not None:
+        header["status"] = status
+    encoded = json.dumps(header).encode()
+    return b"".join([struct.pack(">I", len(encoded)), encoded, *payloads])
 
 
 def decode_frames(packet: bytes) -> tuple[dict, dict[str, np.ndarray]]:

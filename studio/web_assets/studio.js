@@ -5,7 +5,8 @@
 // 2. Layout: the three frames (scene, input, prediction) shown large, side by side, in the
 //    otherwise empty 3D area, drawn into canvases from the API's /ws/frames websocket (one
 //    binary packet per step; far cheaper for the browser than viser images); below them the
-//    live curves, copied from viser's uPlot canvases in the panel.
+//    counters line (from the same packets) and the live curves, copied from viser's uPlot
+//    canvases in the panel.
 (function () {
   if (window.__studio) return;
   const CONFIG = __STUDIO_CONFIG__;
@@ -106,6 +107,11 @@
     slots[slot] = canvas;
     studio.frames[slot] = 0;
   }
+  // the counters (steps, time taught, the learner's iterations and updates): plain text from the
+  // frames' packets, cheap to redraw; viser's markdown cost the main thread 6-25 ms a time
+  const statusLine = document.createElement("div");
+  statusLine.id = "studio-status";
+  stage.appendChild(statusLine);
   const badge = document.createElement("div");
   badge.id = "studio-badge";
   stage.appendChild(badge);
@@ -202,6 +208,7 @@
       }
     }
     studio.step = header.step;
+    if (header.status !== undefined && header.status !== statusLine.textContent) statusLine.textContent = header.status;
   }
   function connectFrames() {
     const token = CONFIG.apiToken ? `?token=${encodeURIComponent(CONFIG.apiToken)}` : "";

@@ -1,6 +1,7 @@
 """The studio in a real browser: frames stream, held keys and buttons correct every step, the
 camera stays put, the return curve grows."""
 
+import re
 import time
 
 import numpy as np
@@ -173,8 +174,14 @@ def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open
     assert server.session is session
     assert wait_until(lambda: third.evaluate("window.__studio.frames.scene") > 3, 5)
     assert session.step > step_before
-    status = third.locator("text=total steps").first.inner_text()
-    assert "total steps" in status
+    # the counters line under the frames is plain text from the frames' packets, and it follows the session
+    line = third.locator("#studio-status")
+    assert wait_until(lambda: "total steps" in line.inner_text(), 5)
+    shown = line.inner_text()
+    assert wait_until(lambda: line.inner_text() != shown, 5)
+    total = int(re.search(r"total steps (\d+)", line.inner_text()).group(1))
+    assert session.step - 20 <= total <= session.step, (total, session.step)  # at most a second behind
+    assert "policy updates" in line.inner_text() and "total steps" not in server.ui.status.content
 
 
 def test_a_new_session_with_hg_dagger_makes_a_held_key_drive(make_server, open_page):
