@@ -2,7 +2,8 @@
 frames and bytes per second in the browser, world-model iterations while serving, peak memory.
 
     python benchmarks/realtime.py [--seconds 120] [--memory-seconds 600] [--floor-seconds 30] [--env pendulum]
-                                  [--hold-every 2.0] [--hold-for 0.5] [--extra-load] [--server-arg=--flag=value ...]
+                                  [--hold-every 2.0] [--hold-for 0.5] [--extra-load [--competitor-own-session]]
+                                  [--server-arg=--flag=value ...]
                                   [--json] [--write-costs FILE] [--no-record]
 
 `studio serve` runs as its own process, exactly as a user starts it; a headless Chromium opens
@@ -20,7 +21,7 @@ The server's control loop takes SCHED_FIFO where the OS permits (`studio serve -
 priorities, as on a user's desktop.
 
 --extra-load starts `studio simulate` beside the server for the whole run (a CPU-bound competitor at the
-benchmark's own priority); --server-arg (repeatable, write it as --server-arg=--wm-precision=fp32) is appended
+benchmark's own priority, in the server's session unless --competitor-own-session); --server-arg (repeatable, write it as --server-arg=--wm-precision=fp32) is appended
 to the `studio serve` command line; --json prints one JSON object on stdout (NaN as null), everything else
 goes to stderr. Chromium's CPU is split by process (renderer, gpu-process, browser, ...) as ``chromium:KIND``.
 --write-costs FILE works out this machine's learner cost table from the run (``LearnerCosts.measured``, the
@@ -346,13 +347,16 @@ def fmt(value, spec: str = ".1f", scale: float = 1.0) -> str:
     return "n/a" if value is None or not math.isfinite(value) else format(value * scale, spec)
 
 
-def start_competitor(folder: Path) -> subprocess.Popen:
+def start_competitor(folder: Path, own_session: bool) -> subprocess.Popen:
+    """`studio simulate` at the benchmark's priority. ``own_session``: in a session of its own, as a program
+    started from another terminal is; with Linux's autogroup scheduling each session then gets its share
+    of the CPU as a whole, whatever the nice values inside the others (/proc/sys/kernel/sched_autogroup_enabled)."""
     studio = Path(sys.executable).with_name("studio")
     log = open(folder / "simulate.log", "wb")
     try:
         return subprocess.Popen([str(studio), "simulate", "--env", "pendulum", "--steps", "100000", "--seeds", "1",
                                  "--out", str(folder / "out")], cwd=ROOT, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=log)
+                                stdout=subprocess.DEVNULL, stderr=log, start_new_session=own_session)
     finally:
         log.close()
 
@@ -399,6 +403,9 @@ def main() -> None:
     parser.add_argument("--hold-for", type=float, default=HOLD_FOR, help="seconds ArrowRight is held each time")
     parser.add_argument("--extra-load", action="store_true",
                         help="run `studio simulate --env pendulum --steps 100000 --seeds 1` beside the server throughout")
+    parser.add_argument("--competitor-own-session", action="store_true",
+                        help="start the --extra-load competitor in a session of its own, as from another terminal "
+                             "(by default it shares the server's session: the harder case under autogroup scheduling)")
     parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
                         help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
     parser.add_argument("--unprivileged", action="store_true",
@@ -417,6 +424,8 @@ def main() -> None:
             parser.error("--unprivileged needs setpriv (util-linux)")
         os.environ["STUDIO_BENCHMARK_UNPRIVILEGED"] = "1"
         os.execv(setpriv, [setpriv, "--inh-caps=-sys_nice", "--bounding-set=-sys_nice", sys.executable, *sys.argv])
+    if args.competitor_own_session and not args.extra_load:
+        parser.error("--competitor-own-session places the --extra-load competitor: give --extra-load too")
     if not 0 < args.hold_for <= args.hold_every:
         parser.error("need 0 < --hold-for <= --hold-every")
     if args.write_costs is not None and (args.server_arg or args.extra_load or args.env != "pendulum" or args.method != "dcoach"):
@@ -452,7 +461,7 @@ def main() -> None:
                 time.sleep(0.5)
         if args.extra_load:
             competitor_folder = Path(tempfile.mkdtemp(prefix="studio-realtime-load-"))
-            competitor = start_competitor(competitor_folder)
+            competitor = start_competitor(competitor_folder, args.competitor_own_session)
         cpu = CpuWindow(server.pid, competitor.pid if competitor is not None else None)
         received_bytes = [0]
         with sync_playwright() as playwright:
@@ -602,6 +611,7 @@ def main() -> None:
             "steps_recorded_in_order": bool(len(steps["step"]) and np.all(np.diff(steps["step"]) == 1) and steps["step"][0] == 1),
             "steps": step_count, "seconds": elapsed, "env": args.env, "method": args.method,
             "hold_every": args.hold_every, "hold_for": args.hold_for, "extra_load": args.extra_load,
+            "competitor_own_session": args.competitor_own_session if args.extra_load else None,
             "extra_load_ended_early": competitor_exit is not None if args.extra_load else None,
             "server_args": args.server_arg, "error": final.get("error"),
             "loop_priority": first.get("loop_priority"), "unprivileged": args.unprivileged,

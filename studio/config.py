@@ -306,6 +306,11 @@ class WorldModelConfig:
     """Replay updates run while the policy's share of the learner's recent time is at most this;
     beyond it they are declined and the world model keeps its time. A correction's own update
     always runs."""
+    wm_floor: float = 0.3
+    """Replay updates also wait while the world model has made fewer than this many iterations per
+    step lately (about the last 10 s, counted once it has enough frames to train), so that a
+    learner starved of CPU by other programs still trains the world model; 0: no floor. Where the
+    learner has its core, the world model is above it and the floor changes nothing."""
     schedule: str = "continuous"
     """'continuous': spread the budget over every step (as studio serve does); 'episode_end': the
     reference regime, a burst of `episode_end_iterations` after each training episode."""
@@ -330,6 +335,7 @@ class WorldModelConfig:
         _check(self.encoder_grad_steps >= 0, f"--wm-encoder-grad-steps must be >= 0, got {self.encoder_grad_steps}")
         _check(self.feature_refresh >= 0, f"--feature-refresh must be >= 0, got {self.feature_refresh}")
         _check(0 < self.policy_share <= 1, f"--policy-share must be in (0, 1], got {self.policy_share}")
+        _check(math.isfinite(self.wm_floor) and self.wm_floor >= 0, f"--wm-floor must be a number >= 0, got {self.wm_floor}")
         _check(
             self.schedule in WM_SCHEDULES,
             f"unknown --wm-schedule {self.schedule!r}: choose one of {', '.join(WM_SCHEDULES)}",

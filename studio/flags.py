@@ -252,6 +252,7 @@ WORLD_MODEL = FlagGroup(WorldModelConfig, (
     Flag("updates_per_step", "--wm-updates-per-step"),
     Flag("feature_refresh"),
     Flag("policy_share"),
+    Flag("wm_floor"),
     Flag("schedule", "--wm-schedule", choices=WM_SCHEDULES),
     Flag("episode_end_iterations", "--wm-episode-end-iterations"),
     Flag("loss_steps", "--wm-loss", choices=WM_LOSSES),

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import torch
 import pytest
-from helpers import filled_history
+from helpers import filled_history, wait_until
 
 from studio.config import DCoachConfig, ImitationConfig, LearnerCosts, ModelConfig, WorldModelConfig
 from studio.learners import PolicyStep, make_learner
@@ -24,6 +24,38 @@ def test_replays_stop_once_the_policy_has_its_share_and_resume_as_it_decays():
     assert not split.may_replay()
     split.charge(WORLD_MODEL, 2.0, now=5.0)  # the world model's time since then restores the share
     assert split.may_replay()
+
+
+def test_replays_wait_while_the_world_model_is_below_its_floor():
+    split = TimeSplit(policy_share=0.6, horizon=10.0, wm_floor=0.3)
+    split.charge(WORLD_MODEL, 3.0, now=1.0)
+    split.charge(POLICY, 1.0, now=1.0)
+    assert split.may_replay() and split.wm_rate() is None  # no step counted yet: no floor
+    split.count(1.0, steps=100, iterations=20)
+    assert split.wm_rate() == pytest.approx(0.2) and not split.may_replay()  # the share allows it, the floor not
+    split.count(5.0, steps=20, iterations=30)  # the world model catches up
+    assert split.wm_rate() > 0.3 and split.may_replay()
+    assert TimeSplit(policy_share=0.6, wm_floor=0.0).may_replay()
+    with pytest.raises(ValueError, match="wm_floor"):
+        TimeSplit(policy_share=0.6, wm_floor=-1.0)
+
+
+def test_simulate_keeps_the_world_model_at_its_floor_when_the_learner_is_starved():
+    """A learner with little time per step: without a floor the replays take their share and the world
+    model falls far below the floor; with it the replays give way and the world model keeps the floor."""
+    costs = LearnerCosts(ms_per_step=15.0, wm_iteration_ms=30.0, policy_update_ms=10.0, feature_ms=1.0, step_ms=0.5)
+    rates, dropped = {}, {}
+    for floor in (0.0, 0.3):
+        learner = _dcoach()
+        budget = LearnerBudget(costs, WorldModelConfig(wm_floor=floor), learner, enabled=True)
+        total = 0
+        for chunk in range(100):
+            iterations = budget.chunk(10, now=chunk * 0.5)
+            total += iterations if chunk >= 50 else 0
+            _corrections(learner, 10, every=10)
+        rates[floor], dropped[floor] = total / 500, learner.replays_dropped
+    assert rates[0.0] < 0.25 and dropped[0.0] < dropped[0.3], (rates, dropped)
+    assert rates[0.3] >= 0.28, rates
 
 
 def _dcoach(feature_refresh=20):
@@ -106,6 +138,35 @@ def test_the_serve_learner_drains_a_backlog_without_replays_at_stop():
     stats = thread.stats()
     assert stats["backlog_steps"] == 0 and stats["policy_updates"] == learner.updates
     assert stats["seconds"]["policy"] > 0
+
+
+def test_the_serve_learner_declines_replays_while_its_world_model_is_below_the_floor():
+    """A floor no world model can reach: once the world model can train, every replay waits (the
+    corrections' own updates still run); without a floor none does."""
+    dropped = {}
+    for floor in (0.0, 1000.0):
+        torch.manual_seed(0)
+        net = Network(ModelConfig(), action_dim=1)
+        thread = LearnerThread(network=net, method="dcoach",
+                               world_model=WorldModelConfig(min_transitions=12, batch_sequences=2,
+                                                            policy_share=1.0, wm_floor=floor),
+                               dcoach=DCoachConfig(replay_start=1, replay_every=1), imitation=ImitationConfig(), seed=0)
+        frames, actions, valid = filled_history(length=10, action_dim=1).snapshot()
+        thread.inbox.put(EpisodeStart(np.zeros((64, 64), np.float32)))
+        thread.start()
+        steps = 30
+        for step in range(1, steps + 1):  # one at a time, as the loop sends them: no backlog
+            policy_step = PolicyStep(frames, actions, valid, np.zeros(1, np.float32), np.ones(1, np.float32), step)
+            thread.sent_step = step
+            thread.inbox.put(StepMessage(policy_step, np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))
+            assert wait_until(lambda: thread.handled_step == step, 20)
+        assert wait_until(lambda: thread.trainer.iterations >= 1, 20)
+        stats = thread.stats()
+        thread.stop()
+        assert thread.learner.updates >= steps  # every correction's own update ran
+        dropped[floor] = stats["dropped_replays"]
+        assert stats["recent_wm_rate"] is not None  # steps counted once the world model could train
+    assert dropped[0.0] == 0 and dropped[1000.0] >= 30 - 12, dropped
 
 
 def test_a_learner_checkpoint_round_trips_without_its_scheduler(tmp_path):

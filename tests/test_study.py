@@ -48,7 +48,8 @@ def test_the_study_file_round_trips_and_holds_no_personal_data(tmp_path):
     assert set(data) == {"name", "version", "env", "conditions", "time_limit_s", "practice_s", "episode_seconds",
                          "settings", "consent", "form", "tlx", "participants"}
     assert data["version"] == 2 and data["settings"] == {"arch": "full", "precision": "auto", "hz": 20.0,
-                                                         "wm_updates_per_step": None, "feature_refresh": 100, "policy_share": 0.6}
+                                                         "wm_updates_per_step": None, "feature_refresh": 100, "policy_share": 0.6,
+                                                         "wm_floor": 0.3}
     assert {p["seed"] for p in data["participants"]} == {0}  # everyone the same network and episodes by default
     assert [s["id"] for s in data["tlx"]] == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
     with pytest.raises(StudioError, match="exists already"):

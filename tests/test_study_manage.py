@@ -186,7 +186,8 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
     study = validate(old, source="study.json")
     assert study.version == 1 and study.settings == StudySettings() and study.seed("P02") == 0
     assert study.pinned("P01") == {"arch": "full", "precision": "auto", "hz": 20.0, "wm_updates_per_step": None,
-                                   "feature_refresh": 20, "policy_share": 0.6, "seed": 0, "episode_steps": 100}
+                                   "feature_refresh": 20, "policy_share": 0.6, "wm_floor": 0.0, "seed": 0,
+                                   "episode_steps": 100}
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "study.json").write_text(json.dumps(old))
     assert load_study(tmp_path, "old") == study
@@ -198,10 +199,14 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
         change(broken)
         with pytest.raises(StudioError, match=complaint):
             validate(broken, source="study.json")
+    earlier = copy.deepcopy(data)  # a version-2 file from before the world-model floor: it runs without one
+    del earlier["settings"]["wm_floor"]
+    assert data["settings"]["wm_floor"] == 0.3 and validate(earlier, source="study.json").settings.wm_floor == 0.0
     for change, complaint in ((lambda d: d.pop("settings"), "missing field"),
                               (lambda d: d["settings"].update(hz=0), "settings.hz must be"),
                               (lambda d: d["settings"].update(arch="big"), "settings.arch must be"),
                               (lambda d: d["settings"].update(policy_share=0), "settings.policy_share"),
+                              (lambda d: d["settings"].update(wm_floor=-0.1), "settings.wm_floor"),
                               (lambda d: d["settings"].update(feature_refresh=2.5), "settings.feature_refresh"),
                               (lambda d: d["settings"].pop("precision"), "settings must be an object"),
                               (lambda d: d["participants"][1].update(seed=-1), "seed must be")):

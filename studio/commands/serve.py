@@ -14,7 +14,8 @@ from studio.commands.common import (WORLD_MODEL_HELP, add_stage_flags, add_studi
 from studio.errors import StudioError
 
 SERVE_MODEL = flags.MODEL.only("arch", "wm_target", "precision")
-SERVE_WORLD_MODEL = flags.WORLD_MODEL.only("feature_refresh", "policy_share", "batch_sequences", "targets_per_sequence")
+SERVE_WORLD_MODEL = flags.WORLD_MODEL.only("feature_refresh", "policy_share", "wm_floor", "batch_sequences",
+                                           "targets_per_sequence")
 SERVE_LOCKSTEP_WORLD_MODEL = flags.WORLD_MODEL.only("updates_per_step", updates_per_step={
     "extra": "lockstep only: in real time the world model trains with whatever time the policy leaves"})
 SERVE_GROUPS = (flags.SERVE, SERVE_MODEL, SERVE_WORLD_MODEL, flags.SERVE_AUTOMATION, SERVE_LOCKSTEP_WORLD_MODEL, flags.STAGES)
@@ -202,7 +203,7 @@ def _resume_serve(args, token: str | None) -> int:
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
     chosen = _changed(args, "env", "method", "arch", "seed", "episode_steps", "clock", "precision", "feature_refresh",
-                      "policy_share")
+                      "policy_share", "wm_floor")
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)

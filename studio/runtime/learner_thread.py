@@ -8,7 +8,8 @@ control loop and the recorder go on.
 
 Its time is split by ``studio.learners.schedule.TimeSplit``, the rule `studio simulate` models:
 every correction's own update runs at once; replay updates run while the policy's share of the
-recent time is at most ``WorldModelConfig.policy_share``; the world model gets the rest. Replays
+recent time is at most ``WorldModelConfig.policy_share`` and the world model's recent rate is at
+least ``WorldModelConfig.wm_floor`` iterations per step; the world model gets the rest. Replays
 are also declined while the thread is more than MAX_BACKLOG_STEPS behind the control loop, so the
 backlog stays bounded and a correction reaches the published weights within a fraction of a
 second; at stop the backlog is drained without replays, so Ctrl-C ends a session in seconds.
@@ -113,7 +114,7 @@ class LearnerThread:
         self.learner = make_learner(method, network=self.network, dcoach=dcoach, imitation=imitation,
                                     history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]),
                                     feature_refresh=world_model.feature_refresh)
-        self.split = TimeSplit(world_model.policy_share)
+        self.split = TimeSplit(world_model.policy_share, wm_floor=world_model.wm_floor)
         self.learner.may_replay = self._may_replay
         self.learner.on_correction_fitted = self._correction_fitted
         self.on_publish = on_publish  # called with (version, handled step, wall time) after each publish
@@ -239,7 +240,8 @@ class LearnerThread:
                 "policy_updates": self.learner.updates, "features_computed": self.learner.features_computed,
                 "update_seconds": self.learner.update_seconds, "feature_seconds": self.learner.feature_seconds,
                 "dropped_replays": self.learner.replays_dropped, "backlog_steps": self.backlog_steps,
-                "recent_policy_share": self._policy_share(), "checkpoint_error": self.checkpoint_error}
+                "recent_policy_share": self._policy_share(), "recent_wm_rate": self.split.wm_rate(),
+                "checkpoint_error": self.checkpoint_error}
 
     def _policy_share(self) -> float:
         total = sum(self.split.recent.values())
@@ -355,6 +357,8 @@ class LearnerThread:
                     self._dirty = True
             return
         self.trainer.buffer.add(message.action, message.next_obs)
+        if self._can_train():  # a step the world model could have trained on: the floor's denominator
+            self.split.count(time.perf_counter(), steps=1)
         step = message.policy_step
         if step is not None:
             self.handled_step = step.step
@@ -397,6 +401,7 @@ class LearnerThread:
         self.learner.world_model_version = self.trainer.iterations
         if loss is None:
             return
+        self.split.count(time.perf_counter(), iterations=1)
         self._check(loss, "world-model")
         self._dirty = True
         self._loss_sum += loss

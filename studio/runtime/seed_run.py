@@ -118,7 +118,7 @@ class LearnerBudget:
 
     def __init__(self, costs, wm_config: WorldModelConfig, learner, *, enabled: bool) -> None:
         self.costs, self.wm_config, self.learner, self.enabled = costs, wm_config, learner, enabled
-        self.split = TimeSplit(wm_config.policy_share)
+        self.split = TimeSplit(wm_config.policy_share, wm_floor=wm_config.wm_floor)
         self.fixed = wm_config.updates_per_step
         self.ms = 0.0  # learner milliseconds not yet spent
         self.iterations = 0.0  # fixed rate: fractions carried over
@@ -136,8 +136,9 @@ class LearnerBudget:
         self._updates, self._features = self.learner.updates, self.learner.features_computed
         return self.costs.policy_ms(updates, features, steps, self._tau)
 
-    def chunk(self, steps: int, now: float) -> int:
-        """World-model iterations for the next ``steps`` steps."""
+    def chunk(self, steps: int, now: float, *, ready: bool = True) -> int:
+        """World-model iterations for the next ``steps`` steps; ``ready``: the world model has the
+        frames to train (its steps count towards the split's world-model floor)."""
         policy = self.policy_ms(self._steps)
         self._steps = steps
         if self.fixed is not None:
@@ -154,6 +155,8 @@ class LearnerBudget:
                                      batch=self.wm_config.batch_sequences, targets=self.wm_config.targets)
             whole = max(0, int(self.ms // wm_ms))
             self.ms -= whole * wm_ms
+            if ready:
+                self.split.count(now, steps=steps, iterations=whole)
         else:
             whole, self.ms = 0, min(self.ms, 0.0)  # nothing to spend it on: idle time is not banked
         self.split.charge(WORLD_MODEL, max(0.0, earned - policy) / 1000.0, now)
@@ -277,7 +280,7 @@ class SeedRun:
         self.step += 1
         if (self.step - 1) % CHUNK == 0:
             self._sync_world_model()
-            iterations = self.budget.chunk(CHUNK, now=(self.step - 1) / CONTROL_HZ)
+            iterations = self.budget.chunk(CHUNK, now=(self.step - 1) / CONTROL_HZ, ready=self.world_model.trainer.ready())
             if self.continuous:
                 self.world_model.submit(iterations, margin=2 * CHUNK)  # a chunk may also start an episode
         if self.config.actor_lag:

@@ -3,7 +3,7 @@ checked on every load with messages that say which field is wrong and how to fix
 
     studies/NAME/study.json
       name, version, env, conditions (methods), time_limit_s, practice_s, episode_seconds,
-      settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share},
+      settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share, wm_floor},
       consent {version, text}, form [{id, label, type: choice|text, options}],
       tlx [the six NASA-TLX scales], participants [{id: P01, order: [condition, ...], seed: 0}]
 
@@ -77,6 +77,7 @@ class StudySettings:
     wm_updates_per_step: float | None = None  # lockstep's fixed world-model rate; None: the learner budget
     feature_refresh: int = 20
     policy_share: float = 0.6
+    wm_floor: float = 0.0  # the world model's floor came later: a file without it runs without one
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +118,9 @@ class StudyPlan:
 # episode_seconds * hz)
 PINNED_FLAGS = {"arch": "--arch", "precision": "--precision", "hz": "--hz", "seed": "--seed",
                 "episode_steps": "--episode-steps", "wm_updates_per_step": "--wm-updates-per-step",
-                "feature_refresh": "--feature-refresh", "policy_share": "--policy-share"}
+                "feature_refresh": "--feature-refresh", "policy_share": "--policy-share", "wm_floor": "--wm-floor"}
+# settings added to version-2 files later: a file that lacks one runs with the behaviour from before it
+LATER_SETTINGS = {"wm_floor": 0.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,7 +168,8 @@ class Study:
             episode_steps=self.episode_steps,
             model=dataclasses.replace(base.model, arch=s.arch, precision=s.precision),
             world_model=dataclasses.replace(base.world_model, updates_per_step=s.wm_updates_per_step,
-                                            feature_refresh=s.feature_refresh, policy_share=s.policy_share))
+                                            feature_refresh=s.feature_refresh, policy_share=s.policy_share,
+                                            wm_floor=s.wm_floor))
 
     def to_dict(self) -> dict:
         return {
@@ -210,7 +214,8 @@ def counterbalanced_orders(conditions: tuple[str, ...], participants: int) -> li
 def current_settings() -> StudySettings:
     """The settings a new study pins: serve's defaults today (``StudySettings()`` keeps version 1's)."""
     world_model = WorldModelConfig()
-    return StudySettings(feature_refresh=world_model.feature_refresh, policy_share=world_model.policy_share)
+    return StudySettings(feature_refresh=world_model.feature_refresh, policy_share=world_model.policy_share,
+                         wm_floor=world_model.wm_floor)
 
 
 def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettings | None = None) -> Study:
@@ -325,6 +330,8 @@ def validate(data, *, source: str) -> Study:
 
 def _settings(values, fail) -> StudySettings:
     names = [f.name for f in dataclasses.fields(StudySettings)]
+    if isinstance(values, dict):
+        values = {**LATER_SETTINGS, **values}
     if not isinstance(values, dict) or sorted(values) != sorted(names):
         fail(f"settings must be an object with exactly {names}, got {values!r:.120}")
 
@@ -345,9 +352,10 @@ def _settings(values, fail) -> StudySettings:
         number("wm_updates_per_step", 0, 1000)
     number("feature_refresh", 0, 10**9, whole=True)
     number("policy_share", 0, 1, low_open=True)
+    number("wm_floor", 0, 1000)
     return StudySettings(values["arch"], values["precision"], float(values["hz"]),
                          None if values["wm_updates_per_step"] is None else float(values["wm_updates_per_step"]),
-                         int(values["feature_refresh"]), float(values["policy_share"]))
+                         int(values["feature_refresh"]), float(values["policy_share"]), float(values["wm_floor"]))
 
 
 def study_path(studies: Path, name: str) -> Path:

@@ -122,10 +122,11 @@ def settings_differences(study: Study, participant: str, config: dict) -> list[s
     recorded = {"arch": model.get("arch"), "precision": model.get("precision"), "hz": config.get("hz"),
                 "seed": config.get("seed"), "episode_steps": config.get("episode_steps"),
                 "wm_updates_per_step": world.get("updates_per_step"), "feature_refresh": world.get("feature_refresh"),
-                "policy_share": world.get("policy_share")}
+                "policy_share": world.get("policy_share"), "wm_floor": world.get("wm_floor")}
     present = {"arch": "arch" in model, "precision": "precision" in model, "hz": "hz" in config, "seed": "seed" in config,
                "episode_steps": "episode_steps" in config, "wm_updates_per_step": "updates_per_step" in world,
-               "feature_refresh": "feature_refresh" in world, "policy_share": "policy_share" in world}
+               "feature_refresh": "feature_refresh" in world, "policy_share": "policy_share" in world,
+               "wm_floor": "wm_floor" in world}
     pinned = study.pinned(participant)
     return [f"{key} {recorded[key]!r} (the study pins {pinned[key]!r})" for key in pinned
             if present[key] and recorded[key] != pinned[key]]
