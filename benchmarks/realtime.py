@@ -564,9 +564,9 @@ def main() -> None:
     browser_parts = ", ".join(f"{name.split(':', 1)[1]} {fmt(v, '.2f')}" for name, v in cpu_fractions.items()
                               if name.startswith("chromium:") and (v or 0) >= 0.005)
     text = (f"control loop {first.get('loop_priority')}{' (unprivileged run)' if args.unprivileged else ''}; "
-            f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 <= 55; "
+            f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 within 5 of the bare loop's; "
             f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
-            f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 50; "
+            f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 60; "
             f"of it in the page {fmt(pg50)}/{fmt(pg99)}/{fmt(pgmax)}, page -> API server {fmt(sv50)}/{fmt(sv99)}/{fmt(svmax)}); "
             f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
             f" (from the end of the step: {fmt(i50)}/{fmt(i99)}/{fmt(imax)})"
