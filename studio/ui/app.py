@@ -3,8 +3,10 @@ No learning code here.
 
     left   three large frames side by side: the scene as the teacher sees it, the network's 64x64
            input, the world model's predicted next frame (web_assets/studio.js lays them out)
-    right  status line, help for the chosen method, correction buttons (held = corrects every
-           step), run controls, env/method for a new session, live curves
+           and under them the counters line (steps, time taught, the learner's iterations and updates)
+    right  status (env, method, mode, the world model's verdict), help for the chosen method,
+           correction buttons (held = corrects every step), run controls, env/method for a new
+           session, live curves
 
 Keys and button holds travel from the page's script (web_assets/studio.js) over the API
 server's /ws/browser websocket into the FeedbackChannel, with press *and* release, so a held key
@@ -16,7 +18,8 @@ them from the API, which asks the session too.
 In the env step -> browser frame flow this is the last hop before the page: the UI publisher thread
 waits for the session's ``view_changed``, encodes the View's three frames into one packet for the
 API's ``WS /ws/frames`` (``studio.ui.frames``: the page draws them into canvases, far cheaper for the
-browser than viser images), and sends the status line and the curves through viser.
+browser than viser images) with the counters line in the same packet, and sends the status and the
+curves through viser.
 """
 
 from __future__ import annotations
