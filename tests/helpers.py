@@ -67,3 +67,24 @@ def record_session(root, *, episode_steps: int, key: str, h: float, before: floa
     time.sleep(after)
     session.close()
     return session.folder
+
+
+def run_cli(*args):
+    """`studio ARGS` inside this process, without an interpreter's start-up (2-4 s a call here): a
+    CompletedProcess with the exit code and what was printed. argparse's errors exit through
+    SystemExit; any other exception propagates and fails the test, as a traceback would. For the
+    paths that end before anything starts (bad flags, bad files); a real process stays the test of
+    the entry point itself."""
+    import contextlib
+    import io
+    import subprocess
+
+    from studio.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:
+            code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())

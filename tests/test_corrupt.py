@@ -1,16 +1,10 @@
 """Damaged files get clear messages, never a traceback, and change nothing."""
 
 import hashlib
-import subprocess
-import sys
 
-from helpers import record_session
+from helpers import record_session, run_cli
 
 from studio.study.config import StudyPlan, new_study, write_study
-
-
-def _studio(*args):
-    return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=120)
 
 
 def _fingerprint(root):
@@ -31,7 +25,7 @@ def test_damaged_session_files_get_clear_messages_and_stay_as_they_were(tmp_path
         f.write("7,0,-12.5,2")  # a row cut short
     before = _fingerprint(tmp_path)
 
-    listing = _studio("sessions", "--sessions", str(sessions))
+    listing = run_cli("sessions", "--sessions", str(sessions))
     assert listing.returncode == 0 and "unreadable" in listing.stdout and good.name in listing.stdout
     for args, complaint in (
         (("export", broken_chunk.name), "cannot be read"),
@@ -43,9 +37,9 @@ def test_damaged_session_files_get_clear_messages_and_stay_as_they_were(tmp_path
         (("serve", "--resume", bad_metadata.name, "--no-browser-ui"), "cannot be read"),
         (("serve", "--resume", no_metadata.name, "--no-browser-ui"), "no session"),
     ):
-        result = _studio(*args, "--sessions", str(sessions), *(["--out", str(tmp_path / "out")] if args[0] == "export" else []))
+        result = run_cli(*args, "--sessions", str(sessions), *(["--out", str(tmp_path / "out")] if args[0] == "export" else []))
         assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr, (args, result.stderr)
-    exported = _studio("export", good.name, "--sessions", str(sessions), "--out", str(tmp_path / "out"))
+    exported = run_cli("export", good.name, "--sessions", str(sessions), "--out", str(tmp_path / "out"))
     assert exported.returncode == 0  # the cut-short episodes.csv row is left out, the rest exports
     after = {k: v for k, v in _fingerprint(tmp_path).items() if not k.startswith("out/")}
     assert after == before  # nothing was changed by any reader
@@ -55,10 +49,10 @@ def test_a_study_with_an_unknown_participant_or_a_broken_file(tmp_path):
     studies = tmp_path / "studies"
     write_study(studies, new_study("pilot", StudyPlan(participants=2, time_limit_s=60, practice_s=0, episode_seconds=5)))
     for participant, complaint in (("P09", "not in study"), ("../P01", "use 1-32 letters"), ("Alice", "bad participant id")):
-        result = _studio("serve", "--study", "pilot", "--participant", participant, "--studies", str(studies),
+        result = run_cli("serve", "--study", "pilot", "--participant", participant, "--studies", str(studies),
                          "--sessions", str(tmp_path / "sessions"), "--no-browser-ui")
         assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr, result.stderr
     (studies / "pilot" / "study.json").write_text('{"name": "pilot", "version": 1}')
-    result = _studio("serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--no-browser-ui")
+    result = run_cli("serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--no-browser-ui")
     assert result.returncode == 2 and "missing field" in result.stderr
     assert not (tmp_path / "sessions").exists()  # nothing was started

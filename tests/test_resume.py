@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import torch
-from helpers import free_port, wait_until
+from helpers import free_port, run_cli, wait_until
 from websockets.sync.client import connect
 
 from studio.config import serve_config_from_dict
@@ -108,8 +108,7 @@ def test_the_cli_resumes_and_refuses_what_it_cannot(tmp_path):
     try:
         assert wait_until(lambda: any(tmp_path.glob("*/steps/*.npz")), 60)
         (folder,) = tmp_path.iterdir()
-        refused = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--resume", folder.name, "--sessions", str(tmp_path),
-                                  "--no-browser-ui", "--api-port", str(free_port())], capture_output=True, text=True, timeout=120)
+        refused = run_cli("serve", "--resume", folder.name, "--sessions", tmp_path, "--no-browser-ui", "--api-port", free_port())
         assert refused.returncode == 2 and "still running" in refused.stderr
     finally:
         first.send_signal(signal.SIGTERM)
@@ -118,8 +117,7 @@ def test_the_cli_resumes_and_refuses_what_it_cannot(tmp_path):
     for extra, complaint in ((["--env", "mountaincar"], "drop --env"), ([], None)):
         args = ["--resume", folder.name, "--sessions", str(tmp_path), "--api-port", str(free_port()), *extra]
         if complaint:
-            result = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--no-browser-ui", *args],
-                                    capture_output=True, text=True, timeout=120)
+            result = run_cli("serve", "--no-browser-ui", *args)
             assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr
             continue
         last = int(read_columns(folder, ("step",))["step"].max())  # before the resumed server records more
@@ -132,8 +130,7 @@ def test_the_cli_resumes_and_refuses_what_it_cannot(tmp_path):
             second.send_signal(signal.SIGTERM)
             assert second.wait(timeout=60) == 0
     assert read_metadata(folder)["status"] == "complete" and len(read_metadata(folder)["resumed"]) == 1
-    bad = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--resume", "../x", "--sessions", str(tmp_path)],
-                         capture_output=True, text=True, timeout=60)
+    bad = run_cli("serve", "--resume", "../x", "--sessions", tmp_path)
     assert bad.returncode == 2 and "bad session id" in bad.stderr
     assert np.all(np.diff(read_columns(folder, ("step",))["step"]) == 1)
 

@@ -10,6 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import run_cli
+
 from studio.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
 from studio.simulate import run, run_seed
 
@@ -102,16 +104,19 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
         (["simulate", "--oracle", "test_simulate:failing_oracle", "--out", str(tmp_path)], "ZeroDivisionError"),
         (["simulate", "--learner-costs", str(tmp_path.parent / "no-such-costs.json"), "--out", str(tmp_path)], "cannot be read"),
     ]
-    for args, message in cases:
-        result = _cli(*args)
+    # the real entry point once, as a process; the rest in this process (helpers.run_cli)
+    result = _cli(*cases[0][0])
+    assert result.returncode == 2 and cases[0][1] in result.stderr and "Traceback" not in result.stderr, result.stderr
+    for args, message in cases[1:]:
+        result = run_cli(*args)
         assert result.returncode == 2, (args, result.stderr)
         assert message in result.stderr, (args, result.stderr)
-        assert "Traceback" not in result.stderr
     assert not any(tmp_path.iterdir())  # nothing written
     a_file = tmp_path / "taken"
     a_file.write_text("x")
-    result = _cli("simulate", "--steps", "5", "--out", str(a_file))
+    result = run_cli("simulate", "--steps", "5", "--out", str(a_file))
     assert result.returncode == 2 and "is a file" in result.stderr and a_file.read_text() == "x"
+
 
 
 def broken_oracle(env):

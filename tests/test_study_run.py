@@ -103,7 +103,7 @@ def _run_participant(root, participant, *, crash_at=None):
 
 def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
     made = subprocess.run([sys.executable, "-m", "studio.cli", "study", "init", "pilot", "--participants", "2",
-                           "--env", "mountaincar", "--time-limit", "10", "--practice", "2", "--episode-seconds", "5",
+                           "--env", "mountaincar", "--time-limit", "6", "--practice", "2", "--episode-seconds", "3",
                            "--studies", str(tmp_path / "studies")], capture_output=True, text=True, timeout=60)
     assert made.returncode == 0, made.stderr
     first = _run_participant(tmp_path, "P01")
@@ -119,7 +119,7 @@ def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
     assert not (tmp_path / "studies" / "pilot" / "participants").exists() and not (tmp_path / "sessions").exists()
     for pid, state in progress.items():
         for position, condition in enumerate(state["conditions"]):
-            for phase, limit in (("practice", 2), ("teach", 10)):
+            for phase, limit in (("practice", 2), ("teach", 6)):
                 folder = session_folder(sessions, condition["sessions"][phase])
                 metadata = read_metadata(folder)
                 assert (metadata["study"], metadata["condition"], metadata["phase"], metadata["participant"], metadata["pilot"]) == \
@@ -144,7 +144,7 @@ def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
     assert report.returncode == 0, report.stderr
     assert "# Study pilot: PILOT runs" in report.stdout and "| P02 | hg_dagger -> dcoach | done |" in report.stdout
     episodes = list(csv.DictReader(open(tmp_path / "report" / "episodes.csv")))
-    assert len(episodes) == 2 * 2 * 2  # participants x conditions x two 5-s episodes in 10 s
+    assert len(episodes) == 2 * 2 * 2  # participants x conditions x two 3-s episodes in 6 s
     answers = list(csv.DictReader(open(tmp_path / "report" / "answers.csv")))
     counts = {q: sum(a["questionnaire"] == q for a in answers) for q in ("form", "tlx", "preference")}
     assert counts == {"form": 2 * 5, "tlx": 2 * 2 * 6, "preference": 2 * 2}

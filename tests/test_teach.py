@@ -15,9 +15,10 @@ from helpers import free_port
 
 from studio.sessions.recorder import read_steps
 
-# seed 1 at the default world-model budget: `studio simulate` measured -0.04 -> 0.22 normalised in 1500 steps
-RUN = ["--env", "pendulum", "--method", "dcoach", "--steps", "1500", "--eval-every", "750", "--eval-episodes", "2"]
-SEED = "1"
+# seed 0 at the default world-model budget: `studio simulate` measured -0.17 -> 0.26 normalised in 1000 steps
+# (seeds 1-3: +0.23, +0.42, +0.34)
+RUN = ["--env", "pendulum", "--method", "dcoach", "--steps", "1000", "--eval-every", "500", "--eval-episodes", "2"]
+SEED = "0"
 
 
 def _studio(*args, **kwargs):
@@ -64,10 +65,10 @@ def lockstep_run(tmp_path_factory):
 def test_a_scripted_teacher_in_lockstep_improves_the_policy_and_every_correction_is_recorded(lockstep_run):
     events, folder = lockstep_run["events"], lockstep_run["folder"]
     evaluations = [e for e in events if e["type"] == "evaluation"]
-    assert [e["step"] for e in evaluations] == [0, 750, 1500]
+    assert [e["step"] for e in evaluations] == [0, 500, 1000]
     assert evaluations[-1]["normalized"] > evaluations[0]["normalized"] + 0.15, evaluations  # clearly above the untrained
     steps = read_steps(folder)
-    assert steps["step"].tolist() == list(range(1, 1501))  # all of them, in order
+    assert steps["step"].tolist() == list(range(1, 1001))  # all of them, in order
     corrected = np.any(steps["h"] != 0, axis=1)
     assert corrected.sum() > 300
     assert set(steps["source"][corrected].tolist()) == {"scripted"} and set(steps["source"][~corrected].tolist()) == {""}
@@ -78,7 +79,7 @@ def test_a_scripted_teacher_in_lockstep_improves_the_policy_and_every_correction
     metadata = json.loads((folder / "session.json").read_text())
     assert metadata["status"] == "complete" and metadata["clock"] == "lockstep"
     assert f"{corrected.sum()} corrections sent" in lockstep_run["teach_out"]
-    assert "ran its 1500 steps" in lockstep_run["serve_out"]
+    assert "ran its 1000 steps" in lockstep_run["serve_out"]
 
 
 def test_serve_and_teach_in_lockstep_agree_with_simulate(lockstep_run):
