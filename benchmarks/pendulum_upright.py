@@ -23,28 +23,43 @@ ROOT = Path(__file__).resolve().parents[1]
 UPRIGHT_RAD = 0.3
 
 
-def episode(policy, env, seed: int) -> dict:
-    from studio.model import Actor
+def rollouts(policy, env, episodes: int) -> list[dict]:
+    """The policy's evaluation episodes, run by simulate's own evaluation (``evaluate_policy``), with
+    the true state read after each step and the executed action beside it."""
+    from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
+    from studio.runtime.evaluation import evaluate_policy
 
-    actor = Actor(policy.network, memory=policy.actor_memory, window=policy.sequence_length)  # as the run acted
-    obs, _ = env.reset(seed=seed)
-    angles, speeds, actions, total, done = [], [], [], 0.0, False
-    while not done:
-        action = actor.act(obs)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        actor.commit(action)
-        theta, theta_dot = env.unwrapped.state
-        angles.append((theta + np.pi) % (2 * np.pi) - np.pi)  # 0 is upright
-        speeds.append(abs(theta_dot))
-        actions.append(float(np.max(np.abs(action))))
-        total += reward
-        done = terminated or truncated
-    upright = np.abs(np.array(angles)) < UPRIGHT_RAD
+    config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
+                            model=ModelConfig(actor_memory=policy.actor_memory),
+                            world_model=WorldModelConfig(sequence_length=policy.sequence_length))
+    runs: list[dict] = []
+    stepped = [False]
+
+    def act(action):  # called before each step
+        stepped[0] = True
+        runs[-1]["actions"].append(float(np.max(np.abs(action))))
+        return action
+
+    def scene(_frame):  # called after each reset and after each step
+        if not stepped[0]:
+            runs.append({"states": [], "actions": []})
+        else:
+            runs[-1]["states"].append(np.array(env.unwrapped.state, dtype=float))
+        stepped[0] = False
+
+    returns = evaluate_policy(policy.network, env, episodes, config, scene=scene, adjust=act)
+    return [summarise(run["states"], run["actions"], total) for run, total in zip(runs, returns)]
+
+
+def summarise(states: list, actions: list, total: float) -> dict:
+    theta, theta_dot = np.array(states).T
+    angles = (theta + np.pi) % (2 * np.pi) - np.pi  # 0 is upright
+    upright = np.abs(angles) < UPRIGHT_RAD
     half = len(upright) // 2
     return {"return": total, "steps": len(upright), "upright": float(upright.mean()),
             "upright_second_half": float(upright[half:].mean()),
             "first_upright": int(np.argmax(upright)) if upright.any() else None,
-            "speed": float(np.mean(speeds)), "saturated": float(np.mean(np.array(actions) > 0.95))}
+            "speed": float(np.mean(np.abs(theta_dot))), "saturated": float(np.mean(np.array(actions) > 0.95))}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,7 +76,6 @@ def main(argv: list[str] | None = None) -> int:
     from studio.envs import make_env
     from studio.errors import StudioError
     from studio.evaluate import load_policies
-    from studio.runtime.evaluation import EVAL_SEED_BASE
 
     torch.set_num_threads(1)
     try:
@@ -73,8 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.exit(2, f"pendulum_upright.py: error: {policy.name} is a {policy.env} policy, not a pendulum's\n")
         env = make_env(policy.env, episode_steps=policy.episode_steps)
         print(policy.name)
-        for k in range(args.episodes):
-            row = episode(policy, env, EVAL_SEED_BASE + k)
+        for k, row in enumerate(rollouts(policy, env, args.episodes)):
             first = "never" if row["first_upright"] is None else f"at step {row['first_upright']}"
             print(f"  episode {k}: return {row['return']:.0f} over {row['steps']} steps; upright {row['upright']:.2f} "
                   f"(second half {row['upright_second_half']:.2f}), first upright {first}; "

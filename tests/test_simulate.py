@@ -118,7 +118,6 @@ def test_bad_arguments_exit_2_with_a_clear_message(tmp_path):
     assert result.returncode == 2 and "is a file" in result.stderr and a_file.read_text() == "x"
 
 
-
 def broken_oracle(env):
     return np.zeros(2)  # the pendulum has one action dimension
 
