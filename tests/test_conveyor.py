@@ -58,6 +58,19 @@ def test_an_object_leaving_the_camera_window_reaches_the_working_line_30_steps_l
         assert crossed - left_window == belt.TRAVEL_STEPS
 
 
+def test_at_most_one_object_is_out_of_sight_between_the_window_and_the_working_line():
+    """What the policy must remember is one object (its kind and x), not a queue of them."""
+    env = make_env("conveyor")
+    most = 0
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(600):
+            env.step(np.zeros(2, np.float32))
+            hidden = [y for _, _, y in env.unwrapped.upcoming() if y >= belt.CAMERA_ROWS]
+            most = max(most, len(hidden))
+    assert most == 1
+
+
 @pytest.mark.parametrize("kind, dx, z, reward, counts", [
     (belt.ORANGE, 0.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),
     (belt.ORANGE, 15.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),  # within the radius
@@ -157,6 +170,27 @@ def test_the_oracle_selects_oranges_and_rejects_pears_and_random_does_not():
     assert sum(i["oranges_total"] for i in taught) >= 30 and sum(i["pears_total"] for i in taught) >= 6
     assert rates["orange_selection_rate"] >= 0.95 and rates["pear_rejection_rate"] >= 0.95
     assert success_rates(env, random)["orange_selection_rate"] < 0.3
+
+
+def test_the_oracle_lifts_for_the_whole_approach_of_a_pear_and_lowers_for_the_next_orange():
+    env = make_env("conveyor")
+    env.reset(seed=0)
+    oracle = ORACLES["conveyor"]
+    # an orange about to cross, a pear behind it (out of sight), an orange in the camera's window
+    place(env, [(belt.ORANGE, 60.0, belt.WORK_LINE - 2.0), (belt.PEAR, 150.0, belt.WORK_LINE - 70.0),
+                (belt.ORANGE, 200.0, belt.WORK_LINE - 140.0)], ee_x=60.0, ee_z=-1.0)
+    targets = []
+    for _ in range(40):
+        action = oracle(env.env)
+        targets.append(action)
+        env.step(env.normalize_action(action))
+    targets = np.array(targets)
+    assert targets[0, 1] == -1.0 and targets[0, 0] == pytest.approx(belt.action_from_x(60.0))
+    assert (targets[1:18, 1] == 1.0).all()  # the pear is next to cross: lifted, already over the next orange
+    assert targets[1, 0] == pytest.approx(belt.action_from_x(200.0))
+    assert (targets[19:, 1] == -1.0).all()  # the pear has crossed: back on the belt
+    info = env.step(env.normalize_action(oracle(env.env)))[4]
+    assert info["pears_rejected"] == 1 and info["oranges_selected"] == 2  # both oranges crossed by now
 
 
 def test_the_oracle_reads_the_same_from_the_mirror():

@@ -45,7 +45,11 @@ X_MIN, X_MAX = 24.0, 216.0  # where objects ride and the end effector reaches (a
 EE_SPEED = 16.0  # px a step across the belt: the whole reach in 12 steps, under one slot
 Z_SPEED = 0.25  # height units a step: from the belt to fully lifted in 8 steps
 Z_CONTACT = 0.0  # below it the end effector is on the belt
-SLOT_STEPS = 16  # steps between slots (64 px of belt)
+# steps between slots (144 px of belt): more than the gap, so that at most one object is between the
+# window's edge and the working line. With slots 16 steps apart two were, and the policy had to
+# remember a queue of them: a policy with a perfect memory of the last orange to leave the window
+# then selected 0.27 of the oranges (BENCHMARKS.md, "The orange selector, one object in the gap")
+SLOT_STEPS = 36
 SLOT_JITTER = 3.0  # a random object sits up to this many steps off its slot
 FIXED_PATTERN = (-0.6, 0.2, 0.8, -0.1, -0.9, 0.5)  # x (action units) of the fixed oranges, in turn
 EMPTY_CHANCE = 0.25  # a random slot left empty

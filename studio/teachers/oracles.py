@@ -120,23 +120,20 @@ def carracing_oracle(env) -> np.ndarray:
     return np.array([steer, gas, brake], dtype=np.float32)
 
 
-# steps before a pear crosses that the end effector starts to lift: from the belt (z -1) it is
-# at Z_CONTACT (which counts as lifted) after 4 steps at Z_SPEED 0.25; one more for margin
-PEAR_LIFT_STEPS = 5
-
-
 def conveyor_oracle(env) -> np.ndarray:
-    """The orange selector's teacher: over the next orange to cross the working line and on the
-    belt, lifted from PEAR_LIFT_STEPS steps before a pear crosses until it has.
+    """The orange selector's teacher: over the next orange to cross the working line, and lifted
+    while the next object to cross is a pear (on the belt otherwise).
 
-    Objects are at least 13 steps apart on the line and the end effector crosses the whole belt
-    in 12, so it reaches every orange in time. Returns (x, z) targets in the env's units [-1, 1].
+    Objects cross at least 33 steps apart, the end effector crosses the whole belt in 12 and lifts
+    or lowers in 8, so it is in place for every object. Lifting for the whole approach, rather than
+    just before the pear crosses, asks the policy what comes next, not when it comes. Returns (x, z)
+    targets in the env's units [-1, 1].
     """
     belt = env.unwrapped
     upcoming = belt.upcoming()
     orange_x = next((x for kind, x, _ in upcoming if kind == conveyor.ORANGE), belt.ee_x)
-    pear_near = any(kind == conveyor.PEAR and conveyor.steps_to_line(y) <= PEAR_LIFT_STEPS for kind, _, y in upcoming)
-    return np.array([conveyor.action_from_x(orange_x), 1.0 if pear_near else -1.0], dtype=np.float32)
+    pear_next = bool(upcoming) and upcoming[0][0] == conveyor.PEAR
+    return np.array([conveyor.action_from_x(orange_x), 1.0 if pear_next else -1.0], dtype=np.float32)
 
 
 ORACLES: dict[str, Oracle] = {
