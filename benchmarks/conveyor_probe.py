@@ -25,6 +25,9 @@ history a stored correction keeps:
    Two references without learning: the current frame alone, and the frames 28-36 steps back,
    where the next orange was last in view (what a perfect memory would give).
 
+   Last, the share of the steps just before an orange crosses where the ridge read-out is close
+   enough to select it: the oranges that read-out, used as the policy, would select.
+
 A higher R2 means the policy head can find the orange's x there.
 Appends one row per (representation, iterations) to BENCHMARKS.md unless --no-record.
 """
@@ -44,7 +47,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from feature_probe import features, ridge_r2  # noqa: E402
+from feature_probe import PENALTIES, features, ridge_r2  # noqa: E402
 from record import append_row  # noqa: E402
 
 EPISODE_STEPS = 600
@@ -60,13 +63,14 @@ def drive(seed: int, steps: int) -> dict:
     env = make_env("conveyor", episode_steps=steps, options={"pears": False})
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=EPISODE_SEED_BASE + seed)
-    frames, executed, targets, hidden = [obs], [], [], []
+    frames, executed, targets, hidden, crossing = [obs], [], [], [], []
     wander = 0.0
     for _ in range(steps):
         belt = env.unwrapped
         targets.append(conveyor_oracle(belt)[0])
         nxt = next(((x, y) for kind, x, y in belt.upcoming() if kind == conveyor.ORANGE), None)
         hidden.append(nxt is not None and nxt[1] >= conveyor.CAMERA_ROWS)  # the next orange has left the window
+        crossing.append(nxt is not None and conveyor.steps_to_line(nxt[1]) <= 2)  # and is about to cross
         wander = float(np.clip(0.9 * wander + rng.normal(0.0, 0.25), -1.0, 1.0))
         action = np.array([wander, -1.0], np.float32)
         executed.append(action)
@@ -77,7 +81,8 @@ def drive(seed: int, steps: int) -> dict:
     env.close()
     n = len(executed)
     return {"frames": np.array(frames[: n + 1], np.float32), "actions": np.array(executed, np.float32),
-            "targets": np.array(targets, np.float64)[:, None], "hidden": np.array(hidden, bool)}
+            "targets": np.array(targets, np.float64)[:, None], "hidden": np.array(hidden, bool),
+            "crossing": np.array(crossing, bool)}
 
 
 def mlp_r2(train_x, train_y, test_x, test_y, seed: int, epochs: int = 60) -> np.ndarray:
@@ -99,9 +104,38 @@ def mlp_r2(train_x, train_y, test_x, test_y, seed: int, epochs: int = 60) -> np.
     return 1.0 - ((predicted - test_y) ** 2).mean(0) / np.maximum(test_y.var(0), 1e-12)
 
 
-def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, float]:
+def ridge_fit(train_x, train_y, valid_x, valid_y, test_x) -> np.ndarray:
+    """A ridge read-out's predictions on ``test_x``, its penalty picked on the validation split."""
+    mean_x, mean_y = train_x.mean(0), train_y.mean(0)
+    xt, yt = train_x - mean_x, train_y - mean_y
+    gram, cross = xt.T @ xt, xt.T @ yt
+    fits = [np.linalg.solve(gram + penalty * len(xt) * np.eye(len(gram)) / 100, cross) for penalty in PENALTIES]
+    best = min(fits, key=lambda w: float((((valid_x - mean_x) @ w + mean_y - valid_y) ** 2).mean()))
+    return (test_x - mean_x) @ best + mean_y
+
+
+def selected_share(x: dict, fit, valid, test) -> float:
+    """Of the steps just before an orange crosses the line (out of view for 28 steps by then), the
+    share where a ridge read-out of the features is close enough to its place to select it: the
+    oranges such a read-out, used as the policy, would select."""
+    stack = lambda eps: np.concatenate([x[id(e)] for e in eps])
+    target = lambda eps: np.concatenate([e["targets"] for e in eps])
+    predicted = ridge_fit(stack(fit), target(fit), x[id(valid)], valid["targets"], stack(test))
+    mask = np.concatenate([e["crossing"] for e in test])
+    radius = conveyor_radius()
+    return float(np.mean(np.abs(predicted[mask] - target(test)[mask]) <= radius))
+
+
+def conveyor_radius() -> float:
+    """How far the end effector may be from an orange and still select it, in action units."""
+    from studio.envs import conveyor
+
+    return 2.0 * (conveyor.RADIUS[conveyor.ORANGE] + conveyor.EE_RADIUS) / (conveyor.X_MAX - conveyor.X_MIN)
+
+
+def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, float, float]:
     """Test R2 of a ridge read-out on all steps and on the steps where the next orange is out of the
-    camera's view, and of an MLP read-out on all steps."""
+    camera's view, of an MLP read-out on all steps, and the ridge read-out's ``selected_share``."""
     stack = lambda eps: np.concatenate([x[id(e)] for e in eps])
     target = lambda eps: np.concatenate([e["targets"] for e in eps])
     r2 = float(ridge_r2(stack(fit), target(fit), x[id(valid)], valid["targets"], stack(test), target(test))[0])
@@ -109,7 +143,7 @@ def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, flo
     hidden = float(ridge_r2(stack(fit), target(fit), x[id(valid)][valid["hidden"]], valid["targets"][valid["hidden"]],
                             stack(test)[mask], target(test)[mask])[0])
     mlp = float(mlp_r2(stack(fit + [valid]), target(fit + [valid]), stack(test), target(test), seed)[0])
-    return r2, hidden, mlp
+    return r2, hidden, mlp, selected_share(x, fit, valid, test)
 
 
 def past_frames(episode: dict, lags: tuple[int, ...]) -> np.ndarray:
@@ -130,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--test-episodes", type=int, default=2)
     parser.add_argument("--recall-weight", type=float, default=1.0, help="the recall term's weight")
     parser.add_argument("--lstm-units", type=int, default=150, help="the LSTM's size (the paper's: 150)")
+    parser.add_argument("--wm-lr", type=float, default=None, help="the world model's Adam learning rate (None: studio's)")
+    parser.add_argument("--wm-batch", type=int, default=None, help="sequences per iteration (None: studio's)")
+    parser.add_argument("--wm-targets", type=int, default=None, help="predictions per sequence (None: studio's)")
     parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "auto"),
                         help="the world model's arithmetic (fp32 by default, so that rows from different CPUs compare)")
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per episode")
@@ -143,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                      "and --steps longer than every tau")
     torch.set_num_threads(1)
 
-    from studio.config import ModelConfig, WorldModelConfig
+    from studio.config import ModelConfig, WorldModelConfig, override
     from studio.learners import WorldModelTrainer
     from studio.model import Network
 
@@ -160,14 +197,16 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     references = [("the frame alone, 16x16", (0,)), ("the frames 28-36 steps back, 16x16", (28, 30, 32, 34, 36))]
     for name, lags in references:
-        r2, hidden, mlp = r2_both({id(e): past_frames(e, lags) for e in episodes}, fit, valid, test, args.seed)
-        rows.append((name, "-", "-", r2, hidden, mlp))
-        print(f"{name:24s} R2 ridge {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
+        r2, hidden, mlp, share = r2_both({id(e): past_frames(e, lags) for e in episodes}, fit, valid, test, args.seed)
+        rows.append((name, "-", "-", r2, hidden, mlp, share))
+        print(f"{name:24s} R2 ridge {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}, selected {share:.2f}", flush=True)
     models = [("mless", 10, 0)] * (not args.no_mless) + [("full", tau, k) for tau in args.taus for k in args.recall if k < tau]
     for arch, tau, recall in models:
         torch.manual_seed(args.seed)
         network = Network(ModelConfig(arch=arch, recall_steps=recall, lstm_units=args.lstm_units, precision=args.precision), action_dim=2)
-        trainer = WorldModelTrainer(network=network, config=WorldModelConfig(sequence_length=tau, recall_weight=args.recall_weight),
+        config = override(WorldModelConfig(sequence_length=tau, recall_weight=args.recall_weight), learning_rate=args.wm_lr,
+                          batch_sequences=args.wm_batch, targets_per_sequence=args.wm_targets)
+        trainer = WorldModelTrainer(network=network, config=config,
                                     rng=np.random.default_rng(args.seed))
         for episode in train:
             trainer.buffer.start_episode(episode["frames"][0])
@@ -182,22 +221,25 @@ def main(argv: list[str] | None = None) -> int:
             seconds = time.process_time() - clock
             for memory in ("episode", "window") if arch == "full" else ("episode",):
                 x = {id(e): features(network, e, memory, window=tau) for e in episodes}
-                r2, hidden, mlp = r2_both(x, fit, valid, test, args.seed)
-                units = f", LSTM {args.lstm_units}" * (args.lstm_units != 150)
+                r2, hidden, mlp, share = r2_both(x, fit, valid, test, args.seed)
+                units = f", LSTM {args.lstm_units}" * (args.lstm_units != 150) + "".join(
+                    f", {flag} {value:g}" for flag, value in (("lr", args.wm_lr), ("batch", args.wm_batch),
+                                                              ("targets", args.wm_targets)) if value is not None)
                 name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)}{units} ({memory})"
-                rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp))
+                rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp, share))
                 print(f"{name:24s} iterations {iterations:5d} ({seconds:4.0f} s)  R2 ridge {r2:+.2f} "
-                      f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
+                      f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}, selected {share:.2f}", flush=True)
     minutes = (time.time() - started) / 60
     print(f"wall {minutes:.1f} min")
     if not args.no_record:
         command = "python benchmarks/conveyor_probe.py " + " ".join(argv if argv is not None else sys.argv[1:])
         machine = f"{platform.machine()}, {torch.get_num_threads()} torch thread"
-        for name, iterations, seconds, r2, hidden, mlp in rows:
+        for name, iterations, seconds, r2, hidden, mlp, share in rows:
             append_row(SECTION, ["date", "command", "machine", "features", "world-model iterations", "CPU s",
-                                 "test R2 of the target x, ridge", "ridge, the orange out of view", "MLP read-out"],
+                                 "test R2 of the target x, ridge", "ridge, the orange out of view", "MLP read-out",
+                                 "oranges a ridge read-out selects"],
                        [str(date.today()), f"`{command.strip()}`", machine, name, iterations, seconds,
-                        f"{r2:.2f}", f"{hidden:.2f}", f"{mlp:.2f}"])
+                        f"{r2:.2f}", f"{hidden:.2f}", f"{mlp:.2f}", f"{share:.2f}"])
     return 0
 
 

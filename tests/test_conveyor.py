@@ -73,9 +73,9 @@ def test_at_most_one_object_is_out_of_sight_between_the_window_and_the_working_l
 
 @pytest.mark.parametrize("kind, dx, z, reward, counts", [
     (belt.ORANGE, 0.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),
-    (belt.ORANGE, 15.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),  # within the radius
+    (belt.ORANGE, 23.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),  # the discs overlap
     (belt.ORANGE, 0.0, 1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # lifted: missed
-    (belt.ORANGE, 20.0, -1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # beside it: missed
+    (belt.ORANGE, 25.0, -1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # beside it: missed
     (belt.PEAR, 0.0, 1.0, 0.0, {"pears_rejected": 1, "pears_total": 1, "pears_touched": 0}),
     (belt.PEAR, 0.0, -1.0, -1.0, {"pears_rejected": 0, "pears_total": 1, "pears_touched": 1}),
     (belt.PEAR, 60.0, -1.0, 0.0, {"pears_rejected": 0, "pears_total": 1, "pears_touched": 0}),  # low, beside: not rejected

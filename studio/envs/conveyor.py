@@ -17,10 +17,11 @@ slot holds an orange at the next x of a fixed pattern (FIXED_PATTERN), the slots
 random object or nothing, at a random x and a little off the slot, so the sequence cannot be
 memorised. An object is judged once, in the step its centre crosses the working line:
 
-    orange  selected when the end effector is low (z < Z_CONTACT) and within its radius across
-            the belt (reward +1), else missed (-1)
+    orange  selected when the end effector is low (z < Z_CONTACT) and overlaps it across the belt
+            (centres within the two radii, the paper's "the end effector intersects the object";
+            reward +1), else missed (-1)
     pear    rejected when the end effector is high (z >= Z_CONTACT); touched when it is low and
-            within the pear's radius (-1); low but beside it is neither (0, not rejected)
+            overlaps the pear (-1); low but beside it is neither (0, not rejected)
 
 The action is the end effector's target: x across the belt and z, its height, both in [-1, 1]
 (z -1 on the belt, +1 lifted); it moves toward the target by at most EE_SPEED px and Z_SPEED a
@@ -61,6 +62,7 @@ EXIT_ROW = HEIGHT + 64.0  # and dropped past this row
 ORANGE, PEAR = 1, 2
 RADIUS = {ORANGE: 16.0, PEAR: 19.0}  # the reach across the belt; a pear also has a 12 px neck
 PEAR_NECK_RADIUS, PEAR_NECK_OFFSET = 12.0, 18.0  # the neck, upstream of the body
+EE_RADIUS = 8.0  # the end effector's disc on the belt, as drawn: it selects what it overlaps
 EE_FIELDS = ("ee_x", "ee_z")  # then MAX_OBJECTS x (kind, x, y); kind 0 is an empty slot
 STATE_SIZE = len(EE_FIELDS) + 3 * MAX_OBJECTS
 
@@ -174,7 +176,7 @@ class Conveyor(gym.Env):
         """The outcome of an object crossing the working line now; its reward."""
         kind, x = obj[0], obj[1]
         low = self.ee_z < Z_CONTACT
-        within = abs(self.ee_x - x) <= RADIUS[kind]
+        within = abs(self.ee_x - x) <= RADIUS[kind] + EE_RADIUS
         if kind == ORANGE:
             self.counts["oranges_total"] += 1
             if low and within:
@@ -239,7 +241,7 @@ class Conveyor(gym.Env):
         cv2.line(frame, base, tip, (150, 150, 170), 6, cv2.LINE_AA)
         cv2.circle(frame, base, 10, (150, 150, 170), -1, cv2.LINE_AA)
         lift = (self.ee_z + 1.0) / 2.0
-        radius = int(round(8 + 8 * lift))
+        radius = int(round(EE_RADIUS + 8 * lift))
         if self.ee_z < Z_CONTACT:
             cv2.circle(frame, tip, radius, (30, 90, 230), -1, cv2.LINE_AA)
         else:
