@@ -2,6 +2,7 @@
 oracle, and its success rates in `studio simulate` and `studio eval`."""
 
 import json
+import math
 import subprocess
 import sys
 import warnings
@@ -172,7 +173,7 @@ def test_the_oracle_selects_oranges_and_rejects_pears_and_random_does_not():
     assert success_rates(env, random)["orange_selection_rate"] < 0.3
 
 
-def test_the_oracle_lifts_for_the_whole_approach_of_a_pear_and_lowers_for_the_next_orange():
+def test_the_oracle_stays_until_an_object_has_passed_and_lifts_for_the_whole_approach_of_a_pear():
     env = make_env("conveyor")
     env.reset(seed=0)
     oracle = ORACLES["conveyor"]
@@ -185,10 +186,14 @@ def test_the_oracle_lifts_for_the_whole_approach_of_a_pear_and_lowers_for_the_ne
         targets.append(action)
         env.step(env.normalize_action(action))
     targets = np.array(targets)
-    assert targets[0, 1] == -1.0 and targets[0, 0] == pytest.approx(belt.action_from_x(60.0))
-    assert (targets[1:18, 1] == 1.0).all()  # the pear is next to cross: lifted, already over the next orange
-    assert targets[1, 0] == pytest.approx(belt.action_from_x(200.0))
-    assert (targets[19:, 1] == -1.0).all()  # the pear has crossed: back on the belt
+    clear = lambda y, kind: math.ceil((y + belt.RADIUS[kind] + belt.EE_RADIUS) / belt.BELT_SPEED)  # steps to pass the disc
+    first, pear = clear(2.0, belt.ORANGE), clear(70.0, belt.PEAR)
+    assert (first, pear) == (7, 25)
+    # on the first orange, on the belt, until it has passed the end effector (it is judged at step 1)
+    assert (targets[:first, 1] == -1.0).all() and targets[:first, 0] == pytest.approx(belt.action_from_x(60.0))
+    # then the pear is next: lifted, and already over the orange after it
+    assert (targets[first:pear, 1] == 1.0).all() and targets[first:, 0] == pytest.approx(belt.action_from_x(200.0))
+    assert (targets[pear:, 1] == -1.0).all()  # the pear has passed: back on the belt
     info = env.step(env.normalize_action(oracle(env.env)))[4]
     assert info["pears_rejected"] == 1 and info["oranges_selected"] == 2  # both oranges crossed by now
 

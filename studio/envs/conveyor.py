@@ -145,6 +145,12 @@ class Conveyor(gym.Env):
         """(kind, x, y) of the objects still to cross the working line, the next first."""
         return [(kind, x, y) for kind, x, y, _ in self.objects if y < WORK_LINE]
 
+    def unpassed(self) -> list[tuple[int, float, float]]:
+        """(kind, x, y) of the objects the end effector can still reach along the belt, the next first:
+        those still to cross the working line and those crossing it now, until they have passed the
+        end effector's disc."""
+        return [(kind, x, y) for kind, x, y, _ in self.objects if y < WORK_LINE + RADIUS[kind] + EE_RADIUS]
+
     # -- dynamics -----------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):

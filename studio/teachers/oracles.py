@@ -121,18 +121,21 @@ def carracing_oracle(env) -> np.ndarray:
 
 
 def conveyor_oracle(env) -> np.ndarray:
-    """The orange selector's teacher: over the next orange to cross the working line, and lifted
-    while the next object to cross is a pear (on the belt otherwise).
+    """The orange selector's teacher: over the next orange, and lifted while the next object is a
+    pear (on the belt otherwise). "Next" counts an object until it has passed the end effector's
+    disc, so the teacher stays over an orange (or lifted over a pear) for the 6-7 steps it takes to
+    clear the end effector after it is judged, rather than leaving at the very step it crosses.
 
     Objects cross at least 33 steps apart, the end effector crosses the whole belt in 12 and lifts
     or lowers in 8, so it is in place for every object. Lifting for the whole approach, rather than
-    just before the pear crosses, asks the policy what comes next, not when it comes. Returns (x, z)
-    targets in the env's units [-1, 1].
+    just before the pear crosses, asks the policy what comes next, not exactly when; staying until
+    the object has passed forgives a policy that moves on a few steps late. Returns (x, z) targets
+    in the env's units [-1, 1].
     """
     belt = env.unwrapped
-    upcoming = belt.upcoming()
-    orange_x = next((x for kind, x, _ in upcoming if kind == conveyor.ORANGE), belt.ee_x)
-    pear_next = bool(upcoming) and upcoming[0][0] == conveyor.PEAR
+    pending = belt.unpassed()
+    orange_x = next((x for kind, x, _ in pending if kind == conveyor.ORANGE), belt.ee_x)
+    pear_next = bool(pending) and pending[0][0] == conveyor.PEAR
     return np.array([conveyor.action_from_x(orange_x), 1.0 if pear_next else -1.0], dtype=np.float32)
 
 
