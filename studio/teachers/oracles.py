@@ -129,8 +129,9 @@ def conveyor_oracle(env) -> np.ndarray:
     Objects cross at least 33 steps apart, the end effector crosses the whole belt in 12 and lifts
     or lowers in 8, so it is in place for every object. Lifting for the whole approach, rather than
     just before the pear crosses, asks the policy what comes next, not exactly when; staying until
-    the object has passed forgives a policy that moves on a few steps late. Returns (x, z) targets
-    in the env's units [-1, 1].
+    the object has passed forgives a policy that moves on a few steps before the teacher does (after
+    30 steps out of sight, a learned policy's timing is a few steps off). Returns (x, z) targets in
+    the env's units [-1, 1].
     """
     belt = env.unwrapped
     pending = belt.unpassed()
