@@ -11,7 +11,7 @@ import torch
 from studio.cli import main
 from studio.config import (CurriculumConfig, DCoachConfig, ImitationConfig, ModelConfig, SimulateConfig, TeacherConfig,
                            WorldModelConfig, serve_config)
-from studio.envs import conveyor, make_env
+from studio.envs import make_env
 from studio.envs.stages import Curriculum, Stage, declared_stages, parse_stages
 from studio.errors import StudioError
 from studio.model import Network
@@ -103,27 +103,6 @@ def test_frozen_keeps_the_x_head_while_the_z_head_learns(frozen_carry):
     assert run.learner.stage == 1 and run.learner.kept == ()
     assert _same(frozen_carry["x_head"], frozen_carry["x_head_end"])  # frozen through the pear stage
     assert len(run.learner.stage_buffers[1]) > 0  # the pear stage's corrections, in their own buffer
-
-
-def test_a_later_stage_head_starts_where_the_earlier_stage_held_its_dims(frozen_carry):
-    """Conveyor's pear head starts on the belt, where the orange stage held z, not near 0 (lifted)."""
-    curriculum = Curriculum(declared_stages(make_env("conveyor")), 2)
-    assert curriculum.head_starts() == ({}, {0: -1.0})
-    torch.manual_seed(0)
-    states = torch.randn(50, ModelConfig().state_units)
-    for seed in range(3):
-        torch.manual_seed(seed)
-        plain = Network(ModelConfig(), 2, curriculum.heads)
-        torch.manual_seed(seed)
-        started = Network(ModelConfig(), 2, curriculum.heads)
-        started.start_heads(curriculum.head_starts())
-        z = started.policy(states)[:, 1]
-        assert (z < conveyor.Z_CONTACT).all()  # low: on the belt
-        assert (z - z.mean()).abs().max() < 0.1  # near one value whatever the state
-        assert _same(_weights(plain.policy.heads[0]), _weights(started.policy.heads[0]))  # the x head as drawn
-    # a run starts its heads so: the pear head's first actions are on the belt
-    pear = [s for s in frozen_carry["steps"] if s["stage"] == 1]
-    assert pear[0]["agent"][1] < conveyor.Z_CONTACT
 
 
 def test_carry_and_reset_at_the_switch():

@@ -149,17 +149,6 @@ class Curriculum:
         """The taught dims of each stage's policy head (``Network(heads=...)``)."""
         return tuple(s.taught for s in self.stages)
 
-    def head_starts(self) -> tuple[dict[int, float], ...]:
-        """Where each stage's head starts: {position in the head: value} for each of its dims that an
-        earlier stage held, at the value it was last held at (``Network.start_heads``). So a new
-        stage begins where the one before left off: conveyor's pear head starts on the belt, where
-        the orange stage held the end effector, not at 0, which is already lifted."""
-        starts, held = [], {}
-        for stage in self.stages:
-            starts.append({i: held[d] for i, d in enumerate(stage.taught) if d in held})
-            held.update(stage.held)
-        return tuple(starts)
-
     def taught(self, index: int) -> np.ndarray:
         """(A,) bool: the dims stage ``index`` teaches."""
         mask = np.zeros(self.action_dim, bool)

@@ -23,8 +23,6 @@ then trains encoder, LSTM and FC3 (see ``Network.policy_parameters``).
 from __future__ import annotations
 
 import contextlib
-import math
-from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -35,8 +33,6 @@ from studio.config import PRECISIONS, ModelConfig
 
 ENCODING = 4 * 8 * 8  # C3's 4 channels at 8x8
 ENCODE_CHUNK = 48  # frames per encoder call where no gradient is kept
-START_LIMIT = 0.8  # a stage head's starting output is kept within this (StagedPolicy.start_at)
-START_WEIGHT_SCALE = 0.1  # and its output layer's weights start this much smaller
 
 
 def bf16_is_fast() -> bool:
@@ -272,18 +268,6 @@ class StagedPolicy(nn.Module):
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return self._compose([head(state) for head in self.heads])
 
-    @torch.no_grad()
-    def start_at(self, head: int, values: Mapping[int, float]) -> None:
-        """Head ``head``'s outputs start near ``values`` {position in the head: value}, whatever the
-        state: FC7's bias is set to the value's atanh, the value clipped to +-START_LIMIT so that the
-        tanh is not saturated and the head still learns at a useful rate, and FC7's weights of that
-        output are scaled by START_WEIGHT_SCALE (at their initial scale they move the output by up
-        to about 1 in atanh units from one initialisation to the next)."""
-        fc7 = self.heads[head].layers[-2]
-        for position, value in values.items():
-            fc7.bias[position] = math.atanh(max(-START_LIMIT, min(START_LIMIT, float(value))))
-            fc7.weight[position].mul_(START_WEIGHT_SCALE)
-
     def preactivation(self, state: torch.Tensor) -> torch.Tensor:
         return self._compose([head.preactivation(state) for head in self.heads])
 
@@ -348,12 +332,6 @@ class Network(nn.Module):
         if isinstance(self.decoder, MotionDecoder):
             self.decoder.start_still()
 
-
-    def start_heads(self, starts: Sequence[Mapping[int, float]]) -> None:
-        """Stage heads that start near given outputs (``Curriculum.head_starts``); call before training."""
-        for head, values in enumerate(starts):
-            if values:
-                self.policy.start_at(head, values)
 
     # -- parameter groups ------------------------------------------------------------------
     def world_model_parameters(self) -> list[nn.Parameter]:

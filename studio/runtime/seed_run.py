@@ -194,8 +194,6 @@ class SeedRun:
             self.env = self._stage_env()
         self.eval_env = self._stage_env()
         self.network = Network(config.model, self.env.action_dim, self.curriculum.heads if self.curriculum else None)
-        if self.curriculum is not None:
-            self.network.start_heads(self.curriculum.head_starts())
         if world_model_init is not None:  # the world model from a file; the policy from this seed, as a cold start's
             world_model_init.apply(self.network, env=config.env)
         wm_config = config.world_model

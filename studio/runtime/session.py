@@ -76,8 +76,6 @@ class TeachingSession:
             self.curriculum = curriculum_for(self.env, config.curriculum.stages)
             self._remake_env()
         self.network = Network(config.model, self.action_dim, self.curriculum.heads if self.curriculum else None)
-        if self.curriculum is not None:
-            self.network.start_heads(self.curriculum.head_starts())
         if world_model_init is not None:  # before the learner thread copies the network
             world_model_init.apply(self.network, env=config.env)
         self.actor = Actor(self.network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
