@@ -25,9 +25,6 @@ history a stored correction keeps:
    Two references without learning: the current frame alone, and the frames 28-36 steps back,
    where the next orange was last in view (what a perfect memory would give).
 
-   Last, the share of the steps just before an orange crosses where the ridge read-out is close
-   enough to select it: the oranges that read-out, used as the policy, would select.
-
 A higher R2 means the policy head can find the orange's x there.
 Appends one row per (representation, iterations) to BENCHMARKS.md unless --no-record.
 """
@@ -47,7 +44,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from feature_probe import PENALTIES, features, ridge_r2  # noqa: E402
+from feature_probe import features, ridge_r2  # noqa: E402
 from record import append_row  # noqa: E402
 
 EPISODE_STEPS = 600
@@ -63,14 +60,13 @@ def drive(seed: int, steps: int) -> dict:
     env = make_env("conveyor", episode_steps=steps, options={"pears": False})
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=EPISODE_SEED_BASE + seed)
-    frames, executed, targets, hidden, crossing = [obs], [], [], [], []
+    frames, executed, targets, hidden = [obs], [], [], []
     wander = 0.0
     for _ in range(steps):
         belt = env.unwrapped
         targets.append(conveyor_oracle(belt)[0])
         nxt = next(((x, y) for kind, x, y in belt.upcoming() if kind == conveyor.ORANGE), None)
         hidden.append(nxt is not None and nxt[1] >= conveyor.CAMERA_ROWS)  # the next orange has left the window
-        crossing.append(nxt is not None and conveyor.steps_to_line(nxt[1]) <= 2)  # and is about to cross
         wander = float(np.clip(0.9 * wander + rng.normal(0.0, 0.25), -1.0, 1.0))
         action = np.array([wander, -1.0], np.float32)
         executed.append(action)
@@ -81,8 +77,7 @@ def drive(seed: int, steps: int) -> dict:
     env.close()
     n = len(executed)
     return {"frames": np.array(frames[: n + 1], np.float32), "actions": np.array(executed, np.float32),
-            "targets": np.array(targets, np.float64)[:, None], "hidden": np.array(hidden, bool),
-            "crossing": np.array(crossing, bool)}
+            "targets": np.array(targets, np.float64)[:, None], "hidden": np.array(hidden, bool)}
 
 
 def mlp_r2(train_x, train_y, test_x, test_y, seed: int, epochs: int = 60) -> np.ndarray:
@@ -104,38 +99,9 @@ def mlp_r2(train_x, train_y, test_x, test_y, seed: int, epochs: int = 60) -> np.
     return 1.0 - ((predicted - test_y) ** 2).mean(0) / np.maximum(test_y.var(0), 1e-12)
 
 
-def ridge_fit(train_x, train_y, valid_x, valid_y, test_x) -> np.ndarray:
-    """A ridge read-out's predictions on ``test_x``, its penalty picked on the validation split."""
-    mean_x, mean_y = train_x.mean(0), train_y.mean(0)
-    xt, yt = train_x - mean_x, train_y - mean_y
-    gram, cross = xt.T @ xt, xt.T @ yt
-    fits = [np.linalg.solve(gram + penalty * len(xt) * np.eye(len(gram)) / 100, cross) for penalty in PENALTIES]
-    best = min(fits, key=lambda w: float((((valid_x - mean_x) @ w + mean_y - valid_y) ** 2).mean()))
-    return (test_x - mean_x) @ best + mean_y
-
-
-def selected_share(x: dict, fit, valid, test) -> float:
-    """Of the steps just before an orange crosses the line (out of view for 28 steps by then), the
-    share where a ridge read-out of the features is close enough to its place to select it: the
-    oranges such a read-out, used as the policy, would select."""
-    stack = lambda eps: np.concatenate([x[id(e)] for e in eps])
-    target = lambda eps: np.concatenate([e["targets"] for e in eps])
-    predicted = ridge_fit(stack(fit), target(fit), x[id(valid)], valid["targets"], stack(test))
-    mask = np.concatenate([e["crossing"] for e in test])
-    radius = conveyor_radius()
-    return float(np.mean(np.abs(predicted[mask] - target(test)[mask]) <= radius))
-
-
-def conveyor_radius() -> float:
-    """How far the end effector may be from an orange and still select it, in action units."""
-    from studio.envs import conveyor
-
-    return 2.0 * (conveyor.RADIUS[conveyor.ORANGE] + conveyor.EE_RADIUS) / (conveyor.X_MAX - conveyor.X_MIN)
-
-
-def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, float, float]:
+def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, float]:
     """Test R2 of a ridge read-out on all steps and on the steps where the next orange is out of the
-    camera's view, of an MLP read-out on all steps, and the ridge read-out's ``selected_share``."""
+    camera's view, and of an MLP read-out on all steps."""
     stack = lambda eps: np.concatenate([x[id(e)] for e in eps])
     target = lambda eps: np.concatenate([e["targets"] for e in eps])
     r2 = float(ridge_r2(stack(fit), target(fit), x[id(valid)], valid["targets"], stack(test), target(test))[0])
@@ -143,7 +109,7 @@ def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, flo
     hidden = float(ridge_r2(stack(fit), target(fit), x[id(valid)][valid["hidden"]], valid["targets"][valid["hidden"]],
                             stack(test)[mask], target(test)[mask])[0])
     mlp = float(mlp_r2(stack(fit + [valid]), target(fit + [valid]), stack(test), target(test), seed)[0])
-    return r2, hidden, mlp, selected_share(x, fit, valid, test)
+    return r2, hidden, mlp
 
 
 def past_frames(episode: dict, lags: tuple[int, ...]) -> np.ndarray:
@@ -197,9 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     references = [("the frame alone, 16x16", (0,)), ("the frames 28-36 steps back, 16x16", (28, 30, 32, 34, 36))]
     for name, lags in references:
-        r2, hidden, mlp, share = r2_both({id(e): past_frames(e, lags) for e in episodes}, fit, valid, test, args.seed)
-        rows.append((name, "-", "-", r2, hidden, mlp, share))
-        print(f"{name:24s} R2 ridge {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}, selected {share:.2f}", flush=True)
+        r2, hidden, mlp = r2_both({id(e): past_frames(e, lags) for e in episodes}, fit, valid, test, args.seed)
+        rows.append((name, "-", "-", r2, hidden, mlp))
+        print(f"{name:24s} R2 ridge {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
     models = [("mless", 10, 0)] * (not args.no_mless) + [("full", tau, k) for tau in args.taus for k in args.recall if k < tau]
     for arch, tau, recall in models:
         torch.manual_seed(args.seed)
@@ -221,25 +187,24 @@ def main(argv: list[str] | None = None) -> int:
             seconds = time.process_time() - clock
             for memory in ("episode", "window") if arch == "full" else ("episode",):
                 x = {id(e): features(network, e, memory, window=tau) for e in episodes}
-                r2, hidden, mlp, share = r2_both(x, fit, valid, test, args.seed)
+                r2, hidden, mlp = r2_both(x, fit, valid, test, args.seed)
                 units = f", LSTM {args.lstm_units}" * (args.lstm_units != 150) + "".join(
                     f", {flag} {value:g}" for flag, value in (("lr", args.wm_lr), ("batch", args.wm_batch),
                                                               ("targets", args.wm_targets)) if value is not None)
                 name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)}{units} ({memory})"
-                rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp, share))
+                rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp))
                 print(f"{name:24s} iterations {iterations:5d} ({seconds:4.0f} s)  R2 ridge {r2:+.2f} "
-                      f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}, selected {share:.2f}", flush=True)
+                      f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
     minutes = (time.time() - started) / 60
     print(f"wall {minutes:.1f} min")
     if not args.no_record:
         command = "python benchmarks/conveyor_probe.py " + " ".join(argv if argv is not None else sys.argv[1:])
         machine = f"{platform.machine()}, {torch.get_num_threads()} torch thread"
-        for name, iterations, seconds, r2, hidden, mlp, share in rows:
+        for name, iterations, seconds, r2, hidden, mlp in rows:
             append_row(SECTION, ["date", "command", "machine", "features", "world-model iterations", "CPU s",
-                                 "test R2 of the target x, ridge", "ridge, the orange out of view", "MLP read-out",
-                                 "oranges a ridge read-out selects"],
+                                 "test R2 of the target x, ridge", "ridge, the orange out of view", "MLP read-out"],
                        [str(date.today()), f"`{command.strip()}`", machine, name, iterations, seconds,
-                        f"{r2:.2f}", f"{hidden:.2f}", f"{mlp:.2f}", f"{share:.2f}"])
+                        f"{r2:.2f}", f"{hidden:.2f}", f"{mlp:.2f}"])
     return 0
 
 
