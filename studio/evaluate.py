@@ -6,7 +6,8 @@ A policy comes from one of two places:
     a served session   sessions/ID/checkpoints/gen-N/, the learner's last checkpoint
 
 It is evaluated as `studio simulate` evaluates: no teacher, no learning, a fresh LSTM state at each
-episode's start, on the same evaluation seeds. So evaluating a simulate run's network gives that
+episode's start, on the same evaluation seeds, and, for a run or session with stages, in the stage it
+ended in (that stage's env options and held dims). So evaluating a simulate run's network gives that
 run's last evaluation returns again (with as many episodes as the run's ``--eval-episodes``).
 ``--video`` writes the full-colour scene of every episode as an mp4 (cv2's VideoWriter).
 """
@@ -36,6 +37,8 @@ class Policy:
     recorded_returns: list[float] = field(default_factory=list)  # the run's own last evaluation, if any
     seed: int | None = None  # a simulate run's seed
     success_rates: dict = field(default_factory=dict)  # the env's (conveyor's) rates, set by evaluate()
+    stages: tuple[tuple[str, int | None], ...] = ()  # a staged run's or session's plan (CurriculumConfig.stages)
+    stage: int = -1  # the stage it acts in (held dims, env options): a run's last, a session's current
 
 
 def load_policies(source: str, *, sessions: Path, seed: int | None = None) -> list[Policy]:
@@ -84,9 +87,10 @@ def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
         except (TypeError, RuntimeError, StudioError) as exc:
             raise StudioError(f"{file} does not fit this studio's network: {exc}") from None
         network.eval()
+        stages = tuple((str(name), int(steps)) for name, steps in saved.get("stages", ()))
         policies.append(Policy(network, saved["env"], saved["episode_steps"], saved["model"]["actor_memory"],
                                saved["sequence_length"], f"seed {saved['seed']} of {folder}", saved["last_returns"],
-                               int(saved["seed"])))
+                               int(saved["seed"]), stages=stages))
     return policies
 
 
@@ -105,8 +109,10 @@ def _session_policy(folder: Path) -> Policy:
     except Exception as exc:
         raise StudioError(f"{latest} cannot be read: {type(exc).__name__}: {exc}") from None
     network.eval()
+    stages = tuple(config.curriculum.stages) if config.curriculum is not None else ()
     return Policy(network, config.env, config.episode_steps, config.model.actor_memory,
-                  config.world_model.sequence_length, f"session {folder.name} (checkpoint at step {state['handled_step']})")
+                  config.world_model.sequence_length, f"session {folder.name} (checkpoint at step {state['handled_step']})",
+                  stages=stages, stage=int(getattr(state.get("learner"), "stage", 0)) if stages else -1)
 
 
 class VideoWriter:
@@ -143,16 +149,26 @@ def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[
     The env's success rates, where it declares some, go to ``policy.success_rates``."""
     from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
     from studio.envs import make_env
+    from studio.envs.stages import curriculum_for
     from studio.runtime.evaluation import evaluate_policy, success_rates
 
     config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
                             model=ModelConfig(actor_memory=policy.actor_memory),
                             world_model=WorldModelConfig(sequence_length=policy.sequence_length))
     env = make_env(policy.env, episode_steps=policy.episode_steps)
+    adjust = None
+    if policy.stages:  # act as its stage does: that stage's env options and held dims, as simulate evaluated it
+        curriculum = curriculum_for(env, policy.stages)
+        index = policy.stage % len(curriculum.stages)
+        env.close()
+        env = make_env(policy.env, episode_steps=policy.episode_steps, options=curriculum.stages[index].env_options)
+
+        def adjust(action: np.ndarray) -> np.ndarray:
+            return curriculum.apply(action, index)
     writer = VideoWriter(video) if video is not None else None
     finals: list[dict] = []
     try:
-        returns = evaluate_policy(policy.network, env, episodes, config, scene=writer, finals=finals)
+        returns = evaluate_policy(policy.network, env, episodes, config, scene=writer, finals=finals, adjust=adjust)
         policy.success_rates = success_rates(env, finals)
     finally:
         env.close()

@@ -6,7 +6,7 @@ import cv2
 import pytest
 
 from studio import cli
-from studio.config import SimulateConfig, serve_config
+from studio.config import CurriculumConfig, SimulateConfig, WorldModelConfig, serve_config
 from studio.runtime.session import TeachingSession
 from studio.simulate import run, write_outputs
 
@@ -35,6 +35,22 @@ def test_eval_of_a_simulate_run_gives_its_last_evaluation_again_and_films_it(tmp
     assert cli.main(["eval", str(tmp_path / "run"), "--episodes", "2"]) == 0  # every seed, more episodes
     rows = json.loads(capsys.readouterr().out)["policies"]
     assert [r["returns"][0] for r in rows] == [r["curve"][-1]["returns"][0] for r in results]
+
+
+def test_eval_of_a_staged_run_acts_as_its_last_stage(tmp_path, capsys):
+    """A run that ends in conveyor's orange stage holds z on the belt: evaluated without that, the
+    untrained pear head lifts the end effector and every orange is missed."""
+    config = SimulateConfig(env="conveyor", steps=40, seeds=(0,), eval_every=40, eval_episodes=1, episode_steps=300,
+                            world_model=WorldModelConfig(updates_per_step=0.1, min_transitions=10),
+                            curriculum=CurriculumConfig(stages=(("orange", 40),)))
+    summary, results = run(config, show_progress=False)
+    write_outputs(tmp_path / "run", summary, results)
+    assert cli.main(["eval", str(tmp_path / "run"), "--episodes", "1"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["policies"]
+    last = results[0]["curve"][-1]
+    assert row["returns"] == last["returns"] == row["recorded_returns"]
+    assert row["orange_selection_rate"] == last["success_rates"]["orange_selection_rate"] > 0
+    assert row["pear_rejection_rate"] is None  # the orange stage's belt carries no pears
 
 
 def test_eval_of_a_session_runs_its_last_checkpoint(tmp_path, capsys):
