@@ -1,0 +1,155 @@
+"""Are a trained network's features enough to select the oranges? A diagnostic for issue 14.
+
+    python benchmarks/conveyor_readout.py NETWORK [NETWORK ...] [--drives 2 10] [--iterations 4000]
+
+NETWORK is a simulate run's OUT/networks/seed-N.pt or a `studio pretrain` file. For each one:
+
+1. **ridge R2**: `conveyor_probe.py`'s read-out of the next orange's x from the network's features
+   (the actor's, from the episode start), on its 8 drives with the end effector wandering at
+   random: how much of the hidden orange the features hold.
+2. **an exact-label head**: a fresh policy head (studio's PolicyHead, Adam) fitted on the features
+   of ``--drives`` first-stage episodes in which the end effector follows the oracle with smooth
+   noise, each step labelled with the oracle's exact x. It then acts alone on simulate's 5
+   evaluation episodes of the first stage (height held on the belt), and the share of oranges it
+   selects is printed. D-COACH's head on the same features learned from relative corrections; the
+   gap between the two says whether the features or the learning from corrections hold it back.
+
+Prints its rows; records nothing (the figures go into BENCHMARKS.md by hand).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from conveyor_probe import EPISODE_STEPS, drive, r2_both  # noqa: E402
+from feature_probe import features  # noqa: E402
+
+DRIVE_SEED_BASE = 9_000  # away from conveyor_probe's drives, simulate's training and its evaluation episodes
+EVAL_EPISODES = 5
+
+
+def load_network(path: str):
+    from studio.config import ModelConfig
+    from studio.learners.world_model_io import load_world_model
+    from studio.model import Network
+
+    init = load_world_model(path)
+    network = Network(ModelConfig(**{k: v for k, v in init.model.items() if k in ModelConfig.__dataclass_fields__}), init.action_dim)
+    network.load_state_dict(init.state_dict, strict=False)  # the world model; the policy heads are not used
+    network.eval()
+    return network
+
+
+def follow(seed: int, steps: int, noise: float) -> dict:
+    """A first-stage episode whose end effector follows the oracle's x plus smooth noise; its targets."""
+    from studio.envs import make_env
+    from studio.teachers.oracles import conveyor_oracle
+
+    env = make_env("conveyor", episode_steps=steps, options={"pears": False})
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=DRIVE_SEED_BASE + seed)
+    frames, actions, targets, wander = [obs], [], [], 0.0
+    for _ in range(steps):
+        target = float(conveyor_oracle(env.unwrapped)[0])
+        wander = 0.9 * wander + rng.normal(0.0, noise)
+        action = np.array([np.clip(target + wander, -1.0, 1.0), -1.0], np.float32)
+        obs, _, terminated, truncated, _ = env.step(action)
+        frames.append(obs)
+        actions.append(action)
+        targets.append(target)
+        if terminated or truncated:
+            break
+    env.close()
+    return {"frames": np.array(frames, np.float32), "actions": np.array(actions), "targets": np.array(targets, np.float32)}
+
+
+def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int):
+    from studio.model.network import PolicyHead
+
+    x = torch.tensor(np.concatenate([features(network, e, "episode") for e in episodes]), dtype=torch.float32)
+    y = torch.tensor(np.concatenate([e["targets"] for e in episodes]))[:, None]
+    torch.manual_seed(seed)
+    head = PolicyHead(network.config.state_units, network.config.policy_units, 1)
+    for module in head.modules():  # studio's initialisation (Glorot, zero biases)
+        if isinstance(module, torch.nn.Linear):
+            torch.nn.init.xavier_uniform_(module.weight)
+            torch.nn.init.zeros_(module.bias)
+    optimizer = torch.optim.Adam(head.parameters(), lr)
+    for _ in range(iterations):
+        rows = torch.randint(0, len(x), (64,))
+        loss = torch.mean((head(x[rows]) - y[rows]) ** 2)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        return head, len(x), float(torch.mean((head(x) - y) ** 2))
+
+
+@torch.no_grad()
+def selection_rate(network, head) -> tuple[int, int]:
+    from studio.envs import make_env
+    from studio.model import Actor
+    from studio.runtime.evaluation import EVAL_SEED_BASE
+
+    env = make_env("conveyor", episode_steps=EPISODE_STEPS, options={"pears": False})
+    selected = total = 0
+    for k in range(EVAL_EPISODES):
+        actor = Actor(network, memory="episode")
+        actor.reset()
+        obs, _ = env.reset(seed=EVAL_SEED_BASE + k)
+        done = False
+        while not done:
+            actor.act(obs)
+            action = np.array([float(head(network.represent(actor._z, actor.state.h))[0, 0]), -1.0], np.float32)
+            obs, _, terminated, truncated, info = env.step(action)
+            actor.commit(action)
+            done = terminated or truncated
+        selected += info["oranges_selected"]
+        total += info["oranges_total"]
+    env.close()
+    return selected, total
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("networks", nargs="+", help="OUT/networks/seed-N.pt of a simulate run, or a studio pretrain file")
+    parser.add_argument("--drives", type=int, nargs="+", default=[2, 10], help="labelled episodes (600 steps each) per head fit")
+    parser.add_argument("--iterations", type=int, default=4000, help="Adam steps of 64 samples per head fit")
+    parser.add_argument("--lr", type=float, default=1e-4, help="Adam's learning rate (5e-4 saturates the tanh here)")
+    parser.add_argument("--noise", type=float, default=0.3, help="the followed path's noise (an AR(1) of this step size)")
+    parser.add_argument("--no-ridge", action="store_true", help="skip the ridge R2")
+    args = parser.parse_args(argv)
+    if min(args.drives) < 1 or args.iterations < 1:
+        parser.error("--drives and --iterations must be >= 1")
+    torch.set_num_threads(1)
+    from studio.errors import StudioError
+
+    probes = [] if args.no_ridge else [drive(k, EPISODE_STEPS) for k in range(8)]
+    followed = [follow(k, EPISODE_STEPS, args.noise) for k in range(max(args.drives))]
+    for path in args.networks:
+        try:
+            network = load_network(path)
+        except StudioError as exc:
+            parser.error(str(exc))
+        if probes:
+            x = {id(e): features(network, e, "episode") for e in probes}
+            r2, hidden, mlp = r2_both(x, probes[:5], probes[5], probes[6:])
+            print(f"{path}: ridge R2 of the next orange's x {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
+        for drives in args.drives:
+            head, samples, mse = fit_head(network, followed[:drives], args.iterations, args.lr, seed=0)
+            selected, total = selection_rate(network, head)
+            print(f"{path}: exact-label head on {samples} labelled steps ({drives} drives), train MSE {mse:.4f}: "
+                  f"selects {selected}/{total} = {selected / max(total, 1):.2f} of the oranges", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
