@@ -50,10 +50,17 @@ def test_the_page_draws_the_networks_own_pixels(make_server, open_page):
     page = open_page(server)
     session = server.session
     assert wait_until(lambda: session.view.predicted is not None and page.evaluate("window.__studio.frames.predicted") > 3, 15)
-    session.set_running(False)
-    assert wait_until(lambda: page.evaluate("window.__studio.step") == session.view.step, 5)
+    for _ in range(5):  # a pause that lands on an episode's first frame has no prediction yet: go on a little
+        session.set_running(False)
+        assert wait_until(lambda: page.evaluate("window.__studio.step") == session.view.step, 5)
+        if session.view.predicted is not None:
+            break
+        paused_at = session.view.step
+        session.set_running(True)
+        assert wait_until(lambda: session.view.step > paused_at + 1, 5)
     time.sleep(0.3)  # the scene's JPEG decodes asynchronously
     view = session.view
+    assert view.predicted is not None
     for slot, frame in (("input", view.obs), ("predicted", view.predicted)):
         rgba = np.array(page.evaluate(_CANVAS_PIXELS.format(slot=slot)), np.uint8).reshape(64, 64, 4)
         np.testing.assert_array_equal(rgba[..., 0], to_uint8(frame))
