@@ -37,13 +37,14 @@ EVAL_EPISODES = 5
 
 
 def load_network(path: str):
+    """The file's world model in a fresh network of its architecture (checked by ``WorldModelInit.apply``)."""
     from studio.config import ModelConfig
     from studio.learners.world_model_io import load_world_model
     from studio.model import Network
 
     init = load_world_model(path)
-    network = Network(ModelConfig(**{k: v for k, v in init.model.items() if k in ModelConfig.__dataclass_fields__}), init.action_dim)
-    network.load_state_dict(init.state_dict, strict=False)  # the world model; the policy heads are not used
+    network = Network(ModelConfig(**init.model), init.action_dim)
+    init.apply(network, env="conveyor")
     network.eval()
     return network
 
@@ -72,16 +73,13 @@ def follow(seed: int, steps: int, noise: float) -> dict:
 
 
 def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int):
-    from studio.model.network import PolicyHead
+    from studio.model.network import PolicyHead, _reference_init
 
     x = torch.tensor(np.concatenate([features(network, e, "episode") for e in episodes]), dtype=torch.float32)
     y = torch.tensor(np.concatenate([e["targets"] for e in episodes]))[:, None]
     torch.manual_seed(seed)
     head = PolicyHead(network.config.state_units, network.config.policy_units, 1)
-    for module in head.modules():  # studio's initialisation (Glorot, zero biases)
-        if isinstance(module, torch.nn.Linear):
-            torch.nn.init.xavier_uniform_(module.weight)
-            torch.nn.init.zeros_(module.bias)
+    head.apply(_reference_init)  # studio's initialisation (Glorot, zero biases)
     optimizer = torch.optim.Adam(head.parameters(), lr)
     for _ in range(iterations):
         rows = torch.randint(0, len(x), (64,))
@@ -93,29 +91,34 @@ def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: in
         return head, len(x), float(torch.mean((head(x) - y) ** 2))
 
 
-@torch.no_grad()
-def selection_rate(network, head) -> tuple[int, int]:
-    from studio.envs import make_env
-    from studio.model import Actor
-    from studio.runtime.evaluation import EVAL_SEED_BASE
+class OnTheBelt(torch.nn.Module):
+    """The fitted x head as a whole policy: x from the head, the height held on the belt (-1)."""
 
+    def __init__(self, head: torch.nn.Module) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        x = self.head(state)
+        return torch.cat([x, -torch.ones_like(x)], dim=1)
+
+
+def selection_rate(network, head) -> tuple[int, int]:
+    """The oranges selected and crossed on simulate's first evaluation episodes of the first stage,
+    with ``head`` acting as the network's policy (``evaluate_policy``, as simulate evaluates)."""
+    from studio.config import ModelConfig, SimulateConfig
+    from studio.envs import make_env
+    from studio.runtime.evaluation import evaluate_policy
+
+    network.policy = OnTheBelt(head)  # the network's own heads play no part in this script
     env = make_env("conveyor", episode_steps=EPISODE_STEPS, options={"pears": False})
-    selected = total = 0
-    for k in range(EVAL_EPISODES):
-        actor = Actor(network, memory="episode")
-        actor.reset()
-        obs, _ = env.reset(seed=EVAL_SEED_BASE + k)
-        done = False
-        while not done:
-            actor.act(obs)
-            action = np.array([float(head(network.represent(actor._z, actor.state.h))[0, 0]), -1.0], np.float32)
-            obs, _, terminated, truncated, info = env.step(action)
-            actor.commit(action)
-            done = terminated or truncated
-        selected += info["oranges_selected"]
-        total += info["oranges_total"]
-    env.close()
-    return selected, total
+    finals: list[dict] = []
+    try:
+        evaluate_policy(network, env, EVAL_EPISODES, SimulateConfig(env="conveyor", model=ModelConfig(actor_memory="episode")),
+                        finals=finals)
+    finally:
+        env.close()
+    return sum(f["oranges_selected"] for f in finals), sum(f["oranges_total"] for f in finals)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -160,8 +160,9 @@ def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[
     if policy.stages:  # act as its stage does: that stage's env options and held dims, as simulate evaluated it
         curriculum = curriculum_for(env, policy.stages)
         index = policy.stage % len(curriculum.stages)
-        env.close()
-        env = make_env(policy.env, episode_steps=policy.episode_steps, options=curriculum.stages[index].env_options)
+        if curriculum.stages[index].env_options:  # the declared stages come from the default env; remake it only if the stage's differs
+            env.close()
+            env = make_env(policy.env, episode_steps=policy.episode_steps, options=curriculum.stages[index].env_options)
 
         def adjust(action: np.ndarray) -> np.ndarray:
             return curriculum.apply(action, index)

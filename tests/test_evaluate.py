@@ -38,8 +38,9 @@ def test_eval_of_a_simulate_run_gives_its_last_evaluation_again_and_films_it(tmp
 
 
 def test_eval_of_a_staged_run_acts_as_its_last_stage(tmp_path, capsys):
-    """A run that ends in conveyor's orange stage holds z on the belt: evaluated without that, the
-    untrained pear head lifts the end effector and every orange is missed."""
+    """A run that ends in conveyor's orange stage holds z on the belt, on a belt without pears:
+    evaluated without the stage, the untrained pear head moves the end effector's height and the
+    returns are not the run's (-5 against -4 before the fix)."""
     config = SimulateConfig(env="conveyor", steps=40, seeds=(0,), eval_every=40, eval_episodes=1, episode_steps=300,
                             world_model=WorldModelConfig(updates_per_step=0.1, min_transitions=10),
                             curriculum=CurriculumConfig(stages=(("orange", 40),)))
