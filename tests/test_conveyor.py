@@ -161,6 +161,24 @@ def test_pears_can_be_turned_off_through_gym_make():
     assert kinds(without) == {0, belt.ORANGE}
 
 
+def test_pear_chance_sets_the_share_of_random_objects_that_are_pears():
+    def spawned(env) -> list:
+        env.reset(seed=0)
+        seen = {}  # id -> the object (a list the belt moves), kept so that no id is reused
+        for _ in range(600):
+            env.step(np.zeros(2, np.float32))
+            seen.update((id(obj), obj) for obj in env.unwrapped.objects)
+        return [(obj[0], obj[1]) for obj in seen.values()]
+
+    fixed = {round(belt.x_from_action(a), 6) for a in belt.FIXED_PATTERN}
+    all_pears = spawned(gym.make("studio/Conveyor-v0", pear_chance=1.0))
+    assert all(round(x, 6) in fixed for kind, x in all_pears if kind == belt.ORANGE)  # only the fixed pattern's oranges
+    assert sum(kind == belt.PEAR for kind, _ in all_pears) >= 6
+    assert not any(kind == belt.PEAR for kind, _ in spawned(gym.make("studio/Conveyor-v0", pear_chance=0.0)))
+    with pytest.raises(ValueError, match="pear_chance"):
+        gym.make("studio/Conveyor-v0", pear_chance=1.5)
+
+
 def test_the_oracle_selects_oranges_and_rejects_pears_and_random_does_not():
     env = make_env("conveyor")
     oracle = ORACLES["conveyor"]

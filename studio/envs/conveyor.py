@@ -94,6 +94,8 @@ class Conveyor(gym.Env):
     Args:
         render_mode: ``"rgb_array"`` (the whole belt) or None.
         pears: put pears among the random objects (off: the first sub-task, oranges only).
+        pear_chance: with pears on, the share of the random objects that are pears (PEAR_CHANCE: about
+            3 pears and 3 random oranges an episode, beside the 8 fixed oranges).
     """
 
     metadata = {
@@ -111,9 +113,12 @@ class Conveyor(gym.Env):
         ],
     }
 
-    def __init__(self, render_mode: str | None = None, pears: bool = True) -> None:
+    def __init__(self, render_mode: str | None = None, pears: bool = True, pear_chance: float = PEAR_CHANCE) -> None:
+        if not 0.0 <= float(pear_chance) <= 1.0:
+            raise ValueError(f"pear_chance must be in [0, 1], got {pear_chance}")
         self.render_mode = render_mode
         self.pears = bool(pears)
+        self.pear_chance = float(pear_chance)
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(STATE_SIZE,), dtype=np.float64)
         self.ee_x, self.ee_z = x_from_action(0.0), 1.0
@@ -211,7 +216,7 @@ class Conveyor(gym.Env):
                 x = x_from_action(FIXED_PATTERN[(self._slot // 2) % len(FIXED_PATTERN)])
                 self.objects.append([ORANGE, x, self._slot_row, None])
             elif rng.random() >= EMPTY_CHANCE:
-                kind = PEAR if self.pears and rng.random() < PEAR_CHANCE else ORANGE
+                kind = PEAR if self.pears and rng.random() < self.pear_chance else ORANGE
                 y = self._slot_row + rng.uniform(-SLOT_JITTER, SLOT_JITTER) * BELT_SPEED
                 self.objects.append([kind, float(rng.uniform(X_MIN, X_MAX)), y, None])
             self._slot += 1
