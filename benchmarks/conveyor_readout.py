@@ -1,6 +1,6 @@
 """Are a trained network's features enough to select the oranges? A diagnostic for issue 14.
 
-    python benchmarks/conveyor_readout.py NETWORK [NETWORK ...] [--drives 2 10] [--iterations 4000]
+    python benchmarks/conveyor_readout.py NETWORK [NETWORK ...] [--drives 2 10] [--iterations 4000] [--pears]
 
 NETWORK is a simulate run's OUT/networks/seed-N.pt or a `studio pretrain` file. For each one:
 
@@ -13,6 +13,9 @@ NETWORK is a simulate run's OUT/networks/seed-N.pt or a `studio pretrain` file. 
    evaluation episodes of the first stage (height held on the belt), and the share of oranges it
    selects is printed. D-COACH's head on the same features learned from relative corrections; the
    gap between the two says whether the features or the learning from corrections hold it back.
+3. with ``--pears``, the second stage: the drives carry pears and follow the oracle's height too, a
+   second head is fitted to the oracle's height (lifted while a pear is next), and both heads act
+   on the evaluation episodes with pears: the share of pears rejected is printed beside the oranges.
 
 Prints its rows; records nothing (the figures go into BENCHMARKS.md by hand).
 """
@@ -49,19 +52,20 @@ def load_network(path: str):
     return network
 
 
-def follow(seed: int, steps: int, noise: float) -> dict:
-    """A first-stage episode whose end effector follows the oracle's x plus smooth noise; its targets."""
+def follow(seed: int, steps: int, noise: float, pears: bool = False) -> dict:
+    """An episode whose end effector follows the oracle's x plus smooth noise (and, with pears, its
+    height exactly; else held on the belt); its targets, (steps, 2): the oracle's x and height."""
     from studio.envs import make_env
     from studio.teachers.oracles import conveyor_oracle
 
-    env = make_env("conveyor", episode_steps=steps, options={"pears": False})
+    env = make_env("conveyor", episode_steps=steps, options=None if pears else {"pears": False})
     rng = np.random.default_rng(seed)
     obs, _ = env.reset(seed=DRIVE_SEED_BASE + seed)
     frames, actions, targets, wander = [obs], [], [], 0.0
     for _ in range(steps):
-        target = float(conveyor_oracle(env.unwrapped)[0])
+        target = conveyor_oracle(env.unwrapped).astype(np.float32)
         wander = 0.9 * wander + rng.normal(0.0, noise)
-        action = np.array([np.clip(target + wander, -1.0, 1.0), -1.0], np.float32)
+        action = np.array([np.clip(target[0] + wander, -1.0, 1.0), target[1] if pears else -1.0], np.float32)
         obs, _, terminated, truncated, _ = env.step(action)
         frames.append(obs)
         actions.append(action)
@@ -72,11 +76,12 @@ def follow(seed: int, steps: int, noise: float) -> dict:
     return {"frames": np.array(frames, np.float32), "actions": np.array(actions), "targets": np.array(targets, np.float32)}
 
 
-def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int):
+def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int, dim: int = 0):
+    """A fresh 1-output head fitted on the features of ``episodes`` to the oracle's action dim ``dim``."""
     from studio.model.network import PolicyHead, _reference_init
 
     x = torch.tensor(np.concatenate([features(network, e, "episode") for e in episodes]), dtype=torch.float32)
-    y = torch.tensor(np.concatenate([e["targets"] for e in episodes]))[:, None]
+    y = torch.tensor(np.concatenate([e["targets"][:, dim] for e in episodes]))[:, None]
     torch.manual_seed(seed)
     head = PolicyHead(network.config.state_units, network.config.policy_units, 1)
     head.apply(_reference_init)  # studio's initialisation (Glorot, zero biases)
@@ -91,34 +96,36 @@ def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: in
         return head, len(x), float(torch.mean((head(x) - y) ** 2))
 
 
-class OnTheBelt(torch.nn.Module):
-    """The fitted x head as a whole policy: x from the head, the height held on the belt (-1)."""
+class FittedPolicy(torch.nn.Module):
+    """Fitted heads as a whole policy: x from the x head; the height from the height head, or held on
+    the belt (-1) without one."""
 
-    def __init__(self, head: torch.nn.Module) -> None:
+    def __init__(self, head: torch.nn.Module, height: torch.nn.Module | None = None) -> None:
         super().__init__()
-        self.head = head
+        self.head, self.height = head, height
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         x = self.head(state)
-        return torch.cat([x, -torch.ones_like(x)], dim=1)
+        return torch.cat([x, -torch.ones_like(x) if self.height is None else self.height(state)], dim=1)
 
 
-def selection_rate(network, head) -> tuple[int, int]:
-    """The oranges selected and crossed on simulate's first evaluation episodes of the first stage,
-    with ``head`` acting as the network's policy (``evaluate_policy``, as simulate evaluates)."""
+def rates(network, head, height=None) -> dict:
+    """The info counters summed over simulate's first evaluation episodes, with the fitted heads
+    acting as the network's policy (``evaluate_policy``, as simulate evaluates): on the first
+    stage's belt (no pears) without a height head, with pears with one."""
     from studio.config import ModelConfig, SimulateConfig
     from studio.envs import make_env
     from studio.runtime.evaluation import evaluate_policy
 
-    network.policy = OnTheBelt(head)  # the network's own heads play no part in this script
-    env = make_env("conveyor", episode_steps=EPISODE_STEPS, options={"pears": False})
+    network.policy = FittedPolicy(head, height)  # the network's own heads play no part in this script
+    env = make_env("conveyor", episode_steps=EPISODE_STEPS, options={"pears": False} if height is None else None)
     finals: list[dict] = []
     try:
         evaluate_policy(network, env, EVAL_EPISODES, SimulateConfig(env="conveyor", model=ModelConfig(actor_memory="episode")),
                         finals=finals)
     finally:
         env.close()
-    return sum(f["oranges_selected"] for f in finals), sum(f["oranges_total"] for f in finals)
+    return {key: sum(f[key] for f in finals) for key in finals[0]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=1e-4, help="Adam's learning rate (5e-4 saturates the tanh here)")
     parser.add_argument("--noise", type=float, default=0.3, help="the followed path's noise (an AR(1) of this step size)")
     parser.add_argument("--no-ridge", action="store_true", help="skip the ridge R2")
+    parser.add_argument("--pears", action="store_true",
+                        help="the second stage: drives with pears, a height head fitted beside the x head, both acting")
     args = parser.parse_args(argv)
     if min(args.drives) < 1 or args.iterations < 1:
         parser.error("--drives and --iterations must be >= 1")
@@ -136,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     from studio.errors import StudioError
 
     probes = [] if args.no_ridge else [drive(k, EPISODE_STEPS) for k in range(8)]
-    followed = [follow(k, EPISODE_STEPS, args.noise) for k in range(max(args.drives))]
+    followed = [follow(k, EPISODE_STEPS, args.noise, pears=args.pears) for k in range(max(args.drives))]
     for path in args.networks:
         try:
             network = load_network(path)
@@ -148,9 +157,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path}: ridge R2 of the next orange's x {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
         for drives in args.drives:
             head, samples, mse = fit_head(network, followed[:drives], args.iterations, args.lr, seed=0)
-            selected, total = selection_rate(network, head)
-            print(f"{path}: exact-label head on {samples} labelled steps ({drives} drives), train MSE {mse:.4f}: "
-                  f"selects {selected}/{total} = {selected / max(total, 1):.2f} of the oranges", flush=True)
+            height = fit_head(network, followed[:drives], args.iterations, args.lr, seed=1, dim=1) if args.pears else None
+            counts = rates(network, head, None if height is None else height[0])
+            line = (f"{path}: exact-label head on {samples} labelled steps ({drives} drives), train MSE {mse:.4f}: selects "
+                    f"{counts['oranges_selected']}/{counts['oranges_total']} = "
+                    f"{counts['oranges_selected'] / max(counts['oranges_total'], 1):.2f} of the oranges")
+            if height is not None:
+                line += (f"; height head, train MSE {height[2]:.4f}: rejects {counts['pears_rejected']}/{counts['pears_total']} = "
+                         f"{counts['pears_rejected'] / max(counts['pears_total'], 1):.2f} of the pears")
+            print(line, flush=True)
     return 0
 
 
