@@ -39,7 +39,7 @@ DRIVE_SEED_BASE = 9_000  # away from conveyor_probe's drives, simulate's trainin
 EVAL_EPISODES = 5
 
 
-def load_network(path: str):
+def load_network(path: str, env: str = "conveyor"):
     """The file's world model in a fresh network of its architecture (checked by ``WorldModelInit.apply``)."""
     from studio.config import ModelConfig
     from studio.learners.world_model_io import load_world_model
@@ -47,7 +47,7 @@ def load_network(path: str):
 
     init = load_world_model(path)
     network = Network(ModelConfig(**init.model), init.action_dim)
-    init.apply(network, env="conveyor")
+    init.apply(network, env=env)
     network.eval()
     return network
 
@@ -76,14 +76,15 @@ def follow(seed: int, steps: int, noise: float, pears: bool = False) -> dict:
     return {"frames": np.array(frames, np.float32), "actions": np.array(actions), "targets": np.array(targets, np.float32)}
 
 
-def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int, dim: int = 0):
-    """A fresh 1-output head fitted on the features of ``episodes`` to the oracle's action dim ``dim``."""
+def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int, dims: tuple[int, ...] = (0,)):
+    """A fresh head fitted on the features of ``episodes`` (each with ``frames``, ``actions`` and
+    ``targets``) to the targets' columns ``dims``, one output each."""
     from studio.model.network import PolicyHead, _reference_init
 
     x = torch.tensor(np.concatenate([features(network, e, "episode") for e in episodes]), dtype=torch.float32)
-    y = torch.tensor(np.concatenate([e["targets"][:, dim] for e in episodes]))[:, None]
+    y = torch.tensor(np.concatenate([e["targets"][:, list(dims)] for e in episodes]), dtype=torch.float32)
     torch.manual_seed(seed)
-    head = PolicyHead(network.config.state_units, network.config.policy_units, 1)
+    head = PolicyHead(network.config.state_units, network.config.policy_units, len(dims))
     head.apply(_reference_init)  # studio's initialisation (Glorot, zero biases)
     optimizer = torch.optim.Adam(head.parameters(), lr)
     for _ in range(iterations):
@@ -128,12 +129,20 @@ def rates(network, head, height=None) -> dict:
     return {key: sum(f[key] for f in finals) for key in finals[0]}
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("networks", nargs="+", help="OUT/networks/seed-N.pt of a simulate run, or a studio pretrain file")
-    parser.add_argument("--drives", type=int, nargs="+", default=[2, 10], help="labelled episodes (600 steps each) per head fit")
+def readout_parser(doc: str, *, networks: str, drives: list[int], drives_help: str, lr_help: str) -> argparse.ArgumentParser:
+    """The read-out scripts' shared arguments: the networks, the labelled drives per fit, Adam's steps and rate."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("networks", nargs="+", help=networks)
+    parser.add_argument("--drives", type=int, nargs="+", default=drives, help=drives_help)
     parser.add_argument("--iterations", type=int, default=4000, help="Adam steps of 64 samples per head fit")
-    parser.add_argument("--lr", type=float, default=1e-4, help="Adam's learning rate (5e-4 saturates the tanh here)")
+    parser.add_argument("--lr", type=float, default=1e-4, help=lr_help)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = readout_parser(__doc__, networks="OUT/networks/seed-N.pt of a simulate run, or a studio pretrain file", drives=[2, 10],
+                            drives_help="labelled episodes (600 steps each) per head fit",
+                            lr_help="Adam's learning rate (5e-4 saturates the tanh here)")
     parser.add_argument("--noise", type=float, default=0.3, help="the followed path's noise (an AR(1) of this step size)")
     parser.add_argument("--no-ridge", action="store_true", help="skip the ridge R2")
     parser.add_argument("--pears", action="store_true",
@@ -157,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{path}: ridge R2 of the next orange's x {r2:+.2f} (out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
         for drives in args.drives:
             head, samples, mse = fit_head(network, followed[:drives], args.iterations, args.lr, seed=0)
-            height = fit_head(network, followed[:drives], args.iterations, args.lr, seed=1, dim=1) if args.pears else None
+            height = fit_head(network, followed[:drives], args.iterations, args.lr, seed=1, dims=(1,)) if args.pears else None
             counts = rates(network, head, None if height is None else height[0])
             line = (f"{path}: exact-label head on {samples} labelled steps ({drives} drives), train MSE {mse:.4f}: selects "
                     f"{counts['oranges_selected']}/{counts['oranges_total']} = "
