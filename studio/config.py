@@ -173,6 +173,7 @@ def _check_recall(model, world_model) -> None:
 
 STAGE_KEEPS = ("frozen", "learning")
 STAGE_WORLD_MODELS = ("carry", "reset")
+STAGE_HEAD_STARTS = ("held", "fresh")
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,10 @@ class CurriculumConfig:
     fitting its own stage's corrections, replayed beside the current stage's)."""
     world_model: str = "carry"
     """At a switch, 'carry' the world model over (the paper) or 'reset' it and its optimiser (a comparison)."""
+    head_start: str = "held"
+    """Where a later stage's new head starts: 'held', at the values the stage before executed its dims
+    at (conveyor: the height on the belt), so the agent acts as before the switch until corrected; or
+    'fresh', the initialisation of the first stage's head (its output near 0, varying across states)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "stages", tuple((str(n), None if k is None else int(k)) for n, k in self.stages))
@@ -194,6 +199,8 @@ class CurriculumConfig:
         _check(self.keep in STAGE_KEEPS, f"unknown --stage-keep {self.keep!r}: choose one of {', '.join(STAGE_KEEPS)}")
         _check(self.world_model in STAGE_WORLD_MODELS,
                f"unknown --stage-world-model {self.world_model!r}: choose one of {', '.join(STAGE_WORLD_MODELS)}")
+        _check(self.head_start in STAGE_HEAD_STARTS,
+               f"unknown --stage-head-start {self.head_start!r}: choose one of {', '.join(STAGE_HEAD_STARTS)}")
 
     @property
     def total_steps(self) -> int | None:

@@ -230,7 +230,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 from studio.config import (ACTOR_MEMORIES, ARCHS, CLOCKS, IMITATION_LOSSES, IMITATION_OPTIMIZERS, ERROR_MODELS,  # noqa: E402
                            LOOP_PRIORITIES,
-                           METHODS, NOISES, PRECISIONS, STAGE_KEEPS, STAGE_WORLD_MODELS, WM_LOSSES, WM_SCHEDULES, WM_TARGETS,
+                           METHODS, NOISES, PRECISIONS, STAGE_HEAD_STARTS, STAGE_KEEPS, STAGE_WORLD_MODELS, WM_LOSSES, WM_SCHEDULES, WM_TARGETS,
                            CurriculumConfig, DCoachConfig, ImitationConfig, ModelConfig, PretrainConfig, ServeConfig,
                            SimulateConfig,
                            TeacherConfig, WorldModelConfig)
@@ -290,6 +290,7 @@ TEACHER = FlagGroup(TeacherConfig, (
 STAGES = FlagGroup(CurriculumConfig, (
     Flag("keep", "--stage-keep", choices=STAGE_KEEPS),
     Flag("world_model", "--stage-world-model", choices=STAGE_WORLD_MODELS),
+    Flag("head_start", "--stage-head-start", choices=STAGE_HEAD_STARTS),
 ), title="stages (a curriculum, one part of the action at a time; docs/custom-env.md)")
 SIMULATE = FlagGroup(SimulateConfig, (
     Flag("env"),

@@ -15,6 +15,7 @@ from studio.envs import make_env
 from studio.envs.stages import Curriculum, Stage, declared_stages, parse_stages
 from studio.errors import StudioError
 from studio.model import Network
+from studio.model.network import START_LIMIT
 from studio.runtime.seed_run import SeedRun
 from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
@@ -27,8 +28,12 @@ TINY = dict(env="conveyor", steps=ORANGE + PEAR, eval_every=100, eval_episodes=1
             dcoach=DCoachConfig(replay_start=1), imitation=ImitationConfig(replay_start=1, episode_end_iterations=2))
 
 
-def _config(keep="frozen", world_model="carry", **values) -> SimulateConfig:
-    curriculum = CurriculumConfig(stages=(("orange", ORANGE), ("pear", PEAR)), keep=keep, world_model=world_model)
+def _config(keep="frozen", world_model="carry", head_start="fresh", **values) -> SimulateConfig:
+    """The tiny two-stage run. Its 20-step episodes never bring a pear to the arm, so the teacher
+    corrects the height only where the agent lifts it over an orange: with the default 'held' start
+    (on the belt) it would never correct it at all, so these runs start the pear head 'fresh'."""
+    curriculum = CurriculumConfig(stages=(("orange", ORANGE), ("pear", PEAR)), keep=keep, world_model=world_model,
+                                  head_start=head_start)
     return SimulateConfig(**{**TINY, **values, "curriculum": curriculum})
 
 
@@ -103,6 +108,30 @@ def test_frozen_keeps_the_x_head_while_the_z_head_learns(frozen_carry):
     assert run.learner.stage == 1 and run.learner.kept == ()
     assert _same(frozen_carry["x_head"], frozen_carry["x_head_end"])  # frozen through the pear stage
     assert len(run.learner.stage_buffers[1]) > 0  # the pear stage's corrections, in their own buffer
+
+
+def test_the_pear_head_starts_where_the_height_was_held(frozen_carry):
+    """The switch changes nothing the agent does: the new head's z is the orange stage's held -1
+    (kept within START_LIMIT) on every state until a correction moves it; 'fresh' starts it anew."""
+    stages = declared_stages(make_env("conveyor"))
+    assert Curriculum(stages, 2).head_starts == (None, (-1.0,))
+    assert Curriculum([stages[1]], 2).head_starts == (None,)  # a first stage keeps the reference start
+    config = _config(head_start="held")
+    run = SeedRun(config, 0)
+    pear = [s for s in _teach(run, config) if s["stage"] == 1]
+    run.close()
+    assert all(s["agent"][1] == pytest.approx(-START_LIMIT) and s["executed"][1] < 0 for s in pear)  # on the belt
+    assert not any(s["correction"].h[1] for s in pear)  # no pear came near: nothing to correct
+    fresh = [s for s in frozen_carry["steps"] if s["stage"] == 1]
+    assert any(s["correction"].h[1] for s in fresh)  # a fresh head lifts over oranges, and is told to lower
+    states = torch.randn(64, ModelConfig().state_units)
+    for head_start, low in (("held", True), ("fresh", False)):
+        run = SeedRun(_config(head_start=head_start), 0)
+        z = run.network.policy(states)[:, 1]
+        assert bool(torch.all(z == z[0]) and z[0] < -0.9) == low
+        if not low:
+            assert float(z.std()) > 0.05 and float(z.abs().mean()) < 0.9  # near the middle, varying with the state
+        run.close()
 
 
 def test_carry_and_reset_at_the_switch():
@@ -200,6 +229,10 @@ def test_bad_stage_flags_on_the_command_line(tmp_path, capsys):
     assert "declares no stages" in error("--env", "pendulum", "--stages", "a:10")
     assert "add up to 30, --steps is 40" in error("--env", "conveyor", "--stages", "orange:10,pear:20", "--steps", "40")
     assert "apply with --stages only" in error("--env", "conveyor", "--stage-keep", "learning")
+    assert "apply with --stages only" in error("--env", "conveyor", "--stage-head-start", "fresh")
+    with pytest.raises(SystemExit):
+        main(["simulate", "--out", str(tmp_path / "out"), "--env", "conveyor", "--stages", "orange:10", "--stage-head-start", "middle"])
+    assert "invalid choice: 'middle'" in capsys.readouterr().err
     assert "names only" in str(pytest.raises(StudioError, parse_stages, "orange:5", declared_stages(make_env("conveyor")),
                                              steps=False).value)
 

@@ -41,7 +41,7 @@ def check_output_folder(out: Path) -> None:
 
 
 def add_stage_flags(p, stages_help: str) -> None:
-    """--stages and its two options, the same for simulate and serve (CurriculumConfig's fields)."""
+    """--stages and its options, the same for simulate and serve (CurriculumConfig's fields)."""
     g = flags.add_group(p, flags.STAGES)
     g.add_argument("--stages", default=None, help=stages_help)
 
@@ -53,7 +53,7 @@ def curriculum_config(args, *, steps: bool):
 
     if args.stages is None:
         if any(getattr(args, dest) != default for dest, default in flags.defaults(flags.STAGES).items()):
-            raise StudioError("--stage-keep and --stage-world-model apply with --stages only")
+            raise StudioError("--stage-keep, --stage-world-model and --stage-head-start apply with --stages only")
         return None
     env = make_env(args.env, episode_steps=args.episode_steps)
     try:

@@ -15,7 +15,9 @@ moves on). While stage k runs:
     env         made with stage k's ``env_options`` (gym.make keywords); a switch ends the episode
                 under way, and the next one starts in the new stage's env
     policy      one head per stage over its taught dims (``Network(heads=...)``); the action of
-                each dim comes from the head of the stage that teaches it
+                each dim comes from the head of the stage that teaches it. A later stage's head
+                starts at what its dims were executed at before (``Curriculum.head_starts``;
+                ``CurriculumConfig.head_start``)
     held dims   ``held`` {dim: value} forced whatever the policy says; dims that only a later stage
                 teaches are 0 until then (``Curriculum.apply``)
     teacher     corrects the taught dims only (``SimulatedTeacher.correct(taught=...)``; a person's
@@ -149,6 +151,14 @@ class Curriculum:
         """The taught dims of each stage's policy head (``Network(heads=...)``)."""
         return tuple(s.taught for s in self.stages)
 
+    @property
+    def head_starts(self) -> tuple[tuple[float, ...] | None, ...]:
+        """Per head, the values its dims start at (``Network(head_starts=...)``): for a later stage,
+        what the stage before executed them at (its held value, else 0: ``apply``), so that the
+        switch changes nothing the agent does until the teacher corrects it; None for the first."""
+        return (None, *(tuple(before.held.get(d, 0.0) for d in stage.taught)
+                        for before, stage in zip(self.stages, self.stages[1:])))
+
     def taught(self, index: int) -> np.ndarray:
         """(A,) bool: the dims stage ``index`` teaches."""
         mask = np.zeros(self.action_dim, bool)
@@ -181,6 +191,14 @@ def mask_feedback(h: np.ndarray, action: np.ndarray | None, taught: np.ndarray,
     dims: h 0 elsewhere, the demonstration the agent's own action elsewhere (its held values)."""
     h = np.where(taught, h, 0.0).astype(np.float32)
     return h, None if action is None else np.where(taught, action, agent_action).astype(np.float32)
+
+
+def stage_heads(curriculum: Curriculum | None, config) -> tuple:
+    """``Network``'s (heads, head_starts) for a run's curriculum and its CurriculumConfig: (None, None)
+    without stages; the head starts per ``config.head_start``."""
+    if curriculum is None:
+        return None, None
+    return curriculum.heads, curriculum.head_starts if config.head_start == "held" else None
 
 
 def curriculum_for(env, plan: Sequence[tuple[str, int | None]]) -> Curriculum | None:

@@ -189,6 +189,11 @@ class MotionDecoder(nn.Module):
             return current + torch.sigmoid(self.moving) * (moved - current)
 
 
+# A head started at a held value outputs at most this far from 0: at 0.95 the tanh's slope is still
+# 0.1, and the start is within the simulated teacher's dead band (0.1) of an end at +-1
+START_LIMIT = 0.95
+
+
 class PolicyHead(nn.Module):
     """(B, state_units) -> (B, action_dim) in [-1, 1]: LayerNorm, FC5 ReLU, FC6 ReLU, FC7 tanh."""
 
@@ -203,6 +208,15 @@ class PolicyHead(nn.Module):
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         return self.layers(state)
+
+    @torch.no_grad()
+    def start_at(self, values) -> None:
+        """Output ``values`` (one per action dim) whatever the state: FC7's weights zero, its bias
+        atanh of each value, kept within +-START_LIMIT so that the tanh still has a gradient."""
+        last = self.layers[-2]
+        last.weight.zero_()
+        limited = torch.as_tensor(values, dtype=last.bias.dtype).clamp(-START_LIMIT, START_LIMIT)
+        last.bias.copy_(torch.atanh(limited))
 
     def preactivation(self, state: torch.Tensor) -> torch.Tensor:
         """FC7's output before the tanh: atanh of the action."""
@@ -298,11 +312,14 @@ class Network(nn.Module):
         action_dim: action dimensions (normalised to [-1, 1]).
         heads: with stages, the dims of each stage's policy head (``StagedPolicy``); None: one
             head over every dim (``PolicyHead``, state_dict keys ``policy.layers.*``).
+        head_starts: with stages, per head the values it starts at (``PolicyHead.start_at``), or None
+            for the reference initialisation (``Curriculum.head_starts``); None: every head's is.
     """
 
     heads: tuple[tuple[int, ...], ...] | None = None  # (a class default: networks pickled before stages lack it)
 
-    def __init__(self, config: ModelConfig, action_dim: int, heads: tuple[tuple[int, ...], ...] | None = None) -> None:
+    def __init__(self, config: ModelConfig, action_dim: int, heads: tuple[tuple[int, ...], ...] | None = None,
+                 head_starts: tuple[tuple[float, ...] | None, ...] | None = None) -> None:
         super().__init__()
         self.config = config
         self.action_dim = action_dim
@@ -329,6 +346,12 @@ class Network(nn.Module):
         else:
             self.policy = StagedPolicy(config.state_units, config.policy_units, action_dim, heads)
         self.apply(_reference_init)
+        if head_starts is not None:
+            if heads is None or len(head_starts) != len(heads):
+                raise ValueError("head_starts needs one entry per stage head")
+            for head, start in zip(self.policy.heads, head_starts):
+                if start is not None:
+                    head.start_at(start)
         if isinstance(self.decoder, MotionDecoder):
             self.decoder.start_still()
 

@@ -30,7 +30,7 @@ from studio.buffers import History
 from studio.config import SimulateConfig, WorldModelConfig
 from studio.curves import CONTROL_HZ
 from studio.envs import ImageObservation, make_env
-from studio.envs.stages import Curriculum, curriculum_for, mask_feedback
+from studio.envs.stages import Curriculum, curriculum_for, mask_feedback, stage_heads
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
 from studio.learners.world_model_io import WorldModelInit
@@ -193,7 +193,7 @@ class SeedRun:
             self.env.close()
             self.env = self._stage_env()
         self.eval_env = self._stage_env()
-        self.network = Network(config.model, self.env.action_dim, self.curriculum.heads if self.curriculum else None)
+        self.network = Network(config.model, self.env.action_dim, *stage_heads(self.curriculum, config.curriculum))
         if world_model_init is not None:  # the world model from a file; the policy from this seed, as a cold start's
             world_model_init.apply(self.network, env=config.env)
         wm_config = config.world_model

@@ -23,7 +23,7 @@ import torch
 from studio.buffers import History
 from studio.config import ServeConfig
 from studio.envs import make_env
-from studio.envs.stages import Curriculum, curriculum_for, mask_feedback
+from studio.envs.stages import Curriculum, curriculum_for, mask_feedback, stage_heads
 from studio.model import Actor, Network
 from studio.runtime import checkpoint
 from studio.runtime.feedback import ANSWER_WINDOW, AnswerRefused, FeedbackChannel
@@ -75,7 +75,7 @@ class TeachingSession:
         if config.curriculum is not None:
             self.curriculum = curriculum_for(self.env, config.curriculum.stages)
             self._remake_env()
-        self.network = Network(config.model, self.action_dim, self.curriculum.heads if self.curriculum else None)
+        self.network = Network(config.model, self.action_dim, *stage_heads(self.curriculum, config.curriculum))
         if world_model_init is not None:  # before the learner thread copies the network
             world_model_init.apply(self.network, env=config.env)
         self.actor = Actor(self.network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
