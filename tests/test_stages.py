@@ -127,7 +127,8 @@ def test_the_pear_head_starts_where_the_height_was_held(frozen_carry):
     states = torch.randn(64, ModelConfig().state_units)
     for head_start, low in (("held", True), ("fresh", False)):
         run = SeedRun(_config(head_start=head_start), 0)
-        z = run.network.policy(states)[:, 1]
+        with torch.no_grad():
+            z = run.network.policy(states)[:, 1]
         assert bool(torch.all(z == z[0]) and z[0] < -0.9) == low
         if not low:
             assert float(z.std()) > 0.05 and float(z.abs().mean()) < 0.9  # near the middle, varying with the state
