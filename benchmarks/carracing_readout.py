@@ -33,7 +33,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from conveyor_readout import fit_head, load_network, readout_parser  # noqa: E402
+from conveyor_readout import fit_head, readout_parser  # noqa: E402
 from feature_probe import EPISODE_STEPS, TARGETS, drive, features, ridge_r2  # noqa: E402
 
 DRIVE_SEED_BASE = 300  # feature_probe's tracks from TRACK_SEED_BASE + 300: away from its own probes
@@ -52,16 +52,17 @@ def references(path: Path) -> dict:
         raise SystemExit(f"{path}: needs the run's summary.json at {summary} ({type(exc).__name__}: {exc})") from None
 
 
-def own_network(path: Path):
-    """The whole saved network, its own policy head included."""
-    from studio.config import ModelConfig
-    from studio.model import Network
+def saved_network(path: Path):
+    """The whole saved network, its own policy head included (``studio eval``'s loader, which checks it)."""
+    from studio.evaluate import load_policies
 
-    saved = torch.load(path, map_location="cpu", weights_only=True)
-    network = Network(ModelConfig(**saved["model"]), int(saved["action_dim"]))
-    network.load_state_dict(saved["state_dict"])
-    network.eval()
-    return network
+    seed = path.stem.removeprefix("seed-")
+    if not seed.isdigit():
+        raise SystemExit(f"{path}: expected a simulate run's OUT/networks/seed-N.pt")
+    (policy,) = load_policies(str(path.resolve().parent.parent), sessions=path.parent, seed=int(seed))
+    if policy.env != "carracing":
+        raise SystemExit(f"{path}: a {policy.env} run's network, not a car-racing one")
+    return policy.network
 
 
 def drive_alone(network, head=None) -> list[float]:
@@ -91,23 +92,23 @@ def main(argv: list[str] | None = None) -> int:
 
     paths = [Path(p) for p in args.networks]
     refs = {p: references(p) for p in paths}
+    try:
+        networks = {p: saved_network(p) for p in paths}  # each one's own head drives first; fitted heads then replace it
+    except StudioError as exc:
+        parser.error(str(exc))
     tracks = []
     for k in range(max(args.drives)):
         tracks.append(drive(DRIVE_SEED_BASE + k, EPISODE_STEPS))
         print(f"drove labelled track {k + 1}/{max(args.drives)}: {len(tracks[-1]['actions'])} steps", flush=True)
     for path in paths:
         show = lambda returns: f"{normalize(float(np.mean(returns)), refs[path]):+.3f} (returns {', '.join(f'{r:.0f}' for r in returns)})"
-        try:
-            own = own_network(path)
-            network = load_network(str(path), env="carracing")
-        except (StudioError, KeyError, RuntimeError) as exc:
-            parser.error(f"{path}: {exc}")
+        network = networks[path]
         if len(tracks) >= 3:
             x = [features(network, track, "episode") for track in tracks]
             y = [track["targets"] for track in tracks]
             r2 = ridge_r2(np.concatenate(x[:-2]), np.concatenate(y[:-2]), x[-2], y[-2], x[-1], y[-1])
             print(f"{path} [{network.config.arch}]: ridge R2 " + ", ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
-        print(f"{path} [{own.config.arch}]: its own head {show(drive_alone(own))}", flush=True)
+        print(f"{path} [{network.config.arch}]: its own head {show(drive_alone(network))}", flush=True)
         for drives in args.drives:
             head, samples, mse = fit_head(network, tracks[:drives], args.iterations, args.lr, seed=0, dims=(0, 1, 2))
             print(f"{path} [{network.config.arch}]: exact-label head on {samples} labelled steps ({drives} tracks), "

@@ -39,7 +39,7 @@ DRIVE_SEED_BASE = 9_000  # away from conveyor_probe's drives, simulate's trainin
 EVAL_EPISODES = 5
 
 
-def load_network(path: str, env: str = "conveyor"):
+def load_network(path: str):
     """The file's world model in a fresh network of its architecture (checked by ``WorldModelInit.apply``)."""
     from studio.config import ModelConfig
     from studio.learners.world_model_io import load_world_model
@@ -47,7 +47,7 @@ def load_network(path: str, env: str = "conveyor"):
 
     init = load_world_model(path)
     network = Network(ModelConfig(**init.model), init.action_dim)
-    init.apply(network, env=env)
+    init.apply(network, env="conveyor")
     network.eval()
     return network
 
