@@ -171,6 +171,13 @@ def _check_recall(model, world_model) -> None:
            f"sequence), got --tau {world_model.sequence_length}")
 
 
+def _check_credit(dcoach, world_model) -> None:
+    """A credited step's label needs that step's history, the last tau steps before the correction."""
+    _check(dcoach.credit_steps <= world_model.sequence_length + 1,
+           f"--credit-steps {dcoach.credit_steps} reaches past the history a correction keeps: at most --tau + 1 "
+           f"({world_model.sequence_length + 1})")
+
+
 STAGE_KEEPS = ("frozen", "learning")
 STAGE_WORLD_MODELS = ("carry", "reset")
 STAGE_HEAD_STARTS = ("held", "fresh")
@@ -378,9 +385,13 @@ class DCoachConfig:
     """Corrections per replay mini-batch."""
     replay_every: int = 10
     """b: one more replay mini-batch every b steps."""
+    credit_steps: int = 1
+    """A correction labels this many steps: its own and the uncorrected steps of the episode just
+    before it, each step's action moved by e in the corrected direction (1: its own only, the paper)."""
 
     def __post_init__(self) -> None:
         _check(self.error_magnitude > 0, "error_magnitude must be > 0")
+        _check(self.credit_steps >= 1, f"--credit-steps must be >= 1, got {self.credit_steps}")
         _check(self.learning_rate > 0, "learning_rate must be > 0")
         _check(self.buffer_capacity >= 1, f"--feedback-buffer must be >= 1, got {self.buffer_capacity}")
         _check(self.replay_batch >= 1, f"--replay-batch must be >= 1, got {self.replay_batch}")
@@ -569,6 +580,7 @@ class SimulateConfig:
 
     def __post_init__(self) -> None:
         _check_recall(self.model, self.world_model)
+        _check_credit(self.dcoach, self.world_model)
         _check(self.curriculum is None or self.curriculum.total_steps == self.steps,
                f"--stages: the stages' steps add up to {self.curriculum and self.curriculum.total_steps}, --steps is {self.steps}: "
                "drop --steps or make it their sum")
@@ -685,6 +697,7 @@ class ServeConfig:
 
     def __post_init__(self) -> None:
         _check_recall(self.model, self.world_model)
+        _check_credit(self.dcoach, self.world_model)
         if self.curriculum is not None:
             counted = self.curriculum.total_steps
             if self.clock == "lockstep":

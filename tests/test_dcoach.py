@@ -159,3 +159,68 @@ def test_the_fused_step_learns_what_autograd_learns():
     assert fused_updates == updates > 12 and fused_loss == pytest.approx(loss, rel=1e-4)
     for a, b in zip(fused_net.policy.parameters(), net.policy.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+def _episode_steps(history, rng, count, first_step=1, start=True):
+    """``count`` PolicySteps of one episode without feedback, each with its own random action."""
+    if start:
+        history.reset(rng.random((64, 64)).astype(np.float32))
+    steps = []
+    for i in range(count):
+        frames, actions, valid = history.snapshot()
+        steps.append(PolicyStep(frames, actions, valid, rng.uniform(-0.5, 0.5, 2).astype(np.float32),
+                                np.zeros(2, np.float32), step=first_step + i))
+        history.push(rng.uniform(-1, 1, 2).astype(np.float32), rng.random((64, 64)).astype(np.float32))
+    return steps
+
+
+def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
+    from studio.buffers import History
+    net, learner, _ = _setup(credit_steps=3, replay_start=1000)
+    rng, history = np.random.default_rng(5), History(4, 2)
+    steps = _episode_steps(history, rng, 6)
+    for step in steps[:5]:
+        learner.update(step)
+    h = np.array([1.0, 0.0], np.float32)
+    learner.update(steps[5]._replace(feedback=h))
+    # the correction and the 2 steps before it, each its own action moved by e = 1
+    assert len(learner.buffer) == 3 and learner.feedback_steps == 1
+    for row, step in zip(range(3), steps[3:]):
+        np.testing.assert_allclose(learner.buffer.targets[row], corrected_action(step.agent_action, h, 1.0))
+        np.testing.assert_array_equal(learner.buffer.frames[row], step.frames)
+    # a correction right after it labels only itself: the steps before were labelled already
+    after = _episode_steps(history, rng, 1, first_step=7, start=False)[0]
+    learner.update(after._replace(feedback=h))
+    assert len(learner.buffer) == 4
+
+
+def test_credit_stops_at_the_episode_start():
+    from studio.buffers import History
+    net, learner, _ = _setup(credit_steps=4, replay_start=1000)
+    rng, history = np.random.default_rng(6), History(4, 2)
+    for step in _episode_steps(history, rng, 5):  # an episode that ends uncorrected
+        learner.update(step)
+    first = _episode_steps(history, rng, 2, first_step=6)  # the next episode's first two steps
+    learner.update(first[0])
+    learner.update(first[1]._replace(feedback=np.array([0.0, -1.0], np.float32)))
+    assert len(learner.buffer) == 2  # the previous episode's steps are not labelled
+    # one credit, the paper's rule: one sample per correction
+    net, plain, _ = _setup(replay_start=1000)
+    steps = _episode_steps(history, rng, 4)
+    for step in steps[:3]:
+        plain.update(step)
+    plain.update(steps[3]._replace(feedback=np.array([1.0, 1.0], np.float32)))
+    assert len(plain.buffer) == 1 and not plain.recent.maxlen
+
+
+def test_credit_steps_must_fit_the_history():
+    with pytest.raises(ValueError, match="--credit-steps must be >= 1"):
+        DCoachConfig(credit_steps=0)
+    from studio.config import SimulateConfig, WorldModelConfig
+    from studio.errors import StudioError
+    with pytest.raises(StudioError, match="at most --tau \\+ 1 \\(5\\)"):
+        SimulateConfig(dcoach=DCoachConfig(credit_steps=6), world_model=WorldModelConfig(sequence_length=4))
+    torch.manual_seed(0)
+    with pytest.raises(ValueError, match="reaches past the history"):
+        DCoach(network=Network(ModelConfig(), action_dim=2), config=DCoachConfig(credit_steps=6), history=4,
+               rng=np.random.default_rng(0))
