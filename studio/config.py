@@ -171,13 +171,6 @@ def _check_recall(model, world_model) -> None:
            f"sequence), got --tau {world_model.sequence_length}")
 
 
-def _check_credit(dcoach, world_model) -> None:
-    """A credited step's label needs that step's history, the last tau steps before the correction."""
-    _check(dcoach.credit_steps <= world_model.sequence_length + 1,
-           f"--credit-steps {dcoach.credit_steps} reaches past the history a correction keeps: at most --tau + 1 "
-           f"({world_model.sequence_length + 1})")
-
-
 STAGE_KEEPS = ("frozen", "learning")
 STAGE_WORLD_MODELS = ("carry", "reset")
 STAGE_HEAD_STARTS = ("held", "fresh")
@@ -385,9 +378,16 @@ class DCoachConfig:
     """Corrections per replay mini-batch."""
     replay_every: int = 10
     """b: one more replay mini-batch every b steps."""
+    adaptive_error: bool = False
+    """Per action dim, a correction that reverses the last one's sign (the action went past the
+    teacher's) halves e, down to e / 8, and one that repeats it doubles e back up to e; it starts
+    again at e after tau steps without a correction or in a new episode (an extension, not the
+    paper's: corrections bisect toward the teacher's action)."""
     credit_steps: int = 1
     """A correction labels this many steps: its own and the uncorrected steps of the episode just
-    before it, each step's action moved by e in the corrected direction (1: its own only, the paper)."""
+    before it (at most --tau), each step's action moved by e in the corrected direction, so that an
+    answer that comes a few steps late (a person's, 200-300 ms) still labels the step it judged
+    (1: its own only, the paper)."""
 
     def __post_init__(self) -> None:
         _check(self.error_magnitude > 0, "error_magnitude must be > 0")
@@ -507,6 +507,13 @@ class TaskDefaults:
 # selector's memory".
 CONVEYOR_RECALL = 32
 
+# The paper's people taught the orange selector for 50 minutes (60000 steps at 20 Hz). With lambda
+# 3e-4 a simulated teacher answers 10 % of the time at step 6000 and no more at all long before
+# that; 1e-4 keeps it answering through a long session (0.9 at first: the authors' 0.6-0.9). With
+# D-COACH's adaptive e the extra answers help (with a fixed e they made the policy swing), so the
+# conveyor has it on: BENCHMARKS.md, "Corrections that bisect".
+CONVEYOR_DECAY = 1e-4
+
 # Car racing's camera moves with the car: the next frame is the current one slid and turned by a
 # fraction of a pixel. The frame, delta and warp decoders stay above copying the frame (1.2-69 x);
 # moving the whole frame by a predicted motion gets 0.59-0.63 x in a 6000-step run, every seed
@@ -527,7 +534,8 @@ TASK_DEFAULTS = {
     "carracing": TaskDefaults(TeacherConfig(alpha=0.6, decay=1e-5), DCoachConfig(buffer_capacity=2000),
                               ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4),
                               model=ModelConfig(wm_target="motion")),
-    "conveyor": TaskDefaults(model=ModelConfig(recall_steps=CONVEYOR_RECALL),
+    "conveyor": TaskDefaults(TeacherConfig(alpha=0.9, decay=CONVEYOR_DECAY), DCoachConfig(adaptive_error=True),
+                             model=ModelConfig(recall_steps=CONVEYOR_RECALL),
                              world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0)),
 }
 
@@ -580,7 +588,6 @@ class SimulateConfig:
 
     def __post_init__(self) -> None:
         _check_recall(self.model, self.world_model)
-        _check_credit(self.dcoach, self.world_model)
         _check(self.curriculum is None or self.curriculum.total_steps == self.steps,
                f"--stages: the stages' steps add up to {self.curriculum and self.curriculum.total_steps}, --steps is {self.steps}: "
                "drop --steps or make it their sum")
@@ -697,7 +704,6 @@ class ServeConfig:
 
     def __post_init__(self) -> None:
         _check_recall(self.model, self.world_model)
-        _check_credit(self.dcoach, self.world_model)
         if self.curriculum is not None:
             counted = self.curriculum.total_steps
             if self.clock == "lockstep":

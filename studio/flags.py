@@ -264,6 +264,7 @@ DCOACH = FlagGroup(DCoachConfig, (
     Flag("buffer_capacity", "--feedback-buffer"),
     Flag("replay_batch"),
     Flag("replay_every"),
+    Flag("adaptive_error", onoff=True),
     Flag("credit_steps"),
 ), title="D-COACH", per_task="dcoach")
 IMITATION = FlagGroup(ImitationConfig, (

@@ -205,7 +205,7 @@ def test_credit_stops_at_the_episode_start():
     learner.update(first[1]._replace(feedback=np.array([0.0, -1.0], np.float32)))
     assert len(learner.buffer) == 2  # the previous episode's steps are not labelled
     # one credit, the paper's rule: one sample per correction
-    net, plain, _ = _setup(replay_start=1000)
+    net, plain, _ = _setup(credit_steps=1, replay_start=1000)
     steps = _episode_steps(history, rng, 4)
     for step in steps[:3]:
         plain.update(step)
@@ -213,14 +213,45 @@ def test_credit_stops_at_the_episode_start():
     assert len(plain.buffer) == 1 and not plain.recent.maxlen
 
 
-def test_credit_steps_must_fit_the_history():
+def test_credit_is_at_most_the_history():
     with pytest.raises(ValueError, match="--credit-steps must be >= 1"):
         DCoachConfig(credit_steps=0)
-    from studio.config import SimulateConfig, WorldModelConfig
-    from studio.errors import StudioError
-    with pytest.raises(StudioError, match="at most --tau \\+ 1 \\(5\\)"):
-        SimulateConfig(dcoach=DCoachConfig(credit_steps=6), world_model=WorldModelConfig(sequence_length=4))
-    torch.manual_seed(0)
-    with pytest.raises(ValueError, match="reaches past the history"):
-        DCoach(network=Network(ModelConfig(), action_dim=2), config=DCoachConfig(credit_steps=6), history=4,
-               rng=np.random.default_rng(0))
+    from studio.buffers import History
+    net, learner, _ = _setup(credit_steps=50, replay_start=1000)  # the history holds 4 steps
+    rng, history = np.random.default_rng(9), History(4, 2)
+    steps = _episode_steps(history, rng, 12)
+    for step in steps[:11]:
+        learner.update(step)
+    learner.update(steps[11]._replace(feedback=np.array([1.0, 0.0], np.float32)))
+    assert len(learner.buffer) == 5
+
+
+def test_adaptive_error_bisects_toward_the_teacher():
+    from studio.buffers import History
+    net, learner, _ = _setup(adaptive_error=True, replay_start=1000)
+    rng, history = np.random.default_rng(7), History(4, 2)
+    steps = _episode_steps(history, rng, 8)
+    right, left = np.array([1.0, 0.0], np.float32), np.array([-1.0, 0.0], np.float32)
+    factors = []
+    for step, h in zip(steps, (right, left, right, left, left, left, left, right)):
+        learner.update(step._replace(feedback=h))
+        label = learner.buffer.targets[len(learner.buffer) - 1]
+        factors.append(round(float(abs(label[0] - step.agent_action[0])), 4))
+        assert label[1] == step.agent_action[1]  # a dim without a correction keeps its action and its e
+    # each reversal halves e (down to 1/8), each repeat doubles it (up to e = 1)
+    assert factors == [1.0, 0.5, 0.25, 0.125, 0.25, 0.5, 1.0, 0.5]
+    assert learner.scale[1] == 1.0
+
+
+def test_adaptive_error_starts_again_after_a_silence_longer_than_the_history():
+    from studio.buffers import History
+    net, learner, _ = _setup(adaptive_error=True, replay_start=1000)
+    rng, history = np.random.default_rng(8), History(4, 2)
+    steps = _episode_steps(history, rng, 12)
+    right, left = np.array([1.0, 0.0], np.float32), np.array([-1.0, 0.0], np.float32)
+    learner.update(steps[0]._replace(feedback=right))
+    learner.update(steps[1]._replace(feedback=left))  # halved
+    assert learner.scale[0] == 0.5
+    learner.update(steps[11]._replace(feedback=left))  # 10 steps later, the history holds 4
+    label = learner.buffer.targets[len(learner.buffer) - 1]
+    np.testing.assert_allclose(label[0], max(-1.0, steps[11].agent_action[0] - 1.0))

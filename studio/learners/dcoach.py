@@ -5,9 +5,15 @@ store (history, a_target); one update on a replay mini-batch. Every b steps: one
 mini-batch. Loss 0.5 * MSE(pi(s_t), a_target), s_t recomputed from the stored raw history.
 
 With ``credit_steps`` k > 1 (an extension, not the paper's) a correction also labels the steps of
-the episode just before it that no correction labelled, up to k - 1 of them, each with its own
-action moved by h * e: what was wrong a step ago, when a person started to react, is labelled too.
-The correction and those steps are stored and fitted as one mini-batch.
+the episode just before it that no correction labelled, up to k - 1 of them (at most tau), each
+with its own action moved by h * e: what was wrong a few steps ago, when a person began to react,
+is labelled too. The correction and those steps are stored and fitted as one mini-batch.
+
+With ``adaptive_error`` (an extension too) e is per action dim: a correction whose sign reverses
+the last one in that dim (the action went past the teacher's) halves it, down to e / 8; one that
+repeats the sign doubles it back up to e. It starts again at e where the last correction lies
+outside the step's history (another episode, or more than tau steps ago). Corrections then bisect
+toward the teacher's action instead of landing e past it each time.
 """
 
 from __future__ import annotations
@@ -23,9 +29,12 @@ from studio.learners.base import Learner, PolicyStep
 from studio.model import Network
 
 
-def corrected_action(action: np.ndarray, feedback: np.ndarray, error_magnitude: float) -> np.ndarray:
+def corrected_action(action: np.ndarray, feedback: np.ndarray, error_magnitude: float | np.ndarray) -> np.ndarray:
     """The D-COACH label: the action moved by e in the direction of h, kept in [-1, 1]."""
     return np.clip(np.asarray(action, dtype=np.float32) + np.asarray(feedback, dtype=np.float32) * error_magnitude, -1.0, 1.0)
+
+
+ADAPTIVE_FLOOR = 1.0 / 8.0  # adaptive_error: the smallest factor of e
 
 
 class DCoach(Learner):
@@ -41,11 +50,12 @@ class DCoach(Learner):
     def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator,
                  feature_refresh: int = 0) -> None:
         super().__init__(network=network, feature_refresh=feature_refresh)
-        if config.credit_steps > history + 1:
-            raise ValueError(f"--credit-steps {config.credit_steps} reaches past the history of {history} steps "
-                             f"(at most {history + 1})")
         self.config = config
-        self.recent: collections.deque = collections.deque(maxlen=config.credit_steps - 1)  # uncorrected steps
+        # the uncorrected steps a correction may label; within the tau steps that its history (``valid``) tells apart
+        self.recent: collections.deque = collections.deque(maxlen=min(config.credit_steps - 1, history))
+        self.scale = np.ones(network.action_dim, dtype=np.float32)  # adaptive_error: e's factor per dim
+        self.signs = np.zeros(network.action_dim, dtype=np.float32)  # the last correction's sign per dim
+        self.last_correction = -1  # its step
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
                                      feature_units=network.config.state_units)
         self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
@@ -59,12 +69,16 @@ class DCoach(Learner):
 
     def __setstate__(self, state: dict) -> None:
         super().__setstate__(state)
-        if "recent" not in state:  # a checkpoint from before credit_steps
+        if "recent" not in state:  # a checkpoint from before credit_steps and adaptive_error
             self.recent = collections.deque(maxlen=max(0, getattr(self.config, "credit_steps", 1) - 1))
+            self.scale = np.ones(self.network.action_dim, dtype=np.float32)
+            self.signs = np.zeros(self.network.action_dim, dtype=np.float32)
+            self.last_correction = -1
 
     def enter_stage(self, stage: int, *, keep: str = "frozen") -> None:
         super().enter_stage(stage, keep=keep)
         self.recent.clear()  # the steps before the switch were another stage's
+        self.last_correction = -1
 
     def credited(self, step: PolicyStep) -> list[PolicyStep]:
         """The steps a correction at ``step`` labels: the uncorrected ones of its episode just before it
@@ -72,10 +86,27 @@ class DCoach(Learner):
         episode_steps = int(step.valid.sum())
         return [s for s in self.recent if step.step - s.step <= episode_steps] + [step]
 
+    def error_magnitude(self, step: PolicyStep) -> np.ndarray | float:
+        """e for the correction at ``step``: the config's, or with ``adaptive_error`` its per-dim
+        factor of it after this correction's signs (updated here)."""
+        if not self.config.adaptive_error:
+            return self.config.error_magnitude
+        if step.step - self.last_correction > int(step.valid.sum()):  # the last one is outside the history
+            self.scale[:] = 1.0
+            self.signs[:] = 0.0
+        h = np.sign(step.feedback).astype(np.float32)
+        given = h != 0
+        reversed_, repeated = given & (self.signs == -h), given & (self.signs == h)
+        self.scale[reversed_] = np.maximum(self.scale[reversed_] * 0.5, ADAPTIVE_FLOOR)
+        self.scale[repeated] = np.minimum(self.scale[repeated] * 2.0, 1.0)
+        self.signs[given] = h[given]
+        self.last_correction = step.step
+        return self.config.error_magnitude * self.scale
+
     def _update(self, step: PolicyStep) -> None:
         if np.any(step.feedback != 0):
-            rows = [self.buffer.add(s.frames, s.actions, s.valid,
-                                    corrected_action(s.agent_action, step.feedback, self.config.error_magnitude))
+            e = self.error_magnitude(step)
+            rows = [self.buffer.add(s.frames, s.actions, s.valid, corrected_action(s.agent_action, step.feedback, e))
                     for s in self.credited(step)]
             self.recent.clear()  # labelled now
             self._fit(np.array(rows))  # the correction itself is never dropped
