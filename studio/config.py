@@ -510,8 +510,8 @@ CONVEYOR_RECALL = 32
 # The paper's people taught the orange selector for 50 minutes (60000 steps at 20 Hz). With lambda
 # 3e-4 a simulated teacher answers 10 % of the time at step 6000 and no more at all long before
 # that; 1e-4 keeps it answering through a long session (0.9 at first: the authors' 0.6-0.9). With
-# D-COACH's adaptive e the extra answers help (with a fixed e they made the policy swing), so the
-# conveyor has it on: BENCHMARKS.md, "Corrections that bisect".
+# D-COACH's adaptive e the extra answers do no harm (with a fixed e they made the policy swing) and
+# the first stage rises sooner, so the conveyor has it on: BENCHMARKS.md, "Corrections that bisect".
 CONVEYOR_DECAY = 1e-4
 
 # Car racing's camera moves with the car: the next frame is the current one slid and turned by a
