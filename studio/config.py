@@ -507,13 +507,6 @@ class TaskDefaults:
 # selector's memory".
 CONVEYOR_RECALL = 32
 
-# The paper's people taught the orange selector for 50 minutes (60000 steps at 20 Hz). With lambda
-# 3e-4 a simulated teacher answers 10 % of the time at step 6000 and no more at all long before
-# that; 1e-4 keeps it answering through a long session (0.9 at first: the authors' 0.6-0.9). With
-# D-COACH's adaptive e the extra answers do no harm (with a fixed e they made the policy swing) and
-# the first stage rises sooner, so the conveyor has it on: BENCHMARKS.md, "Corrections that bisect".
-CONVEYOR_DECAY = 1e-4
-
 # Car racing's camera moves with the car: the next frame is the current one slid and turned by a
 # fraction of a pixel. The frame, delta and warp decoders stay above copying the frame (1.2-69 x);
 # moving the whole frame by a predicted motion gets 0.59-0.63 x in a 6000-step run, every seed
@@ -534,8 +527,7 @@ TASK_DEFAULTS = {
     "carracing": TaskDefaults(TeacherConfig(alpha=0.6, decay=1e-5), DCoachConfig(buffer_capacity=2000),
                               ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4),
                               model=ModelConfig(wm_target="motion")),
-    "conveyor": TaskDefaults(TeacherConfig(alpha=0.9, decay=CONVEYOR_DECAY), DCoachConfig(adaptive_error=True),
-                             model=ModelConfig(recall_steps=CONVEYOR_RECALL),
+    "conveyor": TaskDefaults(model=ModelConfig(recall_steps=CONVEYOR_RECALL),
                              world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0)),
 }
 
