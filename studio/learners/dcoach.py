@@ -37,6 +37,12 @@ def corrected_action(action: np.ndarray, feedback: np.ndarray, error_magnitude: 
 ADAPTIVE_FLOOR = 1.0 / 8.0  # adaptive_error: the smallest factor of e
 
 
+def _in_history(step: PolicyStep, earlier: int) -> bool:
+    """Whether step number ``earlier`` lies in ``step``'s history: its episode, at most tau steps back
+    (``step.valid`` counts the episode's steps before it, up to tau)."""
+    return step.step - earlier <= int(step.valid.sum())
+
+
 class DCoach(Learner):
     """D-COACH on top of a (separately trained) world model.
 
@@ -83,15 +89,14 @@ class DCoach(Learner):
     def credited(self, step: PolicyStep) -> list[PolicyStep]:
         """The steps a correction at ``step`` labels: the uncorrected ones of its episode just before it
         (at most credit_steps - 1; ``step.valid`` counts the episode's steps before it), then itself."""
-        episode_steps = int(step.valid.sum())
-        return [s for s in self.recent if step.step - s.step <= episode_steps] + [step]
+        return [s for s in self.recent if _in_history(step, s.step)] + [step]
 
     def error_magnitude(self, step: PolicyStep) -> np.ndarray | float:
         """e for the correction at ``step``: the config's, or with ``adaptive_error`` its per-dim
         factor of it after this correction's signs (updated here)."""
         if not self.config.adaptive_error:
             return self.config.error_magnitude
-        if step.step - self.last_correction > int(step.valid.sum()):  # the last one is outside the history
+        if not _in_history(step, self.last_correction):
             self.scale[:] = 1.0
             self.signs[:] = 0.0
         h = np.sign(step.feedback).astype(np.float32)
