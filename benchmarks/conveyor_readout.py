@@ -13,6 +13,9 @@ NETWORK is a simulate run's OUT/networks/seed-N.pt or a `studio pretrain` file. 
    evaluation episodes of the first stage (height held on the belt), and the share of oranges it
    selects is printed. D-COACH's head on the same features learned from relative corrections; the
    gap between the two says whether the features or the learning from corrections hold it back.
+   With ``--label-share p`` only a random share p of each drive's steps is labelled (the features
+   still come from the whole episode): as many labels as fewer whole drives, spread over more
+   oranges, as a teacher's corrections are.
 3. with ``--pears``, the second stage: the drives carry pears and follow the oracle's height too, a
    second head is fitted to the oracle's height (lifted while a pear is next), and both heads act
    on the evaluation episodes with pears: the share of pears rejected is printed beside the oranges.
@@ -78,11 +81,15 @@ def follow(seed: int, steps: int, noise: float, pears: bool = False) -> dict:
 
 def fit_head(network, episodes: list[dict], iterations: int, lr: float, seed: int, dims: tuple[int, ...] = (0,)):
     """A fresh head fitted on the features of ``episodes`` (each with ``frames``, ``actions`` and
-    ``targets``) to the targets' columns ``dims``, one output each."""
+    ``targets``, and optionally ``labelled``, a mask of the steps to fit) to the targets' columns
+    ``dims``, one output each."""
     from studio.model.network import PolicyHead, _reference_init
 
-    x = torch.tensor(np.concatenate([features(network, e, "episode") for e in episodes]), dtype=torch.float32)
-    y = torch.tensor(np.concatenate([e["targets"][:, list(dims)] for e in episodes]), dtype=torch.float32)
+    def rows(e: dict) -> np.ndarray:
+        return e.get("labelled", np.ones(len(e["targets"]), bool))
+
+    x = torch.tensor(np.concatenate([features(network, e, "episode")[rows(e)] for e in episodes]), dtype=torch.float32)
+    y = torch.tensor(np.concatenate([e["targets"][rows(e)][:, list(dims)] for e in episodes]), dtype=torch.float32)
     torch.manual_seed(seed)
     head = PolicyHead(network.config.state_units, network.config.policy_units, len(dims))
     head.apply(_reference_init)  # studio's initialisation (Glorot, zero biases)
@@ -145,16 +152,24 @@ def main(argv: list[str] | None = None) -> int:
                             lr_help="Adam's learning rate (5e-4 saturates the tanh here)")
     parser.add_argument("--noise", type=float, default=0.3, help="the followed path's noise (an AR(1) of this step size)")
     parser.add_argument("--no-ridge", action="store_true", help="skip the ridge R2")
+    parser.add_argument("--label-share", type=float, default=1.0,
+                        help="label only this random share of each drive's steps (as many labels as fewer drives, over more oranges)")
     parser.add_argument("--pears", action="store_true",
                         help="the second stage: drives with pears, a height head fitted beside the x head, both acting")
     args = parser.parse_args(argv)
     if min(args.drives) < 1 or args.iterations < 1:
         parser.error("--drives and --iterations must be >= 1")
+    if not 0 < args.label_share <= 1:
+        parser.error(f"--label-share must be in (0, 1], got {args.label_share}")
     torch.set_num_threads(1)
     from studio.errors import StudioError
 
     probes = [] if args.no_ridge else [drive(k, EPISODE_STEPS) for k in range(8)]
     followed = [follow(k, EPISODE_STEPS, args.noise, pears=args.pears) for k in range(max(args.drives))]
+    if args.label_share < 1:
+        share = np.random.default_rng(0)
+        for e in followed:
+            e["labelled"] = share.random(len(e["targets"])) < args.label_share
     for path in args.networks:
         try:
             network = load_network(path)
@@ -168,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             head, samples, mse = fit_head(network, followed[:drives], args.iterations, args.lr, seed=0)
             height = fit_head(network, followed[:drives], args.iterations, args.lr, seed=1, dims=(1,)) if args.pears else None
             counts = rates(network, head, None if height is None else height[0])
-            line = (f"{path}: exact-label head on {samples} labelled steps ({drives} drives), train MSE {mse:.4f}: selects "
+            line = (f"{path}: exact-label head on {samples} labelled steps ({drives} drives, share {args.label_share:g}), train MSE {mse:.4f}: selects "
                     f"{counts['oranges_selected']}/{counts['oranges_total']} = "
                     f"{counts['oranges_selected'] / max(counts['oranges_total'], 1):.2f} of the oranges")
             if height is not None:

@@ -469,6 +469,10 @@ class TeacherConfig:
     (imprecision, not mistakes; normalised units, clipped to [-1, 1])."""
     error_until_step: int | None = None
     """Mistakes only before this step (the teacher stops erring halfway); None: all along."""
+    exact_labels: bool = False
+    """D-COACH, `studio simulate` only, a diagnostic: a correction also hands D-COACH the oracle's
+    action, which it fits in place of a + e * h (the executed action stays the agent's, the steps
+    corrected are the same). It measures how much the relative labels cost; no person can teach so."""
 
     def __post_init__(self) -> None:
         _check(self.error_model in ERROR_MODELS, f"unknown --error-model {self.error_model!r}: choose one of {', '.join(ERROR_MODELS)}")
@@ -585,6 +589,8 @@ class SimulateConfig:
                "drop --steps or make it their sum")
         _check(self.actor_lag >= 0, f"--actor-lag must be >= 0 steps, got {self.actor_lag}")
         _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")
+        _check(not self.teacher.exact_labels or self.method == "dcoach",
+               f"--exact-labels is a D-COACH diagnostic ({self.method} already learns from the teacher's actions)")
         _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
         _check(len(self.seeds) >= 1, "--seeds must be >= 1")
         _check(all(seed >= 0 for seed in self.seeds), f"seeds must be >= 0 (got --first-seed {min(self.seeds)})")

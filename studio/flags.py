@@ -288,6 +288,7 @@ TEACHER = FlagGroup(TeacherConfig, (
     Flag("demo_noise"),
     Flag("delay"),
     Flag("takeover_threshold"),
+    Flag("exact_labels", onoff=True),
 ), title="simulated teacher", per_task="teacher")
 STAGES = FlagGroup(CurriculumConfig, (
     Flag("keep", "--stage-keep", choices=STAGE_KEEPS),

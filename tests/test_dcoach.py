@@ -255,3 +255,32 @@ def test_adaptive_error_starts_again_after_a_silence_longer_than_the_history():
     learner.update(steps[11]._replace(feedback=left))  # 10 steps later, the history holds 4
     label = learner.buffer.targets[len(learner.buffer) - 1]
     np.testing.assert_allclose(label[0], max(-1.0, steps[11].agent_action[0] - 1.0))
+
+
+def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
+    """simulate's diagnostic --exact-labels: the teacher's action is the label on the corrected dims
+    (a + e * h elsewhere); D-COACH never executes it."""
+    from studio.config import SimulateConfig, TeacherConfig
+    from studio.envs import make_env
+    from studio.errors import StudioError
+    from studio.teachers import ORACLES, SimulatedTeacher
+
+    net, learner, history = _setup(replay_start=1000)
+    frames, actions, valid = history.snapshot()
+    agent, oracle = np.array([0.2, -0.3], np.float32), np.array([0.5, 0.9], np.float32)
+    assert np.array_equal(learner.executed_action(agent, oracle, 0), agent)
+    learner.update(PolicyStep(frames, actions, valid, agent, np.array([1.0, 0.0], np.float32), step=1, teacher_action=oracle))
+    np.testing.assert_allclose(learner.buffer.targets[0], [0.5, -0.3])  # not 0.2 + e = 1.0
+    learner.update(PolicyStep(frames, actions, valid, agent, np.array([1.0, 0.0], np.float32), step=2))
+    np.testing.assert_allclose(learner.buffer.targets[1], [1.0, -0.3])  # without one: the paper's label
+
+    env = make_env("pendulum")
+    env.reset(seed=0)
+    teacher = SimulatedTeacher(oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=1.0, decay=0.0, exact_labels=True),
+                               rng=np.random.default_rng(0))
+    wanted = teacher.teacher_action(env)
+    far = teacher.correct(env, wanted - 0.5, 0)
+    assert far.h[0] == 1.0 and np.allclose(far.action, wanted)
+    assert teacher.correct(env, wanted, 1).action is None  # no correction, no label
+    with pytest.raises(StudioError, match="D-COACH diagnostic"):
+        SimulateConfig(method="hg_dagger", teacher=TeacherConfig(exact_labels=True))

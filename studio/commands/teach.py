@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 from studio import flags
 from studio.errors import StudioError
 
-TEACH_TEACHER = dataclasses.replace(flags.TEACHER, title="simulated teacher (defaults: the task's, as studio simulate)")
+# every teacher flag but --exact-labels: a served D-COACH session reads h only (studio.runtime.keys.interpret)
+TEACH_TEACHER = flags.TEACHER.only(*(f.field for f in flags.TEACHER.flags if f.field != "exact_labels"),
+                                   title="simulated teacher (defaults: the task's, as studio simulate)")
 
 
 def add_parser(sub) -> None:

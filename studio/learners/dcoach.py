@@ -108,10 +108,21 @@ class DCoach(Learner):
         self.last_correction = step.step
         return self.config.error_magnitude * self.scale
 
+    def executed_action(self, agent_action: np.ndarray, teacher_action: np.ndarray | None, step: int) -> np.ndarray:
+        """Always the agent's: D-COACH's teacher corrects, it never drives (an action handed over is a label)."""
+        return agent_action
+
+    @staticmethod
+    def label(step: PolicyStep, feedback: np.ndarray, e: float | np.ndarray, exact: np.ndarray | None) -> np.ndarray:
+        """The target ``step``'s action is fitted to: a + e * h, or where the teacher handed over its
+        action (simulate's diagnostic --exact-labels) that action on the corrected dims."""
+        target = corrected_action(step.agent_action, feedback, e)
+        return target if exact is None else np.where(feedback != 0, exact, target).astype(np.float32)
+
     def _update(self, step: PolicyStep) -> None:
         if np.any(step.feedback != 0):
             e = self.error_magnitude(step)
-            rows = [self.buffer.add(s.frames, s.actions, s.valid, corrected_action(s.agent_action, step.feedback, e))
+            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.feedback, e, step.teacher_action))
                     for s in self.credited(step)]
             self.recent.clear()  # labelled now
             self._fit(np.array(rows))  # the correction itself is never dropped

@@ -143,7 +143,9 @@ class SimulatedTeacher:
             return self._kept(self._demonstrate(teacher, agent, bool(erring[0]), noise), taught, agent)
         h = np.where(np.abs(gap) > self.config.deadband, np.sign(gap), 0.0)
         flip = erring & (h != 0)
-        return Correction(np.where(flip, -h, h).astype(np.float32), erred=bool(flip.any()))
+        # the diagnostic --exact-labels: the oracle's action goes with the signs, for D-COACH to fit
+        action = teacher.astype(np.float32) if self.config.exact_labels and np.any(h != 0) else None
+        return Correction(np.where(flip, -h, h).astype(np.float32), action, erred=bool(flip.any()))
 
     def _demonstrate(self, teacher: np.ndarray, mirror: np.ndarray, erring: bool, noise: np.ndarray | None) -> Correction:
         """The teacher's action, or (a mistake) its mirror image about ``mirror``, then the noise."""
