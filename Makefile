@@ -36,7 +36,7 @@ test: $(STAMP) chromium
 	$(BIN)/python -m pytest -q
 
 serve: $(STAMP)
-	$(BIN)/studio serve
+	$(BIN)/studio serve --open
 
 simulate: $(STAMP)
 	$(BIN)/studio simulate --env pendulum --method dcoach --steps 7000 --seeds 5 --workers 2 --out runs/pendulum_dcoach

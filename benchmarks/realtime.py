@@ -434,7 +434,7 @@ def main() -> None:
     log = sys.stderr if args.json else sys.stdout
     floor = bare_loop_periods(args.floor_seconds) if args.floor_seconds > 0 else np.array([])
 
-    from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
+    from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port, served_page
     from playwright.sync_api import sync_playwright
 
     from studio.sessions.recorder import read_steps
@@ -444,7 +444,8 @@ def main() -> None:
     studio = Path(sys.executable).with_name("studio")
     command = [str(studio), "serve", "--env", args.env, "--method", args.method, "--port", str(port),
                "--api-port", str(api_port), "--sessions", str(sessions), *args.server_arg]
-    server = subprocess.Popen(command, cwd=ROOT, stdout=sys.stderr if args.json else None)
+    serve_log = sessions / "serve.log"  # where the server prints its page's address (with its key)
+    server = subprocess.Popen(command, cwd=ROOT, stdout=open(serve_log, "w"), stderr=subprocess.STDOUT)
     competitor = competitor_folder = poller = None
     competitor_exit = None
     thread_names: dict[int, str] = {}
@@ -457,7 +458,7 @@ def main() -> None:
                 break
             except OSError:
                 if server.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit(f"studio serve did not start: {' '.join(command)}") from None
+                    raise SystemExit(f"studio serve did not start: {' '.join(command)}\n{serve_log.read_text()[-2000:]}") from None
                 time.sleep(0.5)
         if args.extra_load:
             competitor_folder = Path(tempfile.mkdtemp(prefix="studio-realtime-load-"))
@@ -471,7 +472,10 @@ def main() -> None:
             page = context.new_page()
             page.on("websocket", lambda socket: socket.on(
                 "framereceived", lambda payload: received_bytes.__setitem__(0, received_bytes[0] + len(payload))))
-            page.goto(f"http://127.0.0.1:{port}")
+            page_url = served_page(serve_log)
+            if page_url is None:
+                raise SystemExit(f"studio serve printed no page address: {serve_log.read_text()[-2000:]}")
+            page.goto(page_url)
             page.wait_for_function("window.__studio && window.__studio.connected && "
                                    "Object.keys(window.__studio.controls.keys).length > 0", timeout=60_000)
             time.sleep(2.0)

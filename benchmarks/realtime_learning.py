@@ -95,7 +95,7 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     sessions = out / "sessions"
 
-    from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
+    from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port, served_page
 
     from studio.sessions.catalog import read_columns, read_metadata
 
@@ -120,7 +120,10 @@ def main() -> None:
                 tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS,
                 viewport={"width": 1600, "height": 1000})
             page = context.new_page()
-            page.goto(f"http://127.0.0.1:{port}")
+            page_url = served_page(out / "serve.log")
+            if page_url is None:
+                raise SystemExit(f"studio serve printed no page address: see {out / 'serve.log'}")
+            page.goto(page_url)
             page.wait_for_function("window.__studio && window.__studio.connected", timeout=60_000)
         teacher = subprocess.Popen([str(bin_dir / "studio"), "teach", "--url", f"http://127.0.0.1:{api_port}", "--quiet"],
                                    cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

@@ -90,14 +90,17 @@ class StudioServer:
     """The UI, the API and the current session, started and stopped together.
 
     ``ui.session`` is the current session (tests and the API read it). ``host`` is where the
-    API listens; the browser UI always listens on loopback (it holds the token in its page script).
-    With a ``token`` every API request and websocket must present it. ``world_model_init``: the
-    world model new sessions start from (``studio serve --world-model``).
+    API listens; the browser UI always listens on loopback. Both ports answer only to their own
+    names (loopback, ``host``, ``allow_hosts``) and only the studio's page (or ``allow_origins``)
+    may open their websockets; the page's address carries the page secret (``page_token``), which
+    the page's doors need. With a ``token`` every API request and websocket must present it (and
+    it is the page secret). ``world_model_init``: the world model new sessions start from
+    (``studio serve --world-model``).
     """
 
     def __init__(self, config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
                  token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None,
-                 world_model_init=None) -> None:
+                 world_model_init=None, allow_hosts=(), allow_origins=()) -> None:
         if world_model_init is not None and (resume is not None or study is not None):
             raise StudioError("--world-model starts new sessions: a resumed session keeps its checkpoint's world model, "
                               "and a study pins its sessions' settings in the study file")
@@ -105,6 +108,11 @@ class StudioServer:
         self.resume, self.study, self.world_model_init = resume, study, world_model_init
         self.browser_ui = browser_ui and config.clock == "realtime"
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
+        from studio.api.access import Doors
+
+        self.doors = Doors.for_server(host=host, page_port=self.port if self.browser_ui else None, allow_hosts=allow_hosts,
+                                      allow_origins=allow_origins, token=token,
+                                      page_secret=self.browser_ui)  # no page, no page secret: its doors are a script's
         self.ui = None
         self.api = None
 
@@ -125,13 +133,12 @@ class StudioServer:
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
                 self.ui = StudioApp(session_factory=make_session if self.study else _factory(self.resume, self.world_model_init),
                                     config=self.config,
-                                    host=self.ui_host, port=self.port, api_port=self.api_port, api_token=self.token,
+                                    host=self.ui_host, port=self.port, api_port=self.api_port, doors=self.doors,
                                     study=self.study)
         else:
             self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study, world_model_init=self.world_model_init)
         try:
-            origins = [f"http://{host}:{self.port}" for host in ("127.0.0.1", "localhost")] if self.browser_ui else []
-            self.api = ApiServer(create_app(self.ui, token=self.token, page_origins=origins), host=self.host, port=self.api_port,
+            self.api = ApiServer(create_app(self.ui, doors=self.doors), host=self.host, port=self.api_port,
                                  realtime=self.config.loop_priority == "realtime")
             self.api.start()
         except BaseException:
@@ -150,15 +157,22 @@ class StudioServer:
         return self.ui.session
 
     @property
+    def page_token(self) -> str | None:
+        """The page secret: what the page's doors (``/ws/browser``, ``/ws/frames``) take as ``?token=``."""
+        return self.doors.page_token
+
+    @property
     def url(self) -> str:
-        """The browser UI's address (headless: the API's)."""
+        """The browser UI's address, with its page secret (headless: the API's)."""
         if not self.browser_ui:
             return self.api_url
-        return f"http://{self.ui_host}:{self.port}"
+        host = f"[{self.ui_host}]" if ":" in self.ui_host else self.ui_host
+        return f"http://{host}:{self.port}/?token={self.page_token}"
 
     @property
     def api_url(self) -> str:
-        return f"http://{self.host}:{self.api_port}"
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"http://{host}:{self.api_port}"
 
     def stop(self) -> None:
         if self.api is not None:
@@ -180,14 +194,19 @@ def is_loopback(host: str) -> bool:
 
 def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
           token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None,
-          world_model_init=None) -> None:
+          world_model_init=None, allow_hosts=(), allow_origins=(), open_page: bool = False) -> None:
     """Run until SIGINT/SIGTERM (or, lockstep with ``steps``, until they are done); the session is
     closed (and its folder completed) on the way out. New sessions start from ``world_model_init``."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui,
-                      resume=resume, study=study, world_model_init=world_model_init) as server:
+                      resume=resume, study=study, world_model_init=world_model_init, allow_hosts=allow_hosts,
+                      allow_origins=allow_origins) as server:
+        if open_page and server.browser_ui:
+            import webbrowser
+
+            webbrowser.open(server.url)  # a machine without a browser: nothing happens; the address is printed below
         if study is not None:
             runner = server.ui.study_runner
             where = f"open {server.url}" if server.browser_ui else f"the API on {server.api_url} (GET /api/study, POST /api/study/answer)"

@@ -51,6 +51,21 @@ def wait_until(predicate, timeout: float = 10.0) -> bool:
     return False
 
 
+def served_page(log_path, timeout: float = 60.0) -> str | None:
+    """The page address (with its key) that a `studio serve` child printed into ``log_path``, once it has."""
+    import re
+    import time
+    from pathlib import Path
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = re.search(r"studio: serving (http://\S+\?token=\S+)", Path(log_path).read_text(errors="replace"))
+        if found:
+            return found.group(1)
+        time.sleep(0.1)
+    return None
+
+
 def record_session(root, *, episode_steps: int, key: str, h: float, before: float, hold: float, after: float):
     """A short real-time mountain-car session in ``root`` with ``key`` held (D-COACH h) in the middle;
     returns its folder once closed."""

@@ -27,7 +27,7 @@ def server(tmp_path_factory):
 
 
 def _socket(server, client="tab-test"):
-    return connect(f"ws://127.0.0.1:{server.api_port}/ws/browser?client={client}", open_timeout=10)
+    return connect(f"ws://127.0.0.1:{server.api_port}/ws/browser?client={client}&token={server.page_token}", open_timeout=10)
 
 
 def test_status_reports_the_session(server):
@@ -135,7 +135,7 @@ def test_binary_frames_and_junk_get_error_replies_on_both_websockets_and_no_trac
             assert "answer with type 'feedback'" in reply["message"]
             assert any(c.startswith("teacher:junk:") for c in server.session.teachers.clients())
         # what the websocket itself refuses (past its size limit; a text frame that is not UTF-8) closes it
-        for path in ("/ws/browser?client=tab-huge", "/ws/teacher?client=huge"):
+        for path in (f"/ws/browser?client=tab-huge&token={server.page_token}", "/ws/teacher?client=huge"):
             for frame, text, code in (("x" * (WS_MAX_BYTES + 1), True, 1009), (b"\xff\xfe", True, 1007)):
                 with connect(f"ws://127.0.0.1:{server.api_port}{path}", open_timeout=10, max_size=None) as ws:
                     ws.recv(timeout=10)
@@ -182,7 +182,7 @@ def test_the_frames_socket_streams_each_steps_frames_newest_first(server):
     the network's own gray pixels; steps only go forward."""
     from studio.ui.frames import decode_frames
 
-    with connect(f"ws://127.0.0.1:{server.api_port}/ws/frames", open_timeout=10) as ws:
+    with connect(f"ws://127.0.0.1:{server.api_port}/ws/frames?token={server.page_token}", open_timeout=10) as ws:
         steps = []
         for _ in range(8):
             packet = ws.recv(timeout=10)
@@ -244,7 +244,7 @@ def test_a_server_without_the_browser_ui_says_it_has_no_frames(tmp_path):
 
 
 def test_a_bad_client_id_is_refused(server):
-    with connect(f"ws://127.0.0.1:{server.api_port}/ws/browser?client=../x", open_timeout=10) as ws:
+    with connect(f"ws://127.0.0.1:{server.api_port}/ws/browser?client=../x&token={server.page_token}", open_timeout=10) as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "error"
 
 

@@ -13,9 +13,6 @@ import asyncio
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from studio.api.access import token_matches
-from studio.api.protocol import POLICY_VIOLATION
-
 router = APIRouter()
 
 WAIT_SECONDS = 0.5  # how often a connection with no new frame checks that its client is still there
@@ -24,10 +21,7 @@ NO_FRAMES = 1003  # "unsupported data": this server publishes no frames
 
 @router.websocket("/ws/frames")
 async def frames(websocket: WebSocket) -> None:
-    """The newest frame packet each time one is published."""
-    if not token_matches(websocket.app.state.token, websocket.headers, websocket.query_params):
-        await websocket.close(code=POLICY_VIOLATION)
-        return
+    """The newest frame packet each time one is published (its secret was checked by ``access.DoorCheck``)."""
     await websocket.accept()
     hub = getattr(websocket.app.state.studio, "frames", None)
     if hub is None:

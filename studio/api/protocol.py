@@ -19,15 +19,19 @@ WS_MAX_BYTES = 4 << 20  # a frame the websocket itself takes; larger ones close 
 OUTBOX = 256  # messages queued for a teacher that reads slowly; beyond that its oldest are dropped
 
 # close codes
-POLICY_VIOLATION = 1008  # a wrong token (before the handshake completes: 403) or a bad query parameter
+POLICY_VIOLATION = 1008  # a bad query parameter (a refused Host, Origin or key never completes the handshake)
 SERVICE_RESTART = 1012  # the session a teacher joined was replaced: reconnect
 TRY_AGAIN_LATER = 1013  # no session is running (a study between its teaching phases)
 
 DESCRIPTION = f"""Status of the teaching studio (`GET /api/status`), its recorded sessions (read-only), the user
 study, and two websockets, which OpenAPI cannot list, so their messages are described here.
 
-**Access.** With `studio serve --token`, every request and websocket presents the token
-(`Authorization: Bearer TOKEN` or `?token=TOKEN`); a request without it gets 401, a websocket's handshake is refused (403).
+**Access** (docs/security.md). A Host header that is not one of the server's names gets 400; a request or websocket
+whose Origin is not the studio's page (or an `--allow-origin`) gets 403. `/ws/browser`, `/ws/frames` and any request
+with an Origin present the page's key (`?token=KEY`, the key in the page's address); a request without an Origin needs
+nothing more. With `studio serve --token`, every request and websocket presents the token (`Authorization: Bearer TOKEN`
+or `?token=TOKEN`), which is then the page's key too. A refused request or handshake gets the status (401 for a missing
+or wrong key or token) and a plain-text reason.
 
 **Both websockets** carry JSON objects in text frames, both ways. A frame the server cannot use (binary, too long,
 not JSON, `NaN` or `Infinity`, not an object, an unknown `type`, a missing or wrong field) gets
@@ -65,7 +69,7 @@ Teacher -> server, answering a step (at most {MAX_TEACHER_MESSAGE} characters):
 for one answer to it (up to `--answer-timeout`); in real time an answer for one of the last {ANSWER_WINDOW} steps announced
 applies to the next step decided. An answer for a past, future or already answered step gets an `error` too.
 
-**`WS /ws/browser?client=TAB[&token=TOKEN]`**: the page's keys and buttons (`studio/web_assets/studio.js`).
+**`WS /ws/browser?client=TAB&token=KEY`**: the page's keys and buttons (`studio/web_assets/studio.js`).
 
 Browser -> server (at most {MAX_BROWSER_MESSAGE} characters): `{{"type": "press"|"release", "control": KEY, "source":
 "keyboard"|"button", "t": <event time, ms since the epoch>}}`; `source` defaults to `keyboard`, `t` may be absent.
@@ -73,7 +77,7 @@ Server -> browser: `{{"type": "controls", "keys": {{KEY: label}}, "buttons": {{l
 connecting and again whenever a new session changes them, and `error`. A held key gives feedback every step until
 its release; a closed connection releases everything that tab held.
 
-**`WS /ws/frames[?token=TOKEN]`**: the live frames the page draws (server -> browser only; what the client
+**`WS /ws/frames?token=KEY`**: the live frames the page draws (server -> browser only; what the client
 sends is ignored). Each message is binary, one step's frames: a 4-byte big-endian header length, the header
 (JSON `{{"step": N, "parts": [{{"slot": "scene"|"input"|"predicted", "format": "jpeg"|"gray", "width": W,
 "height": H, "bytes": B}}, ...], "status": "episode 3, step 120 · ..."}}`; `status`, the line of counters the page

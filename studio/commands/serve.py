@@ -40,6 +40,13 @@ def add_parser(sub) -> None:
     p.add_argument("--token", default=None,
                    help="a secret every API request and websocket must present (Authorization: Bearer TOKEN or ?token=TOKEN); "
                         "default: the STUDIO_TOKEN environment variable, if set")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="another name this server answers to (repeatable); it always answers to 127.0.0.1, localhost, ::1 "
+                        "and --host. Requests naming any other Host get 400 (what stops a DNS-rebinding page)")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="a web origin (e.g. http://lab-kiosk:9000) whose pages may also open the studio's websockets and "
+                        "call its API (repeatable); by default only the studio's own page may")
+    p.add_argument("--open", action="store_true", help="open the page (its address, with its key) in the default browser")
     p.add_argument("--port", type=int, default=8080, help="port of the browser UI")
     p.add_argument("--api-port", type=int, default=8081, help="port of the API (the page's key channel)")
     p.add_argument("--world-model", type=Path, default=None, metavar="PATH",
@@ -83,6 +90,7 @@ def run(args) -> int:
             raise StudioError(f"{flag} must be in 1..65535, got {port}")
     if args.port == args.api_port:
         raise StudioError("--port and --api-port must differ")
+    args.doors = _doors(args)
     if args.participant is not None and not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", args.participant):
         raise StudioError(f"--participant {args.participant!r}: use 1-32 letters, digits, '_' or '-' (a pseudonymous id, e.g. P03)")
     if args.world_model is not None and (args.resume is not None or args.study is not None):
@@ -118,8 +126,24 @@ def run(args) -> int:
                                                   flags.build(args, SERVE_WORLD_MODEL, defaults.world_model)))
     world_model_init = read_world_model_init(args.world_model, config.env, config.model, action_dim)
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
-          browser_ui=not args.no_browser_ui and args.clock == "realtime", world_model_init=world_model_init)
+          browser_ui=not args.no_browser_ui and args.clock == "realtime", world_model_init=world_model_init, **args.doors)
     return 0
+
+
+def _doors(args) -> dict:
+    """--allow-host, --allow-origin and --open, checked: serve()'s keyword arguments."""
+    import re
+    from urllib.parse import urlsplit
+
+    for name in args.allow_host:
+        if not re.fullmatch(r"[A-Za-z0-9.:-]{1,253}", name) or name.strip(".:") == "":
+            raise StudioError(f"--allow-host {name!r}: give a host name or address, e.g. --allow-host lab-pc.local (no port, no scheme)")
+    for origin in args.allow_origin:
+        url = urlsplit(origin)
+        if url.scheme not in ("http", "https") or not url.hostname or url.path not in ("", "/") or url.query:
+            raise StudioError(f"--allow-origin {origin!r}: give a web origin, a scheme, a host and an optional port, "
+                              "e.g. --allow-origin http://lab-kiosk:9000")
+    return {"allow_hosts": tuple(args.allow_host), "allow_origins": tuple(args.allow_origin), "open_page": args.open}
 
 
 def _changed(args, *dests: str) -> list[str]:
@@ -163,7 +187,7 @@ def _study_serve(args, token: str | None) -> int:
                         eval_every=args.eval_every, eval_episodes=args.eval_episodes)
     base = study.session_config(base, args.participant, order[0])  # what the study pins, whatever the flags' defaults
     serve(base, host=args.host, port=args.port, api_port=args.api_port, token=token, browser_ui=not args.no_browser_ui,
-          study={"study": study, "participant": args.participant, "studies": args.studies, "pilot": args.pilot})
+          study={"study": study, "participant": args.participant, "studies": args.studies, "pilot": args.pilot}, **args.doors)
     return 0
 
 
@@ -215,6 +239,6 @@ def _resume_serve(args, token: str | None) -> int:
         raise StudioError(f"session {args.resume} ran in lockstep; a lockstep run cannot be resumed (start a new one)")
     config = dataclasses.replace(serve_config_from_dict(metadata.get("config")), sessions_dir=str(args.sessions))
     serve(config, host=args.host, port=args.port, api_port=args.api_port, token=token,
-          browser_ui=not args.no_browser_ui, resume=folder)
+          browser_ui=not args.no_browser_ui, resume=folder, **args.doors)
     return 0
 

@@ -35,15 +35,15 @@ from importlib import resources
 
 import cv2
 import numpy as np
-import viser
-import viser.uplot
 from viser import _messages
 
+from studio.api.access import Doors
 from studio.config import SERVE_METHODS, ServeConfig
 from studio.envs import TASKS
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
 from studio.ui.frames import FrameHub, encode_frames
+from studio.ui.gate import viser_server
 from studio.ui.plots import NOT_TIME, uplot_scales
 
 SCENE_LABEL = "Scene (what you see)"
@@ -84,7 +84,8 @@ class StudioApp:
         config: the first session's config.
         host, port: where viser listens.
         api_port: the API server's port, for the page's key script.
-        api_token: the API's token where it has one (the page script presents it).
+        doors: who may use the page port (``studio.api.access.Doors``: its names, its page's origins,
+            the page secret that the page's URL carries and the page script presents to the API).
         study: a study to lead a participant through (``{"study", "participant", "studies"}``, and
             ``"pilot": True`` for a dry run kept apart from the participants): a
             StudyRunner makes the sessions, one per teaching phase, and the page shows the protocol's
@@ -92,11 +93,12 @@ class StudioApp:
     """
 
     def __init__(self, *, session_factory, config: ServeConfig, host: str = "127.0.0.1", port: int = 8080,
-                 api_port: int = 8081, api_token: str | None = None, study: dict | None = None) -> None:
+                 api_port: int = 8081, doors: Doors | None = None, study: dict | None = None) -> None:
         self._factory = session_factory
-        self.api_port, self.api_token = api_port, api_token
+        self.api_port = api_port
+        self.doors = doors if doors is not None else Doors.for_server(host=host, page_port=port)
         self.config, self.sessions_dir, self.study_runner = config, config.sessions_dir, None
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server = viser_server(host=host, port=port, doors=self.doors)
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
                                         titlebar_content=None)
         self.frames = FrameHub()  # the live frames, read by the API's WS /ws/frames
@@ -191,7 +193,6 @@ class StudioApp:
         config = {
             "study": self._study is not None,
             "apiPort": self.api_port,
-            "apiToken": self.api_token,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
             "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: LOSS_LEGEND},
             "guide": None if self._study is not None else first_time_guide(self.config.env, self.config.method),

@@ -22,12 +22,13 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import viser
 
+from studio.api.access import Doors
 from studio.envs import to_uint8
 from studio.errors import StudioError
 from studio.sessions.catalog import effective_status, read_episode_rows, read_metadata
 from studio.sessions.recorder import read_steps
+from studio.ui.gate import viser_server
 from studio.ui.plots import NOT_TIME, uplot_scales
 
 SIDE = 256  # pixels of each frame on the page (nearest-neighbour: the network's own pixels)
@@ -62,7 +63,8 @@ class ReplayApp:
         self.corrected = np.flatnonzero(np.any(self.steps["h"] != 0, axis=1)
                                         | np.any(np.isfinite(self.steps["teacher_action"]), axis=1))
         with contextlib.redirect_stdout(io.StringIO()):
-            self.server = viser.ViserServer(host=host, port=port, verbose=False)
+            # Host and Origin checked (studio.ui.gate); no page secret: a replay has no API to press keys into
+            self.server = viser_server(host=host, port=port, doors=Doors.for_server(host=host, page_port=port, page_secret=False))
         self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False)
         self._playing = threading.Event()
         self._stop = threading.Event()

@@ -10,6 +10,10 @@
 (function () {
   if (window.__studio) return;
   const CONFIG = __STUDIO_CONFIG__;
+  // the page's key: a secret of this server that only its page's address carries (?token=...); the
+  // API's page doors (keys, frames, the study's answers) refuse whoever cannot present it
+  const KEY = new URLSearchParams(location.search).get("token");
+  const withKey = (url) => KEY ? `${url}${url.includes("?") ? "&" : "?"}token=${encodeURIComponent(KEY)}` : url;
   const studio = (window.__studio = { frames: {}, sent: [], connected: false, controls: { keys: {}, buttons: {} } });
   let tab = null;
   try {
@@ -23,14 +27,16 @@
   // -- the websocket to the API server --------------------------------------------------
   let socket = null;
   function connect() {
-    const token = CONFIG.apiToken ? `&token=${encodeURIComponent(CONFIG.apiToken)}` : "";
-    socket = new WebSocket(`ws://${location.hostname}:${CONFIG.apiPort}/ws/browser?client=${encodeURIComponent(tab)}${token}`);
-    socket.onopen = () => { studio.connected = true; setBadge(); };
+    socket = new WebSocket(withKey(`ws://${location.hostname}:${CONFIG.apiPort}/ws/browser?client=${encodeURIComponent(tab)}`));
+    socket.onopen = () => { studio.connected = studio.everConnected = true; setBadge(); };
     socket.onmessage = (event) => {
       const message = JSON.parse(event.data);
       if (message.type === "controls") { studio.controls = message; releaseAll(); setBadge(); }
     };
-    socket.onclose = () => { studio.connected = false; setBadge(); held.clear(); setTimeout(connect, 1000); };
+    socket.onclose = (event) => {
+      studio.connected = false; studio.refused = event.code === 1006 && !studio.everConnected; setBadge(); held.clear();
+      setTimeout(connect, 1000);
+    };
   }
   function send(message) {
     studio.sent.push({ ...message, at: performance.timeOrigin + performance.now() });  // when it left the page
@@ -117,7 +123,8 @@
   stage.appendChild(badge);
   function setBadge() {
     const keys = Object.keys(studio.controls.keys).map((k) => k.replace("Arrow", "")).join(" ");
-    badge.textContent = studio.connected ? `keys ready (${studio.controls.method || ""}: ${keys})` : "keys: connecting ...";
+    badge.textContent = studio.connected ? `keys ready (${studio.controls.method || ""}: ${keys})`
+      : studio.refused ? "keys refused: open the address studio serve printed (it ends in ?token=...)" : "keys: connecting ...";
     badge.className = studio.connected ? "ok" : "waiting";
   }
   document.body.appendChild(stage);
@@ -211,8 +218,7 @@
     if (header.status !== undefined && header.status !== statusLine.textContent) statusLine.textContent = header.status;
   }
   function connectFrames() {
-    const token = CONFIG.apiToken ? `?token=${encodeURIComponent(CONFIG.apiToken)}` : "";
-    const frames = new WebSocket(`ws://${location.hostname}:${CONFIG.apiPort}/ws/frames${token}`);
+    const frames = new WebSocket(withKey(`ws://${location.hostname}:${CONFIG.apiPort}/ws/frames`));
     frames.binaryType = "arraybuffer";
     frames.onmessage = (event) => { if (event.data instanceof ArrayBuffer) showFrames(event.data); };
     frames.onclose = (event) => { if (event.code !== 1003) setTimeout(connectFrames, 1000); };
@@ -256,8 +262,7 @@
   // -- a user study: the protocol's steps over the studio (studio serve --study) -------------
   if (!CONFIG.study) return;
   const NAMES = { dcoach: "correcting (D-COACH)", hg_dagger: "taking over (HG-DAgger)" };
-  const api = (path) => `http://${location.hostname}:${CONFIG.apiPort}${path}` +
-    (CONFIG.apiToken ? `?token=${encodeURIComponent(CONFIG.apiToken)}` : "");
+  const api = (path) => withKey(`http://${location.hostname}:${CONFIG.apiPort}${path}`);
   const overlay = document.createElement("div");
   overlay.id = "studio-study";
   const card = document.createElement("div");

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import free_port, wait_until
+from helpers import free_port, served_page, wait_until
 
 from studio.envs.conveyor import BELT_COLOR, ORANGE_COLOR
 from studio.sessions.catalog import read_events, read_metadata
@@ -83,7 +83,9 @@ def test_the_conveyor_page_teaches_its_stages_in_turn(tmp_path, browser_context)
             {"name": "orange", "index": 0, "count": 2, "taught": [0], "held": {"1": -1.0}, "next": "pear"}
 
         page = browser_context.new_page()
-        page.goto(f"http://127.0.0.1:{port}")
+        page_url = served_page(tmp_path / "serve.log")
+        assert page_url is not None, (tmp_path / "serve.log").read_text()
+        page.goto(page_url)
         page.wait_for_function(READY, timeout=30_000)
         # the belt: dark gray everywhere, and an orange on it within a few seconds
         page.wait_for_function(f"({_image_pixels('#studio-scene', BELT_COLOR, 20)})() > 5000", timeout=10_000)
