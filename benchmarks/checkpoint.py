@@ -5,7 +5,7 @@
 Fills a serve learner's buffers as a 10-minute pendulum session would (12000 world-model frames,
 2000 D-COACH corrections with their 11-frame histories), then writes its checkpoint twice while a
 ticker thread sleeps 1 ms at a time and records how late it wakes: once with studio's checkpoint
-(studio.runtime.checkpoint: large arrays written raw, in pieces, outside the pickle) and once with
+(studio.model.files: large arrays written raw, in pieces, outside the pickle) and once with
 a plain ``torch.save`` of the same state, the way the first version did it. Reports the write
 time, the size, and the ticker's worst and p99 delay for each; appends a row to BENCHMARKS.md.
 """
@@ -31,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from studio.config import serve_config  # noqa: E402
 from studio.model import Network  # noqa: E402
-from studio.runtime.learner_thread import CHECKPOINT_VERSION, LearnerThread  # noqa: E402
+from studio.model.files import CHECKPOINT_VERSION  # noqa: E402
+from studio.runtime.learner_thread import LearnerThread  # noqa: E402
 
 SECTION = "Checkpoint stalls (`benchmarks/checkpoint.py`)"
 HEADER = ["date", "command", "machine", "studio checkpoint: write s / MB / worst stall ms / p99 ms",

@@ -48,7 +48,7 @@ def status(api_port: int) -> dict | None:
 def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
     """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
     from studio.config import SimulateConfig
-    from studio.runtime import checkpoint
+    from studio.model import files as checkpoint
     from studio.curves import normalize
     from studio.runtime.evaluation import evaluate_policy, reference_returns
     from studio.envs import make_env
@@ -97,7 +97,8 @@ def main() -> None:
 
     from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port, served_page
 
-    from studio.sessions.catalog import read_columns, read_metadata
+    from studio.sessions.catalog import read_metadata
+    from studio.sessions.folder import read_columns
 
     bin_dir = Path(sys.executable).parent
     port, api_port = free_port(), free_port()

@@ -146,9 +146,6 @@ class SequenceBuffer(_CompactPickle):
         acted = np.all(self.has_action[idx[:, :-1]], axis=1)
         return same_episode & acted
 
-    def can_sample(self, length: int) -> bool:
-        return len(self) > length
-
     def sample(self, batch: int, length: int, *, upto: int | None = None, margin: int = 0) -> SequenceBatch | None:
         """``batch`` windows of ``length`` steps, uniformly over valid starts; None if none exist.
 

@@ -11,9 +11,9 @@ import math
 from dataclasses import dataclass, field
 
 from studio.errors import StudioError
+from studio.methods import METHODS, PERSON_METHODS
 
 ARCHS = ("full", "mless", "dpl")
-METHODS = ("dcoach", "hg_dagger", "dagger")
 WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
 WM_TARGETS = ("delta", "warp", "motion", "frame")
@@ -751,7 +751,7 @@ def serve_config_from_dict(values: dict) -> "ServeConfig":
         raise StudioError(f"the recorded config does not fit this studio ({exc})") from None
 
 
-SERVE_METHODS = ("dcoach", "hg_dagger")
+SERVE_METHODS = PERSON_METHODS  # what a person can teach in the page (studio.methods)
 CLOCKS = ("realtime", "lockstep")
 LOOP_PRIORITIES = ("realtime", "normal")
 UNLIMITED_STEPS = 10**12

@@ -59,11 +59,7 @@ def load_policies(source: str, *, sessions: Path, seed: int | None = None) -> li
 
 
 def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
-    import torch
-
-    from studio.config import ModelConfig
-    from studio.model import Network
-    from studio.simulate import NETWORK_FORMAT
+    from studio.model.files import load_network
 
     files = sorted((folder / "networks").glob("seed-*.pt"), key=lambda p: int(p.stem[5:]) if p.stem[5:].isdigit() else -1)
     if seed is not None:
@@ -74,18 +70,7 @@ def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
                           "save them from this version on")
     policies = []
     for file in files:
-        try:
-            saved = torch.load(file, map_location="cpu", weights_only=True)
-        except Exception as exc:  # a truncated or foreign file
-            raise StudioError(f"{file} cannot be read: {type(exc).__name__}: {exc}") from None
-        if not isinstance(saved, dict) or saved.get("format") != NETWORK_FORMAT:
-            raise StudioError(f"{file} is not a studio network ({NETWORK_FORMAT})")
-        try:
-            heads = tuple(tuple(dims) for dims in saved["heads"]) if "heads" in saved else None  # a run with stages
-            network = Network(ModelConfig(**saved["model"]), saved["action_dim"], heads)
-            network.load_state_dict(saved["state_dict"])
-        except (TypeError, RuntimeError, StudioError) as exc:
-            raise StudioError(f"{file} does not fit this studio's network: {exc}") from None
+        network, saved = load_network(file)
         network.eval()
         stages = tuple((str(name), int(steps)) for name, steps in saved.get("stages", ()))
         policies.append(Policy(network, saved["env"], saved["episode_steps"], saved["model"]["actor_memory"],
@@ -96,18 +81,16 @@ def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
 
 def _session_policy(folder: Path) -> Policy:
     from studio.config import serve_config_from_dict
-    from studio.runtime import checkpoint
+    from studio.model import files
     from studio.sessions.catalog import read_metadata
+    from studio.sessions.folder import CHECKPOINTS
 
     config = serve_config_from_dict(read_metadata(folder).get("config"))
-    latest = checkpoint.latest(folder / "checkpoints")
+    latest = files.latest(folder / CHECKPOINTS)
     if latest is None:
         raise StudioError(f"session {folder.name} has no checkpoint yet (one is written after each training episode)")
-    try:
-        state = checkpoint.load(latest)  # the session's own files
-        network = state["network"]
-    except Exception as exc:
-        raise StudioError(f"{latest} cannot be read: {type(exc).__name__}: {exc}") from None
+    state = files.read_checkpoint(latest)  # the session's own files
+    network = state["network"]
     network.eval()
     stages = tuple(config.curriculum.stages) if config.curriculum is not None else ()
     return Policy(network, config.env, config.episode_steps, config.model.actor_memory,

@@ -25,9 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -106,14 +104,15 @@ def held_out_quality(network, env, config: PretrainConfig) -> dict:
 
 
 def pretrain(config: PretrainConfig, *, show_progress: bool = True) -> dict:
-    """Explore and train; returns what ``save`` writes (the world model's weights included)."""
+    """Explore and train; returns what ``studio.model.files.save_world_model`` writes (the world model's
+    weights included)."""
     from tqdm import tqdm
 
     from studio import __version__
     from studio.envs import make_env
     from studio.learners import WorldModelTrainer
-    from studio.learners.world_model_io import WORLD_MODEL_FORMAT, world_model_state
     from studio.model import Network
+    from studio.model.files import WORLD_MODEL_FORMAT, world_model_state
     from studio.threads import keep_freed_memory
 
     torch.set_num_threads(1)  # one summation order: the same seed gives the same file
@@ -170,15 +169,6 @@ def pretrain(config: PretrainConfig, *, show_progress: bool = True) -> dict:
         "studio": __version__,
         "torch": str(torch.__version__),
     }
-
-
-def save(path: Path, saved: dict) -> None:
-    """Write the file (to a temporary name, then renamed: a crash never leaves half a file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(saved, tmp)
-    os.replace(tmp, path)
 
 
 def describe(saved: dict) -> str:

@@ -12,7 +12,7 @@ Outputs (``write_outputs``)::
     OUT/curves.png     mean with a min-max band across seeds, oracle and random lines
     OUT/predictions.png  the first seed's world model at the end: real next frames above, its
                        predictions below, along an evaluation episode
-    OUT/networks/seed-N.pt  each seed's network as its last evaluation used it (``save_network``)
+    OUT/networks/seed-N.pt  each seed's network as its last evaluation used it (``studio.model.files.save_network``)
 """
 
 from __future__ import annotations
@@ -32,12 +32,12 @@ import torch
 from studio.config import SimulateConfig
 from studio.curves import CONTROL_HZ, QUALITY_FIELDS, curve_points, normalize, plot_curves, stage_summaries
 from studio.learners.world_model_io import WorldModelInit
+from studio.model.files import save_network
 from studio.runtime.evaluation import reference_returns
 from studio.runtime.seed_run import SeedRun
 from studio.teachers import SimulatedTeacher, load_oracle
 
 PROGRESS_EVERY = 50
-NETWORK_FORMAT = "studio-network-1"  # OUT/networks/seed-N.pt
 
 Progress = Callable[[int], None]
 
@@ -52,7 +52,7 @@ def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None
     while not run.done:
         agent_action = run.begin_step()
         outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1, run.taught, run.stage_start))
-        if outcome["episode_end"] is not None:
+        if outcome.episode_end is not None:
             teacher.reset()
         if progress is not None and run.step % PROGRESS_EVERY == 0:
             progress(PROGRESS_EVERY)
@@ -173,23 +173,8 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
     write_preview(out / "predictions.png", results[0]["preview"])
     for r in results:
         if r.get("network") is not None:
-            save_network(out / "networks" / f"seed-{r['seed']}.pt", r["network"], summary, r)
-
-
-def save_network(path: Path, state: dict, summary: dict, result: dict) -> None:
-    """One seed's final network, as its last evaluation used it, with what `studio eval` needs to
-    rebuild and evaluate it (plain tensors and numbers: it loads with ``weights_only=True``)."""
-    config = summary["config"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"format": NETWORK_FORMAT, "state_dict": state["state_dict"], "action_dim": int(state["action_dim"]),
-                "model": config["model"], "env": config["env"], "episode_steps": config["episode_steps"],
-                "oracle": config["oracle"], "method": config["method"], "seed": int(result["seed"]),
-                "steps": int(config["steps"]), "eval_episodes": int(config["eval_episodes"]),
-                "sequence_length": int(config["world_model"]["sequence_length"]),
-                "last_returns": [float(x) for x in result["curve"][-1]["returns"]],
-                # with stages: the heads' dims and the stages (the last one's settings are how it acts)
-                **({"heads": [list(dims) for dims in state["heads"]], "stages": [list(stage) for stage in config["curriculum"]["stages"]]}
-                   if "heads" in state else {})}, path)
+            save_network(out / "networks" / f"seed-{r['seed']}.pt", r["network"], summary["config"], seed=r["seed"],
+                         last_returns=r["curve"][-1]["returns"])
 
 
 def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:

@@ -4,7 +4,7 @@ by a crash is ignored and removed; the newest complete one wins."""
 import numpy as np
 
 from studio.buffers import FeedbackBuffer
-from studio.runtime import checkpoint
+from studio.model import files as checkpoint
 
 
 def test_a_checkpoint_round_trips_with_its_big_arrays_outside_the_pickle(tmp_path):

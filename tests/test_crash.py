@@ -13,7 +13,8 @@ import urllib.request
 from helpers import free_port, wait_until
 from websockets.sync.client import connect
 
-from studio.sessions.catalog import count_steps, effective_status, list_sessions, read_events, read_metadata
+from studio.sessions.catalog import effective_status, list_sessions, read_events, read_metadata
+from studio.sessions.folder import count_steps
 from studio.sessions.recorder import read_steps
 
 
@@ -98,7 +99,7 @@ def test_a_truncated_events_line_is_skipped(tmp_path):
 
 
 def test_a_session_of_another_live_process_is_running_and_a_reused_pid_is_not(tmp_path):
-    from studio.sessions.recorder import process_identity
+    from studio.sessions.folder import process_identity
 
     me = process_identity()
     assert effective_status({"status": "running", **me}) == "running"

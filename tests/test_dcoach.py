@@ -182,7 +182,7 @@ def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
     for step in steps[:5]:
         learner.update(step)
     h = np.array([1.0, 0.0], np.float32)
-    learner.update(steps[5]._replace(feedback=h))
+    learner.update(steps[5]._replace(h=h))
     # the correction and the 2 steps before it, each its own action moved by e = 1
     assert len(learner.buffer) == 3 and learner.feedback_steps == 1
     for row, step in zip(range(3), steps[3:]):
@@ -190,7 +190,7 @@ def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
         np.testing.assert_array_equal(learner.buffer.frames[row], step.frames)
     # a correction right after it labels only itself: the steps before were labelled already
     after = _episode_steps(history, rng, 1, first_step=7, start=False)[0]
-    learner.update(after._replace(feedback=h))
+    learner.update(after._replace(h=h))
     assert len(learner.buffer) == 4
 
 
@@ -202,14 +202,14 @@ def test_credit_stops_at_the_episode_start():
         learner.update(step)
     first = _episode_steps(history, rng, 2, first_step=6)  # the next episode's first two steps
     learner.update(first[0])
-    learner.update(first[1]._replace(feedback=np.array([0.0, -1.0], np.float32)))
+    learner.update(first[1]._replace(h=np.array([0.0, -1.0], np.float32)))
     assert len(learner.buffer) == 2  # the previous episode's steps are not labelled
     # one credit, the paper's rule: one sample per correction
     net, plain, _ = _setup(credit_steps=1, replay_start=1000)
     steps = _episode_steps(history, rng, 4)
     for step in steps[:3]:
         plain.update(step)
-    plain.update(steps[3]._replace(feedback=np.array([1.0, 1.0], np.float32)))
+    plain.update(steps[3]._replace(h=np.array([1.0, 1.0], np.float32)))
     assert len(plain.buffer) == 1 and not plain.recent.maxlen
 
 
@@ -222,7 +222,7 @@ def test_credit_is_at_most_the_history():
     steps = _episode_steps(history, rng, 12)
     for step in steps[:11]:
         learner.update(step)
-    learner.update(steps[11]._replace(feedback=np.array([1.0, 0.0], np.float32)))
+    learner.update(steps[11]._replace(h=np.array([1.0, 0.0], np.float32)))
     assert len(learner.buffer) == 5
 
 
@@ -234,7 +234,7 @@ def test_adaptive_error_bisects_toward_the_teacher():
     right, left = np.array([1.0, 0.0], np.float32), np.array([-1.0, 0.0], np.float32)
     factors = []
     for step, h in zip(steps, (right, left, right, left, left, left, left, right)):
-        learner.update(step._replace(feedback=h))
+        learner.update(step._replace(h=h))
         label = learner.buffer.targets[len(learner.buffer) - 1]
         factors.append(round(float(abs(label[0] - step.agent_action[0])), 4))
         assert label[1] == step.agent_action[1]  # a dim without a correction keeps its action and its e
@@ -249,10 +249,10 @@ def test_adaptive_error_starts_again_after_a_silence_longer_than_the_history():
     rng, history = np.random.default_rng(8), History(4, 2)
     steps = _episode_steps(history, rng, 12)
     right, left = np.array([1.0, 0.0], np.float32), np.array([-1.0, 0.0], np.float32)
-    learner.update(steps[0]._replace(feedback=right))
-    learner.update(steps[1]._replace(feedback=left))  # halved
+    learner.update(steps[0]._replace(h=right))
+    learner.update(steps[1]._replace(h=left))  # halved
     assert learner.scale[0] == 0.5
-    learner.update(steps[11]._replace(feedback=left))  # 10 steps later, the history holds 4
+    learner.update(steps[11]._replace(h=left))  # 10 steps later, the history holds 4
     label = learner.buffer.targets[len(learner.buffer) - 1]
     np.testing.assert_allclose(label[0], max(-1.0, steps[11].agent_action[0] - 1.0))
 
@@ -268,7 +268,9 @@ def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
     net, learner, history = _setup(replay_start=1000)
     frames, actions, valid = history.snapshot()
     agent, oracle = np.array([0.2, -0.3], np.float32), np.array([0.5, 0.9], np.float32)
-    assert np.array_equal(learner.executed_action(agent, oracle, 0), agent)
+    from studio.runtime.step import Driver
+
+    assert np.array_equal(Driver.of("dcoach", learner)(agent, oracle, 0), agent)
     learner.update(PolicyStep(frames, actions, valid, agent, np.array([1.0, 0.0], np.float32), step=1, teacher_action=oracle))
     np.testing.assert_allclose(learner.buffer.targets[0], [0.5, -0.3])  # not 0.2 + e = 1.0
     learner.update(PolicyStep(frames, actions, valid, agent, np.array([1.0, 0.0], np.float32), step=2))

@@ -12,6 +12,7 @@ from studio.envs import make_env
 from studio.learners import DAgger, HGDAgger, PolicyStep
 from studio.model import Network
 from studio.runtime.evaluation import EVAL_SEED_BASE, episode_return
+from studio.runtime.step import Driver
 from studio.simulate import run_seed
 from studio.teachers import ORACLES, SimulatedTeacher
 
@@ -35,8 +36,9 @@ def test_an_intervention_is_executed_aggregated_and_then_imitated():
     net, learner, history = _setup(replay_start=1, batch=4, episode_end_iterations=60)
     agent = _action(net, history)
     teacher = np.array([0.6, -0.4], np.float32)
-    np.testing.assert_array_equal(learner.executed_action(agent, teacher, 0), teacher)  # the teacher drives
-    np.testing.assert_array_equal(learner.executed_action(agent, None, 0), agent)
+    drive = Driver.of("hg_dagger", learner)
+    np.testing.assert_array_equal(drive(agent, teacher, 0), teacher)  # the teacher drives
+    np.testing.assert_array_equal(drive(agent, None, 0), agent)
     learner.update(_step(history, agent, teacher))
     assert len(learner.buffer) == 1 and learner.feedback_steps == 1
     np.testing.assert_allclose(learner.buffer.targets[0], teacher)
@@ -82,8 +84,9 @@ def test_labels_stay_in_the_normalised_action_space():
 def test_dagger_executes_the_teacher_with_a_decaying_probability():
     _, learner, _ = _setup(DAgger, beta_decay=1e-3)
     agent, teacher = np.zeros(2, np.float32), np.ones(2, np.float32)
-    early = np.mean([learner.executed_action(agent, teacher, 0)[0] == 1.0 for _ in range(2000)])
-    late = np.mean([learner.executed_action(agent, teacher, 1000)[0] == 1.0 for _ in range(2000)])
+    drive = Driver.of("dagger", learner)
+    early = np.mean([drive(agent, teacher, 0)[0] == 1.0 for _ in range(2000)])
+    late = np.mean([drive(agent, teacher, 1000)[0] == 1.0 for _ in range(2000)])
     assert early == 1.0
     assert late == pytest.approx(math.exp(-1.0), abs=0.04)
 

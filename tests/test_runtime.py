@@ -143,7 +143,7 @@ def test_the_learner_publishes_a_correction_before_its_replays_and_writes_checkp
     from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
     from studio.learners import PolicyStep
     from studio.model import Network
-    from studio.runtime import checkpoint
+    from studio.model import files as checkpoint
     from studio.runtime.learner_thread import Checkpoint, EpisodeStart, LearnerThread, StepMessage
 
     published = []

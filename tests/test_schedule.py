@@ -170,7 +170,7 @@ def test_the_serve_learner_declines_replays_while_its_world_model_is_below_the_f
 
 
 def test_a_learner_checkpoint_round_trips_without_its_scheduler(tmp_path):
-    from studio.runtime import checkpoint
+    from studio.model import files as checkpoint
 
     learner = _dcoach()
     learner.may_replay = lambda: False

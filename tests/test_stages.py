@@ -57,8 +57,8 @@ def _teach(run: SeedRun, config: SimulateConfig, at_pear=None) -> list[dict]:
             at_pear(run)
         correction = teacher.correct(run.env, agent_action, run.step - 1, run.taught)
         outcome = run.finish_step(correction)
-        steps.append({"step": run.step, "stage": stage, "agent": agent_action, "correction": correction, **outcome})
-        if outcome["episode_end"] is not None:
+        steps.append({**outcome._asdict(), "step": run.step, "stage": stage, "agent": agent_action, "correction": correction})
+        if outcome.episode_end is not None:
             teacher.reset()
     return steps
 

@@ -214,7 +214,7 @@ def test_with_a_token_the_teacher_websocket_needs_it(tmp_path):
         with pytest.raises(InvalidStatus) as refused:
             with connect(f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=x", open_timeout=10):
                 pass
-        assert refused.value.response.status_code == 403
+        assert refused.value.response.status_code == 401 and b"token" in refused.value.response.body
         with connect(f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=x&token={TOKEN}", open_timeout=10) as ws:
             assert _recv(ws, "hello")["session"] == server.session.id
         assert server.session.step <= 1

@@ -16,12 +16,11 @@ from studio import cli
 from studio.config import ModelConfig, SimulateConfig, serve_config
 from studio.envs import make_env
 from studio.errors import StudioError
-from studio.learners.world_model_io import NOT_WORLD_MODEL, load_world_model, world_model_names
-from studio.model import Network
+from studio.learners.world_model_io import NOT_WORLD_MODEL, load_world_model
+from studio.model import Network, files
+from studio.model.files import NETWORK_FORMAT, save_network, world_model_names
 from studio.pretrain import PretrainConfig, held_out_quality, pretrain
-from studio.runtime import checkpoint
 from studio.runtime.seed_run import SeedRun
-from studio.simulate import NETWORK_FORMAT, save_network
 
 EPISODE = 30
 # the paper's network (its decoder outputs the frame: an untrained one is far off, so a tiny budget shows)
@@ -103,8 +102,7 @@ def test_a_simulate_runs_network_gives_its_world_model_but_not_its_policy(tmp_pa
     trained = _fresh(seed=7)
     path = tmp_path / "run" / "networks" / "seed-7.pt"
     config = SimulateConfig(steps=10, seeds=(7,), model=MODEL).to_dict()
-    save_network(path, {"state_dict": trained.state_dict(), "action_dim": 1}, {"config": config},
-                 {"seed": 7, "curve": [{"returns": [0.0]}]})
+    save_network(path, {"state_dict": trained.state_dict(), "action_dim": 1}, config, seed=7, last_returns=[0.0])
     init = load_world_model(path)
     assert init.kind == "simulate-network" and torch.load(path, weights_only=True)["format"] == NETWORK_FORMAT
     network = _fresh(seed=0)
@@ -128,8 +126,8 @@ def test_a_session_starts_from_another_sessions_checkpoint_and_says_so(tmp_path)
     finally:
         first.close()
     assert json.loads((first.folder / "session.json").read_text())["world_model_init"] is None
-    generation = checkpoint.latest(first.folder / "checkpoints")
-    saved = checkpoint.load(generation)["network"]
+    generation = files.latest(first.folder / "checkpoints")
+    saved = files.load(generation)["network"]
     by_session, by_generation = load_world_model(first.folder), load_world_model(generation)
     assert by_session.record() == by_generation.record()
     assert by_session.kind == "session-checkpoint" and by_session.env == "mountaincar"

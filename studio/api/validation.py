@@ -14,6 +14,7 @@ from typing import Collection, NamedTuple
 
 import numpy as np
 
+from studio.methods import method as method_of
 from studio.api.protocol import CLIENT_ID, MAX_BROWSER_MESSAGE, MAX_TEACHER_MESSAGE
 
 TEACHER_KINDS = ("feedback", "action", "none")
@@ -90,7 +91,7 @@ def teacher_answer(text: str, *, method: str, action_dim: int) -> TeacherAnswer:
     step = message.get("step")
     if not isinstance(step, int) or isinstance(step, bool):
         raise BadMessage("step must be an integer (the step being answered)")
-    wanted = "feedback" if method == "dcoach" else "action"
+    wanted = method_of(method).answer
     if kind not in (wanted, "none"):
         raise BadMessage(f"this session's method is {method}: answer with type {wanted!r} (or 'none')")
     t_client = _client_time(message)

@@ -48,7 +48,8 @@ def run(args) -> int:
 
     from studio.config import PretrainConfig, task_defaults
     from studio.envs import make_env
-    from studio.pretrain import describe, pretrain, save
+    from studio.model.files import save_world_model as save
+    from studio.pretrain import describe, pretrain
 
     defaults = task_defaults(args.env)
     config = PretrainConfig(**flags.values(args, flags.PRETRAIN), model=flags.build(args, PRETRAIN_MODEL, defaults.model),

@@ -31,8 +31,6 @@ flat vector, ``set_state`` writes it back (``studio.teachers.mirror``).
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import gymnasium as gym
 import numpy as np
@@ -81,11 +79,6 @@ def x_from_action(a: float) -> float:
 def action_from_x(x: float) -> float:
     """Px across the belt -> action units (clipped to [-1, 1])."""
     return float(np.clip(2.0 * (x - X_MIN) / (X_MAX - X_MIN) - 1.0, -1.0, 1.0))
-
-
-def steps_to_line(y: float) -> int:
-    """Steps until an object at row ``y`` crosses the working line (1: in the next step)."""
-    return max(1, math.ceil((WORK_LINE - y) / BELT_SPEED))
 
 
 class Conveyor(gym.Env):

@@ -1,13 +1,12 @@
 """The Learner interface every learning rule implements (D-COACH, HG-DAgger, DAgger).
 
-Each control step the loop asks the learner which action to execute (``executed_action``: the
-agent's, or the teacher's where the rule lets the teacher drive), then hands it the step
-(``update``). A public method does the bookkeeping and calls the rule's ``_update()``
+Each control step the loop decides the executed action itself (``studio.runtime.step``: who drives
+is the method's, ``studio.methods``), then hands the learner the step (``update``). A public method does the bookkeeping and calls the rule's ``_update()``
 (template method); ``end_episode()`` is where rules that train in bursts do so.
 
 In the key press -> learner update flow the learner is the end: what a key or an answer means
-(h or an action) is decided before it (``studio.runtime.keys``); the rule decides what it does
-with it (``executed_action``: HG-DAgger executes the teacher's action) and learns from it.
+(h or an action) is decided before it (``studio.runtime.keys``), and so is who drives the env
+(``studio.runtime.step``); the rule learns from it.
 """
 
 from __future__ import annotations
@@ -22,20 +21,30 @@ from studio.buffers import FeedbackBatch, FeedbackBuffer
 from studio.model import Network
 
 
+class Correction(NamedTuple):
+    """A teacher's answer for one step, as the learning rule reads it (``studio.runtime.keys.interpret``
+    makes it from a key; the simulated teacher answers with it): h (A,) in {-1, 0, 1} and/or an
+    action (A,) in [-1, 1]."""
+
+    h: np.ndarray
+    action: np.ndarray | None = None
+    erred: bool = False  # the simulated teacher made a mistake in this answer
+
+
 class PolicyStep(NamedTuple):
     """What a learner sees of one control step.
 
     frames (T+1, 64, 64) uint8, actions (T, A), valid (T,): the raw history, current frame last.
-    agent_action (A,): the policy's action in [-1, 1]. feedback (A,): D-COACH's h in {-1, 0, 1}
+    agent_action (A,): the policy's action in [-1, 1]. h (A,): the relative correction in {-1, 0, 1}
     (zeros when none). teacher_action (A,) or None: the teacher's action in [-1, 1] where it gave
-    one (HG-DAgger's intervention, DAgger's label). step: total steps so far.
+    one (HG-DAgger's intervention, DAgger's label). step: the step it is (from 1).
     """
 
     frames: np.ndarray
     actions: np.ndarray
     valid: np.ndarray
     agent_action: np.ndarray
-    feedback: np.ndarray
+    h: np.ndarray
     step: int
     teacher_action: np.ndarray | None = None
 
@@ -49,12 +58,12 @@ def _nothing() -> None:
 
 
 def is_correction(h: np.ndarray, teacher_action: np.ndarray | None) -> bool:
-    """Whether a step's feedback corrects: a teacher action, or an h that is not all zeros."""
+    """Whether a step's answer corrects: a teacher action, or an h that is not all zeros (the one test)."""
     return teacher_action is not None or bool(np.any(h != 0))
 
 
 def has_feedback(step: PolicyStep) -> bool:
-    return is_correction(step.feedback, step.teacher_action)
+    return is_correction(step.h, step.teacher_action)
 
 
 class Learner:
@@ -130,10 +139,6 @@ class Learner:
         for buffer in self.stage_buffers:
             buffer.features_at[:] = -1
         self.optimizer = self._make_optimizer(self.network.policy_parameters(self.trained_heads))
-
-    def executed_action(self, agent_action: np.ndarray, teacher_action: np.ndarray | None, step: int) -> np.ndarray:
-        """The action the env receives: the teacher's where it intervenes, else the agent's."""
-        return agent_action if teacher_action is None else np.asarray(teacher_action, dtype=np.float32)
 
     def update(self, step: PolicyStep) -> None:
         if has_feedback(step):

@@ -99,7 +99,7 @@ class DCoach(Learner):
         if not _in_history(step, self.last_correction):
             self.scale[:] = 1.0
             self.signs[:] = 0.0
-        h = np.sign(step.feedback).astype(np.float32)
+        h = np.sign(step.h).astype(np.float32)
         given = h != 0
         reversed_, repeated = given & (self.signs == -h), given & (self.signs == h)
         self.scale[reversed_] = np.maximum(self.scale[reversed_] * 0.5, ADAPTIVE_FLOOR)
@@ -107,10 +107,6 @@ class DCoach(Learner):
         self.signs[given] = h[given]
         self.last_correction = step.step
         return self.config.error_magnitude * self.scale
-
-    def executed_action(self, agent_action: np.ndarray, teacher_action: np.ndarray | None, step: int) -> np.ndarray:
-        """Always the agent's: D-COACH's teacher corrects, it never drives (an action handed over is a label)."""
-        return agent_action
 
     @staticmethod
     def label(step: PolicyStep, feedback: np.ndarray, e: float | np.ndarray, exact: np.ndarray | None) -> np.ndarray:
@@ -120,9 +116,9 @@ class DCoach(Learner):
         return target if exact is None else np.where(feedback != 0, exact, target).astype(np.float32)
 
     def _update(self, step: PolicyStep) -> None:
-        if np.any(step.feedback != 0):
+        if np.any(step.h != 0):
             e = self.error_magnitude(step)
-            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.feedback, e, step.teacher_action))
+            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action))
                     for s in self.credited(step)]
             self.recent.clear()  # labelled now
             self._fit(np.array(rows))  # the correction itself is never dropped

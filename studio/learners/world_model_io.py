@@ -5,6 +5,8 @@
     OUT/networks/seed-N.pt                        "simulate-network"  a simulate run's network ("studio-network-1")
     FILE.pt written by `studio pretrain`          "pretrained"        a world model alone ("studio-world-model-1")
 
+(the files themselves are read and checked by ``studio.model.files``)
+
 Only the world model is taken: every parameter that ``Network.world_model_parameters`` trains
 (encoder, FC1/FC2, LSTM, FC3, decoder), none of the policy head's. The policy keeps the run's own
 seeded initialisation and the world model's Adam optimiser starts fresh. Before anything starts,
@@ -26,25 +28,15 @@ import torch
 
 from studio.config import ModelConfig
 from studio.errors import StudioError
-from studio.model import Network
+from studio.model import Network, files
+from studio.model.files import NETWORK_FORMAT, WORLD_MODEL_FORMAT, world_model_names
+from studio.sessions.catalog import read_metadata
+from studio.sessions.folder import CHECKPOINTS, SESSION_JSON
 
-WORLD_MODEL_FORMAT = "studio-world-model-1"  # the file `studio pretrain` writes
 # ModelConfig fields that leave the world model's parameters and what they compute alone: the
 # policy head's width, how the actor carries its memory, and the arithmetic of the training passes
 NOT_WORLD_MODEL = ("policy_units", "actor_memory", "precision")
 KINDS = ("session-checkpoint", "simulate-network", "pretrained")
-
-
-def world_model_names(network: Network) -> list[str]:
-    """The names of the parameters that the world-model loss trains, in ``state_dict`` order."""
-    trained = {id(p) for p in network.world_model_parameters()}
-    return [name for name, p in network.named_parameters() if id(p) in trained]
-
-
-def world_model_state(network: Network) -> dict[str, torch.Tensor]:
-    """Copies of the world-model parameters (what a `studio pretrain` file holds)."""
-    names = set(world_model_names(network))
-    return {name: p.detach().clone() for name, p in network.named_parameters() if name in names}
 
 
 def architecture(model) -> dict:
@@ -122,11 +114,6 @@ class WorldModelInit:
                 params[name].copy_(self.state_dict[name])
 
 
-def _first_line(exc: Exception) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0][:160]}" if text else type(exc).__name__
-
-
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as f:
@@ -152,36 +139,19 @@ def load_world_model(source: str | Path) -> WorldModelInit:
         raise StudioError(f"--world-model {path}: no such file or folder")
     if path.is_dir() or path.name == "state.pkl":
         return _from_checkpoint(path)
-    try:
-        saved = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a truncated or foreign file
-        raise StudioError(f"--world-model {path} cannot be read ({_first_line(exc)}): not a torch file, or a truncated one") from None
-    from studio.simulate import NETWORK_FORMAT
-
     kinds = {WORLD_MODEL_FORMAT: "pretrained", NETWORK_FORMAT: "simulate-network"}
-    tag = saved.get("format") if isinstance(saved, dict) else None
-    if tag not in kinds:
-        raise StudioError(f"--world-model {path} is neither a `studio pretrain` file ({WORLD_MODEL_FORMAT}) nor a simulate "
-                          f"run's network ({NETWORK_FORMAT}, OUT/networks/seed-N.pt)")
-    try:
-        state_dict, action_dim, env = saved["state_dict"], int(saved["action_dim"]), saved["env"]
-        model, unknown = _model_fields(saved["model"], path)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise StudioError(f"--world-model {path} is incomplete ({type(exc).__name__}: {exc})") from None
-    if not isinstance(state_dict, dict) or not all(isinstance(v, torch.Tensor) for v in state_dict.values()):
-        raise StudioError(f"--world-model {path}: its weights are corrupt")
-    return WorldModelInit(path, _sha256(path), kinds[tag], env, model, action_dim, state_dict, unknown)
+    saved = files.read_file(path, tuple(kinds), name=f"--world-model {path}")
+    model, unknown = _model_fields(saved["model"], path)
+    return WorldModelInit(path, _sha256(path), kinds[saved["format"]], saved["env"], model, saved["action_dim"],
+                          saved["state_dict"], unknown)
 
 
 def _from_checkpoint(path: Path) -> WorldModelInit:
     """A session folder (its newest complete checkpoint), a checkpoint folder, or its state.pkl."""
-    from studio.runtime import checkpoint
-    from studio.runtime.learner_thread import CHECKPOINT_VERSION
-
     if path.name == "state.pkl":
         path = path.parent
-    if (path / "checkpoints").is_dir() or (path / "session.json").is_file():
-        session, folder = path, checkpoint.latest(path / "checkpoints")
+    if (path / CHECKPOINTS).is_dir() or (path / SESSION_JSON).is_file():
+        session, folder = path, files.latest(path / CHECKPOINTS)
         if folder is None:
             raise StudioError(f"--world-model {path}: the session has no complete checkpoint (one is written after each "
                               "training episode)")
@@ -198,18 +168,9 @@ def _from_checkpoint(path: Path) -> WorldModelInit:
         raise StudioError(f"--world-model {path} is neither a session folder, a checkpoint folder (checkpoints/gen-N), "
                           "a simulate network (.pt) nor a `studio pretrain` file")
     file = folder / "state.pkl"
-    try:
-        state = checkpoint.load(folder)  # unpickles: the session folders this studio wrote
-        network = state["network"]
-        version = state.get("version")
-    except Exception as exc:  # a truncated or foreign file
-        raise StudioError(f"--world-model {folder} cannot be read ({_first_line(exc)}): a truncated or foreign checkpoint") from None
-    if version != CHECKPOINT_VERSION or not isinstance(network, Network):
-        raise StudioError(f"--world-model {folder} is not a studio learner checkpoint (version {CHECKPOINT_VERSION})")
+    network = files.read_checkpoint(folder, name=f"--world-model {folder}")["network"]  # unpickles: our own folders
     env = None
-    if (session / "session.json").is_file():
-        from studio.sessions.catalog import read_metadata
-
+    if (session / SESSION_JSON).is_file():
         metadata = read_metadata(session)
         env = metadata.get("env") or (metadata.get("config") or {}).get("env")
     model, unknown = _model_fields(network.config, path)

@@ -22,7 +22,8 @@ import dataclasses
 
 import numpy as np
 
-from studio.teachers.simulated import Correction
+from studio.methods import method as method_of
+from studio.learners.base import Correction
 
 KEYS_PER_DIMENSION = (("ArrowLeft", "ArrowRight"), ("ArrowDown", "ArrowUp"), ("KeyS", "KeyW"))
 KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u2193", "ArrowUp": "\u2191",
@@ -72,7 +73,7 @@ class Control:
 
 def reads_action(method: str) -> bool:
     """Whether ``method`` takes the teacher's action (HG-DAgger, DAgger); D-COACH takes h."""
-    return method != "dcoach"
+    return method_of(method).reads_action
 
 
 def controls(env: str, action_dim: int) -> list[Control]:
@@ -96,13 +97,8 @@ def controls(env: str, action_dim: int) -> list[Control]:
 def help_text(method: str, env: str, action_dim: int) -> str:
     """What the keys do, for a newcomer (Markdown)."""
     keys = ", ".join(f"**{KEY_SYMBOLS.get(c.key, c.key)}** {c.plain_label}" for c in controls(env, action_dim))
-    if method == "hg_dagger":
-        return ("**HG-DAgger: take over and drive.** While you hold a key (or a button), your command is "
-                f"executed instead of the agent's, and the agent learns to imitate it after each episode. Keys: {keys}. "
-                "Let go to hand control back.")
-    return ("**D-COACH: push the action this way.** While you hold a key (or a button), the agent's action "
-            f"is nudged in that direction on every step, and it learns from it at once. Keys: {keys}. "
-            "Say *which way*, not how much; let go when it behaves.")
+    rule = method_of(method)
+    return rule.help.format(title=rule.title, keys=keys)
 
 
 class Controls:

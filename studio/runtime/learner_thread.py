@@ -37,9 +37,11 @@ import torch
 from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.learners.base import has_feedback
+from studio.runtime.step import Driver
 from studio.learners.schedule import OTHER, POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Network
-from studio.runtime import checkpoint
+from studio.model import files as checkpoint
+from studio.model.files import CHECKPOINT_VERSION
 from studio.threads import learner_torch_threads, lower_thread_priority
 
 # The learner runs at the same priority as the programs beside it: at nice 10 any other busy program
@@ -85,12 +87,9 @@ class StageSwitch(NamedTuple):
 
 class Checkpoint(NamedTuple):
     """Write the learner's whole state (network, optimisers, buffers, counters) under ``path``
-    (a ``studio.runtime.checkpoint`` folder of generations)."""
+    (a ``studio.model.files`` checkpoint: a folder of generations)."""
 
     path: Path
-
-
-CHECKPOINT_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
@@ -114,12 +113,14 @@ class LearnerThread:
         self.learner = make_learner(method, network=self.network, dcoach=dcoach, imitation=imitation,
                                     history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]),
                                     feature_refresh=world_model.feature_refresh)
+        self.method = method
+        self.driver = Driver.of(method, self.learner)  # who drives: the control loop's, never the rule itself
         self.split = TimeSplit(world_model.policy_share, wm_floor=world_model.wm_floor)
         self.learner.may_replay = self._may_replay
         self.learner.on_correction_fitted = self._correction_fitted
         self.on_publish = on_publish  # called with (version, handled step, wall time) after each publish
-        self.sent_step = 0  # the last control-loop step sent (the control loop writes it)
-        # steps with feedback sent (the control loop counts them) and handled (this thread): while
+        self.sent_step = 0  # the last control-loop step sent to learn from (``send`` moves it)
+        # steps with feedback sent (``send`` counts them) and handled (this thread): while
         # one waits, a world-model iteration stops between its passes to learn it
         self.corrections_sent = 0
         self.corrections_handled = 0
@@ -157,6 +158,18 @@ class LearnerThread:
     def start(self) -> None:
         self._thread.start()
         self._writer.start()
+
+    def send(self, message) -> None:
+        """Hand the thread a message (a step, an episode's start or end, a stage switch, a checkpoint):
+        the control loop's one way in. A step to learn from moves ``sent_step``, and a correction is
+        counted before it is queued, so the thread never sees fewer corrections sent than handled."""
+        if isinstance(message, StepMessage) and message.policy_step is not None:
+            if has_feedback(message.policy_step):
+                self.corrections_sent += 1
+            self.inbox.put(message)
+            self.sent_step = message.policy_step.step
+            return
+        self.inbox.put(message)
 
     def stop(self) -> None:
         """Stop after handling what the control loop sent (a final checkpoint included, on disk)."""
@@ -208,6 +221,7 @@ class LearnerThread:
         if not isinstance(state, dict) or state.get("version") != CHECKPOINT_VERSION:
             raise CheckpointError(f"{path} is not a studio learner checkpoint (version {CHECKPOINT_VERSION})")
         self.network, self.trainer, self.learner = state["network"], state["trainer"], state["learner"]
+        self.driver = Driver.of(self.method, self.learner)
         self.loss_curve = state["loss_curve"]
         self.handled_step = self.sent_step = state["handled_step"]
         self.learner.may_replay = self._may_replay
@@ -362,9 +376,8 @@ class LearnerThread:
         step = message.policy_step
         if step is not None:
             self.handled_step = step.step
-        if step is not None and (step.teacher_action is not None or np.any(step.feedback != 0)):
-            self.received.append((step.step, step.feedback.copy(), step.teacher_action))
         if step is not None and has_feedback(step):
+            self.received.append((step.step, step.h.copy(), step.teacher_action))
             self.corrections_handled += 1
         if message.policy_step is not None and self.error is None:
             updates = self.learner.updates

@@ -205,30 +205,30 @@ class LockstepSession:
         frames_before = self.env.last_frame
         outcome = run.finish_step(correction)
         t_frame = time.time()
-        gave = outcome["gave"]
+        correction, gave = outcome.correction, outcome.gave  # as the rule read it (masked to the stage's dims)
         if gave:
             self.learner.received.append((step, correction.h.copy(), correction.action))
-        episode = run.episode if outcome["episode_end"] is None else run.episode - 1
+        episode = run.episode if outcome.episode_end is None else run.episode - 1
         self.log.step(step=step, episode=episode, t=episode_step, wall=t_wall, evaluating=False, obs=obs, predicted=None,
-                      agent_action=agent_action, executed=outcome["executed"], correction=correction, feedback=feedback,
-                      gave=gave, reward=outcome["reward"], state=state,
+                      agent_action=agent_action, executed=outcome.executed, correction=correction, feedback=feedback,
+                      gave=gave, reward=outcome.reward, state=state,
                       stage=run.curriculum.stages[stage].name if run.curriculum else None, t_take=t_take, t_frame=t_frame)
-        if outcome["episode_end"] is None:  # the page's sign reads the state after the step (an episode's
+        if outcome.episode_end is None:  # the page's sign reads the state after the step (an episode's
             self.milestones.step(run.state, gave, episode, step)  # last one: run.state is the next one's start)
         if run.stage != stage:  # the stage's last step: the next one has begun
             self.log.stage_begun(self._stage_record(), index=run.stage, step=step)
-        if outcome["episode_end"] is not None:
-            terminal = outcome["terminal"]
+        if outcome.episode_end is not None:
+            terminal = outcome.terminal
             self.log.terminal(run.episode - 1, terminal["obs"], terminated=terminal["terminated"],
                               truncated=terminal["truncated"])
-            end = outcome["episode_end"]
+            end = outcome.episode_end
             previous_end = self.episodes[-1].end_step if self.episodes else 0
             summary = EpisodeSummary(run.episode - 1, False, end["return"], step - previous_end, end["feedback_steps"], step)
             self.episodes.append(summary)
             self.log.episode_end(summary, time.time() - self._episode_started)
             self._episode_started = time.time()
-        if outcome["evaluated"] is not None:
-            self._evaluation(outcome["evaluated"])
+        if outcome.evaluated is not None:
+            self._evaluation(outcome.evaluated)
         self.view = self._view(frames_before, feedback if gave else None)
         self.view_changed.set()
 

@@ -31,10 +31,6 @@ class Milestone(NamedTuple):
     step: int
 
 
-def has_rule(env: str) -> bool:
-    return env in ("pendulum", "mountaincar")
-
-
 class MilestoneTracker:
     """Fed every step; ``best`` is the latest milestone on its own, else the latest with help."""
 

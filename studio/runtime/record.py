@@ -25,7 +25,7 @@ from studio.envs import to_uint8
 from studio.runtime.feedback import Feedback
 from studio.runtime.protocol import EpisodeSummary
 from studio.sessions import Recorder
-from studio.teachers import Correction
+from studio.learners.base import Correction
 
 NOT_RECORDED = np.zeros((1, 1), np.uint8)  # the predicted column of a step whose prediction is not kept
 

@@ -22,6 +22,7 @@ import queue
 import threading
 import time
 from collections import deque
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -30,13 +31,14 @@ from studio.buffers import History
 from studio.config import SimulateConfig, WorldModelConfig
 from studio.curves import CONTROL_HZ
 from studio.envs import ImageObservation, make_env
-from studio.envs.stages import Curriculum, curriculum_for, mask_feedback, stage_heads
-from studio.learners import PolicyStep, WorldModelTrainer, make_learner
+from studio.envs.stages import Curriculum, curriculum_for, stage_heads
+from studio.learners import WorldModelTrainer, make_learner
+from studio.learners.base import Correction
 from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
 from studio.learners.world_model_io import WorldModelInit
 from studio.model import Network
 from studio.runtime.evaluation import evaluation_point, make_actor, preview_predictions
-from studio.teachers import Correction
+from studio.runtime.step import Driver, decide
 from studio.threads import keep_freed_memory
 
 CHUNK = 10  # steps between world-model weight hand-overs (0.5 s at 20 Hz)
@@ -163,6 +165,24 @@ class LearnerBudget:
         return whole
 
 
+class FinishedStep(NamedTuple):
+    """What ``SeedRun.finish_step`` did with a step.
+
+    correction: the answer as the rule read it (masked to the stage's taught dims). executed: the
+    action the env got. reward. gave: whether the answer corrects. episode_end: the finished
+    episode's row (step, return, feedback_steps) or None. terminal: its last observation and how it
+    ended, or None. evaluated: the new evaluation point, or None.
+    """
+
+    correction: Correction
+    executed: np.ndarray
+    reward: float
+    gave: bool
+    episode_end: dict | None
+    terminal: dict | None
+    evaluated: dict | None
+
+
 class SeedRun:
     """One seed's training run, a step at a time, for any teacher.
 
@@ -201,6 +221,7 @@ class SeedRun:
         self.learner = make_learner(config.method, network=self.network, dcoach=config.dcoach, imitation=config.imitation,
                                     history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]),
                                     feature_refresh=wm_config.feature_refresh)
+        self.driver = Driver.of(config.method, self.learner)  # who drives (studio.runtime.step)
         self.budget = LearnerBudget(config.costs, wm_config, self.learner, enabled=self.world_model.trainer.enabled)
         # with an actor lag the agent acts on weights ``actor_lag`` steps old, as serve's actor acts on
         # the learner's last published snapshot
@@ -289,20 +310,16 @@ class SeedRun:
         self.agent_action = self._adjust(self.actor.act(self.obs))
         return self.agent_action
 
-    def finish_step(self, correction: Correction) -> dict:
-        """Apply the teacher's answer to the step begun; returns what happened (``executed``,
-        ``reward``, ``gave``, ``episode_end``: the finished episode's row or None, ``terminal``: its
-        last observation and how it ended, ``evaluated``: the new evaluation point or None)."""
+    def finish_step(self, correction: Correction) -> "FinishedStep":
+        """Apply the teacher's answer to the step begun (``studio.runtime.step.decide``, as real time
+        does); returns what happened."""
         step, agent_action = self.step, self.agent_action
-        if self.curriculum is not None:  # the keys of dims this stage does not teach do nothing
-            h, action = mask_feedback(correction.h, correction.action, self.taught, agent_action)
-            correction = correction._replace(h=h, action=action)
-        executed = self.learner.executed_action(agent_action, correction.action, step - 1)
-        frames, actions, valid = self.history.snapshot()
-        self.learner.update(PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action))
+        decided = decide(step=step, agent_action=agent_action, correction=correction, history=self.history,
+                         driver=self.driver, taught=self.taught if self.curriculum is not None else None)
+        correction, executed, gave = decided.correction, decided.executed, decided.corrects
+        self.learner.update(decided.policy_step)
         if self.config.actor_lag:
             self._snapshots.append((step, {k: v.detach().clone() for k, v in self.network.state_dict().items()}))
-        gave = correction.action is not None or bool(np.any(correction.h != 0))
         self.episode_feedback += int(gave)
         self.mistakes += int(gave and correction.erred)
         obs, reward, terminated, truncated, info = self.env.step(executed)
@@ -331,8 +348,7 @@ class SeedRun:
             self.obs = self._start_episode(reset_seed)
         if evaluated is None and (step % self.config.eval_every == 0 or step == self.config.steps):
             evaluated = self._evaluated(step)
-        return {"executed": executed, "reward": float(reward), "gave": gave, "episode_end": episode_end,
-                "terminal": terminal, "evaluated": evaluated}
+        return FinishedStep(correction, executed, float(reward), gave, episode_end, terminal, evaluated)
 
     def _evaluated(self, step: int) -> dict:
         """An evaluation point of the curve, with the teacher's figures since the last one."""

@@ -23,22 +23,22 @@ import torch
 from studio.buffers import History
 from studio.config import ServeConfig
 from studio.envs import make_env
-from studio.envs.stages import Curriculum, curriculum_for, mask_feedback, stage_heads
+from studio.envs.stages import Curriculum, curriculum_for, stage_heads
 from studio.model import Actor, Network
-from studio.runtime import checkpoint
+from studio.model import files as checkpoint
 from studio.runtime.feedback import ANSWER_WINDOW, AnswerRefused, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
 from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage
+from studio.runtime.step import decide
 from studio.runtime.teacher_hub import TeacherHub, step_message
 from studio.teachers.mirror import teacher_context
-from studio.learners import PolicyStep
-from studio.learners.base import is_correction
 from studio.learners.world_model import PredictionQuality
 from studio.runtime.milestones import MilestoneTracker
 from studio.runtime.protocol import EpisodeSummary, View
 from studio.runtime.record import SessionLog, session_metadata
 from studio.sessions import Recorder, new_session_id
-from studio.sessions.catalog import read_columns, read_episode_rows, read_metadata
+from studio.sessions.catalog import read_episode_rows, read_metadata
+from studio.sessions.folder import read_columns
 from studio.threads import realtime_thread_priority
 
 
@@ -179,7 +179,7 @@ class TeachingSession:
         self.stage_start = self.step
         reset = self.config.curriculum.world_model == "reset"
         seed = int(np.random.SeedSequence([self.config.seed, 4, self.stage]).generate_state(1)[0]) if reset else None
-        self.learner.inbox.put(StageSwitch(self.stage, keep, seed))
+        self.learner.send(StageSwitch(self.stage, keep, seed))
         if self.curriculum.stages[self.stage].env_options != options:
             self._remake_env()
         self.log.stage_begun(self._stage_record(self.stage), index=self.stage, step=self.step)
@@ -196,7 +196,7 @@ class TeachingSession:
     def close(self, status: str = "complete") -> None:
         self._stop.set()
         self._thread.join(timeout=10)
-        self.learner.inbox.put(Checkpoint(self.checkpoint_path))  # handled after every step sent before it
+        self.learner.send(Checkpoint(self.checkpoint_path))  # handled after every step sent before it
         self.learner.stop()
         self.recorder.close(status)
         self.env.close()
@@ -235,7 +235,7 @@ class TeachingSession:
         self.episode_started = time.time()
         self._quality = PredictionQuality(reconstructs=self.config.model.arch == "mless")
         if not evaluating:
-            self.learner.inbox.put(EpisodeStart(obs))
+            self.learner.send(EpisodeStart(obs))
         context = teacher_context(self.env) if self.config.allow_scripted_teacher else None
         self.teachers.announce({"type": "episode", "episode": self.episode, "evaluating": evaluating, "context": context})
         self.view = View(self.step, self.episode, 0, evaluating, self.running, self.env.last_frame, obs, None,
@@ -248,9 +248,9 @@ class TeachingSession:
         # the world model's next-frame error on this episode's frames, beside copying the frame: an
         # evaluation episode's frames are held out; a training episode's are new to it as they come
         self.prediction_quality = {**self._quality.losses(), "episode": self.episode, "evaluation": self.evaluating}
-        self.learner.inbox.put(EpisodeEnd(train=not self.evaluating))
+        self.learner.send(EpisodeEnd(train=not self.evaluating))
         if not self.evaluating:
-            self.learner.inbox.put(Checkpoint(self.checkpoint_path))
+            self.learner.send(Checkpoint(self.checkpoint_path))
         self.log.episode_end(summary, time.time() - self.episode_started)
 
     def _continue(self) -> None:
@@ -318,27 +318,17 @@ class TeachingSession:
         t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:
             feedback = None  # the policy acts alone
-        correction = interpret(feedback, method=self.config.method, action_dim=self.action_dim)
-        if taught is not None:  # the keys of dims this stage does not teach do nothing
-            h, action = mask_feedback(correction.h, correction.action, taught, agent_action)
-            correction = correction._replace(h=h, action=action)
-        h, teacher_action = correction.h, correction.action
-        executed = self.learner.learner.executed_action(agent_action, teacher_action, self.step)
-        frames, actions, valid = self.history.snapshot()
+        decided = decide(step=self.step, agent_action=agent_action, history=self.history, driver=self.learner.driver,
+                         correction=interpret(feedback, method=self.config.method, action_dim=self.action_dim), taught=taught)
+        correction, executed, gave = decided.correction, decided.executed, decided.corrects
         predicted = self.actor.commit(executed, predict=True)
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
         t_applied = time.time()
         if predicted is not None:
             self._quality.add(obs, predicted, next_obs)
         self.history.push(executed, next_obs)
-        gave = is_correction(h, teacher_action)
-        policy_step = None
         if not self.evaluating:
-            policy_step = PolicyStep(frames, actions, valid, agent_action, h, self.step, teacher_action)
-            if gave:
-                self.learner.corrections_sent += 1  # before the put: the learner never sees fewer sent than handled
-            self.learner.inbox.put(StepMessage(policy_step, executed, next_obs))
-            self.learner.sent_step = self.step
+            self.learner.send(StepMessage(decided.policy_step, executed, next_obs))
             self._taught += 1.0 / self.config.hz
         self.log.step(step=self.step, episode=self.episode, t=self.episode_step, wall=t_wall, evaluating=self.evaluating,
                       obs=obs, predicted=predicted, agent_action=agent_action, executed=executed, correction=correction,

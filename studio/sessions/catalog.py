@@ -2,7 +2,8 @@
 
 Everything a caller names (a session id, a file inside a session) is validated before it touches
 the file system: an id is one folder name of safe characters, a file name is a relative path of
-safe parts with no ``..``, and the resolved path must stay inside the session's folder.
+safe parts with no ``..``, and the resolved path must stay inside the session's folder. The folder's
+layout, its step columns and their count are ``studio.sessions.folder``'s.
 """
 
 from __future__ import annotations
@@ -11,12 +12,10 @@ import json
 import os
 import re
 import socket
-import zipfile
 from pathlib import Path
 
-import numpy as np
-
 from studio.errors import StudioError
+from studio.sessions.folder import EPISODES, EVENTS, SESSION_JSON, count_steps, process_start_time
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
 FILE_PART = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
@@ -36,14 +35,14 @@ def check_session_id(session_id: str) -> str:
 def session_folder(root: Path | str, session_id: str) -> Path:
     """The folder of an existing session (SessionNotFound if there is none)."""
     folder = Path(root) / check_session_id(session_id)
-    if not (folder / "session.json").is_file():
+    if not (folder / SESSION_JSON).is_file():
         raise SessionNotFound(f"no session {session_id!r} in {root}")
     return folder
 
 
 def read_metadata(folder: Path) -> dict:
     """session.json of a session folder; a clear StudioError when it is missing or corrupt."""
-    path = Path(folder) / "session.json"
+    path = Path(folder) / SESSION_JSON
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError:
@@ -58,8 +57,6 @@ def read_metadata(folder: Path) -> dict:
 def effective_status(metadata: dict) -> str:
     """The recorded status, except that a "running" session whose process has died (on this host)
     is "crashed": nothing closed it, so readers must take it as it is."""
-    from studio.sessions.recorder import process_start_time
-
     status = metadata.get("status")
     if status != "running":
         return str(status)
@@ -78,11 +75,6 @@ def effective_status(metadata: dict) -> str:
     return "running"
 
 
-def count_steps(folder: Path) -> int:
-    """Steps on disk (closed chunks), from each chunk's step column; a damaged chunk counts 0."""
-    return len(read_columns(folder, ("step",))["step"])
-
-
 def list_sessions(root: Path | str) -> list[dict]:
     """One summary per session folder under ``root``, oldest first; an unreadable session.json gives
     a row with status 'unreadable' and the reason, never an exception."""
@@ -91,7 +83,7 @@ def list_sessions(root: Path | str) -> list[dict]:
         return []
     rows = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir() and SESSION_ID.match(p.name)):
-        if not (folder / "session.json").exists():
+        if not (folder / SESSION_JSON).exists():
             continue
         try:
             metadata = read_metadata(folder)
@@ -107,27 +99,11 @@ def list_sessions(root: Path | str) -> list[dict]:
     return rows
 
 
-def read_columns(folder: Path, columns: tuple[str, ...]) -> dict[str, np.ndarray]:
-    """Only ``columns`` of every readable steps chunk, concatenated (cheap: no images)."""
-    parts: dict[str, list] = {c: [] for c in columns}
-    for chunk in sorted((Path(folder) / "steps").glob("*.npz")):
-        if ".tmp" in chunk.name:
-            continue
-        try:
-            with np.load(chunk) as data:
-                values = {c: data[c] for c in columns}
-        except (OSError, KeyError, ValueError, zipfile.BadZipFile, EOFError):
-            continue
-        for c in columns:
-            parts[c].append(values[c])
-    return {c: np.concatenate(v) if v else np.zeros(0) for c, v in parts.items()}
-
-
 def read_episode_rows(folder: Path) -> list[dict]:
     """episodes.csv with numbers parsed; a row cut short by a crash (or malformed) is skipped."""
     import csv
 
-    path = Path(folder) / "episodes.csv"
+    path = Path(folder) / EPISODES
     if not path.exists():
         return []
     rows = []
@@ -145,7 +121,7 @@ def read_episode_rows(folder: Path) -> list[dict]:
 
 def read_events(folder: Path) -> list[dict]:
     """events.jsonl as a list; a line cut short by a crash (or otherwise not JSON) is skipped."""
-    path = Path(folder) / "events.jsonl"
+    path = Path(folder) / EVENTS
     if not path.exists():
         return []
     events = []

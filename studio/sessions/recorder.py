@@ -1,18 +1,7 @@
 """The recorder: owns one session folder and writes it while the session runs, from its own thread.
 
-    sessions/<id>/
-      session.json    metadata and config (world_model_init: the world model it started from, or
-                      null; with stages, stages: each begun stage with its start_step); status
-                      running -> complete (atomic rewrite)
-      steps/NNNNNN.npz  the steps of about one second each (obs, actions, feedback, reward,
-                      true state, predicted frame, times; with stages, the stage's name), written
-                      to a temporary name and renamed
-      episodes.csv    one row per episode, appended and flushed
-      events.jsonl    key/button/client events with latency timestamps, appended and flushed
-      terminal/NNNNNN.npz  each finished episode's last observation (after its last action) and
-                      whether it terminated or was cut off (exports need both)
-
-Everything is append-only, so a crash loses at most the last second of steps.
+The folder's files are listed in ``studio.sessions.folder``. Everything is append-only, so a crash
+loses at most the last second of steps.
 """
 
 from __future__ import annotations
@@ -23,7 +12,6 @@ import json
 import os
 import queue
 import secrets
-import socket
 import subprocess
 import threading
 import time
@@ -32,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from studio.errors import StudioError
+from studio.sessions.folder import EPISODES, EVENTS, SESSION_JSON, STEPS, TERMINAL, count_steps, process_identity, step_chunks
 from studio.threads import lower_thread_priority
 
 FLUSH_SECONDS = 1.0
@@ -50,21 +40,6 @@ def _git_sha() -> str | None:
                              cwd=Path(__file__).resolve().parent)
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def process_identity() -> dict:
-    """Who writes the folder: host, pid and the process's start time (so that a reader can tell
-    a live session from one whose process died, even if the pid has been reused)."""
-    return {"host": socket.gethostname(), "pid": os.getpid(), "pid_started": process_start_time(os.getpid())}
-
-
-def process_start_time(pid: int) -> int | None:
-    """The process's start time in clock ticks since boot (Linux /proc), or None where unknown."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return int(fields[19])  # field 22 of stat; the first two (pid, comm) are before the ')'
-    except (OSError, IndexError, ValueError):
         return None
 
 
@@ -109,31 +84,28 @@ class Recorder:
         self.steps_written = 0
         self._chunk = 0
         if resume:
-            chunks = [p for p in (self.folder / "steps").glob("*.npz") if ".tmp" not in p.name]
-            self._chunk = max((int(p.stem) for p in chunks if p.stem.isdigit()), default=0)
+            self._chunk = max((int(p.stem) for p in step_chunks(self.folder) if p.stem.isdigit()), default=0)
             resumed = list(metadata.get("resumed", [])) + [{"at": time.time(), "previous_status": metadata.get("status")}]
             self.metadata = dict(metadata, status="running", resumed=resumed, **process_identity())
             self.metadata.pop("ended", None)
-            from studio.sessions.catalog import count_steps
-
             self.steps_written = count_steps(self.folder)
-            for name in ("episodes.csv", "events.jsonl"):
+            for name in (EPISODES, EVENTS):
                 _drop_partial_line(self.folder / name)  # a crash may have cut the last line short
         else:
-            (self.folder / "steps").mkdir(parents=True, exist_ok=False)
+            (self.folder / STEPS).mkdir(parents=True, exist_ok=False)
             self.metadata = dict(metadata, started=time.time(), status="running", git_sha=_git_sha(), **process_identity())
-        write_json_atomic(self.folder / "session.json", self.metadata)
+        write_json_atomic(self.folder / SESSION_JSON, self.metadata)
         self._queue: queue.Queue = queue.Queue()
         self._rows: list[dict] = []
         self.error: str | None = None
-        episodes = self.folder / "episodes.csv"
+        episodes = self.folder / EPISODES
         fresh = not (resume and episodes.exists() and episodes.stat().st_size > 0)
         self._episodes = open(episodes, "w" if fresh else "a", newline="")
         self._episode_writer = csv.DictWriter(self._episodes, fieldnames=EPISODE_FIELDS)
         if fresh:
             self._episode_writer.writeheader()
         self._episodes.flush()
-        self._events = open(self.folder / "events.jsonl", "a")
+        self._events = open(self.folder / EVENTS, "a")
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
 
@@ -181,13 +153,13 @@ class Recorder:
                     self._write_terminal(*payload)
                 elif kind == "metadata":
                     self.metadata.update(payload)
-                    write_json_atomic(self.folder / "session.json", self.metadata)
+                    write_json_atomic(self.folder / SESSION_JSON, self.metadata)
                 elif kind == "close":
                     self._flush_steps()
                     self._episodes.close()
                     self._events.close()
                     self.metadata.update(status=payload, ended=time.time(), steps=self.steps_written)
-                    write_json_atomic(self.folder / "session.json", self.metadata)
+                    write_json_atomic(self.folder / SESSION_JSON, self.metadata)
                     return
                 if time.monotonic() - last_flush >= FLUSH_SECONDS:
                     self._flush_steps()
@@ -196,7 +168,7 @@ class Recorder:
                 self.error = f"recording failed: {type(exc).__name__}: {exc}"
 
     def _write_terminal(self, episode: int, obs: np.ndarray, terminated: bool, truncated: bool) -> None:
-        folder = self.folder / "terminal"
+        folder = self.folder / TERMINAL
         folder.mkdir(exist_ok=True)
         path = folder / f"{episode:06d}.npz"
         tmp = path.with_name(path.stem + ".tmp.npz")
@@ -209,7 +181,7 @@ class Recorder:
         rows, self._rows = self._rows, []
         arrays = {key: np.stack([np.asarray(row[key]) for row in rows]) for key in rows[0]}
         self._chunk += 1
-        path = self.folder / "steps" / f"{self._chunk:06d}.npz"
+        path = self.folder / STEPS / f"{self._chunk:06d}.npz"
         tmp = path.with_name(path.stem + ".tmp.npz")
         np.savez_compressed(tmp, **arrays)
         os.replace(tmp, path)
@@ -218,15 +190,12 @@ class Recorder:
 
 def read_steps(folder: Path) -> dict[str, np.ndarray]:
     """All recorded steps of a session folder, concatenated (closed chunks only)."""
-    chunks = sorted(p for p in (Path(folder) / "steps").glob("*.npz") if ".tmp" not in p.name)
     loaded = []
-    for chunk in chunks:
+    for chunk in step_chunks(folder):
         try:
             with np.load(chunk) as data:
                 loaded.append(dict(data))
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-            from studio.errors import StudioError
-
             raise StudioError(f"{chunk} cannot be read ({type(exc).__name__}: {exc}); the session's other files are intact") from None
     if not loaded:
         return {}

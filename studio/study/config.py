@@ -29,7 +29,8 @@ import math
 import re
 from pathlib import Path
 
-from studio.config import ARCHS, METHODS, PRECISIONS, WorldModelConfig
+from studio.config import ARCHS, PRECISIONS, WorldModelConfig
+from studio.methods import PERSON_METHODS
 from studio.errors import StudioError
 
 STUDY_VERSION = 2
@@ -231,7 +232,7 @@ def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettin
         raise StudioError(f"--seed must be >= 0, got {plan.seed}")
     conditions = plan.methods
     if not conditions:
-        raise StudioError(f"--conditions must name at least one method ({', '.join(METHODS[:2])}), got {plan.conditions!r}")
+        raise StudioError(f"--conditions must name at least one method ({', '.join(PERSON_METHODS)}), got {plan.conditions!r}")
     settings = dataclasses.replace(settings or current_settings(), arch=plan.arch, hz=float(plan.hz))
     width = 2 if plan.participants < 100 else 3
     ids = [f"P{i:0{width}d}" for i in range(1, plan.participants + 1)]
@@ -270,9 +271,9 @@ def validate(data, *, source: str) -> Study:
     if data["env"] not in TASKS:
         fail(f"env must be one of {', '.join(TASKS)}, got {data['env']!r}")
     conditions = data["conditions"]
-    if not isinstance(conditions, list) or not conditions or any(c not in METHODS[:2] for c in conditions) \
+    if not isinstance(conditions, list) or not conditions or any(c not in PERSON_METHODS for c in conditions) \
             or len(set(conditions)) != len(conditions):
-        fail(f"conditions must be distinct methods a person can teach with ({', '.join(METHODS[:2])}), got {conditions!r}")
+        fail(f"conditions must be distinct methods a person can teach with ({', '.join(PERSON_METHODS)}), got {conditions!r}")
     for key, low in (("time_limit_s", 1), ("practice_s", 0), ("episode_seconds", 1)):
         value = data[key]
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not low <= value <= 36_000:

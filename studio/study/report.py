@@ -38,7 +38,8 @@ import numpy as np
 
 from studio.errors import StudioError
 from studio.runtime.milestones import BALANCE_ANGLE, BALANCE_SECONDS, GOAL_POSITION  # the page's sign reads the same
-from studio.sessions.catalog import SessionNotFound, read_columns, read_episode_rows, read_metadata, session_folder
+from studio.sessions.catalog import SessionNotFound, read_episode_rows, read_metadata, session_folder
+from studio.sessions.folder import read_columns
 from studio.study.config import Study
 from studio.study.protocol import participants_progress, progress_path
 

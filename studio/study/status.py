@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from studio.errors import StudioError
-from studio.sessions.catalog import read_columns, read_metadata, session_folder
+from studio.sessions.catalog import read_metadata, session_folder
+from studio.sessions.folder import read_columns
 from studio.study.config import Study
 from studio.study.protocol import Protocol, progress_path
 from studio.study.withdraw import read_withdrawals

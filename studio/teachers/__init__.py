@@ -3,5 +3,5 @@
 from studio.teachers.oracles import ORACLES as ORACLES
 from studio.teachers.oracles import check_oracle as check_oracle
 from studio.teachers.oracles import load_oracle as load_oracle
-from studio.teachers.simulated import Correction as Correction
+from studio.learners.base import Correction as Correction
 from studio.teachers.simulated import SimulatedTeacher as SimulatedTeacher

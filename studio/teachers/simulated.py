@@ -42,21 +42,14 @@ from __future__ import annotations
 
 import collections
 import math
-from typing import NamedTuple
 
 import numpy as np
 
 from studio.config import TeacherConfig
 from studio.envs import ImageObservation
+from studio.learners.base import Correction
+from studio.methods import method as rule_of
 from studio.teachers.oracles import Oracle
-
-
-class Correction(NamedTuple):
-    """A teacher's answer for one step: h (A,) in {-1, 0, 1} and/or an action (A,) in [-1, 1]."""
-
-    h: np.ndarray
-    action: np.ndarray | None = None
-    erred: bool = False  # the simulated teacher made a mistake in this answer
 
 
 class ErrorModel:
@@ -99,6 +92,7 @@ class SimulatedTeacher:
         self.config = config
         self.rng = rng
         self.method = method
+        self.rule = rule_of(method)  # what its answers are and who drives (studio.methods)
         self.errors = ErrorModel(config)
         self._seen: collections.deque = collections.deque()
 
@@ -124,7 +118,7 @@ class SimulatedTeacher:
         silent = Correction(np.zeros(len(agent_action), dtype=np.float32))
         self._seen.append((self.teacher_action(env), agent_action))
         draws = self.rng.random(1 + len(agent_action))  # drawn every step: the stream never depends on branches
-        demonstrates = self.method != "dcoach"
+        demonstrates = self.rule.reads_action
         noise = self.rng.standard_normal(len(agent_action)) if demonstrates and self.config.demo_noise > 0 else None
         erring = self.errors.advance(draws[1:2] if demonstrates else draws[1:], step)
         if len(self._seen) <= self.config.delay:
@@ -132,12 +126,12 @@ class SimulatedTeacher:
         teacher, agent = self._seen.popleft()
         if taught is not None:  # a dim the teacher does not judge is never a gap
             teacher = np.where(taught, teacher, agent).astype(np.float32)
-        if self.method == "dagger":
+        if self.rule.drives == "mixture":  # DAgger's label on every step
             return self._kept(self._demonstrate(teacher, np.zeros_like(teacher), bool(erring[0]), noise), taught, agent)
         if draws[0] >= self.probability(step - stage_start):
             return silent
         gap = teacher - agent
-        if self.method == "hg_dagger":
+        if self.rule.drives == "teacher":  # HG-DAgger takes over where the gap is wide
             if not np.any(np.abs(gap) > self.config.takeover_threshold):
                 return silent
             return self._kept(self._demonstrate(teacher, agent, bool(erring[0]), noise), taught, agent)

@@ -40,6 +40,7 @@ from viser import _messages
 from studio.api.access import Doors
 from studio.config import SERVE_METHODS, ServeConfig
 from studio.envs import TASKS
+from studio.methods import method
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
 from studio.ui.frames import FrameHub, encode_frames
@@ -55,7 +56,6 @@ FEEDBACK_TITLE = "Feedback rate (% of steps corrected)"
 LOSS_TITLE = "World-model loss (next-frame MSE)"
 LOSS_LEGEND = "dashed: copying the frame, on the last episode; below it, the model knows how things move"
 IMAGE_SIDE = 256  # the scene's longer side in pixels; the page scales every frame to its slot
-METHOD_NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger"}
 STATUS_SECONDS = 0.25
 # uPlot's y axis is 50 px wide by default, and "-3,400" is wider: the minus sign was cut off
 _AXES = ({}, {"size": 72})
@@ -219,7 +219,7 @@ class StudioApp:
         try:
             old = self.session
             config = _replace_task(old.config, self.env_dropdown.value, self.method_dropdown.value)
-            self.status.content = f"starting a new session: {config.env}, {METHOD_NAMES[config.method]} ..."
+            self.status.content = f"starting a new session: {config.env}, {method(config.method).title} ..."
             old.channel.release_all()
             old.close()
             self.session = self._factory(config)
@@ -300,7 +300,7 @@ class StudioApp:
         self._counters = (f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
                           f"time taught {taught // 60}:{taught % 60:02d} \u00b7 world model: {learner.wm_iterations} "
                           f"iterations{loss} \u00b7 policy updates {learner.policy_updates}")
-        _set(self.status, "content", f"**{config.env}** \u00b7 **{METHOD_NAMES[config.method]}** \u00b7 {mode}"
+        _set(self.status, "content", f"**{config.env}** \u00b7 **{method(config.method).title}** \u00b7 {mode}"
                                      + prediction_line(session.prediction_quality))
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
         self._publish_stage(session)

@@ -1,0 +1,110 @@
+"""The step written once (studio.runtime.step): what an answer comes to, who drives, and the step
+number every clock hands the rule."""
+
+import numpy as np
+import pytest
+from helpers import filled_history, wait_until
+
+from studio.config import SimulateConfig, WorldModelConfig, serve_config
+from studio.learners.base import Correction
+from studio.methods import REGISTRY, method
+from studio.runtime import step as step_module
+from studio.runtime.learner_thread import StepMessage
+from studio.runtime.seed_run import SeedRun
+from studio.runtime.session import TeachingSession
+from studio.runtime.step import Driver, decide
+
+
+def _decide(name, correction, taught=None):
+    rng = np.random.default_rng(0)
+    drives = method(name).drives
+    driver = Driver(drives, mix_rng=rng, beta_decay=0.0) if drives == "mixture" else Driver(drives)
+    return decide(step=7, agent_action=np.array([0.1, -0.2], np.float32), correction=correction,
+                  history=filled_history(4, 2), driver=driver, taught=taught)
+
+
+def test_who_drives_is_the_method_s():
+    teacher = np.array([0.9, 0.5], np.float32)
+    for name in REGISTRY:
+        outcome = _decide(name, Correction(np.zeros(2, np.float32), teacher))
+        expected = [0.1, -0.2] if method(name).drives == "agent" else [0.9, 0.5]  # DAgger at beta(0) = 1
+        np.testing.assert_allclose(outcome.executed, expected)
+        assert outcome.corrects and outcome.policy_step.step == 7
+        np.testing.assert_array_equal(outcome.policy_step.teacher_action, teacher)
+
+
+def test_an_answer_is_masked_to_the_stage_s_taught_dims():
+    taught = np.array([True, False])
+    outcome = _decide("dcoach", Correction(np.array([0.0, 1.0], np.float32)), taught=taught)
+    np.testing.assert_array_equal(outcome.correction.h, [0.0, 0.0])
+    assert not outcome.corrects  # a key of a dim this stage does not teach does nothing
+    outcome = _decide("hg_dagger", Correction(np.zeros(2, np.float32), np.array([0.9, 0.9], np.float32)), taught=taught)
+    np.testing.assert_allclose(outcome.executed, [0.9, -0.2])  # the untaught dim keeps the agent's (held) value
+
+
+@pytest.fixture
+def driven(monkeypatch):
+    """Every (before, PolicyStep.step) pair the driver and decide() see."""
+    seen = []
+    original = step_module.decide
+
+    def spy(**kwargs):
+        outcome = original(**kwargs)
+        seen.append(outcome.policy_step.step)
+        return outcome
+
+    calls = []
+    call = Driver.__call__
+
+    def spy_call(self, agent_action, teacher_action, before):
+        calls.append(before)
+        return call(self, agent_action, teacher_action, before)
+
+    monkeypatch.setattr(Driver, "__call__", spy_call)
+    return seen, calls, monkeypatch, spy
+
+
+def test_every_clock_hands_the_rule_the_same_step_number(driven, tmp_path):
+    """Simulate (and lockstep, which runs a SeedRun) and real time both go through decide(), and the
+    driver reads the steps taken before the step: real time once handed it the step itself."""
+    seen, calls, monkeypatch, spy = driven
+    import studio.runtime.seed_run as seed_run
+    import studio.runtime.session as session_module
+
+    monkeypatch.setattr(seed_run, "decide", spy)
+    monkeypatch.setattr(session_module, "decide", spy)
+    config = SimulateConfig(env="pendulum", method="dagger", steps=12, seeds=(0,), episode_steps=20, eval_every=10_000,
+                            eval_episodes=1, world_model=WorldModelConfig(min_transitions=10_000))
+    run = SeedRun(config, 0)
+    try:
+        for _ in range(10):
+            run.begin_step()
+            run.finish_step(Correction(np.zeros(1, np.float32), np.ones(1, np.float32)))
+    finally:
+        run.close()
+    assert seen[:5] and calls[:len(seen)] == [s - 1 for s in seen]
+    seen.clear(), calls.clear()
+    session = TeachingSession(serve_config(sessions_dir=str(tmp_path), episode_steps=20))
+    try:
+        assert wait_until(lambda: len(seen) >= 5, 20)
+    finally:
+        session.close()
+    count = min(len(seen), len(calls))
+    assert count >= 5 and calls[:count] == [s - 1 for s in seen[:count]]
+
+
+def test_the_learner_thread_counts_what_it_is_sent():
+    from studio.config import DCoachConfig, ImitationConfig, ModelConfig
+    from studio.learners.base import PolicyStep
+    from studio.model import Network
+    from studio.runtime.learner_thread import LearnerThread
+
+    network = Network(ModelConfig(), action_dim=1)
+    thread = LearnerThread(network=network, method="dcoach", world_model=WorldModelConfig(), dcoach=DCoachConfig(),
+                           imitation=ImitationConfig(), seed=0)
+    frames, actions, valid = filled_history(4, 1).snapshot()
+    for step, h in ((1, 0.0), (2, 1.0), (3, -1.0)):
+        thread.send(StepMessage(PolicyStep(frames, actions, valid, np.zeros(1, np.float32), np.array([h], np.float32), step),
+                                np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))
+    thread.send(StepMessage(None, np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))  # an evaluation step
+    assert thread.sent_step == 3 and thread.corrections_sent == 2 and thread.inbox.qsize() == 4
