@@ -27,8 +27,10 @@ class Method:
             with probability beta(t), else the agent's).
         person: whether a person can teach it in the page (in real time, and as a study condition);
             DAgger wants an answer on every step, which only a script gives.
-        answer: the teacher message type that carries its answers on /ws/teacher.
-        help: what the keys do, for a newcomer (Markdown; ``{keys}`` is the key list).
+        help: what the keys do, for a newcomer (Markdown; ``{title}`` and ``{keys}`` are filled in).
+        way: the way of teaching in a few words (the study's pages: "correcting", "taking over").
+        guide: the first-time guide's line on what to press.
+        instructions: the study's instructions before a session with it (Markdown).
     """
 
     name: str
@@ -37,6 +39,9 @@ class Method:
     drives: Literal["agent", "teacher", "mixture"]
     person: bool
     help: str
+    way: str
+    guide: str
+    instructions: str
 
     @property
     def reads_action(self) -> bool:
@@ -44,7 +49,13 @@ class Method:
 
     @property
     def answer(self) -> str:
+        """The teacher message type that carries its answers on /ws/teacher."""
         return "action" if self.reads_action else "feedback"
+
+    @property
+    def label(self) -> str:
+        """The way and the name, e.g. 'correcting (D-COACH)'."""
+        return f"{self.way} ({self.title})"
 
 
 _PUSH = ("**{title}: push the action this way.** While you hold a key (or a button), the agent's action "
@@ -54,10 +65,24 @@ _TAKE_OVER = ("**{title}: take over and drive.** While you hold a key (or a butt
               "executed instead of the agent's, and the agent learns to imitate it after each episode. Keys: {keys}. "
               "Let go to hand control back.")
 
+_PUSH_GUIDE = ("Hold an arrow key (or a button on the right) to push the agent's action that way; let go when it "
+               "does the right thing. Say which way, not how much.")
+_TAKE_OVER_GUIDE = ("Hold an arrow key (or a button on the right) to take over and drive; let go to hand control back. "
+                    "The agent learns to imitate what you did.")
+_CORRECTING = ("You will teach the agent by **correcting** it. When it should push more one way, hold that arrow key "
+               "(or the on-screen button) for as long as it should; let go when it does well. Say which way, not how much.")
+_TAKING_OVER = ("You will teach the agent by **taking over**. When it goes wrong, hold an arrow key: while you hold it, "
+                "you drive (full push that way) and the agent learns from what you did. Let go to hand control back.")
+
 REGISTRY: dict[str, Method] = {m.name: m for m in (
-    Method("dcoach", "D-COACH", reads="h", drives="agent", person=True, help=_PUSH),
-    Method("hg_dagger", "HG-DAgger", reads="action", drives="teacher", person=True, help=_TAKE_OVER),
-    Method("dagger", "DAgger", reads="action", drives="mixture", person=False, help=_TAKE_OVER),
+    Method("dcoach", "D-COACH", reads="h", drives="agent", person=True, help=_PUSH, way="correcting", guide=_PUSH_GUIDE,
+           instructions=_CORRECTING),
+    Method("hg_dagger", "HG-DAgger", reads="action", drives="teacher", person=True, help=_TAKE_OVER, way="taking over",
+           guide=_TAKE_OVER_GUIDE, instructions=_TAKING_OVER),
+    Method("dagger", "DAgger", reads="action", drives="mixture", person=False, help=_TAKE_OVER, way="taking over",
+           guide=_TAKE_OVER_GUIDE, instructions=_TAKING_OVER),
+    Method("bdcoach", "BD-COACH", reads="h", drives="agent", person=True, help=_PUSH, way="correcting with a teacher model",
+           guide=_PUSH_GUIDE, instructions=_CORRECTING),
 )}
 
 METHODS = tuple(REGISTRY)

@@ -124,7 +124,7 @@ class LearnerBudget:
         self.fixed = wm_config.updates_per_step
         self.ms = 0.0  # learner milliseconds not yet spent
         self.iterations = 0.0  # fixed rate: fractions carried over
-        self._updates, self._features = learner.updates, learner.features_computed
+        self._updates, self._features = self._update_count(), learner.features_computed
         self._steps = 0  # steps of the chunk under way, charged at the next chunk
         # the tau the costs scale with: M-less encodes one frame per sequence and per stored correction
         # whatever tau is, so it pays the calibrated costs
@@ -132,10 +132,16 @@ class LearnerBudget:
         if self.fixed is None:
             learner.may_replay = self.split.may_replay
 
+    def _update_count(self) -> int:
+        """The rule's updates so far: its policy's, and a teacher model's (BD-COACH), each at the table's
+        cost of one policy update (the teacher model is the smaller network; its batch the larger)."""
+        return self.learner.updates + getattr(self.learner, "teacher_updates", 0)
+
     def policy_ms(self, steps: int) -> float:
         """The policy's cost since the last call, ``steps`` step records handled."""
-        updates, features = self.learner.updates - self._updates, self.learner.features_computed - self._features
-        self._updates, self._features = self.learner.updates, self.learner.features_computed
+        count = self._update_count()
+        updates, features = count - self._updates, self.learner.features_computed - self._features
+        self._updates, self._features = count, self.learner.features_computed
         return self.costs.policy_ms(updates, features, steps, self._tau)
 
     def chunk(self, steps: int, now: float, *, ready: bool = True) -> int:

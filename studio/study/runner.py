@@ -25,16 +25,11 @@ from typing import Callable
 from studio.config import ServeConfig
 from studio.errors import StudioError
 from studio.study.config import Study
+from studio.methods import method as method_of
 from studio.study.protocol import Protocol
 
 WATCH_SECONDS = 0.1
 
-INSTRUCTIONS = {
-    "dcoach": ("You will teach the agent by **correcting** it. When it should push more one way, hold that arrow key "
-               "(or the on-screen button) for as long as it should; let go when it does well. Say which way, not how much."),
-    "hg_dagger": ("You will teach the agent by **taking over**. When it goes wrong, hold an arrow key: while you hold it, "
-                  "you drive (full push that way) and the agent learns from what you did. Let go to hand control back."),
-}
 
 
 class StudyRunner:
@@ -88,7 +83,7 @@ class StudyRunner:
             elif kind == "form":
                 state.update(fields=[dict(f) for f in study.form])
             elif kind == "instructions":
-                state.update(text=INSTRUCTIONS.get(protocol.method, ""), practice_s=study.practice_s,
+                state.update(text=method_of(protocol.method).instructions, practice_s=study.practice_s,
                              time_limit_s=study.time_limit_s)
             elif kind in ("practice", "teach"):
                 taught = self.session.view.taught_seconds if self.session is not None else 0.0

@@ -40,7 +40,8 @@ from viser import _messages
 from studio.api.access import Doors
 from studio.config import SERVE_METHODS, ServeConfig
 from studio.envs import TASKS
-from studio.methods import method
+from studio.methods import REGISTRY as METHOD_REGISTRY
+from studio.methods import method as method_of
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
 from studio.ui.frames import FrameHub, encode_frames
@@ -192,6 +193,7 @@ class StudioApp:
         """Send the page script (keys, button holds, layout) to every client, current and future."""
         config = {
             "study": self._study is not None,
+            "methods": {name: rule.label for name, rule in METHOD_REGISTRY.items()},
             "apiPort": self.api_port,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
             "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: LOSS_LEGEND},
@@ -219,7 +221,7 @@ class StudioApp:
         try:
             old = self.session
             config = _replace_task(old.config, self.env_dropdown.value, self.method_dropdown.value)
-            self.status.content = f"starting a new session: {config.env}, {method(config.method).title} ..."
+            self.status.content = f"starting a new session: {config.env}, {method_of(config.method).title} ..."
             old.channel.release_all()
             old.close()
             self.session = self._factory(config)
@@ -300,7 +302,7 @@ class StudioApp:
         self._counters = (f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
                           f"time taught {taught // 60}:{taught % 60:02d} \u00b7 world model: {learner.wm_iterations} "
                           f"iterations{loss} \u00b7 policy updates {learner.policy_updates}")
-        _set(self.status, "content", f"**{config.env}** \u00b7 **{method(config.method).title}** \u00b7 {mode}"
+        _set(self.status, "content", f"**{config.env}** \u00b7 **{method_of(config.method).title}** \u00b7 {mode}"
                                      + prediction_line(session.prediction_quality))
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
         self._publish_stage(session)
@@ -376,10 +378,7 @@ GOOD = {
 
 def first_time_guide(env: str, method: str) -> dict:
     """The page's first-time guide: what to press, what to watch, what good looks like."""
-    press = ("Hold an arrow key (or a button on the right) to push the agent's action that way; let go when it "
-             "does the right thing. Say which way, not how much." if method == "dcoach" else
-             "Hold an arrow key (or a button on the right) to take over and drive; let go to hand control back. "
-             "The agent learns to imitate what you did.")
+    press = method_of(method).guide
     return {
         "title": "How to teach the agent",
         "steps": [

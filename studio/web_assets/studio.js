@@ -261,7 +261,7 @@
 
   // -- a user study: the protocol's steps over the studio (studio serve --study) -------------
   if (!CONFIG.study) return;
-  const NAMES = { dcoach: "correcting (D-COACH)", hg_dagger: "taking over (HG-DAgger)" };
+  const NAMES = CONFIG.methods || {};  // method -> its way of teaching and name (studio/methods.py)
   const api = (path) => withKey(`http://${location.hostname}:${CONFIG.apiPort}${path}`);
   const overlay = document.createElement("div");
   overlay.id = "studio-study";
