@@ -72,6 +72,9 @@ class History:
         return self.frames.copy(), self.actions.copy(), self.valid.copy()
 
 
+WITHDRAWN = -2  # FeedbackBuffer.steps of a sample an undo took back
+
+
 class _CompactPickle:
     """Pickles only the filled rows of a ring buffer's preallocated arrays (a checkpoint of a
     short session must not carry hundreds of MB of zeros); unpickling allocates them again."""
@@ -191,7 +194,7 @@ class FeedbackBuffer(_CompactPickle):
         feature_units: size of s_t (the network's state_units).
     """
 
-    _ring = {"frames": 0, "actions": 0.0, "valid": 0.0, "targets": 0.0, "features": 0.0, "features_at": -1}
+    _ring = {"frames": 0, "actions": 0.0, "valid": 0.0, "targets": 0.0, "features": 0.0, "features_at": -1, "steps": -1}
 
     def __init__(self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64,
                  feature_units: int = 1000) -> None:
@@ -203,13 +206,16 @@ class FeedbackBuffer(_CompactPickle):
         self.targets = np.zeros((capacity, action_dim), dtype=np.float32)
         self.features = np.zeros((capacity, feature_units), dtype=np.float32)
         self.features_at = np.full(capacity, -1, dtype=np.int64)
+        self.steps = np.full(capacity, -1, dtype=np.int64)  # the step each row labels (-1: not said; WITHDRAWN)
         self.total = 0
 
     def __setstate__(self, state: dict) -> None:
+        rows = len(state["targets"])
         if "features" not in state:  # a checkpoint written before the cache existed: every entry stale
-            rows = len(state["targets"])
             state["features"] = np.zeros((rows, 1000), dtype=np.float32)
             state["features_at"] = np.full(rows, -1, dtype=np.int64)
+        if "steps" not in state:  # a checkpoint written before undo: its rows' steps are not known
+            state["steps"] = np.full(rows, -1, dtype=np.int64)
         super().__setstate__(state)
 
     def __len__(self) -> int:
@@ -220,12 +226,33 @@ class FeedbackBuffer(_CompactPickle):
         return FeedbackBuffer(self.capacity, self.actions.shape[1], self.actions.shape[2], rng=self.rng,
                               image_size=self.frames.shape[2], feature_units=self.features.shape[1])
 
-    def add(self, frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, target: np.ndarray) -> int:
+    def add(self, frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, target: np.ndarray, step: int = -1) -> int:
+        """Store a sample (``step``: the control step it labels, what ``withdraw`` goes by); its row."""
         i = self.total % self.capacity
         self.frames[i], self.actions[i], self.valid[i], self.targets[i] = frames, actions, valid, target
-        self.features_at[i] = -1
+        self.features_at[i], self.steps[i] = -1, step
         self.total += 1
         return i
+
+    @property
+    def live(self) -> int:
+        """Samples a mini-batch can draw (withdrawn ones excluded)."""
+        return int(np.count_nonzero(self.steps[: len(self)] != WITHDRAWN))
+
+    def withdraw(self, from_step: int) -> int:
+        """Take back every sample labelling step ``from_step`` or later (an undo); how many.
+
+        Steps only grow in the order samples are stored, so they are the newest rows: the write
+        position moves back over them, and the next samples take their places. Where the ring had
+        already wrapped, the rows they overwrote are gone; the withdrawn rows stay marked WITHDRAWN
+        (never drawn) until they are written again."""
+        count = 0
+        while count < len(self) and self.steps[(self.total - 1 - count) % self.capacity] >= from_step:
+            count += 1
+        for back in range(count):
+            self.steps[(self.total - 1 - back) % self.capacity] = WITHDRAWN
+        self.total -= count
+        return count
 
     def batch(self, indices: np.ndarray) -> FeedbackBatch:
         return FeedbackBatch(
@@ -236,7 +263,11 @@ class FeedbackBuffer(_CompactPickle):
         )
 
     def sample_indices(self, batch: int) -> np.ndarray:
-        return self.rng.integers(0, len(self), size=batch)
+        live = self.steps[: len(self)] != WITHDRAWN
+        if live.all():
+            return self.rng.integers(0, len(self), size=batch)
+        rows = np.flatnonzero(live)
+        return rows[self.rng.integers(0, len(rows), size=batch)]
 
     def sample(self, batch: int) -> FeedbackBatch:
         return self.batch(self.sample_indices(batch))

@@ -52,3 +52,23 @@ def test_feedback_buffer_overwrites_the_oldest(rng):
         buffer.add(np.zeros((3, 64, 64), np.uint8), np.zeros((2, 1)), np.ones(2), np.array([k], np.float32))
     assert len(buffer) == 3
     assert sorted(buffer.targets[:, 0].tolist()) == [2.0, 3.0, 4.0]
+
+
+def test_withdraw_takes_back_the_newest_samples_and_the_next_ones_take_their_place():
+    from studio.buffers import FeedbackBuffer
+
+    buffer = FeedbackBuffer(6, 2, 1, rng=np.random.default_rng(0), feature_units=4)
+    frames, actions, valid = np.zeros((3, 64, 64), np.uint8), np.zeros((2, 1), np.float32), np.ones(2, np.float32)
+    for step in range(1, 5):
+        buffer.add(frames, actions, valid, np.array([step], np.float32), step=step)
+    assert buffer.withdraw(3) == 2 and len(buffer) == 2 and buffer.live == 2
+    assert set(buffer.targets[buffer.sample_indices(50)].ravel()) == {1.0, 2.0}
+    buffer.add(frames, actions, valid, np.array([9.0], np.float32), step=9)
+    assert len(buffer) == 3 and buffer.targets[2, 0] == 9.0
+    # a wrapped ring: the withdrawn rows are never drawn until written again
+    for step in range(10, 17):
+        buffer.add(frames, actions, valid, np.array([step], np.float32), step=step)
+    assert buffer.withdraw(15) == 2 and buffer.live == 4
+    drawn = set(buffer.targets[buffer.sample_indices(200)].ravel())
+    assert drawn == {11.0, 12.0, 13.0, 14.0}
+    assert buffer.withdraw(100) == 0  # nothing that late

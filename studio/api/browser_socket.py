@@ -55,6 +55,9 @@ async def browser(websocket: WebSocket, client: str = "") -> None:
             except BadMessage as exc:
                 await websocket.send_json({"type": "error", "message": str(exc)})
                 continue
+            if message.kind == "undo":
+                session.undo(client=client_id)
+                continue
             _apply(session, client_id, message, by_key[message.control])
     except (WebSocketDisconnect, RuntimeError):
         pass

@@ -75,7 +75,9 @@ Browser -> server (at most {MAX_BROWSER_MESSAGE} characters): `{{"type": "press"
 "keyboard"|"button", "t": <event time, ms since the epoch>}}`; `source` defaults to `keyboard`, `t` may be absent.
 Server -> browser: `{{"type": "controls", "keys": {{KEY: label}}, "buttons": {{label: KEY}}, "method": ...}}` on
 connecting and again whenever a new session changes them, and `error`. A held key gives feedback every step until
-its release; a closed connection releases everything that tab held.
+its release; a closed connection releases everything that tab held. `{{"type": "undo"}}` (the page's Backspace and
+its Undo button) takes back the corrections of the last 3 s: the learner withdraws them and sets the policy back to
+its weights from before them; the record marks them (`undo` and `withdrawn` events) and deletes nothing.
 
 **`WS /ws/frames?token=KEY`**: the live frames the page draws (server -> browser only; what the client
 sends is ignored). Each message is binary, one step's frames: a 4-byte big-endian header length, the header

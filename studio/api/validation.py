@@ -18,7 +18,7 @@ from studio.methods import method as method_of
 from studio.api.protocol import CLIENT_ID, MAX_BROWSER_MESSAGE, MAX_TEACHER_MESSAGE
 
 TEACHER_KINDS = ("feedback", "action", "none")
-BROWSER_KINDS = ("press", "release")
+BROWSER_KINDS = ("press", "release", "undo")
 SOURCES = ("keyboard", "button")
 
 
@@ -43,7 +43,7 @@ class TeacherAnswer(NamedTuple):
 
 
 class BrowserMessage(NamedTuple):
-    """A press or release of one of the session's controls."""
+    """A press or release of one of the session's controls, or an undo (``control`` empty)."""
 
     kind: str  # "press" or "release"
     control: str  # a key code of the session's key map
@@ -108,8 +108,10 @@ def browser_message(text: str, *, controls: Collection[str]) -> BrowserMessage:
     message = json_object(text, MAX_BROWSER_MESSAGE)
     kind, control = message.get("type"), message.get("control")
     if not isinstance(kind, str) or kind not in BROWSER_KINDS:
-        raise BadMessage("type must be 'press' or 'release'")
-    if not isinstance(control, str) or control not in controls:
+        raise BadMessage("type must be 'press', 'release' or 'undo'")
+    if kind == "undo":  # take back the last seconds' corrections: no control
+        control = ""
+    elif not isinstance(control, str) or control not in controls:
         raise BadMessage(f"unknown control {control!r}: this session has {', '.join(controls) or 'none (none is running now)'}")
     t_client = _client_time(message)
     source = message.get("source", "keyboard")

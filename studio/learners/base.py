@@ -11,6 +11,8 @@ In the key press -> learner update flow the learner is the end: what a key or an
 
 from __future__ import annotations
 
+import collections
+import copy
 import time
 from typing import Callable, NamedTuple
 
@@ -47,6 +49,10 @@ class PolicyStep(NamedTuple):
     h: np.ndarray
     step: int
     teacher_action: np.ndarray | None = None
+
+
+UNDO_SNAPSHOT_STEPS = 20  # an undo copy of the weights at most once per 20 steps of corrections (1 s at 20 Hz)
+UNDO_SNAPSHOTS = 8  # copies kept: an undo reaches back over the last 8 bursts of corrections
 
 
 def _always() -> bool:
@@ -102,18 +108,25 @@ class Learner:
         self.stage = 0
         self.kept: tuple[int, ...] = ()
         self.stage_buffers: list[FeedbackBuffer] = []
+        # undo: (step, the weights before that step's correction), at most one a second of corrections
+        self._undo: collections.deque = collections.deque(maxlen=UNDO_SNAPSHOTS)
+        self.withdrawn = 0  # samples taken back by undos, in all
+        self.undo_copies = True  # keep the weight copies an undo sets back to (simulate, which has no undo, does not)
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         del state["may_replay"], state["on_correction_fitted"]
+        state["_undo"] = collections.deque(maxlen=UNDO_SNAPSHOTS)  # weight copies are not checkpointed
         return state
 
     def __setstate__(self, state: dict) -> None:
         # checkpoints written before the feature cache lack its counters
-        defaults = {"feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0,
+        defaults = {"undo_copies": True, "withdrawn": 0, "feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0,
                     "update_seconds": 0.0, "feature_seconds": 0.0,
                     "stage": 0, "kept": (), "stage_buffers": []}
         self.__dict__.update({**defaults, **state, "may_replay": _always, "on_correction_fitted": _nothing})
+        if "_undo" not in state:
+            self._undo = collections.deque(maxlen=UNDO_SNAPSHOTS)
 
     @property
     def trained_heads(self) -> tuple[int, ...] | None:
@@ -143,7 +156,43 @@ class Learner:
     def update(self, step: PolicyStep) -> None:
         if has_feedback(step):
             self.feedback_steps += 1
+            if self.undo_copies and (not self._undo or self._undo[-1][0] <= step.step - UNDO_SNAPSHOT_STEPS):
+                self._undo.append((step.step, self._undo_state()))
         self._update(step)
+
+    # -- undo: a person takes back the corrections of the last few seconds -----------------------
+    def _undo_state(self) -> dict:
+        """What an undo sets back: the policy's weights and its optimiser's state (copies)."""
+        return {"policy": {k: v.detach().clone() for k, v in self.network.policy.state_dict().items()},
+                "optimizer": copy.deepcopy(self.optimizer.state_dict())}
+
+    def _restore_undo_state(self, state: dict) -> None:
+        self.network.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+    def withdraw(self, from_step: int) -> dict:
+        """Take back every correction of step ``from_step`` on: out of the buffer, and the policy set back
+        to its weights from before the first of them (the newest copy taken at or before it; the
+        corrections between that copy and it stay in the buffer and the replays fit them again).
+        Returns what was done: ``samples`` withdrawn, ``first`` step withdrawn, ``set_back_to``
+        (the step whose weights were restored, or None where no copy was old enough)."""
+        steps = self.buffer.steps[: len(self.buffer)]
+        taken = steps[steps >= from_step]
+        first = int(taken.min()) if len(taken) else None
+        samples = self.buffer.withdraw(from_step)
+        self.withdrawn += samples
+        set_back_to = None
+        if first is not None:
+            while self._undo and self._undo[-1][0] > first:
+                self._undo.pop()
+            if self._undo:
+                set_back_to, state = self._undo[-1]
+                self._restore_undo_state(state)
+        self._after_withdraw()
+        return {"samples": samples, "first": first, "set_back_to": set_back_to}
+
+    def _after_withdraw(self) -> None:
+        """A rule's own state that an undo resets (D-COACH: the steps waiting for credit)."""
 
     def _update(self, step: PolicyStep) -> None:
         raise NotImplementedError

@@ -20,6 +20,8 @@ LayerNorm(s), [s, a] -> 256 -> 256 -> A, tanh; Adam. Its size and rate are const
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 from torch import nn
@@ -71,12 +73,21 @@ class BDCoach(DCoach):
         self.taken[:] = 0.0
         self.signs_given[:] = 0.0
 
+    def _undo_state(self) -> dict:
+        return {**super()._undo_state(), "teacher": copy.deepcopy(self.teacher.state_dict()),
+                "teacher_optimizer": copy.deepcopy(self.teacher_optimizer.state_dict())}
+
+    def _restore_undo_state(self, state: dict) -> None:
+        super()._restore_undo_state(state)
+        self.teacher.load_state_dict(state["teacher"])
+        self.teacher_optimizer.load_state_dict(state["teacher_optimizer"])
+
     def _update(self, step: PolicyStep) -> None:
         if np.any(step.h != 0):
             e = self.config.error_magnitude
             rows = []
             for s in self.credited(step):
-                row = self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action))
+                row = self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=s.step)
                 self.taken[row], self.signs_given[row] = s.agent_action, np.sign(step.h)
                 rows.append(row)
             self.recent.clear()

@@ -86,6 +86,12 @@ class DCoach(Learner):
         self.recent.clear()  # the steps before the switch were another stage's
         self.last_correction = -1
 
+    def _after_withdraw(self) -> None:
+        self.recent.clear()  # the steps before a withdrawn correction wait for no credit
+        self.last_correction = -1
+        self.scale[:] = 1.0
+        self.signs[:] = 0.0
+
     def credited(self, step: PolicyStep) -> list[PolicyStep]:
         """The steps a correction at ``step`` labels: the uncorrected ones of its episode just before it
         (at most credit_steps - 1; ``step.valid`` counts the episode's steps before it), then itself."""
@@ -118,7 +124,7 @@ class DCoach(Learner):
     def _update(self, step: PolicyStep) -> None:
         if np.any(step.h != 0):
             e = self.error_magnitude(step)
-            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action))
+            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=s.step)
                     for s in self.credited(step)]
             self.recent.clear()  # labelled now
             self._fit(np.array(rows))  # the correction itself is never dropped

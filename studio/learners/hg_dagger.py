@@ -73,7 +73,7 @@ class HGDAgger(Learner):
         label = self.label(step)
         if label is not None:
             target = np.clip(np.asarray(label, dtype=np.float32), -1.0, 1.0)
-            self.buffer.add(step.frames, step.actions, step.valid, target)
+            self.buffer.add(step.frames, step.actions, step.valid, target, step=step.step)
         self._budget += self.config.updates_per_step
         if self._budget >= 1.0:
             self.train(int(self._budget))

@@ -85,6 +85,14 @@ class StageSwitch(NamedTuple):
     reset_seed: int | None = None
 
 
+class Withdraw(NamedTuple):
+    """Undo: take back the corrections of step ``from_step`` on (``Learner.withdraw``); ``reply`` is
+    called (from this thread) with what was done."""
+
+    from_step: int
+    reply: object = None
+
+
 class Checkpoint(NamedTuple):
     """Write the learner's whole state (network, optimisers, buffers, counters) under ``path``
     (a ``studio.model.files`` checkpoint: a folder of generations)."""
@@ -352,6 +360,14 @@ class LearnerThread:
             return
         if isinstance(message, EpisodeStart):
             self.trainer.buffer.start_episode(message.obs)
+            return
+        if isinstance(message, Withdraw):
+            done = self.learner.withdraw(message.from_step)
+            self.received = deque(((s, h, a) for s, h, a in self.received if s < message.from_step), maxlen=self.received.maxlen)
+            self._dirty = True
+            self._publish(force=True)  # the actor acts on the set-back weights at once
+            if message.reply is not None:
+                message.reply(done)
             return
         if isinstance(message, StageSwitch):
             self.learner.enter_stage(message.stage, keep=message.keep)

@@ -98,6 +98,7 @@ class LockstepSession:
         self.learner = _RunLearner(self.run)
         self.milestones = MilestoneTracker(config.env, config.hz)
         self.episodes: list[EpisodeSummary] = []
+        self.undos: list[dict] = []  # never any: a lockstep run has no undo
         self.evaluations: list[dict] = []
         self.resumed_from: int | None = None  # a lockstep run always starts from its beginning
         self.timeouts = 0
@@ -240,6 +241,10 @@ class LockstepSession:
     def next_stage(self) -> bool:  # a lockstep run moves on at its stages' steps
         self.recorder.event({"type": "ignored", "what": "next_stage", "wall": time.time(), "step": self.step})
         return False
+
+    def undo(self, seconds: float = 3.0, *, client: str = "page") -> None:  # a lockstep run reproduces simulate's
+        self.recorder.event({"type": "ignored", "what": "undo", "client": client, "wall": time.time(), "step": self.step})
+        return None
 
     def _stage_record(self) -> dict:
         run = self.run

@@ -163,4 +163,9 @@ class Session(Protocol):
         """Move on to the next stage after this episode; False where it will not."""
         ...
 
+    def undo(self, seconds: float = 3.0, *, client: str = "page") -> int | None:
+        """Take back the corrections of the last ``seconds``: out of the learner, marked withdrawn in the
+        record (nothing is deleted). The first step taken back, or None where the session has no undo."""
+        ...
+
     def close(self, status: str = "complete") -> None: ...

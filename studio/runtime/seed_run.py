@@ -228,6 +228,7 @@ class SeedRun:
                                     history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]),
                                     feature_refresh=wm_config.feature_refresh)
         self.driver = Driver.of(config.method, self.learner)  # who drives (studio.runtime.step)
+        self.learner.undo_copies = False  # no undo here: a served session's learner keeps them
         self.budget = LearnerBudget(config.costs, wm_config, self.learner, enabled=self.world_model.trainer.enabled)
         # with an actor lag the agent acts on weights ``actor_lag`` steps old, as serve's actor acts on
         # the learner's last published snapshot

@@ -28,7 +28,8 @@ from studio.model import Actor, Network
 from studio.model import files as checkpoint
 from studio.runtime.feedback import ANSWER_WINDOW, AnswerRefused, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
-from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage
+from studio.runtime.learner_thread import (Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage,
+                                           Withdraw)
 from studio.runtime.step import decide
 from studio.runtime.teacher_hub import TeacherHub, step_message
 from studio.teachers.mirror import teacher_context
@@ -41,6 +42,9 @@ from studio.sessions.catalog import read_episode_rows, read_metadata
 from studio.sessions.folder import read_columns
 from studio.threads import realtime_thread_priority
 
+
+UNDO_SECONDS = 3.0  # what the page's undo takes back
+MAX_UNDO_SECONDS = 10.0
 
 class TeachingSession:
     """A real-time session from creation to ``close()`` (a ``studio.runtime.protocol.Session``).
@@ -100,6 +104,7 @@ class TeachingSession:
         self.learner.on_publish = lambda version, step, wall: self.recorder.event(
             {"type": "weights", "version": version, "step": step, "wall": wall})
         self.episodes: list[EpisodeSummary] = []
+        self.undos: list[dict] = []  # the undos of this process (episode, from_step, to_step): the page marks them
         self.evaluations: list[dict] = []  # a real-time session evaluates on request, as episodes
         self.finished = threading.Event()  # never set: a real-time session runs until it is closed
         self.resumed_from: int | None = None
@@ -183,6 +188,25 @@ class TeachingSession:
         if self.curriculum.stages[self.stage].env_options != options:
             self._remake_env()
         self.log.stage_begun(self._stage_record(self.stage), index=self.stage, step=self.step)
+
+    def undo(self, seconds: float = UNDO_SECONDS, *, client: str = "page") -> int | None:
+        """Take back the corrections of the last ``seconds`` (a person's "that was wrong"): the learner
+        withdraws them from its buffer and sets the policy back to its weights from before them
+        (``Learner.withdraw``). The record keeps every step; an ``undo`` event marks the steps taken
+        back, and a ``withdrawn`` event says what the learner did. The first step taken back."""
+        if not 0 < seconds <= MAX_UNDO_SECONDS:
+            raise ValueError(f"undo reaches back 0-{MAX_UNDO_SECONDS:g} s, got {seconds}")
+        to_step = self.step
+        from_step = max(1, to_step - round(seconds * self.config.hz) + 1)
+        self.recorder.event({"type": "undo", "client": client, "from_step": from_step, "to_step": to_step,
+                             "seconds": seconds, "wall": time.time(), "episode": self.episode})
+        self.undos.append({"episode": self.episode, "from_step": from_step, "to_step": to_step})
+
+        def reply(done: dict) -> None:  # the learner thread, once it has withdrawn them
+            self.recorder.event({"type": "withdrawn", "from_step": from_step, "to_step": to_step, **done, "wall": time.time()})
+
+        self.learner.send(Withdraw(from_step, reply))
+        return from_step
 
     def evaluate(self) -> None:
         """End this episode; the next one is the policy alone (nothing learns)."""

@@ -135,6 +135,12 @@ def read_events(folder: Path) -> list[dict]:
     return events
 
 
+def withdrawn_steps(events: list[dict]) -> set[int]:
+    """The steps an undo took back (its ``undo`` events' ranges): still recorded, no longer taught."""
+    return {step for e in events if e.get("type") == "undo" and isinstance(e.get("from_step"), int)
+            and isinstance(e.get("to_step"), int) for step in range(e["from_step"], e["to_step"] + 1)}
+
+
 def list_files(folder: Path) -> list[str]:
     """The files of a session folder, as relative paths with '/'."""
     folder = Path(folder)

@@ -146,6 +146,9 @@ class StudioApp:
                 self.reset_button = gui.add_button("Reset episode", hint="End this episode and start a new one")
                 self.eval_button = gui.add_button("Evaluate", hint="Next episode: the policy acts alone, nothing learns")
                 self.reset_button.on_click(lambda _: self.session and self.session.reset_episode())
+                self.undo_button = gui.add_button("Undo last 3 s (Backspace)",
+                                                  hint="Take back the corrections of the last 3 seconds: the agent forgets them")
+                self.undo_button.on_click(lambda _: self.session and self.session.undo(client="page-button"))
                 self.eval_button.on_click(lambda _: self.session and self.session.evaluate())
         if self._study is None:  # in a study the protocol decides the sessions
             with gui.add_folder("New session"):
@@ -164,8 +167,9 @@ class StudioApp:
                         {"label": "random", "stroke": "#868e96", "width": 1.5, "dash": (2, 4), "points": {"show": False}}),
                 title=RETURN_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
             self.feedback_plot = gui.add_uplot(
-                data=(np.zeros(0), np.zeros(0)),
-                series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2}),
+                data=(np.zeros(0), np.zeros(0), np.zeros(0)),
+                series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2},
+                        {"label": "undone", "stroke": "#e03131", "width": 0, "points": {"show": True, "size": 9}}),
                 title=FEEDBACK_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
             self.loss_plot = gui.add_uplot(
                 data=(np.zeros(0),) * 3,
@@ -196,7 +200,7 @@ class StudioApp:
             "methods": {name: rule.label for name, rule in METHOD_REGISTRY.items()},
             "apiPort": self.api_port,
             "images": {SCENE_LABEL: "scene", INPUT_LABEL: "input", PREDICTED_LABEL: "predicted"},
-            "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "", LOSS_TITLE: LOSS_LEGEND},
+            "curves": {RETURN_TITLE: RETURN_LEGEND, FEEDBACK_TITLE: "red points: episodes with an undo", LOSS_TITLE: LOSS_LEGEND},
             "guide": None if self._study is not None else first_time_guide(self.config.env, self.config.method),
         }
         source = web_asset("studio.js").replace("__STUDIO_CONFIG__", json.dumps(config))
@@ -348,7 +352,9 @@ class StudioApp:
         trained = [e for e in episodes if not e.evaluation]
         feedback_x = np.array([e.episode for e in trained], np.float64)
         feedback_y = np.array([100.0 * e.feedback_steps / max(1, e.length) for e in trained], np.float64)
-        self.feedback_plot.data = (feedback_x, feedback_y)
+        undone_in = {u["episode"] for u in getattr(session, "undos", ())}  # a red point: an undo in that episode
+        undone = np.where([e.episode in undone_in for e in trained], feedback_y, math.nan).astype(np.float64)
+        self.feedback_plot.data = (feedback_x, feedback_y, undone)
         _set(self.feedback_plot, "scales", uplot_scales(feedback_x, feedback_y))
 
     def close(self) -> None:

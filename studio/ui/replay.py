@@ -26,7 +26,7 @@ import numpy as np
 from studio.api.access import Doors
 from studio.envs import to_uint8
 from studio.errors import StudioError
-from studio.sessions.catalog import effective_status, read_episode_rows, read_metadata
+from studio.sessions.catalog import effective_status, read_episode_rows, read_events, read_metadata, withdrawn_steps
 from studio.sessions.recorder import read_steps
 from studio.ui.gate import viser_server
 from studio.ui.plots import NOT_TIME, uplot_scales
@@ -62,6 +62,8 @@ class ReplayApp:
         self.hz = float(self.metadata.get("config", {}).get("hz", 20.0) or 20.0)
         self.corrected = np.flatnonzero(np.any(self.steps["h"] != 0, axis=1)
                                         | np.any(np.isfinite(self.steps["teacher_action"]), axis=1))
+        # the steps an undo took back: still recorded, shown apart, no longer what the agent learned from
+        self.withdrawn = np.isin(self.steps["step"], sorted(withdrawn_steps(read_events(self.folder))))
         with contextlib.redirect_stdout(io.StringIO()):
             # Host and Origin checked (studio.ui.gate); no page secret: a replay has no API to press keys into
             self.server = viser_server(host=host, port=port, doors=Doors.for_server(host=host, page_port=port, page_secret=False))
@@ -101,6 +103,9 @@ class ReplayApp:
         for d in range(dims):
             series.append({"label": f"action[{d}]", "stroke": PALETTE[d % 3], "width": 1})
             data.append(self.steps["executed_action"][:, d].astype(np.float64))
+        series.append({"label": "undone", "stroke": "#868e96", "width": 0, "points": {"show": True, "size": 7}})
+        corrected = np.any(self.steps["h"] != 0, axis=1) | np.any(np.isfinite(self.steps["teacher_action"]), axis=1)
+        data.append(np.where(self.withdrawn & corrected, 0.0, np.nan).astype(np.float64))
         series.append({"label": "now", "stroke": "#c92a2a", "width": 0, "points": {"show": True, "size": 10}})
         self._now = np.full(self.count, np.nan)
         data.append(self._now)
@@ -134,6 +139,8 @@ class ReplayApp:
                 feedback = "none"
             source = f" ({s['source'][index]}, {s['client'][index]})" if s["source"][index] else ""
             evaluation = " \u00b7 evaluation" if bool(s["eval"][index]) else ""
+            if self.withdrawn[index] and feedback != "none":
+                feedback += " \u00b7 withdrawn by an undo"
             self.status.content = (
                 f"step **{int(s['step'][index])}** of {int(s['step'][-1])} \u00b7 episode {int(s['episode'][index])}, "
                 f"t {int(s['t'][index])}{evaluation}  \n"

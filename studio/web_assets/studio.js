@@ -59,6 +59,12 @@
   function releaseAll() { for (const control of [...held.keys()]) release(control, Date.now()); }
   const typing = (target) => target && (target.tagName === "INPUT" || target.tagName === "TEXTAREA" || target.isContentEditable);
   window.addEventListener("keydown", (event) => {
+    if (event.code === "Backspace" && studio.controls.method && !typing(event.target)) {  // undo the last 3 s
+      event.preventDefault();
+      event.stopImmediatePropagation();
+      if (!event.repeat) send({ type: "undo", t: eventTime(event) });
+      return;
+    }
     if (!(event.code in studio.controls.keys) || typing(event.target)) return;
     event.preventDefault();
     event.stopImmediatePropagation();
