@@ -761,5 +761,6 @@ def serve_config(env: str = "pendulum", method: str = "dcoach", **values) -> Ser
     """A ServeConfig with the task's defaults for the learning rules, the network and the world model
     (``model`` and ``world_model`` in ``values`` replace the task's)."""
     defaults = task_defaults(env)
-    values = {"model": defaults.model, "world_model": defaults.world_model, **values}
-    return ServeConfig(env=env, method=method, dcoach=defaults.dcoach, imitation=defaults.imitation, **values)
+    values = {"model": defaults.model, "world_model": defaults.world_model, "dcoach": defaults.dcoach,
+              "imitation": defaults.imitation, **values}
+    return ServeConfig(env=env, method=method, **values)

@@ -137,3 +137,18 @@ def test_bad_door_flags_get_a_clear_message(argv, message, capsys):
 
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_serve_takes_the_learning_rules_settings_as_simulate_does(monkeypatch, tmp_path):
+    """--credit-steps and the other D-COACH / imitation flags reach a served session's config."""
+    import studio.serve as serve_module
+    from studio.cli import main
+
+    captured = {}
+    monkeypatch.setattr(serve_module, "serve", lambda config, **kwargs: captured.update(config=config, **kwargs))
+    assert main(["serve", "--sessions", str(tmp_path / "s"), "--credit-steps", "7", "--error-magnitude", "0.5",
+                 "--imitation-lr", "0.01", "--allow-host", "lab-pc.local"]) == 0
+    config = captured["config"]
+    assert config.dcoach.credit_steps == 7 and config.dcoach.error_magnitude == 0.5 and config.imitation.learning_rate == 0.01
+    assert captured["allow_hosts"] == ("lab-pc.local",)
+    assert main(["serve", "--resume", "nosuch", "--credit-steps", "3"]) == 2

@@ -18,7 +18,9 @@ SERVE_WORLD_MODEL = flags.WORLD_MODEL.only("feature_refresh", "policy_share", "w
                                            "targets_per_sequence")
 SERVE_LOCKSTEP_WORLD_MODEL = flags.WORLD_MODEL.only("updates_per_step", updates_per_step={
     "extra": "lockstep only: in real time the world model trains with whatever time the policy leaves"})
-SERVE_GROUPS = (flags.SERVE, SERVE_MODEL, SERVE_WORLD_MODEL, flags.SERVE_AUTOMATION, SERVE_LOCKSTEP_WORLD_MODEL, flags.STAGES)
+RULE_SETTINGS = tuple(flags.defaults(flags.DCOACH, flags.IMITATION))  # a resumed or a study's session keeps its own
+SERVE_GROUPS = (flags.SERVE, SERVE_MODEL, SERVE_WORLD_MODEL, flags.DCOACH, flags.IMITATION, flags.SERVE_AUTOMATION,
+                SERVE_LOCKSTEP_WORLD_MODEL, flags.STAGES)
 
 
 def add_parser(sub) -> None:
@@ -35,6 +37,8 @@ def add_parser(sub) -> None:
     flags.add_group(p, flags.SERVE)
     flags.add_group(p, SERVE_MODEL)
     flags.add_group(p, SERVE_WORLD_MODEL)
+    flags.add_group(p, flags.DCOACH)  # the learning rules' settings, as simulate takes them
+    flags.add_group(p, flags.IMITATION)
     p.add_argument("--host", default="127.0.0.1",
                    help="address the API listens on; anything but loopback needs --token (the browser UI stays on 127.0.0.1)")
     p.add_argument("--token", default=None,
@@ -122,6 +126,8 @@ def run(args) -> int:
         own["steps"] = curriculum.total_steps
     defaults = task_defaults(args.env)
     config = serve_config(**own, curriculum=curriculum, model=flags.build(args, SERVE_MODEL, defaults.model),
+                          dcoach=flags.build(args, flags.DCOACH, defaults.dcoach),
+                          imitation=flags.build(args, flags.IMITATION, defaults.imitation),
                           world_model=flags.build(args, SERVE_LOCKSTEP_WORLD_MODEL,
                                                   flags.build(args, SERVE_WORLD_MODEL, defaults.world_model)))
     world_model_init = read_world_model_init(args.world_model, config.env, config.model, action_dim)
@@ -162,9 +168,9 @@ def _study_serve(args, token: str | None) -> int:
     if args.participant is None:
         raise StudioError(f"--study {args.study} needs --participant (one of {', '.join(study.participants)})")
     order = study.order(args.participant)  # a clear error for an unknown or malformed id
-    chosen = _changed(args, "env", "method", "steps")
+    chosen = _changed(args, "env", "method", "steps", *RULE_SETTINGS)
     if chosen:
-        raise StudioError(f"--study takes the env, methods and durations from the study file: drop {', '.join(chosen)}")
+        raise StudioError(f"--study takes the env, methods, durations and learning settings from the study file: drop {', '.join(chosen)}")
     _refuse_unpinned(args, study)
     scripted = [flag for flag, on in (("--clock lockstep", args.clock == "lockstep"),
                                       ("--allow-scripted-teacher", args.allow_scripted_teacher)) if on]
@@ -227,7 +233,7 @@ def _resume_serve(args, token: str | None) -> int:
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
     chosen = _changed(args, "env", "method", "arch", "seed", "episode_steps", "clock", "precision", "feature_refresh",
-                      "policy_share", "wm_floor")
+                      "policy_share", "wm_floor", *RULE_SETTINGS)
     if chosen:
         raise StudioError(f"--resume continues the session with its own settings: drop {', '.join(chosen)}")
     folder = session_folder(args.sessions, args.resume)
