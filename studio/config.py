@@ -30,7 +30,7 @@ IMITATION_LOSSES = ("action", "preactivation")
 # row is charged at its cost, and what is left buys world-model iterations. The defaults were measured
 # with `python benchmarks/realtime.py --json` (the learner's time split, its updates, recomputed features
 # and iterations per step while the page is open and a key is held a quarter of the time) on the 2-core
-# Intel machine; BENCHMARKS.md has the runs and the arithmetic. `realtime.py --write-costs FILE` does that
+# Intel machine; docs/history/learner-budget.md has the runs and the arithmetic. `realtime.py --write-costs FILE` does that
 # arithmetic for the machine it runs on, and `studio simulate --learner-costs FILE` spends that budget.
 
 
@@ -38,7 +38,7 @@ IMITATION_LOSSES = ("action", "preactivation")
 class LearnerCosts:
     """The learner budget `studio simulate` models (milliseconds of one core), calibrated from
     `benchmarks/realtime.py --json` with the page open and a key held 0.5 s in every 2 s (2026-12-18,
-    a 2-core Intel Xeon with AMX, so bfloat16; BENCHMARKS.md shows the arithmetic)."""
+    a 2-core Intel Xeon with AMX, so bfloat16; docs/history/learner-budget.md shows the arithmetic)."""
 
     ms_per_step: float = 47.6
     """Learner time per control step that studio serve's learner thread gets while a person teaches."""
@@ -115,7 +115,7 @@ class LearnerCosts:
     @classmethod
     def measured(cls, *, period_ms: float, shares: dict, wm_per_step: float, updates_per_step: float,
                  rows_per_step: float, update_ms: float | None = None, row_ms: float | None = None) -> "LearnerCosts":
-        """The table a served session measures (BENCHMARKS.md has the arithmetic), at the calibrated
+        """The table a served session measures (docs/history/learner-budget.md has the arithmetic), at the calibrated
         design (``calibrated_batch`` sequences of ``calibrated_tau``, ``calibrated_targets`` predictions each).
 
         ``shares``: the learner's wall time by part (``world_model``, ``policy``, ``publish``, ``idle``,
@@ -217,11 +217,20 @@ class CurriculumConfig:
         return starts
 
 
+# settings added later, at the value that behaves as before they existed: left out of a config's dict
+# there, so runs that do not use them keep the dicts (and the sweep hashes, summary.json) they had
+LATER_SETTINGS = {("dcoach", "reaction_steps"): 0}
+
+
 def _without_empty_curriculum(values: dict) -> dict:
-    """A config's dict without ``curriculum`` where there is none, so runs without stages keep the
-    dicts (and sweep hashes, summary.json) they had before stages existed."""
+    """A config's dict without ``curriculum`` where there is none, and without the LATER_SETTINGS at
+    their old behaviour, so runs that use neither keep the dicts (and sweep hashes, summary.json)
+    they had before those existed."""
     if values.get("curriculum") is None:
         values.pop("curriculum", None)
+    for (section, name), old in LATER_SETTINGS.items():
+        if isinstance(values.get(section), dict) and values[section].get(name) == old:
+            values[section].pop(name)
     return values
 
 
@@ -388,9 +397,14 @@ class DCoachConfig:
     before it (at most --tau), each step's action moved by e in the corrected direction, so that an
     answer that comes a few steps late (a person's, 200-300 ms) still labels the step it judged
     (1: its own only, the paper)."""
+    reaction_steps: int = 0
+    """A correction judges the step this many steps before it (a person's reaction time: 6 steps is
+    300 ms at 20 Hz): its label is that step's action moved by e, in that step's history, and a held
+    key labels the steps that long before each held step (0: the step it arrives on, the paper)."""
 
     def __post_init__(self) -> None:
         _check(self.error_magnitude > 0, "error_magnitude must be > 0")
+        _check(self.reaction_steps >= 0, f"--reaction-steps must be >= 0, got {self.reaction_steps}")
         _check(self.credit_steps >= 1, f"--credit-steps must be >= 1, got {self.credit_steps}")
         _check(self.learning_rate > 0, "learning_rate must be > 0")
         _check(self.buffer_capacity >= 1, f"--feedback-buffer must be >= 1, got {self.buffer_capacity}")
@@ -505,23 +519,22 @@ class TaskDefaults:
 
 
 # The orange selector: an orange leaves the camera 30 steps before it reaches the arm, and the
-# paper's next-frame loss trains the LSTM to forget it (benchmarks/conveyor_probe.py: R2 of the
+# paper's next-frame loss trains the LSTM to forget it (benchmarks/diagnostics/conveyor_probe.py: R2 of the
 # target x from the features -0.01 to 0.02). Recalling the frame 32 steps back keeps it (R2 0.5,
-# weighted 4x: sooner); the sequences must be longer than that. BENCHMARKS.md, "The orange
-# selector's memory".
+# weighted 4x: sooner); the sequences must be longer than that. docs/history/orange-selector.md.
 CONVEYOR_RECALL = 32
 
 # Car racing's camera moves with the car: the next frame is the current one slid and turned by a
 # fraction of a pixel. The frame, delta and warp decoders stay above copying the frame (1.2-69 x);
 # moving the whole frame by a predicted motion gets 0.59-0.63 x in a 6000-step run, every seed
-# (BENCHMARKS.md, "The motion target").
+# (docs/history/world-model-target.md).
 #
 # lambda as in the authors' short tasks (3e-4..7e-4). Pendulum departs from the reference's
 # D-COACH values (e 1, buffer 1000, replay every 10 steps): e = 0.5, because with e = 1 a single
 # correction of a balancing pendulum saturates the torque; a 5000-sample buffer, because ~1400
 # corrections in 7000 steps overflow 1000 and the swing-up is forgotten; and a replay batch every
-# step, so the policy keeps up with the world model's changing features. BENCHMARKS.md has the
-# runs that compare them (late-phase normalised return 0.72 -> 0.88).
+# step, so the policy keeps up with the world model's changing features. docs/history/pendulum-and-mountain-car.md has
+# the runs that compare them (late-phase normalised return 0.72 -> 0.88).
 TASK_DEFAULTS = {
     "pendulum": TaskDefaults(TeacherConfig(alpha=0.6, decay=3e-4),
                              DCoachConfig(error_magnitude=0.5, buffer_capacity=5000, replay_every=1),

@@ -266,6 +266,7 @@ DCOACH = FlagGroup(DCoachConfig, (
     Flag("replay_every"),
     Flag("adaptive_error", onoff=True),
     Flag("credit_steps"),
+    Flag("reaction_steps"),
 ), title="D-COACH", per_task="dcoach")
 IMITATION = FlagGroup(ImitationConfig, (
     Flag("optimizer", "--imitation-optimizer", choices=IMITATION_OPTIMIZERS),

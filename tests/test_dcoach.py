@@ -286,3 +286,34 @@ def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
     assert teacher.correct(env, wanted, 1).action is None  # no correction, no label
     with pytest.raises(StudioError, match="D-COACH diagnostic"):
         SimulateConfig(method="hg_dagger", teacher=TeacherConfig(exact_labels=True))
+
+
+def test_a_late_correction_labels_the_step_it_judged():
+    """reaction_steps 2: a correction arriving at step 5 labels step 3, in step 3's history, with step 3's
+    action moved by e; without it, step 5 itself."""
+    from studio.buffers import History
+
+    for reaction, judged in ((0, 5), (2, 3)):
+        net, learner, _ = _setup(replay_start=1000, error_magnitude=0.5, reaction_steps=reaction)
+        rng = np.random.default_rng(3)
+        history = History(4, 2)
+        history.reset(rng.random((64, 64)).astype(np.float32))
+        steps = []
+        for step in range(1, 6):
+            frames, actions, valid = history.snapshot()
+            agent = np.array([0.1 * step, 0.0], np.float32)
+            h = np.array([1.0, 0.0], np.float32) if step == 5 else np.zeros(2, np.float32)
+            steps.append(PolicyStep(frames, actions, valid, agent, h, step))
+            learner.update(steps[-1])
+            history.push(agent, rng.random((64, 64)).astype(np.float32))
+        assert len(learner.buffer) == 1
+        np.testing.assert_allclose(learner.buffer.targets[0], [0.1 * judged + 0.5, 0.0], rtol=1e-6)
+        np.testing.assert_array_equal(learner.buffer.frames[0], steps[judged - 1].frames)
+        assert learner.buffer.steps[0] == 5  # stored under the step it came on: an undo of the last seconds takes it
+
+
+def test_a_later_setting_at_its_old_behaviour_leaves_the_config_s_dict_as_it_was():
+    from studio.config import DCoachConfig, SimulateConfig
+
+    assert "reaction_steps" not in SimulateConfig().to_dict()["dcoach"]  # sweep hashes of earlier runs stay
+    assert SimulateConfig(dcoach=DCoachConfig(reaction_steps=6)).to_dict()["dcoach"]["reaction_steps"] == 6

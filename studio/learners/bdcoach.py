@@ -83,11 +83,13 @@ class BDCoach(DCoach):
         self.teacher_optimizer.load_state_dict(state["teacher_optimizer"])
 
     def _update(self, step: PolicyStep) -> None:
+        if self.lookback.maxlen > 1:
+            self.lookback.append(step)
         if np.any(step.h != 0):
             e = self.config.error_magnitude
             rows = []
-            for s in self.credited(step):
-                row = self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=s.step)
+            for s in self.credited(self.judged(step)):
+                row = self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=step.step)
                 self.taken[row], self.signs_given[row] = s.agent_action, np.sign(step.h)
                 rows.append(row)
             self.recent.clear()

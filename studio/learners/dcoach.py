@@ -14,6 +14,11 @@ the last one in that dim (the action went past the teacher's) halves it, down to
 repeats the sign doubles it back up to e. It starts again at e where the last correction lies
 outside the step's history (another episode, or more than tau steps ago). Corrections then bisect
 toward the teacher's action instead of landing e past it each time.
+
+With ``reaction_steps`` d > 0 (an extension too) a correction judges the step d steps before the one
+it arrives on, a person's reaction time: the label is that step's action moved by e, stored with
+that step's history, and ``credit_steps`` counts back from there. A held key so labels the steps d
+before each held step, which is what the person saw when they pressed and released.
 """
 
 from __future__ import annotations
@@ -62,6 +67,8 @@ class DCoach(Learner):
         self.scale = np.ones(network.action_dim, dtype=np.float32)  # adaptive_error: e's factor per dim
         self.signs = np.zeros(network.action_dim, dtype=np.float32)  # the last correction's sign per dim
         self.last_correction = -1  # its step
+        # reaction_steps d: the last d + 1 steps, the oldest of them the one a correction arriving now judges
+        self.lookback: collections.deque = collections.deque(maxlen=config.reaction_steps + 1)
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
                                      feature_units=network.config.state_units)
         self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
@@ -80,6 +87,8 @@ class DCoach(Learner):
             self.scale = np.ones(self.network.action_dim, dtype=np.float32)
             self.signs = np.zeros(self.network.action_dim, dtype=np.float32)
             self.last_correction = -1
+        if "lookback" not in state:  # a checkpoint from before reaction_steps
+            self.lookback = collections.deque(maxlen=getattr(self.config, "reaction_steps", 0) + 1)
 
     def enter_stage(self, stage: int, *, keep: str = "frozen") -> None:
         super().enter_stage(stage, keep=keep)
@@ -88,14 +97,21 @@ class DCoach(Learner):
 
     def _after_withdraw(self) -> None:
         self.recent.clear()  # the steps before a withdrawn correction wait for no credit
+        self.lookback.clear()
         self.last_correction = -1
         self.scale[:] = 1.0
         self.signs[:] = 0.0
 
+    def judged(self, step: PolicyStep) -> PolicyStep:
+        """The step a correction arriving at ``step`` judges: ``reaction_steps`` before it, or the
+        episode's first step where it began later (``lookback`` holds every recent step)."""
+        return next((s for s in self.lookback if _in_history(step, s.step)), step)
+
     def credited(self, step: PolicyStep) -> list[PolicyStep]:
-        """The steps a correction at ``step`` labels: the uncorrected ones of its episode just before it
-        (at most credit_steps - 1; ``step.valid`` counts the episode's steps before it), then itself."""
-        return [s for s in self.recent if _in_history(step, s.step)] + [step]
+        """The steps a correction labels, ``step`` being the one it judges: the uncorrected ones of its
+        episode just before it (at most credit_steps - 1; ``step.valid`` counts the episode's steps
+        before it), then itself."""
+        return [s for s in self.recent if _in_history(step, s.step) and s.step < step.step] + [step]
 
     def error_magnitude(self, step: PolicyStep) -> np.ndarray | float:
         """e for the correction at ``step``: the config's, or with ``adaptive_error`` its per-dim
@@ -122,10 +138,13 @@ class DCoach(Learner):
         return target if exact is None else np.where(feedback != 0, exact, target).astype(np.float32)
 
     def _update(self, step: PolicyStep) -> None:
+        if self.lookback.maxlen > 1:
+            self.lookback.append(step)
         if np.any(step.h != 0):
             e = self.error_magnitude(step)
-            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=s.step)
-                    for s in self.credited(step)]
+            # each row is stored under the step the correction came on (what an undo of the last seconds takes back)
+            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=step.step)
+                    for s in self.credited(self.judged(step))]
             self.recent.clear()  # labelled now
             self._fit(np.array(rows))  # the correction itself is never dropped
             self.on_correction_fitted()
