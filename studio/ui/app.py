@@ -35,7 +35,6 @@ from importlib import resources
 
 import cv2
 import numpy as np
-from viser import _messages
 
 from studio.api.access import Doors
 from studio.config import SERVE_METHODS, ServeConfig
@@ -45,7 +44,7 @@ from studio.methods import method as method_of
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
 from studio.ui.frames import FrameHub, encode_frames
-from studio.ui.gate import viser_server
+from studio.ui.gate import run_script_in_every_page, viser_server
 from studio.ui.plots import NOT_TIME, uplot_scales
 
 SCENE_LABEL = "Scene (what you see)"
@@ -205,7 +204,7 @@ class StudioApp:
         }
         source = web_asset("studio.js").replace("__STUDIO_CONFIG__", json.dumps(config))
         source = source.replace("__STUDIO_CSS__", json.dumps(web_asset("studio.css")))
-        self.server._websock_server.queue_message(_messages.RunJavascriptMessage(source=source))
+        run_script_in_every_page(self.server, source)
 
     def _use_session(self, session) -> None:
         """A study's next session (from the StudyRunner's thread)."""
@@ -302,7 +301,7 @@ class StudioApp:
         # The counters change with every step: they travel in the frames' packets and the page script
         # writes them as plain text under the frames. Sent through viser's markdown 4 times a second,
         # they cost the page's main thread 6-25 ms each, and a key press that came meanwhile waited
-        # (BENCHMARKS.md, issue 11). The panel's line changes only with the mode and each episode.
+        # (docs/history/real-time.md). The panel's line changes only with the mode and each episode.
         self._counters = (f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
                           f"time taught {taught // 60}:{taught % 60:02d} \u00b7 world model: {learner.wm_iterations} "
                           f"iterations{loss} \u00b7 policy updates {learner.policy_updates}")
@@ -425,7 +424,7 @@ def _reference_returns(config: ServeConfig, stop: threading.Event) -> dict | Non
     They are worked out in a child process at nice 19: its thousands of rendered env steps would
     otherwise hold the server's GIL in short bursts for minutes, and a low-priority thread that the
     CPU scheduler pauses while it holds the GIL stalls the control loop (measured: GIL waits of
-    10-30 ms at the loop's wake-up, BENCHMARKS.md issue 11)."""
+    10-30 ms at the loop's wake-up, docs/history/real-time.md)."""
     context = multiprocessing.get_context("spawn")  # no fork of a process with running threads
     receiver, sender = context.Pipe(duplex=False)
     child = context.Process(target=_reference_child, args=(config.env, config.episode_steps, sender),

@@ -8,7 +8,9 @@ wrapper puts ``_check`` in front of viser's own ``process_request``, and a reque
 refuses gets a plain 400/401/403 and never reaches viser. The wrapping lasts only while
 ``ViserServer`` starts its server (its constructor waits for that) and is serialised by a lock, so
 nothing else in the process sees it. The clean fix belongs upstream (an ``origins=`` or
-``process_request`` option on ``ViserServer``); until then this is the one place that knows.
+``process_request`` option on ``ViserServer``); until then this is the one place that knows, and
+also the one place that sends the page script (``run_script_in_every_page``: viser has no public
+call for a script every page runs).
 
 viser's page script opens its websocket on ``/`` with no query string, so the page secret is
 checked on the page itself (``GET /``, ``/index.html``), and the websocket on Host and Origin: a
@@ -63,6 +65,14 @@ def _check(doors: Doors, request) -> Response | None:
             doors.log_once("secret", "page", message)
             return _refused(http.HTTPStatus.UNAUTHORIZED, message)
     return None
+
+
+def run_script_in_every_page(server: viser.ViserServer, source: str) -> None:
+    """Run ``source`` in every page of ``server``, open now or later (a persistent message). viser has
+    no public call for it: like the checks above, this reaches past its API, here and nowhere else."""
+    from viser import _messages
+
+    server._websock_server.queue_message(_messages.RunJavascriptMessage(source=source))
 
 
 def viser_server(*, host: str, port: int, doors: Doors) -> viser.ViserServer:
