@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: test install serve simulate chromium clean
+.PHONY: test install serve simulate chromium clean docs
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -33,7 +33,12 @@ chromium:
 
 test: $(STAMP) chromium
 	$(BIN)/ruff check studio tests benchmarks examples docs
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site
 	$(BIN)/python -m pytest -q
+
+# The docs site (mkdocs.yml; the flag reference is generated from the parsers by docs/gen_flags.py).
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site
 
 serve: $(STAMP)
 	$(BIN)/studio serve --open

@@ -1,5 +1,9 @@
 """Run a benchmark's grid of `studio simulate` cells: at most ``workers`` processes at a time, each
-at nice 19 and logging to its own OUT/<cell>/run.log; a cell already done is not run again."""
+at nice 19 and logging to its own OUT/<cell>/run.log; a cell already done is not run again.
+
+Only benchmarks/conveyor.py uses it: its cells differ in the curriculum (``--stages``,
+``--stage-world-model``), which a `studio sweep` spec cannot set. Grids of scalar settings are
+sweeps (benchmarks/compare.py, benchmarks/robustness.py)."""
 
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ Fills a serve learner's buffers as a 10-minute pendulum session would (12000 wor
 ticker thread sleeps 1 ms at a time and records how late it wakes: once with studio's checkpoint
 (studio.model.files: large arrays written raw, in pieces, outside the pickle) and once with
 a plain ``torch.save`` of the same state, the way the first version did it. Reports the write
-time, the size, and the ticker's worst and p99 delay for each; appends a row to BENCHMARKS.md.
+time, the size, and the ticker's worst and p99 delay for each; appends a row to benchmarks/results/records.md.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ prints one line of figures per configuration beside the paper's own figure for i
 
 It writes outside the repo (OUT defaults to $TMPDIR/studio-benchmarks/compare_<env>) unless
 asked to record: --record puts OUT under benchmarks/results/compare_<env>_sweep and appends one row
-per configuration to BENCHMARKS.md.
+per configuration to benchmarks/results/records.md.
 
 Budgets: pendulum 7000 steps, evaluated every 500 (Fig. 4); mountain car 2000 every 250 (the
 paper's runs take about 1750); car racing has no default, give --steps (evaluated every steps/10).
@@ -61,7 +61,7 @@ def spec_text(env: str, methods: list[str], archs: list[str], steps: int, eval_e
 
 
 def figures(row: dict, rows: list[dict]) -> str:
-    """One configuration's figures, as BENCHMARKS.md's rows give them."""
+    """One configuration's figures, as the records' rows give them."""
     rank = 1 + sum(other["final_normalized_mean"] > row["final_normalized_mean"] for other in rows)
     text = (f"final normalised **{row['final_normalized_mean']:.3f}** [95 % {row['final_normalized_ci_low']:.2f}, "
             f"{row['final_normalized_ci_high']:.2f}; min {row['final_normalized_min']:.2f}, max {row['final_normalized_max']:.2f}] "
@@ -94,7 +94,7 @@ def main() -> None:
                         help="the sweep folder (default: $TMPDIR/studio-benchmarks/compare_ENV; with --record "
                              "benchmarks/results/compare_ENV_sweep)")
     parser.add_argument("--report-only", action="store_true", help="run nothing; report the sweep folder as it is")
-    parser.add_argument("--record", action="store_true", help="append one row per configuration to BENCHMARKS.md")
+    parser.add_argument("--record", action="store_true", help="append one row per configuration to benchmarks/results/records.md")
     args = parser.parse_args()
     steps, eval_every = BUDGETS[args.env]
     steps = args.steps or steps

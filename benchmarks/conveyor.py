@@ -22,7 +22,7 @@ summary.json already holds its settings is not run again. Reported per cell, fro
     orange rate at the end of stage 1; orange and pear rates at the end of stage 2; steps into
     stage 2 until the mean pear rejection rate first reaches 0.95 (None: not within the stage)
 
-OUT/table.md and OUT/results.json hold the rows; BENCHMARKS.md gains one row per cell only with --record.
+OUT/table.md and OUT/results.json hold the rows; benchmarks/results/records.md gains one row per cell only with --record.
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("/tmp/studio-conveyor"))
     parser.add_argument("--report-only", action="store_true", help="run nothing; tabulate what OUT holds")
     parser.add_argument("--dry-run", action="store_true", help="print the grid's commands and run nothing")
-    parser.add_argument("--record", action="store_true", help="append the figures to BENCHMARKS.md")
+    parser.add_argument("--record", action="store_true", help="append the figures to benchmarks/results/records.md")
     args = parser.parse_args(argv)
     if min(args.seeds, args.workers, args.eval_every, args.eval_episodes) < 1:
         parser.error("--seeds, --workers, --eval-every and --eval-episodes must be >= 1")

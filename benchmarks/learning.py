@@ -3,7 +3,7 @@
     python benchmarks/learning.py [--case pendulum mountaincar] [--seeds 5] [--workers 2] [--no-record]
 
 Each case runs the `studio simulate` command printed in its row (so anyone can rerun exactly
-that), writes its outputs under benchmarks/results/<case>/ and appends a row to BENCHMARKS.md:
+that), writes its outputs under benchmarks/results/<case>/ and appends a row to benchmarks/results/records.md:
 command, date, machine, final normalised return, per-seed figures, feedback, world-model budget,
 speed, and the curve plot's path.
 """

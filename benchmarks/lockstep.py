@@ -9,7 +9,7 @@ Runs, one after the other on an otherwise idle machine: (1) `studio serve --cloc
 same env, method, seed, budget and teacher defaults. Reports the lockstep session's steps per
 second (first step to last, evaluations included, as simulate's figure is), simulate's, their
 ratio, and the agreement: feedback steps and the final normalised return of both. Appends a row
-to BENCHMARKS.md.
+to benchmarks/results/records.md.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-every", type=int, default=500)
     parser.add_argument("--eval-episodes", type=int, default=3)
-    parser.add_argument("--no-record", action="store_true", help="do not append to BENCHMARKS.md")
+    parser.add_argument("--no-record", action="store_true", help="do not append to benchmarks/results/records.md")
     args = parser.parse_args()
     run = ["--env", args.env, "--method", args.method, "--steps", str(args.steps), "--eval-every", str(args.eval_every),
            "--eval-episodes", str(args.eval_episodes)]

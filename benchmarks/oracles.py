@@ -5,7 +5,7 @@
 Episodes use env seeds 0..N-1 of each task variant, each of its own length (400 steps, 1000 for
 carracing, where every seed is a new track, 600 for conveyor). A task whose env declares success
 rates (conveyor: orange selection, pear rejection) reports them too, pooled over the episodes.
-Appends a row per task to BENCHMARKS.md.
+Appends a row per task to benchmarks/results/records.md.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ at batch 1 (a correction's own update) and batch 8 (D-COACH's replay mini-batch)
 thread's snapshot for the actor: a copy of every weight, beside a copy of the policy only (what a
 correction's publish now copies; the world model's copies are kept from the last snapshot). Each
 figure is the median of --rounds rounds, the variants taken in turn in each round. Appends a row to
-BENCHMARKS.md.
+benchmarks/results/records.md.
 
 The mix that `studio simulate`'s cost table charges as one ``policy_update_ms``: on the pendulum a
 correction costs one update at batch 1 and one at 8, and every step one more at 8; with a fifth of
@@ -82,7 +82,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=5, help="rounds; each figure is their median")
     parser.add_argument("--updates", type=int, default=100, help="updates per variant and round")
-    parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
+    parser.add_argument("--no-record", action="store_true", help="do not append a row to benchmarks/results/records.md")
     args = parser.parse_args()
     if args.rounds < 1 or args.updates < 1:
         parser.error("--rounds and --updates must be >= 1")

@@ -17,7 +17,7 @@ and applies to step N+1, which is what simulate's one-step reaction delay models
 Writes DIR/summary.json with simulate's fields (env, method, arch, seeds, steps, oracle_return,
 random_return, curve, final_normalized_mean, final_return_mean, feedback_steps_mean,
 wm_updates_per_step) and the real-time figures (policy updates per step, shutdown seconds,
-steps recorded, the simulate run's final figure), and appends a row to BENCHMARKS.md.
+steps recorded, the simulate run's final figure), and appends a row to benchmarks/results/records.md.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: a new temporary folder)")
     parser.add_argument("--no-browser", action="store_true", help="no Chromium page (the server still runs its UI)")
     parser.add_argument("--no-simulate", action="store_true", help="skip the studio simulate comparison")
-    parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
+    parser.add_argument("--no-record", action="store_true", help="do not append a row to benchmarks/results/records.md")
     parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
                         help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
     parser.add_argument("--learner-costs", type=Path, default=None, metavar="FILE",

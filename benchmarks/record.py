@@ -1,4 +1,9 @@
-"""Append a row to one table of BENCHMARKS.md (each benchmark keeps its own section)."""
+"""Append a row to one table of benchmarks/results/records.md (each benchmark keeps its own section).
+
+The rows are a log of what the scripts measured, with command, date and machine. The results that
+hold today are RESULTS.md, which benchmarks/results.py writes from the recorded summaries; the rows
+recorded before 2026-12-25 are in git: `git show 2ca4843:BENCHMARKS.md`.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +11,13 @@ import os
 import platform
 from pathlib import Path
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
+RECORDS = Path(__file__).resolve().parent / "results" / "records.md"
+TITLE = "# Benchmark records\n\nRows appended by the benchmark scripts (benchmarks/record.py). The results are in RESULTS.md.\n"
 
 
 def append_row(section: str, header: list[str], cells: list[str]) -> None:
     """Add ``cells`` as the last row of the table under ``## section``, creating both if missing."""
-    text = BENCHMARKS.read_text() if BENCHMARKS.exists() else "# Benchmarks\n"
+    text = RECORDS.read_text() if RECORDS.exists() else TITLE
     lines = text.rstrip("\n").split("\n")
     row = "| " + " | ".join(cell.replace("|", "/").replace("\n", " ") for cell in cells) + " |"
     heading = f"## {section}"
@@ -28,7 +34,8 @@ def append_row(section: str, header: list[str], cells: list[str]) -> None:
             lines[end:end] = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), row]
         else:
             lines.insert(last_row + 1, row)
-    BENCHMARKS.write_text("\n".join(lines) + "\n")
+    RECORDS.parent.mkdir(parents=True, exist_ok=True)
+    RECORDS.write_text("\n".join(lines) + "\n")
 
 
 def cpu_name() -> str:

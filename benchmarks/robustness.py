@@ -14,9 +14,12 @@ meaning of a mistake (an answer that points the wrong way; studio.teachers.simul
                                                          (--error-until-step steps/2): does the
                                                          method recover once its teacher is right?
 
-Each cell is one `studio simulate` process (its seeds one after the other), at most --workers at a
-time, each at nice 19, written to OUT/<task>/<cell>/ (summary.json, curves.csv, curves.png and the
-run's log). A cell whose summary.json already holds its settings is not run again. Then:
+The grid runs as `studio sweep`s at nice 19, one per task and kind of teacher (the same mistake
+model and stop step; its grid: method x error probability x seeds), each written from its spec
+OUT/<task>/<kind>.toml into the sweep folder OUT/<task>/<kind>/ (runs/NAME per seed, resumable:
+finished runs are never redone; `studio report OUT/<task>/<kind>` draws its curves). A cell is one
+configuration of a sweep, its seeds pooled. Folders of the older layout, one `studio simulate`
+process per cell in OUT/<task>/<cell>/, are still read. Then:
 
     OUT/robustness.png   final normalised return against the error probability, one panel per task,
                          a line per method and mistake model with its min-max band across seeds
@@ -25,7 +28,7 @@ run's log). A cell whose summary.json already holds its settings is not run agai
                          halfway point, mistakes and feedback steps per seed, wall time
     OUT/results.json     the same rows
 
-BENCHMARKS.md gains one row per task, method and mistake model only with --record.
+benchmarks/results/records.md gains one row per task, method and mistake model only with --record.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ import argparse
 import json
 import shlex
 import sys
+import os
+import subprocess
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -41,7 +46,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from cells import run_cells  # noqa: E402
+from learning import studio_command  # noqa: E402
 from record import append_row, machine  # noqa: E402
 
 BUDGETS = {"mountaincar": (2000, 250), "pendulum": (7000, 500)}  # steps, evaluated every
@@ -78,18 +83,53 @@ class Cell:
         stop = ", stops erring halfway" if self.until is not None else ""
         return f"{self.method} {self.model}{stop}"
 
-    def teacher_flags(self) -> list[str]:
-        flags = ["--error-prob", f"{self.prob:g}"]
-        if self.model == "burst":
-            flags += ["--error-model", "burst", "--error-burst-steps", f"{self.burst_steps:g}"]
-        if self.until is not None:
-            flags += ["--error-until-step", str(self.until)]
-        return flags
+    @property
+    def kind(self) -> str:
+        """The sweep the cell runs in: every cell of a task with the same mistake model and stop step."""
+        burst = f"{self.burst_steps:g}" if self.model == "burst" else ""
+        return f"{self.model}{burst}" + (f"-until{self.until}" if self.until is not None else "")
 
-    def simulate_args(self, out: Path) -> list[str]:
-        return ["simulate", "--env", self.task, "--method", self.method, "--steps", str(self.steps),
-                "--eval-every", str(self.eval_every), "--seeds", str(self.seeds), "--workers", "1",
-                *self.teacher_flags(), "--out", str(out), "--quiet"]
+
+def sweep_spec(cells: list[Cell]) -> str:
+    """The `studio sweep` spec (TOML) of one task's cells of one kind: method x error probability x seeds."""
+    first = cells[0]
+    lines = ["# written by benchmarks/robustness.py", "[base]", f"env = {json.dumps(first.task)}", f"steps = {first.steps}",
+             f"eval_every = {first.eval_every}", f"teacher.error_model = {json.dumps(first.model)}"]
+    if first.model == "burst":
+        lines.append(f"teacher.error_burst_steps = {first.burst_steps!r}")
+    if first.until is not None:
+        lines.append(f"teacher.error_until_step = {first.until}")
+    methods = list(dict.fromkeys(c.method for c in cells))
+    probs = sorted({c.prob for c in cells})
+    lines += ["", "[grid]", f"method = {json.dumps(methods)}", f"teacher.error_prob = {json.dumps(probs)}",
+              f"seeds = {first.seeds}"]
+    return "\n".join(lines) + "\n"
+
+
+def sweeps(cells: list[Cell]) -> dict[tuple[str, str], list[Cell]]:
+    """The cells by (task, kind): one sweep each."""
+    groups: dict[tuple[str, str], list[Cell]] = {}
+    for cell in cells:
+        groups.setdefault((cell.task, cell.kind), []).append(cell)
+    return groups
+
+
+def sweep_command(spec: Path, out: Path, workers: int) -> list[str]:
+    return ["sweep", str(spec), "--out", str(out), "--workers", str(workers), "--quiet"]
+
+
+def run_sweeps(cells: list[Cell], root: Path, workers: int) -> list[str]:
+    """Run each (task, kind) sweep at nice 19, one after the other; returns the ones that failed."""
+    failed = []
+    for (task, kind), group in sweeps(cells).items():
+        spec, out = root / task / f"{kind}.toml", root / task / kind
+        spec.parent.mkdir(parents=True, exist_ok=True)
+        spec.write_text(sweep_spec(group))
+        argv = [*studio_command(), *sweep_command(spec, out, workers)]
+        print(f"start {task}/{kind}: studio {shlex.join(argv[len(studio_command()):])}", flush=True)
+        if subprocess.run(argv, cwd=ROOT, preexec_fn=lambda: os.nice(19)).returncode != 0:
+            failed.append(f"{task}/{kind}")
+    return failed
 
 
 def grid(tasks: list[str], methods: list[str], probs: list[float], models: list[str], *, seeds: int, burst_steps: float,
@@ -110,24 +150,59 @@ def grid(tasks: list[str], methods: list[str], probs: list[float], models: list[
     return cells
 
 
-def _done(cell: Cell, out: Path) -> bool:
-    """Whether ``out`` already holds this cell's finished run (same steps, seeds and mistakes)."""
-    try:
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
-        return False
+def _done(cell: Cell, summary: dict, seeds: int | None = None) -> bool:
+    """Whether ``summary`` is of this cell's run (same steps, seeds and mistakes; ``seeds``: a sweep run's one)."""
     teacher = summary["config"]["teacher"]
-    return (summary["steps"] == cell.steps and len(summary["seeds"]) == cell.seeds and summary["method"] == cell.method
+    return (summary["steps"] == cell.steps and len(summary["seeds"]) == (seeds or cell.seeds) and summary["method"] == cell.method
             and teacher["error_prob"] == cell.prob and teacher.get("error_until_step") == cell.until
             and teacher.get("error_model", "step") == cell.model
             and (cell.model != "burst" or teacher.get("error_burst_steps") == cell.burst_steps))
 
 
-def row_of(cell: Cell, out: Path) -> dict | None:
-    """The cell's figures from its summary.json (None when it has not run)."""
-    if not _done(cell, out):
+def _swept(cell: Cell, root: Path) -> list[dict]:
+    """The summaries of the cell's finished runs in its sweep folder (one per seed), in seed order."""
+    folder = root / cell.task / cell.kind
+    if not (folder / "sweep.json").is_file():
+        return []
+    from studio.sweep_report import load_sweep  # reads summary.json files: no torch
+    from studio.errors import StudioError
+
+    try:
+        configurations = load_sweep(folder)
+    except StudioError:  # no run finished yet
+        return []
+    for c in configurations:
+        if c.method == cell.method and c.point.get("teacher.error_prob") == cell.prob:
+            return [s for s in c.summaries if _done(cell, s, seeds=1)]
+    return []
+
+
+def row_of(cell: Cell, root: Path) -> dict | None:
+    """The cell's figures: its sweep's finished seeds pooled, else the older layout's summary.json
+    (None when neither has it)."""
+    summaries = _swept(cell, root)
+    if summaries:
+        seeds = len(summaries)
+        finals = [s["curve"][-1]["normalized_mean"] for s in summaries]
+        halves = [[p for p in s["curve"] if p["step"] <= cell.steps // 2][-1] for s in summaries]
+        mean = lambda key: sum(s[key] for s in summaries) / seeds  # noqa: E731
+        return {
+            **asdict(cell), "seeds": seeds, "cell": cell.name, "series": cell.series,
+            "final_normalized_mean": sum(finals) / seeds, "final_normalized_min": min(finals),
+            "final_normalized_max": max(finals), "half_step": halves[0]["step"],
+            "half_normalized_mean": sum(h["normalized_mean"] for h in halves) / seeds,
+            "mistakes_mean": sum(s.get("mistakes_mean", 0.0) for s in summaries) / seeds,
+            "feedback_steps_mean": mean("feedback_steps_mean"), "wall_minutes": sum(s["wall_seconds"] for s in summaries) / 60,
+            "steps_per_second": mean("steps_per_second"),
+            "seed_minutes": sum(s["steps"] / s["steps_per_second"] for s in summaries) / seeds / 60,
+        }
+    out = root / cell.task / cell.name
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
         return None
-    summary = json.loads((out / "summary.json").read_text())
+    if not _done(cell, summary):
+        return None
     final = summary["curve"][-1]
     half = [p for p in summary["curve"] if p["step"] <= cell.steps // 2][-1]
     return {
@@ -198,7 +273,7 @@ def table(rows: list[dict]) -> str:
 
 
 def record(rows: list[dict], command: str, out: Path) -> None:
-    """One BENCHMARKS.md row per task, method and mistake model (p = 0 in every one)."""
+    """One benchmarks/results/records.md row per task, method and mistake model (p = 0 in every one)."""
     date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
     for task in dict.fromkeys(r["task"] for r in rows):
         for series in dict.fromkeys(r["series"] for r in rows if r["task"] == task and r["prob"] > 0):
@@ -235,11 +310,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=None, help="override every task's budget (for a quick look)")
     parser.add_argument("--no-stop", action="store_true", help="skip the cells whose teacher stops erring halfway")
-    parser.add_argument("--workers", type=int, default=2, help="simulate processes at a time (each at nice 19)")
+    parser.add_argument("--workers", type=int, default=2, help="each sweep's parallel runs (at nice 19)")
     parser.add_argument("--out", type=Path, default=Path("/tmp/studio-robustness"))
     parser.add_argument("--report-only", action="store_true", help="run nothing; plot and tabulate what OUT holds")
     parser.add_argument("--dry-run", action="store_true", help="print the grid's commands and run nothing")
-    parser.add_argument("--record", action="store_true", help="append the figures to BENCHMARKS.md")
+    parser.add_argument("--record", action="store_true", help="append the figures to benchmarks/results/records.md")
     args = parser.parse_args(argv)
     if not args.probs or any(not 0 <= p < 1 for p in args.probs):
         parser.error(f"--probs must lie in [0, 1), got {args.probs}")
@@ -250,11 +325,12 @@ def main(argv: list[str] | None = None) -> int:
                  burst_steps=args.burst_steps, stop=not args.no_stop, steps=steps)
     root = args.out.resolve()
     if args.dry_run:
-        for cell in cells:
-            print("studio " + shlex.join(cell.simulate_args(root / cell.task / cell.name)))
+        for (task, kind), group in sweeps(cells).items():
+            spec, out = root / task / f"{kind}.toml", root / task / kind
+            print(f"# {spec}\n{sweep_spec(group)}nice -n 19 studio {shlex.join(sweep_command(spec, out, args.workers))}\n")
         return 0
-    failed = [] if args.report_only else run_cells(cells, folder=lambda c: root / c.task / c.name, done=_done, workers=args.workers)
-    rows = [row for cell in cells if (row := row_of(cell, root / cell.task / cell.name)) is not None]
+    failed = [] if args.report_only else run_sweeps(cells, root, args.workers)
+    rows = [row for cell in cells if (row := row_of(cell, root)) is not None]
     if not rows:
         print(f"no finished cells under {root}", file=sys.stderr)
         return 1
@@ -268,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.record:
         record(rows, "python benchmarks/robustness.py " + shlex.join(sys.argv[1:] if argv is None else argv), root)
     if failed:
-        print(f"{len(failed)} cell(s) failed: {', '.join(failed)}", file=sys.stderr)
+        print(f"{len(failed)} sweep(s) had failed runs: {', '.join(failed)} (their failures/ folders say why)", file=sys.stderr)
         return 1
     return 0
 

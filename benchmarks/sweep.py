@@ -14,7 +14,7 @@ Ray's start-up and the driver's writing included: what a user waits for). Report
                     of a no-op num_cpus=1 task (100 of them, 2 at a time)
 
 It also checks that the three modes' curves are identical. Prints the figures; --record also
-appends a row to BENCHMARKS.md.
+appends a row to benchmarks/results/records.md.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="steps per run")
     parser.add_argument("--seeds", type=int, default=4, help="seeds per method (2 methods)")
     parser.add_argument("--skip-ray", action="store_true", help="only the local backend")
-    parser.add_argument("--record", action="store_true", help="append a row to BENCHMARKS.md")
+    parser.add_argument("--record", action="store_true", help="append a row to benchmarks/results/records.md")
     args = parser.parse_args()
     modes = {k: v for k, v in MODES.items() if not (args.skip_ray and k.startswith("ray"))}
     results = {}

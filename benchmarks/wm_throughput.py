@@ -22,7 +22,7 @@ the median of --rounds measurements, taken in turn across the variants.
 Learning: --learn-iterations iterations from the same initial weights and the same sampled
 sequences, then the next-frame loss on a held-out episode beside copying the current frame; the
 learning figure per CPU-second is the loss drop per second of training. Appends a row to
-BENCHMARKS.md.
+benchmarks/results/records.md.
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--wm-lr", type=float, default=5e-4, help="the world model's Adam learning rate in every variant")
     parser.add_argument("--env", default="pendulum", help="the task whose frames (random smooth actions) train the model")
-    parser.add_argument("--no-record", action="store_true", help="do not append a row to BENCHMARKS.md")
+    parser.add_argument("--no-record", action="store_true", help="do not append a row to benchmarks/results/records.md")
     parser.add_argument("--variant", default=None, help=argparse.SUPPRESS)  # internal: run one variant here
     parser.add_argument("--part", default="speed", choices=("speed", "learn"), help=argparse.SUPPRESS)  # internal
     args = parser.parse_args()

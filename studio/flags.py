@@ -295,7 +295,7 @@ STAGES = FlagGroup(CurriculumConfig, (
     Flag("keep", "--stage-keep", choices=STAGE_KEEPS),
     Flag("world_model", "--stage-world-model", choices=STAGE_WORLD_MODELS),
     Flag("head_start", "--stage-head-start", choices=STAGE_HEAD_STARTS),
-), title="stages (a curriculum, one part of the action at a time; docs/custom-env.md)")
+), title="stages (a curriculum, one part of the action at a time; docs/guides/custom-env.md)")
 SIMULATE = FlagGroup(SimulateConfig, (
     Flag("env"),
     Flag("method", choices=METHODS),

@@ -32,7 +32,7 @@ def realtime_thread_priority(priority: int = LOOP_RT_PRIORITY) -> str:
     Why: on two cores the learner and the browser keep both busy, and a woken normal thread waited
     for a core: p99 16 ms past its deadline, most of the loop's jitter (a browser run as root also
     raises its own threads to nice -8). Under SCHED_FIFO the wake-up is late by 0.05 ms
-    (BENCHMARKS.md, issue 11). The loop sleeps most of each period, so it cannot starve the rest;
+    (docs/history/real-time.md). The loop sleeps most of each period, so it cannot starve the rest;
     the kernel's real-time throttling bounds it in any case.
     """
     try:

@@ -1,4 +1,4 @@
-"""A custom env as docs/custom-env.md describes it: examples/dot_on_rail.py, run from its own folder."""
+"""A custom env as docs/guides/custom-env.md describes it: examples/dot_on_rail.py, run from its own folder."""
 
 import json
 import os

@@ -221,7 +221,7 @@ def test_a_simulate_run_starts_from_the_file_and_records_it(pretrained, tmp_path
 
 
 def test_the_warm_start_benchmark_plans_pretrain_then_cold_and_warm_runs():
-    result = subprocess.run([sys.executable, "benchmarks/warm_start.py", "--dry-run", "--seeds", "2", "--steps", "100"],
+    result = subprocess.run([sys.executable, "benchmarks/diagnostics/warm_start.py", "--dry-run", "--seeds", "2", "--steps", "100"],
                             capture_output=True, text=True, timeout=60, cwd=__import__("pathlib").Path(__file__).parents[1])
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()

@@ -47,7 +47,7 @@ Z_CONTACT = 0.0  # below it the end effector is on the belt
 # steps between slots (144 px of belt): more than the gap, so that at most one object is between the
 # window's edge and the working line. With slots 16 steps apart two were, and the policy had to
 # remember a queue of them: a policy with a perfect memory of the last orange to leave the window
-# then selected 0.36 of the oranges (BENCHMARKS.md, "The orange selector, one object in the gap")
+# then selected 0.36 of the oranges (docs/history/orange-selector.md)
 SLOT_STEPS = 36
 SLOT_JITTER = 3.0  # a random object sits up to this many steps off its slot
 FIXED_PATTERN = (-0.6, 0.2, 0.8, -0.1, -0.9, 0.5)  # x (action units) of the fixed oranges, in turn

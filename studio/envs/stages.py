@@ -108,7 +108,7 @@ def parse_stages(text: str, declared: Sequence[Stage], *, steps: bool) -> tuple[
     names = [s.name for s in declared]
     if not names:
         raise StudioError("--stages: this env declares no stages (an env declares them in metadata['stages']; "
-                          "see docs/custom-env.md)")
+                          "see docs/guides/custom-env.md)")
     form = "NAME:STEPS,NAME:STEPS" if steps else "NAME,NAME"
     plan = []
     for part in text.split(","):

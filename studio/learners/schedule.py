@@ -11,7 +11,7 @@ a quiet spell does not bank policy time for later.
 A share of the learner's time is not enough where the learner gets little of a core (another
 program busy beside it): each update's cost stays while the time to spend shrinks, so the same
 share leaves the world model a fraction of its iterations (0.12-0.23 per step beside a CPU-bound
-program on 2 cores, BENCHMARKS.md). So replays also wait while the world model's recent rate is
+program on 2 cores, docs/history/learner-budget.md). So replays also wait while the world model's recent rate is
 below ``wm_floor`` iterations per step, counted over the steps on which it could train.
 """
 

@@ -16,7 +16,7 @@ A checkpoint is a folder ``checkpoints/gen-NNNNNN/``: ``state.pkl`` (the pickled
 every large numpy array (the buffers' frames) kept out of the pickle and written beside it raw,
 ``array-K.bin``, in 4 MiB pieces. Python releases the GIL for each piece's write, so the 20 Hz loop
 goes on while hundreds of MB reach the disk (pickling them inline held the GIL for over a second:
-benchmarks in BENCHMARKS.md). ``done`` is written last; a reader takes the newest generation that
+benchmarks in docs/history/speed.md). ``done`` is written last; a reader takes the newest generation that
 has it, so a crash while writing leaves the previous one in use. Older generations are removed once
 a new one is done. ``prepare`` and ``Prepared.write`` split a save in two: the pickling and a copy of
 the large arrays (tens of ms) where the state is consistent, and the writing (up to a few hundred ms

@@ -103,7 +103,7 @@ class Decoder(nn.Module):
     ``target="delta"``: DC3's one channel through a tanh is the change from the current frame, which
     is added to it, so the decoder only has to learn what moves. (A DC3 started at zero would predict
     "nothing moves" from the first step, but its zero weights pass no gradient back and the model stays
-    at the copy: measured in BENCHMARKS.md, issue 13. It starts Glorot-initialised like the rest.)
+    at the copy: measured in docs/history/world-model-target.md. It starts Glorot-initialised like the rest.)
     ``target="warp"``: DC3 gives three channels: where each pixel of the next frame comes from in the
     current one (a displacement of up to ``MAX_FLOW`` pixels, sampled bilinearly), plus a change added
     after the move. Moving picture detail then needs no room in the 256-unit code: the code has to

@@ -2,7 +2,7 @@
 
 Each viser image update costs the browser a Blob, an object URL, a React render of the panel and an
 image decode; at 20 Hz for three images that took Chromium 0.84 of a core on the 2-core machine,
-where no images at all took 0.17 (BENCHMARKS.md, "the browser's share"). Here the UI publisher
+where no images at all took 0.17 (docs/history/real-time.md). Here the UI publisher
 encodes one packet per step and the page draws it into three canvases: the two 64x64 frames as raw
 gray pixels (no decoding), the scene as one JPEG.
 
