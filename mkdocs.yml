@@ -50,6 +50,7 @@ nav:
       - User studies: guides/studies.md
       - Sweeps and reports: guides/sweeps.md
       - Your own env: guides/custom-env.md
+      - Tasks, and will yours teach?: guides/tasks.md
       - Evaluation and sessions: guides/eval-and-sessions.md
   - The method: method.md
   - How it is built: design.md

@@ -546,12 +546,20 @@ TASK_DEFAULTS = {
                               model=ModelConfig(wm_target="motion")),
     "conveyor": TaskDefaults(model=ModelConfig(recall_steps=CONVEYOR_RECALL),
                              world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0)),
+    # The lunar lander (studio.envs.lunarlander), not tuned: the generic teacher and network, and a
+    # 2000-correction buffer. Its oracle, gymnasium's heuristic, is a high-gain controller whose side
+    # engines swing between their bounds, so the teacher disagrees with the agent at most steps it
+    # answers: up to 0.6 (1 - exp(-0.9)) / 3e-4 = 1190 answers in 3000 steps (1136 in a measured run),
+    # 1750 in 7000, which would overflow 1000 as the pendulum's did.
+    "lunarlander": TaskDefaults(dcoach=DCoachConfig(buffer_capacity=2000)),
 }
+# Tasks that are another task seen through a different frame, and share its settings
+SAME_SETTINGS = {"lunarlander-pad": "lunarlander", "lunarlander-full": "lunarlander"}
 
 
 def task_defaults(env: str) -> TaskDefaults:
     """The settings ``env`` starts from (a plain TaskDefaults for an env without its own)."""
-    return TASK_DEFAULTS.get(env, TaskDefaults())
+    return TASK_DEFAULTS.get(SAME_SETTINGS.get(env, env), TaskDefaults())
 
 
 def override(config, **values):
@@ -564,7 +572,7 @@ class SimulateConfig:
     """`studio simulate`: a simulated teacher trains several seeds headless."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), or any gymnasium id (module:EnvName-v0 too)."""
     method: str = "dcoach"
     """The learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger
     (the teacher labels every step)."""
@@ -624,7 +632,7 @@ class PretrainConfig:
     """`studio pretrain`: the world model alone, on exploration with no teacher."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), or any gymnasium id (module:EnvName-v0 too)."""
     steps: int = 7000
     """Exploration steps (each one a stored transition)."""
     seed: int = 0

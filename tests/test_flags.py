@@ -34,7 +34,7 @@ def test_simulate_help_is_the_config_docstrings_with_each_tasks_defaults():
         for field in ("arch", "error_magnitude", "deadband"):
             if field in flags.field_docs(cls):
                 assert flags.field_docs(cls)[field].replace("``", "") in text, field
-    assert "Corrections kept for replay. (default: 1000; pendulum 5000, carracing 2000)" in text
+    assert "Corrections kept for replay. (default: 1000; pendulum 5000, carracing 2000, lunarlander 2000)" in text
     assert "(default: 3e-4; mountaincar 7e-4, carracing 1e-4)" in text  # --beta-decay: car racing's is not its lambda
     assert "(default: None)" not in text and "(default: False)" not in text
 

@@ -6,6 +6,8 @@
 | mountaincar | MountainCarContinuous-v0, car drawn 2x size  | 400     | 400x600, cols 80:-80     |
 | carracing   | CarRacing-v3, no zoom-in at the start        | 1000    | 96x96, rows 48: gray 127 |
 | conveyor    | the orange selector, simulated (conveyor.py) | 600     | 420x240, rows :240       |
+| lunarlander | LunarLanderContinuous-v3, dims (side, main)  | 400     | 400x600, rows :320, a 320-col window on the lander |
+| lunarlander-pad, lunarlander-full | the same, other frames (lunarlander.py) | 400 | rows :320 cols 100:500; all of it |
 
 Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 """
@@ -22,11 +24,13 @@ from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
 from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
 from studio.envs.conveyor import Conveyor, crop_camera_window
+from studio.envs import lunarlander
 from studio.envs.wrappers import ImageObservation
 from studio.errors import StudioError
 from studio.plugins import import_user_module
 
-EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000, "conveyor": 600}
+EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000, "conveyor": 600,
+                 **dict.fromkeys(lunarlander.TASKS, lunarlander.EPISODE_STEPS)}
 TASKS = tuple(EPISODE_STEPS)
 
 
@@ -137,6 +141,7 @@ gym.register("studio/SwingUpPendulum-v0", entry_point=SwingUpPendulum, max_episo
 gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar, max_episode_steps=EPISODE_STEPS["mountaincar"])
 gym.register("studio/FixedZoomCarRacing-v0", entry_point=FixedZoomCarRacing, max_episode_steps=EPISODE_STEPS["carracing"])
 gym.register("studio/Conveyor-v0", entry_point=Conveyor, max_episode_steps=EPISODE_STEPS["conveyor"])
+gym.register("studio/LunarLander-v0", entry_point=lunarlander.SideFirstLunarLander, max_episode_steps=lunarlander.EPISODE_STEPS)
 
 # task name -> (registered id, ImageObservation keywords)
 _VARIANTS = {
@@ -146,6 +151,8 @@ _VARIANTS = {
                   {"frame_source": "obs", "frame_transform": occlude_bottom_half, "true_state": car_state}),
     # the observation is the state vector: info["state"] by default, and Conveyor.set_state for the mirror
     "conveyor": ("studio/Conveyor-v0", {"frame_transform": crop_camera_window}),
+    # the observation is the state vector (info["state"]); SideFirstLunarLander.set_state for the mirror
+    **{task: ("studio/LunarLander-v0", {"frame_transform": lunarlander.frame_transform(task)}) for task in lunarlander.TASKS},
 }
 
 

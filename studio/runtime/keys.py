@@ -22,6 +22,7 @@ import dataclasses
 
 import numpy as np
 
+from studio.envs.lunarlander import TASKS as LUNARLANDER_TASKS
 from studio.methods import method as method_of
 from studio.learners.base import Correction
 
@@ -34,6 +35,9 @@ ACTION_NAMES = {
     "pendulum": (("torque",), (("torque left", "torque right"),)),
     "mountaincar": (("push",), (("push left", "push right"),)),
     "conveyor": (("across", "height"), (("move left", "move right"), ("lower", "lift"))),
+    # the lander's dims are (side engines, main engine), so the side engines get the left and right
+    # arrows and the main engine the up and down ones (studio.envs.lunarlander)
+    **dict.fromkeys(LUNARLANDER_TASKS, (("side engines", "main engine"), (("tilt left", "tilt right"), ("less thrust", "more thrust")))),
 }
 
 # Car Racing (steer, gas, brake), docs/method.md: up = (0, +1, -1), down = (0, -1, +1),

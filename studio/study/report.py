@@ -25,6 +25,8 @@ Success ("the task is solved in this episode"), defined on the recorded true sta
     pendulum     balanced: |theta| < BALANCE_ANGLE for the episode's last BALANCE_SECONDS
     mountaincar  the car reached the flag (position >= 0.45) within the episode
     carracing    at least 95 % of the track's tiles visited by the episode's end
+    lunarlander  landed on the pad: both legs on the ground at the episode's end, between the flags
+                 (|x| <= PAD_HALF_WIDTH; the -pad and -full frames alike)
 Sessions that crashed count as far as they were recorded.
 """
 
@@ -44,6 +46,8 @@ from studio.study.config import Study
 from studio.study.protocol import participants_progress, progress_path
 
 TRACK_SHARE = 0.95
+PAD_HALF_WIDTH = 0.2  # the lander's pad, between its flags, in the state's x units (-1 and +1 are the picture's edges)
+LUNARLANDER_TASKS = ("lunarlander", "lunarlander-pad", "lunarlander-full")  # studio.envs.lunarlander.TASKS, without gymnasium
 FINAL_EPISODES = 3
 
 
@@ -59,6 +63,8 @@ def episode_success(env: str, states: np.ndarray, hz: float) -> bool | None:
         return bool(np.any(states[:, 0] >= GOAL_POSITION))
     if env == "carracing":
         return bool(states[-1, 7] >= TRACK_SHARE)
+    if env in LUNARLANDER_TASKS:  # the state: x, y, vx, vy, angle, angular velocity, the legs' contacts
+        return bool(states[-1, 6] and states[-1, 7] and abs(states[-1, 0]) <= PAD_HALF_WIDTH)
     return None
 
 

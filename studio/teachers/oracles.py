@@ -11,7 +11,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from studio.envs import conveyor
+from studio.envs import conveyor, lunarlander
 from studio.envs.carracing import WHEELBASE
 from studio.errors import StudioError
 from studio.plugins import import_user_module
@@ -140,9 +140,20 @@ def conveyor_oracle(env) -> np.ndarray:
     return np.array([conveyor.action_from_x(orange_x), 1.0 if pear_next else -1.0], dtype=np.float32)
 
 
+def lunarlander_oracle(env) -> np.ndarray:
+    """gymnasium's own heuristic (``gymnasium.envs.box2d.lunar_lander.heuristic``) on the true state:
+    lean toward the pad and hover lower the nearer it is, a PD controller on the angle and the height.
+    About +280 in about 200 steps (it lands and the episode ends). Returns (side, main) in the env's
+    units (SideFirstLunarLander's order).
+    """
+    lander = env.unwrapped
+    main, side = lunarlander.heuristic(lander, lander.state)
+    return np.array([side, main], dtype=np.float32)
+
+
 ORACLES: dict[str, Oracle] = {
     "pendulum": pendulum_oracle, "mountaincar": mountaincar_oracle, "carracing": carracing_oracle,
-    "conveyor": conveyor_oracle,
+    "conveyor": conveyor_oracle, **dict.fromkeys(lunarlander.TASKS, lunarlander_oracle),
 }
 
 

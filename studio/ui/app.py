@@ -374,6 +374,7 @@ GOOD = {
                  "forth, until the rod goes over the top; then small taps keep it up."),
     "mountaincar": ("The car reaches the flag on the right. It is too weak to drive straight up: push it back and "
                     "forth to rock it higher each time."),
+    "lunarlander": "The lander comes down slowly between the flags and settles on both legs.",
     "carracing": "The car follows the road at speed. The bottom half of the agent's view is hidden: it must remember.",
     "conveyor": ("The blue end effector meets each orange on the dashed working line (a green ring; red is a miss) and, "
                  "in the pear stage, lifts over each pear. The agent never sees that line, only the camera window above "
