@@ -11,8 +11,8 @@ import os
 import shlex
 import subprocess
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from learning import studio_command
 

@@ -19,12 +19,11 @@ import sys
 import tempfile
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import torch
-
 from record import append_row
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -93,7 +92,7 @@ def main() -> None:
                  ((ours_figures, ours), (plain_figures, plain))]
     print(f"studio checkpoint: {cells[0]}\ntorch.save:        {cells[1]}")
     if not args.no_record:
-        append_row(SECTION, HEADER, [datetime.now(timezone.utc).strftime("%Y-%m-%d"),
+        append_row(SECTION, HEADER, [datetime.now(UTC).strftime("%Y-%m-%d"),
                                      "`python benchmarks/checkpoint.py " + " ".join(sys.argv[1:]) + "`",
                                      f"{platform.machine()}, 2 cores", *cells])
 

@@ -27,7 +27,7 @@ import shlex
 import subprocess
 import sys
 import tempfile
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -131,7 +131,7 @@ def main() -> None:
         print(f"{row['label']}: {text} | paper: {anchor}")
         if args.record:
             append_row(SECTION, HEADER, [
-                f"{datetime.now(timezone.utc):%Y-%m-%d}",
+                f"{datetime.now(UTC):%Y-%m-%d}",
                 f"`{benchmark}`" + (f"; the sweep: `{sweep_command}`" if sweep_command else ""),
                 machine(), row["label"], text, anchor,
                 f"[table.md]({link}/table.md), [curves]({link}/{result['plots'][row['env']]})",

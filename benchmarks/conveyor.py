@@ -32,7 +32,7 @@ import json
 import shlex
 import sys
 from dataclasses import asdict, dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,7 +122,7 @@ def table(rows: list[dict]) -> str:
 
 
 def record(rows: list[dict], command: str, out: Path) -> None:
-    date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
+    date, host = f"{datetime.now(UTC):%Y-%m-%d}", machine()
     for r in rows:
         append_row(SECTION, HEADER, [date, f"`{command}`", host, r["arch"], r["world_model"],
                                      f"{r['stages']}, {r['seeds']} seeds", _rate(r["orange_end_1"]), _rate(r["orange_end_2"]),

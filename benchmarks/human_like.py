@@ -54,7 +54,7 @@ import tempfile
 import threading
 import time
 from dataclasses import asdict, dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -84,7 +84,7 @@ class HumanOptions:
     takeover_threshold: float = 0.2  # TeacherConfig.takeover_threshold: HG-DAgger's
 
     @classmethod
-    def for_env(cls, env: str, **values) -> "HumanOptions":
+    def for_env(cls, env: str, **values) -> HumanOptions:
         """These options with the env's simulated-teacher attention, dead band and threshold."""
         from studio.config import task_defaults
 
@@ -470,7 +470,7 @@ def main() -> None:
         "learner_split": learner_split, "learner_cpu_share": sum(cpu.values()) / busy if busy > 0 else None,
         "taught_seconds": taught_seconds, "shutdown_seconds": shutdown_seconds, "steps_recorded": steps_recorded,
         "steps_at_stop": before_stop.get("step"), "session_status": metadata.get("status"), "session": str(folder),
-        "browser_client": client, "date": datetime.fromtimestamp(started_wall, timezone.utc).isoformat(timespec="seconds"),
+        "browser_client": client, "date": datetime.fromtimestamp(started_wall, UTC).isoformat(timespec="seconds"),
         "git_commit": git_commit(), "machine": lscpu_model(), "command": "python benchmarks/human_like.py " + " ".join(sys.argv[1:]),
     }
     text = (f"{step_count} real-time steps, {summary['taught_steps']} of them taught ({taught_seconds:.0f} s), human-like teacher (reaction {options.reaction_ms:.0f} ms, "

@@ -16,7 +16,7 @@ import shlex
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -92,7 +92,7 @@ def main() -> None:
             append_row(
                 "Learning (`benchmarks/learning.py`)",
                 ["date", "command", "machine", "figures", "plot"],
-                [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command}`", machine(),
+                [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command}`", machine(),
                  text, f"[curves.png](benchmarks/results/{name}/curves.png)"],
             )
 

@@ -22,7 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from record import append_row
@@ -97,7 +97,7 @@ def main() -> None:
     if not args.no_record:
         command = "python benchmarks/lockstep.py " + " ".join(sys.argv[1:])
         append_row(SECTION, HEADER, [
-            datetime.now(timezone.utc).strftime("%Y-%m-%d"), f"`{command.strip()}`", f"{platform.machine()}, 2 cores",
+            datetime.now(UTC).strftime("%Y-%m-%d"), f"`{command.strip()}`", f"{platform.machine()}, 2 cores",
             f"{lockstep_rate:.1f}", f"{simulate_rate:.1f}", f"{lockstep_rate / simulate_rate:.2f}",
             f"{finished['feedback_steps']} / {summary['feedback_steps_mean']:.0f}",
             f"{evaluations[-1]['normalized']:.3f} / {summary['final_normalized_mean']:.3f}", "yes" if identical else "no",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +79,7 @@ def main() -> None:
         print(f"{name}: {figures}")
         if not args.no_record:
             append_row("Oracle teachers (`benchmarks/oracles.py`)", ["date", "command", "machine", "task", "figures"],
-                       [f"{datetime.now(timezone.utc):%Y-%m-%d}", command,
+                       [f"{datetime.now(UTC):%Y-%m-%d}", command,
                         machine(), name, figures])
 
 

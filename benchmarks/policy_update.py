@@ -26,7 +26,7 @@ import argparse
 import statistics
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -112,7 +112,7 @@ def main() -> None:
         from record import append_row, machine
 
         append_row("Policy update and snapshot cost (`benchmarks/policy_update.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", "`python benchmarks/policy_update.py " + " ".join(sys.argv[1:]) + "`",
+                   [f"{datetime.now(UTC):%Y-%m-%d}", "`python benchmarks/policy_update.py " + " ".join(sys.argv[1:]) + "`",
                     f"{machine()}, torch {torch.__version__}, 1 torch thread", text])
 
 

@@ -42,7 +42,7 @@ import tempfile
 import threading
 import time
 import urllib.request
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -383,7 +383,7 @@ def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_
                                   wm_per_step=wm_per_step or 0.0, updates_per_step=updates_per_step or 0.0,
                                   rows_per_step=rows_per_step or 0.0, update_ms=update_ms, row_ms=row_ms)
     record = {**costs.to_dict(), "measured": {
-        "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(timezone.utc):%Y-%m-%d}",
+        "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(UTC):%Y-%m-%d}",
         "machine": machine(), "learner_seconds": split, "wm_updates_per_step": wm_per_step,
         "policy_updates_per_step": updates_per_step, "features_computed_per_step": rows_per_step,
         "policy_update_ms": update_ms, "feature_row_ms": row_ms}}
@@ -628,7 +628,7 @@ def main() -> None:
     if not args.no_record:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
         append_row("Real time in the browser (`benchmarks/realtime.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
+                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`",
                     f"{machine()}, {args.env}/{args.method}", text])
 
 

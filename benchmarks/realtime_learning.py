@@ -30,7 +30,7 @@ import sys
 import tempfile
 import time
 import urllib.request
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,10 +48,10 @@ def status(api_port: int) -> dict | None:
 def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
     """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
     from studio.config import SimulateConfig
-    from studio.model import files as checkpoint
     from studio.curves import normalize
-    from studio.runtime.evaluation import evaluate_policy, reference_returns
     from studio.envs import make_env
+    from studio.model import files as checkpoint
+    from studio.runtime.evaluation import evaluate_policy, reference_returns
 
     latest = checkpoint.latest(folder / "checkpoints")
     if latest is None:
@@ -237,7 +237,7 @@ def main() -> None:
 
         command = "python benchmarks/realtime_learning.py " + " ".join(a for a in sys.argv[1:])
         append_row("Teaching in real time (`benchmarks/realtime_learning.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
+                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`",
                     f"{machine()}, {args.env}/{args.method}, seed {args.seed}", text])
 
 

@@ -35,12 +35,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import sys
 import os
+import shlex
 import subprocess
+import sys
 from dataclasses import asdict, dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -164,8 +164,8 @@ def _swept(cell: Cell, root: Path) -> list[dict]:
     folder = root / cell.task / cell.kind
     if not (folder / "sweep.json").is_file():
         return []
-    from studio.sweep_report import load_sweep  # reads summary.json files: no torch
     from studio.errors import StudioError
+    from studio.sweep_report import load_sweep  # reads summary.json files: no torch
 
     try:
         configurations = load_sweep(folder)
@@ -274,7 +274,7 @@ def table(rows: list[dict]) -> str:
 
 def record(rows: list[dict], command: str, out: Path) -> None:
     """One benchmarks/results/records.md row per task, method and mistake model (p = 0 in every one)."""
-    date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
+    date, host = f"{datetime.now(UTC):%Y-%m-%d}", machine()
     for task in dict.fromkeys(r["task"] for r in rows):
         for series in dict.fromkeys(r["series"] for r in rows if r["task"] == task and r["prob"] > 0):
             points = _series_points(rows, task, series, series.split()[0])

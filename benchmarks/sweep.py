@@ -26,7 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -110,7 +110,7 @@ def main() -> None:
         ray_text = ("—" if overhead is None else f"{overhead['extra_wall_per_run_seconds']:.2f} s of wall per run over local 2; "
                     f"ray.init {overhead['init_seconds']:.1f} s; no-op task {overhead['noop_task_ms']:.1f} ms")
         append_row(SECTION, HEADER, [
-            f"{datetime.now(timezone.utc):%Y-%m-%d}", "`python benchmarks/sweep.py " + shlex.join(sys.argv[1:]) + "`",
+            f"{datetime.now(UTC):%Y-%m-%d}", "`python benchmarks/sweep.py " + shlex.join(sys.argv[1:]) + "`",
             machine(), f"{runs} x {args.steps} steps", walls, speedups, ray_text,
             str(identical),
         ])

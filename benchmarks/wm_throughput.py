@@ -33,7 +33,7 @@ import os
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -215,7 +215,7 @@ def main() -> None:
 
         command = "python benchmarks/wm_throughput.py " + " ".join(sys.argv[1:])
         append_row("World-model iteration speed (`benchmarks/wm_throughput.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{command.strip()}`",
+                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`",
                     f"{machine()}, torch {torch.__version__}, 1 torch thread, "
                     f"native bf16: {torch.cpu._is_avx512_bf16_supported()}", figures])
 

@@ -221,7 +221,7 @@ class FeedbackBuffer(_CompactPickle):
     def __len__(self) -> int:
         return min(self.total, self.capacity)
 
-    def empty_like(self) -> "FeedbackBuffer":
+    def empty_like(self) -> FeedbackBuffer:
         """An empty buffer of the same shapes that samples from the same generator (a new stage's)."""
         return FeedbackBuffer(self.capacity, self.actions.shape[1], self.actions.shape[2], rng=self.rng,
                               image_size=self.frames.shape[2], feature_units=self.features.shape[1])

@@ -114,7 +114,7 @@ class LearnerCosts:
 
     @classmethod
     def measured(cls, *, period_ms: float, shares: dict, wm_per_step: float, updates_per_step: float,
-                 rows_per_step: float, update_ms: float | None = None, row_ms: float | None = None) -> "LearnerCosts":
+                 rows_per_step: float, update_ms: float | None = None, row_ms: float | None = None) -> LearnerCosts:
         """The table a served session measures (docs/history/learner-budget.md has the arithmetic), at the calibrated
         design (``calibrated_batch`` sequences of ``calibrated_tau``, ``calibrated_targets`` predictions each).
 
@@ -748,7 +748,7 @@ class ServeConfig:
     def to_dict(self) -> dict:
         return _without_empty_curriculum(dataclasses.asdict(self))
 
-    def simulate_config(self) -> "SimulateConfig":
+    def simulate_config(self) -> SimulateConfig:
         """The `studio simulate` run a lockstep session performs (one seed, this config's)."""
         staged = self.curriculum is not None and self.curriculum.total_steps is not None
         steps = self.curriculum.total_steps if staged else self.steps or UNLIMITED_STEPS
@@ -757,7 +757,7 @@ class ServeConfig:
                               model=self.model, world_model=self.world_model, dcoach=self.dcoach, imitation=self.imitation)
 
 
-def serve_config_from_dict(values: dict) -> "ServeConfig":
+def serve_config_from_dict(values: dict) -> ServeConfig:
     """The ServeConfig a session recorded in its session.json (``ServeConfig.to_dict()``)."""
     nested = {"model": ModelConfig, "world_model": WorldModelConfig, "dcoach": DCoachConfig, "imitation": ImitationConfig,
               "curriculum": CurriculumConfig}

@@ -24,9 +24,10 @@ import functools
 import inspect
 import textwrap
 import typing
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from studio.config import override
 
@@ -84,13 +85,13 @@ class FlagGroup:
     world_model); every
     flag is then None unless given, and ``build`` starts from the task's config."""
 
-    def only(self, *fields: str, title: str | None = None, **changes: dict) -> "FlagGroup":
+    def only(self, *fields: str, title: str | None = None, **changes: dict) -> FlagGroup:
         """The group with these fields' flags only (in this order); ``changes``: field -> Flag fields to replace."""
         by_field = {f.field: f for f in self.flags}
         flags = tuple(dataclasses.replace(by_field[name], **changes.get(name, {})) for name in fields)
         return dataclasses.replace(self, flags=flags, title=title)
 
-    def changed(self, **changes: dict) -> "FlagGroup":
+    def changed(self, **changes: dict) -> FlagGroup:
         """The group with some flags' settings replaced (field -> Flag fields)."""
         return self.only(*(f.field for f in self.flags), title=self.title, **changes)
 
@@ -228,12 +229,33 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 # -- studio's flag groups: the model, world-model, learning-rule and teacher flags that simulate,
 # serve, pretrain and teach share (each command picks the ones it takes with FlagGroup.only)
 
-from studio.config import (ACTOR_MEMORIES, ARCHS, CLOCKS, IMITATION_LOSSES, IMITATION_OPTIMIZERS, ERROR_MODELS,  # noqa: E402
-                           LOOP_PRIORITIES,
-                           METHODS, NOISES, PRECISIONS, STAGE_HEAD_STARTS, STAGE_KEEPS, STAGE_WORLD_MODELS, WM_LOSSES, WM_SCHEDULES, WM_TARGETS,
-                           CurriculumConfig, DCoachConfig, ImitationConfig, ModelConfig, PretrainConfig, ServeConfig,
-                           SimulateConfig,
-                           TeacherConfig, WorldModelConfig)
+from studio.config import (  # noqa: E402
+    ACTOR_MEMORIES,
+    ARCHS,
+    CLOCKS,
+    ERROR_MODELS,
+    IMITATION_LOSSES,
+    IMITATION_OPTIMIZERS,
+    LOOP_PRIORITIES,
+    METHODS,
+    NOISES,
+    PRECISIONS,
+    STAGE_HEAD_STARTS,
+    STAGE_KEEPS,
+    STAGE_WORLD_MODELS,
+    WM_LOSSES,
+    WM_SCHEDULES,
+    WM_TARGETS,
+    CurriculumConfig,
+    DCoachConfig,
+    ImitationConfig,
+    ModelConfig,
+    PretrainConfig,
+    ServeConfig,
+    SimulateConfig,
+    TeacherConfig,
+    WorldModelConfig,
+)
 
 MODEL = FlagGroup(ModelConfig, (
     Flag("arch", choices=ARCHS),

@@ -116,9 +116,8 @@ class StudioServer:
         self.ui = None
         self.api = None
 
-    def start(self) -> "StudioServer":
+    def start(self) -> StudioServer:
         from studio.api import ApiServer, create_app
-
         from studio.threads import keep_freed_memory, learner_torch_threads
 
         torch.set_num_threads(learner_torch_threads())  # process-wide: 1 on 2 cores
@@ -181,7 +180,7 @@ class StudioServer:
             self.ui.close()
         gc.unfreeze()  # a process that serves again (the tests) collects this server's cycles
 
-    def __enter__(self) -> "StudioServer":
+    def __enter__(self) -> StudioServer:
         return self.start()
 
     def __exit__(self, *exc) -> None:

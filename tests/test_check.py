@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from helpers import run_cli
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

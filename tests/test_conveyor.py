@@ -11,8 +11,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from studio.envs import make_env
 from studio.envs import conveyor as belt
+from studio.envs import make_env
 from studio.runtime.evaluation import success_rates
 from studio.teachers import ORACLES
 from studio.teachers.mirror import MirrorEnv

@@ -169,8 +169,9 @@ def test_carracing_actions_reach_the_car_scaled():
 
 @pytest.mark.parametrize("name", ["pendulum", "mountaincar", "carracing"])
 def test_gymnasiums_own_checker_passes_and_the_spec_rebuilds_the_env(name):
-    import gymnasium as gym
     import warnings
+
+    import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
 
     env = make_env(name)

@@ -10,8 +10,7 @@ import pytest
 
 from studio import flags
 from studio.cli import build_parser
-from studio.config import (DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig, serve_config,
-                           task_defaults)
+from studio.config import DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig, serve_config, task_defaults
 
 
 def _help(*command: str) -> str:

@@ -12,8 +12,9 @@ __init__. The intended direction is commands -> runs (simulate, pretrain, evalua
 from __future__ import annotations
 
 import ast
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator, NamedTuple
+from typing import NamedTuple
 
 STUDIO = Path(__file__).resolve().parents[1] / "studio"
 

@@ -307,8 +307,8 @@ def test_bf16_and_fp32_losses_and_gradients_agree():
 
 def test_bf16_training_learns_the_next_frame_as_fp32_does():
     """Sixty iterations on a moving square: bf16 lowers the loss as much as fp32 (within 20 %)."""
-    from studio.learners.world_model import WorldModelTrainer
     from studio.config import WorldModelConfig
+    from studio.learners.world_model import WorldModelTrainer
 
     finals = {}
     for precision in ("fp32", "bf16"):

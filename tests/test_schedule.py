@@ -3,8 +3,8 @@
 import dataclasses
 
 import numpy as np
-import torch
 import pytest
+import torch
 from helpers import filled_history, wait_until
 
 from studio.config import DCoachConfig, ImitationConfig, LearnerCosts, ModelConfig, WorldModelConfig

@@ -9,7 +9,6 @@ import sys
 import numpy as np
 import pytest
 import torch
-
 from helpers import run_cli
 
 from studio.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
@@ -203,8 +202,8 @@ def test_prediction_quality_is_measured_beside_its_two_baselines():
 def test_measuring_the_predictions_leaves_the_evaluation_returns_alone():
     from studio.config import SimulateConfig
     from studio.envs import make_env
-    from studio.model import Network
     from studio.learners.world_model import PredictionQuality
+    from studio.model import Network
     from studio.runtime.evaluation import evaluate_policy
 
     config = SimulateConfig(env="mountaincar", episode_steps=30)

@@ -9,8 +9,16 @@ import pytest
 import torch
 
 from studio.cli import main
-from studio.config import (CurriculumConfig, DCoachConfig, ImitationConfig, ModelConfig, SimulateConfig, TeacherConfig,
-                           WorldModelConfig, serve_config)
+from studio.config import (
+    CurriculumConfig,
+    DCoachConfig,
+    ImitationConfig,
+    ModelConfig,
+    SimulateConfig,
+    TeacherConfig,
+    WorldModelConfig,
+    serve_config,
+)
 from studio.envs import make_env
 from studio.envs.stages import Curriculum, Stage, declared_stages, parse_stages
 from studio.errors import StudioError

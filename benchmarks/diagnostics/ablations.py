@@ -24,7 +24,7 @@ import os
 import shlex
 import subprocess
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -112,7 +112,7 @@ def main() -> None:
         summary = json.loads((run / "summary.json").read_text())
         extra = ABLATIONS[row["run"]][4]
         append_row(SECTION, HEADER, [
-            f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{benchmark}`; the run: `{command_of(summary, run, [*EVAL, *extra])}`",
+            f"{datetime.now(UTC):%Y-%m-%d}", f"`{benchmark}`; the run: `{command_of(summary, run, [*EVAL, *extra])}`",
             machine(), row["run"], ABLATIONS[row["run"]][5], text,
             f"[table.md]({link}/table.md), [curves.png]({link}/curves.png)",
         ])

@@ -18,7 +18,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +66,7 @@ def main() -> None:
         line = "python benchmarks/diagnostics/loop_wakeup.py " + " ".join(sys.argv[1:])
         append_row("The control loop's late steps: the OS or the GIL (`benchmarks/diagnostics/loop_wakeup.py`)",
                    ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{line.strip()}`", machine(), text])
+                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{line.strip()}`", machine(), text])
 
 
 if __name__ == "__main__":

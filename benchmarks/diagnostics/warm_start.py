@@ -32,7 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -174,7 +174,7 @@ def main() -> None:
         if args.record:
             link = _shown(out / task)
             append_row(SECTION, HEADER, [
-                f"{datetime.now(timezone.utc):%Y-%m-%d}", f"`{benchmark}`", machine(),
+                f"{datetime.now(UTC):%Y-%m-%d}", f"`{benchmark}`", machine(),
                 f"{task} D-COACH-Full, {tasks[task]} steps, {args.seeds} seeds", describe(cold), describe(warm), model,
                 f"[cold]({link}/cold/summary.json), [warm]({link}/warm/summary.json)",
             ])

@@ -28,7 +28,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +164,7 @@ def main() -> None:
     command = "python benchmarks/diagnostics/wm_targets.py " + " ".join(a for a in sys.argv[1:])
     from record import append_row, machine
 
-    date, host = f"{datetime.now(timezone.utc):%Y-%m-%d}", machine()
+    date, host = f"{datetime.now(UTC):%Y-%m-%d}", machine()
     for target in targets:
         rows = results.get(target)
         if not rows:

@@ -101,7 +101,7 @@ class Doors:
 
     @classmethod
     def for_server(cls, *, host: str = "127.0.0.1", page_port: int | None = None, allow_hosts=(), allow_origins=(),
-                   token: str | None = None, page_secret: bool = True) -> "Doors":
+                   token: str | None = None, page_secret: bool = True) -> Doors:
         """The doors of a server bound to ``host`` whose page is on ``page_port`` (on loopback).
 
         Its names are the loopback names, ``host`` itself (for a wildcard host: this machine's name

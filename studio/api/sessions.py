@@ -10,7 +10,15 @@ from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
 
 from studio.errors import StudioError
-from studio.sessions.catalog import SessionNotFound, effective_status, list_files, list_sessions, read_metadata, session_file, session_folder
+from studio.sessions.catalog import (
+    SessionNotFound,
+    effective_status,
+    list_files,
+    list_sessions,
+    read_metadata,
+    session_file,
+    session_folder,
+)
 
 router = APIRouter()
 

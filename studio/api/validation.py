@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Collection, NamedTuple
+from collections.abc import Collection
+from typing import NamedTuple
 
 import numpy as np
 
-from studio.methods import method as method_of
 from studio.api.protocol import CLIENT_ID, MAX_BROWSER_MESSAGE, MAX_TEACHER_MESSAGE
+from studio.methods import method as method_of
 
 TEACHER_KINDS = ("feedback", "action", "none")
 BROWSER_KINDS = ("press", "release", "undo")

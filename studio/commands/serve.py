@@ -9,8 +9,14 @@ import os
 from pathlib import Path
 
 from studio import flags
-from studio.commands.common import (WORLD_MODEL_HELP, add_stage_flags, add_studies_flag, check_output_folder, curriculum_config,
-                                    read_world_model_init)
+from studio.commands.common import (
+    WORLD_MODEL_HELP,
+    add_stage_flags,
+    add_studies_flag,
+    check_output_folder,
+    curriculum_config,
+    read_world_model_init,
+)
 from studio.errors import StudioError
 
 SERVE_MODEL = flags.MODEL.only("arch", "wm_target", "precision")

@@ -6,8 +6,15 @@ import json
 from pathlib import Path
 
 from studio import flags
-from studio.commands.common import (LEARNER_COSTS_HELP, WORLD_MODEL_HELP, add_stage_flags, check_output_folder,
-                                    curriculum_config, read_learner_costs, read_world_model_init)
+from studio.commands.common import (
+    LEARNER_COSTS_HELP,
+    WORLD_MODEL_HELP,
+    add_stage_flags,
+    check_output_folder,
+    curriculum_config,
+    read_learner_costs,
+    read_world_model_init,
+)
 from studio.errors import StudioError
 
 
@@ -44,7 +51,8 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     from studio.config import SimulateConfig, task_defaults
     from studio.envs import make_env
-    from studio.simulate import run as run_seeds, write_outputs
+    from studio.simulate import run as run_seeds
+    from studio.simulate import write_outputs
     from studio.teachers import check_oracle, load_oracle
 
     if args.seeds < 1:

@@ -13,7 +13,8 @@ folders and the pages store and show.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import cv2
 import gymnasium as gym

@@ -5,6 +5,6 @@ from studio.learners.base import PolicyStep as PolicyStep
 from studio.learners.dagger import DAgger as DAgger
 from studio.learners.dcoach import DCoach as DCoach
 from studio.learners.dcoach import corrected_action as corrected_action
+from studio.learners.factory import make_learner as make_learner
 from studio.learners.hg_dagger import HGDAgger as HGDAgger
 from studio.learners.world_model import WorldModelTrainer as WorldModelTrainer
-from studio.learners.factory import make_learner as make_learner

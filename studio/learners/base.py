@@ -14,7 +14,8 @@ from __future__ import annotations
 import collections
 import copy
 import time
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 import torch

@@ -26,8 +26,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from studio.learners.dcoach import DCoach, corrected_action
 from studio.learners.base import PolicyStep
+from studio.learners.dcoach import DCoach, corrected_action
 
 TEACHER_HIDDEN = 256
 TEACHER_LEARNING_RATE = 1e-3

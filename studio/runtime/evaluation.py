@@ -8,8 +8,7 @@ and a uniform-random policy on the same seeds give the normalisation's 1 and 0
 
 from __future__ import annotations
 
-
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -23,7 +23,6 @@ import time
 
 import numpy as np
 
-
 ANSWER_WINDOW = 3  # real time: a scripted answer may be for any of the last 3 steps announced
 
 

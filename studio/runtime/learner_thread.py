@@ -37,11 +37,11 @@ import torch
 from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.learners.base import has_feedback
-from studio.runtime.step import Driver
 from studio.learners.schedule import OTHER, POLICY, WORLD_MODEL, TimeSplit
 from studio.model import Network
 from studio.model import files as checkpoint
 from studio.model.files import CHECKPOINT_VERSION
+from studio.runtime.step import Driver
 from studio.threads import learner_torch_threads, lower_thread_priority
 
 # The learner runs at the same priority as the programs beside it: at nice 10 any other busy program

@@ -27,16 +27,16 @@ from pathlib import Path
 import numpy as np
 
 from studio.config import ServeConfig
+from studio.curves import QUALITY_FIELDS, normalize
+from studio.runtime.evaluation import reference_returns
 from studio.runtime.feedback import AnswerRefused, Feedback, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
 from studio.runtime.milestones import MilestoneTracker
 from studio.runtime.protocol import EpisodeSummary, View
 from studio.runtime.record import SessionLog, session_metadata
+from studio.runtime.seed_run import SeedRun
 from studio.runtime.teacher_hub import TeacherHub, step_message
 from studio.sessions import Recorder, new_session_id
-from studio.curves import QUALITY_FIELDS, normalize
-from studio.runtime.evaluation import reference_returns
-from studio.runtime.seed_run import SeedRun
 from studio.teachers.mirror import teacher_context
 
 WAIT_SLICE = 0.05  # seconds between checks for a stop or a teacher while waiting

@@ -22,10 +22,10 @@ import torch
 
 from studio.config import ServeConfig
 from studio.envs import to_uint8
+from studio.learners.base import Correction
 from studio.runtime.feedback import Feedback
 from studio.runtime.protocol import EpisodeSummary
 from studio.sessions import Recorder
-from studio.learners.base import Correction
 
 NOT_RECORDED = np.zeros((1, 1), np.uint8)  # the predicted column of a step whose prediction is not kept
 

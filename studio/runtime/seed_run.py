@@ -317,7 +317,7 @@ class SeedRun:
         self.agent_action = self._adjust(self.actor.act(self.obs))
         return self.agent_action
 
-    def finish_step(self, correction: Correction) -> "FinishedStep":
+    def finish_step(self, correction: Correction) -> FinishedStep:
         """Apply the teacher's answer to the step begun (``studio.runtime.step.decide``, as real time
         does); returns what happened."""
         step, agent_action = self.step, self.agent_action

@@ -24,24 +24,22 @@ from studio.buffers import History
 from studio.config import ServeConfig
 from studio.envs import make_env
 from studio.envs.stages import Curriculum, curriculum_for, stage_heads
+from studio.learners.world_model import PredictionQuality
 from studio.model import Actor, Network
 from studio.model import files as checkpoint
 from studio.runtime.feedback import ANSWER_WINDOW, AnswerRefused, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
-from studio.runtime.learner_thread import (Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage,
-                                           Withdraw)
-from studio.runtime.step import decide
-from studio.runtime.teacher_hub import TeacherHub, step_message
-from studio.teachers.mirror import teacher_context
-from studio.learners.world_model import PredictionQuality
+from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage, Withdraw
 from studio.runtime.milestones import MilestoneTracker
 from studio.runtime.protocol import EpisodeSummary, View
 from studio.runtime.record import SessionLog, session_metadata
+from studio.runtime.step import decide
+from studio.runtime.teacher_hub import TeacherHub, step_message
 from studio.sessions import Recorder, new_session_id
 from studio.sessions.catalog import read_episode_rows, read_metadata
 from studio.sessions.folder import read_columns
+from studio.teachers.mirror import teacher_context
 from studio.threads import realtime_thread_priority
-
 
 UNDO_SECONDS = 3.0  # what the page's undo takes back
 MAX_UNDO_SECONDS = 10.0

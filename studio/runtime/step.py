@@ -63,7 +63,7 @@ class Driver:
         self.drives, self.mix_rng, self.beta_decay = drives, mix_rng, beta_decay
 
     @classmethod
-    def of(cls, method: str, learner) -> "Driver":
+    def of(cls, method: str, learner) -> Driver:
         """The driver of ``method``'s rule ``learner`` (DAgger's takes its mixture generator and decay)."""
         drives = method_of(method).drives
         if drives == "mixture":

@@ -12,7 +12,7 @@ for the key press. (Not to be confused with ``studio.teachers``, the simulated t
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -19,13 +19,13 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from studio.config import ServeConfig
 from studio.errors import StudioError
-from studio.study.config import Study
 from studio.methods import method as method_of
+from studio.study.config import Study
 from studio.study.protocol import Protocol
 
 WATCH_SECONDS = 0.1

@@ -128,7 +128,7 @@ def withdraw(plan: WithdrawalPlan, study: Study, studies: Path, *, now: float | 
     if record is None:
         moment = time.time() if now is None else now
         record = {"participant": plan.participant, "withdrawn_at": moment,
-                  "withdrawn_at_utc": datetime.datetime.fromtimestamp(moment, datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}
+                  "withdrawn_at_utc": datetime.datetime.fromtimestamp(moment, datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
         records = list(read_withdrawals(studies, study).values()) + [record]
         path = withdrawals_path(studies, study)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -61,11 +61,35 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from studio.sweep.backends import BACKENDS, check_backend, init_local_worker, run_local, run_one, run_ray, StopRequest
-from studio.sweep.spec import (ALIASES, HASH_CHARS, PlannedRun, Setting, Spec, check_environments, config_hash, load_spec,
-                               parse_spec, plan, resolve)
-from studio.sweep.store import (FAILURES, LOCK_FILE, PARTIAL, RUN_FILE, RUNS, SWEEP_FILE, SweepLock, clear_partials,
-                                describe_plan, is_finished, now, write_run, write_sweep_file)
+from studio.sweep.backends import BACKENDS, StopRequest, check_backend, init_local_worker, run_local, run_one, run_ray
+from studio.sweep.spec import (
+    ALIASES,
+    HASH_CHARS,
+    PlannedRun,
+    Setting,
+    Spec,
+    check_environments,
+    config_hash,
+    load_spec,
+    parse_spec,
+    plan,
+    resolve,
+)
+from studio.sweep.store import (
+    FAILURES,
+    LOCK_FILE,
+    PARTIAL,
+    RUN_FILE,
+    RUNS,
+    SWEEP_FILE,
+    SweepLock,
+    clear_partials,
+    describe_plan,
+    is_finished,
+    now,
+    write_run,
+    write_sweep_file,
+)
 
 _init_local_worker = init_local_worker  # the name a sweep started by an older studio hands its restarted workers
 

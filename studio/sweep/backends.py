@@ -8,7 +8,8 @@ import threading
 import time
 import traceback
 from collections import deque
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from studio.config import SimulateConfig
 from studio.errors import StudioError

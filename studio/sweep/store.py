@@ -9,7 +9,7 @@ import os
 import shutil
 import socket
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from studio.errors import StudioError
@@ -49,7 +49,7 @@ def write_run(out: Path, run: PlannedRun, summary: dict, results: list[dict]) ->
 
 
 def now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 def clear_partials(out: Path) -> None:
@@ -94,7 +94,7 @@ class SweepLock:
         self.fd: int | None = None
         self.stale: dict | None = None
 
-    def acquire(self) -> "SweepLock":
+    def acquire(self) -> SweepLock:
         while True:
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             try:
@@ -129,7 +129,7 @@ class SweepLock:
         os.close(self.fd)
         self.fd = None
 
-    def __enter__(self) -> "SweepLock":
+    def __enter__(self) -> SweepLock:
         return self.acquire()
 
     def __exit__(self, *exc) -> None:

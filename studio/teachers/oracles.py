@@ -7,7 +7,8 @@ from ``env.unwrapped``. A custom env brings its own with ``--oracle module:funct
 from __future__ import annotations
 
 import math
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 

@@ -106,7 +106,7 @@ class FrameHub:
                     return version, packet
                 try:
                     await asyncio.wait_for(event.wait(), timeout)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     return None
         finally:
             with self._lock:
