@@ -33,6 +33,7 @@ chromium:
 
 test: $(STAMP) chromium
 	$(BIN)/ruff check studio tests benchmarks examples docs
+	$(BIN)/ruff format --check studio tests benchmarks examples docs
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site
 	$(BIN)/python -m pytest -q
 

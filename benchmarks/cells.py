@@ -23,8 +23,7 @@ def _niced() -> None:
     os.nice(19)
 
 
-def run_cells(cells: Sequence, *, folder: Callable[[object], Path], done: Callable[[object, Path], bool],
-              workers: int) -> list[str]:
+def run_cells(cells: Sequence, *, folder: Callable[[object], Path], done: Callable[[object, Path], bool], workers: int) -> list[str]:
     """Run the cells that ``done`` says are not finished in their ``folder``; returns the failed ones'
     names (their folders relative to the grid's root). Each cell has ``simulate_args(out)``."""
     todo = [cell for cell in cells if not done(cell, folder(cell))]
@@ -38,7 +37,7 @@ def run_cells(cells: Sequence, *, folder: Callable[[object], Path], done: Callab
             out.mkdir(parents=True, exist_ok=True)
             name = f"{out.parent.name}/{out.name}"
             argv = [*studio_command(), *cell.simulate_args(out)]
-            print(f"start {name}: studio {shlex.join(argv[len(studio_command()):])}", flush=True)
+            print(f"start {name}: studio {shlex.join(argv[len(studio_command()) :])}", flush=True)
             with open(out / "run.log", "w") as log:
                 process = subprocess.Popen(argv, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, preexec_fn=_niced)
             running.append((name, out, process, time.perf_counter()))

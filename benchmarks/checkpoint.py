@@ -34,8 +34,13 @@ from studio.model.files import CHECKPOINT_VERSION  # noqa: E402
 from studio.runtime.learner_thread import LearnerThread  # noqa: E402
 
 SECTION = "Checkpoint stalls (`benchmarks/checkpoint.py`)"
-HEADER = ["date", "command", "machine", "studio checkpoint: write s / MB / worst stall ms / p99 ms",
-          "torch.save: write s / MB / worst stall ms / p99 ms"]
+HEADER = [
+    "date",
+    "command",
+    "machine",
+    "studio checkpoint: write s / MB / worst stall ms / p99 ms",
+    "torch.save: write s / MB / worst stall ms / p99 ms",
+]
 
 
 def _stalls(write) -> tuple[float, float, float]:
@@ -72,29 +77,47 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     config = serve_config()
-    learner = LearnerThread(network=Network(config.model, 1), method="dcoach", world_model=config.world_model,
-                            dcoach=config.dcoach, imitation=config.imitation, seed=0)
+    learner = LearnerThread(
+        network=Network(config.model, 1),
+        method="dcoach",
+        world_model=config.world_model,
+        dcoach=config.dcoach,
+        imitation=config.imitation,
+        seed=0,
+    )
     rng = np.random.default_rng(0)
     buffer = learner.trainer.buffer
     buffer.start_episode(rng.random((64, 64)))
     for _ in range(args.frames):
         buffer.add(np.array([0.1], np.float32), rng.random((64, 64)))
     for _ in range(args.corrections):
-        learner.learner.buffer.add(rng.integers(0, 255, (11, 64, 64), dtype=np.uint8), np.zeros((10, 1), np.float32),
-                                   np.ones(10, np.float32), np.zeros(1, np.float32))
+        learner.learner.buffer.add(
+            rng.integers(0, 255, (11, 64, 64), dtype=np.uint8),
+            np.zeros((10, 1), np.float32),
+            np.ones(10, np.float32),
+            np.zeros(1, np.float32),
+        )
     with tempfile.TemporaryDirectory() as tmp:
         ours = Path(tmp) / "checkpoints"
         plain = Path(tmp) / "plain.pt"
         state = {"version": CHECKPOINT_VERSION, "network": learner.network, "trainer": learner.trainer, "learner": learner.learner}
         ours_figures = _stalls(lambda: learner._prepare().write(ours))
         plain_figures = _stalls(lambda: torch.save(state, plain))
-        cells = [f"{s:.2f} / {_size(p):.0f} / {worst:.0f} / {p99:.1f}" for (s, worst, p99), p in
-                 ((ours_figures, ours), (plain_figures, plain))]
+        cells = [
+            f"{s:.2f} / {_size(p):.0f} / {worst:.0f} / {p99:.1f}" for (s, worst, p99), p in ((ours_figures, ours), (plain_figures, plain))
+        ]
     print(f"studio checkpoint: {cells[0]}\ntorch.save:        {cells[1]}")
     if not args.no_record:
-        append_row(SECTION, HEADER, [datetime.now(UTC).strftime("%Y-%m-%d"),
-                                     "`python benchmarks/checkpoint.py " + " ".join(sys.argv[1:]) + "`",
-                                     f"{platform.machine()}, 2 cores", *cells])
+        append_row(
+            SECTION,
+            HEADER,
+            [
+                datetime.now(UTC).strftime("%Y-%m-%d"),
+                "`python benchmarks/checkpoint.py " + " ".join(sys.argv[1:]) + "`",
+                f"{platform.machine()}, 2 cores",
+                *cells,
+            ],
+        )
 
 
 if __name__ == "__main__":

@@ -51,22 +51,35 @@ def _shown(path: Path) -> str:
     return os.path.relpath(path, ROOT) if path.is_relative_to(ROOT) else str(path)
 
 
-def spec_text(env: str, methods: list[str], archs: list[str], steps: int, eval_every: int, seeds: int, first_seed: int,
-              settings: list[str]) -> str:
+def spec_text(
+    env: str, methods: list[str], archs: list[str], steps: int, eval_every: int, seeds: int, first_seed: int, settings: list[str]
+) -> str:
     """The sweep's TOML: the budget and --set lines in [base], methods x archs x seeds in [grid]."""
-    lines = ["# written by benchmarks/compare.py", "[base]", f"env = {json.dumps(env)}", f"steps = {steps}",
-             f"eval_every = {eval_every}", *settings, "", "[grid]", f"method = {json.dumps(methods)}",
-             f"arch = {json.dumps(archs)}", f"seeds = {json.dumps(list(range(first_seed, first_seed + seeds)))}"]
+    lines = [
+        "# written by benchmarks/compare.py",
+        "[base]",
+        f"env = {json.dumps(env)}",
+        f"steps = {steps}",
+        f"eval_every = {eval_every}",
+        *settings,
+        "",
+        "[grid]",
+        f"method = {json.dumps(methods)}",
+        f"arch = {json.dumps(archs)}",
+        f"seeds = {json.dumps(list(range(first_seed, first_seed + seeds)))}",
+    ]
     return "\n".join(lines) + "\n"
 
 
 def figures(row: dict, rows: list[dict]) -> str:
     """One configuration's figures, as the records' rows give them."""
     rank = 1 + sum(other["final_normalized_mean"] > row["final_normalized_mean"] for other in rows)
-    text = (f"final normalised **{row['final_normalized_mean']:.3f}** [95 % {row['final_normalized_ci_low']:.2f}, "
-            f"{row['final_normalized_ci_high']:.2f}; min {row['final_normalized_min']:.2f}, max {row['final_normalized_max']:.2f}] "
-            f"over {row['seeds']} seeds (rank {rank} of {len(rows)}); mean after step 0 {row['curve_normalized_mean']:.3f}; "
-            f"final return {row['final_return_mean']:.1f} (oracle {row['oracle_return']:.1f}, random {row['random_return']:.1f})")
+    text = (
+        f"final normalised **{row['final_normalized_mean']:.3f}** [95 % {row['final_normalized_ci_low']:.2f}, "
+        f"{row['final_normalized_ci_high']:.2f}; min {row['final_normalized_min']:.2f}, max {row['final_normalized_max']:.2f}] "
+        f"over {row['seeds']} seeds (rank {rank} of {len(rows)}); mean after step 0 {row['curve_normalized_mean']:.3f}; "
+        f"final return {row['final_return_mean']:.1f} (oracle {row['oracle_return']:.1f}, random {row['random_return']:.1f})"
+    )
     if row["vs_reference"] is not None:
         text += f"; vs DAgger-Full **{row['vs_reference']:.2f}**"
     if row["steps_to_reach"] is None:
@@ -88,11 +101,20 @@ def main() -> None:
     parser.add_argument("--address", default=None, help="ray: the cluster to join")
     parser.add_argument("--steps", type=int, default=None, help="training steps per seed (default: the env's budget)")
     parser.add_argument("--eval-every", type=int, default=None, help="steps between evaluations (default: the env's)")
-    parser.add_argument("--set", dest="settings", action="append", default=[], metavar="'FIELD = VALUE'",
-                        help="one more [base] line of the sweep spec, TOML (e.g. 'eval_episodes = 2'); repeatable")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="the sweep folder (default: $TMPDIR/studio-benchmarks/compare_ENV; with --record "
-                             "benchmarks/results/compare_ENV_sweep)")
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="'FIELD = VALUE'",
+        help="one more [base] line of the sweep spec, TOML (e.g. 'eval_episodes = 2'); repeatable",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the sweep folder (default: $TMPDIR/studio-benchmarks/compare_ENV; with --record benchmarks/results/compare_ENV_sweep)",
+    )
     parser.add_argument("--report-only", action="store_true", help="run nothing; report the sweep folder as it is")
     parser.add_argument("--record", action="store_true", help="append one row per configuration to benchmarks/results/records.md")
     args = parser.parse_args()
@@ -101,15 +123,15 @@ def main() -> None:
     if steps is None and not args.report_only:
         parser.error(f"--env {args.env} has no default budget: give --steps")
     eval_every = args.eval_every or eval_every or max(1, (steps or 10) // 10)
-    out = args.out or (RESULTS / f"compare_{args.env}_sweep" if args.record
-                       else Path(tempfile.gettempdir()) / "studio-benchmarks" / f"compare_{args.env}")
+    out = args.out or (
+        RESULTS / f"compare_{args.env}_sweep" if args.record else Path(tempfile.gettempdir()) / "studio-benchmarks" / f"compare_{args.env}"
+    )
 
     sweep_command = None
     if not args.report_only:
         out.mkdir(parents=True, exist_ok=True)
         spec = out / "compare.toml"
-        spec.write_text(spec_text(args.env, args.methods, args.archs, steps, eval_every, args.seeds, args.first_seed,
-                                  args.settings))
+        spec.write_text(spec_text(args.env, args.methods, args.archs, steps, eval_every, args.seeds, args.first_seed, args.settings))
         sweep = ["sweep", _shown(spec), "--out", _shown(out), "--backend", args.backend]
         sweep += ["--address", args.address] if args.address else ["--workers", str(args.workers)]
         sweep_command = "studio " + shlex.join(sweep)
@@ -130,12 +152,19 @@ def main() -> None:
         anchor = paper.anchor(row["env"], row["method"], row["arch"])
         print(f"{row['label']}: {text} | paper: {anchor}")
         if args.record:
-            append_row(SECTION, HEADER, [
-                f"{datetime.now(UTC):%Y-%m-%d}",
-                f"`{benchmark}`" + (f"; the sweep: `{sweep_command}`" if sweep_command else ""),
-                machine(), row["label"], text, anchor,
-                f"[table.md]({link}/table.md), [curves]({link}/{result['plots'][row['env']]})",
-            ])
+            append_row(
+                SECTION,
+                HEADER,
+                [
+                    f"{datetime.now(UTC):%Y-%m-%d}",
+                    f"`{benchmark}`" + (f"; the sweep: `{sweep_command}`" if sweep_command else ""),
+                    machine(),
+                    row["label"],
+                    text,
+                    anchor,
+                    f"[table.md]({link}/table.md), [curves]({link}/{result['plots'][row['env']]})",
+                ],
+            )
 
 
 if __name__ == "__main__":

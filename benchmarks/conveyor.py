@@ -44,9 +44,19 @@ from record import append_row, machine  # noqa: E402
 CELLS = (("full", "carry"), ("mless", "carry"), ("full", "reset"))
 PEAR_TARGET = 0.95
 SECTION = "Conveyor in stages (`benchmarks/conveyor.py`)"
-HEADER = ["date", "command", "machine", "arch", "world model at the switch", "stages", "orange rate, end of stage 1",
-          "orange rate, end of stage 2", "pear rate, end of stage 2", f"steps into stage 2 to pear rate >= {PEAR_TARGET}",
-          "outputs"]
+HEADER = [
+    "date",
+    "command",
+    "machine",
+    "arch",
+    "world model at the switch",
+    "stages",
+    "orange rate, end of stage 1",
+    "orange rate, end of stage 2",
+    "pear rate, end of stage 2",
+    f"steps into stage 2 to pear rate >= {PEAR_TARGET}",
+    "outputs",
+]
 
 
 @dataclass(frozen=True)
@@ -65,10 +75,30 @@ class Cell:
         return f"dcoach-{self.arch}-{self.world_model}"
 
     def simulate_args(self, out: Path) -> list[str]:
-        return ["simulate", "--env", "conveyor", "--method", "dcoach", "--arch", self.arch, "--stages", self.stages,
-                "--stage-world-model", self.world_model, "--eval-every", str(self.eval_every),
-                "--eval-episodes", str(self.eval_episodes), "--seeds", str(self.seeds),
-                "--workers", "1", "--out", str(out), "--quiet"]
+        return [
+            "simulate",
+            "--env",
+            "conveyor",
+            "--method",
+            "dcoach",
+            "--arch",
+            self.arch,
+            "--stages",
+            self.stages,
+            "--stage-world-model",
+            self.world_model,
+            "--eval-every",
+            str(self.eval_every),
+            "--eval-episodes",
+            str(self.eval_episodes),
+            "--seeds",
+            str(self.seeds),
+            "--workers",
+            "1",
+            "--out",
+            str(out),
+            "--quiet",
+        ]
 
 
 def _summary(cell: Cell, out: Path) -> dict | None:
@@ -79,9 +109,14 @@ def _summary(cell: Cell, out: Path) -> dict | None:
         return None
     curriculum = summary["config"].get("curriculum") or {}
     stages = ",".join(f"{name}:{steps}" for name, steps in curriculum.get("stages", []))
-    same = (summary["arch"] == cell.arch and len(summary["seeds"]) == cell.seeds and stages == cell.stages
-            and curriculum.get("world_model") == cell.world_model and summary["eval_every"] == cell.eval_every
-            and summary["eval_episodes"] == cell.eval_episodes)
+    same = (
+        summary["arch"] == cell.arch
+        and len(summary["seeds"]) == cell.seeds
+        and stages == cell.stages
+        and curriculum.get("world_model") == cell.world_model
+        and summary["eval_every"] == cell.eval_every
+        and summary["eval_episodes"] == cell.eval_episodes
+    )
     return summary if same else None
 
 
@@ -101,10 +136,16 @@ def row_of(cell: Cell, out: Path) -> dict | None:
     if summary is None:
         return None
     first, second = (stage["end"] or {} for stage in summary["stages"][:2])
-    return {**asdict(cell), "cell": cell.name, "orange_end_1": first.get("orange_selection_rate"),
-            "orange_end_2": second.get("orange_selection_rate"), "pear_end_2": second.get("pear_rejection_rate"),
-            "steps_to_pear": steps_to_pear_target(summary), "wall_minutes": summary["wall_seconds"] / 60,
-            "seed_minutes": summary["steps"] / summary["steps_per_second"] / 60}
+    return {
+        **asdict(cell),
+        "cell": cell.name,
+        "orange_end_1": first.get("orange_selection_rate"),
+        "orange_end_2": second.get("orange_selection_rate"),
+        "pear_end_2": second.get("pear_rejection_rate"),
+        "steps_to_pear": steps_to_pear_target(summary),
+        "wall_minutes": summary["wall_seconds"] / 60,
+        "seed_minutes": summary["steps"] / summary["steps_per_second"] / 60,
+    }
 
 
 def _rate(value: float | None) -> str:
@@ -112,21 +153,40 @@ def _rate(value: float | None) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| arch | world model | orange, end of stage 1 | orange, end of stage 2 | pear, end of stage 2 "
-             f"| steps into stage 2 to pear >= {PEAR_TARGET} | minutes / seed |", "|" + "---|" * 7]
+    lines = [
+        "| arch | world model | orange, end of stage 1 | orange, end of stage 2 | pear, end of stage 2 "
+        f"| steps into stage 2 to pear >= {PEAR_TARGET} | minutes / seed |",
+        "|" + "---|" * 7,
+    ]
     for r in rows:
-        lines.append(f"| {r['arch']} | {r['world_model']} | {_rate(r['orange_end_1'])} | {_rate(r['orange_end_2'])} "
-                     f"| {_rate(r['pear_end_2'])} | {r['steps_to_pear'] if r['steps_to_pear'] is not None else 'not reached'} "
-                     f"| {r['seed_minutes']:.1f} |")
+        lines.append(
+            f"| {r['arch']} | {r['world_model']} | {_rate(r['orange_end_1'])} | {_rate(r['orange_end_2'])} "
+            f"| {_rate(r['pear_end_2'])} | {r['steps_to_pear'] if r['steps_to_pear'] is not None else 'not reached'} "
+            f"| {r['seed_minutes']:.1f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def record(rows: list[dict], command: str, out: Path) -> None:
     date, host = f"{datetime.now(UTC):%Y-%m-%d}", machine()
     for r in rows:
-        append_row(SECTION, HEADER, [date, f"`{command}`", host, r["arch"], r["world_model"],
-                                     f"{r['stages']}, {r['seeds']} seeds", _rate(r["orange_end_1"]), _rate(r["orange_end_2"]),
-                                     _rate(r["pear_end_2"]), str(r["steps_to_pear"] or "not reached"), f"{out}/table.md"])
+        append_row(
+            SECTION,
+            HEADER,
+            [
+                date,
+                f"`{command}`",
+                host,
+                r["arch"],
+                r["world_model"],
+                f"{r['stages']}, {r['seeds']} seeds",
+                _rate(r["orange_end_1"]),
+                _rate(r["orange_end_2"]),
+                _rate(r["pear_end_2"]),
+                str(r["steps_to_pear"] or "not reached"),
+                f"{out}/table.md",
+            ],
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -149,7 +209,11 @@ def main(argv: list[str] | None = None) -> int:
         for cell in cells:
             print("nice -n 19 studio " + shlex.join(cell.simulate_args(root / cell.name)))
         return 0
-    failed = [] if args.report_only else run_cells(cells, folder=lambda c: root / c.name, done=lambda c, out: _summary(c, out) is not None, workers=args.workers)
+    failed = (
+        []
+        if args.report_only
+        else run_cells(cells, folder=lambda c: root / c.name, done=lambda c, out: _summary(c, out) is not None, workers=args.workers)
+    )
     rows = [row for cell in cells if (row := row_of(cell, root / cell.name)) is not None]
     if not rows:
         print(f"no finished cells under {root}", file=sys.stderr)

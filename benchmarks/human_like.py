@@ -89,8 +89,9 @@ class HumanOptions:
         from studio.config import task_defaults
 
         teacher = task_defaults(env).teacher
-        return cls(alpha=teacher.alpha, decay=teacher.decay, deadband=teacher.deadband,
-                   takeover_threshold=teacher.takeover_threshold, **values)
+        return cls(
+            alpha=teacher.alpha, decay=teacher.decay, deadband=teacher.deadband, takeover_threshold=teacher.takeover_threshold, **values
+        )
 
 
 class StateFeed:
@@ -205,9 +206,16 @@ class HumanTeacher:
         if self.held is not None and self.held["intended"] == direction:
             return self.held  # still wanted: held on, the same press
         wrong = bool(err < self.options.error_prob)
-        return {"intended": direction, "direction": -direction if wrong else direction, "wrong": wrong,
-                "judged_step": message["step"], "judged_arrived": arrived_wall, "judged_agent_action": message["agent_action"][0],
-                "judged_oracle_action": oracle, "decided": time.time()}
+        return {
+            "intended": direction,
+            "direction": -direction if wrong else direction,
+            "wrong": wrong,
+            "judged_step": message["step"],
+            "judged_arrived": arrived_wall,
+            "judged_agent_action": message["agent_action"][0],
+            "judged_oracle_action": oracle,
+            "decided": time.time(),
+        }
 
     def _release(self) -> None:
         held, self.held = self.held, None
@@ -291,8 +299,13 @@ def lscpu_model() -> str:
 def git_commit() -> str | None:
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "--no-optional-locks", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True,
-                               text=True, timeout=30).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "--no-optional-locks", "status", "--porcelain", "--untracked-files=no"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=30,
+        ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
     return f"{commit}{' (with uncommitted changes)' if dirty else ''}" if commit else None
@@ -319,34 +332,55 @@ def press_landings(folder: Path, client: str, presses: list[dict]) -> list[dict]
         steps = sorted(applied.get((event["control"], event["t_client"]), []))
         first = steps[0] if steps else None
         lag = wall[first] - wall[press["judged_step"]] if first in wall and press["judged_step"] in wall else None
-        result.append({"n": press["n"], "control": event["control"], "first_step": first, "last_step": steps[-1] if steps else None,
-                       "steps": len(steps), "lag_s": lag})
+        result.append(
+            {
+                "n": press["n"],
+                "control": event["control"],
+                "first_step": first,
+                "last_step": steps[-1] if steps else None,
+                "steps": len(steps),
+                "lag_s": lag,
+            }
+        )
     return result
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--reaction-ms", type=float, default=300.0,
-                        help="how late the teacher sees each state: a decision judges the newest announced state at least "
-                             "this old (default: 300)")
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 2)[2], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--reaction-ms",
+        type=float,
+        default=300.0,
+        help="how late the teacher sees each state: a decision judges the newest announced state at least this old (default: 300)",
+    )
     parser.add_argument("--decide-hz", type=float, default=10.0, help="decisions a second (default: 10)")
     parser.add_argument("--hold-ms", type=float, default=200.0, help="the shortest a press is held, in ms (default: 200)")
-    parser.add_argument("--error-prob", type=float, default=0.0,
-                        help="probability that a new press goes the wrong way (default: 0)")
-    parser.add_argument("--steps", type=int, default=7000,
-                        help="control steps to teach, from the step the page is ready at (7000 = 5 min 50 s at 20 Hz)")
-    parser.add_argument("--env", default="pendulum", choices=ENVS,
-                        help="the task (one action dimension on the left/right arrows; default: pendulum)")
-    parser.add_argument("--method", default="dcoach", choices=("dcoach", "hg_dagger"),
-                        help="dcoach: a held arrow pushes the action that way; hg_dagger: a held arrow takes over "
-                             "(default: dcoach)")
+    parser.add_argument("--error-prob", type=float, default=0.0, help="probability that a new press goes the wrong way (default: 0)")
+    parser.add_argument(
+        "--steps", type=int, default=7000, help="control steps to teach, from the step the page is ready at (7000 = 5 min 50 s at 20 Hz)"
+    )
+    parser.add_argument(
+        "--env", default="pendulum", choices=ENVS, help="the task (one action dimension on the left/right arrows; default: pendulum)"
+    )
+    parser.add_argument(
+        "--method",
+        default="dcoach",
+        choices=("dcoach", "hg_dagger"),
+        help="dcoach: a held arrow pushes the action that way; hg_dagger: a held arrow takes over (default: dcoach)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="the session's seed and the teacher's draws (default: 0)")
     parser.add_argument("--eval-episodes", type=int, default=3, help="evaluation episodes of the final policy (default: 3)")
     parser.add_argument("--no-eval", action="store_true", help="skip the evaluation of the final checkpoint (tests)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: a new temporary folder)")
-    parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
-                        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
+    parser.add_argument(
+        "--server-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)",
+    )
     args = parser.parse_args()
     if args.steps < 20:
         parser.error("--steps must be >= 20")
@@ -354,8 +388,9 @@ def main() -> None:
         parser.error("--error-prob must be in [0, 1]")
     if args.decide_hz <= 0 or args.reaction_ms < 0 or args.hold_ms < 0:
         parser.error("--decide-hz must be > 0, --reaction-ms and --hold-ms >= 0")
-    options = HumanOptions.for_env(args.env, reaction_ms=args.reaction_ms, decide_hz=args.decide_hz, hold_ms=args.hold_ms,
-                                   error_prob=args.error_prob, seed=args.seed)
+    options = HumanOptions.for_env(
+        args.env, reaction_ms=args.reaction_ms, decide_hz=args.decide_hz, hold_ms=args.hold_ms, error_prob=args.error_prob, seed=args.seed
+    )
     out = args.out or Path(tempfile.mkdtemp(prefix="studio-humanlike-"))
     out.mkdir(parents=True, exist_ok=True)
     sessions = out / "sessions"
@@ -368,10 +403,29 @@ def main() -> None:
     bin_dir = Path(sys.executable).parent
     port, api_port = free_port(), free_port()
     started_wall = time.time()
-    server = subprocess.Popen([str(bin_dir / "studio"), "serve", "--env", args.env, "--method", args.method, "--seed", str(args.seed),
-                               "--port", str(port), "--api-port", str(api_port), "--sessions", str(sessions),
-                               "--allow-scripted-teacher", *args.server_arg], cwd=ROOT, stdout=open(out / "serve.log", "w"),
-                              stderr=subprocess.STDOUT)
+    server = subprocess.Popen(
+        [
+            str(bin_dir / "studio"),
+            "serve",
+            "--env",
+            args.env,
+            "--method",
+            args.method,
+            "--seed",
+            str(args.seed),
+            "--port",
+            str(port),
+            "--api-port",
+            str(api_port),
+            "--sessions",
+            str(sessions),
+            "--allow-scripted-teacher",
+            *args.server_arg,
+        ],
+        cwd=ROOT,
+        stdout=open(out / "serve.log", "w"),
+        stderr=subprocess.STDOUT,
+    )
     playwright = context = feed = teacher = None
     try:
         from playwright.sync_api import sync_playwright
@@ -379,8 +433,12 @@ def main() -> None:
         # Chromium starts while the server does: the session steps (untaught) from the moment it is up
         playwright = sync_playwright().start()
         context = playwright.chromium.launch_persistent_context(
-            tempfile.mkdtemp(prefix="studio-humanlike-chromium-"), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS,
-            viewport={"width": 1600, "height": 1000})
+            tempfile.mkdtemp(prefix="studio-humanlike-chromium-"),
+            executable_path=CHROMIUM,
+            headless=True,
+            args=CHROMIUM_FLAGS,
+            viewport={"width": 1600, "height": 1000},
+        )
         page = context.new_page()
         print(f"Chromium up {time.time() - started_wall:.0f} s after the start", file=sys.stderr, flush=True)
         deadline = time.monotonic() + 120
@@ -392,23 +450,31 @@ def main() -> None:
         if page_url is None:
             raise SystemExit(f"studio serve printed no page address: see {out / 'serve.log'}")
         page.goto(page_url)
-        page.wait_for_function("window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
-                               timeout=60_000)
+        page.wait_for_function(
+            "window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0", timeout=60_000
+        )
         client = "browser:" + page.evaluate("window.__studio.tab")
         feed = StateFeed(api_port)
         started = time.monotonic()
         at_start = status(api_port) or {}
-        print(f"page ready {time.time() - started_wall:.0f} s after the start, at step {feed.latest_step}; teaching "
-              f"{args.steps} steps", file=sys.stderr, flush=True)
+        print(
+            f"page ready {time.time() - started_wall:.0f} s after the start, at step {feed.latest_step}; teaching {args.steps} steps",
+            file=sys.stderr,
+            flush=True,
+        )
 
         def progress(t: HumanTeacher) -> None:
             now = status(api_port) or {}
             learner = now.get("learner") or {}
-            print(f"taught {feed.latest_step - t.first_step}/{args.steps} steps (session step {feed.latest_step}, "
-                  f"{time.monotonic() - started:.0f} s): {t.presses} presses "
-                  f"({t.wrong_presses} wrong), a key held {100 * t.held_seconds / max(1e-9, time.monotonic() - started):.0f} % "
-                  f"of the time; world model {learner.get('wm_iterations')}, policy updates {learner.get('policy_updates')}, "
-                  f"backlog {learner.get('backlog_steps')}", file=sys.stderr, flush=True)
+            print(
+                f"taught {feed.latest_step - t.first_step}/{args.steps} steps (session step {feed.latest_step}, "
+                f"{time.monotonic() - started:.0f} s): {t.presses} presses "
+                f"({t.wrong_presses} wrong), a key held {100 * t.held_seconds / max(1e-9, time.monotonic() - started):.0f} % "
+                f"of the time; world model {learner.get('wm_iterations')}, policy updates {learner.get('policy_updates')}, "
+                f"backlog {learner.get('backlog_steps')}",
+                file=sys.stderr,
+                flush=True,
+            )
 
         with open(out / "presses.jsonl", "w") as log:
             teacher = HumanTeacher(page, feed, args.env, args.method, options, log)
@@ -445,55 +511,100 @@ def main() -> None:
     # and how much of its busy time it had a core for (CPU seconds / wall seconds)
     from realtime import LEARNER_PARTS, difference, dig
 
-    spent = {part: difference(dig(before_stop, "learner", "seconds", part), dig(at_start, "learner", "seconds", part)) or 0.0
-             for part in LEARNER_PARTS}
-    cpu = {part: difference(dig(before_stop, "learner", "cpu_seconds", part), dig(at_start, "learner", "cpu_seconds", part)) or 0.0
-           for part in LEARNER_PARTS if part != "idle"}
+    spent = {
+        part: difference(dig(before_stop, "learner", "seconds", part), dig(at_start, "learner", "seconds", part)) or 0.0
+        for part in LEARNER_PARTS
+    }
+    cpu = {
+        part: difference(dig(before_stop, "learner", "cpu_seconds", part), dig(at_start, "learner", "cpu_seconds", part)) or 0.0
+        for part in LEARNER_PARTS
+        if part != "idle"
+    }
     total, busy = sum(spent.values()), sum(v for k, v in spent.items() if k != "idle")
     learner_split = {part: seconds / total for part, seconds in spent.items()} if total > 0 else None
     summary = {
-        "env": args.env, "method": args.method, "arch": "full", "seeds": [args.seed], "steps": step_count,
-        "teacher": "human_like", "options": {**asdict(options), "eval_episodes": args.eval_episodes,
-                                             "server_args": args.server_arg},
-        "first_taught_step": teacher.first_step, "taught_steps": max(0, before_stop.get("step", 0) - teacher.first_step),
-        "presses": teacher.presses, "wrong_presses": teacher.wrong_presses, "decisions": teacher.decisions,
-        "attentive_decisions": teacher.attentive, "held_seconds": teacher.held_seconds,
+        "env": args.env,
+        "method": args.method,
+        "arch": "full",
+        "seeds": [args.seed],
+        "steps": step_count,
+        "teacher": "human_like",
+        "options": {**asdict(options), "eval_episodes": args.eval_episodes, "server_args": args.server_arg},
+        "first_taught_step": teacher.first_step,
+        "taught_steps": max(0, before_stop.get("step", 0) - teacher.first_step),
+        "presses": teacher.presses,
+        "wrong_presses": teacher.wrong_presses,
+        "decisions": teacher.decisions,
+        "attentive_decisions": teacher.attentive,
+        "held_seconds": teacher.held_seconds,
         "press_events_recorded": sum(1 for _ in landings),
         "presses_that_corrected": sum(1 for x in landings if x["steps"] > 0),
         "corrected_steps_recorded": corrected,
         "press_lag_ms": {"min": lags[0], "median": lags[len(lags) // 2], "max": lags[-1]} if lags else None,
-        "taught_wm_updates_per_step": (difference(dig(before_stop, "learner", "wm_iterations"), dig(at_start, "learner", "wm_iterations"))
-                                       or 0) / max(1, before_stop.get("step", 0) - teacher.first_step),
-        "taught_policy_updates_per_step": (difference(dig(before_stop, "learner", "policy_updates"),
-                                                      dig(at_start, "learner", "policy_updates")) or 0)
-                                          / max(1, before_stop.get("step", 0) - teacher.first_step),
-        "learner_split": learner_split, "learner_cpu_share": sum(cpu.values()) / busy if busy > 0 else None,
-        "taught_seconds": taught_seconds, "shutdown_seconds": shutdown_seconds, "steps_recorded": steps_recorded,
-        "steps_at_stop": before_stop.get("step"), "session_status": metadata.get("status"), "session": str(folder),
-        "browser_client": client, "date": datetime.fromtimestamp(started_wall, UTC).isoformat(timespec="seconds"),
-        "git_commit": git_commit(), "machine": lscpu_model(), "command": "python benchmarks/human_like.py " + " ".join(sys.argv[1:]),
+        "taught_wm_updates_per_step": (
+            difference(dig(before_stop, "learner", "wm_iterations"), dig(at_start, "learner", "wm_iterations")) or 0
+        )
+        / max(1, before_stop.get("step", 0) - teacher.first_step),
+        "taught_policy_updates_per_step": (
+            difference(dig(before_stop, "learner", "policy_updates"), dig(at_start, "learner", "policy_updates")) or 0
+        )
+        / max(1, before_stop.get("step", 0) - teacher.first_step),
+        "learner_split": learner_split,
+        "learner_cpu_share": sum(cpu.values()) / busy if busy > 0 else None,
+        "taught_seconds": taught_seconds,
+        "shutdown_seconds": shutdown_seconds,
+        "steps_recorded": steps_recorded,
+        "steps_at_stop": before_stop.get("step"),
+        "session_status": metadata.get("status"),
+        "session": str(folder),
+        "browser_client": client,
+        "date": datetime.fromtimestamp(started_wall, UTC).isoformat(timespec="seconds"),
+        "git_commit": git_commit(),
+        "machine": lscpu_model(),
+        "command": "python benchmarks/human_like.py " + " ".join(sys.argv[1:]),
     }
-    text = (f"{step_count} real-time steps, {summary['taught_steps']} of them taught ({taught_seconds:.0f} s), human-like teacher (reaction {options.reaction_ms:.0f} ms, "
-            f"{options.decide_hz:g} decisions/s, holds >= {options.hold_ms:.0f} ms, error {options.error_prob:g}): "
-            f"{teacher.presses} presses ({teacher.wrong_presses} wrong), {corrected} corrected steps recorded"
-            + (f", judged state -> corrected step median {summary['press_lag_ms']['median']:.0f} ms" if lags else ""))
+    text = (
+        f"{step_count} real-time steps, {summary['taught_steps']} of them taught ({taught_seconds:.0f} s), human-like teacher (reaction {options.reaction_ms:.0f} ms, "
+        f"{options.decide_hz:g} decisions/s, holds >= {options.hold_ms:.0f} ms, error {options.error_prob:g}): "
+        f"{teacher.presses} presses ({teacher.wrong_presses} wrong), {corrected} corrected steps recorded"
+        + (f", judged state -> corrected step median {summary['press_lag_ms']['median']:.0f} ms" if lags else "")
+    )
     if not args.no_eval:
         evaluation = evaluate_checkpoint(folder, args.env, args.method, args.eval_episodes)
-        summary.update({
-            "oracle_return": evaluation["oracle_return"], "random_return": evaluation["random_return"],
-            "curve": [{"step": step_count, "return_mean": evaluation["return_mean"], "return_min": min(evaluation["returns"]),
-                       "return_max": max(evaluation["returns"]), "normalized_mean": evaluation["normalized"],
-                       "normalized_min": evaluation["normalized"], "normalized_max": evaluation["normalized"]}],
-            "final_normalized_mean": evaluation["normalized"], "final_return_mean": evaluation["return_mean"],
-            "eval_returns": evaluation["returns"], "feedback_steps_mean": evaluation["feedback_steps"],
-            "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
-            "policy_updates_per_step": evaluation["policy_updates"] / step_count,
-            "checkpoint_step": evaluation["checkpoint_step"]})
-        text += (f"; normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}), "
-                 f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step")
+        summary.update(
+            {
+                "oracle_return": evaluation["oracle_return"],
+                "random_return": evaluation["random_return"],
+                "curve": [
+                    {
+                        "step": step_count,
+                        "return_mean": evaluation["return_mean"],
+                        "return_min": min(evaluation["returns"]),
+                        "return_max": max(evaluation["returns"]),
+                        "normalized_mean": evaluation["normalized"],
+                        "normalized_min": evaluation["normalized"],
+                        "normalized_max": evaluation["normalized"],
+                    }
+                ],
+                "final_normalized_mean": evaluation["normalized"],
+                "final_return_mean": evaluation["return_mean"],
+                "eval_returns": evaluation["returns"],
+                "feedback_steps_mean": evaluation["feedback_steps"],
+                "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
+                "policy_updates_per_step": evaluation["policy_updates"] / step_count,
+                "checkpoint_step": evaluation["checkpoint_step"],
+            }
+        )
+        text += (
+            f"; normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}), "
+            f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step"
+        )
     if learner_split:
-        text += ("; learner time world model/policy/publish/idle " + "/".join(f"{100 * learner_split[part]:.0f}" for part in learner_split)
-                 + f" %, on a core {100 * summary['learner_cpu_share']:.0f} % of its busy time")
+        text += (
+            "; learner time world model/policy/publish/idle "
+            + "/".join(f"{100 * learner_split[part]:.0f}" for part in learner_split)
+            + f" %, on a core {100 * summary['learner_cpu_share']:.0f} % of its busy time"
+        )
     text += f"; {steps_recorded} steps recorded, status {metadata.get('status')}"
     summary["text"] = text
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -64,20 +64,28 @@ def describe(name: str, summary: dict) -> str:
         f"{summary['steps_per_second']:.1f} steps/s per process; wall {summary['wall_seconds'] / 60:.1f} min"
     )
     if name == "mountaincar":  # reaching the goal pays +100, so a return above 50 means it got there
+
         def all_reached(step: int) -> list[bool]:
             return [all(float(x) > 50 for x in r["eval_returns"].split()) for r in rows if int(r["step"]) == step]
 
         reached = all_reached(last)
         first = next((p["step"] for p in summary["curve"] if all(all_reached(p["step"]))), None)
-        text += (f"; every evaluation episode reached the goal at step {last}: {all(reached)} "
-                 f"({sum(reached)}/{len(reached)} seeds); first step where all did: {first}")
+        text += (
+            f"; every evaluation episode reached the goal at step {last}: {all(reached)} "
+            f"({sum(reached)}/{len(reached)} seeds); first step where all did: {first}"
+        )
     return text
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--case", nargs="+", default=["pendulum", "mountaincar"], choices=list(CASES),
-                        help="pendulum, mountaincar and pendulum_hg_dagger: the learning targets; speed: one seed alone, for steps/s")
+    parser.add_argument(
+        "--case",
+        nargs="+",
+        default=["pendulum", "mountaincar"],
+        choices=list(CASES),
+        help="pendulum, mountaincar and pendulum_hg_dagger: the learning targets; speed: one seed alone, for steps/s",
+    )
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--no-record", action="store_true")
@@ -92,8 +100,7 @@ def main() -> None:
             append_row(
                 "Learning (`benchmarks/learning.py`)",
                 ["date", "command", "machine", "figures", "plot"],
-                [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command}`", machine(),
-                 text, f"[curves.png](benchmarks/results/{name}/curves.png)"],
+                [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command}`", machine(), text, f"[curves.png](benchmarks/results/{name}/curves.png)"],
             )
 
 

@@ -28,8 +28,17 @@ from pathlib import Path
 from record import append_row
 
 SECTION = "Lockstep serving and agreement with simulate (`benchmarks/lockstep.py`)"
-HEADER = ["date", "command", "machine", "lockstep steps/s", "simulate steps/s", "ratio", "feedback steps (lockstep / simulate)",
-          "final normalised (lockstep / simulate)", "identical curve"]
+HEADER = [
+    "date",
+    "command",
+    "machine",
+    "lockstep steps/s",
+    "simulate steps/s",
+    "ratio",
+    "feedback steps (lockstep / simulate)",
+    "final normalised (lockstep / simulate)",
+    "identical curve",
+]
 
 
 def _free_port() -> int:
@@ -59,14 +68,35 @@ def main() -> None:
     parser.add_argument("--eval-episodes", type=int, default=3)
     parser.add_argument("--no-record", action="store_true", help="do not append to benchmarks/results/records.md")
     args = parser.parse_args()
-    run = ["--env", args.env, "--method", args.method, "--steps", str(args.steps), "--eval-every", str(args.eval_every),
-           "--eval-episodes", str(args.eval_episodes)]
+    run = [
+        "--env",
+        args.env,
+        "--method",
+        args.method,
+        "--steps",
+        str(args.steps),
+        "--eval-every",
+        str(args.eval_every),
+        "--eval-episodes",
+        str(args.eval_episodes),
+    ]
 
     with tempfile.TemporaryDirectory(prefix="studio-lockstep-") as tmp:
         root = Path(tmp)
         port = _free_port()
-        serve = _studio("serve", *run, "--seed", str(args.seed), "--clock", "lockstep", "--allow-scripted-teacher",
-                        "--api-port", str(port), "--sessions", str(root / "sessions"))
+        serve = _studio(
+            "serve",
+            *run,
+            "--seed",
+            str(args.seed),
+            "--clock",
+            "lockstep",
+            "--allow-scripted-teacher",
+            "--api-port",
+            str(port),
+            "--sessions",
+            str(root / "sessions"),
+        )
         teach = _studio("teach", "--url", f"http://127.0.0.1:{port}", "--quiet")
         print("lockstep: serve + teach ...", flush=True)
         _check(teach, "studio teach")
@@ -75,8 +105,10 @@ def main() -> None:
         events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
         print("simulate ...", flush=True)
         started = time.perf_counter()
-        _check(_studio("simulate", *run, "--seeds", "1", "--first-seed", str(args.seed), "--out", str(root / "simulate"), "--quiet"),
-               "studio simulate")
+        _check(
+            _studio("simulate", *run, "--seeds", "1", "--first-seed", str(args.seed), "--out", str(root / "simulate"), "--quiet"),
+            "studio simulate",
+        )
         simulate_wall = time.perf_counter() - started
         summary = json.loads((root / "simulate" / "summary.json").read_text())
 
@@ -87,7 +119,8 @@ def main() -> None:
     simulate_rate = summary["steps_per_second"]
     identical = [e["return_mean"] for e in evaluations] == [p["return_mean"] for p in summary["curve"]]
     figures = {
-        "lockstep steps/s": round(lockstep_rate, 1), "simulate steps/s": round(simulate_rate, 1),
+        "lockstep steps/s": round(lockstep_rate, 1),
+        "simulate steps/s": round(simulate_rate, 1),
         "simulate wall s": round(simulate_wall, 1),
         "feedback": [finished["feedback_steps"], summary["feedback_steps_mean"]],
         "final normalised": [round(evaluations[-1]["normalized"], 4), round(summary["final_normalized_mean"], 4)],
@@ -96,12 +129,21 @@ def main() -> None:
     print(json.dumps(figures))
     if not args.no_record:
         command = "python benchmarks/lockstep.py " + " ".join(sys.argv[1:])
-        append_row(SECTION, HEADER, [
-            datetime.now(UTC).strftime("%Y-%m-%d"), f"`{command.strip()}`", f"{platform.machine()}, 2 cores",
-            f"{lockstep_rate:.1f}", f"{simulate_rate:.1f}", f"{lockstep_rate / simulate_rate:.2f}",
-            f"{finished['feedback_steps']} / {summary['feedback_steps_mean']:.0f}",
-            f"{evaluations[-1]['normalized']:.3f} / {summary['final_normalized_mean']:.3f}", "yes" if identical else "no",
-        ])
+        append_row(
+            SECTION,
+            HEADER,
+            [
+                datetime.now(UTC).strftime("%Y-%m-%d"),
+                f"`{command.strip()}`",
+                f"{platform.machine()}, 2 cores",
+                f"{lockstep_rate:.1f}",
+                f"{simulate_rate:.1f}",
+                f"{lockstep_rate / simulate_rate:.2f}",
+                f"{finished['feedback_steps']} / {summary['feedback_steps_mean']:.0f}",
+                f"{evaluations[-1]['normalized']:.3f} / {summary['final_normalized_mean']:.3f}",
+                "yes" if identical else "no",
+            ],
+        )
 
 
 if __name__ == "__main__":

@@ -65,22 +65,30 @@ def main() -> None:
         taught = [episode(env, s, lambda: env.normalize_action(oracle(env.env))) for s in range(args.episodes)]
         random = [episode(env, s, lambda: rng.uniform(-1, 1, env.action_dim).astype(np.float32)) for s in range(args.episodes)]
         oracle_returns = np.array([r for r, *_ in taught])
-        figures = (f"oracle return {oracle_returns.mean():.1f} (min {oracle_returns.min():.1f}, max {oracle_returns.max():.1f}); "
-                   f"random {np.mean([r for r, *_ in random]):.1f}")
+        figures = (
+            f"oracle return {oracle_returns.mean():.1f} (min {oracle_returns.min():.1f}, max {oracle_returns.max():.1f}); "
+            f"random {np.mean([r for r, *_ in random]):.1f}"
+        )
         if name == "mountaincar":
-            figures += (f"; oracle reached the goal in {sum(t for _, _, t, _ in taught)}/{len(taught)} episodes, "
-                        f"mean {np.mean([s for _, s, _, _ in taught]):.0f} steps; random reached it in {sum(t for _, _, t, _ in random)}")
+            figures += (
+                f"; oracle reached the goal in {sum(t for _, _, t, _ in taught)}/{len(taught)} episodes, "
+                f"mean {np.mean([s for _, s, _, _ in taught]):.0f} steps; random reached it in {sum(t for _, _, t, _ in random)}"
+            )
         if name == "carracing":
             laps = sum(bool(info.get("lap_finished")) for *_, info in taught)
-            figures += (f"; oracle finished the lap on {laps}/{len(taught)} tracks, mean {np.mean([s for _, s, _, _ in taught]):.0f} "
-                        f"steps; per track {', '.join(f'{r:.0f}' for r in oracle_returns)}")
+            figures += (
+                f"; oracle finished the lap on {laps}/{len(taught)} tracks, mean {np.mean([s for _, s, _, _ in taught]):.0f} "
+                f"steps; per track {', '.join(f'{r:.0f}' for r in oracle_returns)}"
+            )
         for rate, counts in env.metadata.get("success_rates", {}).items():
             figures += f"; oracle {rate} {_pooled(taught, *counts)}, random {_pooled(random, *counts)}"
         print(f"{name}: {figures}")
         if not args.no_record:
-            append_row("Oracle teachers (`benchmarks/oracles.py`)", ["date", "command", "machine", "task", "figures"],
-                       [f"{datetime.now(UTC):%Y-%m-%d}", command,
-                        machine(), name, figures])
+            append_row(
+                "Oracle teachers (`benchmarks/oracles.py`)",
+                ["date", "command", "machine", "task", "figures"],
+                [f"{datetime.now(UTC):%Y-%m-%d}", command, machine(), name, figures],
+            )
 
 
 if __name__ == "__main__":

@@ -46,13 +46,22 @@ def make_learner(seed: int):
 
     torch.manual_seed(seed)
     network = Network(ModelConfig(), 1)
-    learner = DCoach(network=network, config=DCoachConfig(), history=WorldModelConfig().sequence_length,
-                     rng=np.random.default_rng(seed), feature_refresh=10**9)
+    learner = DCoach(
+        network=network,
+        config=DCoachConfig(),
+        history=WorldModelConfig().sequence_length,
+        rng=np.random.default_rng(seed),
+        feature_refresh=10**9,
+    )
     rng = np.random.default_rng(seed)
     tau = WorldModelConfig().sequence_length
     for _ in range(64):
-        learner.buffer.add(rng.integers(0, 255, (tau + 1, 64, 64), dtype=np.uint8), np.zeros((tau, 1), np.float32),
-                           np.ones(tau, np.float32), rng.uniform(-1, 1, 1).astype(np.float32))
+        learner.buffer.add(
+            rng.integers(0, 255, (tau + 1, 64, 64), dtype=np.uint8),
+            np.zeros((tau, 1), np.float32),
+            np.ones(tau, np.float32),
+            rng.uniform(-1, 1, 1).astype(np.float32),
+        )
     learner.states(np.arange(64))  # every row's features cached: the updates below time the fit alone
     return learner
 
@@ -73,8 +82,11 @@ def time_copies(network, policy_only: bool, repeats: int) -> float:
     started = time.perf_counter()
     for _ in range(repeats):
         with torch.no_grad():
-            _ = {name: tensor.detach().clone() for name, tensor in network.state_dict().items()
-                 if not policy_only or name.startswith("policy.")}
+            _ = {
+                name: tensor.detach().clone()
+                for name, tensor in network.state_dict().items()
+                if not policy_only or name.startswith("policy.")
+            }
     return (time.perf_counter() - started) / repeats * 1000.0
 
 
@@ -97,23 +109,33 @@ def main() -> None:
                 times.setdefault(key, []).append(time_updates(learner, batch, fused, args.updates, rng))
         for policy_only in (False, True):
             times.setdefault("copy policy" if policy_only else "copy all", []).append(
-                time_copies(learner.network, policy_only, max(5, args.updates // 5)))
+                time_copies(learner.network, policy_only, max(5, args.updates // 5))
+            )
         print(f"round {round_ + 1}/{args.rounds}: " + ", ".join(f"{k} {v[-1]:.2f}" for k, v in times.items()), file=sys.stderr)
     median = {key: statistics.median(values) for key, values in times.items()}
     weight = sum(MIX.values())
     mixed = {kind: sum(n * median[f"{kind} b{batch}"] for batch, n in MIX.items()) / weight for kind in ("fused", "autograd")}
     ratio = mixed["fused"] / mixed["autograd"]
-    text = (", ".join(f"{key} {value:.2f} ms" for key, value in median.items())
-            + f"; at the pendulum's mix ({', '.join(f'{n} at batch {b}' for b, n in MIX.items())} per step): "
-            f"fused {mixed['fused']:.2f} ms, autograd {mixed['autograd']:.2f} ms per update, ratio {ratio:.2f}"
-            f" (median of {args.rounds} rounds of {args.updates} updates)")
+    text = (
+        ", ".join(f"{key} {value:.2f} ms" for key, value in median.items())
+        + f"; at the pendulum's mix ({', '.join(f'{n} at batch {b}' for b, n in MIX.items())} per step): "
+        f"fused {mixed['fused']:.2f} ms, autograd {mixed['autograd']:.2f} ms per update, ratio {ratio:.2f}"
+        f" (median of {args.rounds} rounds of {args.updates} updates)"
+    )
     print(text)
     if not args.no_record:
         from record import append_row, machine
 
-        append_row("Policy update and snapshot cost (`benchmarks/policy_update.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(UTC):%Y-%m-%d}", "`python benchmarks/policy_update.py " + " ".join(sys.argv[1:]) + "`",
-                    f"{machine()}, torch {torch.__version__}, 1 torch thread", text])
+        append_row(
+            "Policy update and snapshot cost (`benchmarks/policy_update.py`)",
+            ["date", "command", "machine", "figures"],
+            [
+                f"{datetime.now(UTC):%Y-%m-%d}",
+                "`python benchmarks/policy_update.py " + " ".join(sys.argv[1:]) + "`",
+                f"{machine()}, torch {torch.__version__}, 1 torch thread",
+                text,
+            ],
+        )
 
 
 if __name__ == "__main__":

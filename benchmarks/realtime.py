@@ -108,7 +108,7 @@ def read_stat(path: str) -> tuple[str, list[str]] | None:
     except OSError:
         return None
     close = text.rindex(")")
-    return text[text.index("(") + 1:close], text[close + 2:].split()
+    return text[text.index("(") + 1 : close], text[close + 2 :].split()
 
 
 def ticks(fields: list[str]) -> int:
@@ -213,8 +213,9 @@ class CpuWindow:
         for key, value in self.last.items():
             name = thread_names.get(key[1], "other") if key[0] == "thread" else key[0]
             sums[name] = sums.get(name, 0) + value - self.first[key]
-        out = {name: ticks_ / CLK_TCK / seconds if seconds > 0 else None
-               for name, ticks_ in sorted(sums.items(), key=lambda item: -item[1])}
+        out = {
+            name: ticks_ / CLK_TCK / seconds if seconds > 0 else None for name, ticks_ in sorted(sums.items(), key=lambda item: -item[1])
+        }
         for total in ("server_total", "chromium_total", "benchmark_self"):
             out.setdefault(total, None)
         return out
@@ -287,8 +288,11 @@ def press_latencies(events: list[dict], t0: float, t1: float) -> tuple[np.ndarra
         if event.get("type") == "applied" and event.get("t_client") is not None:
             presses.setdefault(event["t_client"], event)
     presses = {t: e for t, e in presses.items() if number(e.get("t_step")) is not None and t0 <= e["t_step"] <= t1}
-    weights = [(e["step"], e["wall"]) for e in events if e.get("type") == "weights"
-               and number(e.get("step")) is not None and number(e.get("wall")) is not None]
+    weights = [
+        (e["step"], e["wall"])
+        for e in events
+        if e.get("type") == "weights" and number(e.get("step")) is not None and number(e.get("wall")) is not None
+    ]
     to_step, to_weights, in_learner, unmatched = [], [], [], 0
     for t_client, event in presses.items():
         to_step.append(event["t_step"] * 1000.0 - t_client)
@@ -321,9 +325,12 @@ def press_hops(events: list[dict], sent: list[dict], t0: float, t1: float) -> tu
 def timed_costs(start: dict, end: dict) -> tuple[float | None, float | None]:
     """From two /api/status readings, the learner's own timers: wall ms per policy update (features
     excluded) and per recomputed feature row (None where the server does not time them, or none ran)."""
+
     def per(seconds: str, count: str) -> float | None:
-        value = ratio(difference(dig(end, "learner", seconds), dig(start, "learner", seconds)),
-                      difference(dig(end, "learner", count), dig(start, "learner", count)))
+        value = ratio(
+            difference(dig(end, "learner", seconds), dig(start, "learner", seconds)),
+            difference(dig(end, "learner", count), dig(start, "learner", count)),
+        )
         return None if value is None else value * 1000.0
 
     return per("update_seconds", "policy_updates"), per("feature_seconds", "features_computed")
@@ -354,9 +361,14 @@ def start_competitor(folder: Path, own_session: bool) -> subprocess.Popen:
     studio = Path(sys.executable).with_name("studio")
     log = open(folder / "simulate.log", "wb")
     try:
-        return subprocess.Popen([str(studio), "simulate", "--env", "pendulum", "--steps", "100000", "--seeds", "1",
-                                 "--out", str(folder / "out")], cwd=ROOT, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=log, start_new_session=own_session)
+        return subprocess.Popen(
+            [str(studio), "simulate", "--env", "pendulum", "--steps", "100000", "--seeds", "1", "--out", str(folder / "out")],
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=log,
+            start_new_session=own_session,
+        )
     finally:
         log.close()
 
@@ -373,20 +385,36 @@ def stop(process: subprocess.Popen | None, sig: int, timeout: float) -> None:
         process.wait()
 
 
-def write_costs(path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, update_ms, row_ms, log,
-                command: str | None = None) -> None:
+def write_costs(
+    path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, update_ms, row_ms, log, command: str | None = None
+) -> None:
     """This run's learner cost table (``LearnerCosts.measured``, with the learner's timed updates and rows where
     the server reports them), with where it was measured, as JSON."""
     from studio.config import LearnerCosts
 
-    costs = LearnerCosts.measured(period_ms=1000.0 / HZ, shares={k: v or 0.0 for k, v in split.items()},
-                                  wm_per_step=wm_per_step or 0.0, updates_per_step=updates_per_step or 0.0,
-                                  rows_per_step=rows_per_step or 0.0, update_ms=update_ms, row_ms=row_ms)
-    record = {**costs.to_dict(), "measured": {
-        "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]), "date": f"{datetime.now(UTC):%Y-%m-%d}",
-        "machine": machine(), "learner_seconds": split, "wm_updates_per_step": wm_per_step,
-        "policy_updates_per_step": updates_per_step, "features_computed_per_step": rows_per_step,
-        "policy_update_ms": update_ms, "feature_row_ms": row_ms}}
+    costs = LearnerCosts.measured(
+        period_ms=1000.0 / HZ,
+        shares={k: v or 0.0 for k, v in split.items()},
+        wm_per_step=wm_per_step or 0.0,
+        updates_per_step=updates_per_step or 0.0,
+        rows_per_step=rows_per_step or 0.0,
+        update_ms=update_ms,
+        row_ms=row_ms,
+    )
+    record = {
+        **costs.to_dict(),
+        "measured": {
+            "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]),
+            "date": f"{datetime.now(UTC):%Y-%m-%d}",
+            "machine": machine(),
+            "learner_seconds": split,
+            "wm_updates_per_step": wm_per_step,
+            "policy_updates_per_step": updates_per_step,
+            "features_computed_per_step": rows_per_step,
+            "policy_update_ms": update_ms,
+            "feature_row_ms": row_ms,
+        },
+    }
     path.write_text(json.dumps(clean(record), indent=1, allow_nan=False) + "\n", encoding="utf-8")
     print(f"wrote {path}: " + ", ".join(f"{k} {v:.2f}" for k, v in costs.to_dict().items()), file=log)
 
@@ -397,25 +425,45 @@ def main() -> None:
     parser.add_argument("--memory-seconds", type=float, default=600.0, help="total session length for the peak memory")
     parser.add_argument("--env", default="pendulum")
     parser.add_argument("--method", default="dcoach")
-    parser.add_argument("--floor-seconds", type=float, default=30.0,
-                        help="seconds of a bare 20 Hz loop first, the machine's own jitter (0 skips it)")
+    parser.add_argument(
+        "--floor-seconds", type=float, default=30.0, help="seconds of a bare 20 Hz loop first, the machine's own jitter (0 skips it)"
+    )
     parser.add_argument("--hold-every", type=float, default=HOLD_EVERY, help="seconds from one ArrowRight press to the next")
     parser.add_argument("--hold-for", type=float, default=HOLD_FOR, help="seconds ArrowRight is held each time")
-    parser.add_argument("--extra-load", action="store_true",
-                        help="run `studio simulate --env pendulum --steps 100000 --seeds 1` beside the server throughout")
-    parser.add_argument("--competitor-own-session", action="store_true",
-                        help="start the --extra-load competitor in a session of its own, as from another terminal "
-                             "(by default it shares the server's session: the harder case under autogroup scheduling)")
-    parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
-                        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
-    parser.add_argument("--unprivileged", action="store_true",
-                        help="run everything (the server, Chromium, the competitor) without the right to raise a "
-                             "thread's priority (CAP_SYS_NICE dropped with setpriv), as a user's desktop runs them: "
-                             "the control loop then cannot take SCHED_FIFO and Chromium cannot raise its threads to nice -8")
+    parser.add_argument(
+        "--extra-load",
+        action="store_true",
+        help="run `studio simulate --env pendulum --steps 100000 --seeds 1` beside the server throughout",
+    )
+    parser.add_argument(
+        "--competitor-own-session",
+        action="store_true",
+        help="start the --extra-load competitor in a session of its own, as from another terminal "
+        "(by default it shares the server's session: the harder case under autogroup scheduling)",
+    )
+    parser.add_argument(
+        "--server-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)",
+    )
+    parser.add_argument(
+        "--unprivileged",
+        action="store_true",
+        help="run everything (the server, Chromium, the competitor) without the right to raise a "
+        "thread's priority (CAP_SYS_NICE dropped with setpriv), as a user's desktop runs them: "
+        "the control loop then cannot take SCHED_FIFO and Chromium cannot raise its threads to nice -8",
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout; everything else on stderr")
-    parser.add_argument("--write-costs", type=Path, default=None, metavar="FILE",
-                        help="work out this machine's learner cost table from the run (the arithmetic of the built-in "
-                             "one) and write it to FILE, for `studio simulate --learner-costs FILE`")
+    parser.add_argument(
+        "--write-costs",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="work out this machine's learner cost table from the run (the arithmetic of the built-in "
+        "one) and write it to FILE, for `studio simulate --learner-costs FILE`",
+    )
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
     if args.unprivileged and os.environ.get("STUDIO_BENCHMARK_UNPRIVILEGED") != "1":
@@ -429,8 +477,9 @@ def main() -> None:
     if not 0 < args.hold_for <= args.hold_every:
         parser.error("need 0 < --hold-for <= --hold-every")
     if args.write_costs is not None and (args.server_arg or args.extra_load or args.env != "pendulum" or args.method != "dcoach"):
-        parser.error("--write-costs measures the default server (pendulum, D-COACH, no --server-arg, no --extra-load), "
-                     "as the built-in table was")
+        parser.error(
+            "--write-costs measures the default server (pendulum, D-COACH, no --server-arg, no --extra-load), as the built-in table was"
+        )
     log = sys.stderr if args.json else sys.stdout
     floor = bare_loop_periods(args.floor_seconds) if args.floor_seconds > 0 else np.array([])
 
@@ -442,8 +491,21 @@ def main() -> None:
     sessions = Path(tempfile.mkdtemp(prefix="studio-realtime-"))
     port, api_port = free_port(), free_port()
     studio = Path(sys.executable).with_name("studio")
-    command = [str(studio), "serve", "--env", args.env, "--method", args.method, "--port", str(port),
-               "--api-port", str(api_port), "--sessions", str(sessions), *args.server_arg]
+    command = [
+        str(studio),
+        "serve",
+        "--env",
+        args.env,
+        "--method",
+        args.method,
+        "--port",
+        str(port),
+        "--api-port",
+        str(api_port),
+        "--sessions",
+        str(sessions),
+        *args.server_arg,
+    ]
     serve_log = sessions / "serve.log"  # where the server prints its page's address (with its key)
     server = subprocess.Popen(command, cwd=ROOT, stdout=open(serve_log, "w"), stderr=subprocess.STDOUT)
     competitor = competitor_folder = poller = None
@@ -467,22 +529,24 @@ def main() -> None:
         received_bytes = [0]
         with sync_playwright() as playwright:
             context = playwright.chromium.launch_persistent_context(
-                tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS,
-                viewport={"width": 1600, "height": 1000})
+                tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000}
+            )
             page = context.new_page()
-            page.on("websocket", lambda socket: socket.on(
-                "framereceived", lambda payload: received_bytes.__setitem__(0, received_bytes[0] + len(payload))))
+            page.on(
+                "websocket",
+                lambda socket: socket.on("framereceived", lambda payload: received_bytes.__setitem__(0, received_bytes[0] + len(payload))),
+            )
             page_url = served_page(serve_log)
             if page_url is None:
                 raise SystemExit(f"studio serve printed no page address: {serve_log.read_text()[-2000:]}")
             page.goto(page_url)
-            page.wait_for_function("window.__studio && window.__studio.connected && "
-                                   "Object.keys(window.__studio.controls.keys).length > 0", timeout=60_000)
+            page.wait_for_function(
+                "window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0", timeout=60_000
+            )
             time.sleep(2.0)
             if competitor is not None and competitor.poll() is not None:
                 tail = (competitor_folder / "simulate.log").read_bytes()[-2000:].decode(errors="replace")
-                raise SystemExit(f"the --extra-load competitor ended before the measured window "
-                                 f"(exit {competitor.returncode}):\n{tail}")
+                raise SystemExit(f"the --extra-load competitor ended before the measured window (exit {competitor.returncode}):\n{tail}")
             start = status(api_port)
             learner_t0 = time.monotonic()
             note_status(start, backlog, thread_names)
@@ -547,12 +611,18 @@ def main() -> None:
     dropped = difference(dig(end, "learner", "dropped_replays"), dig(start, "learner", "dropped_replays"))
     features = difference(dig(end, "learner", "features_computed"), dig(start, "learner", "features_computed"))
     update_ms, row_ms = timed_costs(start, end)
-    split = {part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
-                         learner_seconds) for part in LEARNER_PARTS}
+    split = {
+        part: ratio(difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)), learner_seconds)
+        for part in LEARNER_PARTS
+    }
     # of each part's wall time, the share the learner thread was on a core (the rest: waiting for a core or the GIL)
-    on_core = {part: ratio(difference(dig(end, "learner", "cpu_seconds", part), dig(start, "learner", "cpu_seconds", part)),
-                           difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)))
-               for part in ("world_model", "policy", "publish")}
+    on_core = {
+        part: ratio(
+            difference(dig(end, "learner", "cpu_seconds", part), dig(start, "learner", "cpu_seconds", part)),
+            difference(dig(end, "learner", "seconds", part), dig(start, "learner", "seconds", part)),
+        )
+        for part in ("world_model", "policy", "publish")
+    }
     cpu_fractions = cpu.fractions(thread_names)
 
     p50, p99, pmax = percentiles(periods_ms)
@@ -563,73 +633,122 @@ def main() -> None:
     w50, w99, wmax = percentiles(to_weights)
     i50, i99, imax = percentiles(in_learner)
     lag50, lag99, lagmax = percentiles(backlog)
-    threads = ", ".join(f"{name} {fmt(v, '.2f')}" for name, v in cpu_fractions.items()
-                        if not name.endswith(("_total", "_self")) and not name.startswith("chromium:"))
-    browser_parts = ", ".join(f"{name.split(':', 1)[1]} {fmt(v, '.2f')}" for name, v in cpu_fractions.items()
-                              if name.startswith("chromium:") and (v or 0) >= 0.005)
-    text = (f"control loop {first.get('loop_priority')}{' (unprivileged run)' if args.unprivileged else ''}; "
-            f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 within 5 of the bare loop's; "
-            f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
-            f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 60; "
-            f"of it in the page {fmt(pg50)}/{fmt(pg99)}/{fmt(pgmax)}, page -> API server {fmt(sv50)}/{fmt(sv99)}/{fmt(svmax)}); "
-            f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
-            f" (from the end of the step: {fmt(i50)}/{fmt(i99)}/{fmt(imax)})"
-            + (f" ({unmatched} without weights)" if unmatched else "") + "; "
-            f"browser {frames / elapsed:.1f} frames/s (target >= 19), {stream_bytes / elapsed / 1024:.0f} KiB/s; "
-            f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "
-            f"{wm_iterations / max(1, step_count):.3f} per step; policy updates {fmt(ratio(policy_updates, step_count), '.3f')} per step "
-            f"({fmt(update_ms)} ms each, {fmt(ratio(features, step_count), '.2f')} feature rows per step at {fmt(row_ms)} ms); "
-            f"learner backlog p99/max {fmt(lag99, '.0f')}/{fmt(lagmax, '.0f')} steps; learner time world model/policy/publish/idle "
-            + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS) + " %, on a core for "
-            + "/".join(fmt(on_core[part], ".0f", 100) for part in on_core) + " % of the first three; "
-            f"CPU (cores) server {fmt(cpu_fractions['server_total'], '.2f')} ({threads}), "
-            f"chromium {fmt(cpu_fractions['chromium_total'], '.2f')} ({browser_parts}), benchmark {fmt(cpu_fractions['benchmark_self'], '.2f')}"
-            + (f", competitor {fmt(cpu_fractions.get('competitor_total'), '.2f')}" if args.extra_load else "") + "; "
-            f"peak memory {peak_mb:.0f} MB after {args.memory_seconds / 60:.1f} min (target < 1536)"
-            + (f"; learner error: {final['error']}" if final.get("error") else ""))
+    threads = ", ".join(
+        f"{name} {fmt(v, '.2f')}"
+        for name, v in cpu_fractions.items()
+        if not name.endswith(("_total", "_self")) and not name.startswith("chromium:")
+    )
+    browser_parts = ", ".join(
+        f"{name.split(':', 1)[1]} {fmt(v, '.2f')}"
+        for name, v in cpu_fractions.items()
+        if name.startswith("chromium:") and (v or 0) >= 0.005
+    )
+    text = (
+        f"control loop {first.get('loop_priority')}{' (unprivileged run)' if args.unprivileged else ''}; "
+        f"period p50/p99/max {p50:.1f}/{p99:.1f}/{pmax:.1f} ms (target p99 within 5 of the bare loop's; "
+        f"a bare 20 Hz sleep loop on this machine just before: {f50:.1f}/{f99:.1f}/{fmax:.1f}); "
+        f"key->step latency p50/p99/max {l50:.1f}/{l99:.1f}/{lmax:.1f} ms over {len(latencies)} presses (target p99 <= 60; "
+        f"of it in the page {fmt(pg50)}/{fmt(pg99)}/{fmt(pgmax)}, page -> API server {fmt(sv50)}/{fmt(sv99)}/{fmt(svmax)}); "
+        f"correction->weights p50/p99/max {fmt(w50)}/{fmt(w99)}/{fmt(wmax)} ms over {len(to_weights)} presses"
+        f" (from the end of the step: {fmt(i50)}/{fmt(i99)}/{fmt(imax)})" + (f" ({unmatched} without weights)" if unmatched else "") + "; "
+        f"browser {frames / elapsed:.1f} frames/s (target >= 19), {stream_bytes / elapsed / 1024:.0f} KiB/s; "
+        f"steps/s {step_count / elapsed:.2f}; world model {wm_iterations / elapsed:.2f} it/s = "
+        f"{wm_iterations / max(1, step_count):.3f} per step; policy updates {fmt(ratio(policy_updates, step_count), '.3f')} per step "
+        f"({fmt(update_ms)} ms each, {fmt(ratio(features, step_count), '.2f')} feature rows per step at {fmt(row_ms)} ms); "
+        f"learner backlog p99/max {fmt(lag99, '.0f')}/{fmt(lagmax, '.0f')} steps; learner time world model/policy/publish/idle "
+        + "/".join(fmt(split[part], ".0f", 100) for part in LEARNER_PARTS)
+        + " %, on a core for "
+        + "/".join(fmt(on_core[part], ".0f", 100) for part in on_core)
+        + " % of the first three; "
+        f"CPU (cores) server {fmt(cpu_fractions['server_total'], '.2f')} ({threads}), "
+        f"chromium {fmt(cpu_fractions['chromium_total'], '.2f')} ({browser_parts}), benchmark {fmt(cpu_fractions['benchmark_self'], '.2f')}"
+        + (f", competitor {fmt(cpu_fractions.get('competitor_total'), '.2f')}" if args.extra_load else "")
+        + "; "
+        f"peak memory {peak_mb:.0f} MB after {args.memory_seconds / 60:.1f} min (target < 1536)"
+        + (f"; learner error: {final['error']}" if final.get("error") else "")
+    )
     print(text, file=log)
     if args.json:
         result = {
-            "period_p50_ms": p50, "period_p99_ms": p99, "period_max_ms": pmax,
-            "floor_p50_ms": f50, "floor_p99_ms": f99, "floor_max_ms": fmax,
-            "key_to_step_p50_ms": l50, "key_to_step_p99_ms": l99, "key_to_step_max_ms": lmax, "presses": len(latencies),
-            "key_in_page_p50_ms": pg50, "key_in_page_p99_ms": pg99, "key_in_page_max_ms": pgmax,
-            "page_to_server_p50_ms": sv50, "page_to_server_p99_ms": sv99, "page_to_server_max_ms": svmax,
-            "correction_to_weights_p50_ms": w50, "correction_to_weights_p99_ms": w99, "correction_to_weights_max_ms": wmax,
-            "step_to_weights_p50_ms": i50, "step_to_weights_p99_ms": i99, "step_to_weights_max_ms": imax,
+            "period_p50_ms": p50,
+            "period_p99_ms": p99,
+            "period_max_ms": pmax,
+            "floor_p50_ms": f50,
+            "floor_p99_ms": f99,
+            "floor_max_ms": fmax,
+            "key_to_step_p50_ms": l50,
+            "key_to_step_p99_ms": l99,
+            "key_to_step_max_ms": lmax,
+            "presses": len(latencies),
+            "key_in_page_p50_ms": pg50,
+            "key_in_page_p99_ms": pg99,
+            "key_in_page_max_ms": pgmax,
+            "page_to_server_p50_ms": sv50,
+            "page_to_server_p99_ms": sv99,
+            "page_to_server_max_ms": svmax,
+            "correction_to_weights_p50_ms": w50,
+            "correction_to_weights_p99_ms": w99,
+            "correction_to_weights_max_ms": wmax,
+            "step_to_weights_p50_ms": i50,
+            "step_to_weights_p99_ms": i99,
+            "step_to_weights_max_ms": imax,
             "presses_without_weights": unmatched,
-            "frames_per_second": frames / elapsed, "stream_kib_per_second": stream_bytes / elapsed / 1024,
+            "frames_per_second": frames / elapsed,
+            "stream_kib_per_second": stream_bytes / elapsed / 1024,
             "steps_per_second": step_count / elapsed,
             "wm_updates_per_step": wm_iterations / max(1, step_count),
             "learner_wm_updates_per_step": ratio(learner_wm, step_count),
             "policy_updates_per_step": ratio(policy_updates, step_count),
             "dropped_replays": dropped,
             "features_computed_per_step": ratio(features, step_count),
-            "policy_update_ms": update_ms, "feature_row_ms": row_ms,
-            "learner_lag_steps_p50": lag50, "learner_lag_steps_p99": lag99, "learner_lag_steps_max": lagmax,
-            "status_polls": poller.polls, "status_poll_failures": poller.failures,
-            "learner_seconds": split, "learner_on_core": on_core,
+            "policy_update_ms": update_ms,
+            "feature_row_ms": row_ms,
+            "learner_lag_steps_p50": lag50,
+            "learner_lag_steps_p99": lag99,
+            "learner_lag_steps_max": lagmax,
+            "status_polls": poller.polls,
+            "status_poll_failures": poller.failures,
+            "learner_seconds": split,
+            "learner_on_core": on_core,
             "cpu": cpu_fractions,
-            "peak_memory_mb": peak_mb, "memory_seconds": args.memory_seconds,
-            "shutdown_seconds": shutdown_seconds, "server_exit_code": server.returncode,
+            "peak_memory_mb": peak_mb,
+            "memory_seconds": args.memory_seconds,
+            "shutdown_seconds": shutdown_seconds,
+            "server_exit_code": server.returncode,
             "steps_recorded_in_order": bool(len(steps["step"]) and np.all(np.diff(steps["step"]) == 1) and steps["step"][0] == 1),
-            "steps": step_count, "seconds": elapsed, "env": args.env, "method": args.method,
-            "hold_every": args.hold_every, "hold_for": args.hold_for, "extra_load": args.extra_load,
+            "steps": step_count,
+            "seconds": elapsed,
+            "env": args.env,
+            "method": args.method,
+            "hold_every": args.hold_every,
+            "hold_for": args.hold_for,
+            "extra_load": args.extra_load,
             "competitor_own_session": args.competitor_own_session if args.extra_load else None,
             "extra_load_ended_early": competitor_exit is not None if args.extra_load else None,
-            "server_args": args.server_arg, "error": final.get("error"),
-            "loop_priority": first.get("loop_priority"), "unprivileged": args.unprivileged,
+            "server_args": args.server_arg,
+            "error": final.get("error"),
+            "loop_priority": first.get("loop_priority"),
+            "unprivileged": args.unprivileged,
         }
         print(json.dumps(clean(result), allow_nan=False))
     if args.write_costs is not None:
-        write_costs(args.write_costs, split, wm_per_step=ratio(learner_wm, step_count),
-                    updates_per_step=ratio(policy_updates, step_count), rows_per_step=ratio(features, step_count),
-                    update_ms=update_ms, row_ms=row_ms, log=log)
+        write_costs(
+            args.write_costs,
+            split,
+            wm_per_step=ratio(learner_wm, step_count),
+            updates_per_step=ratio(policy_updates, step_count),
+            rows_per_step=ratio(features, step_count),
+            update_ms=update_ms,
+            row_ms=row_ms,
+            log=log,
+        )
     if not args.no_record:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
-        append_row("Real time in the browser (`benchmarks/realtime.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{machine()}, {args.env}/{args.method}", text])
+        append_row(
+            "Real time in the browser (`benchmarks/realtime.py`)",
+            ["date", "command", "machine", "figures"],
+            [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`", f"{machine()}, {args.env}/{args.method}", text],
+        )
 
 
 if __name__ == "__main__":

@@ -64,9 +64,16 @@ def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int)
     eval_env.close()
     references = reference_returns(config)
     mean = float(sum(returns) / len(returns))
-    return {"returns": returns, "return_mean": mean, "normalized": normalize(mean, references), **references,
-            "wm_iterations": state["trainer"].iterations, "policy_updates": state["learner"].updates,
-            "feedback_steps": state["learner"].feedback_steps, "checkpoint_step": state["handled_step"]}
+    return {
+        "returns": returns,
+        "return_mean": mean,
+        "normalized": normalize(mean, references),
+        **references,
+        "wm_iterations": state["trainer"].iterations,
+        "policy_updates": state["learner"].updates,
+        "feedback_steps": state["learner"].feedback_steps,
+        "checkpoint_step": state["handled_step"],
+    }
 
 
 def main() -> None:
@@ -80,14 +87,29 @@ def main() -> None:
     parser.add_argument("--no-browser", action="store_true", help="no Chromium page (the server still runs its UI)")
     parser.add_argument("--no-simulate", action="store_true", help="skip the studio simulate comparison")
     parser.add_argument("--no-record", action="store_true", help="do not append a row to benchmarks/results/records.md")
-    parser.add_argument("--server-arg", action="append", default=[], metavar="ARG",
-                        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)")
-    parser.add_argument("--learner-costs", type=Path, default=None, metavar="FILE",
-                        help="the simulate comparison spends this machine's learner budget (a `benchmarks/realtime.py "
-                             "--write-costs` file) instead of the built-in table's")
-    parser.add_argument("--write-costs", type=Path, default=None, metavar="FILE",
-                        help="write the learner cost table this teaching run measured (as `realtime.py --write-costs` does, "
-                             "from the learner's own timers); without --learner-costs the simulate comparison spends it")
+    parser.add_argument(
+        "--server-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="appended to the `studio serve` command line (repeatable; write --server-arg=--flag=value)",
+    )
+    parser.add_argument(
+        "--learner-costs",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the simulate comparison spends this machine's learner budget (a `benchmarks/realtime.py "
+        "--write-costs` file) instead of the built-in table's",
+    )
+    parser.add_argument(
+        "--write-costs",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write the learner cost table this teaching run measured (as `realtime.py --write-costs` does, "
+        "from the learner's own timers); without --learner-costs the simulate comparison spends it",
+    )
     args = parser.parse_args()
     if args.steps < 50:
         parser.error("--steps must be >= 50")
@@ -102,9 +124,29 @@ def main() -> None:
 
     bin_dir = Path(sys.executable).parent
     port, api_port = free_port(), free_port()
-    server = subprocess.Popen([str(bin_dir / "studio"), "serve", "--env", args.env, "--method", args.method, "--seed", str(args.seed),
-                               "--port", str(port), "--api-port", str(api_port), "--sessions", str(sessions),
-                               "--allow-scripted-teacher", *args.server_arg], cwd=ROOT, stdout=open(out / "serve.log", "w"), stderr=subprocess.STDOUT)
+    server = subprocess.Popen(
+        [
+            str(bin_dir / "studio"),
+            "serve",
+            "--env",
+            args.env,
+            "--method",
+            args.method,
+            "--seed",
+            str(args.seed),
+            "--port",
+            str(port),
+            "--api-port",
+            str(api_port),
+            "--sessions",
+            str(sessions),
+            "--allow-scripted-teacher",
+            *args.server_arg,
+        ],
+        cwd=ROOT,
+        stdout=open(out / "serve.log", "w"),
+        stderr=subprocess.STDOUT,
+    )
     teacher = None
     playwright = context = None
     try:
@@ -118,16 +160,21 @@ def main() -> None:
 
             playwright = sync_playwright().start()
             context = playwright.chromium.launch_persistent_context(
-                tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS,
-                viewport={"width": 1600, "height": 1000})
+                tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000}
+            )
             page = context.new_page()
             page_url = served_page(out / "serve.log")
             if page_url is None:
                 raise SystemExit(f"studio serve printed no page address: see {out / 'serve.log'}")
             page.goto(page_url)
             page.wait_for_function("window.__studio && window.__studio.connected", timeout=60_000)
-        teacher = subprocess.Popen([str(bin_dir / "studio"), "teach", "--url", f"http://127.0.0.1:{api_port}", "--quiet"],
-                                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        teacher = subprocess.Popen(
+            [str(bin_dir / "studio"), "teach", "--url", f"http://127.0.0.1:{api_port}", "--quiet"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         started, last_print = time.monotonic(), 0.0
         while True:
             now = status(api_port) or {}
@@ -135,8 +182,12 @@ def main() -> None:
             if time.monotonic() - last_print > 30:
                 last_print = time.monotonic()
                 learner = now.get("learner") or {}
-                print(f"step {step}/{args.steps}, world model {learner.get('wm_iterations')}, policy updates "
-                      f"{learner.get('policy_updates')}, backlog {learner.get('backlog_steps')}", file=sys.stderr, flush=True)
+                print(
+                    f"step {step}/{args.steps}, world model {learner.get('wm_iterations')}, policy updates "
+                    f"{learner.get('policy_updates')}, backlog {learner.get('backlog_steps')}",
+                    file=sys.stderr,
+                    flush=True,
+                )
             if step >= args.steps:
                 break
             if server.poll() is not None or teacher.poll() is not None:
@@ -172,25 +223,48 @@ def main() -> None:
     # the learner's time split over the taught steps, from its own timers (as realtime.py reports it)
     from realtime import LEARNER_PARTS, difference, dig
 
-    spent = {part: difference(dig(before_stop, "learner", "seconds", part), dig(first, "learner", "seconds", part)) or 0.0
-             for part in LEARNER_PARTS}
+    spent = {
+        part: difference(dig(before_stop, "learner", "seconds", part), dig(first, "learner", "seconds", part)) or 0.0
+        for part in LEARNER_PARTS
+    }
     total = sum(spent.values())
     learner_split = {part: seconds / total for part, seconds in spent.items()} if total > 0 else None
     summary = {
-        "env": args.env, "method": args.method, "arch": "full", "seeds": [args.seed], "steps": step_count,
-        "oracle_return": evaluation["oracle_return"], "random_return": evaluation["random_return"],
-        "curve": [{"step": step_count, "return_mean": evaluation["return_mean"], "return_min": min(evaluation["returns"]),
-                   "return_max": max(evaluation["returns"]), "normalized_mean": evaluation["normalized"],
-                   "normalized_min": evaluation["normalized"], "normalized_max": evaluation["normalized"]}],
-        "final_normalized_mean": evaluation["normalized"], "final_return_mean": evaluation["return_mean"],
-        "eval_returns": evaluation["returns"], "feedback_steps_mean": evaluation["feedback_steps"],
+        "env": args.env,
+        "method": args.method,
+        "arch": "full",
+        "seeds": [args.seed],
+        "steps": step_count,
+        "oracle_return": evaluation["oracle_return"],
+        "random_return": evaluation["random_return"],
+        "curve": [
+            {
+                "step": step_count,
+                "return_mean": evaluation["return_mean"],
+                "return_min": min(evaluation["returns"]),
+                "return_max": max(evaluation["returns"]),
+                "normalized_mean": evaluation["normalized"],
+                "normalized_min": evaluation["normalized"],
+                "normalized_max": evaluation["normalized"],
+            }
+        ],
+        "final_normalized_mean": evaluation["normalized"],
+        "final_return_mean": evaluation["return_mean"],
+        "eval_returns": evaluation["returns"],
+        "feedback_steps_mean": evaluation["feedback_steps"],
         "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
         "policy_updates_per_step": evaluation["policy_updates"] / step_count,
-        "dropped_replays": learner.get("dropped_replays"), "learner_split": learner_split,
-        "features_computed_per_step": (learner.get("features_computed") or 0) / step_count, "taught_seconds": taught_seconds,
-        "shutdown_seconds": shutdown_seconds, "steps_recorded": steps_recorded,
-        "steps_at_stop": before_stop.get("step"), "session_status": metadata.get("status"),
-        "checkpoint_step": evaluation["checkpoint_step"], "browser": not args.no_browser, "session": str(folder),
+        "dropped_replays": learner.get("dropped_replays"),
+        "learner_split": learner_split,
+        "features_computed_per_step": (learner.get("features_computed") or 0) / step_count,
+        "taught_seconds": taught_seconds,
+        "shutdown_seconds": shutdown_seconds,
+        "steps_recorded": steps_recorded,
+        "steps_at_stop": before_stop.get("step"),
+        "session_status": metadata.get("status"),
+        "checkpoint_step": evaluation["checkpoint_step"],
+        "browser": not args.no_browser,
+        "session": str(folder),
     }
     if args.write_costs is not None:
         from realtime import timed_costs, write_costs
@@ -199,46 +273,89 @@ def main() -> None:
             return (difference(dig(before_stop, "learner", key), dig(first, "learner", key)) or 0) / step_count
 
         update_ms, row_ms = timed_costs(first, before_stop)
-        write_costs(args.write_costs, learner_split or {}, wm_per_step=per_step("wm_iterations"),
-                    updates_per_step=per_step("policy_updates"), rows_per_step=per_step("features_computed"),
-                    update_ms=update_ms, row_ms=row_ms,
-                    log=sys.stderr, command="python benchmarks/realtime_learning.py " + " ".join(sys.argv[1:]))
+        write_costs(
+            args.write_costs,
+            learner_split or {},
+            wm_per_step=per_step("wm_iterations"),
+            updates_per_step=per_step("policy_updates"),
+            rows_per_step=per_step("features_computed"),
+            update_ms=update_ms,
+            row_ms=row_ms,
+            log=sys.stderr,
+            command="python benchmarks/realtime_learning.py " + " ".join(sys.argv[1:]),
+        )
         if args.learner_costs is None:
             args.learner_costs = args.write_costs
     if not args.no_simulate:
         sim_out = out / "simulate"
-        subprocess.run([str(bin_dir / "studio"), "simulate", "--env", args.env, "--method", args.method, "--steps", str(step_count),
-                        "--seeds", "1", "--first-seed", str(args.seed), "--eval-every", str(step_count),
-                        "--eval-episodes", str(args.eval_episodes), "--delay", "1", "--out", str(sim_out), "--quiet",
-                        *(["--learner-costs", str(args.learner_costs.resolve())] if args.learner_costs else [])], cwd=ROOT, check=True,
-                       stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                str(bin_dir / "studio"),
+                "simulate",
+                "--env",
+                args.env,
+                "--method",
+                args.method,
+                "--steps",
+                str(step_count),
+                "--seeds",
+                "1",
+                "--first-seed",
+                str(args.seed),
+                "--eval-every",
+                str(step_count),
+                "--eval-episodes",
+                str(args.eval_episodes),
+                "--delay",
+                "1",
+                "--out",
+                str(sim_out),
+                "--quiet",
+                *(["--learner-costs", str(args.learner_costs.resolve())] if args.learner_costs else []),
+            ],
+            cwd=ROOT,
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
         simulated = json.loads((sim_out / "summary.json").read_text())
-        summary["simulate"] = {k: simulated[k] for k in ("final_normalized_mean", "final_return_mean", "feedback_steps_mean",
-                                                         "wm_updates_per_step")}
+        summary["simulate"] = {
+            k: simulated[k] for k in ("final_normalized_mean", "final_return_mean", "feedback_steps_mean", "wm_updates_per_step")
+        }
         summary["simulate"]["learner_costs"] = str(args.learner_costs) if args.learner_costs else "built-in"
         summary["simulate_gap"] = evaluation["normalized"] - simulated["final_normalized_mean"]
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    text = (f"{step_count} real-time steps ({taught_seconds:.0f} s, page {'open' if not args.no_browser else 'closed'}): "
-            f"normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}); "
-            f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step, "
-            f"{evaluation['feedback_steps']} corrected steps"
-            + ("; learner time world model/policy/publish/idle "
-               + "/".join(f"{100 * learner_split[part]:.0f}" for part in learner_split) + " %" if learner_split else "")
-            + f"; SIGTERM -> exit {shutdown_seconds:.1f} s, "
-            f"{steps_recorded} steps recorded of {before_stop.get('step')}, status {metadata.get('status')}")
+    text = (
+        f"{step_count} real-time steps ({taught_seconds:.0f} s, page {'open' if not args.no_browser else 'closed'}): "
+        f"normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}); "
+        f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step, "
+        f"{evaluation['feedback_steps']} corrected steps"
+        + (
+            "; learner time world model/policy/publish/idle "
+            + "/".join(f"{100 * learner_split[part]:.0f}" for part in learner_split)
+            + " %"
+            if learner_split
+            else ""
+        )
+        + f"; SIGTERM -> exit {shutdown_seconds:.1f} s, "
+        f"{steps_recorded} steps recorded of {before_stop.get('step')}, status {metadata.get('status')}"
+    )
     if "simulate" in summary:
-        text += (f"; studio simulate, same seed and steps ({summary['simulate']['learner_costs']} learner costs): "
-                 f"{summary['simulate']['final_normalized_mean']:.3f} "
-                 f"(world model {summary['simulate']['wm_updates_per_step']:.3f} it/step), gap {summary['simulate_gap']:+.3f}")
+        text += (
+            f"; studio simulate, same seed and steps ({summary['simulate']['learner_costs']} learner costs): "
+            f"{summary['simulate']['final_normalized_mean']:.3f} "
+            f"(world model {summary['simulate']['wm_updates_per_step']:.3f} it/step), gap {summary['simulate_gap']:+.3f}"
+        )
     print(json.dumps(summary, indent=2))
     print(text, file=sys.stderr)
     if not args.no_record:
         from record import append_row, machine
 
         command = "python benchmarks/realtime_learning.py " + " ".join(a for a in sys.argv[1:])
-        append_row("Teaching in real time (`benchmarks/realtime_learning.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{machine()}, {args.env}/{args.method}, seed {args.seed}", text])
+        append_row(
+            "Teaching in real time (`benchmarks/realtime_learning.py`)",
+            ["date", "command", "machine", "figures"],
+            [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`", f"{machine()}, {args.env}/{args.method}, seed {args.seed}", text],
+        )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,11 @@ def append_row(section: str, header: list[str], cells: list[str]) -> None:
         end = start + 1
         while end < len(lines) and not lines[end].startswith("## "):
             end += 1
-        last_row = max(i for i in range(start, end) if lines[i].startswith("|")) if any(
-            lines[i].startswith("|") for i in range(start, end)) else None
+        last_row = (
+            max(i for i in range(start, end) if lines[i].startswith("|"))
+            if any(lines[i].startswith("|") for i in range(start, end))
+            else None
+        )
         if last_row is None:
             lines[end:end] = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), row]
         else:

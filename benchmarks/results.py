@@ -87,10 +87,14 @@ X86 = "2-core x86_64"
 CMP3 = "python benchmarks/compare.py --env pendulum --methods dcoach hg_dagger dagger --seeds 3 --workers 2"
 CMP10 = "python benchmarks/compare.py --env pendulum --methods dcoach hg_dagger --seeds 10 --workers 2 --record"
 CAR6000 = "studio simulate --env carracing --method {m} --arch {a} --steps 6000 --seeds 3 --workers 1 --eval-episodes 5 --eval-every 1000"
-CAR2013 = ("python benchmarks/compare.py --env carracing --methods {m} --archs dpl --seeds 3 --workers 1 --steps 6000 "
-           "--eval-every 2000 -- --eval-episodes 2")
-CAR20000 = ("studio simulate --env carracing --method dcoach --arch {a} --steps 20000 --seeds 1 --first-seed S --workers 1 "
-            "--eval-episodes 5 --eval-every 2000")
+CAR2013 = (
+    "python benchmarks/compare.py --env carracing --methods {m} --archs dpl --seeds 3 --workers 1 --steps 6000 "
+    "--eval-every 2000 -- --eval-episodes 2"
+)
+CAR20000 = (
+    "studio simulate --env carracing --method dcoach --arch {a} --steps 20000 --seeds 1 --first-seed S --workers 1 "
+    "--eval-episodes 5 --eval-every 2000"
+)
 TABLE1 = "nice -n 19 studio sweep benchmarks/table1.toml --out benchmarks/results/table1 --workers 2"
 CONVEYOR = "studio simulate --env conveyor --method {m} --stages orange:6000,pear:3000 --steps 9000 --eval-episodes 5 --eval-every 500"
 FIRST_STAGE = "studio simulate --env conveyor --method dcoach --stages orange:6000 --steps 6000 --seeds 2 --workers 2 --eval-episodes 5 --eval-every 500"
@@ -102,316 +106,729 @@ WARM = "python benchmarks/diagnostics/warm_start.py --workers 2 --record --out b
 STUDY = "studio study init NAME, studio study run NAME for each participant, then studio report --study NAME --out OUT"
 NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger", "full": "Full", "mless": "M-less", "dpl": "DPL"}
 FULL_MLESS = {"dcoach": "", "hg_dagger": "hg_", "dagger": "dagger_"}  # carracing_full_mless/<prefix><arch>
-PAPER_TABLE_I = {("dcoach", "full"): 0.97, ("dcoach", "mless"): 0.76, ("dcoach", "dpl"): 0.68,
-                 ("hg_dagger", "full"): 0.89, ("hg_dagger", "mless"): 0.69, ("hg_dagger", "dpl"): 0.90,
-                 ("dagger", "full"): 1.00, ("dagger", "mless"): 0.87, ("dagger", "dpl"): 0.96}
+PAPER_TABLE_I = {
+    ("dcoach", "full"): 0.97,
+    ("dcoach", "mless"): 0.76,
+    ("dcoach", "dpl"): 0.68,
+    ("hg_dagger", "full"): 0.89,
+    ("hg_dagger", "mless"): 0.69,
+    ("hg_dagger", "dpl"): 0.90,
+    ("dagger", "full"): 1.00,
+    ("dagger", "mless"): 0.87,
+    ("dagger", "dpl"): 0.96,
+}
 
 
 def _table_i(table: str, folder, reference: str, methods_archs, provenance) -> list[Claim]:
     """Table I's rows for one set of car-racing runs: ``folder(method, arch)`` is a row's glob,
     ``provenance(method, arch)`` its command, date, machine and commit."""
-    return [Claim(table, f"{NAMES[m]}-{NAMES[a]}", f"{PAPER_TABLE_I[m, a]:.2f} x DAgger-Full",
-                  (folder(m, a),), f"table_i:{reference}", **provenance(m, a)) for m, a in methods_archs]
+    return [
+        Claim(
+            table,
+            f"{NAMES[m]}-{NAMES[a]}",
+            f"{PAPER_TABLE_I[m, a]:.2f} x DAgger-Full",
+            (folder(m, a),),
+            f"table_i:{reference}",
+            **provenance(m, a),
+        )
+        for m, a in methods_archs
+    ]
 
 
 TABLES = (
-    Table("pendulum-fig-4", "Pendulum, Fig. 4",
-          "Fig. 4 (20 repetitions, 7000 steps): DAgger and HG-DAgger rise faster while the pendulum swings up; D-COACH "
-          "overtakes them while it balances and ends highest, near the oracle.",
-          "D-COACH, HG-DAgger and DAgger with the simulated teacher at today's defaults (`studio sweep` through "
-          "benchmarks/compare.py), then the 10-seed comparison of D-COACH and HG-DAgger at the code of 2026-12-15.",
-          "pendulum-and-mountain-car.md",
-          ("studio report benchmarks/results/compare_pendulum_sweep  # report/curves_pendulum.png",
-           "studio report benchmarks/results/compare_pendulum_3methods/runs/*/ --out /tmp/studio-plots/pendulum-fig-4")),
-    Table("mountain-car-supplement-fig-3", "Mountain car, Supplement Fig. 3",
-          "Supplement Fig. 3 (about 1750 steps): DAgger learns fastest, then HG-DAgger, then D-COACH; all three reach "
-          "the oracle's return.",
-          "Five seeds each, 2000 steps, recorded on 2026-12-13 at the world-model budget of that day (0.15 iterations "
-          "per step, below today's calibrated one).",
-          "pendulum-and-mountain-car.md",
-          ("studio report benchmarks/results/compare_mountaincar/dcoach_full benchmarks/results/compare_mountaincar/hg_dagger_full "
-           "benchmarks/results/compare_mountaincar/dagger_full --out benchmarks/results/compare_mountaincar",)),
-    Table("table-i-occluded-car-racing", "Table I, occluded car racing",
-          "Table I (10 repetitions x 5 evaluations): final return normalised to DAgger-Full; Full ahead of M-less SRL "
-          "and DPL for every method.",
-          "The long sweep of benchmarks/table1.toml: 20000 steps a run, five tracks at every evaluation, 3 methods x "
-          "Full and M-less x 5 seeds. It is still being filled; each row counts the seeds finished of those planned.",
-          "car-racing.md", ("studio report benchmarks/results/table1  # report/curves_carracing.png",),
-          sweep=f"{R}/table1"),
-    Table("table-i-at-6000-steps", "Table I at 6000 steps",
-          "Table I, as in the table above.",
-          "Full and M-less at today's code (the motion target; 3 seeds, five tracks every 1000 steps), and DPL from "
-          "the first comparison of 2026-12-13 (3 seeds, two tracks every 2000 steps), each against its own "
-          "DAgger-Full. At 6000 steps DAgger-Full is near the random policy, which makes the ratio say little.",
-          "car-racing.md",
-          ("studio report benchmarks/results/carracing_full_mless/*/ --normalize-to benchmarks/results/carracing_full_mless/dagger_full "
-           "--out /tmp/studio-plots/table-i-at-6000-steps",
-           "studio report benchmarks/results/compare_carracing/*/ --normalize-to benchmarks/results/compare_carracing/dagger_full "
-           "--out benchmarks/results/compare_carracing")),
-    Table("car-racing-where-memory-pays", "Car racing, where memory pays",
-          "Table I has the Full network (an LSTM world model) ahead of the memoryless M-less SRL on occluded car racing.",
-          "D-COACH only. The 20000-step pair (2 seeds, five tracks) is read as the mean over its last five evaluations; "
-          "the 6000- and 12000-step rows are the ablations of 2026-12-13 (frame target, two tracks).",
-          "car-racing.md",
-          ("studio report benchmarks/results/carracing_20000/*/ --out /tmp/studio-plots/car-racing-where-memory-pays",
-           "python benchmarks/diagnostics/ablations.py --report-only  # benchmarks/results/carracing_ablations/curves.png")),
-    Table("world-model-against-the-copy", "World model against the copy",
-          "It trains the world model on the next frame and states no figure for how well it predicts.",
-          "The world model's next-frame error on the evaluation episodes over the error of copying the current frame "
-          "(below 1: it predicts the motion better than \"nothing moves\"), at the end of a default run.",
-          "world-model-target.md",
-          ("each run's predictions.png (real next frames above, predictions below) needs the trained network: rerun the "
-           "row's command to draw it",)),
-    Table("orange-selector", "Orange selector",
-          "The orange selector (5 runs with people): pears rejected 100 % within 20 minutes of their stage; oranges "
-          "selected about 80 % after 50 minutes.",
-          "The conveyor in simulate with the simulated teacher: the paper's time scale (20 Hz, so 24000 steps are 20 "
-          "minutes), then the short course of 6000 + 3000 steps. The rates are the seeds' mean at one evaluation "
-          "(the summaries do not keep them per seed).",
-          "orange-selector.md",
-          ("studio report benchmarks/results/conveyor_long --out /tmp/studio-plots/orange-selector",
-           "the same for any other row's folder (its returns, and a panel of its success rates)")),
-    Table("learning-in-real-time", "Learning in real time",
-          "The pendulum is taught in real time at 20 Hz (Fig. 4: about 11 minutes); the human study's sessions "
-          "lasted at most 500 s.",
-          "What the learner gets while `studio serve` runs with the page open (the cost tables that "
-          "benchmarks/realtime.py and benchmarks/realtime_learning.py write with --write-costs), and whether a "
-          "simulate process keeps up with 20 steps a second.",
-          "real-time.md"),
-    Table("learning-at-the-real-time-budget", "Learning at the real-time budget",
-          "Fig. 4 (the pendulum near the oracle by 7000 steps) and Supplement Fig. 3 (mountain car at the oracle's return).",
-          "D-COACH and HG-DAgger in simulate, charged the learner costs that serving measures (benchmarks/learning.py, "
-          "5 seeds).",
-          "learner-budget.md",
-          ("studio report benchmarks/results/pendulum benchmarks/results/pendulum_hg_dagger --out /tmp/studio-plots/pendulum-budget",
-           "studio report benchmarks/results/mountaincar --out /tmp/studio-plots/mountaincar-budget")),
-    Table("robustness-to-mistakes", "Robustness to mistakes",
-          "Relative corrections forgive a mistaken teacher: in the human study HG-DAgger's wrong demonstrations stay "
-          "in its data and hold it back, and D-COACH passes it.",
-          "The pendulum, 7000 steps, with one answer in five pointing the wrong way (the step model), and with a "
-          "teacher who stops erring at step 3500.",
-          "robustness.md",
-          (f"{ROBUST} --report-only  # robustness.png", "studio report benchmarks/results/bdcoach_pendulum")),
-    Table("a-teacher-who-answers-late", "A teacher who answers late",
-          "D-COACH pairs each correction with the step it arrives at; a late teacher is not measured.",
-          "Answers 5 steps (250 ms) late, as a person's are, with D-COACH's default pairing and with a credit window "
-          "that also labels the steps before (2 seeds each, 2026-12-24).",
-          "robustness.md",
-          ("studio report benchmarks/results/dcoach_step/pend_d0_c6 benchmarks/results/dcoach_step/pend_d5_c1 "
-           "benchmarks/results/dcoach_step/pend_d5_c6 benchmarks/results/dcoach_step/pend_adapt --out /tmp/studio-plots/late-pendulum",
-           "studio report benchmarks/results/dcoach_step/conv_d5_off benchmarks/results/dcoach_step/conv_d5_on "
-           "--out /tmp/studio-plots/late-conveyor")),
-    Table("warm-start", "Warm start",
-          "Not measured there: a world model pretrained on the env without a teacher, as a head start.",
-          "The pendulum, D-COACH, 5 seeds: cold, and warm from a world model pretrained on 7000 steps of random "
-          "exploration.",
-          "warm-start.md",
-          ("studio report benchmarks/results/warm_start/pendulum/cold benchmarks/results/warm_start/pendulum/warm "
-           "--out /tmp/studio-plots/warm-start",)),
-    Table("human-study-fig-5", "Human study, Fig. 5",
-          "Fig. 5: 8 people taught the pendulum and mountain car with both methods; every D-COACH policy balanced the "
-          "pendulum, half of the HG-DAgger ones did, and 7 of 8 preferred D-COACH.",
-          "`studio study` runs such a study and `studio report --study` reports it; benchmarks/human_like.py teaches "
-          "through the page with a scripted person (reaction time, holds, mistakes). Nothing is recorded yet.",
-          "real-time.md"),
+    Table(
+        "pendulum-fig-4",
+        "Pendulum, Fig. 4",
+        "Fig. 4 (20 repetitions, 7000 steps): DAgger and HG-DAgger rise faster while the pendulum swings up; D-COACH "
+        "overtakes them while it balances and ends highest, near the oracle.",
+        "D-COACH, HG-DAgger and DAgger with the simulated teacher at today's defaults (`studio sweep` through "
+        "benchmarks/compare.py), then the 10-seed comparison of D-COACH and HG-DAgger at the code of 2026-12-15.",
+        "pendulum-and-mountain-car.md",
+        (
+            "studio report benchmarks/results/compare_pendulum_sweep  # report/curves_pendulum.png",
+            "studio report benchmarks/results/compare_pendulum_3methods/runs/*/ --out /tmp/studio-plots/pendulum-fig-4",
+        ),
+    ),
+    Table(
+        "mountain-car-supplement-fig-3",
+        "Mountain car, Supplement Fig. 3",
+        "Supplement Fig. 3 (about 1750 steps): DAgger learns fastest, then HG-DAgger, then D-COACH; all three reach the oracle's return.",
+        "Five seeds each, 2000 steps, recorded on 2026-12-13 at the world-model budget of that day (0.15 iterations "
+        "per step, below today's calibrated one).",
+        "pendulum-and-mountain-car.md",
+        (
+            "studio report benchmarks/results/compare_mountaincar/dcoach_full benchmarks/results/compare_mountaincar/hg_dagger_full "
+            "benchmarks/results/compare_mountaincar/dagger_full --out benchmarks/results/compare_mountaincar",
+        ),
+    ),
+    Table(
+        "table-i-occluded-car-racing",
+        "Table I, occluded car racing",
+        "Table I (10 repetitions x 5 evaluations): final return normalised to DAgger-Full; Full ahead of M-less SRL "
+        "and DPL for every method.",
+        "The long sweep of benchmarks/table1.toml: 20000 steps a run, five tracks at every evaluation, 3 methods x "
+        "Full and M-less x 5 seeds. It is still being filled; each row counts the seeds finished of those planned.",
+        "car-racing.md",
+        ("studio report benchmarks/results/table1  # report/curves_carracing.png",),
+        sweep=f"{R}/table1",
+    ),
+    Table(
+        "table-i-at-6000-steps",
+        "Table I at 6000 steps",
+        "Table I, as in the table above.",
+        "Full and M-less at today's code (the motion target; 3 seeds, five tracks every 1000 steps), and DPL from "
+        "the first comparison of 2026-12-13 (3 seeds, two tracks every 2000 steps), each against its own "
+        "DAgger-Full. At 6000 steps DAgger-Full is near the random policy, which makes the ratio say little.",
+        "car-racing.md",
+        (
+            "studio report benchmarks/results/carracing_full_mless/*/ --normalize-to benchmarks/results/carracing_full_mless/dagger_full "
+            "--out /tmp/studio-plots/table-i-at-6000-steps",
+            "studio report benchmarks/results/compare_carracing/*/ --normalize-to benchmarks/results/compare_carracing/dagger_full "
+            "--out benchmarks/results/compare_carracing",
+        ),
+    ),
+    Table(
+        "car-racing-where-memory-pays",
+        "Car racing, where memory pays",
+        "Table I has the Full network (an LSTM world model) ahead of the memoryless M-less SRL on occluded car racing.",
+        "D-COACH only. The 20000-step pair (2 seeds, five tracks) is read as the mean over its last five evaluations; "
+        "the 6000- and 12000-step rows are the ablations of 2026-12-13 (frame target, two tracks).",
+        "car-racing.md",
+        (
+            "studio report benchmarks/results/carracing_20000/*/ --out /tmp/studio-plots/car-racing-where-memory-pays",
+            "python benchmarks/diagnostics/ablations.py --report-only  # benchmarks/results/carracing_ablations/curves.png",
+        ),
+    ),
+    Table(
+        "world-model-against-the-copy",
+        "World model against the copy",
+        "It trains the world model on the next frame and states no figure for how well it predicts.",
+        "The world model's next-frame error on the evaluation episodes over the error of copying the current frame "
+        '(below 1: it predicts the motion better than "nothing moves"), at the end of a default run.',
+        "world-model-target.md",
+        (
+            "each run's predictions.png (real next frames above, predictions below) needs the trained network: rerun the "
+            "row's command to draw it",
+        ),
+    ),
+    Table(
+        "orange-selector",
+        "Orange selector",
+        "The orange selector (5 runs with people): pears rejected 100 % within 20 minutes of their stage; oranges "
+        "selected about 80 % after 50 minutes.",
+        "The conveyor in simulate with the simulated teacher: the paper's time scale (20 Hz, so 24000 steps are 20 "
+        "minutes), then the short course of 6000 + 3000 steps. The rates are the seeds' mean at one evaluation "
+        "(the summaries do not keep them per seed).",
+        "orange-selector.md",
+        (
+            "studio report benchmarks/results/conveyor_long --out /tmp/studio-plots/orange-selector",
+            "the same for any other row's folder (its returns, and a panel of its success rates)",
+        ),
+    ),
+    Table(
+        "learning-in-real-time",
+        "Learning in real time",
+        "The pendulum is taught in real time at 20 Hz (Fig. 4: about 11 minutes); the human study's sessions lasted at most 500 s.",
+        "What the learner gets while `studio serve` runs with the page open (the cost tables that "
+        "benchmarks/realtime.py and benchmarks/realtime_learning.py write with --write-costs), and whether a "
+        "simulate process keeps up with 20 steps a second.",
+        "real-time.md",
+    ),
+    Table(
+        "learning-at-the-real-time-budget",
+        "Learning at the real-time budget",
+        "Fig. 4 (the pendulum near the oracle by 7000 steps) and Supplement Fig. 3 (mountain car at the oracle's return).",
+        "D-COACH and HG-DAgger in simulate, charged the learner costs that serving measures (benchmarks/learning.py, 5 seeds).",
+        "learner-budget.md",
+        (
+            "studio report benchmarks/results/pendulum benchmarks/results/pendulum_hg_dagger --out /tmp/studio-plots/pendulum-budget",
+            "studio report benchmarks/results/mountaincar --out /tmp/studio-plots/mountaincar-budget",
+        ),
+    ),
+    Table(
+        "robustness-to-mistakes",
+        "Robustness to mistakes",
+        "Relative corrections forgive a mistaken teacher: in the human study HG-DAgger's wrong demonstrations stay "
+        "in its data and hold it back, and D-COACH passes it.",
+        "The pendulum, 7000 steps, with one answer in five pointing the wrong way (the step model), and with a "
+        "teacher who stops erring at step 3500.",
+        "robustness.md",
+        (f"{ROBUST} --report-only  # robustness.png", "studio report benchmarks/results/bdcoach_pendulum"),
+    ),
+    Table(
+        "a-teacher-who-answers-late",
+        "A teacher who answers late",
+        "D-COACH pairs each correction with the step it arrives at; a late teacher is not measured.",
+        "Answers 5 steps (250 ms) late, as a person's are, with D-COACH's default pairing and with a credit window "
+        "that also labels the steps before (2 seeds each, 2026-12-24).",
+        "robustness.md",
+        (
+            "studio report benchmarks/results/dcoach_step/pend_d0_c6 benchmarks/results/dcoach_step/pend_d5_c1 "
+            "benchmarks/results/dcoach_step/pend_d5_c6 benchmarks/results/dcoach_step/pend_adapt --out /tmp/studio-plots/late-pendulum",
+            "studio report benchmarks/results/dcoach_step/conv_d5_off benchmarks/results/dcoach_step/conv_d5_on "
+            "--out /tmp/studio-plots/late-conveyor",
+        ),
+    ),
+    Table(
+        "warm-start",
+        "Warm start",
+        "Not measured there: a world model pretrained on the env without a teacher, as a head start.",
+        "The pendulum, D-COACH, 5 seeds: cold, and warm from a world model pretrained on 7000 steps of random exploration.",
+        "warm-start.md",
+        (
+            "studio report benchmarks/results/warm_start/pendulum/cold benchmarks/results/warm_start/pendulum/warm "
+            "--out /tmp/studio-plots/warm-start",
+        ),
+    ),
+    Table(
+        "human-study-fig-5",
+        "Human study, Fig. 5",
+        "Fig. 5: 8 people taught the pendulum and mountain car with both methods; every D-COACH policy balanced the "
+        "pendulum, half of the HG-DAgger ones did, and 7 of 8 preferred D-COACH.",
+        "`studio study` runs such a study and `studio report --study` reports it; benchmarks/human_like.py teaches "
+        "through the page with a scripted person (reaction time, holds, mistakes). Nothing is recorded yet.",
+        "real-time.md",
+    ),
 )
 
 CLAIMS = (
     # Fig. 4
-    *(Claim("pendulum-fig-4", f"{NAMES[m]} ends {'highest, near the oracle' if m == 'dcoach' else 'below D-COACH'}",
+    *(
+        Claim(
+            "pendulum-fig-4",
+            f"{NAMES[m]} ends {'highest, near the oracle' if m == 'dcoach' else 'below D-COACH'}",
             "ends highest, near the oracle" if m == "dcoach" else "below D-COACH at 7000 steps",
-            (f"{R}/compare_pendulum_3methods/runs/pendulum-{m}-full-*/summary.json",), "final",
-            f"{CMP3} --out benchmarks/results/compare_pendulum_3methods", date="2026-12-24", machine=AMD, commit="c0eb4c7")
-      for m in ("dcoach", "hg_dagger", "dagger")),
-    *(Claim("pendulum-fig-4", f"{NAMES[m]} at step 2000, in the swing-up",
+            (f"{R}/compare_pendulum_3methods/runs/pendulum-{m}-full-*/summary.json",),
+            "final",
+            f"{CMP3} --out benchmarks/results/compare_pendulum_3methods",
+            date="2026-12-24",
+            machine=AMD,
+            commit="c0eb4c7",
+        )
+        for m in ("dcoach", "hg_dagger", "dagger")
+    ),
+    *(
+        Claim(
+            "pendulum-fig-4",
+            f"{NAMES[m]} at step 2000, in the swing-up",
             "behind DAgger and HG-DAgger" if m == "dcoach" else "ahead of D-COACH",
-            (f"{R}/compare_pendulum_3methods/runs/pendulum-{m}-full-*/summary.json",), "at:2000",
-            f"{CMP3} --out benchmarks/results/compare_pendulum_3methods", date="2026-12-24", machine=AMD, commit="c0eb4c7")
-      for m in ("dcoach", "hg_dagger", "dagger")),
-    *(Claim("pendulum-fig-4", f"{NAMES[m]} at 7000 steps, 10 seeds",
+            (f"{R}/compare_pendulum_3methods/runs/pendulum-{m}-full-*/summary.json",),
+            "at:2000",
+            f"{CMP3} --out benchmarks/results/compare_pendulum_3methods",
+            date="2026-12-24",
+            machine=AMD,
+            commit="c0eb4c7",
+        )
+        for m in ("dcoach", "hg_dagger", "dagger")
+    ),
+    *(
+        Claim(
+            "pendulum-fig-4",
+            f"{NAMES[m]} at 7000 steps, 10 seeds",
             "ends highest, near the oracle" if m == "dcoach" else "below D-COACH at 7000 steps",
-            (f"{R}/compare_pendulum_sweep/runs/pendulum-{m}-full-*/summary.json",), "final", CMP10, machine=X86)
-      for m in ("dcoach", "hg_dagger")),
+            (f"{R}/compare_pendulum_sweep/runs/pendulum-{m}-full-*/summary.json",),
+            "final",
+            CMP10,
+            machine=X86,
+        )
+        for m in ("dcoach", "hg_dagger")
+    ),
     # Supplement Fig. 3
-    *(Claim("mountain-car-supplement-fig-3", f"{NAMES[m]} reaches the oracle's return", "reaches it (normalised 1)",
-            (f"{R}/compare_mountaincar/{m}_full/summary.json",), "final",
+    *(
+        Claim(
+            "mountain-car-supplement-fig-3",
+            f"{NAMES[m]} reaches the oracle's return",
+            "reaches it (normalised 1)",
+            (f"{R}/compare_mountaincar/{m}_full/summary.json",),
+            "final",
             f"python benchmarks/compare.py --env mountaincar --methods {'dcoach' if m == 'dcoach' else 'hg_dagger dagger'} --workers 1",
-            date="2026-12-13", machine=X86) for m in ("dagger", "hg_dagger", "dcoach")),
-    *(Claim("mountain-car-supplement-fig-3", f"{NAMES[m]}: first evaluation step at 0.9 of the oracle",
+            date="2026-12-13",
+            machine=X86,
+        )
+        for m in ("dagger", "hg_dagger", "dcoach")
+    ),
+    *(
+        Claim(
+            "mountain-car-supplement-fig-3",
+            f"{NAMES[m]}: first evaluation step at 0.9 of the oracle",
             {"dagger": "the fastest", "hg_dagger": "second", "dcoach": "the slowest"}[m],
-            (f"{R}/compare_mountaincar/{m}_full/summary.json",), "reach:0.9",
+            (f"{R}/compare_mountaincar/{m}_full/summary.json",),
+            "reach:0.9",
             f"python benchmarks/compare.py --env mountaincar --methods {'dcoach' if m == 'dcoach' else 'hg_dagger dagger'} --workers 1",
-            date="2026-12-13", machine=X86) for m in ("dagger", "hg_dagger", "dcoach")),
+            date="2026-12-13",
+            machine=X86,
+        )
+        for m in ("dagger", "hg_dagger", "dcoach")
+    ),
     # Table I
-    *_table_i("table-i-occluded-car-racing", lambda m, a: f"{R}/table1/runs/carracing-{m}-{a}-*/summary.json",
-              f"{R}/table1/runs/carracing-dagger-full-*/summary.json",
-              [(m, a) for m in ("dcoach", "hg_dagger", "dagger") for a in ("full", "mless")],
-              provenance=lambda m, a: {"command": TABLE1}),
-    *_table_i("table-i-at-6000-steps",
-              lambda m, a: f"{R}/carracing_full_mless/{FULL_MLESS[m]}{a}/summary.json",
-              f"{R}/carracing_full_mless/dagger_full/summary.json",
-              [("dcoach", "full"), ("dcoach", "mless"), ("hg_dagger", "full"), ("hg_dagger", "mless"), ("dagger", "full"),
-               ("dagger", "mless")],
-              provenance=lambda m, a: {
-                  "command": CAR6000.format(m=m, a=a) + " --out benchmarks/results/carracing_full_mless/"
-                  + FULL_MLESS[m] + a,
-                  "date": {"dcoach": "2026-12-21", "hg_dagger": "2026-12-21", "dagger": "2026-12-24"}[m], "machine": AMD,
-                  "commit": {"dcoach": "f2b65df", "hg_dagger": "", "dagger": "c0eb4c7"}[m]}),
-    *_table_i("table-i-at-6000-steps", lambda m, a: f"{R}/compare_carracing/{m}_{a}/summary.json",
-              f"{R}/compare_carracing/dagger_full/summary.json", [("dcoach", "dpl"), ("hg_dagger", "dpl"), ("dagger", "dpl")],
-              provenance=lambda m, a: {"command": CAR2013.format(m=m), "date": "2026-12-13", "machine": X86}),
+    *_table_i(
+        "table-i-occluded-car-racing",
+        lambda m, a: f"{R}/table1/runs/carracing-{m}-{a}-*/summary.json",
+        f"{R}/table1/runs/carracing-dagger-full-*/summary.json",
+        [(m, a) for m in ("dcoach", "hg_dagger", "dagger") for a in ("full", "mless")],
+        provenance=lambda m, a: {"command": TABLE1},
+    ),
+    *_table_i(
+        "table-i-at-6000-steps",
+        lambda m, a: f"{R}/carracing_full_mless/{FULL_MLESS[m]}{a}/summary.json",
+        f"{R}/carracing_full_mless/dagger_full/summary.json",
+        [("dcoach", "full"), ("dcoach", "mless"), ("hg_dagger", "full"), ("hg_dagger", "mless"), ("dagger", "full"), ("dagger", "mless")],
+        provenance=lambda m, a: {
+            "command": CAR6000.format(m=m, a=a) + " --out benchmarks/results/carracing_full_mless/" + FULL_MLESS[m] + a,
+            "date": {"dcoach": "2026-12-21", "hg_dagger": "2026-12-21", "dagger": "2026-12-24"}[m],
+            "machine": AMD,
+            "commit": {"dcoach": "f2b65df", "hg_dagger": "", "dagger": "c0eb4c7"}[m],
+        },
+    ),
+    *_table_i(
+        "table-i-at-6000-steps",
+        lambda m, a: f"{R}/compare_carracing/{m}_{a}/summary.json",
+        f"{R}/compare_carracing/dagger_full/summary.json",
+        [("dcoach", "dpl"), ("hg_dagger", "dpl"), ("dagger", "dpl")],
+        provenance=lambda m, a: {"command": CAR2013.format(m=m), "date": "2026-12-13", "machine": X86},
+    ),
     # car racing: memory
-    *(Claim("car-racing-where-memory-pays", f"D-COACH-{NAMES[a]}, 20000 steps, mean over 12000-20000",
-            "Full ahead of M-less" if a == "full" else "below Full", (f"{R}/carracing_20000/{a}_s*/summary.json",),
-            "mean:12000-20000", CAR20000.format(a=a) + f" --out benchmarks/results/carracing_20000/{a}_sS",
-            date="2026-12-24", machine=AMD, commit="c0eb4c7") for a in ("full", "mless")),
-    Claim("car-racing-where-memory-pays", "D-COACH-Full, 6000 steps (the paper's network)", "0.97 x DAgger-Full",
-          (f"{R}/compare_carracing/dcoach_full/summary.json",), "final",
-          "python benchmarks/compare.py --env carracing --archs full --seeds 3 --workers 2 --steps 6000 --eval-every 2000 -- --eval-episodes 2",
-          date="2026-12-13", machine=X86),
-    Claim("car-racing-where-memory-pays", "D-COACH-Full without the executed actions into the LSTM, 6000 steps",
-          "not in the paper", (f"{R}/carracing_ablations/dcoach_full_noactions/summary.json",), "final",
-          "python benchmarks/diagnostics/ablations.py --only dcoach_full_noactions", date="2026-12-13", machine=X86),
-    Claim("car-racing-where-memory-pays", "D-COACH-Full with 6.7x the world-model training, 6000 steps",
-          "not in the paper", (f"{R}/carracing_ablations/dcoach_full_wm1/summary.json",), "final",
-          "python benchmarks/diagnostics/ablations.py --only dcoach_full_wm1", date="2026-12-13", machine=X86),
-    Claim("car-racing-where-memory-pays", "D-COACH-M-less, 6000 steps", "0.76 x DAgger-Full",
-          (f"{R}/compare_carracing/dcoach_mless/summary.json",), "final",
-          "python benchmarks/compare.py --env carracing --methods dcoach --archs mless --seeds 3 --workers 2 --steps 6000 "
-          "--eval-every 2000 -- --eval-episodes 2", date="2026-12-13", machine=X86),
-    *(Claim("car-racing-where-memory-pays", f"D-COACH-{NAMES[a]}, 12000 steps", "Full ahead of M-less" if a == "full" else "below Full",
-            (f"{R}/carracing_ablations/dcoach_{a}_12k/summary.json",), "final",
-            f"python benchmarks/diagnostics/ablations.py --only dcoach_{a}_12k", date="2026-12-13", machine=X86)
-      for a in ("full", "mless")),
+    *(
+        Claim(
+            "car-racing-where-memory-pays",
+            f"D-COACH-{NAMES[a]}, 20000 steps, mean over 12000-20000",
+            "Full ahead of M-less" if a == "full" else "below Full",
+            (f"{R}/carracing_20000/{a}_s*/summary.json",),
+            "mean:12000-20000",
+            CAR20000.format(a=a) + f" --out benchmarks/results/carracing_20000/{a}_sS",
+            date="2026-12-24",
+            machine=AMD,
+            commit="c0eb4c7",
+        )
+        for a in ("full", "mless")
+    ),
+    Claim(
+        "car-racing-where-memory-pays",
+        "D-COACH-Full, 6000 steps (the paper's network)",
+        "0.97 x DAgger-Full",
+        (f"{R}/compare_carracing/dcoach_full/summary.json",),
+        "final",
+        "python benchmarks/compare.py --env carracing --archs full --seeds 3 --workers 2 --steps 6000 --eval-every 2000 -- --eval-episodes 2",
+        date="2026-12-13",
+        machine=X86,
+    ),
+    Claim(
+        "car-racing-where-memory-pays",
+        "D-COACH-Full without the executed actions into the LSTM, 6000 steps",
+        "not in the paper",
+        (f"{R}/carracing_ablations/dcoach_full_noactions/summary.json",),
+        "final",
+        "python benchmarks/diagnostics/ablations.py --only dcoach_full_noactions",
+        date="2026-12-13",
+        machine=X86,
+    ),
+    Claim(
+        "car-racing-where-memory-pays",
+        "D-COACH-Full with 6.7x the world-model training, 6000 steps",
+        "not in the paper",
+        (f"{R}/carracing_ablations/dcoach_full_wm1/summary.json",),
+        "final",
+        "python benchmarks/diagnostics/ablations.py --only dcoach_full_wm1",
+        date="2026-12-13",
+        machine=X86,
+    ),
+    Claim(
+        "car-racing-where-memory-pays",
+        "D-COACH-M-less, 6000 steps",
+        "0.76 x DAgger-Full",
+        (f"{R}/compare_carracing/dcoach_mless/summary.json",),
+        "final",
+        "python benchmarks/compare.py --env carracing --methods dcoach --archs mless --seeds 3 --workers 2 --steps 6000 "
+        "--eval-every 2000 -- --eval-episodes 2",
+        date="2026-12-13",
+        machine=X86,
+    ),
+    *(
+        Claim(
+            "car-racing-where-memory-pays",
+            f"D-COACH-{NAMES[a]}, 12000 steps",
+            "Full ahead of M-less" if a == "full" else "below Full",
+            (f"{R}/carracing_ablations/dcoach_{a}_12k/summary.json",),
+            "final",
+            f"python benchmarks/diagnostics/ablations.py --only dcoach_{a}_12k",
+            date="2026-12-13",
+            machine=X86,
+        )
+        for a in ("full", "mless")
+    ),
     # world model quality
-    Claim("world-model-against-the-copy", "Pendulum, frame target, at 7000 steps (all three methods)", "-",
-          (f"{R}/compare_pendulum_3methods/runs/*/summary.json",), "wm_copy",
-          f"{CMP3} --out benchmarks/results/compare_pendulum_3methods", date="2026-12-24", machine=AMD, commit="c0eb4c7"),
-    Claim("world-model-against-the-copy", "Car racing, motion target, D-COACH-Full at 6000 steps", "-",
-          (f"{R}/carracing_full_mless/full/summary.json",), "wm_copy",
-          CAR6000.format(m="dcoach", a="full") + " --out benchmarks/results/carracing_full_mless/full",
-          date="2026-12-21", machine=AMD, commit="f2b65df"),
-    Claim("world-model-against-the-copy", "Car racing, motion target, HG-DAgger-Full at 6000 steps", "-",
-          (f"{R}/carracing_full_mless/hg_full/summary.json",), "wm_copy",
-          CAR6000.format(m="hg_dagger", a="full") + " --out benchmarks/results/carracing_full_mless/hg_full",
-          date="2026-12-21", machine=AMD),
+    Claim(
+        "world-model-against-the-copy",
+        "Pendulum, frame target, at 7000 steps (all three methods)",
+        "-",
+        (f"{R}/compare_pendulum_3methods/runs/*/summary.json",),
+        "wm_copy",
+        f"{CMP3} --out benchmarks/results/compare_pendulum_3methods",
+        date="2026-12-24",
+        machine=AMD,
+        commit="c0eb4c7",
+    ),
+    Claim(
+        "world-model-against-the-copy",
+        "Car racing, motion target, D-COACH-Full at 6000 steps",
+        "-",
+        (f"{R}/carracing_full_mless/full/summary.json",),
+        "wm_copy",
+        CAR6000.format(m="dcoach", a="full") + " --out benchmarks/results/carracing_full_mless/full",
+        date="2026-12-21",
+        machine=AMD,
+        commit="f2b65df",
+    ),
+    Claim(
+        "world-model-against-the-copy",
+        "Car racing, motion target, HG-DAgger-Full at 6000 steps",
+        "-",
+        (f"{R}/carracing_full_mless/hg_full/summary.json",),
+        "wm_copy",
+        CAR6000.format(m="hg_dagger", a="full") + " --out benchmarks/results/carracing_full_mless/hg_full",
+        date="2026-12-21",
+        machine=AMD,
+    ),
     # orange selector
-    Claim("orange-selector", "Oranges after 15000 steps of their stage (12.5 minutes)", "about 0.8 after 50 minutes",
-          (f"{R}/conveyor_long/summary.json",), "rate:orange_selection_rate@15000",
-          "studio simulate --env conveyor --method dcoach --stages orange:15000,pear:10000 --steps 25000 --seeds 2 --workers 2 "
-          "--eval-episodes 5 --eval-every 1000 --lambda 1e-4 --out benchmarks/results/conveyor_long",
-          date="2026-12-24", machine=AMD, commit="203e249"),
-    Claim("orange-selector", "Pears after 24000 steps of their stage (20 minutes)", "1.00 within 20 minutes",
-          (f"{R}/dcoach_step/pear_long/summary.json",), "rate:pear_rejection_rate@30000",
-          "studio simulate --env conveyor --method dcoach --stages orange:6000,pear:24000 --steps 30000 --seeds 2 --workers 2 "
-          "--eval-episodes 5 --eval-every 1000 --lambda 1e-4 --out benchmarks/results/dcoach_step/pear_long",
-          date="2026-12-24", machine=AMD),
-    Claim("orange-selector", "D-COACH, oranges at the end of a 6000-step first stage", "about 0.8 after 50 minutes",
-          (f"{R}/conveyor_head_start/held/summary.json",), "rate:orange_selection_rate@6000",
-          CONVEYOR.format(m="dcoach") + " --seeds 5 --workers 2 --stage-head-start held --out benchmarks/results/conveyor_head_start/held",
-          date="2026-12-24", machine=AMD, commit="e0895ac"),
-    Claim("orange-selector", "D-COACH, pears after 3000 more steps", "1.00 within 20 minutes",
-          (f"{R}/conveyor_head_start/held/summary.json",), "rate:pear_rejection_rate@9000",
-          CONVEYOR.format(m="dcoach") + " --seeds 5 --workers 2 --stage-head-start held --out benchmarks/results/conveyor_head_start/held",
-          date="2026-12-24", machine=AMD, commit="e0895ac"),
-    Claim("orange-selector", "HG-DAgger, oranges at the end of a 6000-step first stage", "not measured",
-          (f"{R}/conveyor_hg_dagger/s*/summary.json",), "rate:orange_selection_rate@6000",
-          CONVEYOR.format(m="hg_dagger") + " --seeds 2 --workers 2 --out benchmarks/results/conveyor_hg_dagger/s01, then "
-          "--seeds 3 --first-seed 2 --out benchmarks/results/conveyor_hg_dagger/s234", date="2026-12-24", machine=AMD, commit="a181694"),
-    Claim("orange-selector", "M-less, oranges over steps 4000-6000 (it cannot remember the hidden orange)", "not measured",
-          (f"{R}/conveyor_mless/summary.json",), "rate:orange_selection_rate@4000-6000",
-          "studio simulate --env conveyor --method dcoach --arch mless --stages orange:6000 --steps 6000 --seeds 4 --workers 2 "
-          "--eval-episodes 5 --eval-every 500 --out benchmarks/results/conveyor_mless", date="2026-12-21", machine=AMD),
-    Claim("orange-selector", "Pears after 3000 steps, the world model carried over from the first stage",
-          "the second controller reuses the world model", (f"{R}/conveyor_stages/summary.json",), "rate:pear_rejection_rate@9000",
-          CONVEYOR.format(m="dcoach") + " --seeds 5 --workers 2 --out benchmarks/results/conveyor_stages",
-          date="2026-12-21", machine=AMD, commit="1719aee"),
-    Claim("orange-selector", "Pears after 3000 steps, the world model relearned at the switch", "not measured",
-          (f"{R}/conveyor_reset/summary.json",), "rate:pear_rejection_rate@9000",
-          CONVEYOR.format(m="dcoach") + " --seeds 4 --workers 2 --stage-world-model reset --out benchmarks/results/conveyor_reset",
-          date="2026-12-22", machine=AMD, commit="1719aee"),
-    Claim("orange-selector", "D-COACH with the oracle's action as each correction's label, oranges at 6000",
-          "not measured (no person gives such labels)", (f"{R}/conveyor_labels/exact_r1/summary.json",
-                                                         f"{R}/conveyor_labels/exact_r1_s234/summary.json"),
-          "rate:orange_selection_rate@6000",
-          f"{FIRST_STAGE} --exact-labels on --replay-every 1 --out benchmarks/results/conveyor_labels/exact_r1, then the same "
-          "with --seeds 3 --first-seed 2", date="2026-12-24", machine=AMD),
+    Claim(
+        "orange-selector",
+        "Oranges after 15000 steps of their stage (12.5 minutes)",
+        "about 0.8 after 50 minutes",
+        (f"{R}/conveyor_long/summary.json",),
+        "rate:orange_selection_rate@15000",
+        "studio simulate --env conveyor --method dcoach --stages orange:15000,pear:10000 --steps 25000 --seeds 2 --workers 2 "
+        "--eval-episodes 5 --eval-every 1000 --lambda 1e-4 --out benchmarks/results/conveyor_long",
+        date="2026-12-24",
+        machine=AMD,
+        commit="203e249",
+    ),
+    Claim(
+        "orange-selector",
+        "Pears after 24000 steps of their stage (20 minutes)",
+        "1.00 within 20 minutes",
+        (f"{R}/dcoach_step/pear_long/summary.json",),
+        "rate:pear_rejection_rate@30000",
+        "studio simulate --env conveyor --method dcoach --stages orange:6000,pear:24000 --steps 30000 --seeds 2 --workers 2 "
+        "--eval-episodes 5 --eval-every 1000 --lambda 1e-4 --out benchmarks/results/dcoach_step/pear_long",
+        date="2026-12-24",
+        machine=AMD,
+    ),
+    Claim(
+        "orange-selector",
+        "D-COACH, oranges at the end of a 6000-step first stage",
+        "about 0.8 after 50 minutes",
+        (f"{R}/conveyor_head_start/held/summary.json",),
+        "rate:orange_selection_rate@6000",
+        CONVEYOR.format(m="dcoach") + " --seeds 5 --workers 2 --stage-head-start held --out benchmarks/results/conveyor_head_start/held",
+        date="2026-12-24",
+        machine=AMD,
+        commit="e0895ac",
+    ),
+    Claim(
+        "orange-selector",
+        "D-COACH, pears after 3000 more steps",
+        "1.00 within 20 minutes",
+        (f"{R}/conveyor_head_start/held/summary.json",),
+        "rate:pear_rejection_rate@9000",
+        CONVEYOR.format(m="dcoach") + " --seeds 5 --workers 2 --stage-head-start held --out benchmarks/results/conveyor_head_start/held",
+        date="2026-12-24",
+        machine=AMD,
+        commit="e0895ac",
+    ),
+    Claim(
+        "orange-selector",
+        "HG-DAgger, oranges at the end of a 6000-step first stage",
+        "not measured",
+        (f"{R}/conveyor_hg_dagger/s*/summary.json",),
+        "rate:orange_selection_rate@6000",
+        CONVEYOR.format(m="hg_dagger") + " --seeds 2 --workers 2 --out benchmarks/results/conveyor_hg_dagger/s01, then "
+        "--seeds 3 --first-seed 2 --out benchmarks/results/conveyor_hg_dagger/s234",
+        date="2026-12-24",
+        machine=AMD,
+        commit="a181694",
+    ),
+    Claim(
+        "orange-selector",
+        "M-less, oranges over steps 4000-6000 (it cannot remember the hidden orange)",
+        "not measured",
+        (f"{R}/conveyor_mless/summary.json",),
+        "rate:orange_selection_rate@4000-6000",
+        "studio simulate --env conveyor --method dcoach --arch mless --stages orange:6000 --steps 6000 --seeds 4 --workers 2 "
+        "--eval-episodes 5 --eval-every 500 --out benchmarks/results/conveyor_mless",
+        date="2026-12-21",
+        machine=AMD,
+    ),
+    Claim(
+        "orange-selector",
+        "Pears after 3000 steps, the world model carried over from the first stage",
+        "the second controller reuses the world model",
+        (f"{R}/conveyor_stages/summary.json",),
+        "rate:pear_rejection_rate@9000",
+        CONVEYOR.format(m="dcoach") + " --seeds 5 --workers 2 --out benchmarks/results/conveyor_stages",
+        date="2026-12-21",
+        machine=AMD,
+        commit="1719aee",
+    ),
+    Claim(
+        "orange-selector",
+        "Pears after 3000 steps, the world model relearned at the switch",
+        "not measured",
+        (f"{R}/conveyor_reset/summary.json",),
+        "rate:pear_rejection_rate@9000",
+        CONVEYOR.format(m="dcoach") + " --seeds 4 --workers 2 --stage-world-model reset --out benchmarks/results/conveyor_reset",
+        date="2026-12-22",
+        machine=AMD,
+        commit="1719aee",
+    ),
+    Claim(
+        "orange-selector",
+        "D-COACH with the oracle's action as each correction's label, oranges at 6000",
+        "not measured (no person gives such labels)",
+        (f"{R}/conveyor_labels/exact_r1/summary.json", f"{R}/conveyor_labels/exact_r1_s234/summary.json"),
+        "rate:orange_selection_rate@6000",
+        f"{FIRST_STAGE} --exact-labels on --replay-every 1 --out benchmarks/results/conveyor_labels/exact_r1, then the same "
+        "with --seeds 3 --first-seed 2",
+        date="2026-12-24",
+        machine=AMD,
+    ),
     # real time
-    Claim("learning-in-real-time", "World-model iterations per step while `studio teach` corrects a served session",
-          "the paper's GPU trained 1.25 a step", (f"{R}/learner_costs/*-teach.json", f"{R}/learner_costs/*-teach-s1?.json"),
-          "field:measured.wm_updates_per_step"),
-    Claim("learning-in-real-time", "World-model iterations per step while a key is held in the page",
-          "the paper's GPU trained 1.25 a step",
-          (f"{R}/learner_costs/amd-epyc-2026-12-21.json", f"{R}/learner_costs/amd-epyc-2026-12-21-fused.json"),
-          "field:measured.wm_updates_per_step"),
-    Claim("learning-in-real-time", "Simulate steps per second, one process alone (real time is 20)", "-",
-          (f"{R}/speed/summary.json",), "field:steps_per_second",
-          "studio simulate --env pendulum --method dcoach --arch full --steps 3500 --eval-every 500 --seeds 1 --workers 1 "
-          "--out benchmarks/results/speed", date="2026-12-13", machine=X86),
-    Claim("learning-in-real-time", "Taught in real time by `studio teach`, 7000 steps, normalised", "near the oracle after 7000 steps",
-          (f"{R}/realtime_learning/*/summary.json",), "final",
-          "python benchmarks/realtime_learning.py --steps 7000 --seed N --out benchmarks/results/realtime_learning/seed-N"),
-    Claim("learning-in-real-time", "Control-loop period, p99 (ms; the period is 50)", "-", (f"{R}/realtime/*.json",),
-          "field:period_p99_ms",
-          "python benchmarks/realtime.py --seconds 60 --memory-seconds 60 --floor-seconds 10 --json --no-record "
-          "> benchmarks/results/realtime/NAME.json"),
-    Claim("learning-in-real-time", "Key press to the step it corrects, p99 (ms)", "-", (f"{R}/realtime/*.json",),
-          "field:key_to_step_p99_ms",
-          "python benchmarks/realtime.py --seconds 60 --memory-seconds 60 --floor-seconds 10 --json --no-record "
-          "> benchmarks/results/realtime/NAME.json"),
+    Claim(
+        "learning-in-real-time",
+        "World-model iterations per step while `studio teach` corrects a served session",
+        "the paper's GPU trained 1.25 a step",
+        (f"{R}/learner_costs/*-teach.json", f"{R}/learner_costs/*-teach-s1?.json"),
+        "field:measured.wm_updates_per_step",
+    ),
+    Claim(
+        "learning-in-real-time",
+        "World-model iterations per step while a key is held in the page",
+        "the paper's GPU trained 1.25 a step",
+        (f"{R}/learner_costs/amd-epyc-2026-12-21.json", f"{R}/learner_costs/amd-epyc-2026-12-21-fused.json"),
+        "field:measured.wm_updates_per_step",
+    ),
+    Claim(
+        "learning-in-real-time",
+        "Simulate steps per second, one process alone (real time is 20)",
+        "-",
+        (f"{R}/speed/summary.json",),
+        "field:steps_per_second",
+        "studio simulate --env pendulum --method dcoach --arch full --steps 3500 --eval-every 500 --seeds 1 --workers 1 "
+        "--out benchmarks/results/speed",
+        date="2026-12-13",
+        machine=X86,
+    ),
+    Claim(
+        "learning-in-real-time",
+        "Taught in real time by `studio teach`, 7000 steps, normalised",
+        "near the oracle after 7000 steps",
+        (f"{R}/realtime_learning/*/summary.json",),
+        "final",
+        "python benchmarks/realtime_learning.py --steps 7000 --seed N --out benchmarks/results/realtime_learning/seed-N",
+    ),
+    Claim(
+        "learning-in-real-time",
+        "Control-loop period, p99 (ms; the period is 50)",
+        "-",
+        (f"{R}/realtime/*.json",),
+        "field:period_p99_ms",
+        "python benchmarks/realtime.py --seconds 60 --memory-seconds 60 --floor-seconds 10 --json --no-record "
+        "> benchmarks/results/realtime/NAME.json",
+    ),
+    Claim(
+        "learning-in-real-time",
+        "Key press to the step it corrects, p99 (ms)",
+        "-",
+        (f"{R}/realtime/*.json",),
+        "field:key_to_step_p99_ms",
+        "python benchmarks/realtime.py --seconds 60 --memory-seconds 60 --floor-seconds 10 --json --no-record "
+        "> benchmarks/results/realtime/NAME.json",
+    ),
     # learning at the budget
-    Claim("learning-at-the-real-time-budget", "Pendulum, D-COACH at 3500 steps", "-", (f"{R}/pendulum/summary.json",),
-          "at:3500", LEARNING, date="2026-12-21", machine=AMD),
-    Claim("learning-at-the-real-time-budget", "Pendulum, D-COACH at 7000 steps", "near the oracle", (f"{R}/pendulum/summary.json",),
-          "final", LEARNING, date="2026-12-21", machine=AMD),
-    Claim("learning-at-the-real-time-budget", "Pendulum, HG-DAgger at 3500 steps", "ahead of D-COACH in the swing-up",
-          (f"{R}/pendulum_hg_dagger/summary.json",), "final", LEARNING, date="2026-12-21", machine=AMD),
-    Claim("learning-at-the-real-time-budget", "Mountain car, D-COACH at 2000 steps", "reaches the oracle's return",
-          (f"{R}/mountaincar/summary.json",), "final", LEARNING, date="2026-12-21", machine=AMD),
-    Claim("learning-at-the-real-time-budget", "Mountain car, D-COACH: first evaluation step at 0.9 of the oracle", "about 1750",
-          (f"{R}/mountaincar/summary.json",), "reach:0.9", LEARNING, date="2026-12-21", machine=AMD),
+    Claim(
+        "learning-at-the-real-time-budget",
+        "Pendulum, D-COACH at 3500 steps",
+        "-",
+        (f"{R}/pendulum/summary.json",),
+        "at:3500",
+        LEARNING,
+        date="2026-12-21",
+        machine=AMD,
+    ),
+    Claim(
+        "learning-at-the-real-time-budget",
+        "Pendulum, D-COACH at 7000 steps",
+        "near the oracle",
+        (f"{R}/pendulum/summary.json",),
+        "final",
+        LEARNING,
+        date="2026-12-21",
+        machine=AMD,
+    ),
+    Claim(
+        "learning-at-the-real-time-budget",
+        "Pendulum, HG-DAgger at 3500 steps",
+        "ahead of D-COACH in the swing-up",
+        (f"{R}/pendulum_hg_dagger/summary.json",),
+        "final",
+        LEARNING,
+        date="2026-12-21",
+        machine=AMD,
+    ),
+    Claim(
+        "learning-at-the-real-time-budget",
+        "Mountain car, D-COACH at 2000 steps",
+        "reaches the oracle's return",
+        (f"{R}/mountaincar/summary.json",),
+        "final",
+        LEARNING,
+        date="2026-12-21",
+        machine=AMD,
+    ),
+    Claim(
+        "learning-at-the-real-time-budget",
+        "Mountain car, D-COACH: first evaluation step at 0.9 of the oracle",
+        "about 1750",
+        (f"{R}/mountaincar/summary.json",),
+        "reach:0.9",
+        LEARNING,
+        date="2026-12-21",
+        machine=AMD,
+    ),
     # robustness
-    *(Claim("robustness-to-mistakes", f"{NAMES[m]}, {label}", paper, (f"{R}/robustness_pendulum/pendulum/{m}-step-{cell}/summary.json",),
-            "final", ROBUST, date="2026-12-15", machine=X86)
-      for m in ("dcoach", "hg_dagger")
-      for label, cell, paper in (("no mistakes", "p0", "-"),
-                                 ("one answer in five wrong", "p0.2", "D-COACH forgives them" if m == "dcoach" else "held back by them"),
-                                 ("wrong until step 3500, then right", "p0.2-until3500", "D-COACH recovers" if m == "dcoach" else "-"))),
-    *(Claim("robustness-to-mistakes", f"BD-COACH, {label}", "not in the paper",
-            (f"{R}/bdcoach_pendulum/runs/pendulum-bdcoach-full-*/summary.json",), "final", BDCOACH,
-            where=(("teacher.error_prob", prob),)) for label, prob in (("no mistakes", 0.0), ("one answer in five wrong", 0.2))),
+    *(
+        Claim(
+            "robustness-to-mistakes",
+            f"{NAMES[m]}, {label}",
+            paper,
+            (f"{R}/robustness_pendulum/pendulum/{m}-step-{cell}/summary.json",),
+            "final",
+            ROBUST,
+            date="2026-12-15",
+            machine=X86,
+        )
+        for m in ("dcoach", "hg_dagger")
+        for label, cell, paper in (
+            ("no mistakes", "p0", "-"),
+            ("one answer in five wrong", "p0.2", "D-COACH forgives them" if m == "dcoach" else "held back by them"),
+            ("wrong until step 3500, then right", "p0.2-until3500", "D-COACH recovers" if m == "dcoach" else "-"),
+        )
+    ),
+    *(
+        Claim(
+            "robustness-to-mistakes",
+            f"BD-COACH, {label}",
+            "not in the paper",
+            (f"{R}/bdcoach_pendulum/runs/pendulum-bdcoach-full-*/summary.json",),
+            "final",
+            BDCOACH,
+            where=(("teacher.error_prob", prob),),
+        )
+        for label, prob in (("no mistakes", 0.0), ("one answer in five wrong", 0.2))
+    ),
     # a late teacher
-    Claim("a-teacher-who-answers-late", "Pendulum, an on-time teacher, credit window of 6 steps", "-",
-          (f"{R}/dcoach_step/pend_d0_c6/summary.json",), "final", f"{PENDULUM2} --credit-steps 6", date="2026-12-24", machine=AMD),
-    Claim("a-teacher-who-answers-late", "Pendulum, answers 5 steps late, the paper's pairing", "-",
-          (f"{R}/dcoach_step/pend_d5_c1/summary.json",), "final", f"{PENDULUM2} --delay 5", date="2026-12-24", machine=AMD),
-    Claim("a-teacher-who-answers-late", "Pendulum, answers 5 steps late, credit window of 6 steps", "-",
-          (f"{R}/dcoach_step/pend_d5_c6/summary.json",), "final", f"{PENDULUM2} --delay 5 --credit-steps 6",
-          date="2026-12-24", machine=AMD),
-    Claim("a-teacher-who-answers-late", "Pendulum, an on-time teacher, adaptive error magnitude", "-",
-          (f"{R}/dcoach_step/pend_adapt/summary.json",), "final", f"{PENDULUM2} --adaptive-error on", date="2026-12-24", machine=AMD),
-    *(Claim("a-teacher-who-answers-late", f"Conveyor first stage, answers 5 steps late, {label}: oranges over 4000-6000", "-",
-            (f"{R}/dcoach_step/conv_d5_{flag}/summary.json",), "rate:orange_selection_rate@4000-6000",
-            f"{FIRST_STAGE} --alpha 0.9 --lambda 1e-4 --delay 5 --adaptive-error {flag}", date="2026-12-24", machine=AMD)
-      for label, flag in (("fixed error magnitude", "off"), ("adaptive error magnitude", "on"))),
+    Claim(
+        "a-teacher-who-answers-late",
+        "Pendulum, an on-time teacher, credit window of 6 steps",
+        "-",
+        (f"{R}/dcoach_step/pend_d0_c6/summary.json",),
+        "final",
+        f"{PENDULUM2} --credit-steps 6",
+        date="2026-12-24",
+        machine=AMD,
+    ),
+    Claim(
+        "a-teacher-who-answers-late",
+        "Pendulum, answers 5 steps late, the paper's pairing",
+        "-",
+        (f"{R}/dcoach_step/pend_d5_c1/summary.json",),
+        "final",
+        f"{PENDULUM2} --delay 5",
+        date="2026-12-24",
+        machine=AMD,
+    ),
+    Claim(
+        "a-teacher-who-answers-late",
+        "Pendulum, answers 5 steps late, credit window of 6 steps",
+        "-",
+        (f"{R}/dcoach_step/pend_d5_c6/summary.json",),
+        "final",
+        f"{PENDULUM2} --delay 5 --credit-steps 6",
+        date="2026-12-24",
+        machine=AMD,
+    ),
+    Claim(
+        "a-teacher-who-answers-late",
+        "Pendulum, an on-time teacher, adaptive error magnitude",
+        "-",
+        (f"{R}/dcoach_step/pend_adapt/summary.json",),
+        "final",
+        f"{PENDULUM2} --adaptive-error on",
+        date="2026-12-24",
+        machine=AMD,
+    ),
+    *(
+        Claim(
+            "a-teacher-who-answers-late",
+            f"Conveyor first stage, answers 5 steps late, {label}: oranges over 4000-6000",
+            "-",
+            (f"{R}/dcoach_step/conv_d5_{flag}/summary.json",),
+            "rate:orange_selection_rate@4000-6000",
+            f"{FIRST_STAGE} --alpha 0.9 --lambda 1e-4 --delay 5 --adaptive-error {flag}",
+            date="2026-12-24",
+            machine=AMD,
+        )
+        for label, flag in (("fixed error magnitude", "off"), ("adaptive error magnitude", "on"))
+    ),
     # warm start
-    *(Claim("warm-start", f"{kind.capitalize()}: first evaluation step at 0.8 of the oracle",
-            "-", (f"{R}/warm_start/pendulum/{kind}/summary.json",), "reach:0.8", WARM, date="2026-12-16", machine=AMD, commit="d6d6ba8")
-      for kind in ("cold", "warm")),
-    *(Claim("warm-start", f"{kind.capitalize()}: at 7000 steps", "-", (f"{R}/warm_start/pendulum/{kind}/summary.json",), "final",
-            WARM, date="2026-12-16", machine=AMD, commit="d6d6ba8") for kind in ("cold", "warm")),
+    *(
+        Claim(
+            "warm-start",
+            f"{kind.capitalize()}: first evaluation step at 0.8 of the oracle",
+            "-",
+            (f"{R}/warm_start/pendulum/{kind}/summary.json",),
+            "reach:0.8",
+            WARM,
+            date="2026-12-16",
+            machine=AMD,
+            commit="d6d6ba8",
+        )
+        for kind in ("cold", "warm")
+    ),
+    *(
+        Claim(
+            "warm-start",
+            f"{kind.capitalize()}: at 7000 steps",
+            "-",
+            (f"{R}/warm_start/pendulum/{kind}/summary.json",),
+            "final",
+            WARM,
+            date="2026-12-16",
+            machine=AMD,
+            commit="d6d6ba8",
+        )
+        for kind in ("cold", "warm")
+    ),
     # the human study
     Claim("human-study-fig-5", "People teaching the pendulum: D-COACH policies that balance it", "8 of 8", (), command=STUDY),
     Claim("human-study-fig-5", "People teaching the pendulum: HG-DAgger policies that balance it", "4 of 8", (), command=STUDY),
     Claim("human-study-fig-5", "People who prefer D-COACH", "7 of 8", (), command=STUDY),
-    *(Claim("human-study-fig-5", f"A scripted person through the page, {NAMES[m]}, pendulum, normalised", "-",
-            (f"{R}/human_like/*/summary.json",), "final",
+    *(
+        Claim(
+            "human-study-fig-5",
+            f"A scripted person through the page, {NAMES[m]}, pendulum, normalised",
+            "-",
+            (f"{R}/human_like/*/summary.json",),
+            "final",
             f"python benchmarks/human_like.py --method {m} --out benchmarks/results/human_like/{m}-seed-N",
-            where=(("method", m),)) for m in ("dcoach", "hg_dagger")),
+            where=(("method", m),),
+        )
+        for m in ("dcoach", "hg_dagger")
+    ),
 )
 
 
 # -- reading the files ---------------------------------------------------------------------------
+
 
 def _normalize(value: float, summary: dict) -> float:
     oracle, random = summary["oracle_return"], summary["random_return"]
@@ -607,6 +1024,7 @@ def _command(claim: Claim, summaries: list[tuple[Path, dict]]) -> str:
 
 # -- the page ------------------------------------------------------------------------------------
 
+
 def _number(value: float, digits: int = 3) -> str:
     if abs(value) >= 100:
         return f"{value:.0f}"
@@ -674,8 +1092,15 @@ def row(claim: Claim, site: bool) -> tuple[str, bool]:
         ours, seeds_text = f"no run finished yet ({counts[1]} planned)", f"0 of {counts[1]}"
     else:
         ours, seeds_text = "no recorded summary yet", "-"
-    cells = [claim.claim, claim.paper, ours, seeds_text, _files_cell(claim, site), _code(_command(claim, summaries)),
-             _recorded(claim, summaries)]
+    cells = [
+        claim.claim,
+        claim.paper,
+        ours,
+        seeds_text,
+        _files_cell(claim, site),
+        _code(_command(claim, summaries)),
+        _recorded(claim, summaries),
+    ]
     return "| " + " | ".join(_cell(c) if i != 4 else c for i, c in enumerate(cells)) + " |", bool(summaries)
 
 
@@ -719,21 +1144,33 @@ def page(site: bool) -> str:
             sweep = ROOT / table.sweep / "sweep.json"
             if sweep.is_file():
                 planned = sum(len(c["runs"]) for c in _load(sweep)["configurations"])
-                finished = sum(1 for c in _load(sweep)["configurations"] for r in c["runs"]
-                               if (ROOT / table.sweep / "runs" / r["name"] / "summary.json").is_file())
-                lines += ["", f"Of the {planned} runs planned, {finished} have finished (rerun `python benchmarks/results.py` "
-                              "as more do)."]
+                finished = sum(
+                    1
+                    for c in _load(sweep)["configurations"]
+                    for r in c["runs"]
+                    if (ROOT / table.sweep / "runs" / r["name"] / "summary.json").is_file()
+                )
+                lines += ["", f"Of the {planned} runs planned, {finished} have finished (rerun `python benchmarks/results.py` as more do)."]
         link = f"{history}{table.history}"
-        lines += ["", f"How it was worked out: [{table.history.removesuffix('.md')}]({link}).", "",
-                  "| claim | paper | ours | seeds | files | command | recorded |", "|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"How it was worked out: [{table.history.removesuffix('.md')}]({link}).",
+            "",
+            "| claim | paper | ours | seeds | files | command | recorded |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for claim in claims:
             text, found = row(claim, site)
             lines.append(text)
             if not found:
                 missing.append(f"{table.title}: {claim.claim}")
         if table.plots:
-            lines += ["", "Plots: " + "; ".join(f"`{text}`" if text.startswith(("studio ", "python ", "nice ")) else text
-                                                 for text in table.plots) + "."]
+            lines += [
+                "",
+                "Plots: "
+                + "; ".join(f"`{text}`" if text.startswith(("studio ", "python ", "nice ")) else text for text in table.plots)
+                + ".",
+            ]
         lines.append("")
     unknown = sorted({c.table for c in CLAIMS} - {t.anchor for t in TABLES})
     if unknown:
@@ -758,8 +1195,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--check", action="store_true", help="write nothing; exit 1 if either page is not what this would write")
     args = parser.parse_args(argv)
     if args.check:
-        stale = [name for name, site in zip(PAGES, (False, True))
-                 if not (ROOT / name).is_file() or (ROOT / name).read_text() != page(site)]
+        stale = [name for name, site in zip(PAGES, (False, True)) if not (ROOT / name).is_file() or (ROOT / name).read_text() != page(site)]
         for name in stale:
             print(f"{name} is out of date: run python benchmarks/results.py", file=sys.stderr)
         return 1 if stale else 0

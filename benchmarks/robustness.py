@@ -53,8 +53,17 @@ BUDGETS = {"mountaincar": (2000, 250), "pendulum": (7000, 500)}  # steps, evalua
 METHODS = ("dcoach", "hg_dagger")
 MODELS = ("step", "burst")
 SECTION = "Robustness to teacher mistakes (`benchmarks/robustness.py`)"
-HEADER = ["date", "command", "machine", "task", "method", "mistakes", "final normalised by error probability (mean [min, max])",
-          "mistakes per seed", "outputs"]
+HEADER = [
+    "date",
+    "command",
+    "machine",
+    "task",
+    "method",
+    "mistakes",
+    "final normalised by error probability (mean [min, max])",
+    "mistakes per seed",
+    "outputs",
+]
 
 
 @dataclass(frozen=True)
@@ -93,16 +102,21 @@ class Cell:
 def sweep_spec(cells: list[Cell]) -> str:
     """The `studio sweep` spec (TOML) of one task's cells of one kind: method x error probability x seeds."""
     first = cells[0]
-    lines = ["# written by benchmarks/robustness.py", "[base]", f"env = {json.dumps(first.task)}", f"steps = {first.steps}",
-             f"eval_every = {first.eval_every}", f"teacher.error_model = {json.dumps(first.model)}"]
+    lines = [
+        "# written by benchmarks/robustness.py",
+        "[base]",
+        f"env = {json.dumps(first.task)}",
+        f"steps = {first.steps}",
+        f"eval_every = {first.eval_every}",
+        f"teacher.error_model = {json.dumps(first.model)}",
+    ]
     if first.model == "burst":
         lines.append(f"teacher.error_burst_steps = {first.burst_steps!r}")
     if first.until is not None:
         lines.append(f"teacher.error_until_step = {first.until}")
     methods = list(dict.fromkeys(c.method for c in cells))
     probs = sorted({c.prob for c in cells})
-    lines += ["", "[grid]", f"method = {json.dumps(methods)}", f"teacher.error_prob = {json.dumps(probs)}",
-              f"seeds = {first.seeds}"]
+    lines += ["", "[grid]", f"method = {json.dumps(methods)}", f"teacher.error_prob = {json.dumps(probs)}", f"seeds = {first.seeds}"]
     return "\n".join(lines) + "\n"
 
 
@@ -126,14 +140,23 @@ def run_sweeps(cells: list[Cell], root: Path, workers: int) -> list[str]:
         spec.parent.mkdir(parents=True, exist_ok=True)
         spec.write_text(sweep_spec(group))
         argv = [*studio_command(), *sweep_command(spec, out, workers)]
-        print(f"start {task}/{kind}: studio {shlex.join(argv[len(studio_command()):])}", flush=True)
+        print(f"start {task}/{kind}: studio {shlex.join(argv[len(studio_command()) :])}", flush=True)
         if subprocess.run(argv, cwd=ROOT, preexec_fn=lambda: os.nice(19)).returncode != 0:
             failed.append(f"{task}/{kind}")
     return failed
 
 
-def grid(tasks: list[str], methods: list[str], probs: list[float], models: list[str], *, seeds: int, burst_steps: float,
-         stop: bool, steps: dict[str, int]) -> list[Cell]:
+def grid(
+    tasks: list[str],
+    methods: list[str],
+    probs: list[float],
+    models: list[str],
+    *,
+    seeds: int,
+    burst_steps: float,
+    stop: bool,
+    steps: dict[str, int],
+) -> list[Cell]:
     """Every cell: p = 0 once per task and method, each p > 0 per model, and the stop-erring twins."""
     cells = []
     for task in tasks:
@@ -153,10 +176,15 @@ def grid(tasks: list[str], methods: list[str], probs: list[float], models: list[
 def _done(cell: Cell, summary: dict, seeds: int | None = None) -> bool:
     """Whether ``summary`` is of this cell's run (same steps, seeds and mistakes; ``seeds``: a sweep run's one)."""
     teacher = summary["config"]["teacher"]
-    return (summary["steps"] == cell.steps and len(summary["seeds"]) == (seeds or cell.seeds) and summary["method"] == cell.method
-            and teacher["error_prob"] == cell.prob and teacher.get("error_until_step") == cell.until
-            and teacher.get("error_model", "step") == cell.model
-            and (cell.model != "burst" or teacher.get("error_burst_steps") == cell.burst_steps))
+    return (
+        summary["steps"] == cell.steps
+        and len(summary["seeds"]) == (seeds or cell.seeds)
+        and summary["method"] == cell.method
+        and teacher["error_prob"] == cell.prob
+        and teacher.get("error_until_step") == cell.until
+        and teacher.get("error_model", "step") == cell.model
+        and (cell.model != "burst" or teacher.get("error_burst_steps") == cell.burst_steps)
+    )
 
 
 def _swept(cell: Cell, root: Path) -> list[dict]:
@@ -187,12 +215,18 @@ def row_of(cell: Cell, root: Path) -> dict | None:
         halves = [[p for p in s["curve"] if p["step"] <= cell.steps // 2][-1] for s in summaries]
         mean = lambda key: sum(s[key] for s in summaries) / seeds  # noqa: E731
         return {
-            **asdict(cell), "seeds": seeds, "cell": cell.name, "series": cell.series,
-            "final_normalized_mean": sum(finals) / seeds, "final_normalized_min": min(finals),
-            "final_normalized_max": max(finals), "half_step": halves[0]["step"],
+            **asdict(cell),
+            "seeds": seeds,
+            "cell": cell.name,
+            "series": cell.series,
+            "final_normalized_mean": sum(finals) / seeds,
+            "final_normalized_min": min(finals),
+            "final_normalized_max": max(finals),
+            "half_step": halves[0]["step"],
             "half_normalized_mean": sum(h["normalized_mean"] for h in halves) / seeds,
             "mistakes_mean": sum(s.get("mistakes_mean", 0.0) for s in summaries) / seeds,
-            "feedback_steps_mean": mean("feedback_steps_mean"), "wall_minutes": sum(s["wall_seconds"] for s in summaries) / 60,
+            "feedback_steps_mean": mean("feedback_steps_mean"),
+            "wall_minutes": sum(s["wall_seconds"] for s in summaries) / 60,
             "steps_per_second": mean("steps_per_second"),
             "seed_minutes": sum(s["steps"] / s["steps_per_second"] for s in summaries) / seeds / 60,
         }
@@ -206,11 +240,18 @@ def row_of(cell: Cell, root: Path) -> dict | None:
     final = summary["curve"][-1]
     half = [p for p in summary["curve"] if p["step"] <= cell.steps // 2][-1]
     return {
-        **asdict(cell), "cell": cell.name, "series": cell.series,
-        "final_normalized_mean": final["normalized_mean"], "final_normalized_min": final["normalized_min"],
-        "final_normalized_max": final["normalized_max"], "half_step": half["step"], "half_normalized_mean": half["normalized_mean"],
-        "mistakes_mean": summary.get("mistakes_mean", 0.0), "feedback_steps_mean": summary["feedback_steps_mean"],
-        "wall_minutes": summary["wall_seconds"] / 60, "steps_per_second": summary["steps_per_second"],
+        **asdict(cell),
+        "cell": cell.name,
+        "series": cell.series,
+        "final_normalized_mean": final["normalized_mean"],
+        "final_normalized_min": final["normalized_min"],
+        "final_normalized_max": final["normalized_max"],
+        "half_step": half["step"],
+        "half_normalized_mean": half["normalized_mean"],
+        "mistakes_mean": summary.get("mistakes_mean", 0.0),
+        "feedback_steps_mean": summary["feedback_steps_mean"],
+        "wall_minutes": summary["wall_seconds"] / 60,
+        "steps_per_second": summary["steps_per_second"],
         "seed_minutes": summary["steps"] / summary["steps_per_second"] / 60,
     }
 
@@ -238,10 +279,22 @@ def plot(rows: list[dict], path: Path) -> None:
             x = [p["prob"] for p in points]
             style = "--" if "stops" in series else (":" if " burst" in series else "-")
             seeds = points[0]["seeds"]
-            ax.plot(x, [p["final_normalized_mean"] for p in points], style, marker="o", color=colours.get(method),
-                    lw=1.8, label=f"{series} ({seeds} seeds)")
-            ax.fill_between(x, [p["final_normalized_min"] for p in points], [p["final_normalized_max"] for p in points],
-                            color=colours.get(method), alpha=0.12)
+            ax.plot(
+                x,
+                [p["final_normalized_mean"] for p in points],
+                style,
+                marker="o",
+                color=colours.get(method),
+                lw=1.8,
+                label=f"{series} ({seeds} seeds)",
+            )
+            ax.fill_between(
+                x,
+                [p["final_normalized_min"] for p in points],
+                [p["final_normalized_max"] for p in points],
+                color=colours.get(method),
+                alpha=0.12,
+            )
         if not any(r["task"] == task and r["prob"] > 0 for r in rows):  # only p = 0 ran
             for r in (r for r in rows if r["task"] == task):
                 ax.errorbar([0], [r["final_normalized_mean"]], fmt="o", color=colours.get(r["method"]), label=r["series"])
@@ -259,8 +312,11 @@ def plot(rows: list[dict], path: Path) -> None:
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| task | method | mistakes | error prob | stops at | final normalised mean [min, max] | at the halfway step "
-             "| mistakes / seed | feedback steps / seed | minutes / seed |", "|" + "---|" * 10]
+    lines = [
+        "| task | method | mistakes | error prob | stops at | final normalised mean [min, max] | at the halfway step "
+        "| mistakes / seed | feedback steps / seed | minutes / seed |",
+        "|" + "---|" * 10,
+    ]
     for r in rows:
         model = f"{r['model']} (L {r['burst_steps']:g})" if r["model"] == "burst" else r["model"]
         until = "-" if r["until"] is None else r["until"]
@@ -268,7 +324,8 @@ def table(rows: list[dict]) -> str:
             f"| {r['task']} | {r['method']} | {model} | {r['prob']:g} | {until} "
             f"| **{r['final_normalized_mean']:.3f}** [{r['final_normalized_min']:.2f}, {r['final_normalized_max']:.2f}] "
             f"| {r['half_normalized_mean']:.3f} (step {r['half_step']}) | {r['mistakes_mean']:.0f} | {r['feedback_steps_mean']:.0f} "
-            f"| {r['seed_minutes']:.1f} |")
+            f"| {r['seed_minutes']:.1f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -278,12 +335,26 @@ def record(rows: list[dict], command: str, out: Path) -> None:
     for task in dict.fromkeys(r["task"] for r in rows):
         for series in dict.fromkeys(r["series"] for r in rows if r["task"] == task and r["prob"] > 0):
             points = _series_points(rows, task, series, series.split()[0])
-            figures = "; ".join(f"p {p['prob']:g}: **{p['final_normalized_mean']:.3f}** [{p['final_normalized_min']:.2f}, "
-                                f"{p['final_normalized_max']:.2f}]" for p in points)
+            figures = "; ".join(
+                f"p {p['prob']:g}: **{p['final_normalized_mean']:.3f}** [{p['final_normalized_min']:.2f}, {p['final_normalized_max']:.2f}]"
+                for p in points
+            )
             mistakes = ", ".join(f"{p['mistakes_mean']:.0f}" for p in points)
-            append_row(SECTION, HEADER, [date, f"`{command}`", host, f"{task}, {points[0]['steps']} steps, {points[0]['seeds']} seeds",
-                                         series.split()[0], " ".join(series.split()[1:]), figures, mistakes,
-                                         f"{out}/table.md, {out}/robustness.png"])
+            append_row(
+                SECTION,
+                HEADER,
+                [
+                    date,
+                    f"`{command}`",
+                    host,
+                    f"{task}, {points[0]['steps']} steps, {points[0]['seeds']} seeds",
+                    series.split()[0],
+                    " ".join(series.split()[1:]),
+                    figures,
+                    mistakes,
+                    f"{out}/table.md, {out}/robustness.png",
+                ],
+            )
 
 
 def _floats(text: str) -> list[float]:
@@ -297,6 +368,7 @@ def _names(allowed):
         if unknown or not names:
             raise argparse.ArgumentTypeError(f"choose from {', '.join(allowed)} (comma-separated), got {text!r}")
         return names
+
     return parse
 
 
@@ -321,8 +393,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds < 1 or args.workers < 1:
         parser.error("--seeds and --workers must be >= 1")
     steps = {task: args.steps for task in BUDGETS} if args.steps else {}
-    cells = grid(args.tasks, args.methods, sorted(set(args.probs)), args.models, seeds=args.seeds,
-                 burst_steps=args.burst_steps, stop=not args.no_stop, steps=steps)
+    cells = grid(
+        args.tasks,
+        args.methods,
+        sorted(set(args.probs)),
+        args.models,
+        seeds=args.seeds,
+        burst_steps=args.burst_steps,
+        stop=not args.no_stop,
+        steps=steps,
+    )
     root = args.out.resolve()
     if args.dry_run:
         for (task, kind), group in sweeps(cells).items():

@@ -36,15 +36,28 @@ from learning import studio_command  # noqa: E402
 from record import append_row, machine  # noqa: E402
 
 SECTION = "Sweep backends (`benchmarks/sweep.py`)"
-HEADER = ["date", "command", "machine", "runs", "wall local 1 / local 2 / ray 2 (s)", "speedup local 2 / ray 2",
-          "Ray overhead", "identical curves"]
-MODES = {"local-1": ["--backend", "local", "--workers", "1"], "local-2": ["--backend", "local", "--workers", "2"],
-         "ray-2": ["--backend", "ray", "--workers", "2"]}
+HEADER = [
+    "date",
+    "command",
+    "machine",
+    "runs",
+    "wall local 1 / local 2 / ray 2 (s)",
+    "speedup local 2 / ray 2",
+    "Ray overhead",
+    "identical curves",
+]
+MODES = {
+    "local-1": ["--backend", "local", "--workers", "1"],
+    "local-2": ["--backend", "local", "--workers", "2"],
+    "ray-2": ["--backend", "ray", "--workers", "2"],
+}
 
 
 def spec_text(steps: int, seeds: int) -> str:
-    return (f"[base]\nenv = \"pendulum\"\nsteps = {steps}\neval_every = {max(1, steps // 2)}\neval_episodes = 1\n"
-            f"episode_steps = 50\n\n[grid]\nmethod = [\"dcoach\", \"hg_dagger\"]\nseeds = {seeds}\n")
+    return (
+        f'[base]\nenv = "pendulum"\nsteps = {steps}\neval_every = {max(1, steps // 2)}\neval_episodes = 1\n'
+        f'episode_steps = 50\n\n[grid]\nmethod = ["dcoach", "hg_dagger"]\nseeds = {seeds}\n'
+    )
 
 
 def run_mode(spec: Path, out: Path, flags: list[str]) -> dict:
@@ -54,8 +67,11 @@ def run_mode(spec: Path, out: Path, flags: list[str]) -> dict:
     subprocess.run([*studio_command(), *args], cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
     wall = time.perf_counter() - started
     summaries = {p.parent.name: json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/summary.json"))}
-    return {"wall": wall, "run_seconds": sum(s["wall_seconds"] for s in summaries.values()),
-            "curves": {name: s["curve"] for name, s in summaries.items()}}
+    return {
+        "wall": wall,
+        "run_seconds": sum(s["wall_seconds"] for s in summaries.values()),
+        "curves": {name: s["curve"] for name, s in summaries.items()},
+    }
 
 
 def ray_costs(tasks: int = 100) -> dict:
@@ -96,24 +112,52 @@ def main() -> None:
     base = results["local-1"]["wall"]
     same = {mode: r["curves"] == results["local-1"]["curves"] for mode, r in results.items() if mode != "local-1"}
     identical = all(same.values())
-    figures = {mode: {"wall_seconds": round(r["wall"], 1), "run_seconds": round(r["run_seconds"], 1),
-                      "speedup": round(base / r["wall"], 2)} for mode, r in results.items()}
+    figures = {
+        mode: {"wall_seconds": round(r["wall"], 1), "run_seconds": round(r["run_seconds"], 1), "speedup": round(base / r["wall"], 2)}
+        for mode, r in results.items()
+    }
     overhead = None
     if "ray-2" in results:
-        overhead = {"extra_wall_per_run_seconds": round((results["ray-2"]["wall"] - results["local-2"]["wall"]) / runs, 2),
-                    **{k: round(v, 2) for k, v in ray_costs().items()}}
-    print(json.dumps({"runs": runs, "steps": args.steps, "modes": figures, "ray_overhead": overhead,
-                      "identical_curves": identical, "identical_to_local_1": same}, indent=2))
+        overhead = {
+            "extra_wall_per_run_seconds": round((results["ray-2"]["wall"] - results["local-2"]["wall"]) / runs, 2),
+            **{k: round(v, 2) for k, v in ray_costs().items()},
+        }
+    print(
+        json.dumps(
+            {
+                "runs": runs,
+                "steps": args.steps,
+                "modes": figures,
+                "ray_overhead": overhead,
+                "identical_curves": identical,
+                "identical_to_local_1": same,
+            },
+            indent=2,
+        )
+    )
     if args.record:
         walls = " / ".join(f"{figures[m]['wall_seconds']:.1f}" if m in figures else "—" for m in MODES)
         speedups = " / ".join(f"{figures[m]['speedup']:.2f}x" if m in figures else "—" for m in ("local-2", "ray-2"))
-        ray_text = ("—" if overhead is None else f"{overhead['extra_wall_per_run_seconds']:.2f} s of wall per run over local 2; "
-                    f"ray.init {overhead['init_seconds']:.1f} s; no-op task {overhead['noop_task_ms']:.1f} ms")
-        append_row(SECTION, HEADER, [
-            f"{datetime.now(UTC):%Y-%m-%d}", "`python benchmarks/sweep.py " + shlex.join(sys.argv[1:]) + "`",
-            machine(), f"{runs} x {args.steps} steps", walls, speedups, ray_text,
-            str(identical),
-        ])
+        ray_text = (
+            "—"
+            if overhead is None
+            else f"{overhead['extra_wall_per_run_seconds']:.2f} s of wall per run over local 2; "
+            f"ray.init {overhead['init_seconds']:.1f} s; no-op task {overhead['noop_task_ms']:.1f} ms"
+        )
+        append_row(
+            SECTION,
+            HEADER,
+            [
+                f"{datetime.now(UTC):%Y-%m-%d}",
+                "`python benchmarks/sweep.py " + shlex.join(sys.argv[1:]) + "`",
+                machine(),
+                f"{runs} x {args.steps} steps",
+                walls,
+                speedups,
+                ray_text,
+                str(identical),
+            ],
+        )
 
 
 if __name__ == "__main__":

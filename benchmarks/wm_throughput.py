@@ -44,8 +44,22 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-VARIANTS = ("previous", "fp32", "bf16", "fp32-all", "bf16-all", "fp32-enc1", "fp32-enc2", "fp32-enc3", "bf16-enc1", "bf16-enc2",
-            "fp32-enc2-t2", "bf16-enc2-t2", "bf16-enc3-t2", "bf16-enc3-t3")
+VARIANTS = (
+    "previous",
+    "fp32",
+    "bf16",
+    "fp32-all",
+    "bf16-all",
+    "fp32-enc1",
+    "fp32-enc2",
+    "fp32-enc3",
+    "bf16-enc1",
+    "bf16-enc2",
+    "fp32-enc2-t2",
+    "bf16-enc2-t2",
+    "bf16-enc3-t2",
+    "bf16-enc3-t3",
+)
 
 
 def design(variant: str) -> tuple[int, int, int]:
@@ -154,16 +168,26 @@ def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, p
         iteration(network, optimizer, train_buffer.sample(sequences, length))
     learn_seconds = time.process_time() - started
     end_loss, _ = held_out_losses(network, test_buffer)
-    return {"variant": variant, "held_out_loss_start": start_loss, "held_out_loss": end_loss, "copy_loss": copy_loss,
-            "learn_seconds": learn_seconds, "loss_drop_per_cpu_second": (start_loss - end_loss) / learn_seconds}
+    return {
+        "variant": variant,
+        "held_out_loss_start": start_loss,
+        "held_out_loss": end_loss,
+        "copy_loss": copy_loss,
+        "learn_seconds": learn_seconds,
+        "loss_drop_per_cpu_second": (start_loss - end_loss) / learn_seconds,
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="CPU seconds of each speed measurement per variant")
-    parser.add_argument("--rounds", type=int, default=3,
-                        help="speed measurements per variant, taken in turn (variant A, B, ..., A, B, ...); the median is reported, "
-                             "so that a slow spell of a shared machine does not fall on one variant only")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="speed measurements per variant, taken in turn (variant A, B, ..., A, B, ...); the median is reported, "
+        "so that a slow spell of a shared machine does not fall on one variant only",
+    )
     parser.add_argument("--learn-iterations", type=int, default=300, help="iterations of the learning comparison per variant")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS)
     parser.add_argument("--wm-lr", type=float, default=5e-4, help="the world model's Adam learning rate in every variant")
@@ -179,9 +203,27 @@ def main() -> None:
         return
 
     def child(variant: str, part: str) -> dict:
-        out = subprocess.run([sys.executable, __file__, "--variant", variant, "--part", part, "--seconds", str(args.seconds),
-                              "--learn-iterations", str(args.learn_iterations), "--env", args.env,
-                              "--wm-lr", str(args.wm_lr)], capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [
+                sys.executable,
+                __file__,
+                "--variant",
+                variant,
+                "--part",
+                part,
+                "--seconds",
+                str(args.seconds),
+                "--learn-iterations",
+                str(args.learn_iterations),
+                "--env",
+                args.env,
+                "--wm-lr",
+                str(args.wm_lr),
+            ],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
         result = json.loads(out.stdout.strip().splitlines()[-1])
         print(result, file=sys.stderr)
         return result
@@ -196,8 +238,12 @@ def main() -> None:
         ms = float(np.median(speeds[variant]))
         sequences, _, targets = design(variant)
         supervised = 20 * 10 if variant.endswith("-all") else sequences * targets
-        result.update(ms_per_iteration=ms, ms_per_iteration_rounds=speeds[variant], sequences_per_second=sequences * 1000.0 / ms,
-                      supervised_frames_per_second=supervised * 1000.0 / ms)
+        result.update(
+            ms_per_iteration=ms,
+            ms_per_iteration_rounds=speeds[variant],
+            sequences_per_second=sequences * 1000.0 / ms,
+            supervised_frames_per_second=supervised * 1000.0 / ms,
+        )
         results.append(result)
     base = next((r for r in results if r["variant"] == "previous"), results[0])
     for r in results:
@@ -207,17 +253,24 @@ def main() -> None:
         f"{'/'.join(f'{ms:.1f}' for ms in r['ms_per_iteration_rounds'])}), {r['sequences_per_second']:.0f} seq/s, "
         f"{r['supervised_frames_per_second']:.0f} supervised frames/s; held-out loss after {args.learn_iterations} it "
         f"{r['held_out_loss']:.5f} (start {r['held_out_loss_start']:.4f}, copy {r['copy_loss']:.5f}) in {r['learn_seconds']:.1f} CPU s"
-        for r in results)
+        for r in results
+    )
     print(json.dumps(results, indent=1))
     print(figures)
     if not args.no_record:
         from record import append_row, machine
 
         command = "python benchmarks/wm_throughput.py " + " ".join(sys.argv[1:])
-        append_row("World-model iteration speed (`benchmarks/wm_throughput.py`)", ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{command.strip()}`",
-                    f"{machine()}, torch {torch.__version__}, 1 torch thread, "
-                    f"native bf16: {torch.cpu._is_avx512_bf16_supported()}", figures])
+        append_row(
+            "World-model iteration speed (`benchmarks/wm_throughput.py`)",
+            ["date", "command", "machine", "figures"],
+            [
+                f"{datetime.now(UTC):%Y-%m-%d}",
+                f"`{command.strip()}`",
+                f"{machine()}, torch {torch.__version__}, 1 torch thread, native bf16: {torch.cpu._is_avx512_bf16_supported()}",
+                figures,
+            ],
+        )
 
 
 if __name__ == "__main__":

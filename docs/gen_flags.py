@@ -79,7 +79,7 @@ def stated_default(helped: str) -> str | None:
     for at, char in enumerate(helped[start:], start):
         depth += {"(": 1, ")": -1}.get(char, 0)
         if depth == 0:  # the parenthesis closes here: it must be the help's last character
-            return helped[start + len("(default: "):at] if at == len(helped) - 1 else None
+            return helped[start + len("(default: ") : at] if at == len(helped) - 1 else None
     return None
 
 
@@ -151,7 +151,7 @@ def render() -> str:
         "Every `studio` command and its flags, written at each docs build from the parsers that `studio` itself "
         "builds: the help below is what `studio COMMAND --help` prints, and most of it is the docstring of a "
         "field in `studio/config.py`. Where a default differs per task, the help lists each task's value "
-        "(\"default: 1000; pendulum 5000\": 1000 for any env not named).",
+        '("default: 1000; pendulum 5000": 1000 for any env not named).',
         "",
         "Commands: " + ", ".join(f"[{c.name}](#{c.anchor})" for c in found[1:] if len(c.path) == 2) + ".",
         "",

@@ -34,7 +34,8 @@ def main() -> None:
     config = serve_config(env=args.env, method=args.method, sessions_dir=tempfile.mkdtemp(), episode_steps=100)
     with StudioServer(config, port=free_port(), api_port=free_port()) as server, sync_playwright() as playwright:
         context = playwright.chromium.launch_persistent_context(
-            tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000})
+            tempfile.mkdtemp(), executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000}
+        )
         page = context.new_page()
         page.goto(server.url)
         page.wait_for_function("window.__studio && window.__studio.connected", timeout=60_000)

@@ -196,8 +196,9 @@ class FeedbackBuffer(_CompactPickle):
 
     _ring = {"frames": 0, "actions": 0.0, "valid": 0.0, "targets": 0.0, "features": 0.0, "features_at": -1, "steps": -1}
 
-    def __init__(self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64,
-                 feature_units: int = 1000) -> None:
+    def __init__(
+        self, capacity: int, history: int, action_dim: int, *, rng: np.random.Generator, image_size: int = 64, feature_units: int = 1000
+    ) -> None:
         self.capacity = capacity
         self.rng = rng
         self.frames = np.zeros((capacity, history + 1, image_size, image_size), dtype=np.uint8)
@@ -223,8 +224,14 @@ class FeedbackBuffer(_CompactPickle):
 
     def empty_like(self) -> FeedbackBuffer:
         """An empty buffer of the same shapes that samples from the same generator (a new stage's)."""
-        return FeedbackBuffer(self.capacity, self.actions.shape[1], self.actions.shape[2], rng=self.rng,
-                              image_size=self.frames.shape[2], feature_units=self.features.shape[1])
+        return FeedbackBuffer(
+            self.capacity,
+            self.actions.shape[1],
+            self.actions.shape[2],
+            rng=self.rng,
+            image_size=self.frames.shape[2],
+            feature_units=self.features.shape[1],
+        )
 
     def add(self, frames: np.ndarray, actions: np.ndarray, valid: np.ndarray, target: np.ndarray, step: int = -1) -> int:
         """Store a sample (``step``: the control step it labels, what ``withdraw`` goes by); its row."""

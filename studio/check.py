@@ -74,8 +74,11 @@ class FrameChange:
         more than CHANGED, a step on average), ``ever_changed`` (the share of pixels that changed at all)."""
         if not self.steps:
             return {"mean_change": None, "moving_pixels": None, "ever_changed": None}
-        return {"mean_change": self._mean_change / self.steps, "moving_pixels": self._moving / self.steps,
-                "ever_changed": float(np.mean(self._high - self._low > CHANGED))}
+        return {
+            "mean_change": self._mean_change / self.steps,
+            "moving_pixels": self._moving / self.steps,
+            "ever_changed": float(np.mean(self._high - self._low > CHANGED)),
+        }
 
 
 @dataclasses.dataclass
@@ -100,10 +103,14 @@ class Rollouts:
     def figures(self) -> dict:
         returns = np.asarray(self.returns, dtype=np.float64)
         return {
-            "episodes": len(self.returns), "steps": self.steps, "terminated": self.terminated, "truncated": self.truncated,
+            "episodes": len(self.returns),
+            "steps": self.steps,
+            "terminated": self.terminated,
+            "truncated": self.truncated,
             "unfinished_steps": self.unfinished,
             "length_mean": float(np.mean(self.lengths)) if self.lengths else None,
-            "length_min": min(self.lengths, default=None), "length_max": max(self.lengths, default=None),
+            "length_min": min(self.lengths, default=None),
+            "length_max": max(self.lengths, default=None),
             "return_mean": float(returns.mean()) if returns.size else None,
             "return_std": float(returns.std(ddof=1)) if returns.size > 1 else 0.0 if returns.size else None,
             "step_ms": 1000 * self.step_seconds / self.steps if self.steps else None,
@@ -111,8 +118,9 @@ class Rollouts:
         }
 
 
-def roll_out(env: ImageObservation, choose: Callable[[np.ndarray], np.ndarray], *, policy: str, episodes: int,
-             deadline: float, keep: bool = False) -> Rollouts:
+def roll_out(
+    env: ImageObservation, choose: Callable[[np.ndarray], np.ndarray], *, policy: str, episodes: int, deadline: float, keep: bool = False
+) -> Rollouts:
     """Up to ``episodes`` episodes of ``choose(obs) -> action in [-1, 1]`` on env seeds 0, 1, ..., until
     ``time.perf_counter()`` passes ``deadline`` (an episode under way then is stopped: ``unfinished``)."""
     from studio.envs import to_uint8
@@ -175,16 +183,25 @@ def fit_world_model(env_name: str, env: ImageObservation, random: Rollouts, seco
             trainer.buffer.add(action, frame / 255.0)
     result = {"seconds": seconds, "frames": len(trainer.buffer), "iterations": 0, "sequence_steps": defaults.world_model.sampled_length + 1}
     if not trainer.ready():
-        return {**result, "skipped": f"{len(trainer.buffer)} random frames, under the {defaults.world_model.min_transitions} "
-                                     "the trainer waits for"}
+        return {
+            **result,
+            "skipped": f"{len(trainer.buffer)} random frames, under the {defaults.world_model.min_transitions} the trainer waits for",
+        }
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
         if trainer.train(1) is None:
             return {**result, "skipped": f"no random episode lasts the {result['sequence_steps']} steps of a training sequence"}
     result.update(iterations=trainer.iterations, seconds=time.perf_counter() - start, train_loss=trainer.last_loss)
-    quality = PretrainConfig(env=env_name, noise="uniform", noise_scale=1.0, eval_episodes=HELD_OUT_EPISODES,
-                             episode_steps=None, steps=defaults.world_model.min_transitions + 1, model=defaults.model,
-                             world_model=dataclasses.replace(defaults.world_model, updates_per_step=1.0))
+    quality = PretrainConfig(
+        env=env_name,
+        noise="uniform",
+        noise_scale=1.0,
+        eval_episodes=HELD_OUT_EPISODES,
+        episode_steps=None,
+        steps=defaults.world_model.min_transitions + 1,
+        model=defaults.model,
+        world_model=dataclasses.replace(defaults.world_model, updates_per_step=1.0),
+    )
     return {**result, **held_out_quality(network, env, quality)}
 
 
@@ -211,50 +228,76 @@ class Report:
         figures = [r.figures() for r in rollouts]
         if not any(r.returns for r in rollouts):
             seen = max(r.steps for r in rollouts)
-            found.append(f"episodes never end within {seen} steps: set --episode-steps N (a person teaches episodes of "
-                         "a minute or less: 1200 steps at 20 Hz)")
+            found.append(
+                f"episodes never end within {seen} steps: set --episode-steps N (a person teaches episodes of "
+                "a minute or less: 1200 steps at 20 Hz)"
+            )
         lengths = [f["length_mean"] for f in figures if f["length_mean"] is not None]
         if lengths and max(lengths) > LONG_EPISODE:
-            found.append(f"episodes last {max(lengths):.0f} steps ({max(lengths) / 20:.0f} s at 20 Hz), long for a person "
-                         "to teach: set --episode-steps N")
+            found.append(
+                f"episodes last {max(lengths):.0f} steps ({max(lengths) / 20:.0f} s at 20 Hz), long for a person "
+                "to teach: set --episode-steps N"
+            )
         change = max(f["mean_change"] or 0.0 for f in figures)
         ever = max(f["ever_changed"] or 0.0 for f in figures)
         moving = max(f["moving_pixels"] or 0.0 for f in figures)
         if change < STILL_FRAME or ever < STILL_PIXELS:
-            found.append(f"the frame hardly changes: a step changes a pixel by {change:.5f} on average and {ever:.2%} of "
-                         "the pixels ever change, so the agent cannot see what its actions do: draw what moves larger "
-                         "and with contrast, and check that render() draws the state after the step")
+            found.append(
+                f"the frame hardly changes: a step changes a pixel by {change:.5f} on average and {ever:.2%} of "
+                "the pixels ever change, so the agent cannot see what its actions do: draw what moves larger "
+                "and with contrast, and check that render() draws the state after the step"
+            )
         elif moving < SMALL_MOTION:
-            found.append(f"what moves covers under {SMALL_MOTION} pixels of 64x64: crop or zoom the frame" +
-                         (" (--env lunarlander: a window that follows the lander; lunarlander-pad: fixed around the pad)"
-                          if self.env.startswith("lunarlander") else
-                          " in render(): draw what moves larger, or draw less around it") +
-                         f"; at most {moving:.1f} pixels change a step")
+            found.append(
+                f"what moves covers under {SMALL_MOTION} pixels of 64x64: crop or zoom the frame"
+                + (
+                    " (--env lunarlander: a window that follows the lander; lunarlander-pad: fixed around the pad)"
+                    if self.env.startswith("lunarlander")
+                    else " in render(): draw what moves larger, or draw less around it"
+                )
+                + f"; at most {moving:.1f} pixels change a step"
+            )
         if self.oracle is not None:
             verdict = oracle_gap(self.random, self.oracle)
             if verdict is not None:
                 found.append(verdict)
         step_ms = max(f["step_ms"] or 0.0 for f in figures)
         if step_ms > SLOW_STEP_MS:
-            found.append(f"a step takes {step_ms:.0f} ms (the physics, the picture and the frame): studio serve's 20 Hz loop "
-                         "has 50 ms a step for the env and the agent together: draw a smaller picture or lower --hz")
+            found.append(
+                f"a step takes {step_ms:.0f} ms (the physics, the picture and the frame): studio serve's 20 Hz loop "
+                "has 50 ms a step for the env and the agent together: draw a smaller picture or lower --hz"
+            )
         if len(self.dims) > KEYED_DIMS:
-            found.append(f"only the first {KEYED_DIMS} of the {len(self.dims)} action dimensions get keys: a person cannot "
-                         "correct the others (split the action into stages, docs/guides/custom-env.md)")
+            found.append(
+                f"only the first {KEYED_DIMS} of the {len(self.dims)} action dimensions get keys: a person cannot "
+                "correct the others (split the action into stages, docs/guides/custom-env.md)"
+            )
         if self.world_model is not None and self.world_model.get("skipped"):
             found.append(f"the world model could not train: {self.world_model['skipped']}")
         return found
 
     def to_dict(self) -> dict:
-        return {"env": self.env, "action_low": self.action_low, "action_high": self.action_high, "dims": self.dims, "keys": self.keys,
-                "episode_limit": self.episode_limit, "oracle_name": self.oracle_name, "seconds": self.seconds,
-                "random": self.random.figures(), "oracle": None if self.oracle is None else self.oracle.figures(),
-                "world_model": self.world_model, "warnings": self.warnings()}
+        return {
+            "env": self.env,
+            "action_low": self.action_low,
+            "action_high": self.action_high,
+            "dims": self.dims,
+            "keys": self.keys,
+            "episode_limit": self.episode_limit,
+            "oracle_name": self.oracle_name,
+            "seconds": self.seconds,
+            "random": self.random.figures(),
+            "oracle": None if self.oracle is None else self.oracle.figures(),
+            "world_model": self.world_model,
+            "warnings": self.warnings(),
+        }
 
     def lines(self) -> list[str]:
         """The report as a person reads it."""
-        out = [f"{self.env}: {len(self.dims)} action dimension(s), episodes of at most {self.episode_limit or '?'} steps, "
-               f"{self.seconds:.0f} s of episodes"]
+        out = [
+            f"{self.env}: {len(self.dims)} action dimension(s), episodes of at most {self.episode_limit or '?'} steps, "
+            f"{self.seconds:.0f} s of episodes"
+        ]
         out.append("actions (the agent's -1 and +1 are the env's low and high)")
         for i, name in enumerate(self.dims):
             out.append(f"  dim {i}  {name:<14} env units [{self.action_low[i]:g}, {self.action_high[i]:g}]")
@@ -267,13 +310,25 @@ class Report:
             return f"  {label:<22}" + "".join(f"{c:<30}" for c in cells).rstrip()
 
         out.append(row("episodes", heads))
-        out.append(row("episodes, steps", [f"{f['episodes']}, {f['steps']}" + (f" (+{f['unfinished_steps']} unfinished)"
-                                                                                 if f["unfinished_steps"] else "") for f in figures]))
-        out.append(row("length (min-max)", ["-" if f["length_mean"] is None else
-                                              f"{f['length_mean']:.0f} ({f['length_min']}-{f['length_max']})" for f in figures]))
+        out.append(
+            row(
+                "episodes, steps",
+                [
+                    f"{f['episodes']}, {f['steps']}" + (f" (+{f['unfinished_steps']} unfinished)" if f["unfinished_steps"] else "")
+                    for f in figures
+                ],
+            )
+        )
+        out.append(
+            row(
+                "length (min-max)",
+                ["-" if f["length_mean"] is None else f"{f['length_mean']:.0f} ({f['length_min']}-{f['length_max']})" for f in figures],
+            )
+        )
         out.append(row("ended by env / limit", [f"{f['terminated']} / {f['truncated']}" for f in figures]))
-        out.append(row("return", ["-" if f["return_mean"] is None else f"{f['return_mean']:+.1f} +- {f['return_std']:.1f}"
-                                  for f in figures]))
+        out.append(
+            row("return", ["-" if f["return_mean"] is None else f"{f['return_mean']:+.1f} +- {f['return_std']:.1f}" for f in figures])
+        )
         out.append(row("frame change a step", [_maybe(f["mean_change"], "{:.5f}") for f in figures]))
         out.append(row("pixels moving a step", [_maybe(f["moving_pixels"], "{:.1f} of 4096") for f in figures]))
         out.append(row("pixels ever changed", [_maybe(f["ever_changed"], "{:.1%}", scale=1.0) for f in figures]))
@@ -284,14 +339,22 @@ class Report:
                 out.append(f"world model: not trained ({wm['skipped']})")
             else:
                 better = wm["wm_eval_loss"] < wm["copy_eval_loss"]
-                out.append(f"world model: {wm['iterations']} iterations in {wm['seconds']:.0f} s on {wm['frames']} random frames; "
-                           f"held-out next-frame MSE {wm['wm_eval_loss']:.5f}, copying the frame {wm['copy_eval_loss']:.5f} "
-                           f"({wm['wm_eval_loss'] / max(wm['copy_eval_loss'], 1e-12):.2f} x), the mean frame {wm['mean_eval_loss']:.5f}: "
-                           + ("it already beats copying the frame" if better else
-                              "not yet better than copying the frame (a short fit often is not; a run trains it all along)"))
+                out.append(
+                    f"world model: {wm['iterations']} iterations in {wm['seconds']:.0f} s on {wm['frames']} random frames; "
+                    f"held-out next-frame MSE {wm['wm_eval_loss']:.5f}, copying the frame {wm['copy_eval_loss']:.5f} "
+                    f"({wm['wm_eval_loss'] / max(wm['copy_eval_loss'], 1e-12):.2f} x), the mean frame {wm['mean_eval_loss']:.5f}: "
+                    + (
+                        "it already beats copying the frame"
+                        if better
+                        else "not yet better than copying the frame (a short fit often is not; a run trains it all along)"
+                    )
+                )
         found = self.warnings()
-        out.append("warnings:" if found else "no warnings: the frame shows motion, episodes end" +
-                   (", the oracle beats random" if self.oracle is not None else ""))
+        out.append(
+            "warnings:"
+            if found
+            else "no warnings: the frame shows motion, episodes end" + (", the oracle beats random" if self.oracle is not None else "")
+        )
         out += [f"  - {w}" for w in found]
         if self.oracle is None:
             out.append("no oracle: pass --oracle module:function to compare one with random (studio simulate needs one)")
@@ -311,13 +374,22 @@ def oracle_gap(random: Rollouts, oracle: Rollouts) -> str | None:
     noise = math.sqrt(sum(x.var(ddof=1) / x.size if x.size > 1 else 0.0 for x in (r, o)))
     if o.mean() - r.mean() > 2 * noise:
         return None
-    return (f"the oracle is no better than random: check it ({o.mean():+.1f} against {r.mean():+.1f} over {o.size} and "
-            f"{r.size} episodes); a simulated teacher teaches what it does, and studio's curves measure the agent between "
-            "random (0) and the oracle (1)")
+    return (
+        f"the oracle is no better than random: check it ({o.mean():+.1f} against {r.mean():+.1f} over {o.size} and "
+        f"{r.size} episodes); a simulated teacher teaches what it does, and studio's curves measure the agent between "
+        "random (0) and the oracle (1)"
+    )
 
 
-def check(env_name: str, *, oracle_name: str | None = None, episodes: int = 20, seconds: float = 60.0,
-          world_model_seconds: float = 30.0, episode_steps: int | None = None) -> Report:
+def check(
+    env_name: str,
+    *,
+    oracle_name: str | None = None,
+    episodes: int = 20,
+    seconds: float = 60.0,
+    world_model_seconds: float = 30.0,
+    episode_steps: int | None = None,
+) -> Report:
     """Run the check (see the module's docstring).
 
     Raises:
@@ -337,23 +409,39 @@ def check(env_name: str, *, oracle_name: str | None = None, episodes: int = 20, 
         start = time.perf_counter()
         rng = np.random.default_rng(0)
         share = seconds / 2 if oracle is not None else seconds
-        random = roll_out(env, lambda _: rng.uniform(-1, 1, env.action_dim), policy="random", episodes=episodes,
-                          deadline=start + share, keep=world_model_seconds > 0)
+        random = roll_out(
+            env,
+            lambda _: rng.uniform(-1, 1, env.action_dim),
+            policy="random",
+            episodes=episodes,
+            deadline=start + share,
+            keep=world_model_seconds > 0,
+        )
         oracle_rollouts = None
         if oracle is not None:
+
             def act(_obs: np.ndarray) -> np.ndarray:
                 try:
                     return env.normalize_action(oracle(env.env))
                 except Exception as exc:  # user code: any error in it is bad input, not a crash
                     raise StudioError(f"oracle {oracle_name or env_name!r} failed during an episode: {type(exc).__name__}: {exc}") from None
+
             oracle_rollouts = roll_out(env, act, policy="oracle", episodes=episodes, deadline=start + seconds)
         spent = time.perf_counter() - start
         world_model = fit_world_model(env_name, env, random, world_model_seconds) if world_model_seconds > 0 else None
         names = ACTION_NAMES.get(env_name, DIM_NAMES.get(env_name, ([f"action {i}" for i in range(env.action_dim)],)))[0]
-        return Report(env=env_name, action_low=[float(v) for v in np.ravel(env.env.action_space.low)],
-                      action_high=[float(v) for v in np.ravel(env.env.action_space.high)], dims=list(names),
-                      keys=[c.key_label for c in controls(env_name, env.action_dim)], episode_limit=env.spec.max_episode_steps,
-                      random=random, oracle=oracle_rollouts, oracle_name=None if oracle is None else (oracle_name or env_name),
-                      world_model=world_model, seconds=spent)
+        return Report(
+            env=env_name,
+            action_low=[float(v) for v in np.ravel(env.env.action_space.low)],
+            action_high=[float(v) for v in np.ravel(env.env.action_space.high)],
+            dims=list(names),
+            keys=[c.key_label for c in controls(env_name, env.action_dim)],
+            episode_limit=env.spec.max_episode_steps,
+            random=random,
+            oracle=oracle_rollouts,
+            oracle_name=None if oracle is None else (oracle_name or env_name),
+            world_model=world_model,
+            seconds=spent,
+        )
     finally:
         env.close()

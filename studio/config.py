@@ -77,8 +77,9 @@ class LearnerCosts:
     def _scale(self, share: float, tau: int) -> float:
         return (1.0 - share) + share * tau / self.calibrated_tau
 
-    def wm_ms(self, loss_steps: str, tau: int | None = None, recall: bool = False, *,
-              batch: int | None = None, targets: int | None = None) -> float:
+    def wm_ms(
+        self, loss_steps: str, tau: int | None = None, recall: bool = False, *, batch: int | None = None, targets: int | None = None
+    ) -> float:
         """One world-model iteration of ``batch`` sequences (None: ``calibrated_batch``) of ``tau``
         steps (None: the memoryless autoencoder, whose cost does not depend on tau), each with
         ``targets`` predictions (the last-step loss; None: ``calibrated_targets``), with the recall
@@ -91,7 +92,10 @@ class LearnerCosts:
             return self.wm_iteration_ms * predictions
         encoded = batch * (tau + targets - 1) / (self.calibrated_batch * (self.calibrated_tau + self.calibrated_targets - 1))
         share = self.wm_per_step_share
-        return self.wm_iteration_ms * ((1.0 - share) * predictions + share * encoded) + recall * self.recall_share * self.wm_iteration_ms * predictions
+        return (
+            self.wm_iteration_ms * ((1.0 - share) * predictions + share * encoded)
+            + recall * self.recall_share * self.wm_iteration_ms * predictions
+        )
 
     def row_ms(self, tau: int | None = None) -> float:
         """Recomputing one stored sample's state representation from a history of ``tau`` steps."""
@@ -100,8 +104,10 @@ class LearnerCosts:
     def __post_init__(self) -> None:
         for name in COST_FIELDS:
             value = getattr(self, name)
-            _check(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0,
-                   f"learner cost {name} must be a number > 0, got {value!r}")
+            _check(
+                isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0,
+                f"learner cost {name} must be a number > 0, got {value!r}",
+            )
 
     def policy_ms(self, updates: float, rows: float, steps: float = 1.0, tau: int | None = None) -> float:
         """The policy's learner time for ``steps`` step records, ``updates`` policy updates and ``rows``
@@ -113,8 +119,17 @@ class LearnerCosts:
     proportions = (7.85, 5.65, 1.45)
 
     @classmethod
-    def measured(cls, *, period_ms: float, shares: dict, wm_per_step: float, updates_per_step: float,
-                 rows_per_step: float, update_ms: float | None = None, row_ms: float | None = None) -> LearnerCosts:
+    def measured(
+        cls,
+        *,
+        period_ms: float,
+        shares: dict,
+        wm_per_step: float,
+        updates_per_step: float,
+        rows_per_step: float,
+        update_ms: float | None = None,
+        row_ms: float | None = None,
+    ) -> LearnerCosts:
         """The table a served session measures (docs/history/learner-budget.md has the arithmetic), at the calibrated
         design (``calibrated_batch`` sequences of ``calibrated_tau``, ``calibrated_targets`` predictions each).
 
@@ -137,9 +152,14 @@ class LearnerCosts:
         else:
             step_ms = policy_ms - updates_per_step * update_ms - rows_per_step * row_ms
             _check(step_ms > 0, f"the updates and rows took more than the policy's measured time ({policy_ms:.2f} ms a step)")
-        return cls(ms_per_step=period_ms * (1.0 - shares.get("publish", 0.0) - shares.get("idle", 0.0)),
-                   wm_iteration_ms=wm_ms, wm_all_steps_ms=wm_ms * default.wm_all_steps_ms / default.wm_iteration_ms,
-                   policy_update_ms=update_ms, feature_ms=row_ms, step_ms=step_ms)
+        return cls(
+            ms_per_step=period_ms * (1.0 - shares.get("publish", 0.0) - shares.get("idle", 0.0)),
+            wm_iteration_ms=wm_ms,
+            wm_all_steps_ms=wm_ms * default.wm_all_steps_ms / default.wm_iteration_ms,
+            policy_update_ms=update_ms,
+            feature_ms=row_ms,
+            step_ms=step_ms,
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -166,9 +186,11 @@ def _check(condition: bool, message: str) -> None:
 
 def _check_recall(model, world_model) -> None:
     """The recalled frame must lie in each training sequence (M-less has no recall: nothing to check)."""
-    _check(model.arch == "mless" or model.recall_steps < world_model.sequence_length,
-           f"--recall-steps {model.recall_steps} needs --tau above it (the recalled frame must lie in each training "
-           f"sequence), got --tau {world_model.sequence_length}")
+    _check(
+        model.arch == "mless" or model.recall_steps < world_model.sequence_length,
+        f"--recall-steps {model.recall_steps} needs --tau above it (the recalled frame must lie in each training "
+        f"sequence), got --tau {world_model.sequence_length}",
+    )
 
 
 STAGE_KEEPS = ("frozen", "learning")
@@ -197,10 +219,14 @@ class CurriculumConfig:
         object.__setattr__(self, "stages", tuple((str(n), None if k is None else int(k)) for n, k in self.stages))
         _check(len(self.stages) >= 1, "--stages: give at least one stage")
         _check(self.keep in STAGE_KEEPS, f"unknown --stage-keep {self.keep!r}: choose one of {', '.join(STAGE_KEEPS)}")
-        _check(self.world_model in STAGE_WORLD_MODELS,
-               f"unknown --stage-world-model {self.world_model!r}: choose one of {', '.join(STAGE_WORLD_MODELS)}")
-        _check(self.head_start in STAGE_HEAD_STARTS,
-               f"unknown --stage-head-start {self.head_start!r}: choose one of {', '.join(STAGE_HEAD_STARTS)}")
+        _check(
+            self.world_model in STAGE_WORLD_MODELS,
+            f"unknown --stage-world-model {self.world_model!r}: choose one of {', '.join(STAGE_WORLD_MODELS)}",
+        )
+        _check(
+            self.head_start in STAGE_HEAD_STARTS,
+            f"unknown --stage-head-start {self.head_start!r}: choose one of {', '.join(STAGE_HEAD_STARTS)}",
+        )
 
     @property
     def total_steps(self) -> int | None:
@@ -446,8 +472,10 @@ class ImitationConfig:
         _check(self.replay_start >= 1, "replay_start must be >= 1")
         _check(self.batch >= 1, f"--imitation-batch must be >= 1, got {self.batch}")
         _check(self.episode_end_iterations >= 0, f"--imitation-iterations must be >= 0, got {self.episode_end_iterations}")
-        _check(math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
-               f"--imitation-updates-per-step must be a number >= 0, got {self.updates_per_step}")
+        _check(
+            math.isfinite(self.updates_per_step) and self.updates_per_step >= 0,
+            f"--imitation-updates-per-step must be a number >= 0, got {self.updates_per_step}",
+        )
         _check(self.loss in IMITATION_LOSSES, f"--imitation-loss must be 'action' or 'preactivation', got {self.loss!r}")
         _check(math.isfinite(self.beta_decay) and self.beta_decay >= 0, f"--beta-decay must be >= 0, got {self.beta_decay}")
 
@@ -490,15 +518,18 @@ class TeacherConfig:
 
     def __post_init__(self) -> None:
         _check(self.error_model in ERROR_MODELS, f"unknown --error-model {self.error_model!r}: choose one of {', '.join(ERROR_MODELS)}")
-        _check(math.isfinite(self.error_burst_steps) and self.error_burst_steps >= 1,
-               f"--error-burst-steps must be >= 1, got {self.error_burst_steps}")
+        _check(
+            math.isfinite(self.error_burst_steps) and self.error_burst_steps >= 1,
+            f"--error-burst-steps must be >= 1, got {self.error_burst_steps}",
+        )
         burst_limit = self.error_burst_steps / (self.error_burst_steps + 1)
-        _check(self.error_model != "burst" or self.error_prob <= burst_limit,
-               f"--error-model burst with runs of {self.error_burst_steps:g} steps needs --error-prob <= "
-               f"{burst_limit:.4f} (L / (L + 1)), got {self.error_prob}")
+        _check(
+            self.error_model != "burst" or self.error_prob <= burst_limit,
+            f"--error-model burst with runs of {self.error_burst_steps:g} steps needs --error-prob <= "
+            f"{burst_limit:.4f} (L / (L + 1)), got {self.error_prob}",
+        )
         _check(math.isfinite(self.demo_noise) and self.demo_noise >= 0, f"--demo-noise must be >= 0, got {self.demo_noise}")
-        _check(self.error_until_step is None or self.error_until_step >= 0,
-               f"--error-until-step must be >= 0, got {self.error_until_step}")
+        _check(self.error_until_step is None or self.error_until_step >= 0, f"--error-until-step must be >= 0, got {self.error_until_step}")
         _check(0 <= self.alpha <= 1, f"--alpha must be in [0, 1], got {self.alpha}")
         _check(self.decay >= 0, f"--lambda must be >= 0, got {self.decay}")
         _check(self.deadband >= 0, f"--deadband must be >= 0, got {self.deadband}")
@@ -536,16 +567,24 @@ CONVEYOR_RECALL = 32
 # step, so the policy keeps up with the world model's changing features. docs/history/pendulum-and-mountain-car.md has
 # the runs that compare them (late-phase normalised return 0.72 -> 0.88).
 TASK_DEFAULTS = {
-    "pendulum": TaskDefaults(TeacherConfig(alpha=0.6, decay=3e-4),
-                             DCoachConfig(error_magnitude=0.5, buffer_capacity=5000, replay_every=1),
-                             ImitationConfig(batch=8, episode_end_iterations=500, beta_decay=3e-4)),
-    "mountaincar": TaskDefaults(TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig(),
-                                ImitationConfig(episode_end_iterations=300, beta_decay=7e-4)),
-    "carracing": TaskDefaults(TeacherConfig(alpha=0.6, decay=1e-5), DCoachConfig(buffer_capacity=2000),
-                              ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4),
-                              model=ModelConfig(wm_target="motion")),
-    "conveyor": TaskDefaults(model=ModelConfig(recall_steps=CONVEYOR_RECALL),
-                             world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0)),
+    "pendulum": TaskDefaults(
+        TeacherConfig(alpha=0.6, decay=3e-4),
+        DCoachConfig(error_magnitude=0.5, buffer_capacity=5000, replay_every=1),
+        ImitationConfig(batch=8, episode_end_iterations=500, beta_decay=3e-4),
+    ),
+    "mountaincar": TaskDefaults(
+        TeacherConfig(alpha=0.6, decay=7e-4), DCoachConfig(), ImitationConfig(episode_end_iterations=300, beta_decay=7e-4)
+    ),
+    "carracing": TaskDefaults(
+        TeacherConfig(alpha=0.6, decay=1e-5),
+        DCoachConfig(buffer_capacity=2000),
+        ImitationConfig(buffer_capacity=2000, episode_end_iterations=1000, beta_decay=1e-4),
+        model=ModelConfig(wm_target="motion"),
+    ),
+    "conveyor": TaskDefaults(
+        model=ModelConfig(recall_steps=CONVEYOR_RECALL),
+        world_model=WorldModelConfig(sequence_length=CONVEYOR_RECALL + 4, recall_weight=4.0),
+    ),
     # The lunar lander (studio.envs.lunarlander), not tuned: the generic teacher and network, and a
     # 2000-correction buffer. Its oracle, gymnasium's heuristic, is a high-gain controller whose side
     # engines swing between their bounds, so the teacher disagrees with the agent at most steps it
@@ -605,13 +644,17 @@ class SimulateConfig:
 
     def __post_init__(self) -> None:
         _check_recall(self.model, self.world_model)
-        _check(self.curriculum is None or self.curriculum.total_steps == self.steps,
-               f"--stages: the stages' steps add up to {self.curriculum and self.curriculum.total_steps}, --steps is {self.steps}: "
-               "drop --steps or make it their sum")
+        _check(
+            self.curriculum is None or self.curriculum.total_steps == self.steps,
+            f"--stages: the stages' steps add up to {self.curriculum and self.curriculum.total_steps}, --steps is {self.steps}: "
+            "drop --steps or make it their sum",
+        )
         _check(self.actor_lag >= 0, f"--actor-lag must be >= 0 steps, got {self.actor_lag}")
         _check(self.method in METHODS, f"unknown --method {self.method!r}: choose one of {', '.join(METHODS)}")
-        _check(not self.teacher.exact_labels or self.method == "dcoach",
-               f"--exact-labels is a D-COACH diagnostic ({self.method} already learns from the teacher's actions)")
+        _check(
+            not self.teacher.exact_labels or self.method == "dcoach",
+            f"--exact-labels is a D-COACH diagnostic ({self.method} already learns from the teacher's actions)",
+        )
         _check(self.steps >= 1, f"--steps must be >= 1, got {self.steps}")
         _check(len(self.seeds) >= 1, "--seeds must be >= 1")
         _check(all(seed >= 0 for seed in self.seeds), f"seeds must be >= 0 (got --first-seed {min(self.seeds)})")
@@ -665,10 +708,14 @@ class PretrainConfig:
         _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
         _check(self.eval_episodes >= 1, f"--eval-episodes must be >= 1, got {self.eval_episodes}")
         _check(self.model.arch != "dpl", "--arch dpl never trains the world model: pretrain --arch full (or mless)")
-        _check(self.steps > self.world_model.min_transitions,
-               f"--steps must exceed the {self.world_model.min_transitions} transitions the world model's training waits for, got {self.steps}")
-        _check(self.world_model.updates_per_step is not None and self.world_model.updates_per_step > 0,
-               f"--wm-updates-per-step must be > 0, got {self.world_model.updates_per_step}")
+        _check(
+            self.steps > self.world_model.min_transitions,
+            f"--steps must exceed the {self.world_model.min_transitions} transitions the world model's training waits for, got {self.steps}",
+        )
+        _check(
+            self.world_model.updates_per_step is not None and self.world_model.updates_per_step > 0,
+            f"--wm-updates-per-step must be > 0, got {self.world_model.updates_per_step}",
+        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -727,17 +774,23 @@ class ServeConfig:
             counted = self.curriculum.total_steps
             if self.clock == "lockstep":
                 _check(counted is not None, "--stages: a lockstep session needs each stage's steps (NAME:STEPS,...)")
-                _check(self.steps in (None, counted), f"--stages: the stages' steps add up to {counted}, --steps is "
-                                                      f"{self.steps}: drop --steps or make it their sum")
+                _check(
+                    self.steps in (None, counted),
+                    f"--stages: the stages' steps add up to {counted}, --steps is {self.steps}: drop --steps or make it their sum",
+                )
             else:
                 _check(counted is None, "--stages: a real-time session moves on with the Next stage button; give the names only")
         methods = METHODS if self.clock == "lockstep" else SERVE_METHODS
-        _check(self.method in methods,
-               f"unknown --method {self.method!r} for serve: choose one of {', '.join(methods)} "
-               "(DAgger needs a teacher who answers every step: use --clock lockstep with a scripted teacher, or studio simulate)")
+        _check(
+            self.method in methods,
+            f"unknown --method {self.method!r} for serve: choose one of {', '.join(methods)} "
+            "(DAgger needs a teacher who answers every step: use --clock lockstep with a scripted teacher, or studio simulate)",
+        )
         _check(self.clock in CLOCKS, f"unknown --clock {self.clock!r}: choose one of {', '.join(CLOCKS)}")
-        _check(self.loop_priority in LOOP_PRIORITIES,
-               f"unknown --loop-priority {self.loop_priority!r}: choose one of {', '.join(LOOP_PRIORITIES)}")
+        _check(
+            self.loop_priority in LOOP_PRIORITIES,
+            f"unknown --loop-priority {self.loop_priority!r}: choose one of {', '.join(LOOP_PRIORITIES)}",
+        )
         _check(0 < self.hz <= 100, f"--hz must be in (0, 100], got {self.hz}")
         _check(self.episode_steps is None or self.episode_steps >= 1, "--episode-steps must be >= 1")
         _check(0 < self.answer_timeout <= 3600, f"--answer-timeout must be in (0, 3600] seconds, got {self.answer_timeout}")
@@ -752,19 +805,37 @@ class ServeConfig:
         """The `studio simulate` run a lockstep session performs (one seed, this config's)."""
         staged = self.curriculum is not None and self.curriculum.total_steps is not None
         steps = self.curriculum.total_steps if staged else self.steps or UNLIMITED_STEPS
-        return SimulateConfig(env=self.env, method=self.method, steps=steps, seeds=(self.seed,), curriculum=self.curriculum,
-                              eval_every=self.eval_every, eval_episodes=self.eval_episodes, episode_steps=self.episode_steps,
-                              model=self.model, world_model=self.world_model, dcoach=self.dcoach, imitation=self.imitation)
+        return SimulateConfig(
+            env=self.env,
+            method=self.method,
+            steps=steps,
+            seeds=(self.seed,),
+            curriculum=self.curriculum,
+            eval_every=self.eval_every,
+            eval_episodes=self.eval_episodes,
+            episode_steps=self.episode_steps,
+            model=self.model,
+            world_model=self.world_model,
+            dcoach=self.dcoach,
+            imitation=self.imitation,
+        )
 
 
 def serve_config_from_dict(values: dict) -> ServeConfig:
     """The ServeConfig a session recorded in its session.json (``ServeConfig.to_dict()``)."""
-    nested = {"model": ModelConfig, "world_model": WorldModelConfig, "dcoach": DCoachConfig, "imitation": ImitationConfig,
-              "curriculum": CurriculumConfig}
+    nested = {
+        "model": ModelConfig,
+        "world_model": WorldModelConfig,
+        "dcoach": DCoachConfig,
+        "imitation": ImitationConfig,
+        "curriculum": CurriculumConfig,
+    }
     known = {f.name for f in dataclasses.fields(ServeConfig)}
     if not isinstance(values, dict) or set(values) - known:
         extra = sorted(set(values) - known) if isinstance(values, dict) else values
-        raise StudioError(f"the recorded config has fields this studio does not know ({extra}); resume it with the studio version that recorded it")
+        raise StudioError(
+            f"the recorded config has fields this studio does not know ({extra}); resume it with the studio version that recorded it"
+        )
     try:
         parts = {k: (nested[k](**v) if k in nested and v is not None else v) for k, v in values.items()}
         return ServeConfig(**parts)
@@ -782,6 +853,11 @@ def serve_config(env: str = "pendulum", method: str = "dcoach", **values) -> Ser
     """A ServeConfig with the task's defaults for the learning rules, the network and the world model
     (``model`` and ``world_model`` in ``values`` replace the task's)."""
     defaults = task_defaults(env)
-    values = {"model": defaults.model, "world_model": defaults.world_model, "dcoach": defaults.dcoach,
-              "imitation": defaults.imitation, **values}
+    values = {
+        "model": defaults.model,
+        "world_model": defaults.world_model,
+        "dcoach": defaults.dcoach,
+        "imitation": defaults.imitation,
+        **values,
+    }
     return ServeConfig(env=env, method=method, **values)

@@ -43,20 +43,22 @@ def curve_points(references: dict, results: list[dict]) -> list[dict]:
     curve = []
     for i, point in enumerate(results[0]["curve"]):
         per_seed = np.array([float(np.mean(r["curve"][i]["returns"])) for r in results])
-        curve.append({
-            "step": point["step"],
-            "return_mean": float(per_seed.mean()),
-            "return_min": float(per_seed.min()),
-            "return_max": float(per_seed.max()),
-            "normalized_mean": float(normalize(per_seed.mean(), references)),
-            "normalized_min": float(normalize(per_seed.min(), references)),
-            "normalized_max": float(normalize(per_seed.max(), references)),
-            "mistakes_mean": float(np.mean([r["curve"][i].get("mistakes", 0) for r in results])),
-            "feedback_steps_mean": mean_of(r["curve"][i].get("feedback_steps") for r in results),
-            **{name: mean_of(r["curve"][i].get(name) for r in results) for name in QUALITY_FIELDS},
-            **{name: mean_of(r["curve"][i]["success_rates"][name] for r in results) for name in rate_names},
-            **({"stage": point["stage"]} if "stage" in point else {}),
-        })
+        curve.append(
+            {
+                "step": point["step"],
+                "return_mean": float(per_seed.mean()),
+                "return_min": float(per_seed.min()),
+                "return_max": float(per_seed.max()),
+                "normalized_mean": float(normalize(per_seed.mean(), references)),
+                "normalized_min": float(normalize(per_seed.min(), references)),
+                "normalized_max": float(normalize(per_seed.max(), references)),
+                "mistakes_mean": float(np.mean([r["curve"][i].get("mistakes", 0) for r in results])),
+                "feedback_steps_mean": mean_of(r["curve"][i].get("feedback_steps") for r in results),
+                **{name: mean_of(r["curve"][i].get(name) for r in results) for name in QUALITY_FIELDS},
+                **{name: mean_of(r["curve"][i]["success_rates"][name] for r in results) for name in rate_names},
+                **({"stage": point["stage"]} if "stage" in point else {}),
+            }
+        )
     return curve
 
 
@@ -69,8 +71,7 @@ def stage_summaries(curriculum, curve: list[dict], rate_names: list[str]) -> lis
     stages = []
     for start, (name, steps) in zip(curriculum.start_steps(), curriculum.stages):
         end = by_step.get(start + steps)
-        stages.append({"name": name, "steps": steps, "start_step": start,
-                       "end": None if end is None else {k: end.get(k) for k in keep}})
+        stages.append({"name": name, "steps": steps, "start_step": start, "end": None if end is None else {k: end.get(k) for k in keep}})
     return stages
 
 

@@ -66,16 +66,27 @@ def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
         files = [p for p in files if p.stem == f"seed-{seed}"]
     if not files:
         which = f"for seed {seed} " if seed is not None else ""
-        raise StudioError(f"{folder} holds no saved network {which}(networks/seed-N.pt); runs of studio simulate "
-                          "save them from this version on")
+        raise StudioError(
+            f"{folder} holds no saved network {which}(networks/seed-N.pt); runs of studio simulate save them from this version on"
+        )
     policies = []
     for file in files:
         network, saved = load_network(file)
         network.eval()
         stages = tuple((str(name), int(steps)) for name, steps in saved.get("stages", ()))
-        policies.append(Policy(network, saved["env"], saved["episode_steps"], saved["model"]["actor_memory"],
-                               saved["sequence_length"], f"seed {saved['seed']} of {folder}", saved["last_returns"],
-                               int(saved["seed"]), stages=stages))
+        policies.append(
+            Policy(
+                network,
+                saved["env"],
+                saved["episode_steps"],
+                saved["model"]["actor_memory"],
+                saved["sequence_length"],
+                f"seed {saved['seed']} of {folder}",
+                saved["last_returns"],
+                int(saved["seed"]),
+                stages=stages,
+            )
+        )
     return policies
 
 
@@ -93,9 +104,16 @@ def _session_policy(folder: Path) -> Policy:
     network = state["network"]
     network.eval()
     stages = tuple(config.curriculum.stages) if config.curriculum is not None else ()
-    return Policy(network, config.env, config.episode_steps, config.model.actor_memory,
-                  config.world_model.sequence_length, f"session {folder.name} (checkpoint at step {state['handled_step']})",
-                  stages=stages, stage=int(getattr(state.get("learner"), "stage", 0)) if stages else -1)
+    return Policy(
+        network,
+        config.env,
+        config.episode_steps,
+        config.model.actor_memory,
+        config.world_model.sequence_length,
+        f"session {folder.name} (checkpoint at step {state['handled_step']})",
+        stages=stages,
+        stage=int(getattr(state.get("learner"), "stage", 0)) if stages else -1,
+    )
 
 
 class VideoWriter:
@@ -135,9 +153,12 @@ def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[
     from studio.envs.stages import curriculum_for
     from studio.runtime.evaluation import evaluate_policy, success_rates
 
-    config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
-                            model=ModelConfig(actor_memory=policy.actor_memory),
-                            world_model=WorldModelConfig(sequence_length=policy.sequence_length))
+    config = SimulateConfig(
+        env=policy.env,
+        episode_steps=policy.episode_steps,
+        model=ModelConfig(actor_memory=policy.actor_memory),
+        world_model=WorldModelConfig(sequence_length=policy.sequence_length),
+    )
     env = make_env(policy.env, episode_steps=policy.episode_steps)
     adjust = None
     if policy.stages:  # act as its stage does: that stage's env options and held dims, as simulate evaluated it
@@ -149,6 +170,7 @@ def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[
 
         def adjust(action: np.ndarray) -> np.ndarray:
             return curriculum.apply(action, index)
+
     writer = VideoWriter(video) if video is not None else None
     finals: list[dict] = []
     try:
@@ -166,10 +188,8 @@ def report(policies: list[Policy], results: list[list[float]]) -> dict:
     its recorded last evaluation."""
     rows = []
     for policy, returns in zip(policies, results):
-        row = {"policy": policy.name, "env": policy.env, "returns": returns, "return_mean": float(np.mean(returns)),
-               **policy.success_rates}
+        row = {"policy": policy.name, "env": policy.env, "returns": returns, "return_mean": float(np.mean(returns)), **policy.success_rates}
         if policy.recorded_returns:
             row["recorded_returns"] = policy.recorded_returns
         rows.append(row)
     return {"policies": rows}
-

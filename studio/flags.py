@@ -106,8 +106,13 @@ def field_docs(cls: type) -> dict[str, str]:
             continue
         body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
         for node, after in zip(body, body[1:]):
-            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(after, ast.Expr)
-                    and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str)):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr)
+                and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)
+            ):
                 docs[node.target.id] = " ".join(after.value.value.split())
     return docs
 
@@ -141,8 +146,11 @@ def _default_text(group: FlagGroup, flag: Flag, default: Any) -> str:
     if group.per_task is not None:
         from studio.config import TASK_DEFAULTS
 
-        tasks = [f"{env} {show(getattr(getattr(task, group.per_task), flag.field))}" for env, task in TASK_DEFAULTS.items()
-                 if getattr(getattr(task, group.per_task), flag.field) != default]
+        tasks = [
+            f"{env} {show(getattr(getattr(task, group.per_task), flag.field))}"
+            for env, task in TASK_DEFAULTS.items()
+            if getattr(getattr(task, group.per_task), flag.field) != default
+        ]
         shown = None if default is None and not tasks else show(default) + ("; " + ", ".join(tasks) if tasks else "")
     else:
         shown = None if default is None else show(default)
@@ -177,8 +185,7 @@ def add_group(parser: argparse.ArgumentParser, group: FlagGroup):
     returns the section, for flags of the command's own."""
     target = parser.add_argument_group(group.title) if group.title else parser
     for flag in group.flags:
-        kwargs: dict[str, Any] = {"dest": flag.attribute, "default": argparse_default(group, flag),
-                                  "help": help_text(group, flag)}
+        kwargs: dict[str, Any] = {"dest": flag.attribute, "default": argparse_default(group, flag), "help": help_text(group, flag)}
         default = _field_default(group.config, flag.field)
         if isinstance(default, bool) and not flag.onoff:
             kwargs["action"] = "store_true"
@@ -257,97 +264,144 @@ from studio.config import (  # noqa: E402
     WorldModelConfig,
 )
 
-MODEL = FlagGroup(ModelConfig, (
-    Flag("arch", choices=ARCHS),
-    Flag("wm_target", choices=WM_TARGETS),
-    Flag("recall_steps"),
-    Flag("actor_memory", choices=ACTOR_MEMORIES),
-    Flag("lstm_actions", onoff=True),
-    Flag("precision", choices=PRECISIONS),
-), per_task="model")
-WORLD_MODEL = FlagGroup(WorldModelConfig, (
-    Flag("sequence_length", "--tau"),
-    Flag("batch_sequences", "--wm-batch"),
-    Flag("targets_per_sequence", "--wm-targets"),
-    Flag("learning_rate", "--wm-lr"),
-    Flag("recall_weight"),
-    Flag("updates_per_step", "--wm-updates-per-step"),
-    Flag("feature_refresh"),
-    Flag("policy_share"),
-    Flag("wm_floor"),
-    Flag("schedule", "--wm-schedule", choices=WM_SCHEDULES),
-    Flag("episode_end_iterations", "--wm-episode-end-iterations"),
-    Flag("loss_steps", "--wm-loss", choices=WM_LOSSES),
-    Flag("encoder_grad_steps", "--wm-encoder-grad-steps"),
-), title="world model", per_task="world_model")
-DCOACH = FlagGroup(DCoachConfig, (
-    Flag("error_magnitude"),
-    Flag("learning_rate", "--policy-lr"),
-    Flag("buffer_capacity", "--feedback-buffer"),
-    Flag("replay_batch"),
-    Flag("replay_every"),
-    Flag("adaptive_error", onoff=True),
-    Flag("credit_steps"),
-    Flag("reaction_steps"),
-), title="D-COACH", per_task="dcoach")
-IMITATION = FlagGroup(ImitationConfig, (
-    Flag("optimizer", "--imitation-optimizer", choices=IMITATION_OPTIMIZERS),
-    Flag("learning_rate", "--imitation-lr"),
-    Flag("buffer_capacity", "--imitation-buffer"),
-    Flag("batch", "--imitation-batch"),
-    Flag("episode_end_iterations", "--imitation-iterations"),
-    Flag("updates_per_step", "--imitation-updates-per-step"),
-    Flag("loss", "--imitation-loss", choices=IMITATION_LOSSES),
-    Flag("beta_decay"),
-), title="HG-DAgger and DAgger", per_task="imitation")
-TEACHER = FlagGroup(TeacherConfig, (
-    Flag("alpha"),
-    Flag("decay", "--lambda", dest="decay"),
-    Flag("deadband"),
-    Flag("error_prob"),
-    Flag("error_model", choices=ERROR_MODELS),
-    Flag("error_burst_steps"),
-    Flag("error_until_step"),
-    Flag("demo_noise"),
-    Flag("delay"),
-    Flag("takeover_threshold"),
-    Flag("exact_labels", onoff=True),
-), title="simulated teacher", per_task="teacher")
-STAGES = FlagGroup(CurriculumConfig, (
-    Flag("keep", "--stage-keep", choices=STAGE_KEEPS),
-    Flag("world_model", "--stage-world-model", choices=STAGE_WORLD_MODELS),
-    Flag("head_start", "--stage-head-start", choices=STAGE_HEAD_STARTS),
-), title="stages (a curriculum, one part of the action at a time; docs/guides/custom-env.md)")
-SIMULATE = FlagGroup(SimulateConfig, (
-    Flag("env"),
-    Flag("method", choices=METHODS),
-    Flag("steps", given_only=True),
-    Flag("eval_every"),
-    Flag("eval_episodes"),
-    Flag("workers"),
-    Flag("oracle"),
-    Flag("episode_steps"),
-    Flag("actor_lag"),
-))
-SERVE = FlagGroup(ServeConfig, (
-    Flag("env"),
-    Flag("method", choices=METHODS),
-    Flag("seed"),
-    Flag("hz"),
-    Flag("loop_priority", choices=LOOP_PRIORITIES),
-    Flag("episode_steps"),
-    Flag("sessions_dir", "--sessions", type=Path),
-    Flag("participant"),
-))
-SERVE_AUTOMATION = FlagGroup(ServeConfig, (
-    Flag("clock", choices=CLOCKS),
-    Flag("allow_scripted_teacher"),
-    Flag("answer_timeout"),
-    Flag("steps"),
-    Flag("eval_every"),
-    Flag("eval_episodes"),
-), title="scripted teachers and automation (see `studio teach`)")
-PRETRAIN = FlagGroup(PretrainConfig, (
-    Flag("env"), Flag("steps"), Flag("seed"), Flag("noise", choices=NOISES), Flag("noise_scale"), Flag("noise_steps"),
-    Flag("episode_steps"), Flag("eval_episodes"),
-))
+MODEL = FlagGroup(
+    ModelConfig,
+    (
+        Flag("arch", choices=ARCHS),
+        Flag("wm_target", choices=WM_TARGETS),
+        Flag("recall_steps"),
+        Flag("actor_memory", choices=ACTOR_MEMORIES),
+        Flag("lstm_actions", onoff=True),
+        Flag("precision", choices=PRECISIONS),
+    ),
+    per_task="model",
+)
+WORLD_MODEL = FlagGroup(
+    WorldModelConfig,
+    (
+        Flag("sequence_length", "--tau"),
+        Flag("batch_sequences", "--wm-batch"),
+        Flag("targets_per_sequence", "--wm-targets"),
+        Flag("learning_rate", "--wm-lr"),
+        Flag("recall_weight"),
+        Flag("updates_per_step", "--wm-updates-per-step"),
+        Flag("feature_refresh"),
+        Flag("policy_share"),
+        Flag("wm_floor"),
+        Flag("schedule", "--wm-schedule", choices=WM_SCHEDULES),
+        Flag("episode_end_iterations", "--wm-episode-end-iterations"),
+        Flag("loss_steps", "--wm-loss", choices=WM_LOSSES),
+        Flag("encoder_grad_steps", "--wm-encoder-grad-steps"),
+    ),
+    title="world model",
+    per_task="world_model",
+)
+DCOACH = FlagGroup(
+    DCoachConfig,
+    (
+        Flag("error_magnitude"),
+        Flag("learning_rate", "--policy-lr"),
+        Flag("buffer_capacity", "--feedback-buffer"),
+        Flag("replay_batch"),
+        Flag("replay_every"),
+        Flag("adaptive_error", onoff=True),
+        Flag("credit_steps"),
+        Flag("reaction_steps"),
+    ),
+    title="D-COACH",
+    per_task="dcoach",
+)
+IMITATION = FlagGroup(
+    ImitationConfig,
+    (
+        Flag("optimizer", "--imitation-optimizer", choices=IMITATION_OPTIMIZERS),
+        Flag("learning_rate", "--imitation-lr"),
+        Flag("buffer_capacity", "--imitation-buffer"),
+        Flag("batch", "--imitation-batch"),
+        Flag("episode_end_iterations", "--imitation-iterations"),
+        Flag("updates_per_step", "--imitation-updates-per-step"),
+        Flag("loss", "--imitation-loss", choices=IMITATION_LOSSES),
+        Flag("beta_decay"),
+    ),
+    title="HG-DAgger and DAgger",
+    per_task="imitation",
+)
+TEACHER = FlagGroup(
+    TeacherConfig,
+    (
+        Flag("alpha"),
+        Flag("decay", "--lambda", dest="decay"),
+        Flag("deadband"),
+        Flag("error_prob"),
+        Flag("error_model", choices=ERROR_MODELS),
+        Flag("error_burst_steps"),
+        Flag("error_until_step"),
+        Flag("demo_noise"),
+        Flag("delay"),
+        Flag("takeover_threshold"),
+        Flag("exact_labels", onoff=True),
+    ),
+    title="simulated teacher",
+    per_task="teacher",
+)
+STAGES = FlagGroup(
+    CurriculumConfig,
+    (
+        Flag("keep", "--stage-keep", choices=STAGE_KEEPS),
+        Flag("world_model", "--stage-world-model", choices=STAGE_WORLD_MODELS),
+        Flag("head_start", "--stage-head-start", choices=STAGE_HEAD_STARTS),
+    ),
+    title="stages (a curriculum, one part of the action at a time; docs/guides/custom-env.md)",
+)
+SIMULATE = FlagGroup(
+    SimulateConfig,
+    (
+        Flag("env"),
+        Flag("method", choices=METHODS),
+        Flag("steps", given_only=True),
+        Flag("eval_every"),
+        Flag("eval_episodes"),
+        Flag("workers"),
+        Flag("oracle"),
+        Flag("episode_steps"),
+        Flag("actor_lag"),
+    ),
+)
+SERVE = FlagGroup(
+    ServeConfig,
+    (
+        Flag("env"),
+        Flag("method", choices=METHODS),
+        Flag("seed"),
+        Flag("hz"),
+        Flag("loop_priority", choices=LOOP_PRIORITIES),
+        Flag("episode_steps"),
+        Flag("sessions_dir", "--sessions", type=Path),
+        Flag("participant"),
+    ),
+)
+SERVE_AUTOMATION = FlagGroup(
+    ServeConfig,
+    (
+        Flag("clock", choices=CLOCKS),
+        Flag("allow_scripted_teacher"),
+        Flag("answer_timeout"),
+        Flag("steps"),
+        Flag("eval_every"),
+        Flag("eval_episodes"),
+    ),
+    title="scripted teachers and automation (see `studio teach`)",
+)
+PRETRAIN = FlagGroup(
+    PretrainConfig,
+    (
+        Flag("env"),
+        Flag("steps"),
+        Flag("seed"),
+        Flag("noise", choices=NOISES),
+        Flag("noise_scale"),
+        Flag("noise_steps"),
+        Flag("episode_steps"),
+        Flag("eval_episodes"),
+    ),
+)

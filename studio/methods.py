@@ -58,32 +58,83 @@ class Method:
         return f"{self.way} ({self.title})"
 
 
-_PUSH = ("**{title}: push the action this way.** While you hold a key (or a button), the agent's action "
-         "is nudged in that direction on every step, and it learns from it at once. Keys: {keys}. "
-         "Say *which way*, not how much; let go when it behaves.")
-_TAKE_OVER = ("**{title}: take over and drive.** While you hold a key (or a button), your command is "
-              "executed instead of the agent's, and the agent learns to imitate it after each episode. Keys: {keys}. "
-              "Let go to hand control back.")
+_PUSH = (
+    "**{title}: push the action this way.** While you hold a key (or a button), the agent's action "
+    "is nudged in that direction on every step, and it learns from it at once. Keys: {keys}. "
+    "Say *which way*, not how much; let go when it behaves."
+)
+_TAKE_OVER = (
+    "**{title}: take over and drive.** While you hold a key (or a button), your command is "
+    "executed instead of the agent's, and the agent learns to imitate it after each episode. Keys: {keys}. "
+    "Let go to hand control back."
+)
 
-_PUSH_GUIDE = ("Hold an arrow key (or a button on the right) to push the agent's action that way; let go when it "
-               "does the right thing. Say which way, not how much.")
-_TAKE_OVER_GUIDE = ("Hold an arrow key (or a button on the right) to take over and drive; let go to hand control back. "
-                    "The agent learns to imitate what you did.")
-_CORRECTING = ("You will teach the agent by **correcting** it. When it should push more one way, hold that arrow key "
-               "(or the on-screen button) for as long as it should; let go when it does well. Say which way, not how much.")
-_TAKING_OVER = ("You will teach the agent by **taking over**. When it goes wrong, hold an arrow key: while you hold it, "
-                "you drive (full push that way) and the agent learns from what you did. Let go to hand control back.")
+_PUSH_GUIDE = (
+    "Hold an arrow key (or a button on the right) to push the agent's action that way; let go when it "
+    "does the right thing. Say which way, not how much."
+)
+_TAKE_OVER_GUIDE = (
+    "Hold an arrow key (or a button on the right) to take over and drive; let go to hand control back. "
+    "The agent learns to imitate what you did."
+)
+_CORRECTING = (
+    "You will teach the agent by **correcting** it. When it should push more one way, hold that arrow key "
+    "(or the on-screen button) for as long as it should; let go when it does well. Say which way, not how much."
+)
+_TAKING_OVER = (
+    "You will teach the agent by **taking over**. When it goes wrong, hold an arrow key: while you hold it, "
+    "you drive (full push that way) and the agent learns from what you did. Let go to hand control back."
+)
 
-REGISTRY: dict[str, Method] = {m.name: m for m in (
-    Method("dcoach", "D-COACH", reads="h", drives="agent", person=True, help=_PUSH, way="correcting", guide=_PUSH_GUIDE,
-           instructions=_CORRECTING),
-    Method("hg_dagger", "HG-DAgger", reads="action", drives="teacher", person=True, help=_TAKE_OVER, way="taking over",
-           guide=_TAKE_OVER_GUIDE, instructions=_TAKING_OVER),
-    Method("dagger", "DAgger", reads="action", drives="mixture", person=False, help=_TAKE_OVER, way="taking over",
-           guide=_TAKE_OVER_GUIDE, instructions=_TAKING_OVER),
-    Method("bdcoach", "BD-COACH", reads="h", drives="agent", person=True, help=_PUSH, way="correcting with a teacher model",
-           guide=_PUSH_GUIDE, instructions=_CORRECTING),
-)}
+REGISTRY: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method(
+            "dcoach",
+            "D-COACH",
+            reads="h",
+            drives="agent",
+            person=True,
+            help=_PUSH,
+            way="correcting",
+            guide=_PUSH_GUIDE,
+            instructions=_CORRECTING,
+        ),
+        Method(
+            "hg_dagger",
+            "HG-DAgger",
+            reads="action",
+            drives="teacher",
+            person=True,
+            help=_TAKE_OVER,
+            way="taking over",
+            guide=_TAKE_OVER_GUIDE,
+            instructions=_TAKING_OVER,
+        ),
+        Method(
+            "dagger",
+            "DAgger",
+            reads="action",
+            drives="mixture",
+            person=False,
+            help=_TAKE_OVER,
+            way="taking over",
+            guide=_TAKE_OVER_GUIDE,
+            instructions=_TAKING_OVER,
+        ),
+        Method(
+            "bdcoach",
+            "BD-COACH",
+            reads="h",
+            drives="agent",
+            person=True,
+            help=_PUSH,
+            way="correcting with a teacher model",
+            guide=_PUSH_GUIDE,
+            instructions=_CORRECTING,
+        ),
+    )
+}
 
 METHODS = tuple(REGISTRY)
 PERSON_METHODS = tuple(name for name, m in REGISTRY.items() if m.person)

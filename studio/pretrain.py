@@ -70,7 +70,9 @@ class Exploration:
             self.left -= 1
         else:
             drift = -self.action / self.steps
-            self.action = np.clip(self.action + drift + self.scale * math.sqrt(2.0 / self.steps) * self.rng.normal(size=self.action_dim), -1, 1)
+            self.action = np.clip(
+                self.action + drift + self.scale * math.sqrt(2.0 / self.steps) * self.rng.normal(size=self.action_dim), -1, 1
+            )
         return self.action.astype(np.float32)
 
 
@@ -128,8 +130,14 @@ def pretrain(config: PretrainConfig, *, show_progress: bool = True) -> dict:
         obs, _ = env.reset(seed=config.seed)
         trainer.buffer.start_episode(obs)
         owed = 0.0
-        bar = tqdm(total=config.steps, unit="step", desc=f"pretrain {config.env} {config.model.arch} world model",
-                   disable=not show_progress, file=sys.stderr, smoothing=0.05)
+        bar = tqdm(
+            total=config.steps,
+            unit="step",
+            desc=f"pretrain {config.env} {config.model.arch} world model",
+            disable=not show_progress,
+            file=sys.stderr,
+            smoothing=0.05,
+        )
         for step in range(1, config.steps + 1):
             action = noise()
             obs, _, terminated, truncated, _ = env.step(action)
@@ -178,6 +186,8 @@ def describe(saved: dict) -> str:
         verdict = "reconstructs the current frame (M-less), so it is not compared with copying it"
     else:
         verdict = ("beats" if q["wm_eval_loss"] < q["copy_eval_loss"] else "does not beat") + " copying the frame"
-    return (f"held-out next-frame MSE over {q['eval_frames']} frames of {saved['eval_episodes']} episodes: world model "
-            f"{q['wm_eval_loss']:.5f} (untrained {q['untrained_wm_eval_loss']:.5f}), copy the frame {q['copy_eval_loss']:.5f}, "
-            f"mean frame {q['mean_eval_loss']:.5f}; it {verdict} ({saved['wm_updates']} iterations)")
+    return (
+        f"held-out next-frame MSE over {q['eval_frames']} frames of {saved['eval_episodes']} episodes: world model "
+        f"{q['wm_eval_loss']:.5f} (untrained {q['untrained_wm_eval_loss']:.5f}), copy the frame {q['copy_eval_loss']:.5f}, "
+        f"mean frame {q['mean_eval_loss']:.5f}; it {verdict} ({saved['wm_updates']} iterations)"
+    )

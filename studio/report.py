@@ -28,11 +28,39 @@ from studio.errors import StudioError
 SUMMARY = "summary.json"
 CURVES = "curves.csv"
 
-COLUMNS = ("run", "env", "method", "arch", "seeds", "steps", "final_normalized_mean", "final_normalized_min",
-           "final_normalized_max", "curve_normalized_mean", "final_return_mean", "feedback_steps_mean", "steps_to_reach", "wall_minutes",
-           "oracle_return", "random_return", "vs_reference")
-_REQUIRED = ("env", "method", "arch", "seeds", "steps", "oracle_return", "random_return", "curve",
-             "final_normalized_mean", "final_return_mean", "feedback_steps_mean", "wall_seconds")
+COLUMNS = (
+    "run",
+    "env",
+    "method",
+    "arch",
+    "seeds",
+    "steps",
+    "final_normalized_mean",
+    "final_normalized_min",
+    "final_normalized_max",
+    "curve_normalized_mean",
+    "final_return_mean",
+    "feedback_steps_mean",
+    "steps_to_reach",
+    "wall_minutes",
+    "oracle_return",
+    "random_return",
+    "vs_reference",
+)
+_REQUIRED = (
+    "env",
+    "method",
+    "arch",
+    "seeds",
+    "steps",
+    "oracle_return",
+    "random_return",
+    "curve",
+    "final_normalized_mean",
+    "final_return_mean",
+    "feedback_steps_mean",
+    "wall_seconds",
+)
 
 
 @dataclass(frozen=True)
@@ -80,8 +108,10 @@ def load_run(path: Path) -> Run:
     except (KeyError, TypeError, ValueError) as exc:
         raise StudioError(f"{path / CURVES} is corrupt ({exc!r}); rerun `studio simulate` for that folder") from None
     if len(finals) != len(summary["seeds"]):
-        raise StudioError(f"{path / CURVES} has {len(finals)} rows at step {last}, "
-                          f"but {SUMMARY} names {len(summary['seeds'])} seeds: the two files are from different runs")
+        raise StudioError(
+            f"{path / CURVES} has {len(finals)} rows at step {last}, "
+            f"but {SUMMARY} names {len(summary['seeds'])} seeds: the two files are from different runs"
+        )
     return Run(path=path, summary=summary, final_normalized=finals)
 
 
@@ -105,16 +135,25 @@ def run_row(run: Run, reference: Run | None) -> dict:
     vs_reference = None
     if reference is not None:
         ref = reference.summary
-        vs_reference = normalize(s["final_return_mean"], {"oracle_return": ref["final_return_mean"],
-                                                          "random_return": ref["random_return"]})
+        vs_reference = normalize(s["final_return_mean"], {"oracle_return": ref["final_return_mean"], "random_return": ref["random_return"]})
     return {
-        "run": run.name, "env": s["env"], "method": s["method"], "arch": s["arch"], "seeds": len(s["seeds"]),
-        "steps": s["steps"], "final_normalized_mean": s["final_normalized_mean"],
-        "final_normalized_min": min(run.final_normalized), "final_normalized_max": max(run.final_normalized),
+        "run": run.name,
+        "env": s["env"],
+        "method": s["method"],
+        "arch": s["arch"],
+        "seeds": len(s["seeds"]),
+        "steps": s["steps"],
+        "final_normalized_mean": s["final_normalized_mean"],
+        "final_normalized_min": min(run.final_normalized),
+        "final_normalized_max": max(run.final_normalized),
         "curve_normalized_mean": curve_mean(s),
-        "final_return_mean": s["final_return_mean"], "feedback_steps_mean": s["feedback_steps_mean"],
-        "steps_to_reach": steps_to_reach(s), "wall_minutes": s["wall_seconds"] / 60,
-        "oracle_return": s["oracle_return"], "random_return": s["random_return"], "vs_reference": vs_reference,
+        "final_return_mean": s["final_return_mean"],
+        "feedback_steps_mean": s["feedback_steps_mean"],
+        "steps_to_reach": steps_to_reach(s),
+        "wall_minutes": s["wall_seconds"] / 60,
+        "oracle_return": s["oracle_return"],
+        "random_return": s["random_return"],
+        "vs_reference": vs_reference,
     }
 
 
@@ -125,26 +164,48 @@ def _reached(step: int | None) -> str:
 def markdown_table(rows: list[dict], reference: Run | None, title: str) -> str:
     """The report's table with the formulas it uses above it."""
     lines = [
-        f"# {title}", "",
+        f"# {title}",
+        "",
         "normalised = (R - R_random) / (R_oracle - R_random) at the last evaluation: mean over seeds of the "
         "per-seed mean return, [min, max] over seeds; 0 = uniform-random policy, 1 = the oracle teacher.",
-        "mean after step 0: the normalised mean averaged over every evaluation after step 0 (the area under "
-        "the learning curve).",
+        "mean after step 0: the normalised mean averaged over every evaluation after step 0 (the area under the learning curve).",
         f"steps to {REACHED}: the first evaluation step whose normalised mean is >= {REACHED}.",
     ]
     if reference is not None:
         ref = reference.summary
-        lines.append(f"vs {reference.name} = (R - R_random) / (R_ref - R_random): R = a run's final mean return, "
-                     f"R_ref = {ref['final_return_mean']:.1f} ({reference.name}'s), R_random = {ref['random_return']:.1f} "
-                     "(as the paper's Table I, which normalises to DAgger-Full).")
-    header = ["run", "method", "arch", "seeds", "steps", "final normalised [min, max]", "mean after step 0", "final return",
-              "feedback steps", f"steps to {REACHED}", "wall min"] + ([f"vs {reference.name}"] if reference else [])
+        lines.append(
+            f"vs {reference.name} = (R - R_random) / (R_ref - R_random): R = a run's final mean return, "
+            f"R_ref = {ref['final_return_mean']:.1f} ({reference.name}'s), R_random = {ref['random_return']:.1f} "
+            "(as the paper's Table I, which normalises to DAgger-Full)."
+        )
+    header = [
+        "run",
+        "method",
+        "arch",
+        "seeds",
+        "steps",
+        "final normalised [min, max]",
+        "mean after step 0",
+        "final return",
+        "feedback steps",
+        f"steps to {REACHED}",
+        "wall min",
+    ] + ([f"vs {reference.name}"] if reference else [])
     lines += ["", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
-        cells = [row["run"], row["method"], row["arch"], str(row["seeds"]), str(row["steps"]),
-                 f"{row['final_normalized_mean']:.3f} [{row['final_normalized_min']:.3f}, {row['final_normalized_max']:.3f}]",
-                 f"{row['curve_normalized_mean']:.3f}", f"{row['final_return_mean']:.1f}", f"{row['feedback_steps_mean']:.0f}", _reached(row["steps_to_reach"]),
-                 f"{row['wall_minutes']:.1f}"]
+        cells = [
+            row["run"],
+            row["method"],
+            row["arch"],
+            str(row["seeds"]),
+            str(row["steps"]),
+            f"{row['final_normalized_mean']:.3f} [{row['final_normalized_min']:.3f}, {row['final_normalized_max']:.3f}]",
+            f"{row['curve_normalized_mean']:.3f}",
+            f"{row['final_return_mean']:.1f}",
+            f"{row['feedback_steps_mean']:.0f}",
+            _reached(row["steps_to_reach"]),
+            f"{row['wall_minutes']:.1f}",
+        ]
         if reference is not None:
             cells.append(f"{row['vs_reference']:.3f}")
         lines.append("| " + " | ".join(cells) + " |")
@@ -165,16 +226,22 @@ def write_report(out: Path, runs: list[Run], *, reference: Run | None = None, ti
         writer.writerow(COLUMNS)
         for row in rows:
             writer.writerow([_reached(row[key]) if key == "steps_to_reach" else row[key] for key in COLUMNS])
-    (out / "report.json").write_text(json.dumps({
-        "title": title,
-        "runs": [str(run.path) for run in runs],
-        "reference": str(reference.path) if reference else None,
-        "formulas": {
-            "normalized": "(R - R_random) / (R_oracle - R_random)",
-            "vs_reference": "(R - R_random) / (R_ref - R_random), R_ref and R_random of the reference run",
-            "curve_normalized_mean": "mean of normalized_mean over the evaluations after step 0",
-            "steps_to_reach": f"first evaluation step with normalized_mean >= {REACHED}; null: never",
-        },
-        "rows": rows,
-    }, indent=2) + "\n")
+    (out / "report.json").write_text(
+        json.dumps(
+            {
+                "title": title,
+                "runs": [str(run.path) for run in runs],
+                "reference": str(reference.path) if reference else None,
+                "formulas": {
+                    "normalized": "(R - R_random) / (R_oracle - R_random)",
+                    "vs_reference": "(R - R_random) / (R_ref - R_random), R_ref and R_random of the reference run",
+                    "curve_normalized_mean": "mean of normalized_mean over the evaluations after step 0",
+                    "steps_to_reach": f"first evaluation step with normalized_mean >= {REACHED}; null: never",
+                },
+                "rows": rows,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     return rows

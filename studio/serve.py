@@ -73,8 +73,15 @@ class HeadlessStudio:
             return
         from studio.study.runner import StudyRunner
 
-        self.study_runner = StudyRunner(study["study"], study["participant"], studies=study["studies"], base=config,
-                                        make_session=make_session, on_session=self._use, pilot=bool(study.get("pilot")))
+        self.study_runner = StudyRunner(
+            study["study"],
+            study["participant"],
+            studies=study["studies"],
+            base=config,
+            make_session=make_session,
+            on_session=self._use,
+            pilot=bool(study.get("pilot")),
+        )
 
     def _use(self, session) -> None:
         self.session = session
@@ -98,21 +105,40 @@ class StudioServer:
     (``studio serve --world-model``).
     """
 
-    def __init__(self, config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-                 token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None,
-                 world_model_init=None, allow_hosts=(), allow_origins=()) -> None:
+    def __init__(
+        self,
+        config: ServeConfig,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        api_port: int = 8081,
+        token: str | None = None,
+        browser_ui: bool = True,
+        resume=None,
+        study: dict | None = None,
+        world_model_init=None,
+        allow_hosts=(),
+        allow_origins=(),
+    ) -> None:
         if world_model_init is not None and (resume is not None or study is not None):
-            raise StudioError("--world-model starts new sessions: a resumed session keeps its checkpoint's world model, "
-                              "and a study pins its sessions' settings in the study file")
+            raise StudioError(
+                "--world-model starts new sessions: a resumed session keeps its checkpoint's world model, "
+                "and a study pins its sessions' settings in the study file"
+            )
         self.config, self.host, self.port, self.api_port, self.token = config, host, port, api_port, token
         self.resume, self.study, self.world_model_init = resume, study, world_model_init
         self.browser_ui = browser_ui and config.clock == "realtime"
         self.ui_host = host if is_loopback(host) else "127.0.0.1"
         from studio.api.access import Doors
 
-        self.doors = Doors.for_server(host=host, page_port=self.port if self.browser_ui else None, allow_hosts=allow_hosts,
-                                      allow_origins=allow_origins, token=token,
-                                      page_secret=self.browser_ui)  # no page, no page secret: its doors are a script's
+        self.doors = Doors.for_server(
+            host=host,
+            page_port=self.port if self.browser_ui else None,
+            allow_hosts=allow_hosts,
+            allow_origins=allow_origins,
+            token=token,
+            page_secret=self.browser_ui,
+        )  # no page, no page secret: its doors are a script's
         self.ui = None
         self.api = None
 
@@ -130,15 +156,21 @@ class StudioServer:
             from studio.ui.app import StudioApp
 
             with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own banner; we print one line
-                self.ui = StudioApp(session_factory=make_session if self.study else _factory(self.resume, self.world_model_init),
-                                    config=self.config,
-                                    host=self.ui_host, port=self.port, api_port=self.api_port, doors=self.doors,
-                                    study=self.study)
+                self.ui = StudioApp(
+                    session_factory=make_session if self.study else _factory(self.resume, self.world_model_init),
+                    config=self.config,
+                    host=self.ui_host,
+                    port=self.port,
+                    api_port=self.api_port,
+                    doors=self.doors,
+                    study=self.study,
+                )
         else:
             self.ui = HeadlessStudio(self.config, resume=self.resume, study=self.study, world_model_init=self.world_model_init)
         try:
-            self.api = ApiServer(create_app(self.ui, doors=self.doors), host=self.host, port=self.api_port,
-                                 realtime=self.config.loop_priority == "realtime")
+            self.api = ApiServer(
+                create_app(self.ui, doors=self.doors), host=self.host, port=self.api_port, realtime=self.config.loop_priority == "realtime"
+            )
             self.api.start()
         except BaseException:
             self.ui.close()
@@ -191,17 +223,39 @@ def is_loopback(host: str) -> bool:
     return host in ("127.0.0.1", "localhost", "::1")
 
 
-def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api_port: int = 8081,
-          token: str | None = None, browser_ui: bool = True, resume=None, study: dict | None = None,
-          world_model_init=None, allow_hosts=(), allow_origins=(), open_page: bool = False) -> None:
+def serve(
+    config: ServeConfig,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    api_port: int = 8081,
+    token: str | None = None,
+    browser_ui: bool = True,
+    resume=None,
+    study: dict | None = None,
+    world_model_init=None,
+    allow_hosts=(),
+    allow_origins=(),
+    open_page: bool = False,
+) -> None:
     """Run until SIGINT/SIGTERM (or, lockstep with ``steps``, until they are done); the session is
     closed (and its folder completed) on the way out. New sessions start from ``world_model_init``."""
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    with StudioServer(config, host=host, port=port, api_port=api_port, token=token, browser_ui=browser_ui,
-                      resume=resume, study=study, world_model_init=world_model_init, allow_hosts=allow_hosts,
-                      allow_origins=allow_origins) as server:
+    with StudioServer(
+        config,
+        host=host,
+        port=port,
+        api_port=api_port,
+        token=token,
+        browser_ui=browser_ui,
+        resume=resume,
+        study=study,
+        world_model_init=world_model_init,
+        allow_hosts=allow_hosts,
+        allow_origins=allow_origins,
+    ) as server:
         if open_page and server.browser_ui:
             import webbrowser
 
@@ -209,10 +263,16 @@ def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api
         if study is not None:
             runner = server.ui.study_runner
             where = f"open {server.url}" if server.browser_ui else f"the API on {server.api_url} (GET /api/study, POST /api/study/answer)"
-            pilot = (f" (PILOT: progress in {runner.protocol.path.parent}, sessions in {config.sessions_dir}; "
-                     "not among the participants)") if study.get("pilot") else ""
-            print(f"studio: study {study['study'].name}{pilot}, participant {study['participant']} at {runner.protocol.phase}: "
-                  f"{where}; Ctrl-C stops", flush=True)
+            pilot = (
+                (f" (PILOT: progress in {runner.protocol.path.parent}, sessions in {config.sessions_dir}; not among the participants)")
+                if study.get("pilot")
+                else ""
+            )
+            print(
+                f"studio: study {study['study'].name}{pilot}, participant {study['participant']} at {runner.protocol.phase}: "
+                f"{where}; Ctrl-C stops",
+                flush=True,
+            )
             while not stop.wait(0.2) and not runner.protocol.done:
                 pass
             if runner.protocol.done:
@@ -226,7 +286,11 @@ def serve(config: ServeConfig, *, host: str = "127.0.0.1", port: int = 8080, api
             where = f"{server.url}  ({what}; API on :{api_port}"
         else:
             where = f"the API on {server.api_url}  ({what}; no browser UI"
-        verb = f"continuing {server.session.folder} after step {server.session.resumed_from}" if resume else f"recording to {server.session.folder}"
+        verb = (
+            f"continuing {server.session.folder} after step {server.session.resumed_from}"
+            if resume
+            else f"recording to {server.session.folder}"
+        )
         print(f"studio: serving {where}; {verb}; Ctrl-C stops)", flush=True)
         finished = server.session.finished  # a real-time session never finishes by itself
         while not stop.wait(0.2):

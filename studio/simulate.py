@@ -42,13 +42,13 @@ PROGRESS_EVERY = 50
 Progress = Callable[[int], None]
 
 
-def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None,
-             world_model_init: WorldModelInit | None = None) -> dict:
+def run_seed(config: SimulateConfig, seed: int, progress: Progress | None = None, world_model_init: WorldModelInit | None = None) -> dict:
     """Train one seed with the simulated teacher; returns its evaluation curve and counters.
     ``world_model_init``: the world model it starts from (None: from nothing, as the paper)."""
     run = SeedRun(config, seed, world_model_init)
-    teacher = SimulatedTeacher(oracle=load_oracle(config.oracle, config.env), config=config.teacher,
-                               rng=np.random.default_rng([seed, 3]), method=config.method)
+    teacher = SimulatedTeacher(
+        oracle=load_oracle(config.oracle, config.env), config=config.teacher, rng=np.random.default_rng([seed, 3]), method=config.method
+    )
     while not run.done:
         agent_action = run.begin_step()
         outcome = run.finish_step(teacher.correct(run.env, agent_action, run.step - 1, run.taught, run.stage_start))
@@ -81,16 +81,21 @@ def _references_in_worker(config: SimulateConfig) -> dict:
     return reference_returns(config)
 
 
-def run(config: SimulateConfig, *, show_progress: bool = True,
-        world_model_init: WorldModelInit | None = None) -> tuple[dict, list[dict]]:
+def run(config: SimulateConfig, *, show_progress: bool = True, world_model_init: WorldModelInit | None = None) -> tuple[dict, list[dict]]:
     """Run every seed (in ``config.workers`` processes) and the reference policies; every seed's
     world model starts from ``world_model_init`` where one is given."""
     from tqdm import tqdm
 
     started = time.perf_counter()
     total = config.steps * len(config.seeds)
-    bar = tqdm(total=total, unit="step", desc=f"simulate {config.env} {config.method}/{config.model.arch}",
-               disable=not show_progress, file=sys.stderr, smoothing=0.05)
+    bar = tqdm(
+        total=total,
+        unit="step",
+        desc=f"simulate {config.env} {config.method}/{config.model.arch}",
+        disable=not show_progress,
+        file=sys.stderr,
+        smoothing=0.05,
+    )
     if config.workers == 1:
         references = reference_returns(config)
         results = [run_seed(config, seed, progress=bar.update, world_model_init=world_model_init) for seed in config.seeds]
@@ -114,13 +119,19 @@ def run(config: SimulateConfig, *, show_progress: bool = True,
             references = ref_future.result()
             results = [f.result() for f in futures]
     bar.close()
-    summary = summarize(config, references, results, time.perf_counter() - started,
-                        world_model_init=world_model_init.record() if world_model_init is not None else None)
+    summary = summarize(
+        config,
+        references,
+        results,
+        time.perf_counter() - started,
+        world_model_init=world_model_init.record() if world_model_init is not None else None,
+    )
     return summary, results
 
 
-def summarize(config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float,
-              world_model_init: dict | None = None) -> dict:
+def summarize(
+    config: SimulateConfig, references: dict, results: list[dict], wall_seconds: float, world_model_init: dict | None = None
+) -> dict:
     """summary.json's fields. ``world_model_init``: the record (``WorldModelInit.record``) of the world
     model the seeds started from, None for a cold start."""
     rate_names = list(results[0]["curve"][0].get("success_rates", {}))  # the env's, in its order
@@ -167,14 +178,28 @@ def write_outputs(out: Path, summary: dict, results: list[dict]) -> None:
             for point in r["curve"]:
                 value = float(np.mean(point["returns"]))
                 quality = ["" if point.get(name) is None else f"{point[name]:.4e}" for name in QUALITY_FIELDS]
-                writer.writerow([r["seed"], point["step"], round(point["step"] / CONTROL_HZ / 60, 4), round(value, 4),
-                                 round(normalize(value, summary), 4), " ".join(f"{x:.3f}" for x in point["returns"]), *quality])
+                writer.writerow(
+                    [
+                        r["seed"],
+                        point["step"],
+                        round(point["step"] / CONTROL_HZ / 60, 4),
+                        round(value, 4),
+                        round(normalize(value, summary), 4),
+                        " ".join(f"{x:.3f}" for x in point["returns"]),
+                        *quality,
+                    ]
+                )
     plot_curves(out / "curves.png", [summary])
     write_preview(out / "predictions.png", results[0]["preview"])
     for r in results:
         if r.get("network") is not None:
-            save_network(out / "networks" / f"seed-{r['seed']}.pt", r["network"], summary["config"], seed=r["seed"],
-                         last_returns=r["curve"][-1]["returns"])
+            save_network(
+                out / "networks" / f"seed-{r['seed']}.pt",
+                r["network"],
+                summary["config"],
+                seed=r["seed"],
+                last_returns=r["curve"][-1]["returns"],
+            )
 
 
 def write_preview(path: Path, preview: np.ndarray, scale: int = 3) -> None:

@@ -36,10 +36,32 @@ from studio.sweep import RUN_FILE, RUNS, SWEEP_FILE
 
 RESAMPLES = 10_000
 LEVEL = 0.95
-COLUMNS = ("configuration", "label", "env", "method", "arch", "point", "seeds", "seeds_planned", "steps",
-           "final_normalized_mean", "final_normalized_ci_low", "final_normalized_ci_high", "final_normalized_min",
-           "final_normalized_max", "curve_normalized_mean", "final_return_mean", "feedback_steps_mean", "steps_to_reach",
-           "run_minutes", "oracle_return", "random_return", "vs_reference", "paper_table_i", "paper_finding")
+COLUMNS = (
+    "configuration",
+    "label",
+    "env",
+    "method",
+    "arch",
+    "point",
+    "seeds",
+    "seeds_planned",
+    "steps",
+    "final_normalized_mean",
+    "final_normalized_ci_low",
+    "final_normalized_ci_high",
+    "final_normalized_min",
+    "final_normalized_max",
+    "curve_normalized_mean",
+    "final_return_mean",
+    "feedback_steps_mean",
+    "steps_to_reach",
+    "run_minutes",
+    "oracle_return",
+    "random_return",
+    "vs_reference",
+    "paper_table_i",
+    "paper_finding",
+)
 
 
 @dataclass(frozen=True)
@@ -74,8 +96,7 @@ class Configuration:
 
 
 def _label(entry: dict, varying: list[str]) -> str:
-    extra = [f"{field.split('.')[-1]}={entry['point'][field]}" for field in varying
-             if field not in ("env", "method", "model.arch")]
+    extra = [f"{field.split('.')[-1]}={entry['point'][field]}" for field in varying if field not in ("env", "method", "model.arch")]
     return f"{entry['method']} / {entry['arch']}" + (f", {', '.join(extra)}" if extra else "")
 
 
@@ -100,11 +121,21 @@ def load_sweep(folder: Path) -> list[Configuration]:
             try:
                 summaries.append(json.loads((run_folder / "summary.json").read_text()))
             except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-                raise StudioError(f"{run_folder / 'summary.json'} is corrupt ({exc}); delete {run_folder} and run the "
-                                  "sweep again to redo it") from None
-        configurations.append(Configuration(key=entry["configuration"], env=entry["env"], method=entry["method"],
-                                            arch=entry["arch"], point=entry["point"], label=_label(entry, varying),
-                                            summaries=tuple(summaries), planned=len(entry["runs"])))
+                raise StudioError(
+                    f"{run_folder / 'summary.json'} is corrupt ({exc}); delete {run_folder} and run the sweep again to redo it"
+                ) from None
+        configurations.append(
+            Configuration(
+                key=entry["configuration"],
+                env=entry["env"],
+                method=entry["method"],
+                arch=entry["arch"],
+                point=entry["point"],
+                label=_label(entry, varying),
+                summaries=tuple(summaries),
+                planned=len(entry["runs"]),
+            )
+        )
     if not any(c.summaries for c in configurations):
         raise StudioError(f"{folder}: no run of the sweep has finished yet: nothing to report")
     return configurations
@@ -134,8 +165,7 @@ def _others(c: Configuration) -> tuple:
 def reference_of(c: Configuration, configurations: list[Configuration]) -> Configuration | None:
     """The finished dagger/full configuration with the same env and other settings, if any."""
     method, arch = paper.TABLE_I_REFERENCE
-    return next((o for o in configurations if o.summaries and o.method == method and o.arch == arch
-                 and _others(o) == _others(c)), None)
+    return next((o for o in configurations if o.summaries and o.method == method and o.arch == arch and _others(o) == _others(c)), None)
 
 
 def configuration_row(c: Configuration, configurations: list[Configuration]) -> dict:
@@ -155,16 +185,30 @@ def configuration_row(c: Configuration, configurations: list[Configuration]) -> 
             vs_reference = normalize(final_return, {"oracle_return": ref_return, "random_return": ref_random})
     reached = next((step for step, value in zip(c.steps, mean_curve) if value >= REACHED), None)
     return {
-        "configuration": c.key, "label": c.label, "env": c.env, "method": c.method, "arch": c.arch, "point": c.point,
-        "seeds": len(c.summaries), "seeds_planned": c.planned, "steps": first["steps"],
-        "final_normalized_mean": float(final.mean()), "final_normalized_ci_low": float(low),
-        "final_normalized_ci_high": float(high), "final_normalized_min": float(final.min()),
-        "final_normalized_max": float(final.max()), "curve_normalized_mean": float(mean_curve[later].mean()),
+        "configuration": c.key,
+        "label": c.label,
+        "env": c.env,
+        "method": c.method,
+        "arch": c.arch,
+        "point": c.point,
+        "seeds": len(c.summaries),
+        "seeds_planned": c.planned,
+        "steps": first["steps"],
+        "final_normalized_mean": float(final.mean()),
+        "final_normalized_ci_low": float(low),
+        "final_normalized_ci_high": float(high),
+        "final_normalized_min": float(final.min()),
+        "final_normalized_max": float(final.max()),
+        "curve_normalized_mean": float(mean_curve[later].mean()),
         "final_return_mean": final_return,
         "feedback_steps_mean": float(np.mean([s["feedback_steps_mean"] for s in c.summaries])),
-        "steps_to_reach": reached, "run_minutes": float(sum(s["wall_seconds"] for s in c.summaries) / 60),
-        "oracle_return": first["oracle_return"], "random_return": first["random_return"], "vs_reference": vs_reference,
-        "paper_table_i": paper.table_i(c.env, c.method, c.arch), "paper_finding": paper.finding(c.env, c.method, c.arch),
+        "steps_to_reach": reached,
+        "run_minutes": float(sum(s["wall_seconds"] for s in c.summaries) / 60),
+        "oracle_return": first["oracle_return"],
+        "random_return": first["random_return"],
+        "vs_reference": vs_reference,
+        "paper_table_i": paper.table_i(c.env, c.method, c.arch),
+        "paper_finding": paper.finding(c.env, c.method, c.arch),
     }
 
 
@@ -206,7 +250,8 @@ def _number(value: float | None, digits: int = 3) -> str:
 def markdown(folder: Path, rows: list[dict], missing: list[Configuration]) -> str:
     """table.md: the formulas, then one table per env with the paper's numbers beside ours."""
     lines = [
-        f"# Sweep {folder.resolve().name}", "",
+        f"# Sweep {folder.resolve().name}",
+        "",
         "normalised = (R - R_random) / (R_oracle - R_random) at the last evaluation, R a seed's mean evaluation "
         "return; mean over seeds, its 95 % percentile-bootstrap interval (10 000 resamples) and [min, max]; "
         "0 = uniform-random policy, 1 = the oracle teacher.",
@@ -216,21 +261,43 @@ def markdown(folder: Path, rows: list[dict], missing: list[Configuration]) -> st
         "configuration with the same other settings (the paper's Table I normalises so); paper: Table I's number "
         "(occluded car racing only; the pendulum and mountain car figures are curves, their findings are below).",
     ]
-    header = ["configuration", "seeds", "final normalised", "95 % interval", "[min, max]", "mean after step 0",
-              "final return", "feedback steps", f"steps to {REACHED}", "vs DAgger-Full", "paper (Table I)"]
+    header = [
+        "configuration",
+        "seeds",
+        "final normalised",
+        "95 % interval",
+        "[min, max]",
+        "mean after step 0",
+        "final return",
+        "feedback steps",
+        f"steps to {REACHED}",
+        "vs DAgger-Full",
+        "paper (Table I)",
+    ]
     for env in dict.fromkeys(row["env"] for row in rows):
         lines += ["", f"## {env}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         findings = []
         for row in (r for r in rows if r["env"] == env):
             seeds = str(row["seeds"]) if row["seeds"] == row["seeds_planned"] else f"{row['seeds']} of {row['seeds_planned']}"
-            lines.append("| " + " | ".join([
-                row["label"], seeds, f"**{row['final_normalized_mean']:.3f}**",
-                f"[{row['final_normalized_ci_low']:.3f}, {row['final_normalized_ci_high']:.3f}]",
-                f"[{row['final_normalized_min']:.3f}, {row['final_normalized_max']:.3f}]",
-                f"{row['curve_normalized_mean']:.3f}", f"{row['final_return_mean']:.1f}", f"{row['feedback_steps_mean']:.0f}",
-                "never" if row["steps_to_reach"] is None else str(row["steps_to_reach"]),
-                _number(row["vs_reference"], 2), _number(row["paper_table_i"], 2),
-            ]) + " |")
+            lines.append(
+                "| "
+                + " | ".join(
+                    [
+                        row["label"],
+                        seeds,
+                        f"**{row['final_normalized_mean']:.3f}**",
+                        f"[{row['final_normalized_ci_low']:.3f}, {row['final_normalized_ci_high']:.3f}]",
+                        f"[{row['final_normalized_min']:.3f}, {row['final_normalized_max']:.3f}]",
+                        f"{row['curve_normalized_mean']:.3f}",
+                        f"{row['final_return_mean']:.1f}",
+                        f"{row['feedback_steps_mean']:.0f}",
+                        "never" if row["steps_to_reach"] is None else str(row["steps_to_reach"]),
+                        _number(row["vs_reference"], 2),
+                        _number(row["paper_table_i"], 2),
+                    ]
+                )
+                + " |"
+            )
             finding = f"{row['method']}: {row['paper_finding']}" if row["paper_finding"] else None
             if finding and finding not in findings:
                 findings.append(finding)
@@ -258,17 +325,25 @@ def write_sweep_report(folder: Path, out: Path | None = None) -> tuple[Path, lis
         writer = csv.writer(f)
         writer.writerow(COLUMNS)
         for row in rows:
-            writer.writerow([json.dumps(row[k]) if k == "point" else ("never" if k == "steps_to_reach" and row[k] is None
-                             else row[k]) for k in COLUMNS])
-    (out / "report.json").write_text(json.dumps({
-        "sweep": str(folder), "plots": {env: path.name for env, path in plots.items()},
-        "formulas": {
-            "normalized": "(R - R_random) / (R_oracle - R_random)",
-            "interval": f"percentile bootstrap of the mean over seeds, {RESAMPLES} resamples, level {LEVEL}",
-            "vs_reference": "(R - R_random) / (R_ref - R_random), R_ref the dagger/full configuration's mean final return",
-            "curve_normalized_mean": "mean of the normalised mean over the evaluations after step 0",
-            "steps_to_reach": f"first evaluation step with normalised mean >= {REACHED}; null: never",
-        },
-        "rows": rows,
-    }, indent=2) + "\n")
+            writer.writerow(
+                [json.dumps(row[k]) if k == "point" else ("never" if k == "steps_to_reach" and row[k] is None else row[k]) for k in COLUMNS]
+            )
+    (out / "report.json").write_text(
+        json.dumps(
+            {
+                "sweep": str(folder),
+                "plots": {env: path.name for env, path in plots.items()},
+                "formulas": {
+                    "normalized": "(R - R_random) / (R_oracle - R_random)",
+                    "interval": f"percentile bootstrap of the mean over seeds, {RESAMPLES} resamples, level {LEVEL}",
+                    "vs_reference": "(R - R_random) / (R_ref - R_random), R_ref the dagger/full configuration's mean final return",
+                    "curve_normalized_mean": "mean of the normalised mean over the evaluations after step 0",
+                    "steps_to_reach": f"first evaluation step with normalised mean >= {REACHED}; null: never",
+                },
+                "rows": rows,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     return out, rows

@@ -61,13 +61,16 @@ class ScriptedTeacher:
 
     def __init__(self, hello: dict, options: TeachOptions) -> None:
         if not hello.get("state"):
-            raise StudioError("the server does not send the true state: start it with "
-                              "`studio serve --allow-scripted-teacher` (an oracle needs the state)")
+            raise StudioError(
+                "the server does not send the true state: start it with `studio serve --allow-scripted-teacher` (an oracle needs the state)"
+            )
         self.session, self.method = hello["session"], hello["method"]
         self.mirror = MirrorEnv(hello["env"], hello.get("episode_steps"))
         if self.mirror.action_dim != hello["action_dim"]:
-            raise StudioError(f"the server's env has {hello['action_dim']} action dimension(s), the local {hello['env']!r} "
-                              f"{self.mirror.action_dim}: run studio teach from the same studio version")
+            raise StudioError(
+                f"the server's env has {hello['action_dim']} action dimension(s), the local {hello['env']!r} "
+                f"{self.mirror.action_dim}: run studio teach from the same studio version"
+            )
         name = options.oracle or hello["env"]
         oracle = load_oracle(options.oracle, hello["env"])
         check_oracle(oracle, self.mirror.local, name)
@@ -96,8 +99,9 @@ class ScriptedTeacher:
             self.teacher.reset()
         self.mirror.set_state(message["state"])
         taught = np.asarray(message["taught"], bool) if "taught" in message else None  # a stage's dims (stages)
-        correction = self.teacher.correct(self.mirror, np.asarray(message["agent_action"], np.float32), step - 1, taught,
-                                          int(message.get("stage_start", 0)))
+        correction = self.teacher.correct(
+            self.mirror, np.asarray(message["agent_action"], np.float32), step - 1, taught, int(message.get("stage_start", 0))
+        )
         if correction.action is not None:
             answer = {"type": "action", "step": step, "action": [float(a) for a in correction.action]}
         elif np.any(correction.h != 0):
@@ -144,8 +148,14 @@ def teach(options: TeachOptions) -> int:
                     teacher = ScriptedTeacher(hello, options)
                     if bar is not None:
                         bar.close()
-                    bar = tqdm(total=hello.get("steps"), unit="step", desc=f"teach {hello['env']} {hello['method']}",
-                               disable=options.quiet, file=sys.stderr, initial=hello.get("step", 0))
+                    bar = tqdm(
+                        total=hello.get("steps"),
+                        unit="step",
+                        desc=f"teach {hello['env']} {hello['method']}",
+                        disable=options.quiet,
+                        file=sys.stderr,
+                        initial=hello.get("step", 0),
+                    )
                 for text in ws:
                     last_seen = time.monotonic()
                     message = json.loads(text)
@@ -160,30 +170,37 @@ def teach(options: TeachOptions) -> int:
                         bar.set_postfix(episode=message["episode"], corrections=teacher.corrections, refresh=False)
                         bar.update(0)
                     elif kind == "evaluation":
-                        bar.write(f"step {message['step']}: evaluation return {message['return_mean']:.1f} "
-                                  f"(normalised {message['normalized']:.2f})")
+                        bar.write(
+                            f"step {message['step']}: evaluation return {message['return_mean']:.1f} "
+                            f"(normalised {message['normalized']:.2f})"
+                        )
                     elif kind == "error":
                         errors += 1
                         bar.write(f"server: {message['message']}")
                     elif kind == "end":
                         bar.close()
-                        print(f"studio teach: the session ended at step {message['step']} ({message['status']}); "
-                              f"{teacher.corrections} corrections sent"
-                              + (f", {teacher.mistakes} of them mistakes" if teacher.mistakes else ""), flush=True)
+                        print(
+                            f"studio teach: the session ended at step {message['step']} ({message['status']}); "
+                            f"{teacher.corrections} corrections sent"
+                            + (f", {teacher.mistakes} of them mistakes" if teacher.mistakes else ""),
+                            flush=True,
+                        )
                         ended.append(teacher.session)
                         if not options.follow:
                             return 0
                         break
         except InvalidStatus as exc:
             code = exc.response.status_code
-            raise StudioError(f"{shown}: the server refused the connection (HTTP {code})"
-                              + ("; pass its --token" if code in (401, 403) else "")) from None
+            raise StudioError(
+                f"{shown}: the server refused the connection (HTTP {code})" + ("; pass its --token" if code in (401, 403) else "")
+            ) from None
         except (OSError, ConnectionClosed, TimeoutError):
             pass
         if time.monotonic() - last_seen > options.wait_seconds:
             if options.follow and ended:
                 print(f"studio teach: taught {len(ended)} session(s); the server is gone", flush=True)
                 return 0
-            raise StudioError(f"no studio server at {shown} for {options.wait_seconds:.0f} s "
-                              "(start one with `studio serve --allow-scripted-teacher`)")
+            raise StudioError(
+                f"no studio server at {shown} for {options.wait_seconds:.0f} s (start one with `studio serve --allow-scripted-teacher`)"
+            )
         time.sleep(RECONNECT_SECONDS)

@@ -20,15 +20,22 @@ def policy_action(net, history: History) -> np.ndarray:
     """What the policy outputs for the history's current frame, s_t recomputed as in training."""
     frames, actions, valid = history.snapshot()
     with torch.no_grad():
-        s = net.policy_state(torch.from_numpy(frames / 255.0).float()[None], torch.from_numpy(actions)[None],
-                             torch.from_numpy(valid)[None])
+        s = net.policy_state(torch.from_numpy(frames / 255.0).float()[None], torch.from_numpy(actions)[None], torch.from_numpy(valid)[None])
         return net.policy(s)[0].numpy()
 
 
 # -- the browser tests' Chromium (Debian's, driven by Playwright; never a browser download) ----------
 CHROMIUM = __import__("os").environ.get("STUDIO_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 def free_port() -> int:

@@ -54,17 +54,20 @@ def test_the_browser_channel_sends_controls_and_applies_presses(server):
     assert server.session.channel.held() == []
 
 
-@pytest.mark.parametrize("message, complaint", [
-    ("{not json", "not JSON"),
-    ("[1, 2]", "JSON object"),
-    (json.dumps({"type": "jump", "control": "ArrowRight"}), "type must be"),
-    (json.dumps({"type": "press", "control": "Space"}), "unknown control"),
-    (json.dumps({"type": "press", "control": 7}), "unknown control"),
-    (json.dumps({"type": "press", "control": "ArrowRight", "t": "soon"}), "finite number"),
-    ('{"type": "press", "control": "ArrowRight", "t": NaN}', "finite number"),
-    (json.dumps({"type": "press", "control": "ArrowRight", "source": "telepathy"}), "source must be"),
-    ("x" * 5000, "too long"),
-])
+@pytest.mark.parametrize(
+    "message, complaint",
+    [
+        ("{not json", "not JSON"),
+        ("[1, 2]", "JSON object"),
+        (json.dumps({"type": "jump", "control": "ArrowRight"}), "type must be"),
+        (json.dumps({"type": "press", "control": "Space"}), "unknown control"),
+        (json.dumps({"type": "press", "control": 7}), "unknown control"),
+        (json.dumps({"type": "press", "control": "ArrowRight", "t": "soon"}), "finite number"),
+        ('{"type": "press", "control": "ArrowRight", "t": NaN}', "finite number"),
+        (json.dumps({"type": "press", "control": "ArrowRight", "source": "telepathy"}), "source must be"),
+        ("x" * 5000, "too long"),
+    ],
+)
 def test_a_bad_message_gets_an_error_and_changes_nothing(server, message, complaint):
     with _socket(server, "tab-bad") as ws:
         assert json.loads(ws.recv(timeout=10))["type"] == "controls"
@@ -98,15 +101,31 @@ def _server_log():
 
 
 # frames neither websocket can use: each gets an error reply, and the connection goes on
-JUNK = [b"\x00\x01binary", b"", b"\xff\xfe", "", "\u0000", "{", "[]", '"press"', "null", "1e999", "NaN",
-        json.dumps({"type": None}), json.dumps({"type": [1]}), json.dumps({"type": {"a": 1}}),
-        json.dumps({"type": "press", "control": [1]}), json.dumps({"type": "press", "control": {"k": 1}}),
-        json.dumps({"type": "feedback", "step": [1], "h": [1]}), json.dumps({"type": "feedback", "step": 1, "h": {"0": 1}}),
-        '{"type": "press", "control": "ArrowRight", "t": ' + "9" * 400 + "}",
-        '{"type": "feedback", "step": 1, "h": [' + "9" * 400 + "]}",
-        '{"type": "feedback", "step": 1, "h": [1], "t": ' + "9" * 400 + "}",
-        '{"type": "press", "control": "ArrowRight", "source": ["keyboard"]}',
-        "x" * 70_000]
+JUNK = [
+    b"\x00\x01binary",
+    b"",
+    b"\xff\xfe",
+    "",
+    "\u0000",
+    "{",
+    "[]",
+    '"press"',
+    "null",
+    "1e999",
+    "NaN",
+    json.dumps({"type": None}),
+    json.dumps({"type": [1]}),
+    json.dumps({"type": {"a": 1}}),
+    json.dumps({"type": "press", "control": [1]}),
+    json.dumps({"type": "press", "control": {"k": 1}}),
+    json.dumps({"type": "feedback", "step": [1], "h": [1]}),
+    json.dumps({"type": "feedback", "step": 1, "h": {"0": 1}}),
+    '{"type": "press", "control": "ArrowRight", "t": ' + "9" * 400 + "}",
+    '{"type": "feedback", "step": 1, "h": [' + "9" * 400 + "]}",
+    '{"type": "feedback", "step": 1, "h": [1], "t": ' + "9" * 400 + "}",
+    '{"type": "press", "control": "ArrowRight", "source": ["keyboard"]}',
+    "x" * 70_000,
+]
 
 
 def test_binary_frames_and_junk_get_error_replies_on_both_websockets_and_no_traceback(server, capfd):
@@ -154,14 +173,20 @@ def test_binary_frames_and_junk_get_error_replies_on_both_websockets_and_no_trac
 def test_every_message_check_refuses_junk_with_a_bad_message_only():
     for frame in JUNK:
         text = frame if isinstance(frame, str) else None
-        checks = [lambda: validation.frame_text({"type": "websocket.receive", "bytes": frame})] if text is None else [
-            lambda: validation.teacher_answer(text, method="dcoach", action_dim=1),
-            lambda: validation.browser_message(text, controls={"ArrowLeft": None, "ArrowRight": None})]
+        checks = (
+            [lambda: validation.frame_text({"type": "websocket.receive", "bytes": frame})]
+            if text is None
+            else [
+                lambda: validation.teacher_answer(text, method="dcoach", action_dim=1),
+                lambda: validation.browser_message(text, controls={"ArrowLeft": None, "ArrowRight": None}),
+            ]
+        )
         for check in checks:
             with pytest.raises(validation.BadMessage):
                 check()
-    answer = validation.teacher_answer('{"type": "feedback", "step": 3, "h": [-1, 1], "t": 5, "erred": true}',
-                                       method="dcoach", action_dim=2)
+    answer = validation.teacher_answer(
+        '{"type": "feedback", "step": 3, "h": [-1, 1], "t": 5, "erred": true}', method="dcoach", action_dim=2
+    )
     assert answer.kind == "feedback" and answer.step == 3 and answer.h.tolist() == [-1.0, 1.0] and answer.erred
     press = validation.browser_message('{"type": "press", "control": "ArrowLeft"}', controls={"ArrowLeft": None})
     assert press == ("press", "ArrowLeft", "keyboard", None)
@@ -169,11 +194,31 @@ def test_every_message_check_refuses_junk_with_a_bad_message_only():
 
 def test_the_openapi_description_lists_every_path_and_the_websockets():
     spec = create_app(object()).openapi()
-    assert set(spec["paths"]) == {"/api/status", "/api/study", "/api/study/answer", "/api/study/pause", "/api/sessions",
-                                  "/api/sessions/{session_id}", "/api/sessions/{session_id}/files/{name}"}
+    assert set(spec["paths"]) == {
+        "/api/status",
+        "/api/study",
+        "/api/study/answer",
+        "/api/study/pause",
+        "/api/sessions",
+        "/api/sessions/{session_id}",
+        "/api/sessions/{session_id}/files/{name}",
+    }
     description = spec["info"]["description"]
-    for part in ("/ws/teacher", "/ws/browser", "/ws/frames", '"type": "feedback"', '"type": "action"', '"type": "none"', "hello",
-                 "episode", "evaluation", '"type": "controls"', '"type": "press"|"release"', "erred", "--token"):
+    for part in (
+        "/ws/teacher",
+        "/ws/browser",
+        "/ws/frames",
+        '"type": "feedback"',
+        '"type": "action"',
+        '"type": "none"',
+        "hello",
+        "episode",
+        "evaluation",
+        '"type": "controls"',
+        '"type": "press"|"release"',
+        "erred",
+        "--token",
+    ):
         assert part in description, part
 
 
@@ -277,18 +322,21 @@ def test_sessions_are_listed_described_and_downloadable(server):
     assert body == (session.folder / "session.json").read_bytes()
 
 
-@pytest.mark.parametrize("path", [
-    "/api/sessions/..%2F..%2Fetc/files/passwd",
-    "/api/sessions/{id}/files/..%2Fsession.json",
-    "/api/sessions/{id}/files/../../secret.txt",
-    "/api/sessions/{id}/files/%2Fetc%2Fpasswd",
-    "/api/sessions/{id}/files//etc/passwd",
-    "/api/sessions/{id}/files/steps/..%2F..%2Fsecret.txt",
-    "/api/sessions/{id}/files/..%5Csecret.txt",
-    "/api/sessions/{id}/files/link.txt",
-    "/api/sessions/no-such-session",
-    "/api/sessions/{id}/files/missing.csv",
-])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/api/sessions/..%2F..%2Fetc/files/passwd",
+        "/api/sessions/{id}/files/..%2Fsession.json",
+        "/api/sessions/{id}/files/../../secret.txt",
+        "/api/sessions/{id}/files/%2Fetc%2Fpasswd",
+        "/api/sessions/{id}/files//etc/passwd",
+        "/api/sessions/{id}/files/steps/..%2F..%2Fsecret.txt",
+        "/api/sessions/{id}/files/..%5Csecret.txt",
+        "/api/sessions/{id}/files/link.txt",
+        "/api/sessions/no-such-session",
+        "/api/sessions/{id}/files/missing.csv",
+    ],
+)
 def test_downloads_cannot_escape_the_session_folder(server, path):
     sessions = server.session.folder.parent
     (sessions.parent / "secret.txt").write_text("TOP-SECRET-CONTENT")
@@ -359,10 +407,13 @@ def test_with_a_token_the_websocket_is_refused_without_it(guarded):
         assert isinstance(ws.recv(timeout=10), bytes)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["serve", "--host", "0.0.0.0"], "needs --token"),
-    (["serve", "--token", "short"], "--token must be"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["serve", "--host", "0.0.0.0"], "needs --token"),
+        (["serve", "--token", "short"], "--token must be"),
+    ],
+)
 def test_serve_refuses_an_open_bind_without_a_token(argv, message, capsys, monkeypatch):
     from studio.cli import main
 
@@ -382,8 +433,11 @@ def test_a_stderr_nobody_reads_does_not_freeze_the_api(tmp_path):
 
     port = free_port()
     studio = Path(sys.executable).with_name("studio")
-    server = subprocess.Popen([str(studio), "serve", "--no-browser-ui", "--api-port", str(port), "--sessions", str(tmp_path)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # never read: it fills up
+    server = subprocess.Popen(
+        [str(studio), "serve", "--no-browser-ui", "--api-port", str(port), "--sessions", str(tmp_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )  # never read: it fills up
     try:
         status = f"http://127.0.0.1:{port}/api/status"
         deadline = time.monotonic() + 60

@@ -62,8 +62,7 @@ def test_bdcoach_is_a_method_of_every_command():
     assert SimulateConfig(method="bdcoach").method == "bdcoach"
     assert serve_config(method="bdcoach").method == "bdcoach"  # a person can teach it in the page
     net = Network(ModelConfig(), action_dim=1)
-    learner = make_learner("bdcoach", network=net, dcoach=DCoachConfig(), imitation=None, history=4,
-                           rng=np.random.default_rng(0))
+    learner = make_learner("bdcoach", network=net, dcoach=DCoachConfig(), imitation=None, history=4, rng=np.random.default_rng(0))
     assert isinstance(learner, BDCoach)
 
 
@@ -87,9 +86,16 @@ def test_simulate_runs_it_and_the_curve_repeats(method, tmp_path):
     from studio.config import WorldModelConfig
     from studio.simulate import run_seed
 
-    config = SimulateConfig(env="pendulum", method=method, steps=60, eval_every=30, eval_episodes=1, episode_steps=30,
-                            world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20),
-                            dcoach=DCoachConfig(replay_start=5))
+    config = SimulateConfig(
+        env="pendulum",
+        method=method,
+        steps=60,
+        eval_every=30,
+        eval_episodes=1,
+        episode_steps=30,
+        world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20),
+        dcoach=DCoachConfig(replay_start=5),
+    )
     first, second = run_seed(config, 0), run_seed(config, 0)
     assert [p["returns"] for p in first["curve"]] == [p["returns"] for p in second["curve"]]
     assert first["feedback_steps"] > 0

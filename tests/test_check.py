@@ -90,10 +90,31 @@ def check(*args, json_out: Path | None = None):
 
 
 def test_the_example_env_passes_and_every_figure_is_printed(examples, tmp_path):
-    out, report = check("--env", "dot_on_rail:DotOnRail-v0", "--oracle", "dot_on_rail:oracle", "--episodes", "3",
-                        "--seconds", "20", "--world-model-seconds", "0", json_out=tmp_path / "check.json")
-    for figure in ("env units [-1, 1]", "keys", "length (min-max)", "200 (200-200)", "ended by env / limit", "return",
-                   "frame change a step", "pixels moving a step", "pixels ever changed", "a step (env + frame)"):
+    out, report = check(
+        "--env",
+        "dot_on_rail:DotOnRail-v0",
+        "--oracle",
+        "dot_on_rail:oracle",
+        "--episodes",
+        "3",
+        "--seconds",
+        "20",
+        "--world-model-seconds",
+        "0",
+        json_out=tmp_path / "check.json",
+    )
+    for figure in (
+        "env units [-1, 1]",
+        "keys",
+        "length (min-max)",
+        "200 (200-200)",
+        "ended by env / limit",
+        "return",
+        "frame change a step",
+        "pixels moving a step",
+        "pixels ever changed",
+        "a step (env + frame)",
+    ):
         assert figure in out, figure
     assert "no warnings" in out and report["warnings"] == []
     assert report["random"]["episodes"] == report["oracle"]["episodes"] == 3
@@ -104,49 +125,104 @@ def test_the_example_env_passes_and_every_figure_is_printed(examples, tmp_path):
 
 
 def test_a_static_frame_and_a_random_oracle_are_both_warned_about(toy, tmp_path):
-    out, report = check("--env", f"{TOY_MODULE}:Static-v0", "--oracle", f"{TOY_MODULE}:random_oracle", "--episodes", "6",
-                        "--seconds", "20", "--world-model-seconds", "0", json_out=tmp_path / "check.json")
+    out, report = check(
+        "--env",
+        f"{TOY_MODULE}:Static-v0",
+        "--oracle",
+        f"{TOY_MODULE}:random_oracle",
+        "--episodes",
+        "6",
+        "--seconds",
+        "20",
+        "--world-model-seconds",
+        "0",
+        json_out=tmp_path / "check.json",
+    )
     warnings = report["warnings"]
     assert any(w.startswith("the frame hardly changes") for w in warnings), warnings
     assert any(w.startswith("the oracle is no better than random: check it") for w in warnings), warnings
     assert report["random"]["mean_change"] == 0 and report["random"]["ever_changed"] == 0
     assert "env units [-2, 2]" in out and "warnings:" in out and "the oracle is no better than random" in out
     # the same env with a real teacher: only the frame is warned about
-    _, report = check("--env", f"{TOY_MODULE}:Static-v0", "--oracle", f"{TOY_MODULE}:good_oracle", "--episodes", "6",
-                      "--seconds", "20", "--world-model-seconds", "0", json_out=tmp_path / "good.json")
+    _, report = check(
+        "--env",
+        f"{TOY_MODULE}:Static-v0",
+        "--oracle",
+        f"{TOY_MODULE}:good_oracle",
+        "--episodes",
+        "6",
+        "--seconds",
+        "20",
+        "--world-model-seconds",
+        "0",
+        json_out=tmp_path / "good.json",
+    )
     assert [w.split(":")[0] for w in report["warnings"]] == ["the frame hardly changes"]
 
 
 def test_a_tiny_dot_is_too_small_and_endless_episodes_need_a_limit(toy, tmp_path):
-    out, report = check("--env", f"{TOY_MODULE}:SmallDot-v0", "--episodes", "4", "--seconds", "20", "--world-model-seconds", "0",
-                        json_out=tmp_path / "dot.json")
+    out, report = check(
+        "--env",
+        f"{TOY_MODULE}:SmallDot-v0",
+        "--episodes",
+        "4",
+        "--seconds",
+        "20",
+        "--world-model-seconds",
+        "0",
+        json_out=tmp_path / "dot.json",
+    )
     assert [w.split(":")[0] for w in report["warnings"]] == ["what moves covers under 24 pixels of 64x64"], report["warnings"]
     assert "crop or zoom the frame" in out and "no oracle: pass --oracle" in out and report["oracle"] is None
-    _, report = check("--env", f"{TOY_MODULE}:Endless-v0", "--seconds", "1", "--world-model-seconds", "0",
-                      json_out=tmp_path / "endless.json")
+    _, report = check(
+        "--env", f"{TOY_MODULE}:Endless-v0", "--seconds", "1", "--world-model-seconds", "0", json_out=tmp_path / "endless.json"
+    )
     assert report["random"]["episodes"] == 0 and report["random"]["unfinished_steps"] > 100
     assert any(w.startswith("episodes never end within") and "--episode-steps" in w for w in report["warnings"]), report["warnings"]
-    _, report = check("--env", f"{TOY_MODULE}:Endless-v0", "--episode-steps", "30", "--episodes", "2", "--seconds", "5",
-                      "--world-model-seconds", "0", json_out=tmp_path / "limited.json")
+    _, report = check(
+        "--env",
+        f"{TOY_MODULE}:Endless-v0",
+        "--episode-steps",
+        "30",
+        "--episodes",
+        "2",
+        "--seconds",
+        "5",
+        "--world-model-seconds",
+        "0",
+        json_out=tmp_path / "limited.json",
+    )
     assert report["random"]["length_mean"] == 30 and report["episode_limit"] == 30
     assert report["warnings"] == []
 
 
 def test_the_world_model_fit_is_compared_with_copying_the_frame(examples, tmp_path):
-    out, report = check("--env", "dot_on_rail:DotOnRail-v0", "--episodes", "3", "--seconds", "10",
-                        "--world-model-seconds", "2", json_out=tmp_path / "check.json")
+    out, report = check(
+        "--env",
+        "dot_on_rail:DotOnRail-v0",
+        "--episodes",
+        "3",
+        "--seconds",
+        "10",
+        "--world-model-seconds",
+        "2",
+        json_out=tmp_path / "check.json",
+    )
     fit = report["world_model"]
     assert fit["iterations"] >= 1 and fit["frames"] == 3 * 201
     assert fit["wm_eval_loss"] > 0 and fit["copy_eval_loss"] > 0 and fit["eval_frames"] == 2 * 200
     assert "world model:" in out and "copying the frame" in out
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--env", "NoSuchEnv-v0"], "unknown env 'NoSuchEnv-v0'"),
-    (["--env", "pendulum", "--oracle", "nosuchmodule:f"], "cannot import module 'nosuchmodule'"),
-    (["--env", "pendulum", "--oracle", "studio.teachers.oracles:no_such_function"], "has no function"),
-    (["--env", "pendulum", "--episodes", "0"], "--episodes must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--env", "NoSuchEnv-v0"], "unknown env 'NoSuchEnv-v0'"),
+        (["--env", "pendulum", "--oracle", "nosuchmodule:f"], "cannot import module 'nosuchmodule'"),
+        (["--env", "pendulum", "--oracle", "studio.teachers.oracles:no_such_function"], "has no function"),
+        (["--env", "pendulum", "--episodes", "0"], "--episodes must be >= 1"),
+    ],
+)
 def test_a_bad_env_or_oracle_is_a_one_line_error(args, message):
     done = run_cli("check", *args)
     assert done.returncode == 2 and done.stdout == ""
@@ -158,6 +234,14 @@ def test_the_help_says_what_it_checks():
     done = run_cli("check", "--help")
     assert done.returncode == 0
     text = " ".join(done.stdout.split())
-    for what in ("random episodes", "oracle", "frame changes", "did not train on", "copying the frame", "--world-model-seconds",
-                 "--episode-steps", "warns"):
+    for what in (
+        "random episodes",
+        "oracle",
+        "frame changes",
+        "did not train on",
+        "copying the frame",
+        "--world-model-seconds",
+        "--episode-steps",
+        "warns",
+    ):
         assert what in text, what

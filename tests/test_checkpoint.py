@@ -10,8 +10,12 @@ from studio.model import files as checkpoint
 def test_a_checkpoint_round_trips_with_its_big_arrays_outside_the_pickle(tmp_path):
     buffer = FeedbackBuffer(5000, 10, 1, rng=np.random.default_rng(0))
     for i in range(300):
-        buffer.add(np.full((11, 64, 64), i % 255, np.uint8), np.zeros((10, 1), np.float32), np.ones(10, np.float32),
-                   np.array([i / 300], np.float32))
+        buffer.add(
+            np.full((11, 64, 64), i % 255, np.uint8),
+            np.zeros((10, 1), np.float32),
+            np.ones(10, np.float32),
+            np.array([i / 300], np.float32),
+        )
     folder = checkpoint.save(tmp_path / "checkpoints", {"buffer": buffer, "small": np.arange(5)})
     raw = sorted(p.name for p in folder.glob("array-*.bin"))
     assert raw and (folder / "state.pkl").stat().st_size < 100_000  # the frames are not in the pickle

@@ -23,7 +23,7 @@ def place(env, objects, ee_x: float, ee_z: float) -> None:
     vector = np.zeros(belt.STATE_SIZE)
     vector[:2] = ee_x, ee_z
     for i, obj in enumerate(objects):
-        vector[2 + 3 * i: 5 + 3 * i] = obj
+        vector[2 + 3 * i : 5 + 3 * i] = obj
     env.unwrapped.set_state(vector)
 
 
@@ -72,15 +72,18 @@ def test_at_most_one_object_is_out_of_sight_between_the_window_and_the_working_l
     assert most == 1
 
 
-@pytest.mark.parametrize("kind, dx, z, reward, counts", [
-    (belt.ORANGE, 0.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),
-    (belt.ORANGE, 23.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),  # the discs overlap
-    (belt.ORANGE, 0.0, 1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # lifted: missed
-    (belt.ORANGE, 25.0, -1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # beside it: missed
-    (belt.PEAR, 0.0, 1.0, 0.0, {"pears_rejected": 1, "pears_total": 1, "pears_touched": 0}),
-    (belt.PEAR, 0.0, -1.0, -1.0, {"pears_rejected": 0, "pears_total": 1, "pears_touched": 1}),
-    (belt.PEAR, 60.0, -1.0, 0.0, {"pears_rejected": 0, "pears_total": 1, "pears_touched": 0}),  # low, beside: not rejected
-])
+@pytest.mark.parametrize(
+    "kind, dx, z, reward, counts",
+    [
+        (belt.ORANGE, 0.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),
+        (belt.ORANGE, 23.0, -1.0, 1.0, {"oranges_selected": 1, "oranges_total": 1}),  # the discs overlap
+        (belt.ORANGE, 0.0, 1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # lifted: missed
+        (belt.ORANGE, 25.0, -1.0, -1.0, {"oranges_selected": 0, "oranges_total": 1}),  # beside it: missed
+        (belt.PEAR, 0.0, 1.0, 0.0, {"pears_rejected": 1, "pears_total": 1, "pears_touched": 0}),
+        (belt.PEAR, 0.0, -1.0, -1.0, {"pears_rejected": 0, "pears_total": 1, "pears_touched": 1}),
+        (belt.PEAR, 60.0, -1.0, 0.0, {"pears_rejected": 0, "pears_total": 1, "pears_touched": 0}),  # low, beside: not rejected
+    ],
+)
 def test_success_rules(kind, dx, z, reward, counts):
     env = make_env("conveyor")
     env.reset(seed=0)
@@ -142,7 +145,7 @@ def test_the_agent_sees_only_the_camera_window_and_the_person_sees_the_arm():
     assert env.last_frame.shape == (belt.HEIGHT, belt.WIDTH, 3)
     from studio.envs import to_observation
 
-    np.testing.assert_allclose(obs, to_observation(env.last_frame[:belt.CAMERA_ROWS]), atol=1e-6)
+    np.testing.assert_allclose(obs, to_observation(env.last_frame[: belt.CAMERA_ROWS]), atol=1e-6)
 
 
 def test_pears_can_be_turned_off_through_gym_make():
@@ -196,8 +199,16 @@ def test_the_oracle_stays_until_an_object_has_passed_and_lifts_for_the_whole_app
     env.reset(seed=0)
     oracle = ORACLES["conveyor"]
     # an orange about to cross, a pear behind it (out of sight), an orange in the camera's window
-    place(env, [(belt.ORANGE, 60.0, belt.WORK_LINE - 2.0), (belt.PEAR, 150.0, belt.WORK_LINE - 70.0),
-                (belt.ORANGE, 200.0, belt.WORK_LINE - 140.0)], ee_x=60.0, ee_z=-1.0)
+    place(
+        env,
+        [
+            (belt.ORANGE, 60.0, belt.WORK_LINE - 2.0),
+            (belt.PEAR, 150.0, belt.WORK_LINE - 70.0),
+            (belt.ORANGE, 200.0, belt.WORK_LINE - 140.0),
+        ],
+        ee_x=60.0,
+        ee_z=-1.0,
+    )
     targets = []
     for _ in range(40):
         action = oracle(env.env)
@@ -255,8 +266,10 @@ def test_check_env():
 
 def test_success_rates_pool_the_episodes_counters():
     env = make_env("conveyor")
-    finals = [{"oranges_selected": 3, "oranges_total": 4, "pears_rejected": 0, "pears_total": 0},
-              {"oranges_selected": 0, "oranges_total": 4, "pears_rejected": 0, "pears_total": 0}]
+    finals = [
+        {"oranges_selected": 3, "oranges_total": 4, "pears_rejected": 0, "pears_total": 0},
+        {"oranges_selected": 0, "oranges_total": 4, "pears_rejected": 0, "pears_total": 0},
+    ]
     assert success_rates(env, finals) == {"orange_selection_rate": 3 / 8, "pear_rejection_rate": None}
     assert success_rates(make_env("pendulum"), [{}]) == {}
 
@@ -264,9 +277,30 @@ def test_success_rates_pool_the_episodes_counters():
 def test_simulate_and_eval_report_the_rates(tmp_path):
     out = tmp_path / "run"
     result = subprocess.run(
-        [sys.executable, "-m", "studio.cli", "simulate", "--env", "conveyor", "--steps", "60", "--seeds", "1",
-         "--eval-every", "30", "--eval-episodes", "1", "--episode-steps", "100", "--out", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "simulate",
+            "--env",
+            "conveyor",
+            "--steps",
+            "60",
+            "--seeds",
+            "1",
+            "--eval-every",
+            "30",
+            "--eval-episodes",
+            "1",
+            "--episode-steps",
+            "100",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -277,8 +311,9 @@ def test_simulate_and_eval_report_the_rates(tmp_path):
             assert 0.0 <= point[name] <= 1.0
     assert summary["orange_selection_rate"] == summary["curve"][-1]["orange_selection_rate"]
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    evaluated = subprocess.run([sys.executable, "-m", "studio.cli", "eval", str(out), "--episodes", "1"],
-                               capture_output=True, text=True, timeout=300)
+    evaluated = subprocess.run(
+        [sys.executable, "-m", "studio.cli", "eval", str(out), "--episodes", "1"], capture_output=True, text=True, timeout=300
+    )
     assert evaluated.returncode == 0, evaluated.stderr
     row = json.loads(evaluated.stdout)["policies"][0]
     assert row["orange_selection_rate"] == summary["orange_selection_rate"]  # the last evaluation, again

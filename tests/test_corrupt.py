@@ -49,8 +49,18 @@ def test_a_study_with_an_unknown_participant_or_a_broken_file(tmp_path):
     studies = tmp_path / "studies"
     write_study(studies, new_study("pilot", StudyPlan(participants=2, time_limit_s=60, practice_s=0, episode_seconds=5)))
     for participant, complaint in (("P09", "not in study"), ("../P01", "use 1-32 letters"), ("Alice", "bad participant id")):
-        result = run_cli("serve", "--study", "pilot", "--participant", participant, "--studies", str(studies),
-                         "--sessions", str(tmp_path / "sessions"), "--no-browser-ui")
+        result = run_cli(
+            "serve",
+            "--study",
+            "pilot",
+            "--participant",
+            participant,
+            "--studies",
+            str(studies),
+            "--sessions",
+            str(tmp_path / "sessions"),
+            "--no-browser-ui",
+        )
         assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr, result.stderr
     (studies / "pilot" / "study.json").write_text('{"name": "pilot", "version": 1}')
     result = run_cli("serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--no-browser-ui")

@@ -20,9 +20,26 @@ from studio.sessions.recorder import read_steps
 
 def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
     port = free_port()
-    serve = subprocess.Popen([sys.executable, "-m", "studio.cli", "serve", "--no-browser-ui", "--env", "pendulum",
-                              "--episode-steps", "30", "--api-port", str(port), "--sessions", str(tmp_path)],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    serve = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "serve",
+            "--no-browser-ui",
+            "--env",
+            "pendulum",
+            "--episode-steps",
+            "30",
+            "--api-port",
+            str(port),
+            "--sessions",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert wait_until(lambda: any(tmp_path.glob("*/steps/*.npz")), 60), "no steps were recorded"
         (folder,) = tmp_path.iterdir()
@@ -68,8 +85,7 @@ def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
     from studio.study.protocol import Protocol
     from studio.study.report import write_study_report
 
-    study = new_study("crash", StudyPlan(participants=1, conditions="dcoach", time_limit_s=60, practice_s=0,
-                                         episode_seconds=1.5))
+    study = new_study("crash", StudyPlan(participants=1, conditions="dcoach", time_limit_s=60, practice_s=0, episode_seconds=1.5))
     write_study(tmp_path / "studies", study)
     protocol = Protocol(study, "P01", tmp_path / "studies")
     protocol.answer("consent", {"agree": True})
@@ -88,8 +104,9 @@ def test_kill_9_leaves_a_readable_crashed_session(tmp_path):
         assert replay.count == len(steps["step"]) and f"step **{len(steps['step'])}**" in replay.status.content
     finally:
         replay.close()
-    listing = subprocess.run([sys.executable, "-m", "studio.cli", "sessions", "--sessions", str(tmp_path)],
-                             capture_output=True, text=True, timeout=60)
+    listing = subprocess.run(
+        [sys.executable, "-m", "studio.cli", "sessions", "--sessions", str(tmp_path)], capture_output=True, text=True, timeout=60
+    )
     assert listing.returncode == 0 and "crashed" in listing.stdout and folder.name in listing.stdout
 
 

@@ -20,8 +20,25 @@ def test_the_documented_simulate_command_runs_from_the_examples_folder(tmp_path)
     """The module and its oracle are found in the working directory (the console script's own
     sys.path does not hold it), and the oracle is a real teacher: far above a random policy."""
     out = tmp_path / "dot"
-    command = [str(STUDIO), "simulate", "--env", "dot_on_rail:DotOnRail-v0", "--oracle", "dot_on_rail:oracle",
-               "--steps", "100", "--seeds", "1", "--eval-every", "100", "--eval-episodes", "1", "--out", str(out), "--quiet"]
+    command = [
+        str(STUDIO),
+        "simulate",
+        "--env",
+        "dot_on_rail:DotOnRail-v0",
+        "--oracle",
+        "dot_on_rail:oracle",
+        "--steps",
+        "100",
+        "--seeds",
+        "1",
+        "--eval-every",
+        "100",
+        "--eval-episodes",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     done = subprocess.run(command, cwd=EXAMPLES, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
@@ -31,8 +48,13 @@ def test_the_documented_simulate_command_runs_from_the_examples_folder(tmp_path)
 
 
 def test_a_module_outside_the_working_directory_is_a_clear_error(tmp_path):
-    done = subprocess.run([str(STUDIO), "simulate", "--env", "dot_on_rail:DotOnRail-v0", "--steps", "10",
-                           "--out", str(tmp_path / "x")], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [str(STUDIO), "simulate", "--env", "dot_on_rail:DotOnRail-v0", "--steps", "10", "--out", str(tmp_path / "x")],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert done.returncode == 2 and "cannot import module 'dot_on_rail'" in done.stderr
 
 

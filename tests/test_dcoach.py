@@ -136,7 +136,7 @@ def test_the_correction_is_announced_before_its_replays():
     learner.on_correction_fitted = lambda: seen.append((learner.updates, _action(net, history)))
     before = _action(net, history)
     learner.update(PolicyStep(frames, actions, valid, before, np.ones(2, np.float32), step=1))
-    (updates, action), = seen
+    ((updates, action),) = seen
     assert updates == 1 and np.all(action > before)  # the correction's own update is in the weights
     assert learner.updates == 3  # the replays came after it
     learner.update(PolicyStep(frames, actions, valid, before, np.zeros(2, np.float32), step=2))
@@ -168,14 +168,16 @@ def _episode_steps(history, rng, count, first_step=1, start=True):
     steps = []
     for i in range(count):
         frames, actions, valid = history.snapshot()
-        steps.append(PolicyStep(frames, actions, valid, rng.uniform(-0.5, 0.5, 2).astype(np.float32),
-                                np.zeros(2, np.float32), step=first_step + i))
+        steps.append(
+            PolicyStep(frames, actions, valid, rng.uniform(-0.5, 0.5, 2).astype(np.float32), np.zeros(2, np.float32), step=first_step + i)
+        )
         history.push(rng.uniform(-1, 1, 2).astype(np.float32), rng.random((64, 64)).astype(np.float32))
     return steps
 
 
 def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
     from studio.buffers import History
+
     net, learner, _ = _setup(credit_steps=3, replay_start=1000)
     rng, history = np.random.default_rng(5), History(4, 2)
     steps = _episode_steps(history, rng, 6)
@@ -196,6 +198,7 @@ def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
 
 def test_credit_stops_at_the_episode_start():
     from studio.buffers import History
+
     net, learner, _ = _setup(credit_steps=4, replay_start=1000)
     rng, history = np.random.default_rng(6), History(4, 2)
     for step in _episode_steps(history, rng, 5):  # an episode that ends uncorrected
@@ -217,6 +220,7 @@ def test_credit_is_at_most_the_history():
     with pytest.raises(ValueError, match="--credit-steps must be >= 1"):
         DCoachConfig(credit_steps=0)
     from studio.buffers import History
+
     net, learner, _ = _setup(credit_steps=50, replay_start=1000)  # the history holds 4 steps
     rng, history = np.random.default_rng(9), History(4, 2)
     steps = _episode_steps(history, rng, 12)
@@ -228,6 +232,7 @@ def test_credit_is_at_most_the_history():
 
 def test_adaptive_error_bisects_toward_the_teacher():
     from studio.buffers import History
+
     net, learner, _ = _setup(adaptive_error=True, replay_start=1000)
     rng, history = np.random.default_rng(7), History(4, 2)
     steps = _episode_steps(history, rng, 8)
@@ -245,6 +250,7 @@ def test_adaptive_error_bisects_toward_the_teacher():
 
 def test_adaptive_error_starts_again_after_a_silence_longer_than_the_history():
     from studio.buffers import History
+
     net, learner, _ = _setup(adaptive_error=True, replay_start=1000)
     rng, history = np.random.default_rng(8), History(4, 2)
     steps = _episode_steps(history, rng, 12)
@@ -278,8 +284,9 @@ def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
 
     env = make_env("pendulum")
     env.reset(seed=0)
-    teacher = SimulatedTeacher(oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=1.0, decay=0.0, exact_labels=True),
-                               rng=np.random.default_rng(0))
+    teacher = SimulatedTeacher(
+        oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=1.0, decay=0.0, exact_labels=True), rng=np.random.default_rng(0)
+    )
     wanted = teacher.teacher_action(env)
     far = teacher.correct(env, wanted - 0.5, 0)
     assert far.h[0] == 1.0 and np.allclose(far.action, wanted)

@@ -16,10 +16,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 FLAGS_PAGE = Path("reference") / "flags.html"
 
+
 def build(config: Path, site: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
-    return subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(config),
-                           "--site-dir", str(site)], capture_output=True, text=True, env=env, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "--config-file", str(config), "--site-dir", str(site)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +37,17 @@ def site(tmp_path_factory) -> Path:
 
 
 def test_the_site_builds_strictly(site):
-    for page in ("index.html", "guides/teaching.html", "guides/custom-env.html", "method.html", "design.html",
-                 "security.html", "results.html", "history/index.html", str(FLAGS_PAGE)):
+    for page in (
+        "index.html",
+        "guides/teaching.html",
+        "guides/custom-env.html",
+        "method.html",
+        "design.html",
+        "security.html",
+        "results.html",
+        "history/index.html",
+        str(FLAGS_PAGE),
+    ):
         assert (site / page).is_file(), page
     assert not (site / "screenshot.py").exists() and not (site / "gen_flags.py").exists()
 
@@ -65,7 +80,7 @@ def test_the_flag_reference_names_every_option_of_every_command(site):
     # split the page at its command headings: <h2 id="studio-serve">, <h3 id="studio-study-init">
     starts = {m.group(1): m.start() for m in re.finditer(r'<h[23] id="(studio[a-z0-9-]*)"', page)}
     ends = sorted(starts.values()) + [len(page)]
-    sections = {anchor: page[start:ends[ends.index(start) + 1]] for anchor, start in starts.items()}
+    sections = {anchor: page[start : ends[ends.index(start) + 1]] for anchor, start in starts.items()}
     commands = list(parsers(build_parser()))
     assert len(commands) > 12  # studio, its 11 commands, study's actions
     missing = []

@@ -12,8 +12,7 @@ from studio.simulate import run, write_outputs
 
 
 def _simulate(out, **values):
-    config = SimulateConfig(env="mountaincar", steps=150, seeds=(0, 1), eval_every=150, eval_episodes=1,
-                            episode_steps=50, **values)
+    config = SimulateConfig(env="mountaincar", steps=150, seeds=(0, 1), eval_every=150, eval_episodes=1, episode_steps=50, **values)
     summary, results = run(config, show_progress=False)
     write_outputs(out, summary, results)
     assert summary["wm_updates_per_step"] > 0  # the world model moved: the saved weights must be the evaluated ones
@@ -41,9 +40,16 @@ def test_eval_of_a_staged_run_acts_as_its_last_stage(tmp_path, capsys):
     """A run that ends in conveyor's orange stage holds z on the belt, on a belt without pears:
     evaluated without the stage, the untrained pear head moves the end effector's height and the
     returns are not the run's (-5 against -4 before the fix)."""
-    config = SimulateConfig(env="conveyor", steps=40, seeds=(0,), eval_every=40, eval_episodes=1, episode_steps=300,
-                            world_model=WorldModelConfig(updates_per_step=0.1, min_transitions=10),
-                            curriculum=CurriculumConfig(stages=(("orange", 40),)))
+    config = SimulateConfig(
+        env="conveyor",
+        steps=40,
+        seeds=(0,),
+        eval_every=40,
+        eval_episodes=1,
+        episode_steps=300,
+        world_model=WorldModelConfig(updates_per_step=0.1, min_transitions=10),
+        curriculum=CurriculumConfig(stages=(("orange", 40),)),
+    )
     summary, results = run(config, show_progress=False)
     write_outputs(tmp_path / "run", summary, results)
     assert cli.main(["eval", str(tmp_path / "run"), "--episodes", "1"]) == 0
@@ -58,6 +64,7 @@ def test_eval_of_a_session_runs_its_last_checkpoint(tmp_path, capsys):
     session = TeachingSession(serve_config(env="mountaincar", sessions_dir=str(tmp_path), episode_steps=20, hz=100))
     try:
         import time
+
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and session.episode < 2:
             time.sleep(0.05)
@@ -68,12 +75,15 @@ def test_eval_of_a_session_runs_its_last_checkpoint(tmp_path, capsys):
     assert row["env"] == "mountaincar" and session.id in row["policy"] and len(row["returns"]) == 1
 
 
-@pytest.mark.parametrize("args, message", [
-    (["nowhere-1"], "no session"),
-    (["{run}", "--seed", "7"], "no saved network for seed 7"),
-    (["{run}", "--video", "film.avi"], "must name an .mp4"),
-    (["{run}", "--episodes", "0"], "--episodes must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["nowhere-1"], "no session"),
+        (["{run}", "--seed", "7"], "no saved network for seed 7"),
+        (["{run}", "--video", "film.avi"], "must name an .mp4"),
+        (["{run}", "--episodes", "0"], "--episodes must be >= 1"),
+    ],
+)
 def test_eval_refuses_bad_input_clearly(tmp_path, capsys, args, message):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "summary.json").write_text("{}")

@@ -16,8 +16,7 @@ from studio.sessions.recorder import read_steps
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
     """A short real-time mountain-car session with a held key in the middle (three 20-step episodes and a bit)."""
-    return record_session(tmp_path_factory.mktemp("sessions"), episode_steps=20, key="ArrowRight", h=1.0,
-                          before=1.2, hold=0.6, after=1.6)
+    return record_session(tmp_path_factory.mktemp("sessions"), episode_steps=20, key="ArrowRight", h=1.0, before=1.2, hold=0.6, after=1.6)
 
 
 def test_csv_has_one_row_per_step_with_feedback_and_source(recorded, tmp_path):
@@ -69,14 +68,51 @@ def test_minari_dataset_loads_back_losslessly(recorded, tmp_path, monkeypatch):
 
 def test_the_cli_exports_and_refuses_bad_ids(recorded, tmp_path):
     sessions = recorded.parent
-    ok = subprocess.run([sys.executable, "-m", "studio.cli", "export", recorded.name, "--sessions", str(sessions),
-                         "--format", "minari", "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
+    ok = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "export",
+            recorded.name,
+            "--sessions",
+            str(sessions),
+            "--format",
+            "minari",
+            "--out",
+            str(tmp_path / "m"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert ok.returncode == 0 and "minari.load_dataset" in ok.stdout, ok.stderr
-    again = subprocess.run([sys.executable, "-m", "studio.cli", "export", recorded.name, "--sessions", str(sessions),
-                            "--format", "minari", "--out", str(tmp_path / "m")], capture_output=True, text=True, timeout=120)
+    again = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "export",
+            recorded.name,
+            "--sessions",
+            str(sessions),
+            "--format",
+            "minari",
+            "--out",
+            str(tmp_path / "m"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert again.returncode == 2 and "exists already" in again.stderr
     for bad in ("../x", "no-such-session"):
-        result = subprocess.run([sys.executable, "-m", "studio.cli", "export", bad, "--sessions", str(sessions)],
-                                capture_output=True, text=True, timeout=120)
-        assert result.returncode == 2 and "Traceback" not in result.stderr and ("bad session id" in result.stderr or "no session" in result.stderr)
+        result = subprocess.run(
+            [sys.executable, "-m", "studio.cli", "export", bad, "--sessions", str(sessions)], capture_output=True, text=True, timeout=120
+        )
+        assert (
+            result.returncode == 2
+            and "Traceback" not in result.stderr
+            and ("bad session id" in result.stderr or "no session" in result.stderr)
+        )
     assert json.loads((recorded / "session.json").read_text())["status"] == "complete"  # untouched

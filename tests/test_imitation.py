@@ -70,8 +70,9 @@ def test_labels_stay_in_the_normalised_action_space():
     """Pendulum's oracle commands up to +-2 N m; the label is the tanh output's +-1, never +-2."""
     env = make_env("pendulum")
     env.reset(seed=0)
-    teacher = SimulatedTeacher(oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=1.0, decay=0.0),
-                               rng=np.random.default_rng(0), method="dagger")
+    teacher = SimulatedTeacher(
+        oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=1.0, decay=0.0), rng=np.random.default_rng(0), method="dagger"
+    )
     labels = []
     for t in range(40):
         correction = teacher.correct(env, np.zeros(1, np.float32), t)
@@ -100,12 +101,14 @@ def test_simulated_teachers_per_method():
     np.testing.assert_allclose(hg.correct(env, wanted - 0.5, 0).action, wanted)  # far off: it takes over
     assert hg.correct(env, wanted - 0.1, 1).action is None  # close enough: it lets the agent drive
     assert not np.any(hg.correct(env, wanted - 0.5, 2).h)  # it never gives D-COACH signs
-    rare = SimulatedTeacher(oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=0.5, decay=0.0),
-                            rng=np.random.default_rng(0), method="hg_dagger")
+    rare = SimulatedTeacher(
+        oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=0.5, decay=0.0), rng=np.random.default_rng(0), method="hg_dagger"
+    )
     share = np.mean([rare.correct(env, wanted - 0.5, t).action is not None for t in range(2000)])
     assert share == pytest.approx(0.5, abs=0.04)
-    dagger = SimulatedTeacher(oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=0.1, decay=1.0),
-                              rng=np.random.default_rng(0), method="dagger")
+    dagger = SimulatedTeacher(
+        oracle=ORACLES["pendulum"], config=TeacherConfig(alpha=0.1, decay=1.0), rng=np.random.default_rng(0), method="dagger"
+    )
     assert all(dagger.correct(env, wanted, t).action is not None for t in range(20))  # every step, however late
 
 
@@ -119,8 +122,14 @@ def test_short_runs_bring_the_agent_to_the_teacher(method):
     """End to end: once trained on the first episode, the agent does what the teacher wants, so
     HG-DAgger's teacher stops taking over; an agent that cannot learn keeps being taken over."""
     config = dict(
-        env="pendulum", method=method, steps=150, eval_every=150, eval_episodes=1, episode_steps=50,
-        oracle="test_imitation:steady_oracle", teacher=TeacherConfig(alpha=1.0, decay=0.0),
+        env="pendulum",
+        method=method,
+        steps=150,
+        eval_every=150,
+        eval_episodes=1,
+        episode_steps=50,
+        oracle="test_imitation:steady_oracle",
+        teacher=TeacherConfig(alpha=1.0, decay=0.0),
         world_model=WorldModelConfig(updates_per_step=0.0),
     )
     learning = run_seed(SimulateConfig(imitation=ImitationConfig(episode_end_iterations=40), **config), 0)
@@ -144,8 +153,7 @@ def test_the_references_adam_saturates_this_head_where_sgd_fits():
     """Why imitation uses SGD by default: Adam at the reference's 5e-4 throws the tanh output to
     +-1 on a label of (0.6, -0.4) within a few dozen updates, and it stays there."""
     for optimizer, learning_rate, fits in (("adam", 5e-4, False), ("sgd", 0.003, True)):
-        net, learner, history = _setup(replay_start=1, batch=4, episode_end_iterations=60, optimizer=optimizer,
-                                       learning_rate=learning_rate)
+        net, learner, history = _setup(replay_start=1, batch=4, episode_end_iterations=60, optimizer=optimizer, learning_rate=learning_rate)
         teacher = np.array([0.6, -0.4], np.float32)
         learner.update(_step(history, _action(net, history), teacher))
         learner.end_episode()
@@ -159,8 +167,7 @@ def test_the_preactivation_loss_pulls_a_saturated_output_back():
     label = np.array([0.6, 0.6], np.float32)
     outputs = {}
     for loss in ("action", "preactivation"):
-        net, learner, history = _setup(replay_start=1, batch=4, episode_end_iterations=200, optimizer="adam",
-                                       learning_rate=1e-4, loss=loss)
+        net, learner, history = _setup(replay_start=1, batch=4, episode_end_iterations=200, optimizer="adam", learning_rate=1e-4, loss=loss)
         with torch.no_grad():
             net.policy.layers[-2].bias.fill_(-20.0)  # FC7: tanh(-20) = -1
         assert np.all(_action(net, history) < -0.999)

@@ -147,8 +147,7 @@ def test_the_module_graph_has_no_cycles():
     graph = graph_of(STUDIO)
     sizes = {min(c): len(c) for c in components(graph)}
     found = cycles(graph)
-    assert not found, "import cycles among studio's modules:\n" + "\n".join(
-        describe(c, graph, members=sizes[c[0]]) for c in found)
+    assert not found, "import cycles among studio's modules:\n" + "\n".join(describe(c, graph, members=sizes[c[0]]) for c in found)
 
 
 def private(name: str) -> bool:
@@ -157,9 +156,13 @@ def private(name: str) -> bool:
 
 def test_no_module_imports_another_modules_private_names():
     modules = module_files(STUDIO)
-    found = [f"{modules[module].relative_to(STUDIO.parent)}:{item.line} imports {name} from {item.target}"
-             for module in modules for item in imports(module, modules)
-             for name in (*item.names, *item.target.split(".")) if private(name)]
+    found = [
+        f"{modules[module].relative_to(STUDIO.parent)}:{item.line} imports {name} from {item.target}"
+        for module in modules
+        for item in imports(module, modules)
+        for name in (*item.names, *item.target.split("."))
+        if private(name)
+    ]
     assert not found, "private names imported from other studio modules:\n" + "\n".join(found)
 
 

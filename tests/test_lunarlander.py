@@ -18,8 +18,14 @@ from studio.teachers.mirror import MirrorEnv
 SCALE = 30.0  # gymnasium's pixels per world unit
 
 
-@pytest.mark.parametrize("task, crop", [("lunarlander-full", lambda f: f), ("lunarlander", follow_window),
-                                        ("lunarlander-pad", lambda f: f[:VIEW_ROWS, PAD_COLUMNS[0]:PAD_COLUMNS[1]])])
+@pytest.mark.parametrize(
+    "task, crop",
+    [
+        ("lunarlander-full", lambda f: f),
+        ("lunarlander", follow_window),
+        ("lunarlander-pad", lambda f: f[:VIEW_ROWS, PAD_COLUMNS[0] : PAD_COLUMNS[1]]),
+    ],
+)
 def test_the_frame_is_gymnasiums_own_picture_after_the_step(task, crop):
     """Stepped beside the stock LunarLanderContinuous-v3 (same seed, the same actions in its (main, side)
     order, rendered as often: the exhaust's particles fade at each render), every frame is the stock
@@ -64,8 +70,12 @@ def test_the_arrow_keys_drive_the_engines_a_person_expects():
     teleoperation fires the main engine, the left key's tilts the lander left (counter-clockwise)."""
     keys = {c.key: c for c in controls("lunarlander", 2)}
     assert set(keys) == {"ArrowLeft", "ArrowRight", "ArrowDown", "ArrowUp"}
-    assert [keys[k].plain_label for k in ("ArrowLeft", "ArrowRight", "ArrowDown", "ArrowUp")] == \
-        ["tilt left", "tilt right", "less thrust", "more thrust"]
+    assert [keys[k].plain_label for k in ("ArrowLeft", "ArrowRight", "ArrowDown", "ArrowUp")] == [
+        "tilt left",
+        "tilt right",
+        "less thrust",
+        "more thrust",
+    ]
     up, down, left = keys["ArrowUp"], keys["ArrowDown"], keys["ArrowLeft"]
     np.testing.assert_array_equal(up.h, [0, 1])
     np.testing.assert_array_equal(left.h, [-1, 0])
@@ -121,7 +131,7 @@ def test_follow_keeps_the_lander_in_the_middle_of_its_window():
         column = lander_column(picture)
         assert column is not None and abs(column - x) < 6
         left = int(np.clip(round(column - WINDOW / 2), 0, picture.shape[1] - WINDOW))
-        np.testing.assert_array_equal(follow_window(picture), picture[:VIEW_ROWS, left:left + WINDOW])
+        np.testing.assert_array_equal(follow_window(picture), picture[:VIEW_ROWS, left : left + WINDOW])
     assert lander_column(np.zeros((400, 600, 3), np.uint8)) is None  # out of sight: the window stays in the middle
 
 

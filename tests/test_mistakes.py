@@ -26,8 +26,9 @@ def _stub_env(action):
 
 def _answers(method, teacher_action, agent_action, draws=DRAWS, seed=0, **config):
     env, oracle = _stub_env(teacher_action)
-    teacher = SimulatedTeacher(oracle=oracle, config=TeacherConfig(**{"alpha": 1.0, "decay": 0.0, **config}),
-                               rng=np.random.default_rng(seed), method=method)
+    teacher = SimulatedTeacher(
+        oracle=oracle, config=TeacherConfig(**{"alpha": 1.0, "decay": 0.0, **config}), rng=np.random.default_rng(seed), method=method
+    )
     agent = np.asarray(agent_action, np.float32)
     return [teacher.correct(env, agent, t) for t in range(draws)], teacher
 
@@ -104,8 +105,7 @@ def test_bursts_have_the_stated_mean_length_and_long_run_rate(p, length):
 
 
 def test_in_bursts_a_dcoach_teachers_given_signs_err_at_the_long_run_rate():
-    answers, _ = _answers("dcoach", [0.8], [0.0], draws=100_000, error_prob=0.2, error_model="burst", error_burst_steps=10,
-                          alpha=0.5)
+    answers, _ = _answers("dcoach", [0.8], [0.0], draws=100_000, error_prob=0.2, error_model="burst", error_burst_steps=10, alpha=0.5)
     given = np.array([a.h[0] != 0 for a in answers])
     erred = np.array([a.erred for a in answers])
     assert given.mean() == pytest.approx(0.5, abs=0.01)
@@ -124,48 +124,73 @@ def test_mistakes_never_move_the_random_stream_and_off_they_change_nothing():
     agents = np.random.default_rng(5).uniform(-1, 1, (300, 1)).astype(np.float32)
     for method in ("dcoach", "hg_dagger", "dagger"):
         runs = {}
-        for name, config in {"default": {}, "step": {"error_prob": 0.3}, "burst": {"error_prob": 0.3, "error_model": "burst"},
-                             "burst off": {"error_model": "burst", "error_until_step": 0}, "until 0": {"error_prob": 0.3, "error_until_step": 0}}.items():
-            teacher = SimulatedTeacher(oracle=oracle, config=TeacherConfig(alpha=0.6, decay=1e-3, **config),
-                                       rng=np.random.default_rng(7), method=method)
+        for name, config in {
+            "default": {},
+            "step": {"error_prob": 0.3},
+            "burst": {"error_prob": 0.3, "error_model": "burst"},
+            "burst off": {"error_model": "burst", "error_until_step": 0},
+            "until 0": {"error_prob": 0.3, "error_until_step": 0},
+        }.items():
+            teacher = SimulatedTeacher(
+                oracle=oracle, config=TeacherConfig(alpha=0.6, decay=1e-3, **config), rng=np.random.default_rng(7), method=method
+            )
             answers = [teacher.correct(env, a, t) for t, a in enumerate(agents)]
-            runs[name] = ([(a.h.tolist(), None if a.action is None else a.action.tolist()) for a in answers],
-                          teacher.rng.bit_generator.state)
+            runs[name] = (
+                [(a.h.tolist(), None if a.action is None else a.action.tolist()) for a in answers],
+                teacher.rng.bit_generator.state,
+            )
         assert len({str(state) for _, state in runs.values()}) == 1  # the same draws, whatever the mistakes
         assert runs["burst off"][0] == runs["until 0"][0] == runs["default"][0] != runs["step"][0]
 
 
-@pytest.mark.parametrize("values, message", [
-    ({"error_model": "sometimes"}, "--error-model"),
-    ({"error_model": "burst", "error_prob": 0.99, "error_burst_steps": 20}, "L / (L + 1)"),
-    ({"error_burst_steps": 0.5}, "--error-burst-steps"),
-    ({"demo_noise": -0.1}, "--demo-noise"),
-    ({"error_until_step": -1}, "--error-until-step"),
-])
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"error_model": "sometimes"}, "--error-model"),
+        ({"error_model": "burst", "error_prob": 0.99, "error_burst_steps": 20}, "L / (L + 1)"),
+        ({"error_burst_steps": 0.5}, "--error-burst-steps"),
+        ({"demo_noise": -0.1}, "--demo-noise"),
+        ({"error_until_step": -1}, "--error-until-step"),
+    ],
+)
 def test_bad_mistake_settings_are_refused(values, message):
     with pytest.raises(StudioError, match=message.replace("(", r"\(").replace(")", r"\)").replace("+", r"\+")):
         TeacherConfig(**values)
 
 
-@pytest.mark.parametrize("method, mistakes", [
-    ("dcoach", {"error_prob": 0.3}),
-    ("hg_dagger", {"error_prob": 0.3, "error_model": "burst", "error_burst_steps": 4.0, "demo_noise": 0.1}),
-])
+@pytest.mark.parametrize(
+    "method, mistakes",
+    [
+        ("dcoach", {"error_prob": 0.3}),
+        ("hg_dagger", {"error_prob": 0.3, "error_model": "burst", "error_burst_steps": 4.0, "demo_noise": 0.1}),
+    ],
+)
 def test_lockstep_with_a_mistaken_teacher_is_the_simulate_run_and_records_the_mistakes(tmp_path, method, mistakes):
     from studio.serve import StudioServer
     from studio.sessions.recorder import read_steps
     from studio.simulate import run_seed
     from studio.teach import TeachOptions, teach
 
-    config = serve_config(env="pendulum", method=method, seed=2, sessions_dir=str(tmp_path / "sessions"), clock="lockstep",
-                          allow_scripted_teacher=True, steps=80, episode_steps=40, eval_every=40, eval_episodes=1,
-                          world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20))
+    config = serve_config(
+        env="pendulum",
+        method=method,
+        seed=2,
+        sessions_dir=str(tmp_path / "sessions"),
+        clock="lockstep",
+        allow_scripted_teacher=True,
+        steps=80,
+        episode_steps=40,
+        eval_every=40,
+        eval_episodes=1,
+        world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20),
+    )
     config = dataclasses.replace(config, imitation=dataclasses.replace(config.imitation, episode_end_iterations=20))
     port = free_port()
     with StudioServer(config, api_port=port, browser_ui=False) as server:
         codes = []
-        client = threading.Thread(target=lambda: codes.append(teach(TeachOptions(
-            url=f"http://127.0.0.1:{port}", teacher=mistakes, quiet=True, wait_seconds=30))))
+        client = threading.Thread(
+            target=lambda: codes.append(teach(TeachOptions(url=f"http://127.0.0.1:{port}", teacher=mistakes, quiet=True, wait_seconds=30)))
+        )
         client.start()
         client.join(timeout=300)
         assert codes == [0]
@@ -190,8 +215,9 @@ def test_the_summary_counts_mistakes_per_evaluation_interval_and_in_all():
         curve = [{"step": s, "returns": [0.0], "mistakes": m} for s, m in zip((0, 10, 20), mistakes)]
         return {"curve": curve, "feedback_steps": 5, "mistakes": sum(mistakes), "wm_updates": 0, "wall_seconds": 1.0}
 
-    summary = summarize(SimulateConfig(steps=20, seeds=(0, 1)), {"oracle_return": 1.0, "random_return": 0.0},
-                        [result((0, 3, 1)), result((0, 5, 0))], 1.0)
+    summary = summarize(
+        SimulateConfig(steps=20, seeds=(0, 1)), {"oracle_return": 1.0, "random_return": 0.0}, [result((0, 3, 1)), result((0, 5, 0))], 1.0
+    )
     assert [p["mistakes_mean"] for p in summary["curve"]] == [0.0, 4.0, 0.5]
     assert summary["mistakes_mean"] == 4.5
 
@@ -200,6 +226,24 @@ def test_teach_refuses_bad_mistake_flags_before_connecting():
     import subprocess
     import sys
 
-    result = subprocess.run([sys.executable, "-m", "studio.cli", "teach", "--url", "http://127.0.0.1:9", "--error-model", "burst",
-                             "--error-prob", "0.99", "--wait-seconds", "1", "--quiet"], capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "teach",
+            "--url",
+            "http://127.0.0.1:9",
+            "--error-model",
+            "burst",
+            "--error-prob",
+            "0.99",
+            "--wait-seconds",
+            "1",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 2 and "--error-prob <=" in result.stderr and "Traceback" not in result.stderr, result.stderr

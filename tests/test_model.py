@@ -218,8 +218,11 @@ def test_with_the_encoder_learning_from_the_last_frame_a_moving_dot_is_learned_a
     assert last_frame <= 1.25 * every_frame, (every_frame, last_frame)
 
 
-@pytest.mark.parametrize("config", [ModelConfig(), ModelConfig(wm_target="motion"), ModelConfig(recall_steps=3),
-                                    ModelConfig(arch="mless")], ids=["frame", "motion", "recall", "mless"])
+@pytest.mark.parametrize(
+    "config",
+    [ModelConfig(), ModelConfig(wm_target="motion"), ModelConfig(recall_steps=3), ModelConfig(arch="mless")],
+    ids=["frame", "motion", "recall", "mless"],
+)
 def test_each_of_a_sequences_predictions_is_the_papers_last_step_loss_of_a_shorter_sequence(config):
     """--wm-targets 2: the prediction at the second-to-last step sees exactly what the paper's
     last-step loss sees on the sequence one step shorter (the LSTM starts from zero at the same
@@ -346,7 +349,8 @@ def test_recall_keeps_a_bar_that_has_left_the_picture_and_the_next_frame_alone_d
     steps, recall = 6, 4  # the bar is in frame 1 only; the current frame is 5, the recalled one 5 - 4 = 1
     with pytest.raises(ValueError, match="longer"):
         Network(ModelConfig(recall_steps=recall), action_dim=1).world_model_loss(
-            _flash_batch(np.random.default_rng(0), 2, 4, 1), torch.zeros(2, 4, 1))
+            _flash_batch(np.random.default_rng(0), 2, 4, 1), torch.zeros(2, 4, 1)
+        )
     test_frames = _flash_batch(np.random.default_rng(99), 32, steps, 1)
     target = test_frames[:, 1]
     mean_error = torch.mean((target - target.mean(0)) ** 2).item()  # the best guess that remembers nothing

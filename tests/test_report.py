@@ -11,16 +11,24 @@ from studio.cli import main
 from studio.config import ImitationConfig, SimulateConfig, WorldModelConfig
 from studio.simulate import run, write_outputs
 
-TINY = dict(env="pendulum", steps=40, eval_every=20, eval_episodes=1, episode_steps=20,
-            world_model=WorldModelConfig(updates_per_step=0.0),  # no world-model training: not what is tested
-            imitation=ImitationConfig(episode_end_iterations=5, replay_start=5))
+TINY = dict(
+    env="pendulum",
+    steps=40,
+    eval_every=20,
+    eval_episodes=1,
+    episode_steps=20,
+    world_model=WorldModelConfig(updates_per_step=0.0),  # no world-model training: not what is tested
+    imitation=ImitationConfig(episode_end_iterations=5, replay_start=5),
+)
 
 
 def test_drawing_a_report_never_loads_torch():
     """report and the sweep report read summary.json files: their import leaves torch and the learners out."""
-    code = ("import sys, studio.report, studio.sweep_report, studio.curves; "
-            "loaded = [m for m in ('torch', 'studio.simulate', 'studio.learners') if m in sys.modules]; "
-            "assert not loaded, loaded")
+    code = (
+        "import sys, studio.report, studio.sweep_report, studio.curves; "
+        "loaded = [m for m in ('torch', 'studio.simulate', 'studio.learners') if m in sys.modules]; "
+        "assert not loaded, loaded"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
 
@@ -39,8 +47,19 @@ def runs(tmp_path_factory):
 
 def test_report_writes_one_row_per_run_normalised_to_the_reference(runs, tmp_path, capsys):
     out = tmp_path / "report"
-    code = main(["report", str(runs["dcoach"]), str(runs["hg_dagger"]), "--out", str(out),
-                 "--normalize-to", str(runs["hg_dagger"]), "--title", "tiny"])
+    code = main(
+        [
+            "report",
+            str(runs["dcoach"]),
+            str(runs["hg_dagger"]),
+            "--out",
+            str(out),
+            "--normalize-to",
+            str(runs["hg_dagger"]),
+            "--title",
+            "tiny",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     for name in ("curves.png", "table.md", "table.csv", "report.json"):
         assert (out / name).exists(), name

@@ -13,8 +13,9 @@ PAGES = ("RESULTS.md", "docs/results.md")
 
 
 def _generate(out: Path) -> None:
-    result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "results.py"), "--out", str(out)],
-                            capture_output=True, text=True, timeout=300, cwd=ROOT)
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "results.py"), "--out", str(out)], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     assert result.returncode == 0, result.stderr
 
 
@@ -22,7 +23,8 @@ def test_the_results_pages_are_current(tmp_path):
     _generate(tmp_path)
     for name in PAGES:
         assert (tmp_path / name).read_bytes() == (ROOT / name).read_bytes(), (
-            f"{name} is out of date: run `python benchmarks/results.py` and commit {', '.join(PAGES)}")
+            f"{name} is out of date: run `python benchmarks/results.py` and commit {', '.join(PAGES)}"
+        )
 
 
 def test_two_runs_write_the_same_bytes(tmp_path):

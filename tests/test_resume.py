@@ -20,8 +20,9 @@ from studio.sessions.folder import read_columns
 
 
 def _serve(*args):
-    return subprocess.Popen([sys.executable, "-m", "studio.cli", "serve", "--no-browser-ui", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "studio.cli", "serve", "--no-browser-ui", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
 
 
 def resume_event(folder):

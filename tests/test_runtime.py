@@ -147,16 +147,22 @@ def test_the_learner_publishes_a_correction_before_its_replays_and_writes_checkp
     from studio.runtime.learner_thread import Checkpoint, EpisodeStart, LearnerThread, StepMessage
 
     published = []
-    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach",
-                            world_model=WorldModelConfig(policy_share=1.0),  # no replay is declined
-                            dcoach=DCoachConfig(replay_start=1, replay_every=1), imitation=ImitationConfig(), seed=0,
-                            on_publish=lambda version, step, wall: published.append((step, learner.learner.updates)))
+    learner = LearnerThread(
+        network=Network(ModelConfig(), 1),
+        method="dcoach",
+        world_model=WorldModelConfig(policy_share=1.0),  # no replay is declined
+        dcoach=DCoachConfig(replay_start=1, replay_every=1),
+        imitation=ImitationConfig(),
+        seed=0,
+        on_publish=lambda version, step, wall: published.append((step, learner.learner.updates)),
+    )
     learner.learning.clear()  # policy updates only: the world model never runs
     frames = np.zeros((11, 64, 64), np.uint8)
     learner.inbox.put(EpisodeStart(np.zeros((1, 64, 64), np.float32)))
     for step in range(1, 4):
-        policy_step = PolicyStep(frames, np.zeros((10, 1), np.float32), np.ones(10, np.float32),
-                                 np.zeros(1, np.float32), np.ones(1, np.float32), step)
+        policy_step = PolicyStep(
+            frames, np.zeros((10, 1), np.float32), np.ones(10, np.float32), np.zeros(1, np.float32), np.ones(1, np.float32), step
+        )
         learner.inbox.put(StepMessage(policy_step, np.zeros(1, np.float32), np.zeros((1, 64, 64), np.float32)))
         learner.sent_step = step
     learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))
@@ -176,8 +182,14 @@ def test_a_correction_sent_during_a_world_model_iteration_is_learned_between_its
     from studio.model import Network
     from studio.runtime.learner_thread import Checkpoint, LearnerThread, StepMessage
 
-    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach", world_model=WorldModelConfig(min_transitions=20),
-                            dcoach=DCoachConfig(), imitation=ImitationConfig(), seed=0)
+    learner = LearnerThread(
+        network=Network(ModelConfig(), 1),
+        method="dcoach",
+        world_model=WorldModelConfig(min_transitions=20),
+        dcoach=DCoachConfig(),
+        imitation=ImitationConfig(),
+        seed=0,
+    )
     frames = np.zeros((11, 64, 64), np.uint8)
     learner.trainer.buffer.start_episode(np.zeros((1, 64, 64), np.float32))
     for _ in range(30):
@@ -188,11 +200,18 @@ def test_a_correction_sent_during_a_world_model_iteration_is_learned_between_its
     def handle(message):
         moments.append((type(message).__name__, learner.trainer.iterations))
         real_handle(message)
+
     learner._handle = handle
 
     def correction(step):
-        return StepMessage(PolicyStep(frames, np.zeros((10, 1), np.float32), np.ones(10, np.float32), np.zeros(1, np.float32),
-                                      np.ones(1, np.float32), step), np.zeros(1, np.float32), np.zeros((1, 64, 64), np.float32))
+        return StepMessage(
+            PolicyStep(
+                frames, np.zeros((10, 1), np.float32), np.ones(10, np.float32), np.zeros(1, np.float32), np.ones(1, np.float32), step
+            ),
+            np.zeros(1, np.float32),
+            np.zeros((1, 64, 64), np.float32),
+        )
+
     learner.inbox.put(correction(1))
     learner.inbox.put(Checkpoint(tmp_path / "checkpoints"))
     learner.corrections_sent = 1
@@ -233,8 +252,14 @@ def test_a_failed_checkpoint_is_reported_and_learning_goes_on(tmp_path):
 
     blocked = tmp_path / "not-a-folder"
     blocked.write_text("a file where the checkpoints should go")
-    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach", world_model=WorldModelConfig(),
-                            dcoach=DCoachConfig(), imitation=ImitationConfig(), seed=0)
+    learner = LearnerThread(
+        network=Network(ModelConfig(), 1),
+        method="dcoach",
+        world_model=WorldModelConfig(),
+        dcoach=DCoachConfig(),
+        imitation=ImitationConfig(),
+        seed=0,
+    )
     learner.inbox.put(Checkpoint(blocked / "checkpoints"))
     learner.start()
     assert _wait(lambda: learner.checkpoint_error is not None)
@@ -285,14 +310,26 @@ def test_a_snapshot_is_the_learners_weights_and_shares_the_parts_that_did_not_ch
     from studio.model import Network
     from studio.runtime.learner_thread import EpisodeStart, LearnerThread, StepMessage
 
-    learner = LearnerThread(network=Network(ModelConfig(), 1), method="dcoach", world_model=WorldModelConfig(min_transitions=5),
-                            dcoach=DCoachConfig(replay_start=1), imitation=ImitationConfig(), seed=0)
+    learner = LearnerThread(
+        network=Network(ModelConfig(), 1),
+        method="dcoach",
+        world_model=WorldModelConfig(min_transitions=5),
+        dcoach=DCoachConfig(replay_start=1),
+        imitation=ImitationConfig(),
+        seed=0,
+    )
     rng = np.random.default_rng(0)
     learner._handle(EpisodeStart(rng.random((64, 64), dtype=np.float32)))
 
     def step(number, h):
-        policy_step = PolicyStep(rng.integers(0, 255, (11, 64, 64), dtype=np.uint8), np.zeros((10, 1), np.float32),
-                                 np.ones(10, np.float32), np.zeros(1, np.float32), np.array([h], np.float32), number)
+        policy_step = PolicyStep(
+            rng.integers(0, 255, (11, 64, 64), dtype=np.uint8),
+            np.zeros((10, 1), np.float32),
+            np.ones(10, np.float32),
+            np.zeros(1, np.float32),
+            np.array([h], np.float32),
+            number,
+        )
         learner._handle(StepMessage(policy_step, np.zeros(1, np.float32), rng.random((64, 64), dtype=np.float32)))
 
     def publish():

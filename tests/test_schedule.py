@@ -61,8 +61,15 @@ def test_simulate_keeps_the_world_model_at_its_floor_when_the_learner_is_starved
 def _dcoach(feature_refresh=20):
     torch.manual_seed(0)
     net = Network(ModelConfig(), action_dim=2)
-    return make_learner("dcoach", network=net, dcoach=DCoachConfig(replay_start=1, replay_every=1),
-                        imitation=ImitationConfig(), history=4, rng=np.random.default_rng(0), feature_refresh=feature_refresh)
+    return make_learner(
+        "dcoach",
+        network=net,
+        dcoach=DCoachConfig(replay_start=1, replay_every=1),
+        imitation=ImitationConfig(),
+        history=4,
+        rng=np.random.default_rng(0),
+        feature_refresh=feature_refresh,
+    )
 
 
 def _corrections(learner, count, every=1):
@@ -97,8 +104,14 @@ def test_a_longer_tau_buys_fewer_world_model_iterations_at_the_calibrated_tau_co
         budget = LearnerBudget(costs, WorldModelConfig(sequence_length=tau), _dcoach(), enabled=True)
         iterations[tau] = sum(budget.chunk(10, now=float(k)) for k in range(50))
     assert 0 < iterations[40] < iterations[10] / 1.5
-    mless = make_learner("dcoach", network=Network(ModelConfig(arch="mless"), action_dim=2), dcoach=DCoachConfig(),
-                         imitation=ImitationConfig(), history=40, rng=np.random.default_rng(0))
+    mless = make_learner(
+        "dcoach",
+        network=Network(ModelConfig(arch="mless"), action_dim=2),
+        dcoach=DCoachConfig(),
+        imitation=ImitationConfig(),
+        history=40,
+        rng=np.random.default_rng(0),
+    )
     budget = LearnerBudget(costs, WorldModelConfig(sequence_length=40), mless, enabled=True)
     assert sum(budget.chunk(10, now=float(k)) for k in range(50)) == iterations[10]  # M-less encodes one frame either way
 
@@ -116,8 +129,14 @@ def test_a_fixed_rate_ignores_the_policys_cost():
 def test_the_serve_learner_drains_a_backlog_without_replays_at_stop():
     torch.manual_seed(0)
     net = Network(ModelConfig(), action_dim=1)
-    thread = LearnerThread(network=net, method="dcoach", world_model=WorldModelConfig(min_transitions=10_000),
-                           dcoach=DCoachConfig(replay_start=1, replay_every=1), imitation=ImitationConfig(), seed=0)
+    thread = LearnerThread(
+        network=net,
+        method="dcoach",
+        world_model=WorldModelConfig(min_transitions=10_000),
+        dcoach=DCoachConfig(replay_start=1, replay_every=1),
+        imitation=ImitationConfig(),
+        seed=0,
+    )
     published = []
     thread.on_publish = lambda version, step, wall: published.append(step)
     history = filled_history(length=10, action_dim=1)
@@ -147,10 +166,14 @@ def test_the_serve_learner_declines_replays_while_its_world_model_is_below_the_f
     for floor in (0.0, 1000.0):
         torch.manual_seed(0)
         net = Network(ModelConfig(), action_dim=1)
-        thread = LearnerThread(network=net, method="dcoach",
-                               world_model=WorldModelConfig(min_transitions=12, batch_sequences=2,
-                                                            policy_share=1.0, wm_floor=floor),
-                               dcoach=DCoachConfig(replay_start=1, replay_every=1), imitation=ImitationConfig(), seed=0)
+        thread = LearnerThread(
+            network=net,
+            method="dcoach",
+            world_model=WorldModelConfig(min_transitions=12, batch_sequences=2, policy_share=1.0, wm_floor=floor),
+            dcoach=DCoachConfig(replay_start=1, replay_every=1),
+            imitation=ImitationConfig(),
+            seed=0,
+        )
         frames, actions, valid = filled_history(length=10, action_dim=1).snapshot()
         thread.inbox.put(EpisodeStart(np.zeros((64, 64), np.float32)))
         thread.start()
@@ -197,24 +220,48 @@ def test_the_papers_twenty_sequences_of_one_prediction_cost_more_than_the_defaul
 def test_the_measured_costs_arithmetic_gives_the_built_in_table_back_from_its_own_measurement():
     """LearnerCosts.measured (benchmarks/realtime.py --write-costs) does the arithmetic the built-in table
     was made with: session 13's realtime.py figures give the table back."""
-    measured = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.541, "policy": 0.407, "publish": 0.048, "idle": 0.0},
-                                     wm_per_step=0.616, updates_per_step=1.450, rows_per_step=2.948)
+    measured = LearnerCosts.measured(
+        period_ms=50.0,
+        shares={"world_model": 0.541, "policy": 0.407, "publish": 0.048, "idle": 0.0},
+        wm_per_step=0.616,
+        updates_per_step=1.450,
+        rows_per_step=2.948,
+    )
     for name, value in LearnerCosts().to_dict().items():
         # the update has since become PolicyHead.sgd_step: 0.51 of autograd's time (benchmarks/policy_update.py)
         assert abs(getattr(measured, name) * (0.51 if name == "policy_update_ms" else 1.0) - value) < 0.05, name
     # a machine half as fast in the learner: each cost doubles and the policy's measured time is kept
-    slow = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.4, "policy": 0.55, "publish": 0.05, "idle": 0.0},
-                                 wm_per_step=0.2, updates_per_step=1.4, rows_per_step=3.0)
+    slow = LearnerCosts.measured(
+        period_ms=50.0,
+        shares={"world_model": 0.4, "policy": 0.55, "publish": 0.05, "idle": 0.0},
+        wm_per_step=0.2,
+        updates_per_step=1.4,
+        rows_per_step=3.0,
+    )
     assert slow.wm_iteration_ms == pytest.approx(100.0)
     assert slow.policy_ms(1.4, 3.0) == pytest.approx(0.55 * 50.0)
     # with the updates and rows timed, the step records get the rest of the policy's time
-    timed = LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.6, "policy": 0.35, "publish": 0.05, "idle": 0.0},
-                                  wm_per_step=0.6, updates_per_step=1.5, rows_per_step=1.0, update_ms=4.0, row_ms=1.5)
+    timed = LearnerCosts.measured(
+        period_ms=50.0,
+        shares={"world_model": 0.6, "policy": 0.35, "publish": 0.05, "idle": 0.0},
+        wm_per_step=0.6,
+        updates_per_step=1.5,
+        rows_per_step=1.0,
+        update_ms=4.0,
+        row_ms=1.5,
+    )
     assert (timed.policy_update_ms, timed.feature_ms, timed.step_ms) == pytest.approx((4.0, 1.5, 17.5 - 6.0 - 1.5))
     assert timed.policy_ms(1.5, 1.0) == pytest.approx(0.35 * 50.0)
     with pytest.raises(ValueError, match="more than the policy"):
-        LearnerCosts.measured(period_ms=50.0, shares={"world_model": 0.6, "policy": 0.1, "publish": 0.0, "idle": 0.0},
-                              wm_per_step=0.6, updates_per_step=1.5, rows_per_step=1.0, update_ms=4.0, row_ms=1.5)
+        LearnerCosts.measured(
+            period_ms=50.0,
+            shares={"world_model": 0.6, "policy": 0.1, "publish": 0.0, "idle": 0.0},
+            wm_per_step=0.6,
+            updates_per_step=1.5,
+            rows_per_step=1.0,
+            update_ms=4.0,
+            row_ms=1.5,
+        )
 
 
 def test_a_slower_machines_costs_buy_fewer_world_model_iterations_and_bad_files_are_refused(tmp_path):
@@ -239,10 +286,13 @@ def test_a_slower_machines_costs_buy_fewer_world_model_iterations_and_bad_files_
             iterations[name] += budget.chunk(10, now=chunk * 0.5)
             _corrections(learner, 10, every=4)
     assert 0 < iterations["slow"] < 0.7 * iterations["default"], iterations
-    for text, complaint in (("{not json", "not JSON"), ("[1, 2]", "JSON object"),
-                            (json.dumps({"ms_per_step": 40}), "lack wm_iteration_ms"),
-                            (json.dumps({**default.to_dict(), "feature_ms": -1}), "feature_ms must be a number > 0"),
-                            (json.dumps({**default.to_dict(), "step_ms": "fast"}), "step_ms must be a number > 0")):
+    for text, complaint in (
+        ("{not json", "not JSON"),
+        ("[1, 2]", "JSON object"),
+        (json.dumps({"ms_per_step": 40}), "lack wm_iteration_ms"),
+        (json.dumps({**default.to_dict(), "feature_ms": -1}), "feature_ms must be a number > 0"),
+        (json.dumps({**default.to_dict(), "step_ms": "fast"}), "step_ms must be a number > 0"),
+    ):
         path.write_text(text)
         with pytest.raises(StudioError, match=complaint):
             read_learner_costs(path)

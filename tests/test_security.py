@@ -38,9 +38,18 @@ def _steps_with_h(session) -> int:
     return sum(1 for _, h, _ in list(session.learner.received) if any(h))
 
 
-@pytest.mark.parametrize("header, name", [("127.0.0.1:8081", "127.0.0.1"), ("[::1]:8080", "::1"), ("LocalHost", "localhost"),
-                                          ("localhost.", "localhost"), ("evil.example:8081", "evil.example"), ("", None),
-                                          ("[::1", None)])
+@pytest.mark.parametrize(
+    "header, name",
+    [
+        ("127.0.0.1:8081", "127.0.0.1"),
+        ("[::1]:8080", "::1"),
+        ("LocalHost", "localhost"),
+        ("localhost.", "localhost"),
+        ("evil.example:8081", "evil.example"),
+        ("", None),
+        ("[::1", None),
+    ],
+)
 def test_host_names_are_read_without_their_port(header, name):
     assert host_name(header) == name
 
@@ -70,10 +79,12 @@ def test_the_page_needs_its_key(server):
 
 def test_a_foreign_origin_is_refused_at_every_websocket_even_with_the_key(server):
     key = server.page_token
-    doors = [f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-evil&token={key}",
-             f"ws://127.0.0.1:{server.api_port}/ws/frames?token={key}",
-             f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=evil",
-             f"ws://127.0.0.1:{server.port}/"]
+    doors = [
+        f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-evil&token={key}",
+        f"ws://127.0.0.1:{server.api_port}/ws/frames?token={key}",
+        f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=evil",
+        f"ws://127.0.0.1:{server.port}/",
+    ]
     before = _steps_with_h(server.session)
     for url in doors:
         with pytest.raises(InvalidStatus) as refused:
@@ -100,9 +111,11 @@ def test_a_foreign_origin_cannot_call_the_api(server):
 
 def test_the_page_doors_need_the_key_and_a_script_door_does_not(server, caplog):
     with caplog.at_level(logging.WARNING, logger="studio.api.access"):
-        for url in (f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-x",
-                    f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-x&token=wrong-key",
-                    f"ws://127.0.0.1:{server.api_port}/ws/frames"):
+        for url in (
+            f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-x",
+            f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-x&token=wrong-key",
+            f"ws://127.0.0.1:{server.api_port}/ws/frames",
+        ):
             for _ in range(3):
                 with pytest.raises(InvalidStatus) as refused:
                     with connect(url, open_timeout=10):
@@ -127,11 +140,14 @@ def test_doors_of_a_wildcard_server_include_this_machine_and_allowed_origins():
     assert doors.origin_refusal("http://127.0.0.1:9999") is not None and doors.page_token == "t" * 20
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["serve", "--allow-host", "http://x"], "--allow-host"),
-    (["serve", "--allow-origin", "evil.example"], "--allow-origin"),
-    (["serve", "--allow-origin", "http://a/path"], "--allow-origin"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["serve", "--allow-host", "http://x"], "--allow-host"),
+        (["serve", "--allow-origin", "evil.example"], "--allow-origin"),
+        (["serve", "--allow-origin", "http://a/path"], "--allow-origin"),
+    ],
+)
 def test_bad_door_flags_get_a_clear_message(argv, message, capsys):
     from studio.cli import main
 
@@ -146,8 +162,24 @@ def test_serve_takes_the_learning_rules_settings_as_simulate_does(monkeypatch, t
 
     captured = {}
     monkeypatch.setattr(serve_module, "serve", lambda config, **kwargs: captured.update(config=config, **kwargs))
-    assert main(["serve", "--sessions", str(tmp_path / "s"), "--credit-steps", "7", "--error-magnitude", "0.5",
-                 "--imitation-lr", "0.01", "--allow-host", "lab-pc.local"]) == 0
+    assert (
+        main(
+            [
+                "serve",
+                "--sessions",
+                str(tmp_path / "s"),
+                "--credit-steps",
+                "7",
+                "--error-magnitude",
+                "0.5",
+                "--imitation-lr",
+                "0.01",
+                "--allow-host",
+                "lab-pc.local",
+            ]
+        )
+        == 0
+    )
     config = captured["config"]
     assert config.dcoach.credit_steps == 7 and config.dcoach.error_magnitude == 0.5 and config.imitation.learning_rate == 0.01
     assert captured["allow_hosts"] == ("lab-pc.local",)

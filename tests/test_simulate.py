@@ -14,22 +14,61 @@ from helpers import run_cli
 from studio.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
 from studio.simulate import run, run_seed
 
-TINY = dict(env="pendulum", steps=60, eval_every=30, eval_episodes=1, episode_steps=30,
-            world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20))
+TINY = dict(
+    env="pendulum",
+    steps=60,
+    eval_every=30,
+    eval_episodes=1,
+    episode_steps=30,
+    world_model=WorldModelConfig(updates_per_step=0.5, min_transitions=20),
+)
 
 
 def test_cli_writes_valid_files(tmp_path):
     out = tmp_path / "run"
     result = subprocess.run(
-        [sys.executable, "-m", "studio.cli", "simulate", "--env", "pendulum", "--steps", "40", "--seeds", "2",
-         "--eval-every", "20", "--eval-episodes", "1", "--episode-steps", "20", "--out", str(out), "--quiet"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "simulate",
+            "--env",
+            "pendulum",
+            "--steps",
+            "40",
+            "--seeds",
+            "2",
+            "--eval-every",
+            "20",
+            "--eval-episodes",
+            "1",
+            "--episode-steps",
+            "20",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("env", "method", "arch", "seeds", "steps", "oracle_return", "random_return", "curve",
-                "final_normalized_mean", "feedback_steps_mean", "wm_updates_per_step", "wall_seconds",
-                "steps_per_second"):
+    for key in (
+        "env",
+        "method",
+        "arch",
+        "seeds",
+        "steps",
+        "oracle_return",
+        "random_return",
+        "curve",
+        "final_normalized_mean",
+        "feedback_steps_mean",
+        "wm_updates_per_step",
+        "wall_seconds",
+        "steps_per_second",
+    ):
         assert key in summary, key
     assert summary["seeds"] == [0, 1] and summary["steps"] == 40 and summary["arch"] == "full"
     assert [p["step"] for p in summary["curve"]] == [0, 20, 40]
@@ -72,8 +111,13 @@ def test_corrections_bring_the_agent_to_the_teacher():
     """With a teacher that always speaks, corrections stop once the agent does what it wants;
     an agent that cannot learn (learning rate ~0) keeps being corrected."""
     config = dict(
-        env="pendulum", steps=200, eval_every=200, eval_episodes=1, episode_steps=50,
-        oracle="test_simulate:steady_oracle", teacher=TeacherConfig(alpha=1.0, decay=0.0),
+        env="pendulum",
+        steps=200,
+        eval_every=200,
+        eval_episodes=1,
+        episode_steps=50,
+        oracle="test_simulate:steady_oracle",
+        teacher=TeacherConfig(alpha=1.0, decay=0.0),
         world_model=WorldModelConfig(updates_per_step=0.0),
     )
     learning = run_seed(SimulateConfig(dcoach=DCoachConfig(error_magnitude=0.2), **config), 0)
@@ -153,8 +197,15 @@ def test_every_architecture_and_schedule_runs_and_trains_what_it_should():
 
 
 def test_a_custom_env_with_its_own_oracle():
-    config = SimulateConfig(env="Pendulum-v1", oracle="studio.teachers.oracles:pendulum_oracle", steps=20,
-                            eval_every=20, eval_episodes=1, episode_steps=20, seeds=(0,))
+    config = SimulateConfig(
+        env="Pendulum-v1",
+        oracle="studio.teachers.oracles:pendulum_oracle",
+        steps=20,
+        eval_every=20,
+        eval_episodes=1,
+        episode_steps=20,
+        seeds=(0,),
+    )
     summary, _ = run(config, show_progress=False)
     assert summary["oracle_return"] > summary["random_return"]
     assert summary["feedback_steps_mean"] > 0

@@ -31,17 +31,23 @@ from studio.simulate import summarize
 from studio.teachers import Correction, SimulatedTeacher, load_oracle
 
 ORANGE, PEAR = 24, 16  # steps of each stage in the tiny runs
-TINY = dict(env="conveyor", steps=ORANGE + PEAR, eval_every=100, eval_episodes=1, episode_steps=20,
-            world_model=WorldModelConfig(updates_per_step=0.3, min_transitions=10),
-            dcoach=DCoachConfig(replay_start=1), imitation=ImitationConfig(replay_start=1, episode_end_iterations=2))
+TINY = dict(
+    env="conveyor",
+    steps=ORANGE + PEAR,
+    eval_every=100,
+    eval_episodes=1,
+    episode_steps=20,
+    world_model=WorldModelConfig(updates_per_step=0.3, min_transitions=10),
+    dcoach=DCoachConfig(replay_start=1),
+    imitation=ImitationConfig(replay_start=1, episode_end_iterations=2),
+)
 
 
 def _config(keep="frozen", world_model="carry", head_start="fresh", **values) -> SimulateConfig:
     """The tiny two-stage run. Its 20-step episodes never bring a pear to the arm, so the teacher
     corrects the height only where the agent lifts it over an orange: with the default 'held' start
     (on the belt) it would never correct it at all, so these runs start the pear head 'fresh'."""
-    curriculum = CurriculumConfig(stages=(("orange", ORANGE), ("pear", PEAR)), keep=keep, world_model=world_model,
-                                  head_start=head_start)
+    curriculum = CurriculumConfig(stages=(("orange", ORANGE), ("pear", PEAR)), keep=keep, world_model=world_model, head_start=head_start)
     return SimulateConfig(**{**TINY, **values, "curriculum": curriculum})
 
 
@@ -55,8 +61,9 @@ def _same(a: dict, b: dict) -> bool:
 
 def _teach(run: SeedRun, config: SimulateConfig, at_pear=None) -> list[dict]:
     """run_seed's loop, keeping every step's stage, answer and outcome; ``at_pear(run)`` as the pear stage's first step begins."""
-    teacher = SimulatedTeacher(oracle=load_oracle(None, config.env), config=config.teacher,
-                               rng=np.random.default_rng([run.seed, 3]), method=config.method)
+    teacher = SimulatedTeacher(
+        oracle=load_oracle(None, config.env), config=config.teacher, rng=np.random.default_rng([run.seed, 3]), method=config.method
+    )
     steps = []
     while not run.done:
         agent_action = run.begin_step()
@@ -148,8 +155,9 @@ def test_carry_and_reset_at_the_switch():
     for mode in ("carry", "reset"):
         config = _config(world_model=mode)
         run = SeedRun(config, 1)
-        teacher = SimulatedTeacher(oracle=load_oracle(None, "conveyor"), config=config.teacher,
-                                   rng=np.random.default_rng(3), method="dcoach")
+        teacher = SimulatedTeacher(
+            oracle=load_oracle(None, "conveyor"), config=config.teacher, rng=np.random.default_rng(3), method="dcoach"
+        )
         while run.step < ORANGE - 1:
             run.finish_step(teacher.correct(run.env, run.begin_step(), run.step - 1, run.taught))
         run.begin_step()  # step 24, the orange stage's last: a chunk of world-model training may be under way
@@ -181,8 +189,12 @@ def test_learning_keeps_fitting_the_x_head_on_its_own_corrections():
 
 def test_hg_dagger_demonstrates_the_taught_dims_only():
     stage = Curriculum(declared_stages(make_env("conveyor")), 2)
-    teacher = SimulatedTeacher(oracle=lambda env: np.array([0.9, 0.9], np.float32), config=TeacherConfig(alpha=1.0, decay=0.0),
-                               rng=np.random.default_rng(0), method="hg_dagger")
+    teacher = SimulatedTeacher(
+        oracle=lambda env: np.array([0.9, 0.9], np.float32),
+        config=TeacherConfig(alpha=1.0, decay=0.0),
+        rng=np.random.default_rng(0),
+        method="hg_dagger",
+    )
     env = make_env("conveyor")
     env.reset(seed=0)
     agent = stage.apply(np.array([-0.5, 0.3], np.float32), 0)
@@ -196,7 +208,9 @@ def test_summary_reports_each_stage_at_its_end(frozen_carry):
     config = _config()
     summary = summarize(config, {"oracle_return": 1.0, "random_return": 0.0}, [frozen_carry["result"]], 1.0)
     assert [(s["name"], s["steps"], s["start_step"], s["end"]["step"]) for s in summary["stages"]] == [
-        ("orange", ORANGE, 0, ORANGE), ("pear", PEAR, ORANGE, ORANGE + PEAR)]
+        ("orange", ORANGE, 0, ORANGE),
+        ("pear", PEAR, ORANGE, ORANGE + PEAR),
+    ]
     assert set(summary["stages"][0]["end"]) >= {"return_mean", "orange_selection_rate", "pear_rejection_rate"}
     assert json.loads(json.dumps(summary["config"]["curriculum"]))["stages"] == [["orange", ORANGE], ["pear", PEAR]]
 
@@ -218,13 +232,16 @@ def test_runs_without_stages_keep_their_keys_and_configs():
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("orange", "give each stage's steps"),
-    ("orange:10,apple:10", "unknown stage 'apple'"),
-    ("orange:10,orange:10", "names a stage twice"),
-    ("orange:0", "whole number >= 1"),
-    ("orange:10;pear:10", "give each stage's steps"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("orange", "give each stage's steps"),
+        ("orange:10,apple:10", "unknown stage 'apple'"),
+        ("orange:10,orange:10", "names a stage twice"),
+        ("orange:0", "whole number >= 1"),
+        ("orange:10;pear:10", "give each stage's steps"),
+    ],
+)
 def test_bad_stage_values_are_explained(text, message):
     with pytest.raises(StudioError, match=message):
         parse_stages(text, declared_stages(make_env("conveyor")), steps=True)
@@ -242,8 +259,9 @@ def test_bad_stage_flags_on_the_command_line(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--out", str(tmp_path / "out"), "--env", "conveyor", "--stages", "orange:10", "--stage-head-start", "middle"])
     assert "invalid choice: 'middle'" in capsys.readouterr().err
-    assert "names only" in str(pytest.raises(StudioError, parse_stages, "orange:5", declared_stages(make_env("conveyor")),
-                                             steps=False).value)
+    assert "names only" in str(
+        pytest.raises(StudioError, parse_stages, "orange:5", declared_stages(make_env("conveyor")), steps=False).value
+    )
 
 
 def test_a_declaration_is_checked():
@@ -261,8 +279,9 @@ def _wait(predicate, timeout=20.0):
 
 
 def test_a_served_session_records_its_stages_and_the_next_stage_button_moves_on(tmp_path):
-    config = serve_config(env="conveyor", sessions_dir=str(tmp_path), episode_steps=40,
-                          curriculum=CurriculumConfig(stages=(("orange", None), ("pear", None))))
+    config = serve_config(
+        env="conveyor", sessions_dir=str(tmp_path), episode_steps=40, curriculum=CurriculumConfig(stages=(("orange", None), ("pear", None)))
+    )
     session = TeachingSession(config)
     try:
         assert session.stage_info["name"] == "orange" and not session.env.unwrapped.pears

@@ -19,8 +19,14 @@ def _decide(name, correction, taught=None):
     rng = np.random.default_rng(0)
     drives = method(name).drives
     driver = Driver(drives, mix_rng=rng, beta_decay=0.0) if drives == "mixture" else Driver(drives)
-    return decide(step=7, agent_action=np.array([0.1, -0.2], np.float32), correction=correction,
-                  history=filled_history(4, 2), driver=driver, taught=taught)
+    return decide(
+        step=7,
+        agent_action=np.array([0.1, -0.2], np.float32),
+        correction=correction,
+        history=filled_history(4, 2),
+        driver=driver,
+        taught=taught,
+    )
 
 
 def test_who_drives_is_the_method_s():
@@ -73,8 +79,16 @@ def test_every_clock_hands_the_rule_the_same_step_number(driven, tmp_path):
 
     monkeypatch.setattr(seed_run, "decide", spy)
     monkeypatch.setattr(session_module, "decide", spy)
-    config = SimulateConfig(env="pendulum", method="dagger", steps=12, seeds=(0,), episode_steps=20, eval_every=10_000,
-                            eval_episodes=1, world_model=WorldModelConfig(min_transitions=10_000))
+    config = SimulateConfig(
+        env="pendulum",
+        method="dagger",
+        steps=12,
+        seeds=(0,),
+        episode_steps=20,
+        eval_every=10_000,
+        eval_episodes=1,
+        world_model=WorldModelConfig(min_transitions=10_000),
+    )
     run = SeedRun(config, 0)
     try:
         for _ in range(10):
@@ -82,7 +96,7 @@ def test_every_clock_hands_the_rule_the_same_step_number(driven, tmp_path):
             run.finish_step(Correction(np.zeros(1, np.float32), np.ones(1, np.float32)))
     finally:
         run.close()
-    assert seen[:5] and calls[:len(seen)] == [s - 1 for s in seen]
+    assert seen[:5] and calls[: len(seen)] == [s - 1 for s in seen]
     seen.clear(), calls.clear()
     session = TeachingSession(serve_config(sessions_dir=str(tmp_path), episode_steps=20))
     try:
@@ -100,11 +114,17 @@ def test_the_learner_thread_counts_what_it_is_sent():
     from studio.runtime.learner_thread import LearnerThread
 
     network = Network(ModelConfig(), action_dim=1)
-    thread = LearnerThread(network=network, method="dcoach", world_model=WorldModelConfig(), dcoach=DCoachConfig(),
-                           imitation=ImitationConfig(), seed=0)
+    thread = LearnerThread(
+        network=network, method="dcoach", world_model=WorldModelConfig(), dcoach=DCoachConfig(), imitation=ImitationConfig(), seed=0
+    )
     frames, actions, valid = filled_history(4, 1).snapshot()
     for step, h in ((1, 0.0), (2, 1.0), (3, -1.0)):
-        thread.send(StepMessage(PolicyStep(frames, actions, valid, np.zeros(1, np.float32), np.array([h], np.float32), step),
-                                np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))
+        thread.send(
+            StepMessage(
+                PolicyStep(frames, actions, valid, np.zeros(1, np.float32), np.array([h], np.float32), step),
+                np.zeros(1, np.float32),
+                np.zeros((64, 64), np.float32),
+            )
+        )
     thread.send(StepMessage(None, np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))  # an evaluation step
     assert thread.sent_step == 3 and thread.corrections_sent == 2 and thread.inbox.qsize() == 4

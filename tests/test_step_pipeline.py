@@ -40,9 +40,16 @@ def _realtime(tmp_path):
 
 def _lockstep(tmp_path):
     """A 30-step lockstep session answered by a teacher that corrects every third step; finished."""
-    config = serve_config(sessions_dir=str(tmp_path / "lockstep"), clock="lockstep", allow_scripted_teacher=True,
-                          steps=30, episode_steps=20, eval_every=10_000, eval_episodes=1,
-                          world_model=WorldModelConfig(updates_per_step=0.1, min_transitions=20))
+    config = serve_config(
+        sessions_dir=str(tmp_path / "lockstep"),
+        clock="lockstep",
+        allow_scripted_teacher=True,
+        steps=30,
+        episode_steps=20,
+        eval_every=10_000,
+        eval_episodes=1,
+        world_model=WorldModelConfig(updates_per_step=0.1, min_transitions=20),
+    )
     session = LockstepSession(config)
 
     def answer(message):  # on the loop's thread, right after it announced the step
@@ -82,15 +89,30 @@ def test_both_clocks_record_the_same_step_and_applied_fields(tmp_path):
 
 def test_a_session_s_controls_are_what_the_loop_interprets():
     controls = Controls("mountaincar", "dcoach", 1)
-    assert controls.for_page() == {"keys": {c.key: c.label for c in controls.all},
-                                   "buttons": {c.label: c.key for c in controls.all}, "method": "dcoach"}
+    assert controls.for_page() == {
+        "keys": {c.key: c.label for c in controls.all},
+        "buttons": {c.label: c.key for c in controls.all},
+        "method": "dcoach",
+    }
     right = controls.by_key["ArrowRight"]
-    feedback = Feedback(source="keyboard", client="tab", control="ArrowRight", t_client=None, t_server=time.time(),
-                        **{"action": None, **right.feedback("dcoach")})
+    feedback = Feedback(
+        source="keyboard",
+        client="tab",
+        control="ArrowRight",
+        t_client=None,
+        t_server=time.time(),
+        **{"action": None, **right.feedback("dcoach")},
+    )
     assert interpret(feedback, method="dcoach", action_dim=1).h.tolist() == [1.0]
     takeover = Controls("mountaincar", "hg_dagger", 1).by_key["ArrowLeft"]
-    feedback = Feedback(source="keyboard", client="tab", control="ArrowLeft", t_client=None, t_server=time.time(),
-                        **{"h": None, **takeover.feedback("hg_dagger")})
+    feedback = Feedback(
+        source="keyboard",
+        client="tab",
+        control="ArrowLeft",
+        t_client=None,
+        t_server=time.time(),
+        **{"h": None, **takeover.feedback("hg_dagger")},
+    )
     correction = interpret(feedback, method="hg_dagger", action_dim=1)
     assert correction.action.tolist() == [-1.0] and not correction.h.any()
     assert interpret(feedback, method="dcoach", action_dim=1).action is None  # D-COACH reads only h

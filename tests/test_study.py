@@ -45,11 +45,29 @@ def test_the_study_file_round_trips_and_holds_no_personal_data(tmp_path):
     assert load_study(tmp_path, "pilot") == study
     data = json.loads(path.read_text())
     assert [p["id"] for p in data["participants"]] == list(study.participants)
-    assert set(data) == {"name", "version", "env", "conditions", "time_limit_s", "practice_s", "episode_seconds",
-                         "settings", "consent", "form", "tlx", "participants"}
-    assert data["version"] == 2 and data["settings"] == {"arch": "full", "precision": "auto", "hz": 20.0,
-                                                         "wm_updates_per_step": None, "feature_refresh": 100, "policy_share": 0.6,
-                                                         "wm_floor": 0.3}
+    assert set(data) == {
+        "name",
+        "version",
+        "env",
+        "conditions",
+        "time_limit_s",
+        "practice_s",
+        "episode_seconds",
+        "settings",
+        "consent",
+        "form",
+        "tlx",
+        "participants",
+    }
+    assert data["version"] == 2 and data["settings"] == {
+        "arch": "full",
+        "precision": "auto",
+        "hz": 20.0,
+        "wm_updates_per_step": None,
+        "feature_refresh": 100,
+        "policy_share": 0.6,
+        "wm_floor": 0.3,
+    }
     assert {p["seed"] for p in data["participants"]} == {0}  # everyone the same network and episodes by default
     assert [s["id"] for s in data["tlx"]] == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
     with pytest.raises(StudioError, match="exists already"):
@@ -97,8 +115,9 @@ def test_participant_lookup_refuses_unknown_and_malformed_ids():
 
 def test_the_cli_writes_shows_and_explains(tmp_path):
     def studio(*args):
-        return subprocess.run([sys.executable, "-m", "studio.cli", "study", *args, "--studies", str(tmp_path)],
-                              capture_output=True, text=True, timeout=60)
+        return subprocess.run(
+            [sys.executable, "-m", "studio.cli", "study", *args, "--studies", str(tmp_path)], capture_output=True, text=True, timeout=60
+        )
 
     made = studio("init", "pilot", "--participants", "4", "--time-limit", "120")
     assert made.returncode == 0 and "4 participants" in made.stdout
@@ -107,8 +126,11 @@ def test_the_cli_writes_shows_and_explains(tmp_path):
     (tmp_path / "pilot" / "study.json").write_text('{"name": "pilot"')
     broken = studio("show", "pilot")
     assert broken.returncode == 2 and "cannot be read" in broken.stderr and "Traceback" not in broken.stderr
-    for args, complaint in ((("init", "../x"), "bad study name"), (("show", "nope"), "no study"),
-                            (("init", "p2", "--participants", "0"), "--participants")):
+    for args, complaint in (
+        (("init", "../x"), "bad study name"),
+        (("show", "nope"), "no study"),
+        (("init", "p2", "--participants", "0"), "--participants"),
+    ):
         result = studio(*args)
         assert result.returncode == 2 and complaint in result.stderr and "Traceback" not in result.stderr
 
@@ -134,13 +156,53 @@ def test_study_init_flags_are_the_study_plans_fields(tmp_path):
         assert text.count(default) == (2 if default == "(default: 20)" else 1), default  # --episode-seconds and --hz: 20
     assert "(default: None)" not in text and "(default: False)" not in text
 
-    assert main(["study", "init", "mine", "--studies", str(tmp_path), "--participants", "3", "--conditions", "hg_dagger, dcoach",
-                 "--env", "mountaincar", "--time-limit", "90", "--practice", "0", "--episode-seconds", "5", "--arch", "mless",
-                 "--hz", "10", "--seed", "4", "--seed-per-participant"]) == 0
+    assert (
+        main(
+            [
+                "study",
+                "init",
+                "mine",
+                "--studies",
+                str(tmp_path),
+                "--participants",
+                "3",
+                "--conditions",
+                "hg_dagger, dcoach",
+                "--env",
+                "mountaincar",
+                "--time-limit",
+                "90",
+                "--practice",
+                "0",
+                "--episode-seconds",
+                "5",
+                "--arch",
+                "mless",
+                "--hz",
+                "10",
+                "--seed",
+                "4",
+                "--seed-per-participant",
+            ]
+        )
+        == 0
+    )
     study = load_study(tmp_path, "mine")
-    assert study == new_study("mine", StudyPlan(participants=3, conditions="hg_dagger,dcoach", env="mountaincar", time_limit_s=90,
-                                                practice_s=0, episode_seconds=5, arch="mless", hz=10, seed=4,
-                                                seed_per_participant=True))
+    assert study == new_study(
+        "mine",
+        StudyPlan(
+            participants=3,
+            conditions="hg_dagger,dcoach",
+            env="mountaincar",
+            time_limit_s=90,
+            practice_s=0,
+            episode_seconds=5,
+            arch="mless",
+            hz=10,
+            seed=4,
+            seed_per_participant=True,
+        ),
+    )
     assert (list(study.participants), study.conditions, study.env) == (["P01", "P02", "P03"], ("hg_dagger", "dcoach"), "mountaincar")
     assert (study.time_limit_s, study.practice_s, study.episode_steps) == (90.0, 0.0, 50)
     assert (study.settings.arch, study.settings.hz, [study.seed(p) for p in study.participants]) == ("mless", 10.0, [4, 5, 6])

@@ -93,8 +93,12 @@ def test_withdrawal_deletes_the_data_keeps_who_and_when_and_the_report_says_so(t
     assert again.returncode == 0 and "withdrew already" in again.stdout
     from studio.cli import main
 
-    assert main(["serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--sessions", str(sessions),
-                 "--no-browser-ui"]) == 2
+    assert (
+        main(
+            ["serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--sessions", str(sessions), "--no-browser-ui"]
+        )
+        == 2
+    )
     assert "P01 withdrew" in capsys.readouterr().err
 
 
@@ -134,12 +138,19 @@ class _Session:
 
 
 def test_the_runner_applies_the_pinned_settings_and_marks_a_pilot(tmp_path):
-    study, studies, _ = _setup(tmp_path, arch="mless", hz=10.0, settings=StudySettings(feature_refresh=5), seed=7,
-                               seed_per_participant=True)
+    study, studies, _ = _setup(
+        tmp_path, arch="mless", hz=10.0, settings=StudySettings(feature_refresh=5), seed=7, seed_per_participant=True
+    )
     made = []
     base = serve_config(sessions_dir=str(tmp_path / "pilot-sessions"))  # serve's defaults: 20 Hz, full, seed 0
-    runner = StudyRunner(study, "P02", studies=studies, base=base, pilot=True,
-                         make_session=lambda config, resume=None, metadata=None: made.append(_Session(config, resume, metadata)) or made[-1])
+    runner = StudyRunner(
+        study,
+        "P02",
+        studies=studies,
+        base=base,
+        pilot=True,
+        make_session=lambda config, resume=None, metadata=None: made.append(_Session(config, resume, metadata)) or made[-1],
+    )
     try:
         runner.answer("consent", {"agree": True})
         runner.answer("form", FORM)
@@ -149,7 +160,13 @@ def test_the_runner_applies_the_pinned_settings_and_marks_a_pilot(tmp_path):
         runner.close()
     (session,) = made
     config = session.config
-    assert (config.hz, config.seed, config.model.arch, config.world_model.feature_refresh, config.episode_steps) == (10.0, 8, "mless", 5, 50)
+    assert (config.hz, config.seed, config.model.arch, config.world_model.feature_refresh, config.episode_steps) == (
+        10.0,
+        8,
+        "mless",
+        5,
+        50,
+    )
     assert (config.method, config.participant, config.env) == ("hg_dagger", "P02", "pendulum")
     assert session.metadata["pilot"] is True and session.closed == "interrupted"
     assert (studies / "pilot" / "pilot" / "participants" / "P02.json").exists()
@@ -160,17 +177,29 @@ def test_serve_refuses_flags_that_contradict_the_study_file(tmp_path, capsys):
     from studio.cli import main  # in this process: serve imports torch, once
 
     _, studies, sessions = _setup(tmp_path, hz=10.0, seed=3)
-    common = ["serve", "--study", "pilot", "--participant", "P01", "--studies", str(studies), "--sessions", str(sessions),
-              "--no-browser-ui"]
-    for flags, complaint in ((["--hz", "20"], "--hz 20.0 contradicts study pilot, which pins hz = 10.0"),  # serve's default, typed
-                             (["--arch", "dpl"], "--arch dpl contradicts study pilot, which pins arch = full"),
-                             (["--seed", "0"], "--seed 0 contradicts study pilot, which pins seed = 3 for P01"),
-                             (["--episode-steps", "100"], "pins episode_steps = 50 (episode_seconds 5 x hz 10)"),
-                             (["--wm-updates-per-step", "2"], "pins wm_updates_per_step = None"),
-                             (["--env", "mountaincar"], "drop --env"),
-                             (["--clock", "lockstep"], "add --pilot"),
-                             (["--allow-scripted-teacher"], "a scripted teacher is no participant"),
-                             (["--pilot"], "--pilot records its sessions in")):
+    common = [
+        "serve",
+        "--study",
+        "pilot",
+        "--participant",
+        "P01",
+        "--studies",
+        str(studies),
+        "--sessions",
+        str(sessions),
+        "--no-browser-ui",
+    ]
+    for flags, complaint in (
+        (["--hz", "20"], "--hz 20.0 contradicts study pilot, which pins hz = 10.0"),  # serve's default, typed
+        (["--arch", "dpl"], "--arch dpl contradicts study pilot, which pins arch = full"),
+        (["--seed", "0"], "--seed 0 contradicts study pilot, which pins seed = 3 for P01"),
+        (["--episode-steps", "100"], "pins episode_steps = 50 (episode_seconds 5 x hz 10)"),
+        (["--wm-updates-per-step", "2"], "pins wm_updates_per_step = None"),
+        (["--env", "mountaincar"], "drop --env"),
+        (["--clock", "lockstep"], "add --pilot"),
+        (["--allow-scripted-teacher"], "a scripted teacher is no participant"),
+        (["--pilot"], "--pilot records its sessions in"),
+    ):
         code, stderr = main([*common, *flags]), capsys.readouterr().err
         assert code == 2 and complaint in stderr, (flags, stderr)
     assert not sessions.exists()  # nothing was started
@@ -185,16 +214,26 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
         del entry["seed"]
     study = validate(old, source="study.json")
     assert study.version == 1 and study.settings == StudySettings() and study.seed("P02") == 0
-    assert study.pinned("P01") == {"arch": "full", "precision": "auto", "hz": 20.0, "wm_updates_per_step": None,
-                                   "feature_refresh": 20, "policy_share": 0.6, "wm_floor": 0.0, "seed": 0,
-                                   "episode_steps": 100}
+    assert study.pinned("P01") == {
+        "arch": "full",
+        "precision": "auto",
+        "hz": 20.0,
+        "wm_updates_per_step": None,
+        "feature_refresh": 20,
+        "policy_share": 0.6,
+        "wm_floor": 0.0,
+        "seed": 0,
+        "episode_steps": 100,
+    }
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "study.json").write_text(json.dumps(old))
     assert load_study(tmp_path, "old") == study
     shown = _studio("study", "show", "old", "--studies", str(tmp_path))
     assert shown.returncode == 0 and "version-1 file" in shown.stdout and '"version": 2' in shown.stdout
-    for change, complaint in ((lambda d: d.update(settings=data["settings"]), "a version-1 file has no settings"),
-                              (lambda d: d["participants"][0].update(seed=1), "unknown field")):
+    for change, complaint in (
+        (lambda d: d.update(settings=data["settings"]), "a version-1 file has no settings"),
+        (lambda d: d["participants"][0].update(seed=1), "unknown field"),
+    ):
         broken = copy.deepcopy(old)
         change(broken)
         with pytest.raises(StudioError, match=complaint):
@@ -202,14 +241,16 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
     earlier = copy.deepcopy(data)  # a version-2 file from before the world-model floor: it runs without one
     del earlier["settings"]["wm_floor"]
     assert data["settings"]["wm_floor"] == 0.3 and validate(earlier, source="study.json").settings.wm_floor == 0.0
-    for change, complaint in ((lambda d: d.pop("settings"), "missing field"),
-                              (lambda d: d["settings"].update(hz=0), "settings.hz must be"),
-                              (lambda d: d["settings"].update(arch="big"), "settings.arch must be"),
-                              (lambda d: d["settings"].update(policy_share=0), "settings.policy_share"),
-                              (lambda d: d["settings"].update(wm_floor=-0.1), "settings.wm_floor"),
-                              (lambda d: d["settings"].update(feature_refresh=2.5), "settings.feature_refresh"),
-                              (lambda d: d["settings"].pop("precision"), "settings must be an object"),
-                              (lambda d: d["participants"][1].update(seed=-1), "seed must be")):
+    for change, complaint in (
+        (lambda d: d.pop("settings"), "missing field"),
+        (lambda d: d["settings"].update(hz=0), "settings.hz must be"),
+        (lambda d: d["settings"].update(arch="big"), "settings.arch must be"),
+        (lambda d: d["settings"].update(policy_share=0), "settings.policy_share"),
+        (lambda d: d["settings"].update(wm_floor=-0.1), "settings.wm_floor"),
+        (lambda d: d["settings"].update(feature_refresh=2.5), "settings.feature_refresh"),
+        (lambda d: d["settings"].pop("precision"), "settings must be an object"),
+        (lambda d: d["participants"][1].update(seed=-1), "seed must be"),
+    ):
         broken = copy.deepcopy(data)
         change(broken)
         with pytest.raises(StudioError, match=complaint):

@@ -29,8 +29,20 @@ def _study(tmp_path, participants=2):
 
 def test_the_phases_follow_the_participants_order(tmp_path):
     study = _study(tmp_path)
-    assert phases(study, "P02") == ["consent", "form", "instructions:0", "practice:0", "teach:0", "tlx:0",
-                                    "instructions:1", "practice:1", "teach:1", "tlx:1", "preference", "done"]
+    assert phases(study, "P02") == [
+        "consent",
+        "form",
+        "instructions:0",
+        "practice:0",
+        "teach:0",
+        "tlx:0",
+        "instructions:1",
+        "practice:1",
+        "teach:1",
+        "tlx:1",
+        "preference",
+        "done",
+    ]
     protocol = Protocol(study, "P02", tmp_path / "studies")
     protocol.answer("consent", {"agree": True})
     protocol.answer("form", FORM)
@@ -41,13 +53,19 @@ def test_answers_are_checked_and_a_reload_resumes_at_the_same_step(tmp_path):
     study = _study(tmp_path)
     studies = tmp_path / "studies"
     protocol = Protocol(study, "P01", studies)
-    for phase, payload, complaint in (("form", FORM, "is at 'consent'"), ("consent", {"agree": False}, "must agree"),
-                                      ("consent", {"agree": "yes"}, "must agree")):
+    for phase, payload, complaint in (
+        ("form", FORM, "is at 'consent'"),
+        ("consent", {"agree": False}, "must agree"),
+        ("consent", {"agree": "yes"}, "must agree"),
+    ):
         with pytest.raises(StudioError, match=complaint):
             protocol.answer(phase, payload)
     protocol.answer("consent", {"agree": True})
-    for payload, complaint in (({**FORM, "age_range": "12"}, "Age range"), ({**FORM, "name": "Ann"}, "unknown field"),
-                               ({k: v for k, v in FORM.items() if k != "robots"}, "robots")):
+    for payload, complaint in (
+        ({**FORM, "age_range": "12"}, "Age range"),
+        ({**FORM, "name": "Ann"}, "unknown field"),
+        ({k: v for k, v in FORM.items() if k != "robots"}, "robots"),
+    ):
         with pytest.raises(StudioError, match=complaint):
             protocol.answer("form", payload)
     protocol.answer("form", FORM)
@@ -61,8 +79,12 @@ def test_answers_are_checked_and_a_reload_resumes_at_the_same_step(tmp_path):
     again.finish_session()
     again.start_session("20261213-000100-pendulum-dcoach-bbbb")
     again.finish_session()
-    for payload, complaint in (({**TLX, "mental": 62}, "steps of 5"), ({**TLX, "effort": 120}, "0-100"),
-                               ({**TLX, "frustration": math.nan}, "0-100"), ({k: TLX[k] for k in list(TLX)[:5]}, "frustration")):
+    for payload, complaint in (
+        ({**TLX, "mental": 62}, "steps of 5"),
+        ({**TLX, "effort": 120}, "0-100"),
+        ({**TLX, "frustration": math.nan}, "0-100"),
+        ({k: TLX[k] for k in list(TLX)[:5]}, "frustration"),
+    ):
         with pytest.raises(StudioError, match=complaint):
             again.answer("tlx:0", payload)
     again.answer("tlx:0", TLX)
@@ -88,17 +110,38 @@ _NUMBERS = itertools.count()
 def _session(sessions, method, *, balanced: bool, feedback: int):
     """A real session folder (written by the recorder) of three 100-step pendulum episodes; the last
     one balanced for its whole last 5 s, or not."""
-    recorder = Recorder(sessions / f"20261213-{next(_NUMBERS):06d}-pendulum-{method}-{feedback:04x}",
-                        {"env": "pendulum", "method": method, "config": {"hz": 20.0}})
+    recorder = Recorder(
+        sessions / f"20261213-{next(_NUMBERS):06d}-pendulum-{method}-{feedback:04x}",
+        {"env": "pendulum", "method": method, "config": {"hz": 20.0}},
+    )
     step = 0
     for episode in (1, 2, 3):
         for t in range(100):
             step += 1
             theta = 0.05 if (episode == 3 and balanced) else math.pi
-            recorder.step({"step": step, "episode": episode, "t": t, "eval": False, "h": np.array([1.0 if t < feedback // 3 else 0.0]),
-                           "state": np.array([theta, 0.0]), "obs": np.zeros((64, 64), np.uint8)})
-        recorder.episode({"episode": episode, "eval": 0, "return": -100.0 * (4 - episode) * (1 if balanced else 2), "length": 100,
-                          "feedback_steps": feedback // 3, "first_step": step - 99, "duration_s": 5.0, "wall_end": 0.0})
+            recorder.step(
+                {
+                    "step": step,
+                    "episode": episode,
+                    "t": t,
+                    "eval": False,
+                    "h": np.array([1.0 if t < feedback // 3 else 0.0]),
+                    "state": np.array([theta, 0.0]),
+                    "obs": np.zeros((64, 64), np.uint8),
+                }
+            )
+        recorder.episode(
+            {
+                "episode": episode,
+                "eval": 0,
+                "return": -100.0 * (4 - episode) * (1 if balanced else 2),
+                "length": 100,
+                "feedback_steps": feedback // 3,
+                "first_step": step - 99,
+                "duration_s": 5.0,
+                "wall_end": 0.0,
+            }
+        )
     recorder.close()
     return recorder.folder.name
 
@@ -114,8 +157,9 @@ def test_the_study_report_tallies_success_feedback_workload_and_preference(tmp_p
             protocol.answer(f"instructions:{i}")
             protocol.start_session(_session(sessions, method, balanced=False, feedback=3))
             protocol.finish_session()
-            protocol.start_session(_session(sessions, method, balanced=method == "dcoach" or pid == "P01",
-                                            feedback=30 if method == "dcoach" else 60))
+            protocol.start_session(
+                _session(sessions, method, balanced=method == "dcoach" or pid == "P01", feedback=30 if method == "dcoach" else 60)
+            )
             protocol.finish_session()
             protocol.answer(f"tlx:{i}", {**TLX, "frustration": 20 if method == "dcoach" else 70})
         protocol.answer("preference", {"choice": preferred, "reason": reason})
@@ -128,7 +172,11 @@ def test_the_study_report_tallies_success_feedback_workload_and_preference(tmp_p
     rows = list(csv.DictReader(open(tmp_path / "report" / "episodes.csv")))
     assert len(rows) == 2 * 2 * 3  # participants x conditions x episodes of the teaching sessions (not practice)
     assert {(r["participant"], r["condition"], r["position"]) for r in rows} == {
-        ("P01", "dcoach", "1"), ("P01", "hg_dagger", "2"), ("P02", "hg_dagger", "1"), ("P02", "dcoach", "2")}
+        ("P01", "dcoach", "1"),
+        ("P01", "hg_dagger", "2"),
+        ("P02", "hg_dagger", "1"),
+        ("P02", "dcoach", "2"),
+    }
     answers = list(csv.DictReader(open(tmp_path / "report" / "answers.csv")))
     assert sum(a["questionnaire"] == "tlx" for a in answers) == 2 * 2 * 6
     assert {a["value"] for a in answers if a["item"] == "reason"} == {"it felt natural", "less tiring"}
@@ -136,8 +184,25 @@ def test_the_study_report_tallies_success_feedback_workload_and_preference(tmp_p
         assert (tmp_path / "report" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = (tmp_path / "report" / "report.md").read_text()
     assert "| dcoach | 2 | 2 | 30 |" in text and "P02 | hg_dagger -> dcoach | done" in text
-    cli = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies", str(studies),
-                          "--sessions", str(sessions), "--out", str(tmp_path / "cli")], capture_output=True, text=True, timeout=120)
+    cli = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "report",
+            "--study",
+            "pilot",
+            "--studies",
+            str(studies),
+            "--sessions",
+            str(sessions),
+            "--out",
+            str(tmp_path / "cli"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert cli.returncode == 0 and "# Study pilot" in cli.stdout, cli.stderr
 
 

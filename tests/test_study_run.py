@@ -33,8 +33,9 @@ def _get(port, path):
 
 
 def _post(port, path, body):
-    request = urllib.request.Request(f"http://127.0.0.1:{port}{path}", data=json.dumps(body).encode(),
-                                     headers={"Content-Type": "application/json"}, method="POST")
+    request = urllib.request.Request(
+        f"http://127.0.0.1:{port}{path}", data=json.dumps(body).encode(), headers={"Content-Type": "application/json"}, method="POST"
+    )
     try:
         with urllib.request.urlopen(request, timeout=10) as response:
             return response.status, json.loads(response.read())
@@ -56,9 +57,26 @@ def _answer(state):
 
 
 def _serve(port, root, participant):
-    return _studio("serve", "--study", "pilot", "--participant", participant, "--pilot", "--no-browser-ui", "--clock", "lockstep",
-                   "--allow-scripted-teacher", "--api-port", str(port), "--studies", str(root / "studies"),
-                   "--eval-every", "100000", "--eval-episodes", "1")
+    return _studio(
+        "serve",
+        "--study",
+        "pilot",
+        "--participant",
+        participant,
+        "--pilot",
+        "--no-browser-ui",
+        "--clock",
+        "lockstep",
+        "--allow-scripted-teacher",
+        "--api-port",
+        str(port),
+        "--studies",
+        str(root / "studies"),
+        "--eval-every",
+        "100000",
+        "--eval-episodes",
+        "1",
+    )
 
 
 def _run_participant(root, participant, *, crash_at=None):
@@ -102,13 +120,47 @@ def _run_participant(root, participant, *, crash_at=None):
 
 
 def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
-    made = subprocess.run([sys.executable, "-m", "studio.cli", "study", "init", "pilot", "--participants", "2",
-                           "--env", "mountaincar", "--time-limit", "6", "--practice", "2", "--episode-seconds", "3",
-                           "--studies", str(tmp_path / "studies")], capture_output=True, text=True, timeout=60)
+    made = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "studio.cli",
+            "study",
+            "init",
+            "pilot",
+            "--participants",
+            "2",
+            "--env",
+            "mountaincar",
+            "--time-limit",
+            "6",
+            "--practice",
+            "2",
+            "--episode-seconds",
+            "3",
+            "--studies",
+            str(tmp_path / "studies"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert made.returncode == 0, made.stderr
     first = _run_participant(tmp_path, "P01")
-    assert first == ["consent", "form", "instructions:0", "practice:0", "teach:0", "tlx:0",
-                     "instructions:1", "practice:1", "teach:1", "tlx:1", "preference", "done"]
+    assert first == [
+        "consent",
+        "form",
+        "instructions:0",
+        "practice:0",
+        "teach:0",
+        "tlx:0",
+        "instructions:1",
+        "practice:1",
+        "teach:1",
+        "tlx:1",
+        "preference",
+        "done",
+    ]
     second = _run_participant(tmp_path, "P02", crash_at="tlx:0")
     assert second[-1] == "done" and second.count("tlx:0") == 1
 
@@ -122,8 +174,13 @@ def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
             for phase, limit in (("practice", 2), ("teach", 6)):
                 folder = session_folder(sessions, condition["sessions"][phase])
                 metadata = read_metadata(folder)
-                assert (metadata["study"], metadata["condition"], metadata["phase"], metadata["participant"], metadata["pilot"]) == \
-                    ("pilot", condition["method"], phase, pid, True)
+                assert (metadata["study"], metadata["condition"], metadata["phase"], metadata["participant"], metadata["pilot"]) == (
+                    "pilot",
+                    condition["method"],
+                    phase,
+                    pid,
+                    True,
+                )
                 assert metadata["status"] == "complete" and metadata["steps"] == limit * 20  # the limit, in taught time
                 assert metadata["form"] == FORM and metadata["position"] == position + 1
             questionnaire = json.loads((session_folder(sessions, condition["sessions"]["teach"]) / "questionnaire.json").read_text())
@@ -131,8 +188,9 @@ def test_a_study_of_two_scripted_participants_with_a_crash_in_between(tmp_path):
     assert len(list_sessions(sessions)) == 8
 
     def studio(*args):
-        return subprocess.run([sys.executable, "-m", "studio.cli", *args, "--studies", str(tmp_path / "studies")],
-                              capture_output=True, text=True, timeout=120)
+        return subprocess.run(
+            [sys.executable, "-m", "studio.cli", *args, "--studies", str(tmp_path / "studies")], capture_output=True, text=True, timeout=120
+        )
 
     participants = studio("report", "--study", "pilot", "--out", str(tmp_path / "participants-report"))
     assert participants.returncode == 2 and "no participant has started yet" in participants.stderr

@@ -95,8 +95,16 @@ def test_the_report_tests_eight_participants(tmp_path):
     for i, pid in enumerate(study.participants):
         returns = {"dcoach": [-400.0, -300.0, -100.0 - i, -100.0 - 2 * i], "hg_dagger": [-400.0, -300.0, -200.0, -150.0 - i]}
         tlx = {"dcoach": {**TLX, "frustration": 20}, "hg_dagger": {**TLX, "frustration": 70, "mental": 60 + 5 * (i % 3)}}
-        take_part(study, studies, sessions, pid, returns=returns, tlx=tlx, preference="hg_dagger" if i == 5 else "dcoach",
-                  succeed={"dcoach": (4,)})
+        take_part(
+            study,
+            studies,
+            sessions,
+            pid,
+            returns=returns,
+            tlx=tlx,
+            preference="hg_dagger" if i == 5 else "dcoach",
+            succeed={"dcoach": (4,)},
+        )
     summary = write_study_report(study, studies, sessions, tmp_path / "report")
     statistics = summary["statistics"]
     rows = {r["measure"]: r for r in statistics["paired"]}
@@ -128,7 +136,9 @@ def test_the_report_tests_eight_participants(tmp_path):
 
 
 def test_the_report_stays_free_of_torch_and_loads_scipy_only_when_it_tests():
-    code = ("import sys, studio.study.report, studio.study.status, studio.study.withdraw, studio.study.estimate; "
-            "print('torch' in sys.modules, 'scipy' in sys.modules)")
+    code = (
+        "import sys, studio.study.report, studio.study.status, studio.study.withdraw, studio.study.estimate; "
+        "print('torch' in sys.modules, 'scipy' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["False", "False"], out.stderr

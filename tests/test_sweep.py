@@ -22,11 +22,14 @@ eval_episodes = 1
 episode_steps = 40
 world_model.updates_per_step = 0.5
 """
-TINY = BASE + """
+TINY = (
+    BASE
+    + """
 [grid]
 method = ["dcoach", "dagger"]
 seeds = 2
 """
+)
 
 
 def write_spec(folder, text, name="spec.toml"):
@@ -69,9 +72,35 @@ def test_a_sweep_run_is_the_simulate_run_of_its_seed(local_sweep, tmp_path):
     """The same settings given to `studio simulate` as flags: the same config, bit-identical curve."""
     _, out = local_sweep
     sim = tmp_path / "sim"
-    assert main(["simulate", "--env", "pendulum", "--method", "dagger", "--steps", "120", "--eval-every", "60",
-                 "--eval-episodes", "1", "--episode-steps", "40", "--wm-updates-per-step", "0.5", "--seeds", "1",
-                 "--first-seed", "1", "--out", str(sim), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "--env",
+                "pendulum",
+                "--method",
+                "dagger",
+                "--steps",
+                "120",
+                "--eval-every",
+                "60",
+                "--eval-episodes",
+                "1",
+                "--episode-steps",
+                "40",
+                "--wm-updates-per-step",
+                "0.5",
+                "--seeds",
+                "1",
+                "--first-seed",
+                "1",
+                "--out",
+                str(sim),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     expected = json.loads((sim / "summary.json").read_text())
     [name] = [n for n in summaries(out) if n.startswith("pendulum-dagger-full-s1-")]
     got = summaries(out)[name]
@@ -96,10 +125,14 @@ def test_ray_backend_gives_the_local_backend_curves(local_sweep, tmp_path):
 
 def _start(spec, out):
     """The sweep in its own process group, so that a kill takes its workers too."""
-    code = ("import sys; from studio.cli import main; c = main(sys.argv[1:]); "
-            "print('RAY_IMPORTED', 'ray' in sys.modules); sys.exit(c)")
-    return subprocess.Popen([sys.executable, "-c", code, "sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    code = "import sys; from studio.cli import main; c = main(sys.argv[1:]); print('RAY_IMPORTED', 'ray' in sys.modules); sys.exit(c)"
+    return subprocess.Popen(
+        [sys.executable, "-c", code, "sweep", str(spec), "--out", str(out), "--workers", "1", "--quiet"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _finished(out):
@@ -148,21 +181,24 @@ def test_a_killed_sweep_continues_without_redoing_finished_runs(tmp_path):
     assert not list((out / "runs").glob(".partial-*")) and not (out / LOCK_FILE).exists()
 
 
-@pytest.mark.parametrize("grid, where", [
-    ('method = ["dcoach"]\nteacher.eror_prob = [0.1]\nseeds = 1', "grid.teacher.eror_prob"),
-    ('teacher.error_prob = [0, "high"]\nseeds = 1', "grid.teacher.error_prob"),
-    ('teacher.error_prob = [0, 2]\nseeds = 1', "grid.teacher.error_prob"),
-    ('method = []\nseeds = 1', "grid.method"),
-    ('method = "dcoach"\nseeds = 1', "grid.method"),
-    ('method = ["dcoach"]', "grid.seeds"),
-    ('seeds = 0', "grid.seeds"),
-    ('seeds = [1, 1]', "grid.seeds"),
-    ('arch = ["full", "lstm"]\nseeds = 1', "grid.arch"),
-    ('env = ["pendulum", "nosuchenv"]\nseeds = 1', "grid.env"),
-    ('steps = [10]\nseeds = 1', "grid.steps"),  # also in [base]
-    ('workers = [2]\nseeds = 1', "grid.workers"),
-    ('world_model = [1]\nseeds = 1', "grid.world_model"),
-])
+@pytest.mark.parametrize(
+    "grid, where",
+    [
+        ('method = ["dcoach"]\nteacher.eror_prob = [0.1]\nseeds = 1', "grid.teacher.eror_prob"),
+        ('teacher.error_prob = [0, "high"]\nseeds = 1', "grid.teacher.error_prob"),
+        ("teacher.error_prob = [0, 2]\nseeds = 1", "grid.teacher.error_prob"),
+        ("method = []\nseeds = 1", "grid.method"),
+        ('method = "dcoach"\nseeds = 1', "grid.method"),
+        ('method = ["dcoach"]', "grid.seeds"),
+        ("seeds = 0", "grid.seeds"),
+        ("seeds = [1, 1]", "grid.seeds"),
+        ('arch = ["full", "lstm"]\nseeds = 1', "grid.arch"),
+        ('env = ["pendulum", "nosuchenv"]\nseeds = 1', "grid.env"),
+        ("steps = [10]\nseeds = 1", "grid.steps"),  # also in [base]
+        ("workers = [2]\nseeds = 1", "grid.workers"),
+        ("world_model = [1]\nseeds = 1", "grid.world_model"),
+    ],
+)
 def test_bad_grid_exits_2_naming_the_toml_path(tmp_path, capsys, grid, where):
     spec, out = write_spec(tmp_path, BASE + "\n[grid]\n" + grid + "\n"), tmp_path / "out"
     assert main(["sweep", str(spec), "--out", str(out)]) == 2
@@ -171,17 +207,20 @@ def test_bad_grid_exits_2_naming_the_toml_path(tmp_path, capsys, grid, where):
     assert not out.exists()  # refused before anything ran
 
 
-@pytest.mark.parametrize("text, where", [
-    ('[base]\nstep = 10\n[grid]\nseeds = 1\n', "base.step"),
-    ('[base]\nsteps = 0\n[grid]\nseeds = 1\n', "base.steps"),
-    ('[base]\nsteps = 1.5\n[grid]\nseeds = 1\n', "base.steps"),
-    ('[base]\nseeds = 3\n[grid]\nseeds = 1\n', "base.seeds"),
-    ('[base]\nteacher.alpha = [0.5]\n[grid]\nseeds = 1\n', "base.teacher.alpha"),
-    ('[base]\nsteps = 10\n', "grid: missing"),
-    ('[base]\nsteps = 10\n[grid]\n', "grid: empty"),
-    ('[bsae]\nsteps = 10\n[grid]\nseeds = 1\n', "bsae: unknown table"),
-    ('[base\nsteps = 10\n', "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "text, where",
+    [
+        ("[base]\nstep = 10\n[grid]\nseeds = 1\n", "base.step"),
+        ("[base]\nsteps = 0\n[grid]\nseeds = 1\n", "base.steps"),
+        ("[base]\nsteps = 1.5\n[grid]\nseeds = 1\n", "base.steps"),
+        ("[base]\nseeds = 3\n[grid]\nseeds = 1\n", "base.seeds"),
+        ("[base]\nteacher.alpha = [0.5]\n[grid]\nseeds = 1\n", "base.teacher.alpha"),
+        ("[base]\nsteps = 10\n", "grid: missing"),
+        ("[base]\nsteps = 10\n[grid]\n", "grid: empty"),
+        ("[bsae]\nsteps = 10\n[grid]\nseeds = 1\n", "bsae: unknown table"),
+        ("[base\nsteps = 10\n", "not valid TOML"),
+    ],
+)
 def test_bad_spec_exits_2_naming_the_toml_path(tmp_path, capsys, text, where):
     spec = write_spec(tmp_path, text)
     assert main(["sweep", str(spec), "--out", str(tmp_path / "out")]) == 2
@@ -190,8 +229,11 @@ def test_bad_spec_exits_2_naming_the_toml_path(tmp_path, capsys, text, where):
 
 
 def test_spec_values_take_the_config_types_and_task_defaults(tmp_path):
-    spec = load_spec(write_spec(tmp_path, BASE + '[grid]\nenv = ["pendulum", "mountaincar"]\nteacher.error_prob = [0, 0.2]\n'
-                                                 'arch = ["mless"]\nseeds = [3]\n'))
+    spec = load_spec(
+        write_spec(
+            tmp_path, BASE + '[grid]\nenv = ["pendulum", "mountaincar"]\nteacher.error_prob = [0, 0.2]\narch = ["mless"]\nseeds = [3]\n'
+        )
+    )
     runs = plan(spec)
     assert len(runs) == 4 and {run.seed for run in runs} == {3}
     configs = [run.config for run in runs]
@@ -200,8 +242,15 @@ def test_spec_values_take_the_config_types_and_task_defaults(tmp_path):
     assert isinstance(configs[0].teacher.error_prob, float)
     assert {c.env: c.teacher.decay for c in configs} == {"pendulum": 3e-4, "mountaincar": 7e-4}  # each env's defaults
     # the same setting written as 0 or 0.0 is the same run
-    again = plan(load_spec(write_spec(tmp_path, BASE + '[grid]\nenv = ["pendulum", "mountaincar"]\n'
-                                                       'teacher.error_prob = [0.0, 0.2]\narch = ["mless"]\nseeds = [3]\n', "b.toml")))
+    again = plan(
+        load_spec(
+            write_spec(
+                tmp_path,
+                BASE + '[grid]\nenv = ["pendulum", "mountaincar"]\nteacher.error_prob = [0.0, 0.2]\narch = ["mless"]\nseeds = [3]\n',
+                "b.toml",
+            )
+        )
+    )
     assert [r.name for r in again] == [r.name for r in runs]
 
 
@@ -227,8 +276,10 @@ def test_a_stale_lock_is_taken_over(tmp_path):
 
 def test_report_of_a_sweep_writes_plot_and_table_without_torch(local_sweep):
     _, out = local_sweep
-    code = ("import sys; from studio.cli import main; c = main(['report', sys.argv[1]]); "
-            "assert 'torch' not in sys.modules, 'report imported torch'; sys.exit(c)")
+    code = (
+        "import sys; from studio.cli import main; c = main(['report', sys.argv[1]]); "
+        "assert 'torch' not in sys.modules, 'report imported torch'; sys.exit(c)"
+    )
     result = subprocess.run([sys.executable, "-c", code, str(out)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     report = out / "report"

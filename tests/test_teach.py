@@ -22,8 +22,9 @@ SEED = "0"
 
 
 def _studio(*args, **kwargs):
-    return subprocess.Popen([sys.executable, "-m", "studio.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "studio.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs
+    )
 
 
 def _finish(process, timeout):
@@ -41,8 +42,19 @@ def lockstep_run(tmp_path_factory):
     """One lockstep session taught by `studio teach`, and the simulate run with the same settings, side by side."""
     root = tmp_path_factory.mktemp("lockstep")
     port = free_port()
-    serve = _studio("serve", *RUN, "--seed", SEED, "--clock", "lockstep", "--allow-scripted-teacher",
-                    "--api-port", str(port), "--sessions", str(root / "sessions"))
+    serve = _studio(
+        "serve",
+        *RUN,
+        "--seed",
+        SEED,
+        "--clock",
+        "lockstep",
+        "--allow-scripted-teacher",
+        "--api-port",
+        str(port),
+        "--sessions",
+        str(root / "sessions"),
+    )
     simulate = _studio("simulate", *RUN, "--seeds", "1", "--first-seed", SEED, "--out", str(root / "simulate"), "--quiet")
     teach = _studio("teach", "--url", f"http://127.0.0.1:{port}", "--oracle", "pendulum", "--quiet")
     try:
@@ -97,8 +109,21 @@ def test_serve_and_teach_in_lockstep_agree_with_simulate(lockstep_run):
 def test_the_teacher_waits_for_the_server_and_reconnects_after_a_restart(tmp_path):
     port = free_port()
     teach = _studio("teach", "--url", f"http://127.0.0.1:{port}", "--wait-seconds", "120", "--quiet")
-    common = ["--env", "mountaincar", "--clock", "lockstep", "--allow-scripted-teacher", "--api-port", str(port),
-              "--eval-every", "100000", "--eval-episodes", "1", "--episode-steps", "50"]
+    common = [
+        "--env",
+        "mountaincar",
+        "--clock",
+        "lockstep",
+        "--allow-scripted-teacher",
+        "--api-port",
+        str(port),
+        "--eval-every",
+        "100000",
+        "--eval-episodes",
+        "1",
+        "--episode-steps",
+        "50",
+    ]
     first = second = None
     try:
         time.sleep(2.0)  # the teacher starts first and waits
@@ -143,14 +168,22 @@ def test_teach_explains_a_missing_server_and_a_human_session(tmp_path):
         _finish(serve, 60)
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["serve", "--clock", "sometimes"], "invalid choice"),
-    (["serve", "--steps", "10"], "--clock lockstep only"),
-    (["serve", "--method", "dagger"], "--clock lockstep"),
-    (["serve", "--clock", "lockstep", "--answer-timeout", "0"], "--answer-timeout"),
-    (["teach", "--wait-seconds", "0"], "--wait-seconds"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["serve", "--clock", "sometimes"], "invalid choice"),
+        (["serve", "--steps", "10"], "--clock lockstep only"),
+        (["serve", "--method", "dagger"], "--clock lockstep"),
+        (["serve", "--clock", "lockstep", "--answer-timeout", "0"], "--answer-timeout"),
+        (["teach", "--wait-seconds", "0"], "--wait-seconds"),
+    ],
+)
 def test_bad_flags_get_a_clear_message(argv, message, tmp_path):
-    result = subprocess.run([sys.executable, "-m", "studio.cli", *argv, *(["--sessions", str(tmp_path)] if argv[0] == "serve" else [])],
-                            capture_output=True, text=True, timeout=120, env={**os.environ, "STUDIO_TOKEN": ""})
+    result = subprocess.run(
+        [sys.executable, "-m", "studio.cli", *argv, *(["--sessions", str(tmp_path)] if argv[0] == "serve" else [])],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "STUDIO_TOKEN": ""},
+    )
     assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr, result.stderr

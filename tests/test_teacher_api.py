@@ -20,8 +20,14 @@ TOKEN = "teacher-token-0123456789abcdef"
 
 
 def _server(tmp_path, **values):
-    values = {"world_model": WorldModelConfig(updates_per_step=0.1, min_transitions=20), "answer_timeout": 30.0,
-              "episode_steps": 40, "eval_every": 10_000, "eval_episodes": 1, **values}
+    values = {
+        "world_model": WorldModelConfig(updates_per_step=0.1, min_transitions=20),
+        "answer_timeout": 30.0,
+        "episode_steps": 40,
+        "eval_every": 10_000,
+        "eval_episodes": 1,
+        **values,
+    }
     config = serve_config(sessions_dir=str(tmp_path / "sessions"), clock="lockstep", allow_scripted_teacher=True, **values)
     return StudioServer(config, api_port=free_port(), browser_ui=False)
 
@@ -117,8 +123,10 @@ def test_bad_teacher_messages_get_an_error_and_change_nothing(tmp_path):
             for k in range(100):
                 raw = socket.create_connection(("127.0.0.1", server.api_port), timeout=5)
                 if k % 2:
-                    raw.sendall(b"GET /ws/teacher?client=flash HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                                b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+                    raw.sendall(
+                        b"GET /ws/teacher?client=flash HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                        b"Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+                    )
                 raw.close()
             for _ in range(10):
                 with connect(f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=flash", open_timeout=10) as flash:
@@ -127,8 +135,10 @@ def test_bad_teacher_messages_get_an_error_and_change_nothing(tmp_path):
             # a teacher that stops reading while the session goes on answering with another
             stalled = socket.create_connection(("127.0.0.1", server.api_port), timeout=5)
             stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-            stalled.sendall(b"GET /ws/teacher?client=stalled&obs=png HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\n"
-                            b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")
+            stalled.sendall(
+                b"GET /ws/teacher?client=stalled&obs=png HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\n"
+                b"Connection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n"
+            )
             step = 6
             deadline = time.monotonic() + 120
             while step <= 400 and time.monotonic() < deadline:
@@ -150,8 +160,6 @@ def test_bad_teacher_messages_get_an_error_and_change_nothing(tmp_path):
 
 def _applied(session):
     return [e for e in _events(session) if e["type"] == "applied"]
-
-
 
 
 def test_lockstep_waits_for_a_teacher_and_times_out_without_an_answer(tmp_path):
@@ -201,7 +209,9 @@ def test_the_state_is_sent_only_to_sessions_that_allow_scripted_teachers(tmp_pat
             # real time: an answer applies to the next step decided
             latest = _recv(ws, "step")["step"]
             ws.send(json.dumps({"type": "feedback", "step": latest, "h": [-1]}))
-            assert wait_until(lambda: any(s >= latest for s, _, _ in server.session.learner.received))  # this step, if still undecided, or the next
+            assert wait_until(
+                lambda: any(s >= latest for s, _, _ in server.session.learner.received)
+            )  # this step, if still undecided, or the next
             ws.send(json.dumps({"type": "feedback", "step": latest - 50, "h": [1]}))
             assert "too old" in _recv(ws, "error")["message"]
         received = [(s, h.tolist()) for s, h, _ in server.session.learner.received]

@@ -27,10 +27,33 @@ EPISODE = 30
 MODEL = ModelConfig(wm_target="frame")
 # what the CLI call below asks for: 130 steps, training from the 100th transition on
 TINY = PretrainConfig(steps=130, episode_steps=EPISODE, eval_episodes=1, model=MODEL)
-TINY_ARGS = ["--steps", "130", "--episode-steps", str(EPISODE), "--eval-episodes", "1", "--wm-updates-per-step", "1",
-             "--wm-target", "frame"]
-SIMULATE_ARGS = ["--steps", "20", "--seeds", "1", "--eval-every", "20", "--eval-episodes", "1", "--episode-steps", "20",
-                 "--wm-target", "frame", "--quiet"]
+TINY_ARGS = [
+    "--steps",
+    "130",
+    "--episode-steps",
+    str(EPISODE),
+    "--eval-episodes",
+    "1",
+    "--wm-updates-per-step",
+    "1",
+    "--wm-target",
+    "frame",
+]
+SIMULATE_ARGS = [
+    "--steps",
+    "20",
+    "--seeds",
+    "1",
+    "--eval-every",
+    "20",
+    "--eval-episodes",
+    "1",
+    "--episode-steps",
+    "20",
+    "--wm-target",
+    "frame",
+    "--quiet",
+]
 
 
 def _sha256(path) -> str:
@@ -59,8 +82,12 @@ def _same(a: dict, b: dict) -> bool:
 def pretrained(tmp_path_factory):
     """A `studio pretrain` file from the CLI, with a tiny budget (its one subprocess smoke test)."""
     path = tmp_path_factory.mktemp("pretrain") / "pendulum.pt"
-    result = subprocess.run([sys.executable, "-m", "studio.cli", "pretrain", *TINY_ARGS, "--out", str(path), "--quiet"],
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-m", "studio.cli", "pretrain", *TINY_ARGS, "--out", str(path), "--quiet"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert result.returncode == 0, result.stderr
     assert "held-out next-frame MSE" in result.stdout and f"wrote {path}" in result.stdout
     return path
@@ -141,17 +168,23 @@ def test_a_session_starts_from_another_sessions_checkpoint_and_says_so(tmp_path)
     finally:
         second.close()
     assert json.loads((second.folder / "session.json").read_text())["world_model_init"] == {
-        "path": str(generation / "state.pkl"), "sha256": by_session.sha256, "kind": "session-checkpoint"}
+        "path": str(generation / "state.pkl"),
+        "sha256": by_session.sha256,
+        "kind": "session-checkpoint",
+    }
 
 
-@pytest.mark.parametrize("run, field", [
-    (dict(env="mountaincar"), "env"),
-    (dict(model=dataclasses.replace(MODEL, lstm_actions=False)), "lstm_actions"),
-    (dict(model=dataclasses.replace(MODEL, lstm_units=64)), "lstm_units"),
-    (dict(model=dataclasses.replace(MODEL, arch="mless")), "arch"),
-    (dict(model=dataclasses.replace(MODEL, wm_target="delta")), "wm_target"),  # a later field, compared as it is
-    (dict(action_dim=2), "action_dim"),
-])
+@pytest.mark.parametrize(
+    "run, field",
+    [
+        (dict(env="mountaincar"), "env"),
+        (dict(model=dataclasses.replace(MODEL, lstm_actions=False)), "lstm_actions"),
+        (dict(model=dataclasses.replace(MODEL, lstm_units=64)), "lstm_units"),
+        (dict(model=dataclasses.replace(MODEL, arch="mless")), "arch"),
+        (dict(model=dataclasses.replace(MODEL, wm_target="delta")), "wm_target"),  # a later field, compared as it is
+        (dict(action_dim=2), "action_dim"),
+    ],
+)
 def test_a_mismatched_architecture_is_refused_naming_the_field(pretrained, run, field):
     init = load_world_model(pretrained)
     run = {"env": "pendulum", "model": MODEL, "action_dim": 1, **run}
@@ -188,9 +221,15 @@ def test_missing_and_corrupt_files_are_refused_clearly(pretrained, tmp_path, cap
     partial = tmp_path / "session" / "checkpoints" / "gen-000001"
     partial.mkdir(parents=True)
     (partial / "state.pkl").write_bytes(b"half")
-    cases = [(garbage, "cannot be read"), (truncated, "cannot be read"), (foreign, "neither a `studio pretrain` file"),
-             (tmp_path / "nowhere.pt", "no such file"), (partial, "incomplete"), (partial.parents[1], "no complete checkpoint"),
-             (tmp_path, "neither a session folder")]
+    cases = [
+        (garbage, "cannot be read"),
+        (truncated, "cannot be read"),
+        (foreign, "neither a `studio pretrain` file"),
+        (tmp_path / "nowhere.pt", "no such file"),
+        (partial, "incomplete"),
+        (partial.parents[1], "no complete checkpoint"),
+        (tmp_path, "neither a session folder"),
+    ]
     for path, message in cases:
         with pytest.raises(StudioError, match=message):
             load_world_model(path)
@@ -221,8 +260,13 @@ def test_a_simulate_run_starts_from_the_file_and_records_it(pretrained, tmp_path
 
 
 def test_the_warm_start_benchmark_plans_pretrain_then_cold_and_warm_runs():
-    result = subprocess.run([sys.executable, "benchmarks/diagnostics/warm_start.py", "--dry-run", "--seeds", "2", "--steps", "100"],
-                            capture_output=True, text=True, timeout=60, cwd=__import__("pathlib").Path(__file__).parents[1])
+    result = subprocess.run(
+        [sys.executable, "benchmarks/diagnostics/warm_start.py", "--dry-run", "--seeds", "2", "--steps", "100"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=__import__("pathlib").Path(__file__).parents[1],
+    )
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert [line.split(":")[0] for line in lines] == ["pendulum pretrain", "pendulum cold", "pendulum warm"]

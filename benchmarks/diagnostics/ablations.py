@@ -48,16 +48,48 @@ BASELINES = ("dcoach_full", "dcoach_mless")  # in benchmarks/results/compare_car
 
 def simulate_args(name: str, workers: int, out: Path) -> list[str]:
     arch, steps, every, seeds, extra, _ = ABLATIONS[name]
-    return ["simulate", "--env", "carracing", "--method", "dcoach", "--arch", arch, "--steps", str(steps),
-            "--eval-every", str(every), "--seeds", str(seeds), "--workers", str(workers), *EVAL, *extra,
-            "--out", os.path.relpath(out, ROOT)]
+    return [
+        "simulate",
+        "--env",
+        "carracing",
+        "--method",
+        "dcoach",
+        "--arch",
+        arch,
+        "--steps",
+        str(steps),
+        "--eval-every",
+        str(every),
+        "--seeds",
+        str(seeds),
+        "--workers",
+        str(workers),
+        *EVAL,
+        *extra,
+        "--out",
+        os.path.relpath(out, ROOT),
+    ]
 
 
 def command_of(summary: dict, out: Path, extra: list[str]) -> str:
     """The `studio simulate` command that made ``summary`` (its flags beyond these are in its config)."""
-    args = ["simulate", "--env", summary["env"], "--method", summary["method"], "--arch", summary["arch"], "--steps",
-            str(summary["steps"]), "--eval-every", str(summary["eval_every"]), "--seeds", str(len(summary["seeds"])),
-            "--workers", str(summary["workers"])]
+    args = [
+        "simulate",
+        "--env",
+        summary["env"],
+        "--method",
+        summary["method"],
+        "--arch",
+        summary["arch"],
+        "--steps",
+        str(summary["steps"]),
+        "--eval-every",
+        str(summary["eval_every"]),
+        "--seeds",
+        str(len(summary["seeds"])),
+        "--workers",
+        str(summary["workers"]),
+    ]
     if summary["seeds"][0]:
         args += ["--first-seed", str(summary["seeds"][0])]
     return "studio " + shlex.join([*args, *extra, "--out", os.path.relpath(out, ROOT)])
@@ -66,11 +98,13 @@ def command_of(summary: dict, out: Path, extra: list[str]) -> str:
 def figures(row: dict, rows: list[dict]) -> str:
     """One run's figures from `studio report`'s report.json row, as benchmarks/results/records.md gives them."""
     rank = 1 + sum(other["final_normalized_mean"] > row["final_normalized_mean"] for other in rows)
-    text = (f"final normalised **{row['final_normalized_mean']:.3f}** [min {row['final_normalized_min']:.2f}, "
-            f"max {row['final_normalized_max']:.2f}] over {row['seeds']} seeds (rank {rank} of {len(rows)}); "
-            f"mean after step 0 {row['curve_normalized_mean']:.3f}; "
-            f"final return {row['final_return_mean']:.1f} (oracle {row['oracle_return']:.1f}, random "
-            f"{row['random_return']:.1f})")
+    text = (
+        f"final normalised **{row['final_normalized_mean']:.3f}** [min {row['final_normalized_min']:.2f}, "
+        f"max {row['final_normalized_max']:.2f}] over {row['seeds']} seeds (rank {rank} of {len(rows)}); "
+        f"mean after step 0 {row['curve_normalized_mean']:.3f}; "
+        f"final return {row['final_return_mean']:.1f} (oracle {row['oracle_return']:.1f}, random "
+        f"{row['random_return']:.1f})"
+    )
     if row["steps_to_reach"] is None:
         text += "; normalised mean never >= 0.9"
     else:
@@ -97,8 +131,14 @@ def main() -> None:
     runs = [run for run in runs if (run / "summary.json").exists()]
     if len(runs) <= len(BASELINES):
         sys.exit(f"no finished ablations under {os.path.relpath(folder, ROOT)}: nothing to report")
-    report = ["report", *(os.path.relpath(run, ROOT) for run in runs), "--out", os.path.relpath(folder, ROOT),
-              "--title", "carracing, D-COACH: Full and M-less (6000 steps) beside the ablations"]
+    report = [
+        "report",
+        *(os.path.relpath(run, ROOT) for run in runs),
+        "--out",
+        os.path.relpath(folder, ROOT),
+        "--title",
+        "carracing, D-COACH: Full and M-less (6000 steps) beside the ablations",
+    ]
     print("studio " + shlex.join(report), flush=True)
     subprocess.run([*studio_command(), *report], cwd=ROOT, check=True)
     rows = json.loads((folder / "report.json").read_text())["rows"]
@@ -111,11 +151,19 @@ def main() -> None:
             continue
         summary = json.loads((run / "summary.json").read_text())
         extra = ABLATIONS[row["run"]][4]
-        append_row(SECTION, HEADER, [
-            f"{datetime.now(UTC):%Y-%m-%d}", f"`{benchmark}`; the run: `{command_of(summary, run, [*EVAL, *extra])}`",
-            machine(), row["run"], ABLATIONS[row["run"]][5], text,
-            f"[table.md]({link}/table.md), [curves.png]({link}/curves.png)",
-        ])
+        append_row(
+            SECTION,
+            HEADER,
+            [
+                f"{datetime.now(UTC):%Y-%m-%d}",
+                f"`{benchmark}`; the run: `{command_of(summary, run, [*EVAL, *extra])}`",
+                machine(),
+                row["run"],
+                ABLATIONS[row["run"]][5],
+                text,
+                f"[table.md]({link}/table.md), [curves.png]({link}/curves.png)",
+            ],
+        )
 
 
 if __name__ == "__main__":

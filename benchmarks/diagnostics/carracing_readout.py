@@ -81,8 +81,13 @@ def drive_alone(network, head=None) -> list[float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = readout_parser(__doc__, networks="a car-racing simulate run's OUT/networks/seed-N.pt", drives=[3, 6],
-                            drives_help="labelled tracks (1000 steps each) per head fit", lr_help="Adam's learning rate")
+    parser = readout_parser(
+        __doc__,
+        networks="a car-racing simulate run's OUT/networks/seed-N.pt",
+        drives=[3, 6],
+        drives_help="labelled tracks (1000 steps each) per head fit",
+        lr_help="Adam's learning rate",
+    )
     args = parser.parse_args(argv)
     if min(args.drives) < 1 or args.iterations < 1:
         parser.error("--drives and --iterations must be >= 1")
@@ -111,8 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{path} [{network.config.arch}]: its own head {show(drive_alone(network))}", flush=True)
         for drives in args.drives:
             head, samples, mse = fit_head(network, tracks[:drives], args.iterations, args.lr, seed=0, dims=(0, 1, 2))
-            print(f"{path} [{network.config.arch}]: exact-label head on {samples} labelled steps ({drives} tracks), "
-                  f"train MSE {mse:.4f}: {show(drive_alone(network, head))}", flush=True)
+            print(
+                f"{path} [{network.config.arch}]: exact-label head on {samples} labelled steps ({drives} tracks), "
+                f"train MSE {mse:.4f}: {show(drive_alone(network, head))}",
+                flush=True,
+            )
     return 0
 
 

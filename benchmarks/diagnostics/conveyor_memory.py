@@ -89,14 +89,25 @@ def main(argv: list[str] | None = None) -> int:
             conveyor.SLOT_STEPS = slots
             rates = {name: selection_rate(policy, args.episodes) for name, policy in POLICIES.items()}
             oranges = rates["oracle"][1]
-            print(f"slots {slots:3d} steps apart ({oranges} oranges): "
-                  + ", ".join(f"{name} {rate:.2f}" for name, (rate, _) in rates.items()), flush=True)
+            print(
+                f"slots {slots:3d} steps apart ({oranges} oranges): "
+                + ", ".join(f"{name} {rate:.2f}" for name, (rate, _) in rates.items()),
+                flush=True,
+            )
             if not args.no_record:
                 command = "python benchmarks/diagnostics/conveyor_memory.py " + " ".join(argv if argv is not None else sys.argv[1:])
-                append_row(SECTION, ["date", "command", "machine", "slots (steps apart)", "oranges",
-                                     *(f"{name}: selected" for name in POLICIES)],
-                           [str(date.today()), f"`{command.strip()}`", f"{platform.machine()}", str(slots),
-                            str(oranges), *(f"{rate:.2f}" for rate, _ in rates.values())])
+                append_row(
+                    SECTION,
+                    ["date", "command", "machine", "slots (steps apart)", "oranges", *(f"{name}: selected" for name in POLICIES)],
+                    [
+                        str(date.today()),
+                        f"`{command.strip()}`",
+                        f"{platform.machine()}",
+                        str(slots),
+                        str(oranges),
+                        *(f"{rate:.2f}" for rate, _ in rates.values()),
+                    ],
+                )
     finally:
         conveyor.SLOT_STEPS = default
     return 0

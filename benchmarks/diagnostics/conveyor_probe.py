@@ -76,8 +76,12 @@ def drive(seed: int, steps: int) -> dict:
             break
     env.close()
     n = len(executed)
-    return {"frames": np.array(frames[: n + 1], np.float32), "actions": np.array(executed, np.float32),
-            "targets": np.array(targets, np.float64)[:, None], "hidden": np.array(hidden, bool)}
+    return {
+        "frames": np.array(frames[: n + 1], np.float32),
+        "actions": np.array(executed, np.float32),
+        "targets": np.array(targets, np.float64)[:, None],
+        "hidden": np.array(hidden, bool),
+    }
 
 
 def mlp_r2(train_x, train_y, test_x, test_y, seed: int, epochs: int = 60) -> np.ndarray:
@@ -85,8 +89,9 @@ def mlp_r2(train_x, train_y, test_x, test_y, seed: int, epochs: int = 60) -> np.
     quarter of its width, fitted by Adam on the training steps."""
     torch.manual_seed(seed)
     x, y = torch.as_tensor(train_x, dtype=torch.float32), torch.as_tensor(train_y, dtype=torch.float32)
-    head = torch.nn.Sequential(torch.nn.LayerNorm(x.shape[1]), torch.nn.Linear(x.shape[1], 256), torch.nn.ReLU(),
-                               torch.nn.Linear(256, y.shape[1]))
+    head = torch.nn.Sequential(
+        torch.nn.LayerNorm(x.shape[1]), torch.nn.Linear(x.shape[1], 256), torch.nn.ReLU(), torch.nn.Linear(256, y.shape[1])
+    )
     optimizer = torch.optim.Adam(head.parameters(), lr=1e-3, weight_decay=1e-4)
     order = np.random.default_rng(seed)
     for _ in range(epochs):
@@ -106,8 +111,11 @@ def r2_both(x: dict, fit, valid, test, seed: int = 0) -> tuple[float, float, flo
     target = lambda eps: np.concatenate([e["targets"] for e in eps])
     r2 = float(ridge_r2(stack(fit), target(fit), x[id(valid)], valid["targets"], stack(test), target(test))[0])
     mask = np.concatenate([e["hidden"] for e in test])
-    hidden = float(ridge_r2(stack(fit), target(fit), x[id(valid)][valid["hidden"]], valid["targets"][valid["hidden"]],
-                            stack(test)[mask], target(test)[mask])[0])
+    hidden = float(
+        ridge_r2(
+            stack(fit), target(fit), x[id(valid)][valid["hidden"]], valid["targets"][valid["hidden"]], stack(test)[mask], target(test)[mask]
+        )[0]
+    )
     mlp = float(mlp_r2(stack(fit + [valid]), target(fit + [valid]), stack(test), target(test), seed)[0])
     return r2, hidden, mlp
 
@@ -122,10 +130,10 @@ def past_frames(episode: dict, lags: tuple[int, ...]) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--taus", type=int, nargs="+", default=[10, 40], help="sequence lengths of the Full world models")
-    parser.add_argument("--recall", type=int, nargs="+", default=[0],
-                        help="--recall-steps of the Full world models (each with each tau above it)")
-    parser.add_argument("--iterations", type=int, nargs="+", default=[0, 1000, 3000],
-                        help="world-model iterations at which to probe")
+    parser.add_argument(
+        "--recall", type=int, nargs="+", default=[0], help="--recall-steps of the Full world models (each with each tau above it)"
+    )
+    parser.add_argument("--iterations", type=int, nargs="+", default=[0, 1000, 3000], help="world-model iterations at which to probe")
     parser.add_argument("--train-episodes", type=int, default=6)
     parser.add_argument("--test-episodes", type=int, default=2)
     parser.add_argument("--recall-weight", type=float, default=1.0, help="the recall term's weight")
@@ -133,17 +141,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--wm-lr", type=float, default=None, help="the world model's Adam learning rate (None: studio's)")
     parser.add_argument("--wm-batch", type=int, default=None, help="sequences per iteration (None: studio's)")
     parser.add_argument("--wm-targets", type=int, default=None, help="predictions per sequence (None: studio's)")
-    parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "auto"),
-                        help="the world model's arithmetic (fp32 by default, so that rows from different CPUs compare)")
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        choices=("fp32", "bf16", "auto"),
+        help="the world model's arithmetic (fp32 by default, so that rows from different CPUs compare)",
+    )
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per episode")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-mless", action="store_true", help="skip the M-less representation")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
-    if (args.train_episodes < 2 or args.test_episodes < 1 or sorted(args.iterations) != args.iterations
-            or min(args.iterations) < 0 or min(args.taus) < 1 or args.steps <= max(args.taus)):
-        parser.error("need --train-episodes >= 2, --test-episodes >= 1, increasing --iterations >= 0, --taus >= 1 "
-                     "and --steps longer than every tau")
+    if (
+        args.train_episodes < 2
+        or args.test_episodes < 1
+        or sorted(args.iterations) != args.iterations
+        or min(args.iterations) < 0
+        or min(args.taus) < 1
+        or args.steps <= max(args.taus)
+    ):
+        parser.error(
+            "need --train-episodes >= 2, --test-episodes >= 1, increasing --iterations >= 0, --taus >= 1 and --steps longer than every tau"
+        )
     torch.set_num_threads(1)
 
     from studio.config import ModelConfig, WorldModelConfig, override
@@ -155,11 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     episodes = []
     for k in range(total):
         episodes.append(drive(k, args.steps))
-    train, test = episodes[: args.train_episodes], episodes[args.train_episodes:]
+    train, test = episodes[: args.train_episodes], episodes[args.train_episodes :]
     fit, valid = train[:-1], train[-1]
     hidden_share = float(np.mean(np.concatenate([e["hidden"] for e in test])))
-    print(f"drove {total} episodes; on the test episodes the next orange is out of view on {hidden_share:.0%} of the steps",
-          flush=True)
+    print(f"drove {total} episodes; on the test episodes the next orange is out of view on {hidden_share:.0%} of the steps", flush=True)
     rows = []
     references = [("the frame alone, 16x16", (0,)), ("the frames 28-36 steps back, 16x16", (28, 30, 32, 34, 36))]
     for name, lags in references:
@@ -170,10 +188,13 @@ def main(argv: list[str] | None = None) -> int:
     for arch, tau, recall in models:
         torch.manual_seed(args.seed)
         network = Network(ModelConfig(arch=arch, recall_steps=recall, lstm_units=args.lstm_units, precision=args.precision), action_dim=2)
-        config = override(WorldModelConfig(sequence_length=tau, recall_weight=args.recall_weight), learning_rate=args.wm_lr,
-                          batch_sequences=args.wm_batch, targets_per_sequence=args.wm_targets)
-        trainer = WorldModelTrainer(network=network, config=config,
-                                    rng=np.random.default_rng(args.seed))
+        config = override(
+            WorldModelConfig(sequence_length=tau, recall_weight=args.recall_weight),
+            learning_rate=args.wm_lr,
+            batch_sequences=args.wm_batch,
+            targets_per_sequence=args.wm_targets,
+        )
+        trainer = WorldModelTrainer(network=network, config=config, rng=np.random.default_rng(args.seed))
         for episode in train:
             trainer.buffer.start_episode(episode["frames"][0])
             for action, frame in zip(episode["actions"], episode["frames"][1:]):
@@ -189,22 +210,42 @@ def main(argv: list[str] | None = None) -> int:
                 x = {id(e): features(network, e, memory, window=tau) for e in episodes}
                 r2, hidden, mlp = r2_both(x, fit, valid, test, args.seed)
                 units = f", LSTM {args.lstm_units}" * (args.lstm_units != 150) + "".join(
-                    f", {flag} {value:g}" for flag, value in (("lr", args.wm_lr), ("batch", args.wm_batch),
-                                                              ("targets", args.wm_targets)) if value is not None)
-                name = "M-less" if arch == "mless" else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)}{units} ({memory})"
+                    f", {flag} {value:g}"
+                    for flag, value in (("lr", args.wm_lr), ("batch", args.wm_batch), ("targets", args.wm_targets))
+                    if value is not None
+                )
+                name = (
+                    "M-less"
+                    if arch == "mless"
+                    else f"Full, tau {tau}{f', recall {recall} x{args.recall_weight:g}' * bool(recall)}{units} ({memory})"
+                )
                 rows.append((name, str(iterations), f"{seconds:.0f}", r2, hidden, mlp))
-                print(f"{name:24s} iterations {iterations:5d} ({seconds:4.0f} s)  R2 ridge {r2:+.2f} "
-                      f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}", flush=True)
+                print(
+                    f"{name:24s} iterations {iterations:5d} ({seconds:4.0f} s)  R2 ridge {r2:+.2f} "
+                    f"(out of view {hidden:+.2f}), MLP {mlp:+.2f}",
+                    flush=True,
+                )
     minutes = (time.time() - started) / 60
     print(f"wall {minutes:.1f} min")
     if not args.no_record:
         command = "python benchmarks/diagnostics/conveyor_probe.py " + " ".join(argv if argv is not None else sys.argv[1:])
         machine = f"{platform.machine()}, {torch.get_num_threads()} torch thread"
         for name, iterations, seconds, r2, hidden, mlp in rows:
-            append_row(SECTION, ["date", "command", "machine", "features", "world-model iterations", "CPU s",
-                                 "test R2 of the target x, ridge", "ridge, the orange out of view", "MLP read-out"],
-                       [str(date.today()), f"`{command.strip()}`", machine, name, iterations, seconds,
-                        f"{r2:.2f}", f"{hidden:.2f}", f"{mlp:.2f}"])
+            append_row(
+                SECTION,
+                [
+                    "date",
+                    "command",
+                    "machine",
+                    "features",
+                    "world-model iterations",
+                    "CPU s",
+                    "test R2 of the target x, ridge",
+                    "ridge, the orange out of view",
+                    "MLP read-out",
+                ],
+                [str(date.today()), f"`{command.strip()}`", machine, name, iterations, seconds, f"{r2:.2f}", f"{hidden:.2f}", f"{mlp:.2f}"],
+            )
     return 0
 
 

@@ -129,8 +129,9 @@ def rates(network, head, height=None) -> dict:
     env = make_env("conveyor", episode_steps=EPISODE_STEPS, options={"pears": False} if height is None else None)
     finals: list[dict] = []
     try:
-        evaluate_policy(network, env, EVAL_EPISODES, SimulateConfig(env="conveyor", model=ModelConfig(actor_memory="episode")),
-                        finals=finals)
+        evaluate_policy(
+            network, env, EVAL_EPISODES, SimulateConfig(env="conveyor", model=ModelConfig(actor_memory="episode")), finals=finals
+        )
     finally:
         env.close()
     return {key: sum(f[key] for f in finals) for key in finals[0]}
@@ -147,15 +148,24 @@ def readout_parser(doc: str, *, networks: str, drives: list[int], drives_help: s
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = readout_parser(__doc__, networks="OUT/networks/seed-N.pt of a simulate run, or a studio pretrain file", drives=[2, 10],
-                            drives_help="labelled episodes (600 steps each) per head fit",
-                            lr_help="Adam's learning rate (5e-4 saturates the tanh here)")
+    parser = readout_parser(
+        __doc__,
+        networks="OUT/networks/seed-N.pt of a simulate run, or a studio pretrain file",
+        drives=[2, 10],
+        drives_help="labelled episodes (600 steps each) per head fit",
+        lr_help="Adam's learning rate (5e-4 saturates the tanh here)",
+    )
     parser.add_argument("--noise", type=float, default=0.3, help="the followed path's noise (an AR(1) of this step size)")
     parser.add_argument("--no-ridge", action="store_true", help="skip the ridge R2")
-    parser.add_argument("--label-share", type=float, default=1.0,
-                        help="label only this random share of each drive's steps (as many labels as fewer drives, over more oranges)")
-    parser.add_argument("--pears", action="store_true",
-                        help="the second stage: drives with pears, a height head fitted beside the x head, both acting")
+    parser.add_argument(
+        "--label-share",
+        type=float,
+        default=1.0,
+        help="label only this random share of each drive's steps (as many labels as fewer drives, over more oranges)",
+    )
+    parser.add_argument(
+        "--pears", action="store_true", help="the second stage: drives with pears, a height head fitted beside the x head, both acting"
+    )
     args = parser.parse_args(argv)
     if min(args.drives) < 1 or args.iterations < 1:
         parser.error("--drives and --iterations must be >= 1")
@@ -183,12 +193,16 @@ def main(argv: list[str] | None = None) -> int:
             head, samples, mse = fit_head(network, followed[:drives], args.iterations, args.lr, seed=0)
             height = fit_head(network, followed[:drives], args.iterations, args.lr, seed=1, dims=(1,)) if args.pears else None
             counts = rates(network, head, None if height is None else height[0])
-            line = (f"{path}: exact-label head on {samples} labelled steps ({drives} drives, share {args.label_share:g}), train MSE {mse:.4f}: selects "
-                    f"{counts['oranges_selected']}/{counts['oranges_total']} = "
-                    f"{counts['oranges_selected'] / max(counts['oranges_total'], 1):.2f} of the oranges")
+            line = (
+                f"{path}: exact-label head on {samples} labelled steps ({drives} drives, share {args.label_share:g}), train MSE {mse:.4f}: selects "
+                f"{counts['oranges_selected']}/{counts['oranges_total']} = "
+                f"{counts['oranges_selected'] / max(counts['oranges_total'], 1):.2f} of the oranges"
+            )
             if height is not None:
-                line += (f"; height head, train MSE {height[2]:.4f}: rejects {counts['pears_rejected']}/{counts['pears_total']} = "
-                         f"{counts['pears_rejected'] / max(counts['pears_total'], 1):.2f} of the pears")
+                line += (
+                    f"; height head, train MSE {height[2]:.4f}: rejects {counts['pears_rejected']}/{counts['pears_total']} = "
+                    f"{counts['pears_rejected'] / max(counts['pears_total'], 1):.2f} of the pears"
+                )
             print(line, flush=True)
     return 0
 

@@ -79,8 +79,11 @@ def drive(seed: int, steps: int) -> dict:
             break
     env.close()
     n = len(executed)
-    return {"frames": np.array(frames[: n + 1], np.float32), "actions": np.array(executed, np.float32),
-            "targets": np.concatenate([np.array(labels, np.float64), np.array(hidden, np.float64)], axis=1)}
+    return {
+        "frames": np.array(frames[: n + 1], np.float32),
+        "actions": np.array(executed, np.float32),
+        "targets": np.concatenate([np.array(labels, np.float64), np.array(hidden, np.float64)], axis=1),
+    }
 
 
 @torch.no_grad()
@@ -136,16 +139,31 @@ def ridge_r2(train_x, train_y, valid_x, valid_y, test_x, test_y) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--iterations", type=int, nargs="+", default=[0, 300, 900, 2700],
-                        help="world-model iterations at which to probe (a 6000-step run at 0.15 per step gets 900)")
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        nargs="+",
+        default=[0, 300, 900, 2700],
+        help="world-model iterations at which to probe (a 6000-step run at 0.15 per step gets 900)",
+    )
     parser.add_argument("--train-tracks", type=int, default=4)
     parser.add_argument("--test-tracks", type=int, default=2)
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help="steps per track")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--archs", nargs="+", default=list(ARCHS), choices=ARCHS,
-                        help="full-noactions: Full with zeros in place of the executed actions (--lstm-actions off)")
-    parser.add_argument("--memories", nargs="+", default=["episode"], choices=("episode", "window"),
-                        help="the Full actor's LSTM state: from the episode start, and/or over the last 10 steps")
+    parser.add_argument(
+        "--archs",
+        nargs="+",
+        default=list(ARCHS),
+        choices=ARCHS,
+        help="full-noactions: Full with zeros in place of the executed actions (--lstm-actions off)",
+    )
+    parser.add_argument(
+        "--memories",
+        nargs="+",
+        default=["episode"],
+        choices=("episode", "window"),
+        help="the Full actor's LSTM state: from the episode start, and/or over the last 10 steps",
+    )
     parser.add_argument("--wm-target", default="frame", help="what the Full world models' decoder predicts (studio's --wm-target)")
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
@@ -163,11 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     for k in range(tracks):
         episodes.append(drive(k, args.steps))
         print(f"drove track {k + 1}/{tracks}: {len(episodes[-1]['actions'])} steps", flush=True)
-    train, test = episodes[: args.train_tracks], episodes[args.train_tracks:]
+    train, test = episodes[: args.train_tracks], episodes[args.train_tracks :]
     fit, valid = train[:-1], train[-1]
     floor = baselines(test)
-    print(f"baselines on the test tracks: copy the current frame {floor['full']:.5f}, "
-          f"every pixel's mean {floor['mless']:.5f}", flush=True)
+    print(f"baselines on the test tracks: copy the current frame {floor['full']:.5f}, every pixel's mean {floor['mless']:.5f}", flush=True)
     targets = lambda eps: np.concatenate([e["targets"] for e in eps])
     previous = {id(e): np.concatenate([np.zeros((1, 3)), e["actions"][:-1]]) for e in episodes}
     stack = lambda x, eps: np.concatenate([x[id(e)] for e in eps])
@@ -176,8 +193,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'last action':16s} R2 " + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
     for arch in args.archs:
         torch.manual_seed(args.seed)
-        model = ModelConfig(arch="full", lstm_actions=False, wm_target=args.wm_target) if arch == "full-noactions" \
+        model = (
+            ModelConfig(arch="full", lstm_actions=False, wm_target=args.wm_target)
+            if arch == "full-noactions"
             else ModelConfig(arch=arch, wm_target=args.wm_target)
+        )
         network = Network(model, action_dim=3)
         config = WorldModelConfig()
         trainer = WorldModelTrainer(network=network, config=config, rng=np.random.default_rng(args.seed))
@@ -199,20 +219,31 @@ def main(argv: list[str] | None = None) -> int:
                 target = f", {args.wm_target} target" * (args.wm_target != "frame")
                 name = arch if arch == "mless" else f"{arch}{target} ({memory})"
                 rows.append((name, iterations, loss, f"{baseline:.5f}", r2))
-                print(f"{name:16s} iterations {iterations:5d}  test loss {loss} (baseline {baseline:.5f})  R2 "
-                      + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)), flush=True)
+                print(
+                    f"{name:16s} iterations {iterations:5d}  test loss {loss} (baseline {baseline:.5f})  R2 "
+                    + "  ".join(f"{t} {v:+.2f}" for t, v in zip(TARGETS, r2)),
+                    flush=True,
+                )
     minutes = (time.time() - started) / 60
     print(f"wall {minutes:.1f} min")
     if not args.no_record:
         command = "python benchmarks/diagnostics/feature_probe.py " + " ".join(argv if argv is not None else sys.argv[1:])
         machine = f"{platform.machine()}, {torch.get_num_threads()} torch thread"
         for name, iterations, loss, baseline, r2 in rows:
-            append_row("Car racing feature probe (`benchmarks/diagnostics/feature_probe.py`)",
-                       ["date", "command", "machine", "features", "world-model iterations", "test loss",
-                        "baseline loss (copy / mean)",
-                        *[f"test R2 {t}" for t in TARGETS]],
-                       [str(date.today()), f"`{command.strip()}`", machine, name, str(iterations), loss, baseline,
-                        *[f"{v:.2f}" for v in r2]])
+            append_row(
+                "Car racing feature probe (`benchmarks/diagnostics/feature_probe.py`)",
+                [
+                    "date",
+                    "command",
+                    "machine",
+                    "features",
+                    "world-model iterations",
+                    "test loss",
+                    "baseline loss (copy / mean)",
+                    *[f"test R2 {t}" for t in TARGETS],
+                ],
+                [str(date.today()), f"`{command.strip()}`", machine, name, str(iterations), loss, baseline, *[f"{v:.2f}" for v in r2]],
+            )
     return 0
 
 

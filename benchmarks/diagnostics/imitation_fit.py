@@ -41,8 +41,16 @@ def collect(steps: int) -> dict:
     from studio.teachers.simulated import SimulatedTeacher
 
     defaults = task_defaults("pendulum")
-    config = SimulateConfig(env="pendulum", method="hg_dagger", steps=steps, seeds=(0,), teacher=defaults.teacher,
-                            dcoach=defaults.dcoach, imitation=defaults.imitation, eval_every=10**9)
+    config = SimulateConfig(
+        env="pendulum",
+        method="hg_dagger",
+        steps=steps,
+        seeds=(0,),
+        teacher=defaults.teacher,
+        dcoach=defaults.dcoach,
+        imitation=defaults.imitation,
+        eval_every=10**9,
+    )
     seen, states, learners = {}, {}, []
     correct, init = SimulatedTeacher.correct, HGDAgger.__init__
 
@@ -69,9 +77,14 @@ def collect(steps: int) -> dict:
         SimulatedTeacher.correct, HGDAgger.__init__ = correct, init
     learner = learners[0]
     n = len(learner.buffer)
-    return {"net": learner.network.state_dict(), "frames": learner.buffer.frames[:n].copy(),
-            "actions": learner.buffer.actions[:n].copy(), "valid": learner.buffer.valid[:n].copy(),
-            "targets": learner.buffer.targets[:n].copy(), "states": np.stack([states[i] for i in range(n)])}
+    return {
+        "net": learner.network.state_dict(),
+        "frames": learner.buffer.frames[:n].copy(),
+        "actions": learner.buffer.actions[:n].copy(),
+        "valid": learner.buffer.valid[:n].copy(),
+        "targets": learner.buffer.targets[:n].copy(),
+        "states": np.stack([states[i] for i in range(n)]),
+    }
 
 
 def mse(model, x, y) -> float:
@@ -114,24 +127,34 @@ def main() -> None:
     n = len(data["targets"])
     labels = torch.tensor(data["targets"])
     with torch.no_grad():
-        features = torch.cat([network.policy_state(torch.as_tensor(_to_float(data["frames"][i:i + 100])),
-                                                   torch.tensor(data["actions"][i:i + 100]),
-                                                   torch.tensor(data["valid"][i:i + 100])) for i in range(0, n, 100)])
+        features = torch.cat(
+            [
+                network.policy_state(
+                    torch.as_tensor(_to_float(data["frames"][i : i + 100])),
+                    torch.tensor(data["actions"][i : i + 100]),
+                    torch.tensor(data["valid"][i : i + 100]),
+                )
+                for i in range(0, n, 100)
+            ]
+        )
     generator = torch.Generator().manual_seed(0)
     order = torch.randperm(n, generator=generator)
-    train, test = order[: int(0.8 * n)], order[int(0.8 * n):]
+    train, test = order[: int(0.8 * n)], order[int(0.8 * n) :]
     state = torch.tensor(data["states"])
     true = torch.stack([torch.cos(state[:, 0]), torch.sin(state[:, 0]), state[:, 1] / 8.0], 1)
     print(f"{n} labels; label variance {float(labels.var()):.3f}; |label| > 0.9 for {float((labels.abs() > 0.9).float().mean()):.0%}")
 
     torch.manual_seed(0)
-    mlp = torch.nn.Sequential(torch.nn.Linear(3, 256), torch.nn.ReLU(), torch.nn.Linear(256, 256), torch.nn.ReLU(),
-                              torch.nn.Linear(256, 1), torch.nn.Tanh())
+    mlp = torch.nn.Sequential(
+        torch.nn.Linear(3, 256), torch.nn.ReLU(), torch.nn.Linear(256, 256), torch.nn.ReLU(), torch.nn.Linear(256, 1), torch.nn.Tanh()
+    )
     optimiser = torch.optim.Adam(mlp.parameters(), lr=1e-3)
     for _ in fit(mlp, optimiser, true, labels, train, 3000, 32, generator):
         pass
-    print(f"{'MLP on the true state, adam 1e-3':34s} train {mse(mlp, true[train], labels[train]):.3f} "
-          f"test {mse(mlp, true[test], labels[test]):.3f}")
+    print(
+        f"{'MLP on the true state, adam 1e-3':34s} train {mse(mlp, true[train], labels[train]):.3f} "
+        f"test {mse(mlp, true[test], labels[test]):.3f}"
+    )
     for name, optimiser_class, learning_rate, iterations, batch in PROBES:
         torch.manual_seed(1)
         head = Network(ModelConfig(), 1).policy  # a fresh head, as at the start of a run
@@ -140,8 +163,10 @@ def main() -> None:
         for iteration in fit(head, optimiser, features, labels, train, iterations, batch, generator):
             with torch.no_grad():
                 saturated = float((head(features[train]).abs() > 0.99).float().mean())
-            cells.append(f"it {iteration}: train {mse(head, features[train], labels[train]):.3f} "
-                         f"test {mse(head, features[test], labels[test]):.3f} sat {saturated:.2f}")
+            cells.append(
+                f"it {iteration}: train {mse(head, features[train], labels[train]):.3f} "
+                f"test {mse(head, features[test], labels[test]):.3f} sat {saturated:.2f}"
+            )
         print(f"{'head on features, ' + name:34s} " + " | ".join(cells), flush=True)
     design = torch.cat([features, torch.ones(n, 1)], 1)
     velocity = state[:, 1:2]

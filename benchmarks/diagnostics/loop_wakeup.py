@@ -50,23 +50,42 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="studio-loop-wakeup-"))
     library, out = work / "libwake.so", work / "rows.json"
     subprocess.run([compiler, "-O2", "-shared", "-fPIC", "-o", str(library), str(HERE / "wake.c")], check=True)
-    env = dict(os.environ, LOOP_WAKEUP_LIB=str(library), LOOP_WAKEUP_OUT=str(out),
-               PYTHONPATH=os.pathsep.join(filter(None, [str(HERE), os.environ.get("PYTHONPATH")])))
-    command = [sys.executable, str(ROOT / "benchmarks" / "realtime.py"), "--seconds", str(args.seconds),
-               "--memory-seconds", str(args.seconds), "--floor-seconds", "10", "--json", "--no-record",
-               *(["--unprivileged"] if args.unprivileged else []), *(f"--server-arg={a}" for a in args.server_arg)]
+    env = dict(
+        os.environ,
+        LOOP_WAKEUP_LIB=str(library),
+        LOOP_WAKEUP_OUT=str(out),
+        PYTHONPATH=os.pathsep.join(filter(None, [str(HERE), os.environ.get("PYTHONPATH")])),
+    )
+    command = [
+        sys.executable,
+        str(ROOT / "benchmarks" / "realtime.py"),
+        "--seconds",
+        str(args.seconds),
+        "--memory-seconds",
+        str(args.seconds),
+        "--floor-seconds",
+        "10",
+        "--json",
+        "--no-record",
+        *(["--unprivileged"] if args.unprivileged else []),
+        *(f"--server-arg={a}" for a in args.server_arg),
+    ]
     result = json.loads(subprocess.run(command, env=env, check=True, capture_output=True, text=True).stdout)
     figures = split(json.loads(out.read_text()))
-    text = (f"control loop {result['loop_priority']}{' (unprivileged run)' if args.unprivileged else ''}, "
-            f"{len(json.loads(out.read_text()))} steps; p50/p90/p99/max ms: "
-            + "; ".join(f"{name} {'/'.join(f'{v:.2f}' for v in values)}" for name, values in figures.items())
-            + f"; realtime.py's period p99 {result['period_p99_ms']:.1f} against a floor of {result['floor_p99_ms']:.1f}")
+    text = (
+        f"control loop {result['loop_priority']}{' (unprivileged run)' if args.unprivileged else ''}, "
+        f"{len(json.loads(out.read_text()))} steps; p50/p90/p99/max ms: "
+        + "; ".join(f"{name} {'/'.join(f'{v:.2f}' for v in values)}" for name, values in figures.items())
+        + f"; realtime.py's period p99 {result['period_p99_ms']:.1f} against a floor of {result['floor_p99_ms']:.1f}"
+    )
     print(text)
     if not args.no_record:
         line = "python benchmarks/diagnostics/loop_wakeup.py " + " ".join(sys.argv[1:])
-        append_row("The control loop's late steps: the OS or the GIL (`benchmarks/diagnostics/loop_wakeup.py`)",
-                   ["date", "command", "machine", "figures"],
-                   [f"{datetime.now(UTC):%Y-%m-%d}", f"`{line.strip()}`", machine(), text])
+        append_row(
+            "The control loop's late steps: the OS or the GIL (`benchmarks/diagnostics/loop_wakeup.py`)",
+            ["date", "command", "machine", "figures"],
+            [f"{datetime.now(UTC):%Y-%m-%d}", f"`{line.strip()}`", machine(), text],
+        )
 
 
 if __name__ == "__main__":

@@ -29,9 +29,12 @@ def rollouts(policy, env, episodes: int) -> list[dict]:
     from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
     from studio.runtime.evaluation import evaluate_policy
 
-    config = SimulateConfig(env=policy.env, episode_steps=policy.episode_steps,
-                            model=ModelConfig(actor_memory=policy.actor_memory),
-                            world_model=WorldModelConfig(sequence_length=policy.sequence_length))
+    config = SimulateConfig(
+        env=policy.env,
+        episode_steps=policy.episode_steps,
+        model=ModelConfig(actor_memory=policy.actor_memory),
+        world_model=WorldModelConfig(sequence_length=policy.sequence_length),
+    )
     runs: list[dict] = []
     stepped = [False]
 
@@ -56,15 +59,21 @@ def summarise(states: list, actions: list, total: float) -> dict:
     angles = (theta + np.pi) % (2 * np.pi) - np.pi  # 0 is upright
     upright = np.abs(angles) < UPRIGHT_RAD
     half = len(upright) // 2
-    return {"return": total, "steps": len(upright), "upright": float(upright.mean()),
-            "upright_second_half": float(upright[half:].mean()),
-            "first_upright": int(np.argmax(upright)) if upright.any() else None,
-            "speed": float(np.mean(np.abs(theta_dot))), "saturated": float(np.mean(np.array(actions) > 0.95))}
+    return {
+        "return": total,
+        "steps": len(upright),
+        "upright": float(upright.mean()),
+        "upright_second_half": float(upright[half:].mean()),
+        "first_upright": int(np.argmax(upright)) if upright.any() else None,
+        "speed": float(np.mean(np.abs(theta_dot))),
+        "saturated": float(np.mean(np.array(actions) > 0.95)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2]
+    )
     parser.add_argument("source", help="a studio simulate output folder, a session folder or a session id")
     parser.add_argument("--seed", type=int, default=None, help="only this seed of a simulate run")
     parser.add_argument("--episodes", type=int, default=3, help="evaluation episodes per policy (simulate's seeds)")
@@ -89,9 +98,11 @@ def main(argv: list[str] | None = None) -> int:
         print(policy.name)
         for k, row in enumerate(rollouts(policy, env, args.episodes)):
             first = "never" if row["first_upright"] is None else f"at step {row['first_upright']}"
-            print(f"  episode {k}: return {row['return']:.0f} over {row['steps']} steps; upright {row['upright']:.2f} "
-                  f"(second half {row['upright_second_half']:.2f}), first upright {first}; "
-                  f"mean |angular speed| {row['speed']:.2f} rad/s; torque saturated {row['saturated']:.2f} of the steps")
+            print(
+                f"  episode {k}: return {row['return']:.0f} over {row['steps']} steps; upright {row['upright']:.2f} "
+                f"(second half {row['upright_second_half']:.2f}), first upright {first}; "
+                f"mean |angular speed| {row['speed']:.2f} rad/s; torque saturated {row['saturated']:.2f} of the steps"
+            )
         env.close()
     return 0
 

@@ -58,11 +58,41 @@ def plan(task: str, steps: int, args, out: Path) -> list[tuple[str, list[str], P
     folder = out / task
     model = folder / "networks" / "world-model.pt"  # networks/: kept out of git under benchmarks/results
     eval_every = args.eval_every if task == "pendulum" else max(1, steps // 10)
-    simulate = ["simulate", "--env", task, "--method", "dcoach", "--steps", str(steps), "--eval-every", str(eval_every),
-                "--seeds", str(args.seeds), "--first-seed", str(args.first_seed), "--workers", str(args.workers), "--quiet"]
+    simulate = [
+        "simulate",
+        "--env",
+        task,
+        "--method",
+        "dcoach",
+        "--steps",
+        str(steps),
+        "--eval-every",
+        str(eval_every),
+        "--seeds",
+        str(args.seeds),
+        "--first-seed",
+        str(args.first_seed),
+        "--workers",
+        str(args.workers),
+        "--quiet",
+    ]
     return [
-        ("pretrain", ["pretrain", "--env", task, "--steps", str(args.pretrain_steps), "--seed", str(args.pretrain_seed),
-                      "--out", _shown(model), "--quiet"], model),
+        (
+            "pretrain",
+            [
+                "pretrain",
+                "--env",
+                task,
+                "--steps",
+                str(args.pretrain_steps),
+                "--seed",
+                str(args.pretrain_seed),
+                "--out",
+                _shown(model),
+                "--quiet",
+            ],
+            model,
+        ),
         ("cold", [*simulate, "--out", _shown(folder / "cold")], folder / "cold" / "summary.json"),
         ("warm", [*simulate, "--world-model", _shown(model), "--out", _shown(folder / "warm")], folder / "warm" / "summary.json"),
     ]
@@ -108,10 +138,16 @@ def figures(run: Path) -> dict:
     summary = json.loads((run / "summary.json").read_text())
     reached = steps_to_reach(summary, THRESHOLD)
     point = next((p for p in summary["curve"] if p["step"] == reached), None)
-    return {"steps_to_reach": reached, "feedback_to_reach": point.get("feedback_steps_mean") if point else None,
-            "per_seed": per_seed_steps(run, summary), "final": summary["final_normalized_mean"],
-            "curve_mean": curve_mean(summary), "feedback": summary["feedback_steps_mean"],
-            "minutes": summary["wall_seconds"] / 60, "world_model_init": summary.get("world_model_init")}
+    return {
+        "steps_to_reach": reached,
+        "feedback_to_reach": point.get("feedback_steps_mean") if point else None,
+        "per_seed": per_seed_steps(run, summary),
+        "final": summary["final_normalized_mean"],
+        "curve_mean": curve_mean(summary),
+        "feedback": summary["feedback_steps_mean"],
+        "minutes": summary["wall_seconds"] / 60,
+        "world_model_init": summary.get("world_model_init"),
+    }
 
 
 def describe(row: dict) -> str:
@@ -121,8 +157,10 @@ def describe(row: dict) -> str:
         corrections = "" if row["feedback_to_reach"] is None else f" after **{row['feedback_to_reach']:.0f}** corrections"
         reach = f"mean >= {THRESHOLD} first at step **{row['steps_to_reach']}**{corrections}"
     seeds = ", ".join("never" if s is None else str(s) for s in row["per_seed"])
-    return (f"{reach} (per seed: {seeds}); final normalised {row['final']:.3f}, curve mean {row['curve_mean']:.3f}; "
-            f"{row['feedback']:.0f} corrections in all; {row['minutes']:.1f} min")
+    return (
+        f"{reach} (per seed: {seeds}); final normalised {row['final']:.3f}, curve mean {row['curve_mean']:.3f}; "
+        f"{row['feedback']:.0f} corrections in all; {row['minutes']:.1f} min"
+    )
 
 
 def pretrained(model: Path) -> str:
@@ -130,9 +168,11 @@ def pretrained(model: Path) -> str:
 
     saved = torch.load(model, map_location="cpu", weights_only=True)
     q = saved["quality"]
-    return (f"{saved['steps']} steps of {saved['noise']['kind']} exploration, {saved['wm_updates']} iterations; held-out "
-            f"next-frame MSE {q['wm_eval_loss']:.5f} (untrained {q['untrained_wm_eval_loss']:.5f}, copy the frame "
-            f"{q['copy_eval_loss']:.5f})")
+    return (
+        f"{saved['steps']} steps of {saved['noise']['kind']} exploration, {saved['wm_updates']} iterations; held-out "
+        f"next-frame MSE {q['wm_eval_loss']:.5f} (untrained {q['untrained_wm_eval_loss']:.5f}, copy the frame "
+        f"{q['copy_eval_loss']:.5f})"
+    )
 
 
 def main() -> None:
@@ -143,17 +183,26 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=250, help="pendulum: steps between evaluations")
     parser.add_argument("--pretrain-steps", type=int, default=7000, help="exploration steps of `studio pretrain`")
     parser.add_argument("--pretrain-seed", type=int, default=0)
-    parser.add_argument("--carracing", type=int, default=None, metavar="STEPS",
-                        help="also car racing, this many steps per seed (evaluated every STEPS/10)")
+    parser.add_argument(
+        "--carracing", type=int, default=None, metavar="STEPS", help="also car racing, this many steps per seed (evaluated every STEPS/10)"
+    )
     parser.add_argument("--workers", type=int, default=2, help="simulate's processes (each at nice 19)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="output folder (default: $TMPDIR/studio-benchmarks/warm_start; with --record "
-                             "benchmarks/results/warm_start)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default: $TMPDIR/studio-benchmarks/warm_start; with --record benchmarks/results/warm_start)",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands; run nothing")
     parser.add_argument("--record", action="store_true", help="append one row per task to benchmarks/results/records.md")
     args = parser.parse_args()
-    for flag, value in (("--seeds", args.seeds), ("--steps", args.steps), ("--eval-every", args.eval_every),
-                        ("--pretrain-steps", args.pretrain_steps), ("--workers", args.workers)):
+    for flag, value in (
+        ("--seeds", args.seeds),
+        ("--steps", args.steps),
+        ("--eval-every", args.eval_every),
+        ("--pretrain-steps", args.pretrain_steps),
+        ("--workers", args.workers),
+    ):
         if value < 1:
             parser.error(f"{flag} must be >= 1, got {value}")
     out = args.out or (RESULTS / "warm_start" if args.record else Path(tempfile.gettempdir()) / "studio-benchmarks" / "warm_start")
@@ -173,11 +222,20 @@ def main() -> None:
         print(f"{task} cold: {describe(cold)}\n{task} warm: {describe(warm)}\n{task} pretrained: {model}", flush=True)
         if args.record:
             link = _shown(out / task)
-            append_row(SECTION, HEADER, [
-                f"{datetime.now(UTC):%Y-%m-%d}", f"`{benchmark}`", machine(),
-                f"{task} D-COACH-Full, {tasks[task]} steps, {args.seeds} seeds", describe(cold), describe(warm), model,
-                f"[cold]({link}/cold/summary.json), [warm]({link}/warm/summary.json)",
-            ])
+            append_row(
+                SECTION,
+                HEADER,
+                [
+                    f"{datetime.now(UTC):%Y-%m-%d}",
+                    f"`{benchmark}`",
+                    machine(),
+                    f"{task} D-COACH-Full, {tasks[task]} steps, {args.seeds} seeds",
+                    describe(cold),
+                    describe(warm),
+                    model,
+                    f"[cold]({link}/cold/summary.json), [warm]({link}/warm/summary.json)",
+                ],
+            )
 
 
 if __name__ == "__main__":

@@ -118,7 +118,7 @@ def train_target(args) -> list[dict]:
         for _ in range(batch):
             episode_frames, episode_actions = train[rng.integers(len(train))]
             start = rng.integers(0, len(episode_actions) - steps + 1)
-            windows.append((episode_frames[start:start + steps + 1], episode_actions[start:start + steps]))
+            windows.append((episode_frames[start : start + steps + 1], episode_actions[start : start + steps]))
         frames = torch.as_tensor(np.array([f for f, _ in windows]))
         actions = torch.as_tensor(np.array([a for _, a in windows]))
         with network.training_precision():
@@ -158,7 +158,7 @@ def main() -> None:
         out, _ = process.communicate()
         for line in out.splitlines():
             if line.startswith("RESULT "):
-                results[target] = json.loads(line[len("RESULT "):])
+                results[target] = json.loads(line[len("RESULT ") :])
             else:
                 print(line, flush=True)
     command = "python benchmarks/diagnostics/wm_targets.py " + " ".join(a for a in sys.argv[1:])

@@ -100,8 +100,16 @@ class Doors:
     _logged: set = field(default_factory=set, repr=False, compare=False)
 
     @classmethod
-    def for_server(cls, *, host: str = "127.0.0.1", page_port: int | None = None, allow_hosts=(), allow_origins=(),
-                   token: str | None = None, page_secret: bool = True) -> Doors:
+    def for_server(
+        cls,
+        *,
+        host: str = "127.0.0.1",
+        page_port: int | None = None,
+        allow_hosts=(),
+        allow_origins=(),
+        token: str | None = None,
+        page_secret: bool = True,
+    ) -> Doors:
         """The doors of a server bound to ``host`` whose page is on ``page_port`` (on loopback).
 
         Its names are the loopback names, ``host`` itself (for a wildcard host: this machine's name
@@ -121,15 +129,19 @@ class Doors:
         """Why a request with this Host header is refused, or None where it may go on."""
         if host_name(host_header) in self.hosts:
             return None
-        return (f"studio: the Host {host_header or '(none)'} is not one of this server's names; start `studio serve` "
-                "with --allow-host NAME to answer to another name")
+        return (
+            f"studio: the Host {host_header or '(none)'} is not one of this server's names; start `studio serve` "
+            "with --allow-host NAME to answer to another name"
+        )
 
     def origin_refusal(self, origin: str | None) -> str | None:
         """Why a request from a page on ``origin`` is refused (None: no Origin, not a page, or the studio's own)."""
         if origin is None or _normal_origin(origin) in self.origins:
             return None
-        return (f"studio: a page on {origin} may not use this studio; only its own page may (start `studio serve` "
-                "with --allow-origin URL for a page elsewhere)")
+        return (
+            f"studio: a page on {origin} may not use this studio; only its own page may (start `studio serve` "
+            "with --allow-origin URL for a page elsewhere)"
+        )
 
     def secret_refusal(self, path: str, headers, query) -> str | None:
         """Why the request for ``path`` lacks the secret it needs, or None."""
@@ -138,8 +150,10 @@ class Doors:
         if token_matches(expected, headers, query):
             return None
         if page_door and self.token is None:
-            return ("studio: missing or wrong page key: open the address `studio serve` printed (it ends in ?token=...); "
-                    "a script sends the same ?token=")
+            return (
+                "studio: missing or wrong page key: open the address `studio serve` printed (it ends in ?token=...); "
+                "a script sends the same ?token="
+            )
         return "studio: missing or wrong token: send 'Authorization: Bearer <token>' or ?token=<token>"
 
     def log_once(self, kind: str, detail: str, message: str) -> None:

@@ -26,8 +26,7 @@ from studio.api import browser_socket, frames_socket, sessions, status, study, t
 from studio.api.access import DoorCheck, Doors
 from studio.api.protocol import DESCRIPTION
 
-ROUTERS = (status.router, study.router, sessions.router, teacher_socket.router, browser_socket.router,
-           frames_socket.router)
+ROUTERS = (status.router, study.router, sessions.router, teacher_socket.router, browser_socket.router, frames_socket.router)
 
 
 def create_app(studio, doors: Doors | None = None) -> FastAPI:
@@ -42,8 +41,12 @@ def create_app(studio, doors: Doors | None = None) -> FastAPI:
     app.state.browsers = set()
     app.state.teacher_numbers = itertools.count(1)
     if doors.origins:
-        app.add_middleware(CORSMiddleware, allow_origins=sorted(doors.origins), allow_methods=["GET", "POST"],
-                           allow_headers=["Authorization", "Content-Type"])
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=sorted(doors.origins),
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Content-Type"],
+        )
     app.add_middleware(DoorCheck, doors=doors)  # added last, so it runs first: nothing passes it unchecked
     for router in ROUTERS:
         app.include_router(router)

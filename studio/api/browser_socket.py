@@ -80,10 +80,23 @@ def _page_controls(session) -> dict:
 def _apply(session, client_id: str, message: BrowserMessage, control: Control) -> None:
     """Start or end a hold of ``control`` and record it."""
     if message.kind == "press":
-        session.channel.press(client=client_id, control=message.control, source=message.source,
-                              t_client=message.t_client, **control.feedback(session.config.method))
+        session.channel.press(
+            client=client_id,
+            control=message.control,
+            source=message.source,
+            t_client=message.t_client,
+            **control.feedback(session.config.method),
+        )
     else:
         session.channel.release(client=client_id, control=message.control)
-    session.recorder.event({"type": message.kind, "client": client_id, "control": message.control,
-                            "source": message.source, "t_client": message.t_client, "t_server": time.time(),
-                            "step": session.view.step})
+    session.recorder.event(
+        {
+            "type": message.kind,
+            "client": client_id,
+            "control": message.control,
+            "source": message.source,
+            "t_client": message.t_client,
+            "t_server": time.time(),
+            "step": session.view.step,
+        }
+    )

@@ -66,8 +66,9 @@ class ApiServer:
 
     def __init__(self, app: FastAPI, *, host: str, port: int, realtime: bool = False) -> None:
         log_through_a_queue()
-        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", log_config=None,
-                                                    ws_max_size=WS_MAX_BYTES))
+        self.server = uvicorn.Server(
+            uvicorn.Config(app, host=host, port=port, log_level="warning", log_config=None, ws_max_size=WS_MAX_BYTES)
+        )
         self.realtime = realtime
         self._thread = threading.Thread(target=self._run, name="api", daemon=True)
 

@@ -35,8 +35,9 @@ RECHECK_SECONDS = 1.0  # how often an idle connection checks that its session is
 async def teacher(websocket: WebSocket, client: str = "teacher", obs: str = "") -> None:
     """A scripted teacher: step announcements out, answers in."""
     studio = websocket.app.state.studio
-    session = await open_websocket(websocket, client, obs=obs,
-                                   busy="no session is running now (a study between its teaching phases); try again shortly")
+    session = await open_websocket(
+        websocket, client, obs=obs, busy="no session is running now (a study between its teaching phases); try again shortly"
+    )
     if session is None:
         return
     client_id = f"teacher:{client}:{next(websocket.app.state.teacher_numbers)}"
@@ -83,8 +84,7 @@ async def teacher(websocket: WebSocket, client: str = "teacher", obs: str = "") 
             if frame["type"] == "websocket.disconnect":
                 break
             try:
-                _apply(session, client_id, teacher_answer(frame_text(frame), method=session.config.method,
-                                                          action_dim=session.action_dim))
+                _apply(session, client_id, teacher_answer(frame_text(frame), method=session.config.method, action_dim=session.action_dim))
             except BadMessage as exc:
                 offer({"type": "error", "message": str(exc), "step": session.step})
     except (WebSocketDisconnect, RuntimeError):
@@ -100,9 +100,20 @@ async def teacher(websocket: WebSocket, client: str = "teacher", obs: str = "") 
 
 def _hello(session, client_id: str) -> dict:
     config = session.config
-    return {"type": "hello", "client": client_id, "session": session.id, "env": config.env, "method": config.method,
-            "action_dim": session.action_dim, "clock": config.clock, "episode_steps": config.episode_steps,
-            "state": config.allow_scripted_teacher, "step": session.step, "seed": config.seed, "steps": config.steps}
+    return {
+        "type": "hello",
+        "client": client_id,
+        "session": session.id,
+        "env": config.env,
+        "method": config.method,
+        "action_dim": session.action_dim,
+        "clock": config.clock,
+        "episode_steps": config.episode_steps,
+        "state": config.allow_scripted_teacher,
+        "step": session.step,
+        "seed": config.seed,
+        "steps": config.steps,
+    }
 
 
 def _apply(session, client_id: str, answer: TeacherAnswer) -> None:
@@ -114,8 +125,16 @@ def _apply(session, client_id: str, answer: TeacherAnswer) -> None:
     if answer.step > announced["step"]:  # on either clock
         raise BadMessage(f"step {answer.step} is in the future (the latest step is {announced['step']})")
     try:
-        session.answer(answer.step, announced, client=client_id, source="scripted", h=answer.h, action=answer.action,
-                       t_client=answer.t_client, erred=answer.erred)
+        session.answer(
+            answer.step,
+            announced,
+            client=client_id,
+            source="scripted",
+            h=answer.h,
+            action=answer.action,
+            t_client=answer.t_client,
+            erred=answer.erred,
+        )
     except AnswerRefused as exc:
         raise BadMessage(str(exc)) from None
 

@@ -28,16 +28,25 @@ def add_parser(sub) -> None:
         ),
         formatter_class=flags.HelpFormatter,
     )
-    p.add_argument("--env", required=True, help="a task (pendulum, mountaincar, carracing, conveyor, lunarlander, "
-                                                "lunarlander-pad, lunarlander-full) or any gymnasium id (module:EnvName-v0 too)")
-    p.add_argument("--oracle", default=None, help="module:function(env) -> action in the env's units, or a task name; "
-                                                  "default: the task's own, where it has one")
+    p.add_argument(
+        "--env",
+        required=True,
+        help="a task (pendulum, mountaincar, carracing, conveyor, lunarlander, "
+        "lunarlander-pad, lunarlander-full) or any gymnasium id (module:EnvName-v0 too)",
+    )
+    p.add_argument(
+        "--oracle",
+        default=None,
+        help="module:function(env) -> action in the env's units, or a task name; default: the task's own, where it has one",
+    )
     p.add_argument("--episodes", type=int, default=20, help="at most this many episodes of each policy")
-    p.add_argument("--seconds", type=float, default=60.0,
-                   help="seconds for the episodes, shared between random and the oracle")
-    p.add_argument("--world-model-seconds", type=float, default=30.0,
-                   help="train the world model on the random frames for this long, then compare its next-frame "
-                        "error with copying the frame; 0: skip")
+    p.add_argument("--seconds", type=float, default=60.0, help="seconds for the episodes, shared between random and the oracle")
+    p.add_argument(
+        "--world-model-seconds",
+        type=float,
+        default=30.0,
+        help="train the world model on the random frames for this long, then compare its next-frame error with copying the frame; 0: skip",
+    )
     p.add_argument("--episode-steps", type=int, default=None, help="episode length; default: the task's")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures and the warnings to FILE")
     p.set_defaults(run=run)
@@ -56,8 +65,14 @@ def run(args) -> int:
         raise StudioError(f"--episode-steps must be >= 1, got {args.episode_steps}")
     if args.json is not None and not args.json.parent.is_dir():
         raise StudioError(f"--json {args.json}: its folder {args.json.parent} does not exist")
-    report = check(args.env, oracle_name=args.oracle, episodes=args.episodes, seconds=args.seconds,
-                   world_model_seconds=args.world_model_seconds, episode_steps=args.episode_steps)
+    report = check(
+        args.env,
+        oracle_name=args.oracle,
+        episodes=args.episodes,
+        seconds=args.seconds,
+        world_model_seconds=args.world_model_seconds,
+        episode_steps=args.episode_steps,
+    )
     print("\n".join(report.lines()))
     if args.json is not None:
         try:

@@ -8,9 +8,11 @@ from pathlib import Path
 from studio import flags
 from studio.errors import StudioError
 
-WORLD_MODEL_HELP = ("start from a saved world model (encoder, LSTM, decoder; the policy starts fresh): a `studio pretrain` file, "
-                    "a simulate run's OUT/networks/seed-N.pt, or a served session's folder (its last checkpoint), made with "
-                    "this run's env and network settings. Default: from nothing, as the paper")
+WORLD_MODEL_HELP = (
+    "start from a saved world model (encoder, LSTM, decoder; the policy starts fresh): a `studio pretrain` file, "
+    "a simulate run's OUT/networks/seed-N.pt, or a served session's folder (its last checkpoint), made with "
+    "this run's env and network settings. Default: from nothing, as the paper"
+)
 
 
 SESSIONS_HELP = "the folder that holds the session folders"
@@ -71,14 +73,18 @@ def read_world_model_init(path: Path | None, env: str, model, action_dim: int):
 
     init = load_world_model(path)
     init.check(env=env, model=model, action_dim=action_dim)
-    print(f"studio: the world model starts from {init.path} ({init.kind}, sha256 {init.sha256[:12]}); the policy from nothing",
-          file=sys.stderr)
+    print(
+        f"studio: the world model starts from {init.path} ({init.kind}, sha256 {init.sha256[:12]}); the policy from nothing",
+        file=sys.stderr,
+    )
     return init
 
 
-LEARNER_COSTS_HELP = ("a JSON file of the learner's costs on your machine, written by `python benchmarks/realtime.py "
-                      "--write-costs FILE` (the page open, a key held): the run spends the learner budget that "
-                      "`studio serve` gets there instead of the built-in table's (measured on a 2-core Intel machine)")
+LEARNER_COSTS_HELP = (
+    "a JSON file of the learner's costs on your machine, written by `python benchmarks/realtime.py "
+    "--write-costs FILE` (the page open, a key held): the run spends the learner budget that "
+    "`studio serve` gets there instead of the built-in table's (measured on a 2-core Intel machine)"
+)
 
 
 def read_learner_costs(path: Path | None):

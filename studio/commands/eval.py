@@ -15,18 +15,25 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "eval",
         help="run a trained policy alone again (a simulate run's or a session's), optionally filmed",
-        description=("Evaluate a trained policy as studio simulate evaluates: no teacher, no learning, a fresh memory at "
-                     "each episode, on simulate's evaluation seeds. SOURCE is a simulate output folder (each seed's "
-                     "network of its last evaluation, OUT/networks/seed-N.pt: with as many episodes as the run's "
-                     "--eval-episodes it gives that evaluation's returns again), a session folder, or a session id "
-                     "under --sessions (its last checkpoint). Prints one JSON object."),
+        description=(
+            "Evaluate a trained policy as studio simulate evaluates: no teacher, no learning, a fresh memory at "
+            "each episode, on simulate's evaluation seeds. SOURCE is a simulate output folder (each seed's "
+            "network of its last evaluation, OUT/networks/seed-N.pt: with as many episodes as the run's "
+            "--eval-episodes it gives that evaluation's returns again), a session folder, or a session id "
+            "under --sessions (its last checkpoint). Prints one JSON object."
+        ),
         formatter_class=flags.HelpFormatter,
     )
     p.add_argument("source", metavar="RUN_OR_SESSION", help="a simulate --out folder, a session folder, or a session id")
     p.add_argument("--episodes", type=int, default=3, help="evaluation episodes (seeds 1000000, 1000001, ...)")
     p.add_argument("--seed", type=int, default=None, help="a simulate run's seed to evaluate (default: every seed)")
-    p.add_argument("--video", type=Path, default=None, metavar="OUT.mp4",
-                   help="write the scene of every episode to this mp4 (with several seeds: OUT-seedN.mp4)")
+    p.add_argument(
+        "--video",
+        type=Path,
+        default=None,
+        metavar="OUT.mp4",
+        help="write the scene of every episode to this mp4 (with several seeds: OUT-seedN.mp4)",
+    )
     add_sessions_flag(p)
     p.set_defaults(run=run)
 

@@ -14,11 +14,13 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "export",
         help="a recorded session as CSV or a Minari dataset",
-        description=("Export one session. csv: OUT/steps.csv (one row per step: actions, feedback, teacher source, "
-                     "reward, true state; no images) and OUT/episodes.csv. minari: a Minari dataset (hdf5, lossless "
-                     "images) under OUT, loadable with minari.load_dataset(ID) once MINARI_DATASETS_PATH=OUT; "
-                     "feedback, teacher source and predicted frames are in its infos. Crashed sessions export as far "
-                     "as they were recorded."),
+        description=(
+            "Export one session. csv: OUT/steps.csv (one row per step: actions, feedback, teacher source, "
+            "reward, true state; no images) and OUT/episodes.csv. minari: a Minari dataset (hdf5, lossless "
+            "images) under OUT, loadable with minari.load_dataset(ID) once MINARI_DATASETS_PATH=OUT; "
+            "feedback, teacher source and predicted frames are in its infos. Crashed sessions export as far "
+            "as they were recorded."
+        ),
         formatter_class=flags.HelpFormatter,
     )
     p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
@@ -41,7 +43,8 @@ def run(args) -> int:
             print(f"wrote {path}")
         return 0
     dataset_id, path = export_minari(folder, out, args.dataset_id)
-    print(f"wrote the Minari dataset {dataset_id} to {path}; load it with: "
-          f"MINARI_DATASETS_PATH={out} python -c \"import minari; print(minari.load_dataset('{dataset_id}'))\"")
+    print(
+        f"wrote the Minari dataset {dataset_id} to {path}; load it with: "
+        f"MINARI_DATASETS_PATH={out} python -c \"import minari; print(minari.load_dataset('{dataset_id}'))\""
+    )
     return 0
-

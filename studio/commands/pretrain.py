@@ -12,12 +12,22 @@ from studio.errors import StudioError
 
 # not per task: every flag has its default, and the task's own values of the rest (its tau, its recall)
 # come from the base the config is built on
-PRETRAIN_MODEL = dataclasses.replace(flags.MODEL, per_task=None).only("arch", "wm_target", "lstm_actions", "precision", arch={
-    "choices": ("full", "mless"), "help": "The network the world model is part of: full or mless."},
-    lstm_actions={"extra": "it must match the run that starts from it"})
-PRETRAIN_WORLD_MODEL = dataclasses.replace(flags.WORLD_MODEL, per_task=None).only("updates_per_step", "loss_steps", updates_per_step={
-    "default": 1.0, "help": "World-model iterations per exploration step (no teacher, no policy: the world model has "
-                            "the learner to itself)."})
+PRETRAIN_MODEL = dataclasses.replace(flags.MODEL, per_task=None).only(
+    "arch",
+    "wm_target",
+    "lstm_actions",
+    "precision",
+    arch={"choices": ("full", "mless"), "help": "The network the world model is part of: full or mless."},
+    lstm_actions={"extra": "it must match the run that starts from it"},
+)
+PRETRAIN_WORLD_MODEL = dataclasses.replace(flags.WORLD_MODEL, per_task=None).only(
+    "updates_per_step",
+    "loss_steps",
+    updates_per_step={
+        "default": 1.0,
+        "help": "World-model iterations per exploration step (no teacher, no policy: the world model has the learner to itself).",
+    },
+)
 
 
 def add_parser(sub) -> None:
@@ -52,8 +62,11 @@ def run(args) -> int:
     from studio.pretrain import describe, pretrain
 
     defaults = task_defaults(args.env)
-    config = PretrainConfig(**flags.values(args, flags.PRETRAIN), model=flags.build(args, PRETRAIN_MODEL, defaults.model),
-                            world_model=flags.build(args, PRETRAIN_WORLD_MODEL, defaults.world_model))
+    config = PretrainConfig(
+        **flags.values(args, flags.PRETRAIN),
+        model=flags.build(args, PRETRAIN_MODEL, defaults.model),
+        world_model=flags.build(args, PRETRAIN_WORLD_MODEL, defaults.world_model),
+    )
     make_env(config.env, episode_steps=config.episode_steps).close()  # fail fast on a bad env id
     out = args.out or Path("world-models") / f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', config.env)}-s{config.seed}.pt"
     if out.is_dir():
@@ -62,8 +75,8 @@ def run(args) -> int:
     saved = pretrain(config, show_progress=not args.quiet)
     save(out, saved)
     print(describe(saved))
-    print(json.dumps({"env": config.env, "steps": config.steps, "seed": config.seed, "wm_updates": saved["wm_updates"],
-                      **saved["quality"]}))
+    print(
+        json.dumps({"env": config.env, "steps": config.steps, "seed": config.seed, "wm_updates": saved["wm_updates"], **saved["quality"]})
+    )
     print(f"wrote {out}; start from it with `studio simulate --world-model {out}` or `studio serve --world-model {out}`")
     return 0
-

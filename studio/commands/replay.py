@@ -11,10 +11,12 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "replay",
         help="scrub through a recorded session in the browser",
-        description=("Serve a page (http://127.0.0.1:PORT) that replays one session: the network's input and the world "
-                     "model's prediction at each step, the agent's and the executed action, the feedback and who gave it, "
-                     "a feedback timeline and the return per episode, with a slider, play, and jumps between corrections. "
-                     "Crashed sessions replay as far as they were recorded. Ctrl-C stops."),
+        description=(
+            "Serve a page (http://127.0.0.1:PORT) that replays one session: the network's input and the world "
+            "model's prediction at each step, the agent's and the executed action, the feedback and who gave it, "
+            "a feedback timeline and the return per episode, with a slider, play, and jumps between corrections. "
+            "Crashed sessions replay as far as they were recorded. Ctrl-C stops."
+        ),
         formatter_class=flags.HelpFormatter,
     )
     p.add_argument("session", metavar="SESSION_ID", help="a folder name under --sessions (see `studio sessions`)")
@@ -50,4 +52,3 @@ def run(args) -> int:
     finally:
         app.close()
     return 0
-

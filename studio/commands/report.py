@@ -28,20 +28,37 @@ def add_parser(sub) -> None:
         ),
         formatter_class=flags.HelpFormatter,
     )
-    p.add_argument("runs", nargs="*", type=Path, metavar="RUN_DIR",
-                   help="folders written by `studio simulate --out`, or one folder written by `studio sweep --out` (its "
-                        "configurations pooled over seeds, with bootstrap intervals and the paper's numbers; default --out SWEEP_DIR/report)")
-    p.add_argument("--study", default=None, metavar="NAME",
-                   help="report a user study instead: learning curves and success per condition, feedback, NASA-TLX, "
-                        "preferences, tidy CSVs (see --studies, --sessions)")
+    p.add_argument(
+        "runs",
+        nargs="*",
+        type=Path,
+        metavar="RUN_DIR",
+        help="folders written by `studio simulate --out`, or one folder written by `studio sweep --out` (its "
+        "configurations pooled over seeds, with bootstrap intervals and the paper's numbers; default --out SWEEP_DIR/report)",
+    )
+    p.add_argument(
+        "--study",
+        default=None,
+        metavar="NAME",
+        help="report a user study instead: learning curves and success per condition, feedback, NASA-TLX, "
+        "preferences, tidy CSVs (see --studies, --sessions)",
+    )
     add_studies_flag(p, "with --study: the folder that holds the studies")
     add_sessions_flag(p, "with --study: the folder of the recorded sessions")
-    p.add_argument("--pilot", action="store_true",
-                   help="with --study: report the pilot runs (studies/NAME/pilot, their sessions in pilot/sessions) instead, marked as such")
+    p.add_argument(
+        "--pilot",
+        action="store_true",
+        help="with --study: report the pilot runs (studies/NAME/pilot, their sessions in pilot/sessions) instead, marked as such",
+    )
     p.add_argument("--out", type=Path, default=None, help="output folder (required, except for a sweep folder)")
     p.add_argument("--title", default=None, help="title of the plot and the table (default: the env and the number of runs)")
-    p.add_argument("--normalize-to", type=Path, default=None, metavar="RUN_DIR",
-                   help="the run whose final return scores 1 in the vs-reference column (e.g. the dagger/full run)")
+    p.add_argument(
+        "--normalize-to",
+        type=Path,
+        default=None,
+        metavar="RUN_DIR",
+        help="the run whose final return scores 1 in the vs-reference column (e.g. the dagger/full run)",
+    )
     p.set_defaults(run=run)
 
 
@@ -69,7 +86,9 @@ def _run_sweep_report(args) -> int:
     from studio.sweep_report import write_sweep_report  # reads summary.json files: no torch
 
     if args.normalize_to is not None or args.title is not None:
-        raise StudioError("a sweep report normalises to each env's dagger/full configuration and titles itself: drop --normalize-to and --title")
+        raise StudioError(
+            "a sweep report normalises to each env's dagger/full configuration and titles itself: drop --normalize-to and --title"
+        )
     if args.out is not None:
         check_output_folder(args.out)
     out, _ = write_sweep_report(args.runs[0], args.out)
@@ -89,9 +108,7 @@ def _run_study_report(args) -> int:
     sessions = pilot_sessions(args.studies, study.name) if args.pilot else args.sessions
     summary = write_study_report(study, args.studies, sessions, args.out, pilot=args.pilot)
     print((args.out / "report.md").read_text(), end="")
-    print(f"wrote {args.out / 'report.md'}, curves.png, participants.png, success.png, tlx.png, episodes.csv, answers.csv, "
-          "statistics.csv")
+    print(f"wrote {args.out / 'report.md'}, curves.png, participants.png, success.png, tlx.png, episodes.csv, answers.csv, statistics.csv")
     for problem in summary["problems"]:
         print(f"studio: warning: {problem}", file=sys.stderr)
     return 0
-

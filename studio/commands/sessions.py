@@ -13,9 +13,11 @@ def add_parser(sub) -> None:
     p = sub.add_parser(
         "sessions",
         help="list the recorded sessions (participant, env, method, steps, status)",
-        description=("List the session folders under --sessions, oldest first. A session whose process died without "
-                     "closing it shows as 'crashed' (its folder is complete up to its last second); one whose "
-                     "session.json cannot be read shows as 'unreadable' with the reason."),
+        description=(
+            "List the session folders under --sessions, oldest first. A session whose process died without "
+            "closing it shows as 'crashed' (its folder is complete up to its last second); one whose "
+            "session.json cannot be read shows as 'unreadable' with the reason."
+        ),
         formatter_class=flags.HelpFormatter,
     )
     add_sessions_flag(p)
@@ -41,11 +43,18 @@ def run(args) -> int:
     for row in rows:
         started = row.get("started")
         when = datetime.datetime.fromtimestamp(started).strftime("%Y-%m-%d %H:%M") if isinstance(started, (int, float)) else ""
-        table.append((row["id"], row.get("participant") or "-", row.get("env") or "", row.get("method") or "",
-                      "" if row.get("steps") is None else str(row["steps"]),
-                      row["status"] + (f" ({row['error']})" if row.get("error") else ""), when))
+        table.append(
+            (
+                row["id"],
+                row.get("participant") or "-",
+                row.get("env") or "",
+                row.get("method") or "",
+                "" if row.get("steps") is None else str(row["steps"]),
+                row["status"] + (f" ({row['error']})" if row.get("error") else ""),
+                when,
+            )
+        )
     widths = [max(len(r[i]) for r in table) for i in range(len(table[0]) - 1)]
     for r in table:
         print("  ".join(cell.ljust(width) for cell, width in zip(r, widths)) + "  " + r[-1])
     return 0
-

@@ -35,15 +35,20 @@ def add_parser(sub) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder")
     flags.add_group(p, flags.MODEL)
     wm = flags.add_group(p, flags.WORLD_MODEL)
-    wm.add_argument("--world-model", type=Path, default=None, metavar="PATH",
-                    help=WORLD_MODEL_HELP + "; summary.json records it (world_model_init)")
-    wm.add_argument("--learner-costs", type=Path, default=None, metavar="FILE",
-                    help=LEARNER_COSTS_HELP + "; summary.json records them (config.costs)")
+    wm.add_argument(
+        "--world-model", type=Path, default=None, metavar="PATH", help=WORLD_MODEL_HELP + "; summary.json records it (world_model_init)"
+    )
+    wm.add_argument(
+        "--learner-costs", type=Path, default=None, metavar="FILE", help=LEARNER_COSTS_HELP + "; summary.json records them (config.costs)"
+    )
     flags.add_group(p, flags.DCOACH)
     flags.add_group(p, flags.IMITATION)
     flags.add_group(p, flags.TEACHER)
-    add_stage_flags(p, "NAME:STEPS,...: teach the env's declared stages in turn for that many steps each "
-                        "(e.g. conveyor: orange:6000,pear:3000); summary.json reports each stage's end")
+    add_stage_flags(
+        p,
+        "NAME:STEPS,...: teach the env's declared stages in turn for that many steps each "
+        "(e.g. conveyor: orange:6000,pear:3000); summary.json reports each stage's end",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -82,8 +87,22 @@ def run(args) -> int:
     check_output_folder(args.out)
     summary, results = run_seeds(config, show_progress=not args.quiet, world_model_init=world_model_init)
     write_outputs(args.out, summary, results)
-    print(json.dumps({k: summary[k] for k in ("env", "method", "arch", "final_normalized_mean", "feedback_steps_mean",
-                                              "wm_updates_per_step", "steps_per_second", "wall_seconds")}))
+    print(
+        json.dumps(
+            {
+                k: summary[k]
+                for k in (
+                    "env",
+                    "method",
+                    "arch",
+                    "final_normalized_mean",
+                    "feedback_steps_mean",
+                    "wm_updates_per_step",
+                    "steps_per_second",
+                    "wall_seconds",
+                )
+            }
+        )
+    )
     print(f"wrote {args.out / 'summary.json'}, {args.out / 'curves.csv'}, {args.out / 'curves.png'}")
     return 0
-

@@ -25,12 +25,23 @@ def add_parser(sub) -> None:
     )
     p.add_argument("spec", type=Path, metavar="SPEC", help="the sweep's TOML file")
     p.add_argument("--out", type=Path, required=True, help="the sweep folder (created; reused to continue)")
-    p.add_argument("--backend", default="local", choices=("local", "ray"),
-                   help="local: --workers processes here; ray: one Ray task per run (pip install -e '.[ray]')")
-    p.add_argument("--workers", type=int, default=None,
-                   help="local: parallel processes (default 1); ray without --address: CPUs of the local Ray it starts (default all)")
-    p.add_argument("--address", default=None,
-                   help="ray: the cluster to join (e.g. auto, or HEAD_IP:6379 from `ray start --head`); default: start a local Ray")
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=("local", "ray"),
+        help="local: --workers processes here; ray: one Ray task per run (pip install -e '.[ray]')",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="local: parallel processes (default 1); ray without --address: CPUs of the local Ray it starts (default all)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="ray: the cluster to join (e.g. auto, or HEAD_IP:6379 from `ray start --head`); default: start a local Ray",
+    )
     p.add_argument("--dry-run", action="store_true", help="check SPEC and list the runs (finished or to run); run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -47,13 +58,13 @@ def run(args) -> int:
         print(describe_plan(args.out, runs))
         return 0
     check_output_folder(args.out)
-    outcome = run_sweep(spec, args.out, backend=args.backend, workers=args.workers, address=args.address,
-                        show_progress=not args.quiet)
+    outcome = run_sweep(spec, args.out, backend=args.backend, workers=args.workers, address=args.address, show_progress=not args.quiet)
     print(json.dumps(outcome.line()))
     if outcome.failed:
-        print(f"studio: {len(outcome.failed)} run(s) failed (tracebacks in {args.out / 'failures'}); "
-              "the same command runs them again", file=sys.stderr)
+        print(
+            f"studio: {len(outcome.failed)} run(s) failed (tracebacks in {args.out / 'failures'}); the same command runs them again",
+            file=sys.stderr,
+        )
         return 1
     print(f"wrote {outcome.total} runs under {args.out / 'runs'}; `studio report {args.out}` compares them")
     return 0
-

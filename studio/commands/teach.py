@@ -8,8 +8,10 @@ from studio import flags
 from studio.errors import StudioError
 
 # every teacher flag but --exact-labels: a served D-COACH session reads h only (studio.runtime.keys.interpret)
-TEACH_TEACHER = flags.TEACHER.only(*(f.field for f in flags.TEACHER.flags if f.field != "exact_labels"),
-                                   title="simulated teacher (defaults: the task's, as studio simulate)")
+TEACH_TEACHER = flags.TEACHER.only(
+    *(f.field for f in flags.TEACHER.flags if f.field != "exact_labels"),
+    title="simulated teacher (defaults: the task's, as studio simulate)",
+)
 
 
 def add_parser(sub) -> None:
@@ -26,13 +28,19 @@ def add_parser(sub) -> None:
         formatter_class=flags.HelpFormatter,
     )
     p.add_argument("--url", default="http://127.0.0.1:8081", help="the server's API address (studio serve --api-port)")
-    p.add_argument("--oracle", default=None,
-                   help="pendulum, mountaincar, carracing or module:function(env) -> action in env units (default: the server's env)")
+    p.add_argument(
+        "--oracle",
+        default=None,
+        help="pendulum, mountaincar, carracing or module:function(env) -> action in env units (default: the server's env)",
+    )
     p.add_argument("--seed", type=int, default=None, help="seed of the teacher's random draws (default: the session's seed, as simulate)")
     p.add_argument("--token", default=None, help="the server's --token (default: the STUDIO_TOKEN environment variable)")
     p.add_argument("--wait-seconds", type=float, default=60.0, help="give up after this long without reaching the server")
-    p.add_argument("--follow", action="store_true",
-                   help="after a session ends, teach the server's next one too (a study's phases); end when the server goes")
+    p.add_argument(
+        "--follow",
+        action="store_true",
+        help="after a session ends, teach the server's next one too (a study's phases); end when the server goes",
+    )
     flags.add_group(p, TEACH_TEACHER)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(run=run)
@@ -47,6 +55,15 @@ def run(args) -> int:
     overrides = {k: v for k, v in flags.values(args, TEACH_TEACHER).items() if v is not None}
     override(TeacherConfig(), **overrides)  # fail fast on bad values, before connecting
     token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
-    return teach(TeachOptions(url=args.url, oracle=args.oracle, teacher=overrides, seed=args.seed, token=token,
-                              wait_seconds=args.wait_seconds, quiet=args.quiet, follow=args.follow))
-
+    return teach(
+        TeachOptions(
+            url=args.url,
+            oracle=args.oracle,
+            teacher=overrides,
+            seed=args.seed,
+            token=token,
+            wait_seconds=args.wait_seconds,
+            quiet=args.quiet,
+            follow=args.follow,
+        )
+    )

@@ -58,10 +58,16 @@ def car_state(env) -> np.ndarray:
     """
     racing = env.unwrapped
     hull = racing.car.hull
-    return np.array([
-        hull.position[0], hull.position[1], hull.angle,
-        hull.linearVelocity[0], hull.linearVelocity[1], hull.angularVelocity,
-        racing.car.wheels[0].joint.angle,
-        racing.tile_visited_count / max(len(racing.track), 1),
-    ], dtype=np.float64)
-
+    return np.array(
+        [
+            hull.position[0],
+            hull.position[1],
+            hull.angle,
+            hull.linearVelocity[0],
+            hull.linearVelocity[1],
+            hull.angularVelocity,
+            racing.car.wheels[0].joint.angle,
+            racing.tile_visited_count / max(len(racing.track), 1),
+        ],
+        dtype=np.float64,
+    )

@@ -67,8 +67,13 @@ STATE_SIZE = len(EE_FIELDS) + 3 * MAX_OBJECTS
 BELT_COLOR = (64, 64, 64)  # gray 0.25 in the agent's frame
 ORANGE_COLOR = (255, 140, 0)  # gray 0.52
 PEAR_COLOR = (210, 235, 140)  # gray 0.76, and the larger outline
-OUTCOME_COLORS = {"selected": (60, 200, 60), "rejected": (60, 200, 60), "missed": (230, 40, 40),
-                  "touched": (230, 40, 40), "passed": (160, 160, 160)}
+OUTCOME_COLORS = {
+    "selected": (60, 200, 60),
+    "rejected": (60, 200, 60),
+    "missed": (230, 40, 40),
+    "touched": (230, 40, 40),
+    "passed": (160, 160, 160),
+}
 
 
 def x_from_action(a: float) -> float:
@@ -92,17 +97,28 @@ class Conveyor(gym.Env):
     """
 
     metadata = {
-        "render_modes": ["rgb_array"], "render_fps": 20,
+        "render_modes": ["rgb_array"],
+        "render_fps": 20,
         # studio's evaluations report numerator / denominator of these info counters, summed over episodes
-        "success_rates": {"orange_selection_rate": ("oranges_selected", "oranges_total"),
-                          "pear_rejection_rate": ("pears_rejected", "pears_total")},
+        "success_rates": {
+            "orange_selection_rate": ("oranges_selected", "oranges_total"),
+            "pear_rejection_rate": ("pears_rejected", "pears_total"),
+        },
         # the paper's two sub-tasks, taught in turn (studio.envs.stages): the end effector's x over the
         # oranges with it held on the belt and no pears; then its height, over pears, with x kept
         "stages": [
-            {"name": "orange", "taught": [0], "held": {1: -1.0}, "env_options": {"pears": False},
-             "description": "select the oranges: move the end effector across the belt (it stays low; no pears yet)"},
-            {"name": "pear", "taught": [1],
-             "description": "reject the pears: lift the end effector over each pear (moving across is kept)"},
+            {
+                "name": "orange",
+                "taught": [0],
+                "held": {1: -1.0},
+                "env_options": {"pears": False},
+                "description": "select the oranges: move the end effector across the belt (it stays low; no pears yet)",
+            },
+            {
+                "name": "pear",
+                "taught": [1],
+                "description": "reject the pears: lift the end effector over each pear (moving across is kept)",
+            },
         ],
     }
 
@@ -116,8 +132,7 @@ class Conveyor(gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(STATE_SIZE,), dtype=np.float64)
         self.ee_x, self.ee_z = x_from_action(0.0), 1.0
         self.objects: list[list] = []  # [kind, x, y, outcome or None], downstream first
-        self.counts = dict.fromkeys(("oranges_selected", "oranges_total", "pears_rejected", "pears_total",
-                                     "pears_touched"), 0)
+        self.counts = dict.fromkeys(("oranges_selected", "oranges_total", "pears_rejected", "pears_total", "pears_touched"), 0)
         self._slot, self._slot_row = 0, 0.0
 
     # -- state ------------------------------------------------------------------------------
@@ -128,7 +143,7 @@ class Conveyor(gym.Env):
         vector = np.zeros(STATE_SIZE, dtype=np.float64)
         vector[:2] = self.ee_x, self.ee_z
         for i, (kind, x, y, _) in enumerate(self.objects[:MAX_OBJECTS]):
-            vector[2 + 3 * i: 5 + 3 * i] = kind, x, y
+            vector[2 + 3 * i : 5 + 3 * i] = kind, x, y
         return vector
 
     def set_state(self, vector) -> None:
@@ -230,7 +245,7 @@ class Conveyor(gym.Env):
             if outcome is not None:
                 cv2.circle(frame, _px(x, y), int(RADIUS[kind]) + 4, OUTCOME_COLORS[outcome], 3, cv2.LINE_AA)
         # below the window only: none of this may reach the agent's frame
-        frame[CAMERA_ROWS:CAMERA_ROWS + 3] = (240, 240, 240)  # the window's edge
+        frame[CAMERA_ROWS : CAMERA_ROWS + 3] = (240, 240, 240)  # the window's edge
         line = int(round(WORK_LINE))
         for x in range(0, WIDTH, 12):
             cv2.line(frame, (x, line), (x + 6, line), (200, 200, 60), 2)

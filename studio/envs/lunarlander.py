@@ -60,10 +60,22 @@ class SideFirstLunarLander(LunarLander):
     only the oracle reads the vector).
     """
 
-    def __init__(self, render_mode: str | None = None, gravity: float = -10.0, enable_wind: bool = False,
-                 wind_power: float = 15.0, turbulence_power: float = 1.5) -> None:
-        super().__init__(render_mode=render_mode, continuous=True, gravity=gravity, enable_wind=enable_wind,
-                         wind_power=wind_power, turbulence_power=turbulence_power)
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        gravity: float = -10.0,
+        enable_wind: bool = False,
+        wind_power: float = 15.0,
+        turbulence_power: float = 1.5,
+    ) -> None:
+        super().__init__(
+            render_mode=render_mode,
+            continuous=True,
+            gravity=gravity,
+            enable_wind=enable_wind,
+            wind_power=wind_power,
+            turbulence_power=turbulence_power,
+        )
         EzPickle.__init__(self, render_mode, gravity, enable_wind, wind_power, turbulence_power)  # this class's arguments
         self.state = np.zeros(len(STATE_FIELDS), dtype=np.float64)
 
@@ -74,7 +86,7 @@ class SideFirstLunarLander(LunarLander):
         return obs, reward, terminated, truncated, info
 
     def set_state(self, vector) -> None:
-        self.state = np.asarray(vector, dtype=np.float64)[:len(STATE_FIELDS)].copy()
+        self.state = np.asarray(vector, dtype=np.float64)[: len(STATE_FIELDS)].copy()
 
 
 def lander_column(picture: np.ndarray) -> float | None:
@@ -95,12 +107,12 @@ def follow_window(picture: np.ndarray) -> np.ndarray:
     width = picture.shape[1]
     centre = width / 2 if column is None else column
     left = int(np.clip(round(centre - WINDOW / 2), 0, width - WINDOW))
-    return picture[:VIEW_ROWS, left:left + WINDOW]
+    return picture[:VIEW_ROWS, left : left + WINDOW]
 
 
 def pad_window(picture: np.ndarray) -> np.ndarray:
     """``pad``: rows 0:VIEW_ROWS, columns PAD_COLUMNS, the part of the sky over the landing pad."""
-    return picture[:VIEW_ROWS, PAD_COLUMNS[0]:PAD_COLUMNS[1]]
+    return picture[:VIEW_ROWS, PAD_COLUMNS[0] : PAD_COLUMNS[1]]
 
 
 FRAME_TRANSFORMS = {"follow": follow_window, "pad": pad_window, "full": None}

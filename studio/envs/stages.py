@@ -61,18 +61,26 @@ class Stage:
         object.__setattr__(self, "taught", tuple(int(d) for d in self.taught))
         object.__setattr__(self, "held", {int(d): float(v) for d, v in dict(self.held).items()})
         object.__setattr__(self, "env_options", dict(self.env_options))
-        _require(bool(self.name) and all(c.isalnum() or c in "_-" for c in self.name),
-                 f"stage name {self.name!r}: use letters, digits, '_' or '-'")
+        _require(
+            bool(self.name) and all(c.isalnum() or c in "_-" for c in self.name),
+            f"stage name {self.name!r}: use letters, digits, '_' or '-'",
+        )
         _require(len(self.taught) >= 1, f"stage {self.name!r} teaches no action dimension")
         _require(len(set(self.taught)) == len(self.taught), f"stage {self.name!r} names a taught dimension twice")
         _require(not set(self.taught) & set(self.held), f"stage {self.name!r} both teaches and holds a dimension")
-        _require(all(math.isfinite(v) and -1.0 <= v <= 1.0 for v in self.held.values()),
-                 f"stage {self.name!r}: held values must be in [-1, 1] (normalised action units)")
+        _require(
+            all(math.isfinite(v) and -1.0 <= v <= 1.0 for v in self.held.values()),
+            f"stage {self.name!r}: held values must be in [-1, 1] (normalised action units)",
+        )
 
     def record(self) -> dict:
         """The stage as plain JSON (session.json, summary.json)."""
-        return {"name": self.name, "taught": list(self.taught), "held": {str(d): v for d, v in self.held.items()},
-                "env_options": dict(self.env_options)}
+        return {
+            "name": self.name,
+            "taught": list(self.taught),
+            "held": {str(d): v for d, v in self.held.items()},
+            "env_options": dict(self.env_options),
+        }
 
 
 def _require(condition: bool, message: str) -> None:
@@ -93,8 +101,10 @@ def declared_stages(env) -> tuple[Stage, ...]:
         raise StudioError(f"metadata['stages'] must list Stage objects or dicts of their fields ({exc})") from None
     action_dim = int(np.prod(env.action_space.shape))
     for stage in stages:
-        _require(all(0 <= d < action_dim for d in (*stage.taught, *stage.held)),
-                 f"stage {stage.name!r} names an action dimension the env does not have (it has {action_dim})")
+        _require(
+            all(0 <= d < action_dim for d in (*stage.taught, *stage.held)),
+            f"stage {stage.name!r} names an action dimension the env does not have (it has {action_dim})",
+        )
     _require(len({s.name for s in stages}) == len(stages), "metadata['stages'] names a stage twice")
     return stages
 
@@ -107,8 +117,9 @@ def parse_stages(text: str, declared: Sequence[Stage], *, steps: bool) -> tuple[
     """
     names = [s.name for s in declared]
     if not names:
-        raise StudioError("--stages: this env declares no stages (an env declares them in metadata['stages']; "
-                          "see docs/guides/custom-env.md)")
+        raise StudioError(
+            "--stages: this env declares no stages (an env declares them in metadata['stages']; see docs/guides/custom-env.md)"
+        )
     form = "NAME:STEPS,NAME:STEPS" if steps else "NAME,NAME"
     plan = []
     for part in text.split(","):
@@ -119,13 +130,16 @@ def parse_stages(text: str, declared: Sequence[Stage], *, steps: bool) -> tuple[
             raise StudioError(f"--stages: unknown stage {name!r}; this env's stages are {', '.join(names)}")
         if steps:
             if not colon or not count.strip().isdigit() or int(count) < 1:
-                raise StudioError(f"--stages {text!r}: give each stage's steps, a whole number >= 1, as {form} "
-                                  f"(e.g. {','.join(f'{n}:1000' for n in names)})")
+                raise StudioError(
+                    f"--stages {text!r}: give each stage's steps, a whole number >= 1, as {form} "
+                    f"(e.g. {','.join(f'{n}:1000' for n in names)})"
+                )
             plan.append((name, int(count)))
         else:
             if colon:
-                raise StudioError(f"--stages {text!r}: a real-time session moves on with the Next stage button; "
-                                  f"give the names only ({form})")
+                raise StudioError(
+                    f"--stages {text!r}: a real-time session moves on with the Next stage button; give the names only ({form})"
+                )
             plan.append((name, None))
     if len({name for name, _ in plan}) != len(plan):
         raise StudioError(f"--stages {text!r} names a stage twice")
@@ -156,8 +170,7 @@ class Curriculum:
         """Per head, the values its dims start at (``Network(head_starts=...)``): for a later stage,
         what the stage before executed them at (its held value, else 0: ``apply``), so that the
         switch changes nothing the agent does until the teacher corrects it; None for the first."""
-        return (None, *(tuple(before.held.get(d, 0.0) for d in stage.taught)
-                        for before, stage in zip(self.stages, self.stages[1:])))
+        return (None, *(tuple(before.held.get(d, 0.0) for d in stage.taught) for before, stage in zip(self.stages, self.stages[1:])))
 
     def taught(self, index: int) -> np.ndarray:
         """(A,) bool: the dims stage ``index`` teaches."""
@@ -169,24 +182,31 @@ class Curriculum:
         """Stage ``index`` for the page and /api/status: name, index, count, taught and held dims,
         description, and the next stage's name (None at the last)."""
         stage = self.stages[index]
-        return {"name": stage.name, "index": index, "count": len(self.stages), "taught": list(stage.taught),
-                "held": {str(d): v for d, v in stage.held.items()}, "description": stage.description,
-                "next": self.stages[index + 1].name if index + 1 < len(self.stages) else None}
+        return {
+            "name": stage.name,
+            "index": index,
+            "count": len(self.stages),
+            "taught": list(stage.taught),
+            "held": {str(d): v for d, v in stage.held.items()},
+            "description": stage.description,
+            "next": self.stages[index + 1].name if index + 1 < len(self.stages) else None,
+        }
 
     def apply(self, action: np.ndarray, index: int) -> np.ndarray:
         """``action`` as stage ``index`` executes it: held dims at their values, dims only a later
         stage teaches at 0 (unless held); the dims of this and earlier stages as the policy gives them."""
         stage = self.stages[index]
         out = np.array(action, dtype=np.float32, copy=True)
-        for later in self.stages[index + 1:]:
+        for later in self.stages[index + 1 :]:
             out[list(later.taught)] = 0.0
         for dim, value in stage.held.items():
             out[dim] = value
         return out
 
 
-def mask_feedback(h: np.ndarray, action: np.ndarray | None, taught: np.ndarray,
-                  agent_action: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+def mask_feedback(
+    h: np.ndarray, action: np.ndarray | None, taught: np.ndarray, agent_action: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None]:
     """A teacher's answer (D-COACH's h, a demonstrated action or None) restricted to a stage's taught
     dims: h 0 elsewhere, the demonstration the agent's own action elsewhere (its held values)."""
     h = np.where(taught, h, 0.0).astype(np.float32)

@@ -29,8 +29,13 @@ from studio.envs.wrappers import ImageObservation
 from studio.errors import StudioError
 from studio.plugins import import_user_module
 
-EPISODE_STEPS = {"pendulum": 400, "mountaincar": 400, "carracing": 1000, "conveyor": 600,
-                 **dict.fromkeys(lunarlander.TASKS, lunarlander.EPISODE_STEPS)}
+EPISODE_STEPS = {
+    "pendulum": 400,
+    "mountaincar": 400,
+    "carracing": 1000,
+    "conveyor": 600,
+    **dict.fromkeys(lunarlander.TASKS, lunarlander.EPISODE_STEPS),
+}
 TASKS = tuple(EPISODE_STEPS)
 
 
@@ -147,8 +152,7 @@ gym.register("studio/LunarLander-v0", entry_point=lunarlander.SideFirstLunarLand
 _VARIANTS = {
     "pendulum": ("studio/SwingUpPendulum-v0", {"true_state": physics_state}),
     "mountaincar": ("studio/BigCarMountainCar-v0", {"frame_transform": _crop_mountaincar, "true_state": physics_state}),
-    "carracing": ("studio/FixedZoomCarRacing-v0",
-                  {"frame_source": "obs", "frame_transform": occlude_bottom_half, "true_state": car_state}),
+    "carracing": ("studio/FixedZoomCarRacing-v0", {"frame_source": "obs", "frame_transform": occlude_bottom_half, "true_state": car_state}),
     # the observation is the state vector: info["state"] by default, and Conveyor.set_state for the mirror
     "conveyor": ("studio/Conveyor-v0", {"frame_transform": crop_camera_window}),
     # the observation is the state vector (info["state"]); SideFirstLunarLander.set_state for the mirror
@@ -178,8 +182,7 @@ def make_env(name: str, *, episode_steps: int | None = None, options: dict | Non
         spec = gym.spec(name)
     except (gym.error.Error, ModuleNotFoundError, ImportError) as exc:
         raise StudioError(
-            f"unknown env {name!r}: use one of {', '.join(TASKS)} or a gymnasium id "
-            f"(e.g. Pendulum-v1, or module:EnvName-v0) ({exc})"
+            f"unknown env {name!r}: use one of {', '.join(TASKS)} or a gymnasium id (e.g. Pendulum-v1, or module:EnvName-v0) ({exc})"
         ) from None
     modes = _render_modes(spec)
     if modes is not None and "rgb_array" not in modes:

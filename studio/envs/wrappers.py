@@ -61,14 +61,22 @@ class ImageObservation(gym.Wrapper, gym.utils.RecordConstructorArgs):
             observation. Needed with ``frame_source="obs"``, where the observation is the image.
     """
 
-    def __init__(self, env: gym.Env, *, size: int = 64, frame_transform: FrameTransform | None = None,
-                 frame_source: str = "render", true_state: TrueState | None = None):
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        size: int = 64,
+        frame_transform: FrameTransform | None = None,
+        frame_source: str = "render",
+        true_state: TrueState | None = None,
+    ):
         if frame_source not in FRAME_SOURCES:
             raise ValueError(f"frame_source must be one of {FRAME_SOURCES}, not {frame_source!r}")
         if frame_source == "obs" and true_state is None:
             raise ValueError("frame_source='obs' makes the observation the image: pass true_state for info['state']")
-        gym.utils.RecordConstructorArgs.__init__(self, size=size, frame_transform=frame_transform,
-                                                 frame_source=frame_source, true_state=true_state)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, size=size, frame_transform=frame_transform, frame_source=frame_source, true_state=true_state
+        )
         gym.Wrapper.__init__(self, env)
         name = env.spec.id if env.spec is not None else type(env.unwrapped).__name__
         space = env.action_space

@@ -122,9 +122,19 @@ class Learner:
 
     def __setstate__(self, state: dict) -> None:
         # checkpoints written before the feature cache lack its counters
-        defaults = {"undo_copies": True, "withdrawn": 0, "feature_refresh": 0, "world_model_version": 0, "features_computed": 0, "replays_dropped": 0,
-                    "update_seconds": 0.0, "feature_seconds": 0.0,
-                    "stage": 0, "kept": (), "stage_buffers": []}
+        defaults = {
+            "undo_copies": True,
+            "withdrawn": 0,
+            "feature_refresh": 0,
+            "world_model_version": 0,
+            "features_computed": 0,
+            "replays_dropped": 0,
+            "update_seconds": 0.0,
+            "feature_seconds": 0.0,
+            "stage": 0,
+            "kept": (),
+            "stage_buffers": [],
+        }
         self.__dict__.update({**defaults, **state, "may_replay": _always, "on_correction_fitted": _nothing})
         if "_undo" not in state:
             self._undo = collections.deque(maxlen=UNDO_SNAPSHOTS)
@@ -164,8 +174,10 @@ class Learner:
     # -- undo: a person takes back the corrections of the last few seconds -----------------------
     def _undo_state(self) -> dict:
         """What an undo sets back: the policy's weights and its optimiser's state (copies)."""
-        return {"policy": {k: v.detach().clone() for k, v in self.network.policy.state_dict().items()},
-                "optimizer": copy.deepcopy(self.optimizer.state_dict())}
+        return {
+            "policy": {k: v.detach().clone() for k, v in self.network.policy.state_dict().items()},
+            "optimizer": copy.deepcopy(self.optimizer.state_dict()),
+        }
 
     def _restore_undo_state(self, state: dict) -> None:
         self.network.policy.load_state_dict(state["policy"])
@@ -247,8 +259,9 @@ class Learner:
             if rows is None:
                 continue
             dims = list(self.network.policy.dims[head])
-            part = self._head_loss(self.network.policy.heads[head], self.states(rows, buffer),
-                                   torch.from_numpy(buffer.targets[rows][:, dims]))
+            part = self._head_loss(
+                self.network.policy.heads[head], self.states(rows, buffer), torch.from_numpy(buffer.targets[rows][:, dims])
+            )
             loss = part if loss is None else loss + part
         return loss
 

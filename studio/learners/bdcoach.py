@@ -40,8 +40,14 @@ class TeacherModel(nn.Module):
     def __init__(self, state_units: int, action_dim: int, hidden: int = TEACHER_HIDDEN) -> None:
         super().__init__()
         self.norm = nn.LayerNorm(state_units)
-        self.layers = nn.Sequential(nn.Linear(state_units + action_dim, hidden), nn.ReLU(),
-                                    nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, action_dim), nn.Tanh())
+        self.layers = nn.Sequential(
+            nn.Linear(state_units + action_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, action_dim),
+            nn.Tanh(),
+        )
 
     def forward(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.layers(torch.cat([self.norm(state), action], dim=1))
@@ -74,8 +80,11 @@ class BDCoach(DCoach):
         self.signs_given[:] = 0.0
 
     def _undo_state(self) -> dict:
-        return {**super()._undo_state(), "teacher": copy.deepcopy(self.teacher.state_dict()),
-                "teacher_optimizer": copy.deepcopy(self.teacher_optimizer.state_dict())}
+        return {
+            **super()._undo_state(),
+            "teacher": copy.deepcopy(self.teacher.state_dict()),
+            "teacher_optimizer": copy.deepcopy(self.teacher_optimizer.state_dict()),
+        }
 
     def _restore_undo_state(self, state: dict) -> None:
         super()._restore_undo_state(state)

@@ -24,4 +24,3 @@ class DAgger(HGDAgger):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.mix_rng = np.random.default_rng(self.rng.integers(2**63))
-

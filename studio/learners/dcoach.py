@@ -58,8 +58,7 @@ class DCoach(Learner):
         rng: samples replay mini-batches.
     """
 
-    def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator,
-                 feature_refresh: int = 0) -> None:
+    def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator, feature_refresh: int = 0) -> None:
         super().__init__(network=network, feature_refresh=feature_refresh)
         self.config = config
         # the uncorrected steps a correction may label; within the tau steps that its history (``valid``) tells apart
@@ -69,8 +68,7 @@ class DCoach(Learner):
         self.last_correction = -1  # its step
         # reaction_steps d: the last d + 1 steps, the oldest of them the one a correction arriving now judges
         self.lookback: collections.deque = collections.deque(maxlen=config.reaction_steps + 1)
-        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
-                                     feature_units=network.config.state_units)
+        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng, feature_units=network.config.state_units)
         self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
 
     def _make_optimizer(self, parameters: list) -> torch.optim.Optimizer:
@@ -143,8 +141,10 @@ class DCoach(Learner):
         if np.any(step.h != 0):
             e = self.error_magnitude(step)
             # each row is stored under the step the correction came on (what an undo of the last seconds takes back)
-            rows = [self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=step.step)
-                    for s in self.credited(self.judged(step))]
+            rows = [
+                self.buffer.add(s.frames, s.actions, s.valid, self.label(s, step.h, e, step.teacher_action), step=step.step)
+                for s in self.credited(self.judged(step))
+            ]
             self.recent.clear()  # labelled now
             self._fit(np.array(rows))  # the correction itself is never dropped
             self.on_correction_fitted()

@@ -13,8 +13,16 @@ from studio.learners.hg_dagger import HGDAgger
 from studio.model import Network
 
 
-def make_learner(method: str, *, network: Network, dcoach: DCoachConfig, imitation: ImitationConfig,
-                 history: int, rng: np.random.Generator, feature_refresh: int = 0) -> Learner:
+def make_learner(
+    method: str,
+    *,
+    network: Network,
+    dcoach: DCoachConfig,
+    imitation: ImitationConfig,
+    history: int,
+    rng: np.random.Generator,
+    feature_refresh: int = 0,
+) -> Learner:
     if method in ("dcoach", "bdcoach"):
         rule = BDCoach if method == "bdcoach" else DCoach
         return rule(network=network, config=dcoach, history=history, rng=rng, feature_refresh=feature_refresh)

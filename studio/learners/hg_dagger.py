@@ -30,13 +30,13 @@ class HGDAgger(Learner):
         rng: samples mini-batches.
     """
 
-    def __init__(self, *, network: Network, config: ImitationConfig, history: int, rng: np.random.Generator,
-                 feature_refresh: int = 0) -> None:
+    def __init__(
+        self, *, network: Network, config: ImitationConfig, history: int, rng: np.random.Generator, feature_refresh: int = 0
+    ) -> None:
         super().__init__(network=network, feature_refresh=feature_refresh)
         self.config = config
         self.rng = rng
-        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng,
-                                     feature_units=network.config.state_units)
+        self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng, feature_units=network.config.state_units)
         self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
         self._budget = 0.0
 

@@ -59,8 +59,9 @@ class WorldModelTrainer:
         stored = min(self.buffer.total if upto is None else upto, self.buffer.capacity)
         return self.enabled and stored >= self.config.min_transitions
 
-    def train(self, iterations: int = 1, *, upto: int | None = None, margin: int = 0,
-              between: Callable[[], None] | None = None) -> float | None:
+    def train(
+        self, iterations: int = 1, *, upto: int | None = None, margin: int = 0, between: Callable[[], None] | None = None
+    ) -> float | None:
         """Run up to ``iterations`` updates; returns the mean loss, or None if nothing ran.
 
         ``upto`` and ``margin``: train only on records that stay fixed while another thread
@@ -77,8 +78,9 @@ class WorldModelTrainer:
             if batch is None:
                 break
             with self.network.training_precision():
-                loss = self.network.world_model_loss(batch.frames, batch.actions, config.loss_steps, config.encoder_grad_steps,
-                                                     config.recall_weight, config.targets)
+                loss = self.network.world_model_loss(
+                    batch.frames, batch.actions, config.loss_steps, config.encoder_grad_steps, config.recall_weight, config.targets
+                )
             if between is not None:
                 between()
             self.optimizer.zero_grad(set_to_none=True)
@@ -119,7 +121,7 @@ class PredictionQuality:
         if self._sum is None:
             self._sum, self._squares = np.zeros_like(next_frame), np.zeros_like(next_frame)
         self._sum += next_frame
-        self._squares += next_frame ** 2
+        self._squares += next_frame**2
         self.count += 1
 
     def losses(self) -> dict:
@@ -127,5 +129,8 @@ class PredictionQuality:
         if not self.count:
             return {"wm_eval_loss": None, "copy_eval_loss": None, "mean_eval_loss": None}
         mean = self._sum / self.count
-        return {"wm_eval_loss": self._wm / self.count, "copy_eval_loss": self._copy / self.count,
-                "mean_eval_loss": float(np.mean(np.maximum(self._squares / self.count - mean ** 2, 0.0)))}
+        return {
+            "wm_eval_loss": self._wm / self.count,
+            "copy_eval_loss": self._copy / self.count,
+            "mean_eval_loss": float(np.mean(np.maximum(self._squares / self.count - mean**2, 0.0))),
+        }

@@ -93,9 +93,11 @@ class WorldModelInit:
         """A StudioError naming every mismatched field, if any."""
         found = self.mismatches(env=env, model=model, action_dim=action_dim)
         if found:
-            raise StudioError(f"--world-model {self.path} does not fit this run ({'; '.join(found)}): start from a world "
-                              "model made with the same env and network settings (`studio pretrain` takes simulate's network flags), "
-                              "or leave --world-model out to start cold")
+            raise StudioError(
+                f"--world-model {self.path} does not fit this run ({'; '.join(found)}): start from a world "
+                "model made with the same env and network settings (`studio pretrain` takes simulate's network flags), "
+                "or leave --world-model out to start cold"
+            )
 
     def apply(self, network: Network, *, env: str) -> None:
         """Load the world-model parameters into ``network`` (its policy is left as it is). Checks
@@ -104,11 +106,16 @@ class WorldModelInit:
         names = world_model_names(network)
         params = dict(network.named_parameters())
         missing = [n for n in names if n not in self.state_dict]
-        wrong = [f"{n} {tuple(self.state_dict[n].shape)} vs {tuple(params[n].shape)}" for n in names
-                 if n not in missing and tuple(self.state_dict[n].shape) != tuple(params[n].shape)]
+        wrong = [
+            f"{n} {tuple(self.state_dict[n].shape)} vs {tuple(params[n].shape)}"
+            for n in names
+            if n not in missing and tuple(self.state_dict[n].shape) != tuple(params[n].shape)
+        ]
         if missing or wrong:
-            raise StudioError(f"--world-model {self.path} does not fit this studio's network "
-                              f"(missing: {', '.join(missing) or 'none'}; other shapes: {', '.join(wrong) or 'none'})")
+            raise StudioError(
+                f"--world-model {self.path} does not fit this studio's network "
+                f"(missing: {', '.join(missing) or 'none'}; other shapes: {', '.join(wrong) or 'none'})"
+            )
         with torch.no_grad():
             for name in names:
                 params[name].copy_(self.state_dict[name])
@@ -142,8 +149,9 @@ def load_world_model(source: str | Path) -> WorldModelInit:
     kinds = {WORLD_MODEL_FORMAT: "pretrained", NETWORK_FORMAT: "simulate-network"}
     saved = files.read_file(path, tuple(kinds), name=f"--world-model {path}")
     model, unknown = _model_fields(saved["model"], path)
-    return WorldModelInit(path, _sha256(path), kinds[saved["format"]], saved["env"], model, saved["action_dim"],
-                          saved["state_dict"], unknown)
+    return WorldModelInit(
+        path, _sha256(path), kinds[saved["format"]], saved["env"], model, saved["action_dim"], saved["state_dict"], unknown
+    )
 
 
 def _from_checkpoint(path: Path) -> WorldModelInit:
@@ -153,20 +161,25 @@ def _from_checkpoint(path: Path) -> WorldModelInit:
     if (path / CHECKPOINTS).is_dir() or (path / SESSION_JSON).is_file():
         session, folder = path, files.latest(path / CHECKPOINTS)
         if folder is None:
-            raise StudioError(f"--world-model {path}: the session has no complete checkpoint (one is written after each "
-                              "training episode)")
+            raise StudioError(f"--world-model {path}: the session has no complete checkpoint (one is written after each training episode)")
     elif (path / "state.pkl").is_file():
         folder, session = path, path.parent.parent
         if not (folder / "done").exists():
-            raise StudioError(f"--world-model {path}: the checkpoint is incomplete (no 'done' marker): give the session folder, "
-                              "which picks its newest complete checkpoint")
+            raise StudioError(
+                f"--world-model {path}: the checkpoint is incomplete (no 'done' marker): give the session folder, "
+                "which picks its newest complete checkpoint"
+            )
     elif (path / "summary.json").is_file():
         found = sorted(p.name for p in (path / "networks").glob("seed-*.pt"))
-        raise StudioError(f"--world-model {path} is a simulate run: give one seed's network, {path / 'networks' / 'seed-N.pt'}"
-                          + (f" ({', '.join(found)})" if found else " (this run saved none)"))
+        raise StudioError(
+            f"--world-model {path} is a simulate run: give one seed's network, {path / 'networks' / 'seed-N.pt'}"
+            + (f" ({', '.join(found)})" if found else " (this run saved none)")
+        )
     else:
-        raise StudioError(f"--world-model {path} is neither a session folder, a checkpoint folder (checkpoints/gen-N), "
-                          "a simulate network (.pt) nor a `studio pretrain` file")
+        raise StudioError(
+            f"--world-model {path} is neither a session folder, a checkpoint folder (checkpoints/gen-N), "
+            "a simulate network (.pt) nor a `studio pretrain` file"
+        )
     file = folder / "state.pkl"
     network = files.read_checkpoint(folder, name=f"--world-model {folder}")["network"]  # unpickles: our own folders
     env = None
@@ -174,5 +187,13 @@ def _from_checkpoint(path: Path) -> WorldModelInit:
         metadata = read_metadata(session)
         env = metadata.get("env") or (metadata.get("config") or {}).get("env")
     model, unknown = _model_fields(network.config, path)
-    return WorldModelInit(file, _sha256(file), "session-checkpoint", env, model, int(network.action_dim),
-                          {k: v.detach().clone() for k, v in network.state_dict().items()}, unknown)
+    return WorldModelInit(
+        file,
+        _sha256(file),
+        "session-checkpoint",
+        env,
+        model,
+        int(network.action_dim),
+        {k: v.detach().clone() for k, v in network.state_dict().items()},
+        unknown,
+    )

@@ -43,11 +43,15 @@ from studio.model.network import Network
 NETWORK_FORMAT = "studio-network-1"
 WORLD_MODEL_FORMAT = "studio-world-model-1"
 CHECKPOINT_VERSION = 2
-DESCRIPTIONS = {WORLD_MODEL_FORMAT: f"a `studio pretrain` file ({WORLD_MODEL_FORMAT})",
-                NETWORK_FORMAT: f"a simulate run's network ({NETWORK_FORMAT}, OUT/networks/seed-N.pt)"}
+DESCRIPTIONS = {
+    WORLD_MODEL_FORMAT: f"a `studio pretrain` file ({WORLD_MODEL_FORMAT})",
+    NETWORK_FORMAT: f"a simulate run's network ({NETWORK_FORMAT}, OUT/networks/seed-N.pt)",
+}
 # the fields a reader needs, by format (a network's for `studio eval`, a world model's to be checked and loaded)
-REQUIRED = {NETWORK_FORMAT: ("state_dict", "action_dim", "model", "env", "episode_steps", "seed", "sequence_length", "last_returns"),
-            WORLD_MODEL_FORMAT: ("state_dict", "action_dim", "model", "env")}
+REQUIRED = {
+    NETWORK_FORMAT: ("state_dict", "action_dim", "model", "env", "episode_steps", "seed", "sequence_length", "last_returns"),
+    WORLD_MODEL_FORMAT: ("state_dict", "action_dim", "model", "env"),
+}
 EXTERNAL_BYTES = 1 << 20  # checkpoint arrays from 1 MiB up are written raw, outside the pickle
 PIECE = 4 << 20
 
@@ -78,8 +82,9 @@ def read_file(path: Path, formats: tuple[str, ...], *, name: str | None = None) 
     tag = saved.get("format") if isinstance(saved, dict) else None
     if tag not in formats:
         expected = [DESCRIPTIONS[f] for f in formats]
-        raise StudioError(f"{name} is not {expected[0]}" if len(expected) == 1 else
-                          f"{name} is neither {', '.join(expected[:-1])} nor {expected[-1]}")
+        raise StudioError(
+            f"{name} is not {expected[0]}" if len(expected) == 1 else f"{name} is neither {', '.join(expected[:-1])} nor {expected[-1]}"
+        )
     missing = [field for field in REQUIRED[tag] if field not in saved]
     if missing:
         raise StudioError(f"{name} is incomplete (no {', '.join(missing)})")
@@ -93,20 +98,35 @@ def read_file(path: Path, formats: tuple[str, ...], *, name: str | None = None) 
 
 # -- a simulate run's network ----------------------------------------------------------------
 
+
 def save_network(path: Path, state: dict, config: dict, *, seed: int, last_returns) -> None:
     """One seed's final network (``state``: its ``state_dict``, ``action_dim`` and, with stages,
     ``heads``) with what `studio eval` needs to rebuild and evaluate it; ``config``: the run's
     ``SimulateConfig.to_dict()``, ``last_returns``: its last evaluation's returns."""
-    _save_atomic(path, {
-        "format": NETWORK_FORMAT, "state_dict": state["state_dict"], "action_dim": int(state["action_dim"]),
-        "model": config["model"], "env": config["env"], "episode_steps": config["episode_steps"],
-        "oracle": config["oracle"], "method": config["method"], "seed": int(seed),
-        "steps": int(config["steps"]), "eval_episodes": int(config["eval_episodes"]),
-        "sequence_length": int(config["world_model"]["sequence_length"]),
-        "last_returns": [float(x) for x in last_returns],
-        # with stages: the heads' dims and the stages (the last one's settings are how it acts)
-        **({"heads": [list(dims) for dims in state["heads"]], "stages": [list(stage) for stage in config["curriculum"]["stages"]]}
-           if "heads" in state else {})})
+    _save_atomic(
+        path,
+        {
+            "format": NETWORK_FORMAT,
+            "state_dict": state["state_dict"],
+            "action_dim": int(state["action_dim"]),
+            "model": config["model"],
+            "env": config["env"],
+            "episode_steps": config["episode_steps"],
+            "oracle": config["oracle"],
+            "method": config["method"],
+            "seed": int(seed),
+            "steps": int(config["steps"]),
+            "eval_episodes": int(config["eval_episodes"]),
+            "sequence_length": int(config["world_model"]["sequence_length"]),
+            "last_returns": [float(x) for x in last_returns],
+            # with stages: the heads' dims and the stages (the last one's settings are how it acts)
+            **(
+                {"heads": [list(dims) for dims in state["heads"]], "stages": [list(stage) for stage in config["curriculum"]["stages"]]}
+                if "heads" in state
+                else {}
+            ),
+        },
+    )
 
 
 def load_network(path: Path) -> tuple[Network, dict]:
@@ -122,6 +142,7 @@ def load_network(path: Path) -> tuple[Network, dict]:
 
 
 # -- a `studio pretrain` world model ---------------------------------------------------------
+
 
 def world_model_names(network: Network) -> list[str]:
     """The names of the parameters that the world-model loss trains, in ``state_dict`` order."""
@@ -143,6 +164,7 @@ def save_world_model(path: Path, saved: dict) -> None:
 
 
 # -- a session's learner checkpoint ----------------------------------------------------------
+
 
 class _Pickler(pickle.Pickler):
     def __init__(self, file, arrays: list) -> None:
@@ -173,7 +195,7 @@ def _write_raw(path: Path, array: np.ndarray) -> None:
     view = memoryview(array).cast("B")
     with open(path, "wb") as f:
         for start in range(0, len(view), PIECE):
-            f.write(view[start:start + PIECE])
+            f.write(view[start : start + PIECE])
 
 
 def generations(root: Path) -> list[Path]:

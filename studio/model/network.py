@@ -80,9 +80,14 @@ class Encoder(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.layers = nn.Sequential(
-            nn.Conv2d(1, 16, 3, stride=2, padding=1), nn.ReLU(inplace=True), nn.LayerNorm([16, 32, 32]),
-            nn.Conv2d(16, 8, 3, stride=2, padding=1), nn.ReLU(inplace=True), nn.LayerNorm([8, 16, 16]),
-            nn.Conv2d(8, 4, 3, stride=2, padding=1), nn.Sigmoid(),
+            nn.Conv2d(1, 16, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+            nn.LayerNorm([16, 32, 32]),
+            nn.Conv2d(16, 8, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+            nn.LayerNorm([8, 16, 16]),
+            nn.Conv2d(8, 4, 3, stride=2, padding=1),
+            nn.Sigmoid(),
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -118,8 +123,12 @@ class Decoder(nn.Module):
         channels = 3 if target == "warp" else 1
         self.fc = nn.Sequential(nn.Linear(state_units, ENCODING), nn.Tanh())
         self.layers = nn.Sequential(
-            nn.ConvTranspose2d(4, 8, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([8, 16, 16]),
-            nn.ConvTranspose2d(8, 16, 3, stride=2, padding=1, output_padding=1), nn.ReLU(), nn.LayerNorm([16, 32, 32]),
+            nn.ConvTranspose2d(4, 8, 3, stride=2, padding=1, output_padding=1),
+            nn.ReLU(),
+            nn.LayerNorm([8, 16, 16]),
+            nn.ConvTranspose2d(8, 16, 3, stride=2, padding=1, output_padding=1),
+            nn.ReLU(),
+            nn.LayerNorm([16, 32, 32]),
             nn.ConvTranspose2d(16, channels, 3, stride=2, padding=1, output_padding=1),
             FloatSigmoid() if target == "frame" else FloatTanh(),
         )
@@ -139,8 +148,7 @@ class Decoder(nn.Module):
         base = torch.linspace(-1.0, 1.0, side, dtype=torch.float32)
         grid = torch.stack(torch.meshgrid(base, base, indexing="xy"), dim=-1)  # (64, 64, 2): x, y
         flow = out[:, :2].permute(0, 2, 3, 1) * (2.0 * self.MAX_FLOW / (side - 1))
-        moved = nn.functional.grid_sample(current.unsqueeze(1), grid + flow, mode="bilinear",
-                                          padding_mode="border", align_corners=True)
+        moved = nn.functional.grid_sample(current.unsqueeze(1), grid + flow, mode="bilinear", padding_mode="border", align_corners=True)
         return moved.squeeze(1) + out[:, 2]
 
 
@@ -184,8 +192,9 @@ class MotionDecoder(nn.Module):
         with torch.autocast("cpu", enabled=False):  # sampling positions need float32's resolution
             theta = self.identity + offset.view(-1, 2, 3)
             grid = nn.functional.affine_grid(theta, [current.shape[0], 1, *current.shape[1:]], align_corners=True)
-            moved = nn.functional.grid_sample(current.unsqueeze(1), grid, mode="bilinear", padding_mode="border",
-                                              align_corners=True).squeeze(1)
+            moved = nn.functional.grid_sample(
+                current.unsqueeze(1), grid, mode="bilinear", padding_mode="border", align_corners=True
+            ).squeeze(1)
             return current + torch.sigmoid(self.moving) * (moved - current)
 
 
@@ -201,9 +210,12 @@ class PolicyHead(nn.Module):
         super().__init__()
         self.layers = nn.Sequential(
             nn.LayerNorm(state_units),
-            nn.Linear(state_units, hidden), nn.ReLU(),
-            nn.Linear(hidden, hidden), nn.ReLU(),
-            nn.Linear(hidden, action_dim), nn.Tanh(),
+            nn.Linear(state_units, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, action_dim),
+            nn.Tanh(),
         )
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
@@ -318,8 +330,13 @@ class Network(nn.Module):
 
     heads: tuple[tuple[int, ...], ...] | None = None  # (a class default: networks pickled before stages lack it)
 
-    def __init__(self, config: ModelConfig, action_dim: int, heads: tuple[tuple[int, ...], ...] | None = None,
-                 head_starts: tuple[tuple[float, ...] | None, ...] | None = None) -> None:
+    def __init__(
+        self,
+        config: ModelConfig,
+        action_dim: int,
+        heads: tuple[tuple[int, ...], ...] | None = None,
+        head_starts: tuple[tuple[float, ...] | None, ...] | None = None,
+    ) -> None:
         super().__init__()
         self.config = config
         self.action_dim = action_dim
@@ -354,7 +371,6 @@ class Network(nn.Module):
                     head.start_at(start)
         if isinstance(self.decoder, MotionDecoder):
             self.decoder.start_still()
-
 
     # -- parameter groups ------------------------------------------------------------------
     def world_model_parameters(self) -> list[nn.Parameter]:
@@ -470,8 +486,15 @@ class Network(nn.Module):
             early = self._encode_sequence(frames[:, :early_steps], chunk=ENCODE_CHUNK)
         return torch.cat([early, self._encode_sequence(frames[:, early_steps:])], dim=1)
 
-    def world_model_loss(self, frames: torch.Tensor, actions: torch.Tensor, loss_steps: str = "last",
-                         encoder_grad_steps: int = 0, recall_weight: float = 1.0, targets: int = 1) -> torch.Tensor:
+    def world_model_loss(
+        self,
+        frames: torch.Tensor,
+        actions: torch.Tensor,
+        loss_steps: str = "last",
+        encoder_grad_steps: int = 0,
+        recall_weight: float = 1.0,
+        targets: int = 1,
+    ) -> torch.Tensor:
         """MSE of the predicted next frames, plus (with ``recall_steps``) ``recall_weight`` times the
         MSE of the frame recalled at each supervised step.
 
@@ -497,16 +520,18 @@ class Network(nn.Module):
         hs, _ = self._hidden_sequence(z, actions)
         supervised = targets if loss_steps == "last" else steps  # the last this many steps predict their next frame
         s = self.represent(z[:, -supervised:].reshape(-1, ENCODING), hs[:, -supervised:].reshape(-1, hs.shape[2]))
-        current = frames[:, -supervised - 1:-1].reshape(-1, *frames.shape[2:])
+        current = frames[:, -supervised - 1 : -1].reshape(-1, *frames.shape[2:])
         target = frames[:, -supervised:].reshape(-1, *frames.shape[2:])
         loss = torch.mean((self.decoder(s, current) - target) ** 2)
         if getattr(self, "recall_steps", 0):  # the frame recall_steps before each supervised step's current one
             recalled = targets if loss_steps == "last" else 1
             if steps < recalled + self.recall_steps:
-                raise ValueError(f"recalling {self.recall_steps} steps back at the last {recalled} steps needs sequences "
-                                 f"longer than that (at least {recalled + self.recall_steps} steps, got {steps})")
+                raise ValueError(
+                    f"recalling {self.recall_steps} steps back at the last {recalled} steps needs sequences "
+                    f"longer than that (at least {recalled + self.recall_steps} steps, got {steps})"
+                )
             states = s.view(frames.shape[0], supervised, -1)[:, -recalled:].reshape(-1, s.shape[1])
-            remembered = frames[:, steps - recalled - self.recall_steps:steps - self.recall_steps]
+            remembered = frames[:, steps - recalled - self.recall_steps : steps - self.recall_steps]
             loss = loss + recall_weight * torch.mean((self.recall(states) - remembered.reshape(-1, *frames.shape[2:])) ** 2)
         return loss
 
@@ -573,7 +598,7 @@ class Actor:
         if self.memory == "episode":
             self._z = self.network.encoder(frame)
         else:
-            self._frames = (self._frames + [frame])[-(self.window + 1):]
+            self._frames = (self._frames + [frame])[-(self.window + 1) :]
             history = len(self._actions)
             frames = torch.cat(self._frames).unsqueeze(0)
             actions = torch.cat(self._actions).unsqueeze(0) if history else torch.zeros(1, 0, self.network.action_dim)
@@ -586,7 +611,7 @@ class Actor:
         """Advance h with the executed action; return the predicted next frame (64, 64) if asked."""
         a = torch.as_tensor(action, dtype=torch.float32).reshape(1, -1)
         if self.memory == "window":
-            self._actions = (self._actions + [a])[-self.window:]
+            self._actions = (self._actions + [a])[-self.window :]
         if self.memory == "episode" or predict:
             self.state = self.network.advance(self._z, a, self.state)
         if predict:

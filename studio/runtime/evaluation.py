@@ -38,10 +38,16 @@ def make_actor(network: Network, config: SimulateConfig) -> Actor:
     return Actor(network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
 
 
-def evaluate_policy(network: Network, env: ImageObservation, episodes: int, config: SimulateConfig,
-                    scene: Callable[[np.ndarray], None] | None = None,
-                    quality: PredictionQuality | None = None, finals: list[dict] | None = None,
-                    adjust: Callable[[np.ndarray], np.ndarray] | None = None) -> list[float]:
+def evaluate_policy(
+    network: Network,
+    env: ImageObservation,
+    episodes: int,
+    config: SimulateConfig,
+    scene: Callable[[np.ndarray], None] | None = None,
+    quality: PredictionQuality | None = None,
+    finals: list[dict] | None = None,
+    adjust: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> list[float]:
     """Returns of the policy acting alone (fresh LSTM state each episode) on the fixed seeds.
     ``scene``, if given, receives the full-colour scene after each reset and after each step;
     ``quality`` collects the world model's predictions of these held-out frames (the returns are
@@ -85,8 +91,9 @@ def success_rates(env: ImageObservation, finals: list[dict]) -> dict:
     return rates
 
 
-def evaluation_point(network: Network, env: ImageObservation, config: SimulateConfig, step: int,
-                adjust: Callable[[np.ndarray], np.ndarray] | None = None) -> dict:
+def evaluation_point(
+    network: Network, env: ImageObservation, config: SimulateConfig, step: int, adjust: Callable[[np.ndarray], np.ndarray] | None = None
+) -> dict:
     """One point of the curve: the returns, the prediction quality and the env's success rates
     (``success_rates``, only where the env declares some) on the evaluation episodes."""
     quality = PredictionQuality(reconstructs=config.model.arch == "mless")
@@ -96,8 +103,14 @@ def evaluation_point(network: Network, env: ImageObservation, config: SimulateCo
     return {"step": step, "returns": returns, **quality.losses(), **({"success_rates": rates} if rates else {})}
 
 
-def preview_predictions(network: Network, env: ImageObservation, config: SimulateConfig, frames: int = 8,
-                        every: int = 6, adjust: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+def preview_predictions(
+    network: Network,
+    env: ImageObservation,
+    config: SimulateConfig,
+    frames: int = 8,
+    every: int = 6,
+    adjust: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
     """Real next frames and the world model's predictions of them along an evaluation episode.
 
     Returns:
@@ -130,8 +143,9 @@ def reference_returns(config: SimulateConfig) -> dict:
         for k in range(config.eval_episodes):
             oracle_returns.append(episode_return(env, EVAL_SEED_BASE + k, lambda _: env.normalize_action(oracle(env.env))))
             rng = np.random.default_rng(k)
-            random_returns.append(episode_return(
-                env, EVAL_SEED_BASE + k, lambda _, rng=rng: rng.uniform(-1, 1, env.action_dim).astype(np.float32)))
+            random_returns.append(
+                episode_return(env, EVAL_SEED_BASE + k, lambda _, rng=rng: rng.uniform(-1, 1, env.action_dim).astype(np.float32))
+            )
     finally:
         env.close()
     return {"oracle_return": float(np.mean(oracle_returns)), "random_return": float(np.mean(random_returns))}

@@ -77,8 +77,16 @@ class FeedbackChannel:
         self._answered = threading.Condition(self._lock)
         self._order = itertools.count()
 
-    def press(self, *, client: str, control: str, source: str, h: np.ndarray | None = None,
-              action: np.ndarray | None = None, t_client: float | None = None) -> None:
+    def press(
+        self,
+        *,
+        client: str,
+        control: str,
+        source: str,
+        h: np.ndarray | None = None,
+        action: np.ndarray | None = None,
+        t_client: float | None = None,
+    ) -> None:
         """``control`` of ``client`` is down: its feedback applies every step until ``release``."""
         feedback = Feedback(_vector(h), _vector(action), source, client, control, t_client, time.time())
         with self._lock:
@@ -109,8 +117,16 @@ class FeedbackChannel:
             self._answers.clear()
             self._next = None
 
-    def submit_next(self, *, client: str, source: str, h: np.ndarray | None = None,
-                    action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> None:
+    def submit_next(
+        self,
+        *,
+        client: str,
+        source: str,
+        h: np.ndarray | None = None,
+        action: np.ndarray | None = None,
+        t_client: float | None = None,
+        erred: bool = False,
+    ) -> None:
         """A one-shot answer for the next step the loop takes (a real-time scripted teacher's)."""
         feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time(), erred=erred)
         with self._lock:
@@ -121,8 +137,17 @@ class FeedbackChannel:
         with self._lock:
             self._open = step
 
-    def answer(self, step: int, *, client: str, source: str, h: np.ndarray | None = None,
-               action: np.ndarray | None = None, t_client: float | None = None, erred: bool = False) -> bool:
+    def answer(
+        self,
+        step: int,
+        *,
+        client: str,
+        source: str,
+        h: np.ndarray | None = None,
+        action: np.ndarray | None = None,
+        t_client: float | None = None,
+        erred: bool = False,
+    ) -> bool:
         """The answer to the expected step; False (and nothing stored) for any other step or a
         second answer. Checked and stored under one lock, so an answer is either applied or refused."""
         feedback = Feedback(_vector(h), _vector(action), source, client, "answer", t_client, time.time(), erred=erred)

@@ -27,8 +27,7 @@ from studio.learners.base import Correction
 from studio.methods import method as method_of
 
 KEYS_PER_DIMENSION = (("ArrowLeft", "ArrowRight"), ("ArrowDown", "ArrowUp"), ("KeyS", "KeyW"))
-KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u2193", "ArrowUp": "\u2191",
-               "KeyS": "S", "KeyW": "W"}
+KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u2193", "ArrowUp": "\u2191", "KeyS": "S", "KeyW": "W"}
 
 # per env: (name of each action dimension, (label for -, label for +) per dimension)
 ACTION_NAMES = {
@@ -125,8 +124,7 @@ class Controls:
     def for_page(self) -> dict:
         """key code -> button label and button label -> key code, and the method: the ``controls``
         message the page script (web_assets/studio.js) gets over /ws/browser."""
-        return {"keys": {c.key: c.label for c in self.all}, "buttons": {c.label: c.key for c in self.all},
-                "method": self.method}
+        return {"keys": {c.key: c.label for c in self.all}, "buttons": {c.label: c.key for c in self.all}, "method": self.method}
 
 
 def interpret(feedback, *, method: str, action_dim: int) -> Correction:

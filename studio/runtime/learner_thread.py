@@ -114,13 +114,28 @@ class LearnerThread:
         seed: seeds the samplers.
     """
 
-    def __init__(self, *, network: Network, method: str, world_model: WorldModelConfig, dcoach: DCoachConfig,
-                 imitation: ImitationConfig, seed: int, on_publish=None) -> None:
+    def __init__(
+        self,
+        *,
+        network: Network,
+        method: str,
+        world_model: WorldModelConfig,
+        dcoach: DCoachConfig,
+        imitation: ImitationConfig,
+        seed: int,
+        on_publish=None,
+    ) -> None:
         self.network = copy.deepcopy(network)
         self.trainer = WorldModelTrainer(network=self.network, config=world_model, rng=np.random.default_rng([seed, 1]))
-        self.learner = make_learner(method, network=self.network, dcoach=dcoach, imitation=imitation,
-                                    history=world_model.sequence_length, rng=np.random.default_rng([seed, 2]),
-                                    feature_refresh=world_model.feature_refresh)
+        self.learner = make_learner(
+            method,
+            network=self.network,
+            dcoach=dcoach,
+            imitation=imitation,
+            history=world_model.sequence_length,
+            rng=np.random.default_rng([seed, 2]),
+            feature_refresh=world_model.feature_refresh,
+        )
         self.method = method
         self.driver = Driver.of(method, self.learner)  # who drives: the control loop's, never the rule itself
         self.split = TimeSplit(world_model.policy_share, wm_floor=world_model.wm_floor)
@@ -239,9 +254,16 @@ class LearnerThread:
         self._dirty = True
 
     def _prepare(self) -> checkpoint.Prepared:
-        return checkpoint.prepare({"version": CHECKPOINT_VERSION, "network": self.network, "trainer": self.trainer,
-                                   "learner": self.learner, "loss_curve": self.loss_curve,
-                                   "handled_step": self.handled_step})
+        return checkpoint.prepare(
+            {
+                "version": CHECKPOINT_VERSION,
+                "network": self.network,
+                "trainer": self.trainer,
+                "learner": self.learner,
+                "loss_curve": self.loss_curve,
+                "handled_step": self.handled_step,
+            }
+        )
 
     @property
     def wm_iterations(self) -> int:
@@ -258,12 +280,20 @@ class LearnerThread:
 
     def stats(self) -> dict:
         """Counters for /api/status and the benchmarks (read from any thread)."""
-        return {"seconds": dict(self.seconds), "cpu_seconds": dict(self.cpu_seconds), "wm_iterations": self.trainer.iterations,
-                "policy_updates": self.learner.updates, "features_computed": self.learner.features_computed,
-                "update_seconds": self.learner.update_seconds, "feature_seconds": self.learner.feature_seconds,
-                "dropped_replays": self.learner.replays_dropped, "backlog_steps": self.backlog_steps,
-                "recent_policy_share": self._policy_share(), "recent_wm_rate": self.split.wm_rate(),
-                "checkpoint_error": self.checkpoint_error}
+        return {
+            "seconds": dict(self.seconds),
+            "cpu_seconds": dict(self.cpu_seconds),
+            "wm_iterations": self.trainer.iterations,
+            "policy_updates": self.learner.updates,
+            "features_computed": self.learner.features_computed,
+            "update_seconds": self.learner.update_seconds,
+            "feature_seconds": self.learner.feature_seconds,
+            "dropped_replays": self.learner.replays_dropped,
+            "backlog_steps": self.backlog_steps,
+            "recent_policy_share": self._policy_share(),
+            "recent_wm_rate": self.split.wm_rate(),
+            "checkpoint_error": self.checkpoint_error,
+        }
 
     def _policy_share(self) -> float:
         total = sum(self.split.recent.values())

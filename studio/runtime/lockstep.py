@@ -77,8 +77,15 @@ class LockstepSession:
         world_model_init: a world model to start from, as ``SeedRun``'s (session.json names it).
     """
 
-    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
-                 metadata: dict | None = None, world_model_init=None) -> None:
+    def __init__(
+        self,
+        config: ServeConfig,
+        channel: FeedbackChannel | None = None,
+        *,
+        start_running: bool = True,
+        metadata: dict | None = None,
+        world_model_init=None,
+    ) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()
         self.teachers = TeacherHub()
@@ -90,9 +97,16 @@ class LockstepSession:
         self.controls = Controls(config.env, config.method, self.action_dim)
         self.id = new_session_id(config.env, config.method)
         self.folder = Path(config.sessions_dir) / self.id
-        self.recorder = Recorder(self.folder, session_metadata(
-            config, self.id, world_model_init=world_model_init,
-            stages=[self._stage_record()] if self.run.curriculum else None, extra=metadata))
+        self.recorder = Recorder(
+            self.folder,
+            session_metadata(
+                config,
+                self.id,
+                world_model_init=world_model_init,
+                stages=[self._stage_record()] if self.run.curriculum else None,
+                extra=metadata,
+            ),
+        )
         # the teacher answers every step: its silences are no events, every other answer is (SessionLog.step)
         self.log = SessionLog(self.recorder, action_dim=self.action_dim, record_predictions=False)
         self.learner = _RunLearner(self.run)
@@ -148,12 +162,17 @@ class LockstepSession:
     def answer(self, step: int, latest: dict, **given) -> None:
         """The one answer to the step the run waits on (``Session.answer``)."""
         if not self.channel.answer(step, **given):
-            raise AnswerRefused(f"step {step} does not await an answer (the session waits on step {latest['step']}; "
-                                "each step takes one answer)")
+            raise AnswerRefused(
+                f"step {step} does not await an answer (the session waits on step {latest['step']}; each step takes one answer)"
+            )
 
     def course(self) -> dict:
-        return {"evaluations": self.evaluations, "finished": self.finished.is_set(),
-                "waiting_for_teacher": self.waiting_for_teacher, "steps": self.config.steps}
+        return {
+            "evaluations": self.evaluations,
+            "finished": self.finished.is_set(),
+            "waiting_for_teacher": self.waiting_for_teacher,
+            "steps": self.config.steps,
+        }
 
     def reset_episode(self) -> None:  # a lockstep run is the simulate run: its episodes end on their own
         self.recorder.event({"type": "ignored", "what": "reset_episode", "wall": time.time(), "step": self.step})
@@ -197,9 +216,19 @@ class LockstepSession:
         episode_step = step - (self.episodes[-1].end_step if self.episodes else 0) - 1
         t_wall = time.time()
         self.channel.expect(step)
-        self.teachers.announce(step_message(step, run.episode, episode_step, agent_action, False, obs,
-                                            state if self.config.allow_scripted_teacher else None, run.taught,
-                                            run.stage_start))
+        self.teachers.announce(
+            step_message(
+                step,
+                run.episode,
+                episode_step,
+                agent_action,
+                False,
+                obs,
+                state if self.config.allow_scripted_teacher else None,
+                run.taught,
+                run.stage_start,
+            )
+        )
         feedback = self._wait_answer(step)
         t_take = time.time()
         correction = interpret(feedback, method=self.config.method, action_dim=self.action_dim)
@@ -210,18 +239,32 @@ class LockstepSession:
         if gave:
             self.learner.received.append((step, correction.h.copy(), correction.action))
         episode = run.episode if outcome.episode_end is None else run.episode - 1
-        self.log.step(step=step, episode=episode, t=episode_step, wall=t_wall, evaluating=False, obs=obs, predicted=None,
-                      agent_action=agent_action, executed=outcome.executed, correction=correction, feedback=feedback,
-                      gave=gave, reward=outcome.reward, state=state,
-                      stage=run.curriculum.stages[stage].name if run.curriculum else None, t_take=t_take, t_frame=t_frame)
+        self.log.step(
+            step=step,
+            episode=episode,
+            t=episode_step,
+            wall=t_wall,
+            evaluating=False,
+            obs=obs,
+            predicted=None,
+            agent_action=agent_action,
+            executed=outcome.executed,
+            correction=correction,
+            feedback=feedback,
+            gave=gave,
+            reward=outcome.reward,
+            state=state,
+            stage=run.curriculum.stages[stage].name if run.curriculum else None,
+            t_take=t_take,
+            t_frame=t_frame,
+        )
         if outcome.episode_end is None:  # the page's sign reads the state after the step (an episode's
             self.milestones.step(run.state, gave, episode, step)  # last one: run.state is the next one's start)
         if run.stage != stage:  # the stage's last step: the next one has begun
             self.log.stage_begun(self._stage_record(), index=run.stage, step=step)
         if outcome.episode_end is not None:
             terminal = outcome.terminal
-            self.log.terminal(run.episode - 1, terminal["obs"], terminated=terminal["terminated"],
-                              truncated=terminal["truncated"])
+            self.log.terminal(run.episode - 1, terminal["obs"], terminated=terminal["terminated"], truncated=terminal["truncated"])
             end = outcome.episode_end
             previous_end = self.episodes[-1].end_step if self.episodes else 0
             summary = EpisodeSummary(run.episode - 1, False, end["return"], step - previous_end, end["feedback_steps"], step)
@@ -269,10 +312,14 @@ class LockstepSession:
 
     def _evaluation(self, point: dict) -> None:
         mean = float(np.mean(point["returns"]))
-        record = {"step": point["step"], "returns": [float(r) for r in point["returns"]], "return_mean": mean,
-                  "normalized": float(normalize(mean, self.references)),
-                  "mistakes": int(point.get("mistakes", 0)),  # answers flagged erred since the last evaluation
-                  **{name: point.get(name) for name in QUALITY_FIELDS}}
+        record = {
+            "step": point["step"],
+            "returns": [float(r) for r in point["returns"]],
+            "return_mean": mean,
+            "normalized": float(normalize(mean, self.references)),
+            "mistakes": int(point.get("mistakes", 0)),  # answers flagged erred since the last evaluation
+            **{name: point.get(name) for name in QUALITY_FIELDS},
+        }
         self.evaluations.append(record)
         self.recorder.event({"type": "evaluation", "wall": time.time(), **record})
         self.teachers.announce({"type": "evaluation", **record})
@@ -280,8 +327,20 @@ class LockstepSession:
     def _view(self, scene, feedback) -> View:
         zeros = np.zeros(self.action_dim, np.float32)
         agent = self.run.agent_action if self.run.agent_action is not None else zeros
-        return View(self.run.step, self.run.episode, 0, False, self.running, scene if scene is not None else self.env.last_frame,
-                    self.run.obs, None, agent, agent, feedback, self.run.step / self.config.hz)
+        return View(
+            self.run.step,
+            self.run.episode,
+            0,
+            False,
+            self.running,
+            scene if scene is not None else self.env.last_frame,
+            self.run.obs,
+            None,
+            agent,
+            agent,
+            feedback,
+            self.run.step / self.config.hz,
+        )
 
     def _finish(self, status: str) -> None:
         with self._finishing:
@@ -290,10 +349,19 @@ class LockstepSession:
             self.finished.set()
             try:
                 result = self.run.close()
-                self.recorder.event({"type": "finished", "wall": time.time(), "step": self.step, "status": status,
-                                     "feedback_steps": result["feedback_steps"], "mistakes": result["mistakes"],
-                                     "wm_updates": result["wm_updates"],
-                                     "policy_updates": result["policy_updates"], "timeouts": self.timeouts})
+                self.recorder.event(
+                    {
+                        "type": "finished",
+                        "wall": time.time(),
+                        "step": self.step,
+                        "status": status,
+                        "feedback_steps": result["feedback_steps"],
+                        "mistakes": result["mistakes"],
+                        "wm_updates": result["wm_updates"],
+                        "policy_updates": result["policy_updates"],
+                        "timeouts": self.timeouts,
+                    }
+                )
             finally:
                 self.teachers.announce({"type": "end", "step": self.step, "status": status})
                 self.recorder.close(status)

@@ -74,7 +74,8 @@ def describe(milestone: Milestone | None) -> str:
     if milestone is None:
         return ""
     if milestone.alone:
-        return (f"\u2705 **Learned:** the agent {milestone.text} on its own "
-                f"(episode {milestone.episode}, step {milestone.step}).")
-    return (f"\u2714\ufe0f The agent {milestone.text} with your help (episode {milestone.episode}). "
-            "Correct less and see whether it does it on its own.")
+        return f"\u2705 **Learned:** the agent {milestone.text} on its own (episode {milestone.episode}, step {milestone.step})."
+    return (
+        f"\u2714\ufe0f The agent {milestone.text} with your help (episode {milestone.episode}). "
+        "Correct less and see whether it does it on its own."
+    )

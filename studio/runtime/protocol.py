@@ -140,8 +140,18 @@ class Session(Protocol):
 
     def set_running(self, running: bool) -> None: ...
 
-    def answer(self, step: int, latest: dict, *, client: str, source: str, h: np.ndarray | None,
-               action: np.ndarray | None, t_client: float | None, erred: bool) -> None:
+    def answer(
+        self,
+        step: int,
+        latest: dict,
+        *,
+        client: str,
+        source: str,
+        h: np.ndarray | None,
+        action: np.ndarray | None,
+        t_client: float | None,
+        erred: bool,
+    ) -> None:
         """Take a scripted teacher's answer to ``step`` (``latest``: the newest step announced, never
         before ``step``; h and action both None: silence). AnswerRefused, with the reason, where the step may not be answered
         now: lockstep takes one answer for the step it waits on; real time one for any of the last

@@ -59,14 +59,23 @@ class StepRecord(NamedTuple):
         return record
 
 
-def session_metadata(config: ServeConfig, session_id: str, *, world_model_init=None, stages: list | None = None,
-                     extra: dict | None = None) -> dict:
+def session_metadata(
+    config: ServeConfig, session_id: str, *, world_model_init=None, stages: list | None = None, extra: dict | None = None
+) -> dict:
     """session.json's first contents: the config, the software versions, the world model the session
     starts from (null: a cold start), with stages the first one's record, and ``extra`` (a study's)."""
-    return {"id": session_id, "env": config.env, "method": config.method, "participant": config.participant,
-            "clock": config.clock, "config": config.to_dict(), "versions": versions(),
-            "world_model_init": world_model_init.record() if world_model_init is not None else None,
-            **({"stages": stages} if stages else {}), **(extra or {})}
+    return {
+        "id": session_id,
+        "env": config.env,
+        "method": config.method,
+        "participant": config.participant,
+        "clock": config.clock,
+        "config": config.to_dict(),
+        "versions": versions(),
+        "world_model_init": world_model_init.record() if world_model_init is not None else None,
+        **({"stages": stages} if stages else {}),
+        **(extra or {}),
+    }
 
 
 def versions() -> dict:
@@ -76,16 +85,27 @@ def versions() -> dict:
 
     import studio
 
-    return {"studio": getattr(studio, "__version__", "0"), "torch": torch.__version__,
-            "gymnasium": gymnasium.__version__, "viser": viser.__version__, "numpy": np.__version__}
+    return {
+        "studio": getattr(studio, "__version__", "0"),
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "viser": viser.__version__,
+        "numpy": np.__version__,
+    }
 
 
 def episode_row(summary: EpisodeSummary, duration: float) -> dict:
     """A row of episodes.csv."""
-    return {"episode": summary.episode, "eval": int(summary.evaluation), "return": round(summary.ret, 4),
-            "length": summary.length, "feedback_steps": summary.feedback_steps,
-            "first_step": summary.end_step - summary.length + 1, "duration_s": round(duration, 3),
-            "wall_end": round(time.time(), 3)}
+    return {
+        "episode": summary.episode,
+        "eval": int(summary.evaluation),
+        "return": round(summary.ret, 4),
+        "length": summary.length,
+        "feedback_steps": summary.feedback_steps,
+        "first_step": summary.end_step - summary.length + 1,
+        "duration_s": round(duration, 3),
+        "wall_end": round(time.time(), 3),
+    }
 
 
 class SessionLog:
@@ -102,10 +122,27 @@ class SessionLog:
         self.action_dim = action_dim
         self.record_predictions = record_predictions
 
-    def step(self, *, step: int, episode: int, t: int, wall: float, evaluating: bool, obs: np.ndarray,
-             predicted: np.ndarray | None, agent_action: np.ndarray, executed: np.ndarray, correction: Correction,
-             feedback: Feedback | None, gave: bool, reward: float, state: np.ndarray, stage: str | None,
-             t_take: float, t_frame: float) -> StepRecord:
+    def step(
+        self,
+        *,
+        step: int,
+        episode: int,
+        t: int,
+        wall: float,
+        evaluating: bool,
+        obs: np.ndarray,
+        predicted: np.ndarray | None,
+        agent_action: np.ndarray,
+        executed: np.ndarray,
+        correction: Correction,
+        feedback: Feedback | None,
+        gave: bool,
+        reward: float,
+        state: np.ndarray,
+        stage: str | None,
+        t_take: float,
+        t_frame: float,
+    ) -> StepRecord:
         """Record one step: the ``applied`` event of its feedback, then its StepRecord.
 
         Every press or answer the loop took, on either clock, is an ``applied`` event, its ``used``
@@ -114,18 +151,40 @@ class SessionLog:
         corrected; ``t_take``: when the step's feedback was decided, ``t_frame``: when the env had
         stepped (both time.time())."""
         if feedback is not None and not feedback.silent:
-            self.recorder.event({"type": "applied", "step": step, "source": feedback.source, "client": feedback.client,
-                                 "control": feedback.control, "t_client": feedback.t_client,
-                                 "t_server": feedback.t_server, "t_step": t_take, "t_frame": t_frame, "used": gave})
+            self.recorder.event(
+                {
+                    "type": "applied",
+                    "step": step,
+                    "source": feedback.source,
+                    "client": feedback.client,
+                    "control": feedback.control,
+                    "t_client": feedback.t_client,
+                    "t_server": feedback.t_server,
+                    "t_step": t_take,
+                    "t_frame": t_frame,
+                    "used": gave,
+                }
+            )
         used = feedback is not None and gave
         record = StepRecord(
-            step=step, episode=episode, t=t, wall=wall, eval=evaluating, obs=to_uint8(obs),
+            step=step,
+            episode=episode,
+            t=t,
+            wall=wall,
+            eval=evaluating,
+            obs=to_uint8(obs),
             predicted=to_uint8(predicted) if self.record_predictions and predicted is not None else NOT_RECORDED,
-            agent_action=agent_action, executed_action=np.asarray(executed, np.float32), h=correction.h,
-            teacher_action=correction.action if correction.action is not None
-            else np.full(self.action_dim, np.nan, np.float32),
-            source=feedback.source if used else "", client=feedback.client if used else "",
-            teacher_erred=bool(gave and correction.erred), reward=reward, state=state, stage=stage)
+            agent_action=agent_action,
+            executed_action=np.asarray(executed, np.float32),
+            h=correction.h,
+            teacher_action=correction.action if correction.action is not None else np.full(self.action_dim, np.nan, np.float32),
+            source=feedback.source if used else "",
+            client=feedback.client if used else "",
+            teacher_erred=bool(gave and correction.erred),
+            reward=reward,
+            state=state,
+            stage=stage,
+        )
         self.recorder.step(record.columns())
         return record
 

@@ -158,9 +158,13 @@ class LearnerBudget:
         self.split.charge(POLICY, policy / 1000.0, now)
         self.ms += earned - policy
         if self.enabled and self.wm_config.schedule == "continuous":
-            wm_ms = self.costs.wm_ms(self.wm_config.loss_steps, self._tau,
-                                     recall=getattr(self.learner.network, "recall_steps", 0) > 0,
-                                     batch=self.wm_config.batch_sequences, targets=self.wm_config.targets)
+            wm_ms = self.costs.wm_ms(
+                self.wm_config.loss_steps,
+                self._tau,
+                recall=getattr(self.learner.network, "recall_steps", 0) > 0,
+                batch=self.wm_config.batch_sequences,
+                targets=self.wm_config.targets,
+            )
             whole = max(0, int(self.ms // wm_ms))
             self.ms -= whole * wm_ms
             if ready:
@@ -224,9 +228,15 @@ class SeedRun:
             world_model_init.apply(self.network, env=config.env)
         wm_config = config.world_model
         self.world_model = BackgroundWorldModel(network=self.network, config=wm_config, rng=np.random.default_rng([seed, 1]))
-        self.learner = make_learner(config.method, network=self.network, dcoach=config.dcoach, imitation=config.imitation,
-                                    history=wm_config.sequence_length, rng=np.random.default_rng([seed, 2]),
-                                    feature_refresh=wm_config.feature_refresh)
+        self.learner = make_learner(
+            config.method,
+            network=self.network,
+            dcoach=config.dcoach,
+            imitation=config.imitation,
+            history=wm_config.sequence_length,
+            rng=np.random.default_rng([seed, 2]),
+            feature_refresh=wm_config.feature_refresh,
+        )
         self.driver = Driver.of(config.method, self.learner)  # who drives (studio.runtime.step)
         self.learner.undo_copies = False  # no undo here: a served session's learner keeps them
         self.budget = LearnerBudget(config.costs, wm_config, self.learner, enabled=self.world_model.trainer.enabled)
@@ -321,8 +331,14 @@ class SeedRun:
         """Apply the teacher's answer to the step begun (``studio.runtime.step.decide``, as real time
         does); returns what happened."""
         step, agent_action = self.step, self.agent_action
-        decided = decide(step=step, agent_action=agent_action, correction=correction, history=self.history,
-                         driver=self.driver, taught=self.taught if self.curriculum is not None else None)
+        decided = decide(
+            step=step,
+            agent_action=agent_action,
+            correction=correction,
+            history=self.history,
+            driver=self.driver,
+            taught=self.taught if self.curriculum is not None else None,
+        )
         correction, executed, gave = decided.correction, decided.executed, decided.corrects
         self.learner.update(decided.policy_step)
         if self.config.actor_lag:
@@ -359,9 +375,11 @@ class SeedRun:
 
     def _evaluated(self, step: int) -> dict:
         """An evaluation point of the curve, with the teacher's figures since the last one."""
-        evaluated = {**self._evaluate(step),
-                     "mistakes": self.mistakes - self._mistakes_at_evaluation,  # since the last evaluation
-                     "feedback_steps": self.learner.feedback_steps}  # since the start
+        evaluated = {
+            **self._evaluate(step),
+            "mistakes": self.mistakes - self._mistakes_at_evaluation,  # since the last evaluation
+            "feedback_steps": self.learner.feedback_steps,
+        }  # since the start
         self._mistakes_at_evaluation = self.mistakes
         self.curve.append(evaluated)
         return evaluated
@@ -393,6 +411,9 @@ class SeedRun:
             "wm_last_loss": self.world_model.trainer.last_loss,
             "wall_seconds": time.perf_counter() - self.started,
             "preview": preview,
-            "network": {"state_dict": final, "action_dim": self.env.action_dim,
-                        **({"heads": self.curriculum.heads} if self.curriculum else {})},
+            "network": {
+                "state_dict": final,
+                "action_dim": self.env.action_dim,
+                **({"heads": self.curriculum.heads} if self.curriculum else {}),
+            },
         }

@@ -44,6 +44,7 @@ from studio.threads import realtime_thread_priority
 UNDO_SECONDS = 3.0  # what the page's undo takes back
 MAX_UNDO_SECONDS = 10.0
 
+
 class TeachingSession:
     """A real-time session from creation to ``close()`` (a ``studio.runtime.protocol.Session``).
 
@@ -58,8 +59,16 @@ class TeachingSession:
             session only); session.json names it (``world_model_init``: null for a cold start).
     """
 
-    def __init__(self, config: ServeConfig, channel: FeedbackChannel | None = None, *, start_running: bool = True,
-                 resume: Path | None = None, metadata: dict | None = None, world_model_init=None) -> None:
+    def __init__(
+        self,
+        config: ServeConfig,
+        channel: FeedbackChannel | None = None,
+        *,
+        start_running: bool = True,
+        resume: Path | None = None,
+        metadata: dict | None = None,
+        world_model_init=None,
+    ) -> None:
         if resume is not None and world_model_init is not None:
             raise ValueError("a resumed session goes on with its checkpoint's world model")
         self.config = config
@@ -81,8 +90,14 @@ class TeachingSession:
         if world_model_init is not None:  # before the learner thread copies the network
             world_model_init.apply(self.network, env=config.env)
         self.actor = Actor(self.network, memory=config.model.actor_memory, window=config.world_model.sequence_length)
-        self.learner = LearnerThread(network=self.network, method=config.method, world_model=config.world_model,
-                                     dcoach=config.dcoach, imitation=config.imitation, seed=config.seed)
+        self.learner = LearnerThread(
+            network=self.network,
+            method=config.method,
+            world_model=config.world_model,
+            dcoach=config.dcoach,
+            imitation=config.imitation,
+            seed=config.seed,
+        )
         self.history = History(config.world_model.sequence_length, self.action_dim)
         self.milestones = MilestoneTracker(config.env, config.hz)  # the page's "it has learned" sign
         self.prediction_quality: dict | None = None  # the last finished episode's (PredictionQuality)
@@ -90,17 +105,24 @@ class TeachingSession:
         if resume is None:
             self.id = new_session_id(config.env, config.method)
             self.folder = Path(config.sessions_dir) / self.id
-            self.recorder = Recorder(self.folder, session_metadata(
-                config, self.id, world_model_init=world_model_init,
-                stages=[self._stage_record(0)] if self.curriculum else None, extra=metadata))
+            self.recorder = Recorder(
+                self.folder,
+                session_metadata(
+                    config,
+                    self.id,
+                    world_model_init=world_model_init,
+                    stages=[self._stage_record(0)] if self.curriculum else None,
+                    extra=metadata,
+                ),
+            )
         else:
             self.folder, self.id = Path(resume), Path(resume).name
             self.recorder = Recorder(self.folder, read_metadata(self.folder), resume=True)
-        self.log = SessionLog(self.recorder, action_dim=self.action_dim,
-                              record_predictions=config.record_predictions)
+        self.log = SessionLog(self.recorder, action_dim=self.action_dim, record_predictions=config.record_predictions)
         self.checkpoint_path = self.folder / "checkpoints"
         self.learner.on_publish = lambda version, step, wall: self.recorder.event(
-            {"type": "weights", "version": version, "step": step, "wall": wall})
+            {"type": "weights", "version": version, "step": step, "wall": wall}
+        )
         self.episodes: list[EpisodeSummary] = []
         self.undos: list[dict] = []  # the undos of this process (episode, from_step, to_step): the page marks them
         self.evaluations: list[dict] = []  # a real-time session evaluates on request, as episodes
@@ -172,8 +194,9 @@ class TeachingSession:
     def _remake_env(self) -> None:
         """The env with the current stage's options (the control loop's thread, between episodes)."""
         self.env.close()
-        self.env = make_env(self.config.env, episode_steps=self.config.episode_steps,
-                            options=self.curriculum.stages[self.stage].env_options)
+        self.env = make_env(
+            self.config.env, episode_steps=self.config.episode_steps, options=self.curriculum.stages[self.stage].env_options
+        )
 
     def _enter_next_stage(self) -> None:
         keep = self.config.curriculum.keep
@@ -196,8 +219,17 @@ class TeachingSession:
             raise ValueError(f"undo reaches back 0-{MAX_UNDO_SECONDS:g} s, got {seconds}")
         to_step = self.step
         from_step = max(1, to_step - round(seconds * self.config.hz) + 1)
-        self.recorder.event({"type": "undo", "client": client, "from_step": from_step, "to_step": to_step,
-                             "seconds": seconds, "wall": time.time(), "episode": self.episode})
+        self.recorder.event(
+            {
+                "type": "undo",
+                "client": client,
+                "from_step": from_step,
+                "to_step": to_step,
+                "seconds": seconds,
+                "wall": time.time(),
+                "episode": self.episode,
+            }
+        )
         self.undos.append({"episode": self.episode, "from_step": from_step, "to_step": to_step})
 
         def reply(done: dict) -> None:  # the learner thread, once it has withdrawn them
@@ -227,8 +259,7 @@ class TeachingSession:
     def _loop(self) -> None:
         if self.config.loop_priority == "realtime":
             self.loop_priority = realtime_thread_priority()
-        self.recorder.event({"type": "loop_priority", "got": self.loop_priority, "asked": self.config.loop_priority,
-                             "wall": time.time()})
+        self.recorder.event({"type": "loop_priority", "got": self.loop_priority, "asked": self.config.loop_priority, "wall": time.time()})
         period = 1.0 / self.config.hz
         deadline = time.monotonic()
         while not self._stop.is_set():
@@ -260,12 +291,23 @@ class TeachingSession:
             self.learner.send(EpisodeStart(obs))
         context = teacher_context(self.env) if self.config.allow_scripted_teacher else None
         self.teachers.announce({"type": "episode", "episode": self.episode, "evaluating": evaluating, "context": context})
-        self.view = View(self.step, self.episode, 0, evaluating, self.running, self.env.last_frame, obs, None,
-                         np.zeros(self.action_dim, np.float32), np.zeros(self.action_dim, np.float32), None, self._taught)
+        self.view = View(
+            self.step,
+            self.episode,
+            0,
+            evaluating,
+            self.running,
+            self.env.last_frame,
+            obs,
+            None,
+            np.zeros(self.action_dim, np.float32),
+            np.zeros(self.action_dim, np.float32),
+            None,
+            self._taught,
+        )
 
     def _end_episode(self) -> None:
-        summary = EpisodeSummary(self.episode, self.evaluating, self.episode_return, self.episode_step,
-                                 self.episode_feedback, self.step)
+        summary = EpisodeSummary(self.episode, self.evaluating, self.episode_return, self.episode_step, self.episode_feedback, self.step)
         self.episodes.append(summary)
         # the world model's next-frame error on this episode's frames, beside copying the frame: an
         # evaluation episode's frames are held out; a training episode's are new to it as they come
@@ -283,8 +325,16 @@ class TeachingSession:
             self.step, self.episode = int(steps["step"].max()), int(steps["episode"].max())
             self._taught = float(np.sum(~steps["eval"].astype(bool))) / self.config.hz
         for row in read_episode_rows(self.folder):
-            self.episodes.append(EpisodeSummary(row["episode"], bool(row["eval"]), row["return"], row["length"],
-                                                row["feedback_steps"], row["first_step"] + row["length"] - 1))
+            self.episodes.append(
+                EpisodeSummary(
+                    row["episode"],
+                    bool(row["eval"]),
+                    row["return"],
+                    row["length"],
+                    row["feedback_steps"],
+                    row["first_step"] + row["length"] - 1,
+                )
+            )
         checkpoint.remove_partial(self.checkpoint_path)
         restored = checkpoint.latest(self.checkpoint_path) is not None
         if restored:
@@ -303,8 +353,16 @@ class TeachingSession:
         if restored:
             self.step = max(self.step, self.learner.handled_step)
         self.resumed_from = self.step
-        self.recorder.event({"type": "resume", "wall": time.time(), "step": self.step, "episode": self.episode,
-                             "checkpoint": restored, "checkpoint_step": self.learner.handled_step if restored else None})
+        self.recorder.event(
+            {
+                "type": "resume",
+                "wall": time.time(),
+                "step": self.step,
+                "episode": self.episode,
+                "checkpoint": restored,
+                "checkpoint_step": self.learner.handled_step if restored else None,
+            }
+        )
 
     def _load_snapshot(self) -> None:
         published = self.learner.snapshot(self._snapshot_version)
@@ -333,15 +391,31 @@ class TeachingSession:
         if self.curriculum is not None:
             agent_action, taught = self.curriculum.apply(agent_action, self.stage), self.curriculum.taught(self.stage)
         if self.teachers.count():
-            self.teachers.announce(step_message(self.step, self.episode, self.episode_step, agent_action, self.evaluating, obs,
-                                                self.state if self.config.allow_scripted_teacher else None, taught,
-                                                self.stage_start))
+            self.teachers.announce(
+                step_message(
+                    self.step,
+                    self.episode,
+                    self.episode_step,
+                    agent_action,
+                    self.evaluating,
+                    obs,
+                    self.state if self.config.allow_scripted_teacher else None,
+                    taught,
+                    self.stage_start,
+                )
+            )
         feedback = self.channel.take(self.step)
         t_take = time.time()  # the moment this step's feedback was decided
         if self.evaluating:
             feedback = None  # the policy acts alone
-        decided = decide(step=self.step, agent_action=agent_action, history=self.history, driver=self.learner.driver,
-                         correction=interpret(feedback, method=self.config.method, action_dim=self.action_dim), taught=taught)
+        decided = decide(
+            step=self.step,
+            agent_action=agent_action,
+            history=self.history,
+            driver=self.learner.driver,
+            correction=interpret(feedback, method=self.config.method, action_dim=self.action_dim),
+            taught=taught,
+        )
         correction, executed, gave = decided.correction, decided.executed, decided.corrects
         predicted = self.actor.commit(executed, predict=True)
         next_obs, reward, terminated, truncated, info = self.env.step(executed)
@@ -352,19 +426,45 @@ class TeachingSession:
         if not self.evaluating:
             self.learner.send(StepMessage(decided.policy_step, executed, next_obs))
             self._taught += 1.0 / self.config.hz
-        self.log.step(step=self.step, episode=self.episode, t=self.episode_step, wall=t_wall, evaluating=self.evaluating,
-                      obs=obs, predicted=predicted, agent_action=agent_action, executed=executed, correction=correction,
-                      feedback=feedback, gave=gave, reward=reward, state=self.state,
-                      stage=self.curriculum.stages[self.stage].name if self.curriculum else None,
-                      t_take=t_take, t_frame=t_applied)
+        self.log.step(
+            step=self.step,
+            episode=self.episode,
+            t=self.episode_step,
+            wall=t_wall,
+            evaluating=self.evaluating,
+            obs=obs,
+            predicted=predicted,
+            agent_action=agent_action,
+            executed=executed,
+            correction=correction,
+            feedback=feedback,
+            gave=gave,
+            reward=reward,
+            state=self.state,
+            stage=self.curriculum.stages[self.stage].name if self.curriculum else None,
+            t_take=t_take,
+            t_frame=t_applied,
+        )
         self.state = info["state"]
         self.milestones.step(self.state, gave, self.episode, self.step)
         self.episode_step += 1
         self.episode_return += reward
         self.episode_feedback += int(gave)
         self.obs = next_obs
-        self.view = View(self.step, self.episode, self.episode_step, self.evaluating, True, scene, obs, predicted,
-                         agent_action, np.asarray(executed, np.float32), feedback if gave else None, self._taught)
+        self.view = View(
+            self.step,
+            self.episode,
+            self.episode_step,
+            self.evaluating,
+            True,
+            scene,
+            obs,
+            predicted,
+            agent_action,
+            np.asarray(executed, np.float32),
+            feedback if gave else None,
+            self._taught,
+        )
         self.view_changed.set()
         if terminated or truncated:
             self.log.terminal(self.episode, next_obs, terminated=terminated, truncated=truncated)

@@ -85,8 +85,9 @@ class Driver:
         return agent_action
 
 
-def decide(*, step: int, agent_action: np.ndarray, correction: Correction, history: History, driver: Driver,
-           taught: np.ndarray | None = None) -> StepOutcome:
+def decide(
+    *, step: int, agent_action: np.ndarray, correction: Correction, history: History, driver: Driver, taught: np.ndarray | None = None
+) -> StepOutcome:
     """Step ``step``'s outcome; ``history`` is the agent's before the step (its snapshot is taken here)."""
     correction = mask_to_taught(correction, taught, agent_action)
     executed = driver(agent_action, correction.action, step - 1)

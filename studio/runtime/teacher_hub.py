@@ -63,15 +63,30 @@ class TeacherHub:
             deliver(message)
 
 
-def step_message(step: int, episode: int, episode_step: int, agent_action: np.ndarray, evaluating: bool,
-                 obs: np.ndarray, state: np.ndarray | None, taught: np.ndarray | None = None,
-                 stage_start: int = 0) -> dict:
+def step_message(
+    step: int,
+    episode: int,
+    episode_step: int,
+    agent_action: np.ndarray,
+    evaluating: bool,
+    obs: np.ndarray,
+    state: np.ndarray | None,
+    taught: np.ndarray | None = None,
+    stage_start: int = 0,
+) -> dict:
     """A step's announcement to the scripted teachers (``/ws/teacher``). ``obs`` travels under a
     private key: the API encodes it as a PNG only for a client that asked for it. ``taught``: with
     stages, which dims the current stage teaches (a teacher corrects only those), and
     ``stage_start``, the step the stage began after (a simulated teacher's decay starts there)."""
-    message = {"type": "step", "step": step, "episode": episode, "t": episode_step,
-               "agent_action": [float(a) for a in agent_action], "evaluating": evaluating, "_obs": obs}
+    message = {
+        "type": "step",
+        "step": step,
+        "episode": episode,
+        "t": episode_step,
+        "agent_action": [float(a) for a in agent_action],
+        "evaluating": evaluating,
+        "_obs": obs,
+    }
     if state is not None:
         message["state"] = [float(v) for v in state]
     if taught is not None:

@@ -110,10 +110,18 @@ def read_episode_rows(folder: Path) -> list[dict]:
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
             try:
-                rows.append({"episode": int(row["episode"]), "eval": int(row["eval"]), "return": float(row["return"]),
-                             "length": int(row["length"]), "feedback_steps": int(row["feedback_steps"]),
-                             "first_step": int(row["first_step"]), "duration_s": float(row["duration_s"]),
-                             "wall_end": float(row["wall_end"])})
+                rows.append(
+                    {
+                        "episode": int(row["episode"]),
+                        "eval": int(row["eval"]),
+                        "return": float(row["return"]),
+                        "length": int(row["length"]),
+                        "feedback_steps": int(row["feedback_steps"]),
+                        "first_step": int(row["first_step"]),
+                        "duration_s": float(row["duration_s"]),
+                        "wall_end": float(row["wall_end"]),
+                    }
+                )
             except (KeyError, TypeError, ValueError):
                 continue
     return rows
@@ -137,8 +145,12 @@ def read_events(folder: Path) -> list[dict]:
 
 def withdrawn_steps(events: list[dict]) -> set[int]:
     """The steps an undo took back (its ``undo`` events' ranges): still recorded, no longer taught."""
-    return {step for e in events if e.get("type") == "undo" and isinstance(e.get("from_step"), int)
-            and isinstance(e.get("to_step"), int) for step in range(e["from_step"], e["to_step"] + 1)}
+    return {
+        step
+        for e in events
+        if e.get("type") == "undo" and isinstance(e.get("from_step"), int) and isinstance(e.get("to_step"), int)
+        for step in range(e["from_step"], e["to_step"] + 1)
+    }
 
 
 def list_files(folder: Path) -> list[str]:

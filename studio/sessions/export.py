@@ -112,16 +112,23 @@ def episode_buffers(folder: Path) -> list:
         truncations = np.zeros(length, bool)
         terminations[-1] = terminal is not None and terminal["terminated"]
         truncations[-1] = not terminations[-1]
-        buffers.append(EpisodeBuffer(
-            id=index, observations=observations, actions=part["executed_action"].astype(np.float32),
-            rewards=part["reward"].astype(np.float64), terminations=terminations, truncations=truncations,
-            infos=_infos(part, terminal is not None),
-        ))
+        buffers.append(
+            EpisodeBuffer(
+                id=index,
+                observations=observations,
+                actions=part["executed_action"].astype(np.float32),
+                rewards=part["reward"].astype(np.float64),
+                terminations=terminations,
+                truncations=truncations,
+                infos=_infos(part, terminal is not None),
+            )
+        )
     return buffers
 
 
 def _infos(part: dict, terminal_recorded: bool) -> dict:
     """Per-step infos, with a leading row for the reset (Minari's layout)."""
+
     def with_reset(values: np.ndarray, fill) -> np.ndarray:
         first = np.full((1, *values.shape[1:]), fill, dtype=values.dtype)
         return np.concatenate([first, values])
@@ -179,14 +186,19 @@ def _create(minari, dataset_id: str, buffers: list, metadata: dict, folder: Path
     import gymnasium as gym
 
     minari.create_dataset_from_buffers(
-        dataset_id=dataset_id, buffer=buffers,
+        dataset_id=dataset_id,
+        buffer=buffers,
         observation_space=gym.spaces.Box(0, 255, (64, 64), np.uint8),
         action_space=gym.spaces.Box(-1.0, 1.0, (action_dim,), np.float32),
-        algorithm_name=str(metadata.get("method")), author="studio",
-        description=(f"studio session {folder.name}: {metadata.get('env')} taught with {metadata.get('method')}, "
-                     f"participant {metadata.get('participant') or '-'}, status {metadata.get('status')}. "
-                     "Observations: the 64x64 grayscale network inputs; actions: executed, normalised to [-1, 1]; "
-                     "infos: h, teacher_action, agent_action, source, client, eval, predicted (row t+1 = step t)."),
-        data_format="hdf5", jpeg_encoding=False,
+        algorithm_name=str(metadata.get("method")),
+        author="studio",
+        description=(
+            f"studio session {folder.name}: {metadata.get('env')} taught with {metadata.get('method')}, "
+            f"participant {metadata.get('participant') or '-'}, status {metadata.get('status')}. "
+            "Observations: the 64x64 grayscale network inputs; actions: executed, normalised to [-1, 1]; "
+            "infos: h, teacher_action, agent_action, source, client, eval, predicted (row t+1 = step t)."
+        ),
+        data_format="hdf5",
+        jpeg_encoding=False,
         code_permalink=f"studio git {metadata['git_sha']}" if metadata.get("git_sha") else None,
     )

@@ -49,20 +49,45 @@ CONSENT_TEXT = (
     "what was recorded until then is kept unless you ask the experimenter to delete it. Press 'I agree' to take part."
 )
 DEFAULT_FORM = (
-    {"id": "age_range", "label": "Age range", "type": "choice", "options": ["18-24", "25-34", "35-44", "45-54", "55-64", "65+", "prefer not to say"]},
+    {
+        "id": "age_range",
+        "label": "Age range",
+        "type": "choice",
+        "options": ["18-24", "25-34", "35-44", "45-54", "55-64", "65+", "prefer not to say"],
+    },
     {"id": "handedness", "label": "Handedness", "type": "choice", "options": ["right", "left", "both", "prefer not to say"]},
     {"id": "video_games", "label": "Experience with video games", "type": "choice", "options": ["none", "a little", "some", "a lot"]},
     {"id": "robots", "label": "Experience with robots", "type": "choice", "options": ["none", "a little", "some", "a lot"]},
-    {"id": "machine_learning", "label": "Experience with machine learning", "type": "choice", "options": ["none", "a little", "some", "a lot"]},
+    {
+        "id": "machine_learning",
+        "label": "Experience with machine learning",
+        "type": "choice",
+        "options": ["none", "a little", "some", "a lot"],
+    },
 )
 # NASA-TLX: six scales, 0-100 in steps of 5 (Hart & Staveland 1988), low and high anchors
 TLX_SCALES = (
     {"id": "mental", "label": "Mental demand: how mentally demanding was the task?", "low": "very low", "high": "very high"},
     {"id": "physical", "label": "Physical demand: how physically demanding was the task?", "low": "very low", "high": "very high"},
     {"id": "temporal", "label": "Temporal demand: how hurried or rushed was the pace of the task?", "low": "very low", "high": "very high"},
-    {"id": "performance", "label": "Performance: how successful were you in accomplishing what you were asked to do?", "low": "perfect", "high": "failure"},
-    {"id": "effort", "label": "Effort: how hard did you have to work to accomplish your level of performance?", "low": "very low", "high": "very high"},
-    {"id": "frustration", "label": "Frustration: how insecure, discouraged, irritated, stressed and annoyed were you?", "low": "very low", "high": "very high"},
+    {
+        "id": "performance",
+        "label": "Performance: how successful were you in accomplishing what you were asked to do?",
+        "low": "perfect",
+        "high": "failure",
+    },
+    {
+        "id": "effort",
+        "label": "Effort: how hard did you have to work to accomplish your level of performance?",
+        "low": "very low",
+        "high": "very high",
+    },
+    {
+        "id": "frustration",
+        "label": "Frustration: how insecure, discouraged, irritated, stressed and annoyed were you?",
+        "low": "very low",
+        "high": "very high",
+    },
 )
 
 
@@ -117,9 +142,17 @@ class StudyPlan:
 
 # the serve flag that sets each pinned value (seed and episode_steps come from the participant and
 # episode_seconds * hz)
-PINNED_FLAGS = {"arch": "--arch", "precision": "--precision", "hz": "--hz", "seed": "--seed",
-                "episode_steps": "--episode-steps", "wm_updates_per_step": "--wm-updates-per-step",
-                "feature_refresh": "--feature-refresh", "policy_share": "--policy-share", "wm_floor": "--wm-floor"}
+PINNED_FLAGS = {
+    "arch": "--arch",
+    "precision": "--precision",
+    "hz": "--hz",
+    "seed": "--seed",
+    "episode_steps": "--episode-steps",
+    "wm_updates_per_step": "--wm-updates-per-step",
+    "feature_refresh": "--feature-refresh",
+    "policy_share": "--policy-share",
+    "wm_floor": "--wm-floor",
+}
 # settings added to version-2 files later: a file that lacks one runs with the behaviour from before it
 LATER_SETTINGS = {"wm_floor": 0.0}
 
@@ -144,8 +177,10 @@ class Study:
     def order(self, participant: str) -> tuple[str, ...]:
         check_participant_id(participant)
         if participant not in self.participants:
-            raise StudioError(f"participant {participant!r} is not in study {self.name!r} "
-                              f"(it has {', '.join(self.participants)}); add them with `studio study init` or by editing the study file")
+            raise StudioError(
+                f"participant {participant!r} is not in study {self.name!r} "
+                f"(it has {', '.join(self.participants)}); add them with `studio study init` or by editing the study file"
+            )
         return self.participants[participant]
 
     def seed(self, participant: str) -> int:
@@ -165,20 +200,36 @@ class Study:
         """``base`` (a ServeConfig) with everything the study pins for this participant's ``method``."""
         s = self.settings
         return dataclasses.replace(
-            base, env=self.env, method=method, participant=participant, seed=self.seed(participant), hz=s.hz,
+            base,
+            env=self.env,
+            method=method,
+            participant=participant,
+            seed=self.seed(participant),
+            hz=s.hz,
             episode_steps=self.episode_steps,
             model=dataclasses.replace(base.model, arch=s.arch, precision=s.precision),
-            world_model=dataclasses.replace(base.world_model, updates_per_step=s.wm_updates_per_step,
-                                            feature_refresh=s.feature_refresh, policy_share=s.policy_share,
-                                            wm_floor=s.wm_floor))
+            world_model=dataclasses.replace(
+                base.world_model,
+                updates_per_step=s.wm_updates_per_step,
+                feature_refresh=s.feature_refresh,
+                policy_share=s.policy_share,
+                wm_floor=s.wm_floor,
+            ),
+        )
 
     def to_dict(self) -> dict:
         return {
-            "name": self.name, "version": STUDY_VERSION, "env": self.env, "conditions": list(self.conditions),
-            "time_limit_s": self.time_limit_s, "practice_s": self.practice_s, "episode_seconds": self.episode_seconds,
+            "name": self.name,
+            "version": STUDY_VERSION,
+            "env": self.env,
+            "conditions": list(self.conditions),
+            "time_limit_s": self.time_limit_s,
+            "practice_s": self.practice_s,
+            "episode_seconds": self.episode_seconds,
             "settings": dataclasses.asdict(self.settings),
             "consent": {"version": self.consent_version, "text": self.consent_text},
-            "form": [dict(f) for f in self.form], "tlx": [dict(s) for s in self.tlx],
+            "form": [dict(f) for f in self.form],
+            "tlx": [dict(s) for s in self.tlx],
             "participants": [{"id": p, "order": list(order), "seed": self.seed(p)} for p, order in self.participants.items()],
         }
 
@@ -215,8 +266,7 @@ def counterbalanced_orders(conditions: tuple[str, ...], participants: int) -> li
 def current_settings() -> StudySettings:
     """The settings a new study pins: serve's defaults today (``StudySettings()`` keeps version 1's)."""
     world_model = WorldModelConfig()
-    return StudySettings(feature_refresh=world_model.feature_refresh, policy_share=world_model.policy_share,
-                         wm_floor=world_model.wm_floor)
+    return StudySettings(feature_refresh=world_model.feature_refresh, policy_share=world_model.policy_share, wm_floor=world_model.wm_floor)
 
 
 def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettings | None = None) -> Study:
@@ -237,14 +287,27 @@ def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettin
     width = 2 if plan.participants < 100 else 3
     ids = [f"P{i:0{width}d}" for i in range(1, plan.participants + 1)]
     seeds = {pid: plan.seed + (i if plan.seed_per_participant else 0) for i, pid in enumerate(ids)}
-    study = Study(name, plan.env, conditions, float(plan.time_limit_s), float(plan.practice_s), float(plan.episode_seconds),
-                  CONSENT_VERSION, CONSENT_TEXT, DEFAULT_FORM, TLX_SCALES,
-                  dict(zip(ids, counterbalanced_orders(conditions, plan.participants))), settings, seeds)
+    study = Study(
+        name,
+        plan.env,
+        conditions,
+        float(plan.time_limit_s),
+        float(plan.practice_s),
+        float(plan.episode_seconds),
+        CONSENT_VERSION,
+        CONSENT_TEXT,
+        DEFAULT_FORM,
+        TLX_SCALES,
+        dict(zip(ids, counterbalanced_orders(conditions, plan.participants))),
+        settings,
+        seeds,
+    )
     return validate(study.to_dict(), source="the new study")
 
 
 def validate(data, *, source: str) -> Study:
     """A Study from a study file's JSON, or a StudioError naming the first problem."""
+
     def fail(message: str):
         raise StudioError(f"{source}: {message}")
 
@@ -253,12 +316,22 @@ def validate(data, *, source: str) -> Study:
     version = data.get("version")
     if version not in VERSIONS or isinstance(version, bool):
         fail(f"version must be one of {VERSIONS} ({STUDY_VERSION} for new files), got {version!r}")
-    known = {"name", "version", "env", "conditions", "time_limit_s", "practice_s", "episode_seconds", "consent", "form",
-             "tlx", "participants"} | ({"settings"} if version >= 2 else set())
+    known = {
+        "name",
+        "version",
+        "env",
+        "conditions",
+        "time_limit_s",
+        "practice_s",
+        "episode_seconds",
+        "consent",
+        "form",
+        "tlx",
+        "participants",
+    } | ({"settings"} if version >= 2 else set())
     unknown = sorted(set(data) - known)
     if unknown:
-        hint = " (a version-1 file has no settings: set \"version\": 2 and give each participant a \"seed\")" \
-            if "settings" in unknown else ""
+        hint = ' (a version-1 file has no settings: set "version": 2 and give each participant a "seed")' if "settings" in unknown else ""
         fail(f"unknown field(s) {unknown}; the fields are {sorted(known)}{hint}")
     missing = sorted(known - set(data))
     if missing:
@@ -271,17 +344,26 @@ def validate(data, *, source: str) -> Study:
     if data["env"] not in TASKS:
         fail(f"env must be one of {', '.join(TASKS)}, got {data['env']!r}")
     conditions = data["conditions"]
-    if not isinstance(conditions, list) or not conditions or any(c not in PERSON_METHODS for c in conditions) \
-            or len(set(conditions)) != len(conditions):
+    if (
+        not isinstance(conditions, list)
+        or not conditions
+        or any(c not in PERSON_METHODS for c in conditions)
+        or len(set(conditions)) != len(conditions)
+    ):
         fail(f"conditions must be distinct methods a person can teach with ({', '.join(PERSON_METHODS)}), got {conditions!r}")
     for key, low in (("time_limit_s", 1), ("practice_s", 0), ("episode_seconds", 1)):
         value = data[key]
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not low <= value <= 36_000:
             fail(f"{key} must be a number of seconds in [{low}, 36000], got {value!r}")
     consent = data["consent"]
-    if not isinstance(consent, dict) or not isinstance(consent.get("version"), str) or not consent["version"] \
-            or not isinstance(consent.get("text"), str) or len(consent["text"].strip()) < 20:
-        fail("consent must be {\"version\": \"1.0\", \"text\": \"...\"} with a non-empty version and a text of at least 20 characters")
+    if (
+        not isinstance(consent, dict)
+        or not isinstance(consent.get("version"), str)
+        or not consent["version"]
+        or not isinstance(consent.get("text"), str)
+        or len(consent["text"].strip()) < 20
+    ):
+        fail('consent must be {"version": "1.0", "text": "..."} with a non-empty version and a text of at least 20 characters')
     form = data["form"]
     if not isinstance(form, list):
         fail("form must be a list of fields")
@@ -303,7 +385,7 @@ def validate(data, *, source: str) -> Study:
         fail(f"tlx must list the six NASA-TLX scales in order: {[s['id'] for s in TLX_SCALES]}")
     participants = data["participants"]
     if not isinstance(participants, list) or not participants:
-        fail("participants must be a non-empty list of {\"id\": \"P01\", \"order\": [...]}")
+        fail('participants must be a non-empty list of {"id": "P01", "order": [...]}')
     orders: dict[str, tuple[str, ...]] = {}
     seeds: dict[str, int] = {}
     for i, entry in enumerate(participants):
@@ -324,9 +406,22 @@ def validate(data, *, source: str) -> Study:
             if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2**31:
                 fail(f"participants[{i}] ({pid}): seed must be a whole number in [0, 2^31), got {seed!r}")
             seeds[pid] = seed
-    return Study(data["name"], data["env"], tuple(conditions), float(data["time_limit_s"]), float(data["practice_s"]),
-                 float(data["episode_seconds"]), consent["version"], consent["text"], tuple(form), tuple(tlx), orders,
-                 settings, {pid: seeds.get(pid, 0) for pid in orders}, version)
+    return Study(
+        data["name"],
+        data["env"],
+        tuple(conditions),
+        float(data["time_limit_s"]),
+        float(data["practice_s"]),
+        float(data["episode_seconds"]),
+        consent["version"],
+        consent["text"],
+        tuple(form),
+        tuple(tlx),
+        orders,
+        settings,
+        {pid: seeds.get(pid, 0) for pid in orders},
+        version,
+    )
 
 
 def _settings(values, fail) -> StudySettings:
@@ -338,11 +433,19 @@ def _settings(values, fail) -> StudySettings:
 
     def number(key, low, high, *, whole=False, low_open=False):
         value = values[key]
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
-            and (low < value if low_open else low <= value) and value <= high and (not whole or value == int(value))
+        ok = (
+            isinstance(value, (int, float))
+            and not isinstance(value, bool)
+            and math.isfinite(value)
+            and (low < value if low_open else low <= value)
+            and value <= high
+            and (not whole or value == int(value))
+        )
         if not ok:
-            fail(f"settings.{key} must be {'a whole number' if whole else 'a number'} in "
-                 f"{'(' if low_open else '['}{low}, {high}], got {value!r}")
+            fail(
+                f"settings.{key} must be {'a whole number' if whole else 'a number'} in "
+                f"{'(' if low_open else '['}{low}, {high}], got {value!r}"
+            )
 
     if values["arch"] not in ARCHS:
         fail(f"settings.arch must be one of {', '.join(ARCHS)}, got {values['arch']!r}")
@@ -354,9 +457,15 @@ def _settings(values, fail) -> StudySettings:
     number("feature_refresh", 0, 10**9, whole=True)
     number("policy_share", 0, 1, low_open=True)
     number("wm_floor", 0, 1000)
-    return StudySettings(values["arch"], values["precision"], float(values["hz"]),
-                         None if values["wm_updates_per_step"] is None else float(values["wm_updates_per_step"]),
-                         int(values["feature_refresh"]), float(values["policy_share"]), float(values["wm_floor"]))
+    return StudySettings(
+        values["arch"],
+        values["precision"],
+        float(values["hz"]),
+        None if values["wm_updates_per_step"] is None else float(values["wm_updates_per_step"]),
+        int(values["feature_refresh"]),
+        float(values["policy_share"]),
+        float(values["wm_floor"]),
+    )
 
 
 def study_path(studies: Path, name: str) -> Path:

@@ -39,14 +39,23 @@ def estimate(study: Study) -> list[Part]:
     n = len(study.conditions)
     hz = study.settings.hz
     sessions = n * (2 if study.practice_s > 0 else 1)
-    parts = [Part("consent", ALLOWANCE_S["consent"], "allowance"), Part("form", ALLOWANCE_S["form"], "allowance"),
-             Part("instructions", ALLOWANCE_S["instructions"], "allowance, per condition", n)]
+    parts = [
+        Part("consent", ALLOWANCE_S["consent"], "allowance"),
+        Part("form", ALLOWANCE_S["form"], "allowance"),
+        Part("instructions", ALLOWANCE_S["instructions"], "allowance, per condition", n),
+    ]
     if study.practice_s > 0:
         parts.append(Part("practice", study.practice_s, f"{round(study.practice_s * hz)} steps at {hz:g} Hz, per condition", n))
-    parts += [Part("teaching", study.time_limit_s,
-                   f"{round(study.time_limit_s * hz)} steps at {hz:g} Hz ({study.time_limit_s / study.episode_seconds:.0f} "
-                   f"episodes of {study.episode_steps} steps), per condition", n),
-              Part("NASA-TLX", ALLOWANCE_S["tlx"], "allowance, per condition", n)]
+    parts += [
+        Part(
+            "teaching",
+            study.time_limit_s,
+            f"{round(study.time_limit_s * hz)} steps at {hz:g} Hz ({study.time_limit_s / study.episode_seconds:.0f} "
+            f"episodes of {study.episode_steps} steps), per condition",
+            n,
+        ),
+        Part("NASA-TLX", ALLOWANCE_S["tlx"], "allowance, per condition", n),
+    ]
     if n > 1:
         parts.append(Part("preference", ALLOWANCE_S["preference"], "allowance"))
     parts.append(Part("session starts", ALLOWANCE_S["session_start"], "allowance, per session", sessions))
@@ -62,8 +71,7 @@ def format_estimate(study: Study) -> str:
     parts = estimate(study)
     total = sum(p.total_s for p in parts)
     timed = sum(p.total_s for p in parts if p.what in ("practice", "teaching"))
-    lines = [f"time per participant: about {total / 60:.0f} min ({timed / 60:.0f} min of it timed teaching; "
-             "pauses come on top)"]
+    lines = [f"time per participant: about {total / 60:.0f} min ({timed / 60:.0f} min of it timed teaching; pauses come on top)"]
     for part in parts:
         times = f" x{part.times}" if part.times > 1 else ""
         lines.append(f"  {part.what:<15} {_clock(part.seconds):>6}{times:<4} = {_clock(part.total_s):>6}  {part.detail}")

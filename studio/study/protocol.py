@@ -56,17 +56,29 @@ class Protocol:
 
     def _load(self) -> dict:
         if not self.path.exists():
-            return {"participant": self.participant, "study": self.study.name, "order": list(self.order),
-                    "phase": self.phases[0], "history": [], "consent": None, "form": None,
-                    "conditions": [{"method": m, "sessions": {}, "tlx": None, "tlx_moved": None} for m in self.order], "preference": None}
+            return {
+                "participant": self.participant,
+                "study": self.study.name,
+                "order": list(self.order),
+                "phase": self.phases[0],
+                "history": [],
+                "consent": None,
+                "form": None,
+                "conditions": [{"method": m, "sessions": {}, "tlx": None, "tlx_moved": None} for m in self.order],
+                "preference": None,
+            }
         try:
             state = json.loads(self.path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise StudioError(f"{self.path} cannot be read ({exc}); the participant's answers are in it: repair it or "
-                              "move it aside to start this participant again") from None
+            raise StudioError(
+                f"{self.path} cannot be read ({exc}); the participant's answers are in it: repair it or "
+                "move it aside to start this participant again"
+            ) from None
         if not isinstance(state, dict) or state.get("phase") not in self.phases or state.get("order") != list(self.order):
-            raise StudioError(f"{self.path} does not match study {self.study.name!r} for {self.participant} "
-                              f"(its phase or order differs); move it aside to start this participant again")
+            raise StudioError(
+                f"{self.path} does not match study {self.study.name!r} for {self.participant} "
+                f"(its phase or order differs); move it aside to start this participant again"
+            )
         return state
 
     def _save(self) -> None:
@@ -119,7 +131,7 @@ class Protocol:
         kind = self.kind
         if kind == "consent":
             if payload.get("agree") is not True:
-                raise StudioError("consent: the participant must agree (\"agree\": true) to go on")
+                raise StudioError('consent: the participant must agree ("agree": true) to go on')
             self.state["consent"] = {"version": self.study.consent_version, "agreed_at": time.time()}
         elif kind == "form":
             self.state["form"] = self._form(payload)
@@ -175,8 +187,13 @@ class Protocol:
         scores = {}
         for scale in self.study.tlx:
             value = payload.get(scale["id"])
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value) \
-                    or not 0 <= value <= 100 or value % TLX_STEP:
+            if (
+                not isinstance(value, (int, float))
+                or isinstance(value, bool)
+                or not math.isfinite(value)
+                or not 0 <= value <= 100
+                or value % TLX_STEP
+            ):
                 raise StudioError(f"NASA-TLX: {scale['id']} must be 0-100 in steps of {TLX_STEP}, got {value!r}")
             scores[scale["id"]] = int(value)
         return scores
@@ -201,5 +218,6 @@ def progress_path(studies: Path, study: Study, participant: str, *, pilot: bool 
 
 def participants_progress(studies: Path, study: Study, *, pilot: bool = False) -> list[Protocol]:
     """Every participant of the study who has started (or, with ``pilot``, every pilot run), in id order."""
-    return [Protocol(study, pid, studies, pilot=pilot) for pid in study.participants
-            if progress_path(studies, study, pid, pilot=pilot).exists()]
+    return [
+        Protocol(study, pid, studies, pilot=pilot) for pid in study.participants if progress_path(studies, study, pid, pilot=pilot).exists()
+    ]

@@ -56,7 +56,7 @@ def episode_success(env: str, states: np.ndarray, hz: float) -> bool | None:
     if not len(states):
         return False
     if env == "pendulum":
-        last = states[-max(1, int(round(BALANCE_SECONDS * hz))):]
+        last = states[-max(1, int(round(BALANCE_SECONDS * hz))) :]
         angle = np.abs((last[:, 0] + math.pi) % (2 * math.pi) - math.pi)
         return bool(len(states) >= BALANCE_SECONDS * hz and np.all(angle < BALANCE_ANGLE))
     if env == "mountaincar":
@@ -87,13 +87,16 @@ def collect(study: Study, studies: Path, sessions: Path, *, pilot: bool = False)
     for protocol in people:
         state, pid = protocol.state, protocol.participant
         if state.get("form"):
-            answers += [{"participant": pid, "questionnaire": "form", "condition": "", "item": k, "value": v}
-                        for k, v in state["form"].items()]
+            answers += [
+                {"participant": pid, "questionnaire": "form", "condition": "", "item": k, "value": v} for k, v in state["form"].items()
+            ]
         for position, condition in enumerate(state["conditions"], start=1):
             method = condition["method"]
             if condition.get("tlx"):
-                answers += [{"participant": pid, "questionnaire": "tlx", "condition": method, "item": k, "value": v}
-                            for k, v in condition["tlx"].items()]
+                answers += [
+                    {"participant": pid, "questionnaire": "tlx", "condition": method, "item": k, "value": v}
+                    for k, v in condition["tlx"].items()
+                ]
             session_id = condition["sessions"].get("teach")
             if session_id is None:
                 continue
@@ -109,34 +112,76 @@ def collect(study: Study, studies: Path, sessions: Path, *, pilot: bool = False)
                 problems.append(f"{pid} {method}: session {session_id} ran with {', '.join(differ)}")
             training = [e for e in _session_episodes(folder, study.env, hz) if not e["eval"]]
             for number, episode in enumerate(training, start=1):
-                episodes.append({"participant": pid, "condition": method, "position": position, "session": session_id,
-                                 "episode": number, "return": episode["return"], "length": episode["length"],
-                                 "feedback_steps": episode["feedback_steps"], "success": episode["success"]})
+                episodes.append(
+                    {
+                        "participant": pid,
+                        "condition": method,
+                        "position": position,
+                        "session": session_id,
+                        "episode": number,
+                        "return": episode["return"],
+                        "length": episode["length"],
+                        "feedback_steps": episode["feedback_steps"],
+                        "success": episode["success"],
+                    }
+                )
         if state.get("preference"):
-            answers += [{"participant": pid, "questionnaire": "preference", "condition": "", "item": "choice",
-                         "value": state["preference"]["choice"]},
-                        {"participant": pid, "questionnaire": "preference", "condition": "", "item": "reason",
-                         "value": state["preference"]["reason"]}]
+            answers += [
+                {
+                    "participant": pid,
+                    "questionnaire": "preference",
+                    "condition": "",
+                    "item": "choice",
+                    "value": state["preference"]["choice"],
+                },
+                {
+                    "participant": pid,
+                    "questionnaire": "preference",
+                    "condition": "",
+                    "item": "reason",
+                    "value": state["preference"]["reason"],
+                },
+            ]
     withdrawn = [] if pilot else sorted(read_withdrawals(studies, study).values(), key=lambda r: r["participant"])
     pilot_runs = 0 if pilot else sum(progress_path(studies, study, pid, pilot=True).exists() for pid in study.participants)
-    return {"participants": people, "episodes": episodes, "answers": answers, "problems": problems,
-            "withdrawn": withdrawn, "pilot": pilot, "pilot_runs": pilot_runs}
+    return {
+        "participants": people,
+        "episodes": episodes,
+        "answers": answers,
+        "problems": problems,
+        "withdrawn": withdrawn,
+        "pilot": pilot,
+        "pilot_runs": pilot_runs,
+    }
 
 
 def settings_differences(study: Study, participant: str, config: dict) -> list[str]:
     """What a session's recorded config (session.json) has other than the study pins (keys it lacks are skipped)."""
     model, world = config.get("model") or {}, config.get("world_model") or {}
-    recorded = {"arch": model.get("arch"), "precision": model.get("precision"), "hz": config.get("hz"),
-                "seed": config.get("seed"), "episode_steps": config.get("episode_steps"),
-                "wm_updates_per_step": world.get("updates_per_step"), "feature_refresh": world.get("feature_refresh"),
-                "policy_share": world.get("policy_share"), "wm_floor": world.get("wm_floor")}
-    present = {"arch": "arch" in model, "precision": "precision" in model, "hz": "hz" in config, "seed": "seed" in config,
-               "episode_steps": "episode_steps" in config, "wm_updates_per_step": "updates_per_step" in world,
-               "feature_refresh": "feature_refresh" in world, "policy_share": "policy_share" in world,
-               "wm_floor": "wm_floor" in world}
+    recorded = {
+        "arch": model.get("arch"),
+        "precision": model.get("precision"),
+        "hz": config.get("hz"),
+        "seed": config.get("seed"),
+        "episode_steps": config.get("episode_steps"),
+        "wm_updates_per_step": world.get("updates_per_step"),
+        "feature_refresh": world.get("feature_refresh"),
+        "policy_share": world.get("policy_share"),
+        "wm_floor": world.get("wm_floor"),
+    }
+    present = {
+        "arch": "arch" in model,
+        "precision": "precision" in model,
+        "hz": "hz" in config,
+        "seed": "seed" in config,
+        "episode_steps": "episode_steps" in config,
+        "wm_updates_per_step": "updates_per_step" in world,
+        "feature_refresh": "feature_refresh" in world,
+        "policy_share": "policy_share" in world,
+        "wm_floor": "wm_floor" in world,
+    }
     pinned = study.pinned(participant)
-    return [f"{key} {recorded[key]!r} (the study pins {pinned[key]!r})" for key in pinned
-            if present[key] and recorded[key] != pinned[key]]
+    return [f"{key} {recorded[key]!r} (the study pins {pinned[key]!r})" for key in pinned if present[key] and recorded[key] != pinned[key]]
 
 
 def _write_csv(path: Path, rows: list[dict], fields: list[str]) -> None:
@@ -154,15 +199,24 @@ def write_study_report(study: Study, studies: Path, sessions: Path, out: Path, *
         what = "no pilot run has started yet" if pilot else "no participant has started yet"
         raise StudioError(f"study {study.name!r}: {what} (nothing to report)")
     out.mkdir(parents=True, exist_ok=True)
-    _write_csv(out / "episodes.csv", data["episodes"],
-               ["participant", "condition", "position", "session", "episode", "return", "length", "feedback_steps", "success"])
+    _write_csv(
+        out / "episodes.csv",
+        data["episodes"],
+        ["participant", "condition", "position", "session", "episode", "return", "length", "feedback_steps", "success"],
+    )
     _write_csv(out / "answers.csv", data["answers"], ["participant", "questionnaire", "condition", "item", "value"])
     summary = _summary(study, data)
     statistics = summary["statistics"]
-    rows = [] if statistics is None else [{"comparison": "conditions", **r} for r in statistics["paired"]] + \
-        [{"comparison": "order", **r} for r in statistics["order"]]
-    _write_csv(out / "statistics.csv", rows, ["comparison", "measure", "n", "n_nonzero", "median_a", "median_b",
-                                              "median_difference", "statistic", "p", "p_holm", "r"])
+    rows = (
+        []
+        if statistics is None
+        else [{"comparison": "conditions", **r} for r in statistics["paired"]] + [{"comparison": "order", **r} for r in statistics["order"]]
+    )
+    _write_csv(
+        out / "statistics.csv",
+        rows,
+        ["comparison", "measure", "n", "n_nonzero", "median_a", "median_b", "median_difference", "statistic", "p", "p_holm", "r"],
+    )
     _plot_curves(out / "curves.png", study, data["episodes"], "return", "return per episode")
     _plot_participants(out / "participants.png", study, data)
     _plot_curves(out / "success.png", study, data["episodes"], "success", "share of participants succeeding")
@@ -190,11 +244,18 @@ def _summary(study: Study, data: dict) -> dict:
         }
     choices = [a["value"] for a in data["answers"] if a["questionnaire"] == "preference" and a["item"] == "choice"]
     answered = [c for p in data["participants"] for c in p.state["conditions"] if c.get("tlx")]
-    return {"conditions": per_condition, "preference": {m: choices.count(m) for m in study.conditions},
-            "participants": len(data["participants"]), "finished": sum(p.done for p in data["participants"]),
-            "problems": data["problems"], "statistics": statistics(study, data),
-            "withdrawn": [r["participant"] for r in data["withdrawn"]], "pilot": data["pilot"], "pilot_runs": data["pilot_runs"],
-            "tlx_moved": {"answers": len(answered), "every_slider_moved": sum(bool(c.get("tlx_moved")) for c in answered)}}
+    return {
+        "conditions": per_condition,
+        "preference": {m: choices.count(m) for m in study.conditions},
+        "participants": len(data["participants"]),
+        "finished": sum(p.done for p in data["participants"]),
+        "problems": data["problems"],
+        "statistics": statistics(study, data),
+        "withdrawn": [r["participant"] for r in data["withdrawn"]],
+        "pilot": data["pilot"],
+        "pilot_runs": data["pilot_runs"],
+        "tlx_moved": {"answers": len(answered), "every_slider_moved": sum(bool(c.get("tlx_moved")) for c in answered)},
+    }
 
 
 def final_values(study: Study, data: dict) -> dict:
@@ -210,8 +271,7 @@ def final_values(study: Study, data: dict) -> dict:
         successes = [e["success"] for e in last if e["success"] is not None]
         if successes:
             entry["final_success"] = float(np.mean(successes))
-    for (pid, method), rows in _group([a for a in data["answers"] if a["questionnaire"] == "tlx"],
-                                      ("participant", "condition")).items():
+    for (pid, method), rows in _group([a for a in data["answers"] if a["questionnaire"] == "tlx"], ("participant", "condition")).items():
         entry = values[pid][method]
         entry.update({a["item"]: float(a["value"]) for a in rows})
         if len(rows) == len(study.tlx):
@@ -227,9 +287,11 @@ def _group(rows: list[dict], keys: tuple[str, ...]) -> dict:
 
 
 def _measures(study: Study) -> list[tuple[str, str]]:
-    return ([(s["id"], f"NASA-TLX {s['id']}") for s in study.tlx] + [("raw_tlx", "raw TLX (mean of the six)"),
-            ("final_return", f"final return (last {FINAL_EPISODES} episodes)"),
-            ("final_success", f"final success (share of the last {FINAL_EPISODES} episodes)")])
+    return [(s["id"], f"NASA-TLX {s['id']}") for s in study.tlx] + [
+        ("raw_tlx", "raw TLX (mean of the six)"),
+        ("final_return", f"final return (last {FINAL_EPISODES} episodes)"),
+        ("final_success", f"final success (share of the last {FINAL_EPISODES} episodes)"),
+    ]
 
 
 def statistics(study: Study, data: dict) -> dict | None:
@@ -257,9 +319,14 @@ def statistics(study: Study, data: dict) -> dict | None:
     choices = [c for c in (p.state.get("preference") or {} for p in data["participants"]) if c.get("choice")]
     k = sum(c["choice"] == a for c in choices)
     n = max([r.n for r in paired] + [0])
-    return {"conditions": [a, b], "paired": [r.to_dict() for r in paired], "order": [r.to_dict() for r in order],
-            "preference": {"n": len(choices), a: k, b: len(choices) - k, "p": stats.binomial_p(k, len(choices))},
-            "n": n, "limits": stats.limits_sentence(n)}
+    return {
+        "conditions": [a, b],
+        "paired": [r.to_dict() for r in paired],
+        "order": [r.to_dict() for r in order],
+        "preference": {"n": len(choices), a: k, b: len(choices) - k, "p": stats.binomial_p(k, len(choices))},
+        "n": n,
+        "limits": stats.limits_sentence(n),
+    }
 
 
 def _plot_participants(path: Path, study: Study, data: dict) -> None:
@@ -273,18 +340,25 @@ def _plot_participants(path: Path, study: Study, data: dict) -> None:
     columns = max(1, min(4, len(people)))
     rows = max(1, math.ceil(len(people) / columns))
     fig, axes = plt.subplots(rows, columns, figsize=(3.2 * columns, 2.6 * rows), dpi=110, squeeze=False, sharey=True)
-    for ax in axes.flat[len(people):]:
+    for ax in axes.flat[len(people) :]:
         ax.axis("off")
     if not people:
         axes[0, 0].text(0.5, 0.5, "no teaching sessions yet", ha="center", color="#868e96")
     colours = {m: f"C{k}" for k, m in enumerate(study.conditions)}
     for ax, protocol in zip(axes.flat, people):
         for method in protocol.order:
-            rows_ = sorted((e for e in data["episodes"] if e["participant"] == protocol.participant and e["condition"] == method),
-                           key=lambda e: e["episode"])
+            rows_ = sorted(
+                (e for e in data["episodes"] if e["participant"] == protocol.participant and e["condition"] == method),
+                key=lambda e: e["episode"],
+            )
             if rows_:
-                ax.plot([e["episode"] for e in rows_], [e["return"] for e in rows_], color=colours[method], lw=1.6,
-                        label=f"{protocol.order.index(method) + 1}. {method}")
+                ax.plot(
+                    [e["episode"] for e in rows_],
+                    [e["return"] for e in rows_],
+                    color=colours[method],
+                    lw=1.6,
+                    label=f"{protocol.order.index(method) + 1}. {method}",
+                )
         ax.set_title(protocol.participant, fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -357,39 +431,74 @@ def _plot_tlx(path: Path, study: Study, answers: list[dict]) -> None:
 def _markdown(study: Study, data: dict, summary: dict) -> str:
     title = f"# Study {study.name}" + (f": PILOT runs (studies/{study.name}/pilot; not participants)" if data["pilot"] else "")
     who = "pilot runs" if data["pilot"] else "participants"
-    lines = [title, "",
-             f"{study.env}; conditions {', '.join(study.conditions)}; {study.time_limit_s:g} s of teaching each; "
-             f"{summary['participants']} {who} started, {summary['finished']} finished"
-             + (f", {len(data['withdrawn'])} withdrew" if data["withdrawn"] else "") + ".", "",
-             "| participant | order | phase |", "|---|---|---|"]
+    lines = [
+        title,
+        "",
+        f"{study.env}; conditions {', '.join(study.conditions)}; {study.time_limit_s:g} s of teaching each; "
+        f"{summary['participants']} {who} started, {summary['finished']} finished"
+        + (f", {len(data['withdrawn'])} withdrew" if data["withdrawn"] else "")
+        + ".",
+        "",
+        "| participant | order | phase |",
+        "|---|---|---|",
+    ]
     rows = [(p.participant, f"| {p.participant} | {' -> '.join(p.order)} | {p.phase} |") for p in data["participants"]]
-    rows += [(r["participant"], f"| {r['participant']} | {' -> '.join(study.participants.get(r['participant'], ()))} | "
-                                f"withdrawn {r.get('withdrawn_at_utc', '')} |") for r in data["withdrawn"]]
+    rows += [
+        (
+            r["participant"],
+            f"| {r['participant']} | {' -> '.join(study.participants.get(r['participant'], ()))} | "
+            f"withdrawn {r.get('withdrawn_at_utc', '')} |",
+        )
+        for r in data["withdrawn"]
+    ]
     lines += [row for _, row in sorted(rows)]
-    lines += ["", "| condition | participants | succeeded in their last episode | feedback steps (mean) | raw TLX (mean) | preferred by |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| condition | participants | succeeded in their last episode | feedback steps (mean) | raw TLX (mean) | preferred by |",
+        "|---|---|---|---|---|---|",
+    ]
     for method, figures in summary["conditions"].items():
         feedback = "-" if figures["feedback_steps_mean"] is None else f"{figures['feedback_steps_mean']:.0f}"
         tlx = "-" if figures["raw_tlx_mean"] is None else f"{figures['raw_tlx_mean']:.1f}"
-        lines.append(f"| {method} | {figures['participants']} | {figures['succeeded_at_the_end']} | {feedback} | {tlx} | "
-                     f"{summary['preference'].get(method, 0)} |")
+        lines.append(
+            f"| {method} | {figures['participants']} | {figures['succeeded_at_the_end']} | {feedback} | {tlx} | "
+            f"{summary['preference'].get(method, 0)} |"
+        )
     if summary["statistics"] is not None:
         lines += [""] + _statistics_markdown(summary["statistics"])
     moved = summary["tlx_moved"]
     if moved["answers"]:
-        lines += ["", f"NASA-TLX: {moved['every_slider_moved']} of {moved['answers']} answers record that every slider was "
-                      "moved (the page asks for it); the others came over the API, which does not record it."]
-    lines += ["", "![return per episode](curves.png)", "", "![each participant](participants.png)", "",
-              "![success](success.png)", "", "![NASA-TLX](tlx.png)", "",
-              f"Success: {_SUCCESS.get(study.env, 'not defined for this env')}.",
-              "Tidy data: episodes.csv (one row per episode), answers.csv (one row per questionnaire answer), "
-              "statistics.csv (one row per test)."]
+        lines += [
+            "",
+            f"NASA-TLX: {moved['every_slider_moved']} of {moved['answers']} answers record that every slider was "
+            "moved (the page asks for it); the others came over the API, which does not record it.",
+        ]
+    lines += [
+        "",
+        "![return per episode](curves.png)",
+        "",
+        "![each participant](participants.png)",
+        "",
+        "![success](success.png)",
+        "",
+        "![NASA-TLX](tlx.png)",
+        "",
+        f"Success: {_SUCCESS.get(study.env, 'not defined for this env')}.",
+        "Tidy data: episodes.csv (one row per episode), answers.csv (one row per questionnaire answer), statistics.csv (one row per test).",
+    ]
     if data["withdrawn"]:
-        lines += ["", "Withdrawn on request (their sessions and answers were deleted; only the id and the time are kept): "
-                  + ", ".join(f"{r['participant']} ({r.get('withdrawn_at_utc', '')})" for r in data["withdrawn"]) + "."]
+        lines += [
+            "",
+            "Withdrawn on request (their sessions and answers were deleted; only the id and the time are kept): "
+            + ", ".join(f"{r['participant']} ({r.get('withdrawn_at_utc', '')})" for r in data["withdrawn"])
+            + ".",
+        ]
     if data["pilot_runs"]:
-        lines += ["", f"{data['pilot_runs']} pilot run(s) in studies/{study.name}/pilot are not in this report "
-                      f"(`studio report --study {study.name} --pilot`)."]
+        lines += [
+            "",
+            f"{data['pilot_runs']} pilot run(s) in studies/{study.name}/pilot are not in this report "
+            f"(`studio report --study {study.name} --pilot`).",
+        ]
     if summary["problems"]:
         lines += ["", "Problems:"] + [f"- {p}" for p in summary["problems"]]
     return "\n".join(lines) + "\n"
@@ -410,26 +519,44 @@ def _p(value) -> str:
 
 def _statistics_markdown(statistics: dict) -> list[str]:
     a, b = statistics["conditions"]
-    lines = [f"## Statistics: {a} against {b}, paired per participant", "",
-             f"| measure | n | median {a} | median {b} | median difference | W | p | p (Holm) | r |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"## Statistics: {a} against {b}, paired per participant",
+        "",
+        f"| measure | n | median {a} | median {b} | median difference | W | p | p (Holm) | r |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in statistics["paired"]:
-        lines.append(f"| {r['measure']} | {r['n']} | {_number(r['median_a'])} | {_number(r['median_b'])} | "
-                     f"{_number(r['median_difference'])} | {_number(r['statistic'])} | {_p(r['p'])} | {_p(r['p_holm'])} | "
-                     f"{_number(r['r'], 2)} |")
-    lines += ["", f"Wilcoxon signed-rank tests, two-sided, exact over every sign flip, ties included; n: participants with "
-                  f"both values (a zero difference counts in n but drops out of the test); r is the matched-pairs rank-biserial correlation, positive when {a} is higher "
-                  "(NASA-TLX: higher is more workload; its performance scale runs from perfect to failure). Holm's adjustment "
-                  "is across the rows of this table."]
+        lines.append(
+            f"| {r['measure']} | {r['n']} | {_number(r['median_a'])} | {_number(r['median_b'])} | "
+            f"{_number(r['median_difference'])} | {_number(r['statistic'])} | {_p(r['p'])} | {_p(r['p_holm'])} | "
+            f"{_number(r['r'], 2)} |"
+        )
+    lines += [
+        "",
+        f"Wilcoxon signed-rank tests, two-sided, exact over every sign flip, ties included; n: participants with "
+        f"both values (a zero difference counts in n but drops out of the test); r is the matched-pairs rank-biserial correlation, positive when {a} is higher "
+        "(NASA-TLX: higher is more workload; its performance scale runs from perfect to failure). Holm's adjustment "
+        "is across the rows of this table.",
+    ]
     pref = statistics["preference"]
     if pref["n"]:
-        lines += ["", f"Preference: {pref[a]} of {pref['n']} chose {a}, {pref[b]} chose {b}; exact binomial test against "
-                      f"1/2, two-sided p = {_p(pref['p'])}."]
-    lines += ["", "Order (first session against second, whatever the condition; a learning or fatigue effect):", "",
-              "| measure | n | median first | median second | median difference | W | p | r |", "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"Preference: {pref[a]} of {pref['n']} chose {a}, {pref[b]} chose {b}; exact binomial test against "
+            f"1/2, two-sided p = {_p(pref['p'])}.",
+        ]
+    lines += [
+        "",
+        "Order (first session against second, whatever the condition; a learning or fatigue effect):",
+        "",
+        "| measure | n | median first | median second | median difference | W | p | r |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in statistics["order"]:
-        lines.append(f"| {r['measure']} | {r['n']} | {_number(r['median_a'])} | {_number(r['median_b'])} | "
-                     f"{_number(r['median_difference'])} | {_number(r['statistic'])} | {_p(r['p'])} | {_number(r['r'], 2)} |")
+        lines.append(
+            f"| {r['measure']} | {r['n']} | {_number(r['median_a'])} | {_number(r['median_b'])} | "
+            f"{_number(r['median_difference'])} | {_number(r['statistic'])} | {_p(r['p'])} | {_number(r['r'], 2)} |"
+        )
     lines += ["", f"What {statistics['n']} participants can show: {statistics['limits']}"]
     return lines
 

@@ -31,7 +31,6 @@ from studio.study.protocol import Protocol
 WATCH_SECONDS = 0.1
 
 
-
 class StudyRunner:
     """One participant's run of a study.
 
@@ -47,8 +46,17 @@ class StudyRunner:
             under studies/NAME/pilot/sessions), never among the participants.
     """
 
-    def __init__(self, study: Study, participant: str, *, studies: Path, base: ServeConfig,
-                 make_session: Callable, on_session: Callable | None = None, pilot: bool = False) -> None:
+    def __init__(
+        self,
+        study: Study,
+        participant: str,
+        *,
+        studies: Path,
+        base: ServeConfig,
+        make_session: Callable,
+        on_session: Callable | None = None,
+        pilot: bool = False,
+    ) -> None:
         self.study = study
         self.pilot = pilot
         self.protocol = Protocol(study, participant, studies, pilot=pilot)
@@ -73,23 +81,33 @@ class StudyRunner:
         """The current step of the protocol, with what the page needs to show it."""
         with self._lock:
             protocol, study = self.protocol, self.study
-            state = {"study": study.name, "participant": protocol.participant, "pilot": self.pilot, "phase": protocol.phase,
-                     "kind": protocol.kind, "method": protocol.method, "order": list(protocol.order),
-                     "position": None if protocol.condition_index is None else protocol.condition_index + 1,
-                     "conditions": len(protocol.order), "error": self.error}
+            state = {
+                "study": study.name,
+                "participant": protocol.participant,
+                "pilot": self.pilot,
+                "phase": protocol.phase,
+                "kind": protocol.kind,
+                "method": protocol.method,
+                "order": list(protocol.order),
+                "position": None if protocol.condition_index is None else protocol.condition_index + 1,
+                "conditions": len(protocol.order),
+                "error": self.error,
+            }
             kind = protocol.kind
             if kind == "consent":
                 state.update(text=study.consent_text, version=study.consent_version)
             elif kind == "form":
                 state.update(fields=[dict(f) for f in study.form])
             elif kind == "instructions":
-                state.update(text=method_of(protocol.method).instructions, practice_s=study.practice_s,
-                             time_limit_s=study.time_limit_s)
+                state.update(text=method_of(protocol.method).instructions, practice_s=study.practice_s, time_limit_s=study.time_limit_s)
             elif kind in ("practice", "teach"):
                 taught = self.session.view.taught_seconds if self.session is not None else 0.0
-                state.update(session=self.session.id if self.session is not None else None, limit_s=self.limit(),
-                             remaining_s=max(0.0, self.limit() - taught),
-                             running=bool(self.session is not None and self.session.running))
+                state.update(
+                    session=self.session.id if self.session is not None else None,
+                    limit_s=self.limit(),
+                    remaining_s=max(0.0, self.limit() - taught),
+                    running=bool(self.session is not None and self.session.running),
+                )
             elif kind == "tlx":
                 state.update(scales=[dict(s) for s in study.tlx])
             elif kind == "preference":
@@ -116,9 +134,16 @@ class StudyRunner:
         session_id = condition["sessions"].get("teach")
         folder = Path(self.base.sessions_dir) / session_id if session_id else None
         if folder is not None and folder.is_dir():
-            write_json_atomic(folder / "questionnaire.json", {"study": self.study.name, "participant": self.protocol.participant,
-                                                              "condition": condition["method"], "tlx": condition["tlx"],
-                                                              "tlx_moved": condition.get("tlx_moved")})
+            write_json_atomic(
+                folder / "questionnaire.json",
+                {
+                    "study": self.study.name,
+                    "participant": self.protocol.participant,
+                    "condition": condition["method"],
+                    "tlx": condition["tlx"],
+                    "tlx_moved": condition.get("tlx_moved"),
+                },
+            )
 
     def pause(self, paused: bool) -> None:
         """The experimenter pauses (the countdown stops) or resumes the teaching session."""
@@ -136,9 +161,15 @@ class StudyRunner:
             config = dataclasses.replace(config, steps=max(1, round(self.limit() * config.hz)))
             folder = None  # a lockstep run starts over (it reproduces a simulate run)
         resume = folder if folder is not None and (folder / "session.json").exists() else None
-        metadata = {"study": self.study.name, "pilot": self.pilot, "condition": protocol.method, "phase": protocol.kind,
-                    "position": protocol.condition_index + 1, "form": protocol.state.get("form"),
-                    "consent_version": (protocol.state.get("consent") or {}).get("version")}
+        metadata = {
+            "study": self.study.name,
+            "pilot": self.pilot,
+            "condition": protocol.method,
+            "phase": protocol.kind,
+            "position": protocol.condition_index + 1,
+            "form": protocol.state.get("form"),
+            "consent_version": (protocol.state.get("consent") or {}).get("version"),
+        }
         session = self._make_session(config, resume=resume, metadata=metadata)
         self.session = session  # the previous one was closed when its phase ended
         protocol.start_session(session.id)

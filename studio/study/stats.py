@@ -77,8 +77,7 @@ def wilcoxon_paired(measure: str, a, b) -> Paired:
         return Paired(measure, len(d), 1, *medians, 0.0, 1.0, rank_biserial(nonzero))
     method = stats.PermutationMethod(n_resamples=2 ** len(nonzero)) if len(nonzero) <= EXACT_MAX else "auto"
     result = stats.wilcoxon(nonzero, zero_method="wilcox", alternative="two-sided", method=method)
-    return Paired(measure, len(d), len(nonzero), *medians, float(result.statistic), float(min(1.0, result.pvalue)),
-                  rank_biserial(nonzero))
+    return Paired(measure, len(d), len(nonzero), *medians, float(result.statistic), float(min(1.0, result.pvalue)), rank_biserial(nonzero))
 
 
 def binomial_p(k: int, n: int) -> float | None:
@@ -116,7 +115,7 @@ def _signed_rank_counts(n: int) -> list[int]:
 def wilcoxon_exact_p(w: int, n: int) -> float:
     """Two-sided exact p of W = w (the smaller rank sum) with n non-zero, untied differences."""
     counts = _signed_rank_counts(n)
-    return min(1.0, 2 * sum(counts[: w + 1]) / 2 ** n)
+    return min(1.0, 2 * sum(counts[: w + 1]) / 2**n)
 
 
 def wilcoxon_floor(n: int) -> float:
@@ -136,7 +135,7 @@ def wilcoxon_critical(n: int, alpha: float = 0.05) -> int | None:
 def binomial_two_sided(k: int, n: int) -> float:
     """Two-sided exact binomial p against 1/2, by hand: the tails as extreme as k of n."""
     extreme = max(k, n - k)
-    tail = sum(math.comb(n, j) for j in range(extreme, n + 1)) / 2 ** n
+    tail = sum(math.comb(n, j) for j in range(extreme, n + 1)) / 2**n
     return min(1.0, 2 * tail) if 2 * extreme != n else 1.0
 
 
@@ -153,20 +152,27 @@ def limits_sentence(n: int, alpha: float = 0.05) -> str:
     if n < 1:
         return "No participant has both conditions yet: nothing can be tested."
     floor, critical, needed = wilcoxon_floor(n), wilcoxon_critical(n, alpha), binomial_needed(n, alpha)
-    wilcoxon = (f"the smallest two-sided exact Wilcoxon p is 2/2^{n} = {floor:.4f} (all {n} differences of one sign; "
-                "a zero difference drops out and raises it)"
-                + (f", and p < {alpha:g} needs W <= {critical}" if critical is not None else f", so no result can reach p < {alpha:g}"))
+    wilcoxon = (
+        f"the smallest two-sided exact Wilcoxon p is 2/2^{n} = {floor:.4f} (all {n} differences of one sign; "
+        "a zero difference drops out and raises it)"
+        + (f", and p < {alpha:g} needs W <= {critical}" if critical is not None else f", so no result can reach p < {alpha:g}")
+    )
     if needed is None:
         binomial = f"no split of {n} preferences reaches p < {alpha:g}"
     else:
-        binomial = (f"the preference reaches p < {alpha:g} only when at least {needed} of {n} choose the same condition "
-                    f"({needed} of {n}: p = {binomial_two_sided(needed, n):.4f}"
-                    + (f"; {needed - 1} of {n}: p = {binomial_two_sided(needed - 1, n):.3f})" if needed - 1 > n / 2 else ")"))
+        binomial = (
+            f"the preference reaches p < {alpha:g} only when at least {needed} of {n} choose the same condition "
+            f"({needed} of {n}: p = {binomial_two_sided(needed, n):.4f}"
+            + (f"; {needed - 1} of {n}: p = {binomial_two_sided(needed - 1, n):.3f})" if needed - 1 > n / 2 else ")")
+        )
     if critical is None:
-        verdict = (f"So {n} participants cannot give a significant result on any measure: report the effect sizes and "
-                   "each participant's values.")
+        verdict = (
+            f"So {n} participants cannot give a significant result on any measure: report the effect sizes and each participant's values."
+        )
     else:
-        verdict = (f"So only large effects shown by nearly every participant can come out significant, and with several "
-                   f"measures some p < {alpha:g} turns up by chance (see the Holm column); a p above it is not evidence that "
-                   "the conditions are alike. Read the effect sizes and each participant's values, not the p-values alone.")
+        verdict = (
+            f"So only large effects shown by nearly every participant can come out significant, and with several "
+            f"measures some p < {alpha:g} turns up by chance (see the Holm column); a p above it is not evidence that "
+            "the conditions are alike. Read the effect sizes and each participant's values, not the p-values alone."
+        )
     return f"With n = {n}: {wilcoxon}; {binomial}. {verdict}"

@@ -59,8 +59,9 @@ def taught_seconds(sessions: Path, session_id: str) -> float:
     return float(np.sum(~evals.astype(bool))) / hz
 
 
-def participant_status(study: Study, studies: Path, sessions: Path, participant: str, *,
-                       withdrawn: dict | None = None, pilot: bool = False) -> ParticipantStatus:
+def participant_status(
+    study: Study, studies: Path, sessions: Path, participant: str, *, withdrawn: dict | None = None, pilot: bool = False
+) -> ParticipantStatus:
     order = study.order(participant)
     if withdrawn is not None and not pilot:
         return ParticipantStatus(participant, order, "withdrawn", note=f"withdrew {withdrawn.get('withdrawn_at_utc', '')}; data deleted")
@@ -88,8 +89,7 @@ def participant_status(study: Study, studies: Path, sessions: Path, participant:
 
 def study_status(study: Study, studies: Path, sessions: Path, *, pilot: bool = False) -> list[ParticipantStatus]:
     withdrawals = read_withdrawals(studies, study)
-    return [participant_status(study, studies, sessions, pid, withdrawn=withdrawals.get(pid), pilot=pilot)
-            for pid in study.participants]
+    return [participant_status(study, studies, sessions, pid, withdrawn=withdrawals.get(pid), pilot=pilot) for pid in study.participants]
 
 
 def format_status(study: Study, rows: list[ParticipantStatus], *, pilot: bool = False, pilot_runs: int = 0) -> str:
@@ -98,21 +98,33 @@ def format_status(study: Study, rows: list[ParticipantStatus], *, pilot: bool = 
     for row in rows:
         taught = f"{row.taught_s / 60:.1f} min" if row.sessions else "-"
         answers = f"{row.answers}/{row.answers_due}" if row.answers_due else "-"
-        table.append((row.participant, " -> ".join(row.order), row.phase, str(row.sessions) if row.sessions else "-",
-                      taught, answers, ", ".join(row.missing) + (f" ({row.note})" if row.note and row.missing else row.note)))
+        table.append(
+            (
+                row.participant,
+                " -> ".join(row.order),
+                row.phase,
+                str(row.sessions) if row.sessions else "-",
+                taught,
+                answers,
+                ", ".join(row.missing) + (f" ({row.note})" if row.note and row.missing else row.note),
+            )
+        )
     widths = [max(len(r[i]) for r in table) for i in range(len(table[0]) - 1)]
     lines = [f"study {study.name}" + (": PILOT runs (studies/NAME/pilot; not participants)" if pilot else "")]
     lines += ["  ".join(cell.ljust(width) for cell, width in zip(r, widths)) + "  " + r[-1] for r in table]
-    counts = Counter("finished" if r.finished else r.phase if r.phase in ("not started", "withdrawn", "unreadable")
-                     else "in progress" for r in rows)
-    lines.append(", ".join(f"{counts[k]} {k}" for k in ("finished", "in progress", "not started", "withdrawn", "unreadable")
-                           if counts[k]) + f" (of {len(rows)})")
+    counts = Counter(
+        "finished" if r.finished else r.phase if r.phase in ("not started", "withdrawn", "unreadable") else "in progress" for r in rows
+    )
+    lines.append(
+        ", ".join(f"{counts[k]} {k}" for k in ("finished", "in progress", "not started", "withdrawn", "unreadable") if counts[k])
+        + f" (of {len(rows)})"
+    )
     finished = Counter({" -> ".join(r.order): 0 for r in rows})
     finished.update(" -> ".join(r.order) for r in rows if r.finished)
     if sum(finished.values()) and len(set(finished.values())) > 1:
-        lines.append("orders of the finished participants are unbalanced: " +
-                     ", ".join(f"{order} {n}" for order, n in sorted(finished.items())))
+        lines.append(
+            "orders of the finished participants are unbalanced: " + ", ".join(f"{order} {n}" for order, n in sorted(finished.items()))
+        )
     if not pilot and pilot_runs:
-        lines.append(f"pilot runs: {pilot_runs} in studies/{study.name}/pilot, not counted here "
-                     f"(studio study status {study.name} --pilot)")
+        lines.append(f"pilot runs: {pilot_runs} in studies/{study.name}/pilot, not counted here (studio study status {study.name} --pilot)")
     return "\n".join(lines)

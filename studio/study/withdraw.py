@@ -62,7 +62,7 @@ def read_withdrawals(studies: Path, study: Study) -> dict[str, dict]:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise StudioError(f"{path} cannot be read ({exc}); it lists who withdrew: repair it") from None
     if not isinstance(records, list) or not all(isinstance(r, dict) and isinstance(r.get("participant"), str) for r in records):
-        raise StudioError(f"{path} must be a list of {{\"participant\": ..., \"withdrawn_at\": ...}}")
+        raise StudioError(f'{path} must be a list of {{"participant": ..., "withdrawn_at": ...}}')
     return {r["participant"]: r for r in records}
 
 
@@ -94,8 +94,10 @@ def plan_withdrawal(study: Study, studies: Path, sessions: Path, participant: st
     before = read_withdrawals(studies, study).get(participant)
     missing = sorted(listed - {folder.name for folder in folders})
     if missing and before is None:  # (after an interrupted withdrawal they are gone already)
-        raise StudioError(f"{participant}'s progress file lists session(s) {', '.join(missing)} that are not in {root}: "
-                          "give the folder that holds them with --sessions (nothing was deleted)")
+        raise StudioError(
+            f"{participant}'s progress file lists session(s) {', '.join(missing)} that are not in {root}: "
+            "give the folder that holds them with --sessions (nothing was deleted)"
+        )
     return WithdrawalPlan(participant, progress if progress.exists() else None, folders, unreadable, before)
 
 
@@ -127,8 +129,11 @@ def withdraw(plan: WithdrawalPlan, study: Study, studies: Path, *, now: float | 
     record = plan.withdrawn_before
     if record is None:
         moment = time.time() if now is None else now
-        record = {"participant": plan.participant, "withdrawn_at": moment,
-                  "withdrawn_at_utc": datetime.datetime.fromtimestamp(moment, datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
+        record = {
+            "participant": plan.participant,
+            "withdrawn_at": moment,
+            "withdrawn_at_utc": datetime.datetime.fromtimestamp(moment, datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        }
         records = list(read_withdrawals(studies, study).values()) + [record]
         path = withdrawals_path(studies, study)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -93,10 +93,38 @@ from studio.sweep.store import (
 
 _init_local_worker = init_local_worker  # the name a sweep started by an older studio hands its restarted workers
 
-__all__ = ["ALIASES", "BACKENDS", "FAILURES", "HASH_CHARS", "LOCK_FILE", "PARTIAL", "RUNS", "RUN_FILE", "SWEEP_FILE",
-           "Outcome", "PlannedRun", "Setting", "Spec", "StopRequest", "SweepLock", "check_backend", "check_environments",
-           "config_hash", "describe_plan", "is_finished", "load_spec", "parse_spec", "plan", "resolve", "run_local",
-           "run_one", "run_ray", "run_sweep", "write_run", "write_sweep_file"]
+__all__ = [
+    "ALIASES",
+    "BACKENDS",
+    "FAILURES",
+    "HASH_CHARS",
+    "LOCK_FILE",
+    "PARTIAL",
+    "RUNS",
+    "RUN_FILE",
+    "SWEEP_FILE",
+    "Outcome",
+    "PlannedRun",
+    "Setting",
+    "Spec",
+    "StopRequest",
+    "SweepLock",
+    "check_backend",
+    "check_environments",
+    "config_hash",
+    "describe_plan",
+    "is_finished",
+    "load_spec",
+    "parse_spec",
+    "plan",
+    "resolve",
+    "run_local",
+    "run_one",
+    "run_ray",
+    "run_sweep",
+    "write_run",
+    "write_sweep_file",
+]
 
 
 @dataclass
@@ -110,12 +138,18 @@ class Outcome:
     wall_seconds: float = 0.0
 
     def line(self) -> dict:
-        return {"runs": self.total, "already_finished": self.skipped, "finished": len(self.finished),
-                "failed": len(self.failed), "wall_seconds": round(self.wall_seconds, 3)}
+        return {
+            "runs": self.total,
+            "already_finished": self.skipped,
+            "finished": len(self.finished),
+            "failed": len(self.failed),
+            "wall_seconds": round(self.wall_seconds, 3),
+        }
 
 
-def run_sweep(spec: Spec, out: Path, *, backend: str = "local", workers: int | None = None, address: str | None = None,
-              show_progress: bool = True) -> Outcome:
+def run_sweep(
+    spec: Spec, out: Path, *, backend: str = "local", workers: int | None = None, address: str | None = None, show_progress: bool = True
+) -> Outcome:
     """Run every unfinished run of ``spec`` into ``out`` (holding its lock); returns what happened.
 
     Ctrl-C or SIGTERM stops the workers and raises KeyboardInterrupt, the runs finished so far
@@ -128,19 +162,29 @@ def run_sweep(spec: Spec, out: Path, *, backend: str = "local", workers: int | N
     out.mkdir(parents=True, exist_ok=True)
     with SweepLock(out) as lock:
         if lock.stale:
-            print(f"studio: note: took over a stale {LOCK_FILE} (pid {lock.stale.get('pid', '?')} on "
-                  f"{lock.stale.get('host', '?')}, started {lock.stale.get('started', '?')}, is no longer running)",
-                  file=sys.stderr)
+            print(
+                f"studio: note: took over a stale {LOCK_FILE} (pid {lock.stale.get('pid', '?')} on "
+                f"{lock.stale.get('host', '?')}, started {lock.stale.get('started', '?')}, is no longer running)",
+                file=sys.stderr,
+            )
         (out / RUNS).mkdir(exist_ok=True)
         (out / FAILURES).mkdir(exist_ok=True)
         clear_partials(out)
         write_sweep_file(out, spec, runs)
         todo = [run for run in runs if not is_finished(out, run.name)]
         outcome = Outcome(total=len(runs), skipped=len(runs) - len(todo))
-        where = (f"local, {workers or 1} worker(s)" if backend == "local"
-                 else f"ray at {address}" if address else f"ray, on a local Ray with {workers or 'all the'} CPUs")
-        print(f"studio: sweep {spec.path}: {len(runs)} runs, {outcome.skipped} already finished, {len(todo)} to run ({where}) "
-              f"into {out}", file=sys.stderr, flush=True)
+        where = (
+            f"local, {workers or 1} worker(s)"
+            if backend == "local"
+            else f"ray at {address}"
+            if address
+            else f"ray, on a local Ray with {workers or 'all the'} CPUs"
+        )
+        print(
+            f"studio: sweep {spec.path}: {len(runs)} runs, {outcome.skipped} already finished, {len(todo)} to run ({where}) into {out}",
+            file=sys.stderr,
+            flush=True,
+        )
         bar = tqdm(total=len(todo), unit="run", desc="sweep", disable=not show_progress or not todo, file=sys.stderr)
 
         def deliver(run: PlannedRun, result: tuple) -> None:
@@ -167,13 +211,13 @@ def run_sweep(spec: Spec, out: Path, *, backend: str = "local", workers: int | N
         except KeyboardInterrupt:
             bar.close()
             done = outcome.skipped + len(outcome.finished)
-            print(f"studio: sweep stopped: {done} of {len(runs)} runs finished in {out}; "
-                  "run the same command again to continue", file=sys.stderr)
+            print(
+                f"studio: sweep stopped: {done} of {len(runs)} runs finished in {out}; run the same command again to continue",
+                file=sys.stderr,
+            )
             raise
         finally:
             stop.restore()
         bar.close()
     outcome.wall_seconds = time.perf_counter() - started
     return outcome
-
-

@@ -35,7 +35,6 @@ def run_one(config: SimulateConfig) -> tuple[dict, list[dict]]:
     return summarize(config, references, results, time.perf_counter() - started), results
 
 
-
 # -- running ------------------------------------------------------------------------------------
 
 Deliver = Callable[[PlannedRun, tuple], None]
@@ -141,8 +140,7 @@ def _stop_pool(pool) -> None:
         process.join(timeout=5)
 
 
-def run_ray(runs: list[PlannedRun], address: str | None, num_cpus: int | None, deliver: Deliver, fail: Fail,
-            stop: StopRequest) -> None:
+def run_ray(runs: list[PlannedRun], address: str | None, num_cpus: int | None, deliver: Deliver, fail: Fail, stop: StopRequest) -> None:
     """One Ray task per run (one CPU, one torch thread), results returned to the driver.
 
     Connects to the cluster at ``address``, or starts a local Ray with ``num_cpus`` CPUs (all of
@@ -162,9 +160,11 @@ def run_ray(runs: list[PlannedRun], address: str | None, num_cpus: int | None, d
             else:
                 ray.init(address="local", num_cpus=num_cpus, include_dashboard=False)  # a new one, whatever runs here
         except (ConnectionError, RuntimeError, ray.exceptions.RayError) as exc:
-            raise StudioError(f"cannot {'join the Ray cluster at ' + address if address else 'start a local Ray'}: {exc} "
-                              "(a cluster started by `ray start` wants its auth token: RAY_AUTH_MODE=token, the token "
-                              "in ~/.ray/auth_token or RAY_AUTH_TOKEN)") from None
+            raise StudioError(
+                f"cannot {'join the Ray cluster at ' + address if address else 'start a local Ray'}: {exc} "
+                "(a cluster started by `ray start` wants its auth token: RAY_AUTH_MODE=token, the token "
+                "in ~/.ray/auth_token or RAY_AUTH_TOKEN)"
+            ) from None
         stop.install()  # ray.init's own SIGTERM handler exits at once; ours stops between runs
     task = ray.remote(num_cpus=1, max_retries=1)(run_one)
     refs = {task.remote(run.config): run for run in runs}
@@ -196,6 +196,6 @@ def check_backend(backend: str, workers: int | None, address: str | None) -> Non
     if backend == "local" and address:
         raise StudioError("--address is for --backend ray")
     if backend == "ray" and address and workers is not None:
-        raise StudioError("--workers sets the CPUs of the local Ray a sweep starts; with --address the cluster's CPUs decide: drop --workers")
-
-
+        raise StudioError(
+            "--workers sets the CPUs of the local Ray a sweep starts; with --address the cluster's CPUs decide: drop --workers"
+        )

@@ -29,6 +29,7 @@ RESERVED = {
 
 # -- the spec -----------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class Setting:
     """One key of the spec: where it is in the TOML, which config field it sets, its value(s).
@@ -142,7 +143,9 @@ def _grid_settings(table: dict) -> list[Setting]:
     settings = []
     for path, field, values, hint in _leaves(table, "grid"):
         if not isinstance(values, list):
-            raise StudioError(f"{path}: a grid key takes a list of values (e.g. {path.split('.', 1)[1]} = [{json.dumps(values)}]), got {values!r}")
+            raise StudioError(
+                f"{path}: a grid key takes a list of values (e.g. {path.split('.', 1)[1]} = [{json.dumps(values)}]), got {values!r}"
+            )
         if not values:
             raise StudioError(f"{path}: an empty list: give at least one value (or move the key to [base])")
         converted = tuple(_convert(value, hint, f"{path}[{i}]") for i, value in enumerate(values))
@@ -250,6 +253,7 @@ def load_spec(path: Path) -> Spec:
 
 # -- the runs -----------------------------------------------------------------------------------
 
+
 def config_hash(values: dict) -> str:
     """A stable hash of a config's dict (``SimulateConfig.to_dict()``)."""
     blob = json.dumps(values, sort_keys=True, separators=(",", ":"), default=list)
@@ -319,5 +323,3 @@ def check_environments(spec: Spec, runs: list[PlannedRun]) -> None:
             path = where.get("oracle") if config.oracle else None
             path = path or where.get("env", "base.env (the default, pendulum)")
             raise StudioError(f"{spec.path}: {path}: {exc}") from None
-
-

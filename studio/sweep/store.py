@@ -27,7 +27,6 @@ def is_finished(out: Path, name: str) -> bool:
     return (out / RUNS / name / RUN_FILE).is_file()
 
 
-
 def write_run(out: Path, run: PlannedRun, summary: dict, results: list[dict]) -> Path:
     """Write a finished run's outputs into a partial folder, then rename it into place."""
     from studio.simulate import write_outputs
@@ -37,10 +36,20 @@ def write_run(out: Path, run: PlannedRun, summary: dict, results: list[dict]) ->
     partial = runs / f"{PARTIAL}{run.name}-{os.getpid()}"
     shutil.rmtree(partial, ignore_errors=True)
     write_outputs(partial, summary, results)
-    (partial / RUN_FILE).write_text(json.dumps({
-        "name": run.name, "configuration": run.configuration, "seed": run.seed, "point": run.point,
-        "finished": now(), "host": socket.gethostname(),
-    }, indent=2) + "\n")
+    (partial / RUN_FILE).write_text(
+        json.dumps(
+            {
+                "name": run.name,
+                "configuration": run.configuration,
+                "seed": run.seed,
+                "point": run.point,
+                "finished": now(),
+                "host": socket.gethostname(),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     if final.exists():  # an unfinished folder from elsewhere: a finished one is never passed here
         shutil.rmtree(final)
     os.rename(partial, final)
@@ -65,14 +74,26 @@ def write_sweep_file(out: Path, spec: Spec, runs: list[PlannedRun]) -> None:
     """OUT/sweep.json: the spec and every run (what `studio report` reads), written atomically."""
     configurations: dict[str, dict] = {}
     for run in runs:
-        entry = configurations.setdefault(run.configuration, {"configuration": run.configuration, "point": run.point,
-                                                              "env": run.config.env, "method": run.config.method,
-                                                              "arch": run.config.model.arch, "runs": []})
+        entry = configurations.setdefault(
+            run.configuration,
+            {
+                "configuration": run.configuration,
+                "point": run.point,
+                "env": run.config.env,
+                "method": run.config.method,
+                "arch": run.config.model.arch,
+                "runs": [],
+            },
+        )
         entry["runs"].append({"name": run.name, "seed": run.seed})
     data = {
-        "spec": str(spec.path), "spec_text": spec.text, "written": now(),
-        "grid": {axis.field: list(axis.values) for axis in spec.grid}, "base": spec.base_values(),
-        "seeds": list(spec.seeds), "configurations": list(configurations.values()),
+        "spec": str(spec.path),
+        "spec_text": spec.text,
+        "written": now(),
+        "grid": {axis.field: list(axis.values) for axis in spec.grid},
+        "base": spec.base_values(),
+        "seeds": list(spec.seeds),
+        "configurations": list(configurations.values()),
     }
     tmp = out / f".{SWEEP_FILE}.{os.getpid()}"
     tmp.write_text(json.dumps(data, indent=2) + "\n")
@@ -80,6 +101,7 @@ def write_sweep_file(out: Path, spec: Spec, runs: list[PlannedRun]) -> None:
 
 
 # -- one sweep per folder -----------------------------------------------------------------------
+
 
 class SweepLock:
     """OUT/sweep.lock: an exclusive flock held for the sweep's lifetime, the file naming its holder.
@@ -106,7 +128,8 @@ class SweepLock:
                     f"another sweep is running over {self.path.parent} (pid {holder.get('pid', '?')} on "
                     f"{holder.get('host', '?')}, since {holder.get('started', '?')}): two sweeps over one folder "
                     f"would run the same runs twice; wait for it to finish, or stop it (Ctrl-C, or kill "
-                    f"{holder.get('pid', 'its pid')}) and run this again") from None
+                    f"{holder.get('pid', 'its pid')}) and run this again"
+                ) from None
             try:  # the holder may have unlinked the file between our open and our flock
                 same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
             except FileNotFoundError:
@@ -117,8 +140,13 @@ class SweepLock:
         previous = _read_holder(fd)
         self.stale = previous or None
         os.ftruncate(fd, 0)
-        os.pwrite(fd, (json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": now(),
-                                   "command": " ".join(sys.argv)}) + "\n").encode(), 0)
+        os.pwrite(
+            fd,
+            (
+                json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "started": now(), "command": " ".join(sys.argv)}) + "\n"
+            ).encode(),
+            0,
+        )
         self.fd = fd
         return self
 

@@ -93,11 +93,12 @@ class MirrorEnv:
 
     def _check_state_is_observation(self, unwrapped, sent: np.ndarray) -> None:
         """Refuse an env whose state vector (what the server sends) is not its ``state`` attribute."""
-        how = ("give the env a set_state(vector) method that sets it from the vector the server sends "
-               "(info['state'], by default its observation)")
+        how = (
+            "give the env a set_state(vector) method that sets it from the vector the server sends "
+            "(info['state'], by default its observation)"
+        )
         if not hasattr(unwrapped, "state"):
-            raise StudioError(f"env {self.name!r} keeps no 'state' attribute to mirror, so its oracle cannot run "
-                              f"remotely: {how}")
+            raise StudioError(f"env {self.name!r} keeps no 'state' attribute to mirror, so its oracle cannot run remotely: {how}")
         try:
             kept = np.asarray(unwrapped.state, dtype=np.float64)
         except (TypeError, ValueError):
@@ -106,7 +107,8 @@ class MirrorEnv:
             raise StudioError(
                 f"env {self.name!r}: the state the server sends (shape {np.shape(sent)}) is not the env's own "
                 f"'state' attribute (shape {None if kept is None else kept.shape}), so writing one into the other "
-                f"would give the oracle the wrong numbers: {how}")
+                f"would give the oracle the wrong numbers: {how}"
+            )
 
     def close(self) -> None:
         self.local.close()

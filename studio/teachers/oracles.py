@@ -153,8 +153,11 @@ def lunarlander_oracle(env) -> np.ndarray:
 
 
 ORACLES: dict[str, Oracle] = {
-    "pendulum": pendulum_oracle, "mountaincar": mountaincar_oracle, "carracing": carracing_oracle,
-    "conveyor": conveyor_oracle, **dict.fromkeys(lunarlander.TASKS, lunarlander_oracle),
+    "pendulum": pendulum_oracle,
+    "mountaincar": mountaincar_oracle,
+    "carracing": carracing_oracle,
+    "conveyor": conveyor_oracle,
+    **dict.fromkeys(lunarlander.TASKS, lunarlander_oracle),
 }
 
 
@@ -189,6 +192,5 @@ def check_oracle(oracle: Oracle, env, name: str) -> None:
     expected = int(np.prod(env.env.action_space.shape))
     if action.size != expected or not np.all(np.isfinite(action)):
         raise StudioError(
-            f"oracle {name!r} returned {action.tolist()!r}; it must return {expected} finite number(s) "
-            "in the env's own action units"
+            f"oracle {name!r} returned {action.tolist()!r}; it must return {expected} finite number(s) in the env's own action units"
         )

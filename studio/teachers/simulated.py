@@ -107,8 +107,9 @@ class SimulatedTeacher:
         """The oracle's action, normalised to [-1, 1]."""
         return env.normalize_action(self.oracle(env.env))
 
-    def correct(self, env: ImageObservation, agent_action: np.ndarray, step: int,
-                taught: np.ndarray | None = None, stage_start: int = 0) -> Correction:
+    def correct(
+        self, env: ImageObservation, agent_action: np.ndarray, step: int, taught: np.ndarray | None = None, stage_start: int = 0
+    ) -> Correction:
         """This step's answer for the teacher's learning rule. ``taught`` (A,) bool: a stage's taught
         dims (studio.envs.stages), the only ones the teacher judges and corrects; a demonstration
         keeps the agent's action elsewhere (which holds the stage's held values). None: every dim.

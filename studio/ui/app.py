@@ -72,8 +72,7 @@ def _fit(frame: np.ndarray, side: int = IMAGE_SIDE) -> np.ndarray:
     h, w = frame.shape[:2]
     scale = side / max(h, w)
     interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_NEAREST
-    return cv2.resize(np.ascontiguousarray(frame), (max(1, round(w * scale)), max(1, round(h * scale))),
-                      interpolation=interpolation)
+    return cv2.resize(np.ascontiguousarray(frame), (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=interpolation)
 
 
 class StudioApp:
@@ -92,15 +91,23 @@ class StudioApp:
             steps (consent, form, instructions, NASA-TLX, preference) over the studio between them.
     """
 
-    def __init__(self, *, session_factory, config: ServeConfig, host: str = "127.0.0.1", port: int = 8080,
-                 api_port: int = 8081, doors: Doors | None = None, study: dict | None = None) -> None:
+    def __init__(
+        self,
+        *,
+        session_factory,
+        config: ServeConfig,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        api_port: int = 8081,
+        doors: Doors | None = None,
+        study: dict | None = None,
+    ) -> None:
         self._factory = session_factory
         self.api_port = api_port
         self.doors = doors if doors is not None else Doors.for_server(host=host, page_port=port)
         self.config, self.sessions_dir, self.study_runner = config, config.sessions_dir, None
         self.server = viser_server(host=host, port=port, doors=self.doors)
-        self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False,
-                                        titlebar_content=None)
+        self.server.gui.configure_theme(control_width="large", show_share_button=False, show_logo=False, titlebar_content=None)
         self.frames = FrameHub()  # the live frames, read by the API's WS /ws/frames
         self.session: Session | None = None if study is not None else session_factory(config)
         self._switching = threading.Lock()
@@ -116,9 +123,15 @@ class StudioApp:
         if study is not None:
             from studio.study.runner import StudyRunner
 
-            self.study_runner = StudyRunner(study["study"], study["participant"], studies=study["studies"], base=config,
-                                            make_session=session_factory, on_session=self._use_session,
-                                            pilot=bool(study.get("pilot")))
+            self.study_runner = StudyRunner(
+                study["study"],
+                study["participant"],
+                studies=study["studies"],
+                base=config,
+                make_session=session_factory,
+                on_session=self._use_session,
+                pilot=bool(study.get("pilot")),
+            )
         self._thread = threading.Thread(target=self._publish_loop, name="ui-publisher", daemon=True)
         self._thread.start()
 
@@ -133,8 +146,9 @@ class StudioApp:
             self.help = gui.add_markdown("")
             # stages (studio.envs.stages): shown only for a session that has them
             self.stage_text = gui.add_markdown("", visible=False)
-            self.next_stage_button = gui.add_button("Next stage", visible=False,
-                                                    hint="End this episode; the next one teaches the next stage")
+            self.next_stage_button = gui.add_button(
+                "Next stage", visible=False, hint="End this episode; the next one teaches the next stage"
+            )
             self.next_stage_button.on_click(lambda _: self.session and self.session.next_stage())
             self._buttons_folder = gui.add_folder("Corrections (hold)")
             self._correction_buttons: list = []
@@ -145,37 +159,62 @@ class StudioApp:
                 self.reset_button = gui.add_button("Reset episode", hint="End this episode and start a new one")
                 self.eval_button = gui.add_button("Evaluate", hint="Next episode: the policy acts alone, nothing learns")
                 self.reset_button.on_click(lambda _: self.session and self.session.reset_episode())
-                self.undo_button = gui.add_button("Undo last 3 s (Backspace)",
-                                                  hint="Take back the corrections of the last 3 seconds: the agent forgets them")
+                self.undo_button = gui.add_button(
+                    "Undo last 3 s (Backspace)", hint="Take back the corrections of the last 3 seconds: the agent forgets them"
+                )
                 self.undo_button.on_click(lambda _: self.session and self.session.undo(client="page-button"))
                 self.eval_button.on_click(lambda _: self.session and self.session.evaluate())
         if self._study is None:  # in a study the protocol decides the sessions
             with gui.add_folder("New session"):
-                self.env_dropdown = gui.add_dropdown("Env", list(TASKS), initial_value=self.config.env
-                                                     if self.config.env in TASKS else TASKS[0])
-                self.method_dropdown = gui.add_dropdown("Method", list(SERVE_METHODS),
-                                                        initial_value=self.config.method if self.config.method in SERVE_METHODS else SERVE_METHODS[0])
+                self.env_dropdown = gui.add_dropdown(
+                    "Env", list(TASKS), initial_value=self.config.env if self.config.env in TASKS else TASKS[0]
+                )
+                self.method_dropdown = gui.add_dropdown(
+                    "Method",
+                    list(SERVE_METHODS),
+                    initial_value=self.config.method if self.config.method in SERVE_METHODS else SERVE_METHODS[0],
+                )
                 self.new_button = gui.add_button("Start new session", hint="Close this session (it stays recorded) and start another")
                 self.new_button.on_click(lambda _: threading.Thread(target=self._new_session, daemon=True).start())
         with gui.add_folder("Curves"):
             self.return_plot = gui.add_uplot(
                 data=(np.zeros(0),) * 5,
-                series=({"label": "episode"}, {"label": "training", "stroke": "#1c7ed6", "width": 2},
-                        {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}},
-                        {"label": "expert", "stroke": "#2b8a3e", "width": 1.5, "dash": (8, 5), "points": {"show": False}},
-                        {"label": "random", "stroke": "#868e96", "width": 1.5, "dash": (2, 4), "points": {"show": False}}),
-                title=RETURN_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
+                series=(
+                    {"label": "episode"},
+                    {"label": "training", "stroke": "#1c7ed6", "width": 2},
+                    {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}},
+                    {"label": "expert", "stroke": "#2b8a3e", "width": 1.5, "dash": (8, 5), "points": {"show": False}},
+                    {"label": "random", "stroke": "#868e96", "width": 1.5, "dash": (2, 4), "points": {"show": False}},
+                ),
+                title=RETURN_TITLE,
+                aspect=1.6,
+                scales=NOT_TIME,
+                axes=_AXES,
+            )
             self.feedback_plot = gui.add_uplot(
                 data=(np.zeros(0), np.zeros(0), np.zeros(0)),
-                series=({"label": "episode"}, {"label": "feedback %", "stroke": "#2f9e44", "width": 2},
-                        {"label": "undone", "stroke": "#e03131", "width": 0, "points": {"show": True, "size": 9}}),
-                title=FEEDBACK_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
+                series=(
+                    {"label": "episode"},
+                    {"label": "feedback %", "stroke": "#2f9e44", "width": 2},
+                    {"label": "undone", "stroke": "#e03131", "width": 0, "points": {"show": True, "size": 9}},
+                ),
+                title=FEEDBACK_TITLE,
+                aspect=1.6,
+                scales=NOT_TIME,
+                axes=_AXES,
+            )
             self.loss_plot = gui.add_uplot(
                 data=(np.zeros(0),) * 3,
-                series=({"label": "iteration"}, {"label": "loss", "stroke": "#862e9c", "width": 2},
-                        {"label": "copying the frame", "stroke": "#868e96", "width": 1.5, "dash": (8, 5),
-                         "points": {"show": False}}),
-                title=LOSS_TITLE, aspect=1.6, scales=NOT_TIME, axes=_AXES)
+                series=(
+                    {"label": "iteration"},
+                    {"label": "loss", "stroke": "#862e9c", "width": 2},
+                    {"label": "copying the frame", "stroke": "#868e96", "width": 1.5, "dash": (8, 5), "points": {"show": False}},
+                ),
+                title=LOSS_TITLE,
+                aspect=1.6,
+                scales=NOT_TIME,
+                axes=_AXES,
+            )
         self._rebuild_controls()
 
     def _rebuild_controls(self) -> None:
@@ -252,8 +291,7 @@ class StudioApp:
                     self._publish_status(session, view)
                 if view.step != last_step or self._counters != counters:  # paused, the learner still counts up
                     last_step = view.step
-                    self.frames.publish(encode_frames(view.step, _fit(view.scene), view.obs, view.predicted,
-                                                      status=self._counters))
+                    self.frames.publish(encode_frames(view.step, _fit(view.scene), view.obs, view.predicted, status=self._counters))
                 if len(session.episodes) != self._last_episodes:
                     self._last_episodes = len(session.episodes)
                     self._publish_episodes(session)
@@ -302,11 +340,16 @@ class StudioApp:
         # writes them as plain text under the frames. Sent through viser's markdown 4 times a second,
         # they cost the page's main thread 6-25 ms each, and a key press that came meanwhile waited
         # (docs/history/real-time.md). The panel's line changes only with the mode and each episode.
-        self._counters = (f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
-                          f"time taught {taught // 60}:{taught % 60:02d} \u00b7 world model: {learner.wm_iterations} "
-                          f"iterations{loss} \u00b7 policy updates {learner.policy_updates}")
-        _set(self.status, "content", f"**{config.env}** \u00b7 **{method_of(config.method).title}** \u00b7 {mode}"
-                                     + prediction_line(session.prediction_quality))
+        self._counters = (
+            f"episode {view.episode}, step {view.episode_step} \u00b7 total steps {view.step} \u00b7 "
+            f"time taught {taught // 60}:{taught % 60:02d} \u00b7 world model: {learner.wm_iterations} "
+            f"iterations{loss} \u00b7 policy updates {learner.policy_updates}"
+        )
+        _set(
+            self.status,
+            "content",
+            f"**{config.env}** \u00b7 **{method_of(config.method).title}** \u00b7 {mode}" + prediction_line(session.prediction_quality),
+        )
         _set(self.run_button, "label", "Start" if not session.running else "Pause")  # only changes reach the page
         self._publish_stage(session)
         learned = describe(session.milestones.best)
@@ -318,8 +361,11 @@ class StudioApp:
         if error is not None:
             _set(self.banner, "content", f"<span style='color:#c92a2a'>**Learning stopped:** {error}</span>")
         elif checkpoint_error is not None:
-            _set(self.banner, "content", f"<span style='color:#e8590c'>**The learner's state is not being saved** "
-                                         f"(the steps still are): {checkpoint_error}</span>")
+            _set(
+                self.banner,
+                "content",
+                f"<span style='color:#e8590c'>**The learner's state is not being saved** (the steps still are): {checkpoint_error}</span>",
+            )
 
     def _publish_stage(self, session: Session) -> None:
         """The stage line, the Next stage button, and which correction buttons count in this stage."""
@@ -331,8 +377,12 @@ class StudioApp:
         taught = stage["taught"]
         keys = ", ".join(c.key_label for c in self._button_controls if np.any(c.h[taught] != 0))
         then = f" Next: **{stage['next']}**." if stage["next"] else " This is the last stage."
-        _set(self.stage_text, "content", f"**Stage {stage['index'] + 1} of {stage['count']}: {stage['name']}** \u00b7 "
-                                         f"{stage['description'] or 'teaches action ' + str(taught)}  \nactive keys: {keys}.{then}")
+        _set(
+            self.stage_text,
+            "content",
+            f"**Stage {stage['index'] + 1} of {stage['count']}: {stage['name']}** \u00b7 "
+            f"{stage['description'] or 'teaches action ' + str(taught)}  \nactive keys: {keys}.{then}",
+        )
         _set(self.next_stage_button, "disabled", stage["next"] is None)
         for control, button in zip(self._button_controls, self._correction_buttons):
             _set(button, "disabled", not bool(np.any(control.h[taught] != 0)))
@@ -344,8 +394,10 @@ class StudioApp:
         x = np.array([0] + [e.episode for e in episodes], np.float64)
         train = np.array([math.nan] + [e.ret if not e.evaluation else math.nan for e in episodes], np.float64)
         evaluation = np.array([math.nan] + [e.ret if e.evaluation else math.nan for e in episodes], np.float64)
-        expert, random = (np.full(x.shape, value, np.float64) for value in
-                          ((references["oracle_return"], references["random_return"]) if references else (math.nan, math.nan)))
+        expert, random = (
+            np.full(x.shape, value, np.float64)
+            for value in ((references["oracle_return"], references["random_return"]) if references else (math.nan, math.nan))
+        )
         self.return_plot.data = (x, train, evaluation, expert, random)
         _set(self.return_plot, "scales", uplot_scales(x, train, evaluation, expert, random))
         trained = [e for e in episodes if not e.evaluation]
@@ -370,15 +422,20 @@ class StudioApp:
 
 # what a newcomer should see once the agent has learned, per task
 GOOD = {
-    "pendulum": ("The rod swings up and stays upright. The swing-up needs pumping: push along the swing, back and "
-                 "forth, until the rod goes over the top; then small taps keep it up."),
-    "mountaincar": ("The car reaches the flag on the right. It is too weak to drive straight up: push it back and "
-                    "forth to rock it higher each time."),
+    "pendulum": (
+        "The rod swings up and stays upright. The swing-up needs pumping: push along the swing, back and "
+        "forth, until the rod goes over the top; then small taps keep it up."
+    ),
+    "mountaincar": (
+        "The car reaches the flag on the right. It is too weak to drive straight up: push it back and forth to rock it higher each time."
+    ),
     "lunarlander": "The lander comes down slowly between the flags and settles on both legs.",
     "carracing": "The car follows the road at speed. The bottom half of the agent's view is hidden: it must remember.",
-    "conveyor": ("The blue end effector meets each orange on the dashed working line (a green ring; red is a miss) and, "
-                 "in the pear stage, lifts over each pear. The agent never sees that line, only the camera window above "
-                 "the white line: it must remember where each object was."),
+    "conveyor": (
+        "The blue end effector meets each orange on the dashed working line (a green ring; red is a miss) and, "
+        "in the pear stage, lifts over each pear. The agent never sees that line, only the camera window above "
+        "the white line: it must remember where each object was."
+    ),
 }
 
 
@@ -405,8 +462,7 @@ def prediction_line(quality: dict | None) -> str:
         return ""
     wm, copy = quality["wm_eval_loss"], quality["copy_eval_loss"]
     verdict = "beats" if wm < copy else "not yet better than"
-    return (f"  \nprediction error {wm:.5f} {verdict} copying the frame ({copy:.5f}), "
-            f"episode {quality.get('episode', '?')}")
+    return f"  \nprediction error {wm:.5f} {verdict} copying the frame ({copy:.5f}), episode {quality.get('episode', '?')}"
 
 
 def _reference_key(config: ServeConfig) -> tuple:
@@ -428,8 +484,7 @@ def _reference_returns(config: ServeConfig, stop: threading.Event) -> dict | Non
     10-30 ms at the loop's wake-up, docs/history/real-time.md)."""
     context = multiprocessing.get_context("spawn")  # no fork of a process with running threads
     receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_reference_child, args=(config.env, config.episode_steps, sender),
-                            name="studio-references", daemon=True)
+    child = context.Process(target=_reference_child, args=(config.env, config.episode_steps, sender), name="studio-references", daemon=True)
     child.start()
     sender.close()
     try:
@@ -441,8 +496,7 @@ def _reference_returns(config: ServeConfig, stop: threading.Event) -> dict | Non
                     return None
                 return value
             if not child.is_alive():
-                print(f"studio: the return curve has no reference lines: their process ended ({child.exitcode})",
-                      file=sys.stderr)
+                print(f"studio: the return curve has no reference lines: their process ended ({child.exitcode})", file=sys.stderr)
                 return None
         return _STOPPED
     except (EOFError, OSError):
@@ -482,8 +536,9 @@ def _replace_task(config: ServeConfig, env: str, method: str) -> ServeConfig:
     from studio.config import serve_config
 
     keep = {k: getattr(config, k) for k in ("seed", "hz", "sessions_dir", "participant", "record_predictions")}
-    return serve_config(env=env, method=method, model=config.model, world_model=config.world_model,
-                        curriculum=_all_stages(env, config.curriculum), **keep)
+    return serve_config(
+        env=env, method=method, model=config.model, world_model=config.world_model, curriculum=_all_stages(env, config.curriculum), **keep
+    )
 
 
 def _all_stages(env: str, previous):

@@ -27,24 +27,20 @@ from studio.envs import to_uint8
 JPEG_QUALITY = 75
 
 
-def encode_frames(step: int, scene: np.ndarray, obs: np.ndarray, predicted: np.ndarray | None,
-                  status: str | None = None) -> bytes:
+def encode_frames(step: int, scene: np.ndarray, obs: np.ndarray, predicted: np.ndarray | None, status: str | None = None) -> bytes:
     """One packet: ``scene`` (H, W, 3) uint8 RGB as JPEG; ``obs`` and ``predicted`` (64, 64) floats in
     [0, 1] as raw gray bytes (``predicted`` None: left out); ``status``: the counters line (None: left out)."""
     parts, payloads = [], []
-    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(scene), cv2.COLOR_RGB2BGR),
-                            [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(scene), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:
         raise ValueError("the scene could not be encoded as JPEG")
-    parts.append({"slot": "scene", "format": "jpeg", "width": scene.shape[1], "height": scene.shape[0],
-                  "bytes": len(jpeg)})
+    parts.append({"slot": "scene", "format": "jpeg", "width": scene.shape[1], "height": scene.shape[0], "bytes": len(jpeg)})
     payloads.append(jpeg.tobytes())
     for slot, frame in (("input", obs), ("predicted", predicted)):
         if frame is None:
             continue
         gray = np.ascontiguousarray(to_uint8(frame))
-        parts.append({"slot": slot, "format": "gray", "width": gray.shape[1], "height": gray.shape[0],
-                      "bytes": gray.size})
+        parts.append({"slot": slot, "format": "gray", "width": gray.shape[1], "height": gray.shape[0], "bytes": gray.size})
         payloads.append(gray.tobytes())
     header = {"step": int(step), "parts": parts}
     if status is not None:
@@ -56,10 +52,10 @@ def encode_frames(step: int, scene: np.ndarray, obs: np.ndarray, predicted: np.n
 def decode_frames(packet: bytes) -> tuple[dict, dict[str, np.ndarray]]:
     """The header and each slot's image (scene (H, W, 3) RGB, gray frames (H, W)) of ``encode_frames``' packet."""
     (length,) = struct.unpack(">I", packet[:4])
-    header = json.loads(packet[4:4 + length])
+    header = json.loads(packet[4 : 4 + length])
     images, at = {}, 4 + length
     for part in header["parts"]:
-        data = np.frombuffer(packet[at:at + part["bytes"]], np.uint8)
+        data = np.frombuffer(packet[at : at + part["bytes"]], np.uint8)
         at += part["bytes"]
         if part["format"] == "jpeg":
             images[part["slot"]] = cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)

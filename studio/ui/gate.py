@@ -37,8 +37,9 @@ _BUILDING = threading.Lock()
 
 def _refused(status: http.HTTPStatus, message: str) -> Response:
     body = (message + "\n").encode()
-    return Response(status.value, status.phrase, Headers({"Content-Type": "text/plain; charset=utf-8",
-                                                          "Content-Length": str(len(body))}), body)
+    return Response(
+        status.value, status.phrase, Headers({"Content-Type": "text/plain; charset=utf-8", "Content-Length": str(len(body))}), body
+    )
 
 
 def _check(doors: Doors, request) -> Response | None:
@@ -60,8 +61,7 @@ def _check(doors: Doors, request) -> Response | None:
     if doors.page_token is not None and url.path in PAGE_PATHS:
         offered = parse_qs(url.query).get("token", [None])[0]
         if offered is None or not hmac.compare_digest(offered.encode(), doors.page_token.encode()):
-            message = ("studio: this page needs its key: open the address `studio serve` printed in the terminal "
-                       "(it ends in ?token=...)")
+            message = "studio: this page needs its key: open the address `studio serve` printed in the terminal (it ends in ?token=...)"
             doors.log_once("secret", "page", message)
             return _refused(http.HTTPStatus.UNAUTHORIZED, message)
     return None

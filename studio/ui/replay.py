@@ -60,8 +60,7 @@ class ReplayApp:
             raise StudioError(f"{self.folder}: no recorded steps to replay")
         self.count = len(self.steps["step"])
         self.hz = float(self.metadata.get("config", {}).get("hz", 20.0) or 20.0)
-        self.corrected = np.flatnonzero(np.any(self.steps["h"] != 0, axis=1)
-                                        | np.any(np.isfinite(self.steps["teacher_action"]), axis=1))
+        self.corrected = np.flatnonzero(np.any(self.steps["h"] != 0, axis=1) | np.any(np.isfinite(self.steps["teacher_action"]), axis=1))
         # the steps an undo took back: still recorded, shown apart, no longer what the agent learned from
         self.withdrawn = np.isin(self.steps["step"], sorted(withdrawn_steps(read_events(self.folder))))
         with contextlib.redirect_stdout(io.StringIO()):
@@ -79,9 +78,11 @@ class ReplayApp:
     def _build(self) -> None:
         gui = self.server.gui
         meta = self.metadata
-        gui.add_markdown(f"**Replay** of `{self.folder.name}`  \n{meta.get('env')} \u00b7 {meta.get('method')} \u00b7 "
-                         f"participant {meta.get('participant') or '-'} \u00b7 {effective_status(meta)} \u00b7 "
-                         f"{self.count} steps, {len(self.corrected)} corrected")
+        gui.add_markdown(
+            f"**Replay** of `{self.folder.name}`  \n{meta.get('env')} \u00b7 {meta.get('method')} \u00b7 "
+            f"participant {meta.get('participant') or '-'} \u00b7 {effective_status(meta)} \u00b7 "
+            f"{self.count} steps, {len(self.corrected)} corrected"
+        )
         self.status = gui.add_markdown("")
         self.input_image = gui.add_image(_frame(self.steps["obs"][0]), label="the network's input", format="png")
         self.predicted_image = gui.add_image(_frame(self.steps["predicted"][0]), label="the world model's prediction", format="png")
@@ -110,16 +111,28 @@ class ReplayApp:
         self._now = np.full(self.count, np.nan)
         data.append(self._now)
         self._timeline_data = data
-        self.timeline = gui.add_uplot(data=tuple(data), series=tuple(series), title="Feedback timeline", aspect=2.0,
-                                      scales={**uplot_scales(steps, np.array([-1.2, 1.2])), **NOT_TIME})
+        self.timeline = gui.add_uplot(
+            data=tuple(data),
+            series=tuple(series),
+            title="Feedback timeline",
+            aspect=2.0,
+            scales={**uplot_scales(steps, np.array([-1.2, 1.2])), **NOT_TIME},
+        )
         rows = read_episode_rows(self.folder)
         x = np.array([r["episode"] for r in rows], np.float64)
         train = np.array([r["return"] if not r["eval"] else np.nan for r in rows], np.float64)
         evaluation = np.array([r["return"] if r["eval"] else np.nan for r in rows], np.float64)
-        gui.add_uplot(data=(x, train, evaluation),
-                      series=({"label": "episode"}, {"label": "training", "stroke": "#1c7ed6", "width": 2},
-                              {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}}),
-                      title="Return per episode", aspect=1.6, scales=uplot_scales(x, train, evaluation))
+        gui.add_uplot(
+            data=(x, train, evaluation),
+            series=(
+                {"label": "episode"},
+                {"label": "training", "stroke": "#1c7ed6", "width": 2},
+                {"label": "evaluation", "stroke": "#e8590c", "width": 0, "points": {"show": True, "size": 8}},
+            ),
+            title="Return per episode",
+            aspect=1.6,
+            scales=uplot_scales(x, train, evaluation),
+        )
 
     # -- what the page shows ------------------------------------------------------------------
     def show(self, index: int) -> None:
@@ -146,7 +159,8 @@ class ReplayApp:
                 f"t {int(s['t'][index])}{evaluation}  \n"
                 f"agent {np.round(s['agent_action'][index], 2).tolist()} \u2192 executed "
                 f"{np.round(s['executed_action'][index], 2).tolist()} \u00b7 reward {float(s['reward'][index]):.2f}  \n"
-                f"feedback: {feedback}{source}")
+                f"feedback: {feedback}{source}"
+            )
             self._now[:] = np.nan
             self._now[index] = 0.0
             self.timeline.data = tuple(self._timeline_data[:-1]) + (self._now.copy(),)

@@ -20,7 +20,8 @@ def browser_context():
     profile = tempfile.mkdtemp(prefix="studio-chromium-")
     with sync_playwright() as playwright:
         context = playwright.chromium.launch_persistent_context(
-            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000})
+            profile, executable_path=CHROMIUM, headless=True, args=CHROMIUM_FLAGS, viewport={"width": 1600, "height": 1000}
+        )
         yield context
         context.close()
     shutil.rmtree(profile, ignore_errors=True)
@@ -50,8 +51,9 @@ def open_page(browser_context):
         page = browser_context.new_page()
         pages.append(page)
         page.goto(server.url)
-        page.wait_for_function("window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
-                               timeout=30_000)
+        page.wait_for_function(
+            "window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0", timeout=30_000
+        )
         return page
 
     yield open_

@@ -69,9 +69,22 @@ def _enabled(page):
 def test_the_conveyor_page_teaches_its_stages_in_turn(tmp_path, browser_context):
     sessions, port, api_port = tmp_path / "sessions", free_port(), free_port()
     log = open(tmp_path / "serve.log", "w")
-    serve = subprocess.Popen([str(Path(sys.executable).with_name("studio")), "serve", "--env", "conveyor", "--port", str(port),
-                              "--api-port", str(api_port), "--sessions", str(sessions)],
-                             stdout=log, stderr=subprocess.STDOUT)
+    serve = subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name("studio")),
+            "serve",
+            "--env",
+            "conveyor",
+            "--port",
+            str(port),
+            "--api-port",
+            str(api_port),
+            "--sessions",
+            str(sessions),
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     page = None
     try:
         assert wait_until(lambda: serve.poll() is None and _answers(api_port) is not None, 60), (tmp_path / "serve.log").read_text()
@@ -79,8 +92,14 @@ def test_the_conveyor_page_teaches_its_stages_in_turn(tmp_path, browser_context)
         folder = sessions / status["session"]
         # the real-time default: all of conveyor's stages, the first one running
         assert status["env"] == "conveyor" and status["method"] == "dcoach"
-        assert {k: status["stage"][k] for k in ("name", "index", "count", "taught", "held", "next")} == \
-            {"name": "orange", "index": 0, "count": 2, "taught": [0], "held": {"1": -1.0}, "next": "pear"}
+        assert {k: status["stage"][k] for k in ("name", "index", "count", "taught", "held", "next")} == {
+            "name": "orange",
+            "index": 0,
+            "count": 2,
+            "taught": [0],
+            "held": {"1": -1.0},
+            "next": "pear",
+        }
 
         page = browser_context.new_page()
         page_url = served_page(tmp_path / "serve.log")
@@ -92,8 +111,9 @@ def test_the_conveyor_page_teaches_its_stages_in_turn(tmp_path, browser_context)
         page.wait_for_function(f"({_image_pixels('#studio-scene', ORANGE_COLOR, 50)})() > 40", timeout=15_000)
         page.get_by_text("Stage 1 of 2: orange").wait_for(timeout=10_000)
         assert "active keys: \u2190 move left, \u2192 move right. Next: pear." in page.locator("text=active keys").inner_text()
-        page.wait_for_function("[...document.querySelectorAll('button')].some(b => b.textContent.includes('lift') && b.disabled)",
-                               timeout=10_000)
+        page.wait_for_function(
+            "[...document.querySelectorAll('button')].some(b => b.textContent.includes('lift') && b.disabled)", timeout=10_000
+        )
         assert _enabled(page) == {"ArrowLeft": True, "ArrowRight": True, "ArrowDown": False, "ArrowUp": False}
         assert page.get_by_role("button", name="Next stage").is_enabled()
         assert "working line" in page.locator("#studio-guide").text_content()  # the guide says what good looks like here
@@ -118,8 +138,9 @@ def test_the_conveyor_page_teaches_its_stages_in_turn(tmp_path, browser_context)
         assert switched["stage"]["taught"] == [1] and switched["stage"]["next"] is None and switched["error"] is None
         page.get_by_text("Stage 2 of 2: pear").wait_for(timeout=10_000)
         assert "This is the last stage." in page.locator("text=active keys").inner_text()
-        page.wait_for_function("[...document.querySelectorAll('button')].some(b => b.textContent.includes('move right') && b.disabled)",
-                               timeout=10_000)
+        page.wait_for_function(
+            "[...document.querySelectorAll('button')].some(b => b.textContent.includes('move right') && b.disabled)", timeout=10_000
+        )
         assert _enabled(page) == {"ArrowLeft": False, "ArrowRight": False, "ArrowDown": True, "ArrowUp": True}
         assert page.get_by_role("button", name="Next stage").is_disabled()
         right_before = len(_applied(folder, "ArrowRight"))

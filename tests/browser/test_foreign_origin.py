@@ -33,10 +33,12 @@ def test_a_page_on_another_origin_reaches_no_door(make_server, open_page, browse
 
     server = make_server()
     key = server.page_token
-    doors = [["browser", f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-evil&token={key}", None],
-             ["frames", f"ws://127.0.0.1:{server.api_port}/ws/frames?token={key}", None],
-             ["teacher", f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=evil", None],
-             ["viser", f"ws://127.0.0.1:{server.port}/", ["viser-v1.1.1"]]]
+    doors = [
+        ["browser", f"ws://127.0.0.1:{server.api_port}/ws/browser?client=tab-evil&token={key}", None],
+        ["frames", f"ws://127.0.0.1:{server.api_port}/ws/frames?token={key}", None],
+        ["teacher", f"ws://127.0.0.1:{server.api_port}/ws/teacher?client=evil", None],
+        ["viser", f"ws://127.0.0.1:{server.port}/", ["viser-v1.1.1"]],
+    ]
     status = json.dumps(f"http://127.0.0.1:{server.api_port}/api/sessions?token={key}")
     (tmp_path / "index.html").write_text(FOREIGN_PAGE.replace("__DOORS__", json.dumps(doors)).replace("__STATUS__", status))
     port = free_port()
@@ -50,8 +52,9 @@ def test_a_page_on_another_origin_reaches_no_door(make_server, open_page, browse
         page.goto(f"http://127.0.0.1:{port}/index.html")
         page.wait_for_function("Object.keys(window.results).length === 5", timeout=20_000)
         results = page.evaluate("window.results")
-        assert results == {"browser": "refused", "frames": "refused", "teacher": "refused", "viser": "refused",
-                           "status": "refused"}, results
+        assert results == {"browser": "refused", "frames": "refused", "teacher": "refused", "viser": "refused", "status": "refused"}, (
+            results
+        )
         time.sleep(0.5)
         assert session.channel.held() == [] and _received_with_h(session) == before
         assert "tab-evil" not in (session.folder / "events.jsonl").read_text()

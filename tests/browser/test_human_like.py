@@ -27,9 +27,27 @@ def test_human_like_presses_reach_the_session_late_and_the_wrong_way(tmp_path):
     if not os.path.exists(CHROMIUM):
         pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium (apt-get install chromium)")
     out = tmp_path / "run"
-    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "human_like.py"), "--steps", "200", "--no-eval",
-                          "--reaction-ms", str(REACTION_MS), "--hold-ms", str(HOLD_MS), "--error-prob", "1", "--out", str(out)],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    run = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "human_like.py"),
+            "--steps",
+            "200",
+            "--no-eval",
+            "--reaction-ms",
+            str(REACTION_MS),
+            "--hold-ms",
+            str(HOLD_MS),
+            "--error-prob",
+            "1",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert run.returncode == 0, run.stdout + run.stderr
     summary = json.loads((out / "summary.json").read_text())
     presses = [json.loads(line) for line in (out / "presses.jsonl").read_text().splitlines()]

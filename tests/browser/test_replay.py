@@ -1,6 +1,5 @@
 """`studio replay` in a real browser: the recorded frames under a slider, and jumps between corrections."""
 
-
 import numpy as np
 import pytest
 from helpers import free_port, record_session, wait_until

@@ -22,8 +22,6 @@ def _caught_up(session, timeout=20.0):
     assert wait_until(lambda: session.learner.handled_step >= step, timeout), (session.learner.handled_step, step)
 
 
-
-
 def _pixels_of(title, rgb, tolerance):
     """A page function: how many opaque pixels of the curve under the frames titled ``title`` are
     within ``tolerance`` of the colour ``rgb``."""
@@ -67,9 +65,14 @@ def test_the_page_draws_the_networks_own_pixels(make_server, open_page):
         assert (rgba[..., 1] == rgba[..., 0]).all() and (rgba[..., 3] == 255).all()
     expected = _fit(view.scene).astype(np.float64)
     height, width = expected.shape[:2]
-    assert page.evaluate("[document.querySelector('#studio-scene').width, document.querySelector('#studio-scene').height]") == [width, height]
-    scene = np.array(page.evaluate(f"Array.from(document.querySelector('#studio-scene').getContext('2d')"
-                                   f".getImageData(0, 0, {width}, {height}).data)"), np.float64).reshape(height, width, 4)
+    assert page.evaluate("[document.querySelector('#studio-scene').width, document.querySelector('#studio-scene').height]") == [
+        width,
+        height,
+    ]
+    scene = np.array(
+        page.evaluate(f"Array.from(document.querySelector('#studio-scene').getContext('2d').getImageData(0, 0, {width}, {height}).data)"),
+        np.float64,
+    ).reshape(height, width, 4)
     assert np.abs(scene[..., :3] - expected).mean() < 4  # JPEG at quality 75
 
 
@@ -134,7 +137,10 @@ def test_the_on_screen_button_holds_too(make_server, open_page):
     steps = [step for step, _ in received]
     # a 1 s hold is about 20 steps; under load the release may reach the server later, and the hold must end there
     assert all(h == [1.0] for _, h in received) and 12 <= len(received) <= max(25, released_at - pressed_at + 5), (
-        received, pressed_at, released_at)
+        received,
+        pressed_at,
+        released_at,
+    )
     assert steps == list(range(steps[0], steps[-1] + 1))
     assert not _steps_with_feedback(session, released_at)
 
@@ -147,7 +153,9 @@ def test_an_episode_end_adds_a_point_to_the_return_curve(make_server, open_page)
     assert wait_until(lambda: len(server.ui.return_plot.data[0]) > before, 5)
     # the page draws it: the return curve below the frames has pixels in the training line's colour
     assert wait_until(lambda: len(server.session.episodes) >= 2, 10)
-    page.wait_for_function(f"({_pixels_of('Return per episode', (0x1c, 0x7e, 0xd6), 40)})() > 20", timeout=30_000)  # the page may draw late on a loaded machine
+    page.wait_for_function(
+        f"({_pixels_of('Return per episode', (0x1C, 0x7E, 0xD6), 40)})() > 20", timeout=30_000
+    )  # the page may draw late on a loaded machine
 
 
 def test_two_tabs_share_the_session_and_reopening_continues_it(make_server, open_page):
@@ -222,8 +230,9 @@ def test_a_newcomer_sees_the_guide_the_reference_lines_whole_labels_and_the_lear
     page = open_page(server)
     page.evaluate("localStorage.removeItem('studioGuideSeen')")
     page.reload()
-    page.wait_for_function("window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
-                           timeout=30_000)
+    page.wait_for_function(
+        "window.__studio && window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0", timeout=30_000
+    )
     guide = page.locator("#studio-guide")
     assert guide.is_visible() and "How to teach" in guide.inner_text() and "flag" in guide.inner_text()
     page.get_by_role("button", name="Got it").click()
@@ -252,7 +261,7 @@ def test_a_newcomer_sees_the_guide_the_reference_lines_whole_labels_and_the_lear
     # the reference lines reach the curve under the frames: the expert's dashed green
     # (computed at nice 19 beside the session: give a loaded machine time)
     assert wait_until(lambda: server.ui._references.get(("mountaincar", 400)) is not None, 120)
-    page.wait_for_function(f"({_pixels_of('Return per episode', (0x2b, 0x8a, 0x3e), 30)})() > 10", timeout=15_000)
+    page.wait_for_function(f"({_pixels_of('Return per episode', (0x2B, 0x8A, 0x3E), 30)})() > 10", timeout=15_000)
     # the y axis leaves room for the widest return label (uPlot's default 50 px cut the minus sign off)
     room = page.evaluate("""() => {
       const plot = [...document.querySelectorAll('.uplot')].find(p => p.querySelector('.u-title').textContent.startsWith('Return'));

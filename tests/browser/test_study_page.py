@@ -21,8 +21,9 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
     study = new_study("pilot", StudyPlan(participants=2, time_limit_s=3, practice_s=1, episode_seconds=1))
     write_study(tmp_path / "studies", study)
     config = serve_config(sessions_dir=str(tmp_path / "sessions"))
-    server = StudioServer(config, port=free_port(), api_port=free_port(),
-                          study={"study": study, "participant": "P01", "studies": tmp_path / "studies"}).start()
+    server = StudioServer(
+        config, port=free_port(), api_port=free_port(), study={"study": study, "participant": "P01", "studies": tmp_path / "studies"}
+    ).start()
     page = browser_context.new_page()
     try:
         page.goto(server.url)
@@ -31,8 +32,13 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
         page.wait_for_selector("text=About you")
         page.get_by_role("button", name="Continue").click()  # nothing chosen: the page says what is missing
         page.wait_for_selector("text=Age range: choose one of")
-        for name, value in (("age_range", "25-34"), ("handedness", "right"), ("video_games", "some"),
-                            ("robots", "none"), ("machine_learning", "a little")):
+        for name, value in (
+            ("age_range", "25-34"),
+            ("handedness", "right"),
+            ("video_games", "some"),
+            ("robots", "none"),
+            ("machine_learning", "a little"),
+        ):
             page.select_option(f"select[name={name}]", value)
         page.get_by_role("button", name="Continue").click()
         for position, method, slider_value in ((1, "D-COACH", 35), (2, "HG-DAgger", 70)):
@@ -42,8 +48,7 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
             page.wait_for_selector("#studio-countdown >> text=Practice", timeout=10_000)
             page.wait_for_selector(f"#studio-countdown >> text=Teaching {position} of 2", timeout=20_000)
             assert page.get_by_role("button", name="Evaluate").count() == 0  # the protocol decides, not the participant
-            page.wait_for_function("window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0",
-                                   timeout=10_000)
+            page.wait_for_function("window.__studio.connected && Object.keys(window.__studio.controls.keys).length > 0", timeout=10_000)
             page.keyboard.down("ArrowRight")  # the keys teach during the timed session
             page.wait_for_timeout(600)
             page.keyboard.up("ArrowRight")
@@ -74,7 +79,10 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
         page.close()
         server.stop()
     progress = json.loads((tmp_path / "studies" / "pilot" / "participants" / "P01.json").read_text())
-    assert progress["form"]["age_range"] == "25-34" and progress["preference"] == {"choice": "dcoach", "reason": "it was easier to say which way"}
+    assert progress["form"]["age_range"] == "25-34" and progress["preference"] == {
+        "choice": "dcoach",
+        "reason": "it was easier to say which way",
+    }
     assert [c["tlx"]["mental"] for c in progress["conditions"]] == [35, 70]
     assert [c["tlx_moved"] for c in progress["conditions"]] == [[s["id"] for s in study.tlx]] * 2
     for condition in progress["conditions"]:
@@ -91,9 +99,26 @@ def test_a_participant_goes_through_the_study_in_the_browser(tmp_path, browser_c
 
     def report(*args):
         out = tmp_path / ("pilot-report" if args else "report")
-        result = subprocess.run([sys.executable, "-m", "studio.cli", "report", "--study", "pilot", "--studies", str(tmp_path / "studies"),
-                                 "--sessions", str(tmp_path / "sessions"), "--out", str(out), *args],
-                                capture_output=True, text=True, timeout=120)
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "studio.cli",
+                "report",
+                "--study",
+                "pilot",
+                "--studies",
+                str(tmp_path / "studies"),
+                "--sessions",
+                str(tmp_path / "sessions"),
+                "--out",
+                str(out),
+                *args,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert result.returncode == 0, result.stderr
         return result.stdout, list(csv.DictReader(open(out / "answers.csv"))), list(csv.DictReader(open(out / "episodes.csv"))), out
 
