@@ -128,3 +128,66 @@ def test_the_learner_thread_counts_what_it_is_sent():
         )
     thread.send(StepMessage(None, np.zeros(1, np.float32), np.zeros((64, 64), np.float32)))  # an evaluation step
     assert thread.sent_step == 3 and thread.corrections_sent == 2 and thread.inbox.qsize() == 4
+
+
+def _answer_for(step: int) -> np.ndarray | None:
+    """A recorded stream of answers: +1 on every third step, -1 on every seventh, silence elsewhere."""
+    return np.array([1.0], np.float32) if step % 3 == 0 else np.array([-1.0], np.float32) if step % 7 == 0 else None
+
+
+def _recorded(learner, into: list) -> None:
+    update = learner.update
+
+    def record(step):
+        into.append(step)
+        update(step)
+
+    learner.update = record
+
+
+def test_simulate_and_lockstep_give_the_same_policy_steps_for_one_answer_stream(tmp_path):
+    """The same answers, one per step, through `studio simulate`'s loop and through a lockstep
+    session answered over its channel: the same PolicyStep sequence (history, agent action, h)."""
+    from studio.runtime.lockstep import LockstepSession
+
+    serve = serve_config(
+        sessions_dir=str(tmp_path),
+        clock="lockstep",
+        allow_scripted_teacher=True,
+        steps=40,
+        episode_steps=25,
+        eval_every=10_000,
+        eval_episodes=1,
+        world_model=WorldModelConfig(updates_per_step=0.2, min_transitions=20),
+    )
+    simulate_steps, lockstep_steps = [], []
+    run = SeedRun(serve.simulate_config(), serve.seed)
+    _recorded(run.learner, simulate_steps)
+    try:
+        while not run.done:
+            run.begin_step()
+            h = _answer_for(run.step)
+            run.finish_step(Correction(h if h is not None else np.zeros(1, np.float32)))
+    finally:
+        run.close()
+    session = LockstepSession(serve)
+    _recorded(session.run.learner, lockstep_steps)
+
+    def answer(message):
+        if message["type"] == "step":
+            h = _answer_for(message["step"])
+            session.channel.answer(
+                message["step"], client="teacher:stream:1", source="scripted", h=None if h is None else h.tolist(), t_client=1.0
+            )
+
+    try:
+        session.teachers.join("teacher:stream:1", answer)
+        assert session.wait(timeout=120)
+    finally:
+        session.close()
+    assert len(simulate_steps) == len(lockstep_steps) == 40
+    for ours, theirs in zip(simulate_steps, lockstep_steps):
+        assert ours.step == theirs.step
+        np.testing.assert_array_equal(ours.h, theirs.h)
+        np.testing.assert_array_equal(ours.frames, theirs.frames)
+        np.testing.assert_allclose(ours.agent_action, theirs.agent_action, rtol=0, atol=0)
