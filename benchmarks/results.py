@@ -100,11 +100,20 @@ CONVEYOR = "studio simulate --env conveyor --method {m} --stages orange:6000,pea
 FIRST_STAGE = "studio simulate --env conveyor --method dcoach --stages orange:6000 --steps 6000 --seeds 2 --workers 2 --eval-episodes 5 --eval-every 500"
 ROBUST = "python benchmarks/robustness.py --tasks pendulum --models step --probs 0,0.2 --seeds 3 --workers 2 --out benchmarks/results/robustness_pendulum"
 BDCOACH = "studio sweep benchmarks/results/bdcoach_pendulum/spec.toml --out benchmarks/results/bdcoach_pendulum --workers 2"
+LATE = "studio sweep benchmarks/results/late_pendulum/spec.toml --out benchmarks/results/late_pendulum --workers 2"
 PENDULUM2 = "studio simulate --env pendulum --method dcoach --steps 7000 --seeds 2 --workers 2 --eval-every 500"
 LEARNING = "python benchmarks/learning.py --case pendulum mountaincar pendulum_hg_dagger --seeds 5 --workers 2"
 WARM = "python benchmarks/diagnostics/warm_start.py --workers 2 --record --out benchmarks/results/warm_start"
 STUDY = "studio study init NAME, studio study run NAME for each participant, then studio report --study NAME --out OUT"
-NAMES = {"dcoach": "D-COACH", "hg_dagger": "HG-DAgger", "dagger": "DAgger", "full": "Full", "mless": "M-less", "dpl": "DPL"}
+NAMES = {
+    "dcoach": "D-COACH",
+    "hg_dagger": "HG-DAgger",
+    "dagger": "DAgger",
+    "bdcoach": "BD-COACH",
+    "full": "Full",
+    "mless": "M-less",
+    "dpl": "DPL",
+}
 FULL_MLESS = {"dcoach": "", "hg_dagger": "hg_", "dagger": "dagger_"}  # carracing_full_mless/<prefix><arch>
 PAPER_TABLE_I = {
     ("dcoach", "full"): 0.97,
@@ -765,6 +774,18 @@ CLAIMS = (
         f"{PENDULUM2} --adaptive-error on",
         date="2026-12-24",
         machine=AMD,
+    ),
+    *(
+        Claim(
+            "a-teacher-who-answers-late",
+            f"Pendulum, answers 6 steps (300 ms) late, {NAMES[m]} labelling the step it judged (--reaction-steps 6)",
+            "-",
+            (f"{R}/late_pendulum/runs/pendulum-{m}-full-*/summary.json",),
+            "final",
+            LATE,
+            where=(("method", m),),
+        )
+        for m in ("dcoach", "bdcoach")
     ),
     *(
         Claim(
