@@ -42,6 +42,35 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _tracked_files() -> set[str] | None:
+    """The files git tracks (None outside a git checkout): what the pages are made from, so that a
+    sweep writing into benchmarks/results/ right now changes nothing until its runs are committed."""
+    import subprocess
+
+    try:
+        listed = subprocess.run(["git", "-C", str(ROOT), "ls-files", "-z"], capture_output=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return set(listed.decode().split("\0")) - {""}
+
+
+TRACKED = _tracked_files()
+
+
+def _present(path: Path) -> bool:
+    """A file the pages may read: it exists and (in a git checkout) is committed or staged."""
+    return path.is_file() and (TRACKED is None or path.relative_to(ROOT).as_posix() in TRACKED)
+
+
+def _folder_present(path: Path) -> bool:
+    if TRACKED is None:
+        return path.exists()
+    prefix = path.relative_to(ROOT).as_posix().rstrip("/") + "/"
+    return any(name.startswith(prefix) for name in TRACKED)
+
+
 RESULTS = "benchmarks/results"
 PAGES = ("RESULTS.md", "docs/results.md")
 
@@ -875,7 +904,7 @@ def _matches(summary: dict, where) -> bool:
 
 
 def _paths(claim: Claim) -> list[Path]:
-    found = {path for pattern in claim.files for path in ROOT.glob(pattern) if path.is_file()}
+    found = {path for pattern in claim.files for path in ROOT.glob(pattern) if _present(path)}
     return sorted(found, key=lambda p: p.relative_to(ROOT).as_posix())
 
 
@@ -886,7 +915,7 @@ def _load(path: Path) -> dict:
 def per_seed(path: Path, summary: dict) -> dict[int, dict[int, dict]]:
     """{seed: {step: curves.csv row}}: each seed's evaluations, or the summary's curve for one seed."""
     csv_path = path.parent / "curves.csv"
-    if csv_path.is_file():
+    if _present(csv_path):
         seeds: dict[int, dict[int, dict]] = {}
         with open(csv_path, newline="") as f:
             for row in csv.DictReader(f):
@@ -974,7 +1003,7 @@ def _final_returns(paths: list[Path]) -> tuple[list[float], dict | None]:
 
 def _vs_reference(pattern: str, summaries: list[tuple[Path, dict]]) -> str:
     """Table I's ratio, (R - R_random) / (R_ref - R_random), R and R_ref the mean final returns."""
-    reference, ref_summary = _final_returns(sorted(ROOT.glob(pattern)))
+    reference, ref_summary = _final_returns(sorted(p for p in ROOT.glob(pattern) if _present(p)))
     if not reference:
         return "DAgger-Full not finished: no ratio yet"
     ours, _ = _final_returns([path for path, _ in summaries])
@@ -993,7 +1022,7 @@ def _sweep_counts(claim: Claim) -> tuple[int, int] | None:
             continue
         folder, rest = pattern.split("/runs/", 1)
         sweep_file = ROOT / folder / "sweep.json"
-        if not sweep_file.is_file():
+        if not _present(sweep_file):
             continue
         sweep = _load(sweep_file)
         name_pattern = rest.split("/", 1)[0]
@@ -1005,7 +1034,7 @@ def _sweep_counts(claim: Claim) -> tuple[int, int] | None:
             for run in entry["runs"]:
                 if fnmatch.fnmatch(run["name"], name_pattern):
                     planned += 1
-                    finished += (ROOT / folder / "runs" / run["name"] / "summary.json").is_file()
+                    finished += _present(ROOT / folder / "runs" / run["name"] / "summary.json")
         return finished, planned
     return None
 
@@ -1015,7 +1044,7 @@ def _recorded(claim: Claim, summaries: list[tuple[Path, dict]]) -> str:
     dates, machines, commits = set(), set(), set()
     for path, data in summaries:
         run = path.parent / "run.json"
-        if run.is_file():
+        if _present(run):
             dates.add(_load(run).get("finished", "")[:10])
         measured = data.get("measured") if isinstance(data.get("measured"), dict) else data
         dates.add(str(measured.get("date") or "")[:10])
@@ -1088,7 +1117,7 @@ def _files_cell(claim: Claim, site: bool) -> str:
             cells.append(_code(pattern))
             continue
         folder = pattern.split("*", 1)[0].rsplit("/", 1)[0] if "*" in pattern else pattern.rsplit("/", 1)[0]
-        cells.append(f"[`{pattern}`]({folder})" if (ROOT / folder).exists() else _code(pattern))
+        cells.append(f"[`{pattern}`]({folder})" if _folder_present(ROOT / folder) else _code(pattern))
     return "<br>".join(cells) or "-"
 
 
@@ -1163,13 +1192,13 @@ def page(site: bool) -> str:
         lines += [f"## {table.title}", "", f"**Paper.** {table.paper}", "", f"**Here.** {table.about}"]
         if table.sweep:
             sweep = ROOT / table.sweep / "sweep.json"
-            if sweep.is_file():
+            if _present(sweep):
                 planned = sum(len(c["runs"]) for c in _load(sweep)["configurations"])
                 finished = sum(
                     1
                     for c in _load(sweep)["configurations"]
                     for r in c["runs"]
-                    if (ROOT / table.sweep / "runs" / r["name"] / "summary.json").is_file()
+                    if _present(ROOT / table.sweep / "runs" / r["name"] / "summary.json")
                 )
                 lines += ["", f"Of the {planned} runs planned, {finished} have finished (rerun `python benchmarks/results.py` as more do)."]
         link = f"{history}{table.history}"
