@@ -229,3 +229,19 @@ def curriculum_for(env, plan: Sequence[tuple[str, int | None]]) -> Curriculum | 
     missing = [name for name, _ in plan if name not in declared]
     _require(not missing, f"stages {missing} are not declared by this env (it declares {', '.join(declared) or 'none'})")
     return Curriculum([declared[name] for name, _ in plan], int(np.prod(env.action_space.shape)))
+
+
+def all_stages(env: str, previous):
+    """A new real-time session teaches all the stages its env declares (None for an env without),
+    kept and carried over as the last session's were."""
+    from studio.config import CurriculumConfig
+    from studio.envs.tasks import make_env
+
+    made = make_env(env)
+    try:
+        names = tuple((stage.name, None) for stage in declared_stages(made))
+    finally:
+        made.close()
+    if not names:
+        return None
+    return dataclasses.replace(previous, stages=names) if previous is not None else CurriculumConfig(stages=names)

@@ -8,12 +8,17 @@ and a uniform-random policy on the same seeds give the normalisation's 1 and 0
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+import sys
+import threading
 from collections.abc import Callable
 
 import numpy as np
 
 from studio.config import SimulateConfig
 from studio.envs import ImageObservation, make_env, to_uint8
+from studio.errors import StudioError
 from studio.learners.world_model import PredictionQuality
 from studio.model import Actor, Network
 from studio.teachers import load_oracle
@@ -149,3 +154,59 @@ def reference_returns(config: SimulateConfig) -> dict:
     finally:
         env.close()
     return {"oracle_return": float(np.mean(oracle_returns)), "random_return": float(np.mean(random_returns))}
+
+
+REFERENCE_NICE = 19  # the page's reference lines are worked out at the lowest priority, in a child process
+STOPPED = object()  # what ``references_in_a_child`` returns once it was told to stop
+REFERENCE_POLL = 0.2  # seconds between the waiting thread's looks at the child process and at stop
+
+
+def references_in_a_child(env: str, episode_steps: int | None, stop: threading.Event) -> dict | None:
+    """The expert's (the oracle's) and a random policy's mean returns on simulate's evaluation seeds,
+    the same 1 and 0 that simulate normalises by (for the page's return curve); None for an env
+    without an oracle; ``STOPPED``
+    once ``stop`` is set.
+
+    They are worked out in a child process at nice 19: its thousands of rendered env steps would
+    otherwise hold the server's GIL in short bursts for minutes, and a low-priority thread that the
+    CPU scheduler pauses while it holds the GIL stalls the control loop (measured: GIL waits of
+    10-30 ms at the loop's wake-up, docs/history/real-time.md)."""
+    context = multiprocessing.get_context("spawn")  # no fork of a process with running threads
+    receiver, sender = context.Pipe(duplex=False)
+    child = context.Process(target=_reference_child, args=(env, episode_steps, sender), name="studio-references", daemon=True)
+    child.start()
+    sender.close()
+    try:
+        while not stop.is_set():
+            if receiver.poll(REFERENCE_POLL):
+                kind, value = receiver.recv()
+                if kind == "error":
+                    print(f"studio: the return curve has no reference lines: {value}", file=sys.stderr)
+                    return None
+                return value
+            if not child.is_alive():
+                print(f"studio: the return curve has no reference lines: their process ended ({child.exitcode})", file=sys.stderr)
+                return None
+        return STOPPED
+    except (EOFError, OSError):
+        return None
+    finally:
+        if child.is_alive():
+            child.terminate()
+        child.join(timeout=5)
+        receiver.close()
+
+
+def _reference_child(env: str, episode_steps: int | None, sender) -> None:
+    """The child process of ``references_in_a_child``: sends ("ok", dict or None) or ("error", text)."""
+    os.nice(REFERENCE_NICE)
+    try:
+        result = ("ok", reference_returns(SimulateConfig(env=env, episode_steps=episode_steps)))
+    except StudioError:  # no oracle for this env: no lines
+        result = ("ok", None)
+    except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
+        result = ("error", f"{type(exc).__name__}: {exc}")
+    try:
+        sender.send(result)
+    except OSError:  # the server went first
+        pass

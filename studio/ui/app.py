@@ -26,9 +26,6 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing
-import os
-import sys
 import threading
 import time
 from importlib import resources
@@ -39,8 +36,10 @@ import numpy as np
 from studio.api.access import Doors
 from studio.config import SERVE_METHODS, ServeConfig
 from studio.envs import TASKS
+from studio.envs.stages import all_stages
 from studio.methods import REGISTRY as METHOD_REGISTRY
 from studio.methods import method as method_of
+from studio.runtime.evaluation import STOPPED, references_in_a_child
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
 from studio.ui.frames import FrameHub, encode_frames
@@ -60,7 +59,6 @@ STATUS_SECONDS = 0.25
 # uPlot's y axis is 50 px wide by default, and "-3,400" is wider: the minus sign was cut off
 _AXES = ({}, {"size": 72})
 LOSS_SECONDS = 1.0
-REFERENCE_NICE = 19  # the reference lines are worked out at the lowest priority, in a child process
 
 
 def web_asset(name: str) -> str:
@@ -320,8 +318,8 @@ class StudioApp:
         self._references_pending.add(key)
 
         def work() -> None:
-            references = _reference_returns(config, self._stop)
-            if references is _STOPPED:
+            references = references_in_a_child(config.env, config.episode_steps, self._stop)
+            if references is STOPPED:
                 return
             self._references[key] = references
             self._last_episodes = -1  # the return curve is drawn again, with its lines
@@ -411,7 +409,7 @@ class StudioApp:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
-        for thread in self._reference_threads:  # each ends its child process within REFERENCE_POLL of _stop
+        for thread in self._reference_threads:  # each ends its child process soon after _stop
             thread.join(timeout=5)
         if self.study_runner is not None:
             self.study_runner.close()
@@ -469,64 +467,6 @@ def _reference_key(config: ServeConfig) -> tuple:
     return config.env, config.episode_steps
 
 
-_STOPPED = object()
-REFERENCE_POLL = 0.2  # seconds between the waiting thread's looks at the child process and at stop
-
-
-def _reference_returns(config: ServeConfig, stop: threading.Event) -> dict | None:
-    """The expert's (the oracle's) and a random policy's mean returns on simulate's evaluation seeds,
-    the same 1 and 0 that simulate normalises by; None for an env without an oracle; ``_STOPPED``
-    once ``stop`` is set.
-
-    They are worked out in a child process at nice 19: its thousands of rendered env steps would
-    otherwise hold the server's GIL in short bursts for minutes, and a low-priority thread that the
-    CPU scheduler pauses while it holds the GIL stalls the control loop (measured: GIL waits of
-    10-30 ms at the loop's wake-up, docs/history/real-time.md)."""
-    context = multiprocessing.get_context("spawn")  # no fork of a process with running threads
-    receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_reference_child, args=(config.env, config.episode_steps, sender), name="studio-references", daemon=True)
-    child.start()
-    sender.close()
-    try:
-        while not stop.is_set():
-            if receiver.poll(REFERENCE_POLL):
-                kind, value = receiver.recv()
-                if kind == "error":
-                    print(f"studio: the return curve has no reference lines: {value}", file=sys.stderr)
-                    return None
-                return value
-            if not child.is_alive():
-                print(f"studio: the return curve has no reference lines: their process ended ({child.exitcode})", file=sys.stderr)
-                return None
-        return _STOPPED
-    except (EOFError, OSError):
-        return None
-    finally:
-        if child.is_alive():
-            child.terminate()
-        child.join(timeout=5)
-        receiver.close()
-
-
-def _reference_child(env: str, episode_steps: int | None, sender) -> None:
-    """The child process of ``_reference_returns``: sends ("ok", dict or None) or ("error", text)."""
-    os.nice(REFERENCE_NICE)
-    from studio.config import SimulateConfig
-    from studio.errors import StudioError
-    from studio.runtime.evaluation import reference_returns
-
-    try:
-        result = ("ok", reference_returns(SimulateConfig(env=env, episode_steps=episode_steps)))
-    except StudioError:  # no oracle for this env: no lines
-        result = ("ok", None)
-    except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
-        result = ("error", f"{type(exc).__name__}: {exc}")
-    try:
-        sender.send(result)
-    except OSError:  # the server went first
-        pass
-
-
 def _set(handle, attribute: str, value) -> None:
     if getattr(handle, attribute) != value:
         setattr(handle, attribute, value)
@@ -537,24 +477,5 @@ def _replace_task(config: ServeConfig, env: str, method: str) -> ServeConfig:
 
     keep = {k: getattr(config, k) for k in ("seed", "hz", "sessions_dir", "participant", "record_predictions")}
     return serve_config(
-        env=env, method=method, model=config.model, world_model=config.world_model, curriculum=_all_stages(env, config.curriculum), **keep
+        env=env, method=method, model=config.model, world_model=config.world_model, curriculum=all_stages(env, config.curriculum), **keep
     )
-
-
-def _all_stages(env: str, previous):
-    """A new real-time session teaches all the stages its env declares (None for an env without),
-    kept and carried over as the last session's were."""
-    import dataclasses
-
-    from studio.config import CurriculumConfig
-    from studio.envs import make_env
-    from studio.envs.stages import declared_stages
-
-    made = make_env(env)
-    try:
-        names = tuple((stage.name, None) for stage in declared_stages(made))
-    finally:
-        made.close()
-    if not names:
-        return None
-    return dataclasses.replace(previous, stages=names) if previous is not None else CurriculumConfig(stages=names)
