@@ -67,6 +67,8 @@ def test_the_study_file_round_trips_and_holds_no_personal_data(tmp_path):
         "feature_refresh": 100,
         "policy_share": 0.6,
         "wm_floor": 0.3,
+        "credit_steps": 1,
+        "reaction_steps": 0,
     }
     assert {p["seed"] for p in data["participants"]} == {0}  # everyone the same network and episodes by default
     assert [s["id"] for s in data["tlx"]] == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
@@ -208,3 +210,25 @@ def test_study_init_flags_are_the_study_plans_fields(tmp_path):
     assert (study.settings.arch, study.settings.hz, [study.seed(p) for p in study.participants]) == ("mless", 10.0, [4, 5, 6])
     assert main(["study", "init", "plain", "--studies", str(tmp_path)]) == 0
     assert load_study(tmp_path, "plain") == new_study("plain", StudyPlan())  # no flags: the plan's defaults
+
+
+def test_a_study_pins_the_credit_window_and_the_reaction_shift(tmp_path):
+    """`study init --credit-steps 7 --reaction-steps 6` pins them for every session; an older file without
+    them runs with the paper's pairing."""
+    import json
+
+    from studio.cli import main
+    from studio.config import serve_config
+    from studio.study.config import load_study, study_path
+
+    assert main(["study", "init", "late", "--studies", str(tmp_path), "--participants", "2", "--credit-steps", "7",
+                 "--reaction-steps", "6"]) == 0
+    study = load_study(tmp_path, "late")
+    config = study.session_config(serve_config(), "P01", "bdcoach" if "bdcoach" in study.conditions else study.conditions[0])
+    assert config.dcoach.credit_steps == 7 and config.dcoach.reaction_steps == 6
+    path = study_path(tmp_path, "late")
+    data = json.loads(path.read_text())
+    del data["settings"]["credit_steps"], data["settings"]["reaction_steps"]
+    path.write_text(json.dumps(data))
+    older = load_study(tmp_path, "late").session_config(serve_config(), "P01", "dcoach")
+    assert older.dcoach.credit_steps == 1 and older.dcoach.reaction_steps == 0

@@ -222,6 +222,8 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
         "feature_refresh": 20,
         "policy_share": 0.6,
         "wm_floor": 0.0,
+        "credit_steps": 1,
+        "reaction_steps": 0,
         "seed": 0,
         "episode_steps": 100,
     }

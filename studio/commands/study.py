@@ -23,6 +23,8 @@ STUDY_INIT = flags.FlagGroup(
         flags.Flag("arch", choices=ARCHS),
         flags.Flag("hz"),
         flags.Flag("seed"),
+        flags.Flag("credit_steps"),
+        flags.Flag("reaction_steps"),
         flags.Flag("seed_per_participant"),
     ),
 )

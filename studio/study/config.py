@@ -3,7 +3,8 @@ checked on every load with messages that say which field is wrong and how to fix
 
     studies/NAME/study.json
       name, version, env, conditions (methods), time_limit_s, practice_s, episode_seconds,
-      settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share, wm_floor},
+      settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share, wm_floor, credit_steps,
+                reaction_steps},
       consent {version, text}, form [{id, label, type: choice|text, options}],
       tlx [the six NASA-TLX scales], participants [{id: P01, order: [condition, ...], seed: 0}]
 
@@ -104,6 +105,8 @@ class StudySettings:
     feature_refresh: int = 20
     policy_share: float = 0.6
     wm_floor: float = 0.0  # the world model's floor came later: a file without it runs without one
+    credit_steps: int = 1  # D-COACH's and BD-COACH's credit window and reaction shift came later too:
+    reaction_steps: int = 0  # a file without them runs with the paper's pairing
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,6 +133,12 @@ class StudyPlan:
     """The control rate every session runs at (pinned)."""
     seed: int = 0
     """Seed of the network and the episodes (pinned per participant)."""
+    credit_steps: int = 1
+    """D-COACH / BD-COACH: a correction also labels the uncorrected steps before it, this many in all (pinned;
+    1: the paper's pairing)."""
+    reaction_steps: int = 0
+    """D-COACH / BD-COACH: a correction labels the step this many steps before it, a person's reaction
+    time (pinned; 0: the step it arrives on, the paper's)."""
     seed_per_participant: bool = False
     """P01 gets --seed, P02 --seed + 1, ...; without it everyone gets the same seed, so the same network
     and episodes, and participants differ only in their teaching."""
@@ -154,7 +163,7 @@ PINNED_FLAGS = {
     "wm_floor": "--wm-floor",
 }
 # settings added to version-2 files later: a file that lacks one runs with the behaviour from before it
-LATER_SETTINGS = {"wm_floor": 0.0}
+LATER_SETTINGS = {"wm_floor": 0.0, "credit_steps": 1, "reaction_steps": 0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,6 +224,7 @@ class Study:
                 policy_share=s.policy_share,
                 wm_floor=s.wm_floor,
             ),
+            dcoach=dataclasses.replace(base.dcoach, credit_steps=s.credit_steps, reaction_steps=s.reaction_steps),
         )
 
     def to_dict(self) -> dict:
@@ -283,7 +293,13 @@ def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettin
     conditions = plan.methods
     if not conditions:
         raise StudioError(f"--conditions must name at least one method ({', '.join(PERSON_METHODS)}), got {plan.conditions!r}")
-    settings = dataclasses.replace(settings or current_settings(), arch=plan.arch, hz=float(plan.hz))
+    settings = dataclasses.replace(
+        settings or current_settings(),
+        arch=plan.arch,
+        hz=float(plan.hz),
+        credit_steps=plan.credit_steps,
+        reaction_steps=plan.reaction_steps,
+    )
     width = 2 if plan.participants < 100 else 3
     ids = [f"P{i:0{width}d}" for i in range(1, plan.participants + 1)]
     seeds = {pid: plan.seed + (i if plan.seed_per_participant else 0) for i, pid in enumerate(ids)}
@@ -457,6 +473,8 @@ def _settings(values, fail) -> StudySettings:
     number("feature_refresh", 0, 10**9, whole=True)
     number("policy_share", 0, 1, low_open=True)
     number("wm_floor", 0, 1000)
+    number("credit_steps", 1, 100, whole=True)
+    number("reaction_steps", 0, 100, whole=True)
     return StudySettings(
         values["arch"],
         values["precision"],
@@ -465,6 +483,8 @@ def _settings(values, fail) -> StudySettings:
         int(values["feature_refresh"]),
         float(values["policy_share"]),
         float(values["wm_floor"]),
+        int(values["credit_steps"]),
+        int(values["reaction_steps"]),
     )
 
 

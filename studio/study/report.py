@@ -157,7 +157,7 @@ def collect(study: Study, studies: Path, sessions: Path, *, pilot: bool = False)
 
 def settings_differences(study: Study, participant: str, config: dict) -> list[str]:
     """What a session's recorded config (session.json) has other than the study pins (keys it lacks are skipped)."""
-    model, world = config.get("model") or {}, config.get("world_model") or {}
+    model, world, dcoach = config.get("model") or {}, config.get("world_model") or {}, config.get("dcoach") or {}
     recorded = {
         "arch": model.get("arch"),
         "precision": model.get("precision"),
@@ -168,6 +168,8 @@ def settings_differences(study: Study, participant: str, config: dict) -> list[s
         "feature_refresh": world.get("feature_refresh"),
         "policy_share": world.get("policy_share"),
         "wm_floor": world.get("wm_floor"),
+        "credit_steps": dcoach.get("credit_steps"),
+        "reaction_steps": dcoach.get("reaction_steps", 0),  # a config's dict leaves it out at 0 (config.LATER_SETTINGS)
     }
     present = {
         "arch": "arch" in model,
@@ -179,6 +181,8 @@ def settings_differences(study: Study, participant: str, config: dict) -> list[s
         "feature_refresh": "feature_refresh" in world,
         "policy_share": "policy_share" in world,
         "wm_floor": "wm_floor" in world,
+        "credit_steps": "credit_steps" in dcoach,
+        "reaction_steps": bool(dcoach),
     }
     pinned = study.pinned(participant)
     return [f"{key} {recorded[key]!r} (the study pins {pinned[key]!r})" for key in pinned if present[key] and recorded[key] != pinned[key]]
