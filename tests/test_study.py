@@ -221,8 +221,10 @@ def test_a_study_pins_the_credit_window_and_the_reaction_shift(tmp_path):
     from studio.config import serve_config
     from studio.study.config import load_study, study_path
 
-    assert main(["study", "init", "late", "--studies", str(tmp_path), "--participants", "2", "--credit-steps", "7",
-                 "--reaction-steps", "6"]) == 0
+    assert (
+        main(["study", "init", "late", "--studies", str(tmp_path), "--participants", "2", "--credit-steps", "7", "--reaction-steps", "6"])
+        == 0
+    )
     study = load_study(tmp_path, "late")
     config = study.session_config(serve_config(), "P01", "bdcoach" if "bdcoach" in study.conditions else study.conditions[0])
     assert config.dcoach.credit_steps == 7 and config.dcoach.reaction_steps == 6
