@@ -63,7 +63,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from realtime_learning import evaluate_checkpoint, status  # noqa: E402
+from realtime_learning import evaluate_checkpoint, start_serve, status  # noqa: E402
+
+from studio.methods import PERSON_METHODS  # noqa: E402
 
 ENVS = ("pendulum", "mountaincar")  # one action dimension, on ArrowLeft / ArrowRight
 PROGRESS_SECONDS = 30.0
@@ -367,7 +369,7 @@ def main() -> None:
     parser.add_argument(
         "--method",
         default="dcoach",
-        choices=("dcoach", "hg_dagger"),
+        choices=PERSON_METHODS,
         help="dcoach: a held arrow pushes the action that way; hg_dagger: a held arrow takes over (default: dcoach)",
     )
     parser.add_argument("--seed", type=int, default=0, help="the session's seed and the teacher's draws (default: 0)")
@@ -400,32 +402,9 @@ def main() -> None:
     from studio.sessions.catalog import read_metadata
     from studio.sessions.folder import read_columns
 
-    bin_dir = Path(sys.executable).parent
     port, api_port = free_port(), free_port()
     started_wall = time.time()
-    server = subprocess.Popen(
-        [
-            str(bin_dir / "studio"),
-            "serve",
-            "--env",
-            args.env,
-            "--method",
-            args.method,
-            "--seed",
-            str(args.seed),
-            "--port",
-            str(port),
-            "--api-port",
-            str(api_port),
-            "--sessions",
-            str(sessions),
-            "--allow-scripted-teacher",
-            *args.server_arg,
-        ],
-        cwd=ROOT,
-        stdout=open(out / "serve.log", "w"),
-        stderr=subprocess.STDOUT,
-    )
+    server = start_serve(args, out, sessions, port, api_port)
     playwright = context = feed = teacher = None
     try:
         from playwright.sync_api import sync_playwright

@@ -33,6 +33,8 @@ import urllib.request
 from datetime import UTC, datetime
 from pathlib import Path
 
+from studio.methods import PERSON_METHODS
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
@@ -43,6 +45,15 @@ def status(api_port: int) -> dict | None:
         return json.loads(urllib.request.urlopen(f"http://127.0.0.1:{api_port}/api/status", timeout=5).read())
     except OSError:
         return None
+
+
+def start_serve(args, out: Path, sessions: Path, port: int, api_port: int) -> subprocess.Popen:
+    """`studio serve` for a benchmark's session (``args``: env, method, seed, server_arg), with the true
+    state for teachers; its log, where it prints the page's address, in OUT/serve.log."""
+    command = [str(Path(sys.executable).parent / "studio"), "serve", "--env", args.env, "--method", args.method,
+               "--seed", str(args.seed), "--port", str(port), "--api-port", str(api_port), "--sessions", str(sessions),
+               "--allow-scripted-teacher", *args.server_arg]  # fmt: skip
+    return subprocess.Popen(command, cwd=ROOT, stdout=open(out / "serve.log", "w"), stderr=subprocess.STDOUT)
 
 
 def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
@@ -80,7 +91,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=7000, help="control steps to teach (7000 = 5 min 50 s at 20 Hz)")
     parser.add_argument("--env", default="pendulum")
-    parser.add_argument("--method", default="dcoach", choices=("dcoach", "hg_dagger"))
+    parser.add_argument("--method", default="dcoach", choices=PERSON_METHODS)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-episodes", type=int, default=3)
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: a new temporary folder)")
@@ -124,29 +135,7 @@ def main() -> None:
 
     bin_dir = Path(sys.executable).parent
     port, api_port = free_port(), free_port()
-    server = subprocess.Popen(
-        [
-            str(bin_dir / "studio"),
-            "serve",
-            "--env",
-            args.env,
-            "--method",
-            args.method,
-            "--seed",
-            str(args.seed),
-            "--port",
-            str(port),
-            "--api-port",
-            str(api_port),
-            "--sessions",
-            str(sessions),
-            "--allow-scripted-teacher",
-            *args.server_arg,
-        ],
-        cwd=ROOT,
-        stdout=open(out / "serve.log", "w"),
-        stderr=subprocess.STDOUT,
-    )
+    server = start_serve(args, out, sessions, port, api_port)
     teacher = None
     playwright = context = None
     try:
