@@ -63,7 +63,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from realtime_learning import evaluate_checkpoint, start_serve, status  # noqa: E402
+from realtime_learning import evaluate_checkpoint, evaluation_fields, start_serve, status  # noqa: E402
 
 from studio.methods import PERSON_METHODS  # noqa: E402
 
@@ -550,30 +550,7 @@ def main() -> None:
     )
     if not args.no_eval:
         evaluation = evaluate_checkpoint(folder, args.env, args.method, args.eval_episodes)
-        summary.update(
-            {
-                "oracle_return": evaluation["oracle_return"],
-                "random_return": evaluation["random_return"],
-                "curve": [
-                    {
-                        "step": step_count,
-                        "return_mean": evaluation["return_mean"],
-                        "return_min": min(evaluation["returns"]),
-                        "return_max": max(evaluation["returns"]),
-                        "normalized_mean": evaluation["normalized"],
-                        "normalized_min": evaluation["normalized"],
-                        "normalized_max": evaluation["normalized"],
-                    }
-                ],
-                "final_normalized_mean": evaluation["normalized"],
-                "final_return_mean": evaluation["return_mean"],
-                "eval_returns": evaluation["returns"],
-                "feedback_steps_mean": evaluation["feedback_steps"],
-                "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
-                "policy_updates_per_step": evaluation["policy_updates"] / step_count,
-                "checkpoint_step": evaluation["checkpoint_step"],
-            }
-        )
+        summary.update(evaluation_fields(evaluation, step_count))
         text += (
             f"; normalised {evaluation['normalized']:.3f} (returns {', '.join(f'{r:.0f}' for r in evaluation['returns'])}), "
             f"world model {summary['wm_updates_per_step']:.3f} it/step, policy {summary['policy_updates_per_step']:.2f} updates/step"

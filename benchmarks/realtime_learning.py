@@ -56,6 +56,26 @@ def start_serve(args, out: Path, sessions: Path, port: int, api_port: int) -> su
     return subprocess.Popen(command, cwd=ROOT, stdout=open(out / "serve.log", "w"), stderr=subprocess.STDOUT)
 
 
+def evaluation_fields(evaluation: dict, step_count: int) -> dict:
+    """summary.json's fields, as simulate writes them, from ``evaluate_checkpoint``'s result after
+    ``step_count`` real-time steps (one point on the curve, the final one)."""
+    point = {"step": step_count, "return_mean": evaluation["return_mean"], "return_min": min(evaluation["returns"]),
+             "return_max": max(evaluation["returns"]), "normalized_mean": evaluation["normalized"],
+             "normalized_min": evaluation["normalized"], "normalized_max": evaluation["normalized"]}  # fmt: skip
+    return {
+        "oracle_return": evaluation["oracle_return"],
+        "random_return": evaluation["random_return"],
+        "curve": [point],
+        "final_normalized_mean": evaluation["normalized"],
+        "final_return_mean": evaluation["return_mean"],
+        "eval_returns": evaluation["returns"],
+        "feedback_steps_mean": evaluation["feedback_steps"],
+        "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
+        "policy_updates_per_step": evaluation["policy_updates"] / step_count,
+        "checkpoint_step": evaluation["checkpoint_step"],
+    }
+
+
 def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
     """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
     from studio.config import SimulateConfig
@@ -224,25 +244,7 @@ def main() -> None:
         "arch": "full",
         "seeds": [args.seed],
         "steps": step_count,
-        "oracle_return": evaluation["oracle_return"],
-        "random_return": evaluation["random_return"],
-        "curve": [
-            {
-                "step": step_count,
-                "return_mean": evaluation["return_mean"],
-                "return_min": min(evaluation["returns"]),
-                "return_max": max(evaluation["returns"]),
-                "normalized_mean": evaluation["normalized"],
-                "normalized_min": evaluation["normalized"],
-                "normalized_max": evaluation["normalized"],
-            }
-        ],
-        "final_normalized_mean": evaluation["normalized"],
-        "final_return_mean": evaluation["return_mean"],
-        "eval_returns": evaluation["returns"],
-        "feedback_steps_mean": evaluation["feedback_steps"],
-        "wm_updates_per_step": evaluation["wm_iterations"] / step_count,
-        "policy_updates_per_step": evaluation["policy_updates"] / step_count,
+        **evaluation_fields(evaluation, step_count),
         "dropped_replays": learner.get("dropped_replays"),
         "learner_split": learner_split,
         "features_computed_per_step": (learner.get("features_computed") or 0) / step_count,
@@ -251,7 +253,6 @@ def main() -> None:
         "steps_recorded": steps_recorded,
         "steps_at_stop": before_stop.get("step"),
         "session_status": metadata.get("status"),
-        "checkpoint_step": evaluation["checkpoint_step"],
         "browser": not args.no_browser,
         "session": str(folder),
     }
