@@ -28,7 +28,7 @@ from record import append_row
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from studio.config import serve_config  # noqa: E402
+from studio.core.config import serve_config  # noqa: E402
 from studio.model import Network  # noqa: E402
 from studio.model.files import CHECKPOINT_VERSION  # noqa: E402
 from studio.runtime.learner_thread import LearnerThread  # noqa: E402

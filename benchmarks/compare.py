@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from learning import RESULTS, studio_command  # noqa: E402
 from record import append_row, machine  # noqa: E402
 
-from studio import paper  # noqa: E402
+from studio.results import paper  # noqa: E402
 
 SECTION = "Method comparison (paper Fig. 4 / Supplement Fig. 3 / Table I)"
 HEADER = ["date", "command", "machine", "run", "figures", "paper", "report"]

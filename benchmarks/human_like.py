@@ -65,7 +65,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from realtime_learning import evaluate_checkpoint, evaluation_fields, start_serve, status  # noqa: E402
 
-from studio.methods import PERSON_METHODS  # noqa: E402
+from studio.core.methods import PERSON_METHODS  # noqa: E402
 
 ENVS = ("pendulum", "mountaincar")  # one action dimension, on ArrowLeft / ArrowRight
 PROGRESS_SECONDS = 30.0
@@ -88,7 +88,7 @@ class HumanOptions:
     @classmethod
     def for_env(cls, env: str, **values) -> HumanOptions:
         """These options with the env's simulated-teacher attention, dead band and threshold."""
-        from studio.config import task_defaults
+        from studio.core.config import task_defaults
 
         teacher = task_defaults(env).teacher
         return cls(

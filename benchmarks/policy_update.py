@@ -40,7 +40,7 @@ MIX = {1: 0.2, 8: 1.2}  # updates per step at each batch size, pendulum D-COACH 
 
 
 def make_learner(seed: int):
-    from studio.config import DCoachConfig, ModelConfig, WorldModelConfig
+    from studio.core.config import DCoachConfig, ModelConfig, WorldModelConfig
     from studio.learners import DCoach
     from studio.model import Network
 

@@ -390,7 +390,7 @@ def write_costs(
 ) -> None:
     """This run's learner cost table (``LearnerCosts.measured``, with the learner's timed updates and rows where
     the server reports them), with where it was measured, as JSON."""
-    from studio.config import LearnerCosts
+    from studio.learners.schedule import LearnerCosts
 
     costs = LearnerCosts.measured(
         period_ms=1000.0 / HZ,

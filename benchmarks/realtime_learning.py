@@ -33,7 +33,7 @@ import urllib.request
 from datetime import UTC, datetime
 from pathlib import Path
 
-from studio.methods import PERSON_METHODS
+from studio.core.methods import PERSON_METHODS
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -78,10 +78,10 @@ def evaluation_fields(evaluation: dict, step_count: int) -> dict:
 
 def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
     """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
-    from studio.config import SimulateConfig
-    from studio.curves import normalize
+    from studio.core.config import SimulateConfig
     from studio.envs import make_env
     from studio.model import files as checkpoint
+    from studio.results.curves import normalize
     from studio.runtime.evaluation import evaluate_policy, reference_returns
 
     latest = checkpoint.latest(folder / "checkpoints")

@@ -192,8 +192,8 @@ def _swept(cell: Cell, root: Path) -> list[dict]:
     folder = root / cell.task / cell.kind
     if not (folder / "sweep.json").is_file():
         return []
-    from studio.errors import StudioError
-    from studio.sweep_report import load_sweep  # reads summary.json files: no torch
+    from studio.core.errors import StudioError
+    from studio.sweep.report import load_sweep  # reads summary.json files: no torch
 
     try:
         configurations = load_sweep(folder)

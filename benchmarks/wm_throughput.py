@@ -70,8 +70,8 @@ def design(variant: str) -> tuple[int, int, int]:
 
 def collect(env_name: str, steps: int, seed: int):
     """Frames and actions of episodes with random actions, as the world model's buffer holds them."""
-    from studio.buffers import SequenceBuffer
     from studio.envs import make_env
+    from studio.learners.buffers import SequenceBuffer
 
     env = make_env(env_name)
     rng = np.random.default_rng(seed)
@@ -119,9 +119,9 @@ def held_out_losses(network, buffer) -> tuple[float, float]:
 def run_variant(variant: str, seconds: float, learn_iterations: int, env: str, part: str, lr: float = 5e-4) -> dict:
     """One part of one variant, in this process (the parent starts a process per variant and part):
     its speed (``part`` 'speed': ms per iteration) or its learning ('learn')."""
-    from studio.config import ModelConfig
+    from studio.core.config import ModelConfig
+    from studio.core.threads import keep_freed_memory
     from studio.model import Network
-    from studio.threads import keep_freed_memory
 
     torch.set_num_threads(1)
     if variant != "previous":

@@ -1,7 +1,7 @@
 """The flag reference, reference/flags.md, written from `studio`'s own argparse parsers.
 
 The parsers are built the way `studio` builds them (``studio.cli.build_parser``), so most flags' help
-is their config field's docstring in studio/config.py (``studio.flags``). Nothing here is typed by
+is their config field's docstring in studio/core/config.py (``studio.core.flags``). Nothing here is typed by
 hand: a new flag, a changed default or a reworded docstring shows up in the next build.
 
 As a mkdocs hook (``hooks: [docs/gen_flags.py]`` in mkdocs.yml) it adds the page to every build
@@ -150,7 +150,7 @@ def render() -> str:
         "",
         "Every `studio` command and its flags, written at each docs build from the parsers that `studio` itself "
         "builds: the help below is what `studio COMMAND --help` prints, and most of it is the docstring of a "
-        "field in `studio/config.py`. Where a default differs per task, the help lists each task's value "
+        "field in `studio/core/config.py`. Where a default differs per task, the help lists each task's value "
         '("default: 1000; pendulum 5000": 1000 for any env not named).',
         "",
         "Commands: " + ", ".join(f"[{c.name}](#{c.anchor})" for c in found[1:] if len(c.path) == 2) + ".",

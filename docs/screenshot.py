@@ -28,8 +28,8 @@ def main() -> None:
     from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
     from playwright.sync_api import sync_playwright
 
-    from studio.config import serve_config
-    from studio.serve import StudioServer
+    from studio.core.config import serve_config
+    from studio.runs.serve import StudioServer
 
     config = serve_config(env=args.env, method=args.method, sessions_dir=tempfile.mkdtemp(), episode_steps=100)
     with StudioServer(config, port=free_port(), api_port=free_port()) as server, sync_playwright() as playwright:

@@ -5,6 +5,6 @@ an LSTM world model learns temporal features by predicting the next frame while 
 on top of it is shaped by D-COACH corrections.
 """
 
-from studio.errors import StudioError as StudioError
+from studio.core.errors import StudioError as StudioError
 
 __version__ = "0.1.0"

@@ -4,8 +4,8 @@ Each command lives in its own module under studio/commands/ (``add_parser(sub)``
 sets the ``run`` function); this module builds the top-level parser, registers the commands, and
 dispatches. Bad input (unknown env, wrong flag value) prints ``studio: error: ...`` and exits with code 2.
 
-The flags that set a config field are built from the typed configs (``studio.flags``): their help
-is the field's docstring in studio/config.py, their default the field's (or each task's, from
+The flags that set a config field are built from the typed configs (``studio.core.flags``): their help
+is the field's docstring in studio/core/config.py, their default the field's (or each task's, from
 ``TASK_DEFAULTS``), their type its annotation, and the config is built back from the parsed values
 (``flags.build``). Only a command's own options (--out, --quiet, --seeds as a count, --world-model,
 ports, ...) are written by hand, in the command's module. Why an argparse builder rather than
@@ -23,7 +23,7 @@ import os
 import sys
 
 from studio.commands import COMMANDS
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from studio.buffers import History
+from studio.learners.buffers import History
 
 
 def filled_history(length: int = 4, action_dim: int = 2, seed: int = 1) -> History:
@@ -78,7 +78,7 @@ def record_session(root, *, episode_steps: int, key: str, h: float, before: floa
     returns its folder once closed."""
     import time
 
-    from studio.config import serve_config
+    from studio.core.config import serve_config
     from studio.runtime.session import TeachingSession
 
     session = TeachingSession(serve_config(env="mountaincar", sessions_dir=str(root), episode_steps=episode_steps))

@@ -15,8 +15,8 @@ from websockets.sync.client import connect
 from studio.api import create_app, validation
 from studio.api.protocol import WS_MAX_BYTES
 from studio.api.server import API_LOGGERS
-from studio.config import serve_config
-from studio.serve import StudioServer
+from studio.core.config import serve_config
+from studio.runs.serve import StudioServer
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ import pytest
 import torch
 from helpers import filled_history, policy_action
 
-from studio.config import DCoachConfig, ModelConfig, SimulateConfig, serve_config
+from studio.core.config import DCoachConfig, ModelConfig, SimulateConfig, serve_config
 from studio.learners import PolicyStep
 from studio.learners.bdcoach import BDCoach
 from studio.learners.factory import make_learner
@@ -83,8 +83,8 @@ def test_a_checkpoint_keeps_the_teacher_model():
 
 @pytest.mark.parametrize("method", ["bdcoach"])
 def test_simulate_runs_it_and_the_curve_repeats(method, tmp_path):
-    from studio.config import WorldModelConfig
-    from studio.simulate import run_seed
+    from studio.core.config import WorldModelConfig
+    from studio.runs.simulate import run_seed
 
     config = SimulateConfig(
         env="pendulum",

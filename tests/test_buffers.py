@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from studio.buffers import FeedbackBuffer, History, SequenceBuffer
+from studio.learners.buffers import FeedbackBuffer, History, SequenceBuffer
 
 
 def _frame(value: int) -> np.ndarray:
@@ -55,7 +55,7 @@ def test_feedback_buffer_overwrites_the_oldest(rng):
 
 
 def test_withdraw_takes_back_the_newest_samples_and_the_next_ones_take_their_place():
-    from studio.buffers import FeedbackBuffer
+    from studio.learners.buffers import FeedbackBuffer
 
     buffer = FeedbackBuffer(6, 2, 1, rng=np.random.default_rng(0), feature_units=4)
     frames, actions, valid = np.zeros((3, 64, 64), np.uint8), np.zeros((2, 1), np.float32), np.ones(2, np.float32)

@@ -3,7 +3,7 @@ by a crash is ignored and removed; the newest complete one wins."""
 
 import numpy as np
 
-from studio.buffers import FeedbackBuffer
+from studio.learners.buffers import FeedbackBuffer
 from studio.model import files as checkpoint
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.teachers.mirror import MirrorEnv
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

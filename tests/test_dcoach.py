@@ -5,7 +5,7 @@ import pytest
 import torch
 from helpers import filled_history, policy_action
 
-from studio.config import DCoachConfig, ModelConfig
+from studio.core.config import DCoachConfig, ModelConfig
 from studio.learners import DCoach, PolicyStep, corrected_action
 from studio.model import Actor, Network
 
@@ -176,7 +176,7 @@ def _episode_steps(history, rng, count, first_step=1, start=True):
 
 
 def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
-    from studio.buffers import History
+    from studio.learners.buffers import History
 
     net, learner, _ = _setup(credit_steps=3, replay_start=1000)
     rng, history = np.random.default_rng(5), History(4, 2)
@@ -197,7 +197,7 @@ def test_a_credited_correction_labels_the_uncorrected_steps_just_before_it():
 
 
 def test_credit_stops_at_the_episode_start():
-    from studio.buffers import History
+    from studio.learners.buffers import History
 
     net, learner, _ = _setup(credit_steps=4, replay_start=1000)
     rng, history = np.random.default_rng(6), History(4, 2)
@@ -219,7 +219,7 @@ def test_credit_stops_at_the_episode_start():
 def test_credit_is_at_most_the_history():
     with pytest.raises(ValueError, match="--credit-steps must be >= 1"):
         DCoachConfig(credit_steps=0)
-    from studio.buffers import History
+    from studio.learners.buffers import History
 
     net, learner, _ = _setup(credit_steps=50, replay_start=1000)  # the history holds 4 steps
     rng, history = np.random.default_rng(9), History(4, 2)
@@ -231,7 +231,7 @@ def test_credit_is_at_most_the_history():
 
 
 def test_adaptive_error_bisects_toward_the_teacher():
-    from studio.buffers import History
+    from studio.learners.buffers import History
 
     net, learner, _ = _setup(adaptive_error=True, replay_start=1000)
     rng, history = np.random.default_rng(7), History(4, 2)
@@ -249,7 +249,7 @@ def test_adaptive_error_bisects_toward_the_teacher():
 
 
 def test_adaptive_error_starts_again_after_a_silence_longer_than_the_history():
-    from studio.buffers import History
+    from studio.learners.buffers import History
 
     net, learner, _ = _setup(adaptive_error=True, replay_start=1000)
     rng, history = np.random.default_rng(8), History(4, 2)
@@ -266,9 +266,9 @@ def test_adaptive_error_starts_again_after_a_silence_longer_than_the_history():
 def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
     """simulate's diagnostic --exact-labels: the teacher's action is the label on the corrected dims
     (a + e * h elsewhere); D-COACH never executes it."""
-    from studio.config import SimulateConfig, TeacherConfig
+    from studio.core.config import SimulateConfig, TeacherConfig
+    from studio.core.errors import StudioError
     from studio.envs import make_env
-    from studio.errors import StudioError
     from studio.teachers import ORACLES, SimulatedTeacher
 
     net, learner, history = _setup(replay_start=1000)
@@ -298,7 +298,7 @@ def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
 def test_a_late_correction_labels_the_step_it_judged():
     """reaction_steps 2: a correction arriving at step 5 labels step 3, in step 3's history, with step 3's
     action moved by e; without it, step 5 itself."""
-    from studio.buffers import History
+    from studio.learners.buffers import History
 
     for reaction, judged in ((0, 5), (2, 3)):
         net, learner, _ = _setup(replay_start=1000, error_magnitude=0.5, reaction_steps=reaction)
@@ -320,7 +320,7 @@ def test_a_late_correction_labels_the_step_it_judged():
 
 
 def test_a_later_setting_at_its_old_behaviour_leaves_the_config_s_dict_as_it_was():
-    from studio.config import DCoachConfig, SimulateConfig
+    from studio.core.config import DCoachConfig, SimulateConfig
 
     assert "reaction_steps" not in SimulateConfig().to_dict()["dcoach"]  # sweep hashes of earlier runs stay
     assert SimulateConfig(dcoach=DCoachConfig(reaction_steps=6)).to_dict()["dcoach"]["reaction_steps"] == 6

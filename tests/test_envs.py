@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from studio.core.errors import StudioError
 from studio.envs import make_env, to_observation
-from studio.errors import StudioError
 
 
 def test_pendulum_starts_hanging_and_runs_400_steps():

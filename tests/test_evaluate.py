@@ -6,9 +6,9 @@ import cv2
 import pytest
 
 from studio import cli
-from studio.config import CurriculumConfig, SimulateConfig, WorldModelConfig, serve_config
+from studio.core.config import CurriculumConfig, SimulateConfig, WorldModelConfig, serve_config
+from studio.runs.simulate import run, write_outputs
 from studio.runtime.session import TeachingSession
-from studio.simulate import run, write_outputs
 
 
 def _simulate(out, **values):

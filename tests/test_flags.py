@@ -8,9 +8,9 @@ import sys
 
 import pytest
 
-from studio import flags
 from studio.cli import build_parser
-from studio.config import DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig, serve_config, task_defaults
+from studio.core import flags
+from studio.core.config import DCoachConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig, serve_config, task_defaults
 
 
 def _help(*command: str) -> str:
@@ -49,7 +49,7 @@ def test_parsed_flags_build_the_configs_over_the_task_defaults():
 
 
 def test_the_conveyor_starts_with_a_recalling_world_model_and_a_flag_undoes_it():
-    from studio.errors import StudioError
+    from studio.core.errors import StudioError
 
     def simulate_config(*extra):
         args = build_parser().parse_args(["simulate", "--env", "conveyor", "--out", "x", *extra])
@@ -87,7 +87,7 @@ def test_car_racing_starts_with_the_motion_target_and_a_flag_gives_the_papers():
 
 
 def test_the_world_model_iterates_on_ten_sequences_of_two_predictions_and_flags_give_the_papers_twenty():
-    from studio.errors import StudioError
+    from studio.core.errors import StudioError
     from studio.learners.world_model import WorldModelTrainer
     from studio.model import Network
 

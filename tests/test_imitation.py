@@ -7,13 +7,13 @@ import pytest
 import torch
 from helpers import filled_history, policy_action
 
-from studio.config import ImitationConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig
+from studio.core.config import ImitationConfig, ModelConfig, SimulateConfig, TeacherConfig, WorldModelConfig
 from studio.envs import make_env
 from studio.learners import DAgger, HGDAgger, PolicyStep
 from studio.model import Network
+from studio.runs.simulate import run_seed
 from studio.runtime.evaluation import EVAL_SEED_BASE, episode_return
 from studio.runtime.step import Driver
-from studio.simulate import run_seed
 from studio.teachers import ORACLES, SimulatedTeacher
 
 

@@ -191,3 +191,49 @@ def test_the_reader_sees_every_form_of_import_and_the_cycles_they_make(tmp_path)
     modules = module_files(package)
     assert [item.names for item in imports("pkg.b.two", modules)] == [("four", "_hidden")]
     assert cycles({"x": {"y": 1}, "y": {}}) == []
+
+
+# The layers, lowest first: a package may import its own layer and those below. ui and api share a
+# layer (the page reads the API's helpers). results (curves, the normalisation, the paper's figures) is
+# torch-free reading that runs and the runtime use.
+LAYERS = (
+    ("core",),
+    ("envs", "model", "sessions", "results"),
+    ("learners",),
+    ("teachers",),
+    ("runtime",),
+    ("api", "study", "ui"),
+    ("runs",),
+    ("sweep",),
+    ("commands",),
+    ("cli",),
+)
+UPWARD = {  # the imports that go up a layer, each for a reason
+    ("studio.core.config", "studio.learners.schedule"),  # the configs hold the learner's cost table (no torch)
+    ("studio.core.config", "studio.learners"),
+}
+
+
+def layer(module: str) -> int | None:
+    package = module.split(".")[1] if "." in module else None
+    return next((rank for rank, names in enumerate(LAYERS) if package in names), None)
+
+
+def upward_imports(graph: Graph) -> list[str]:
+    return [
+        f"{module} (line {line}) imports {target}, a layer above it"
+        for module, deps in graph.items()
+        for target, line in deps.items()
+        if layer(module) is not None and layer(target) is not None and layer(target) > layer(module) and (module, target) not in UPWARD
+    ]
+
+
+def test_every_package_has_a_layer_and_imports_only_downward():
+    graph = graph_of(STUDIO)
+    packages = {module.split(".")[1] for module in graph if "." in module}
+    assert packages - {name for names in LAYERS for name in names} == set(), "a package without a layer"
+    found = upward_imports(graph)
+    assert not found, "imports against the layers (commands -> runs -> runtime -> learners -> model):\n" + "\n".join(found)
+    assert upward_imports({"studio.model.network": {"studio.runtime.session": 3}}) == [
+        "studio.model.network (line 3) imports studio.runtime.session, a layer above it"
+    ]

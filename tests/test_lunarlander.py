@@ -162,7 +162,7 @@ def test_gymnasiums_checker_passes_and_the_spec_rebuilds_the_env():
 def test_each_frame_is_a_task_with_the_keys_the_oracle_and_the_settings():
     """The frame option is the task's name: each one is known wherever a task is (config.py spells the
     names out, since it must not import the envs)."""
-    from studio.config import task_defaults
+    from studio.core.config import task_defaults
     from studio.envs import EPISODE_STEPS, TASKS
     from studio.envs.lunarlander import FRAMES
     from studio.runtime.keys import ACTION_NAMES

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from helpers import free_port
 
-from studio.config import TeacherConfig, WorldModelConfig, override, serve_config, task_defaults
-from studio.errors import StudioError
+from studio.core.config import TeacherConfig, WorldModelConfig, override, serve_config, task_defaults
+from studio.core.errors import StudioError
 from studio.teachers import SimulatedTeacher
 from studio.teachers.simulated import ErrorModel
 
@@ -166,10 +166,10 @@ def test_bad_mistake_settings_are_refused(values, message):
     ],
 )
 def test_lockstep_with_a_mistaken_teacher_is_the_simulate_run_and_records_the_mistakes(tmp_path, method, mistakes):
-    from studio.serve import StudioServer
+    from studio.runs.serve import StudioServer
+    from studio.runs.simulate import run_seed
+    from studio.runs.teach import TeachOptions, teach
     from studio.sessions.recorder import read_steps
-    from studio.simulate import run_seed
-    from studio.teach import TeachOptions, teach
 
     config = serve_config(
         env="pendulum",
@@ -208,8 +208,8 @@ def test_lockstep_with_a_mistaken_teacher_is_the_simulate_run_and_records_the_mi
 
 
 def test_the_summary_counts_mistakes_per_evaluation_interval_and_in_all():
-    from studio.config import SimulateConfig
-    from studio.simulate import summarize
+    from studio.core.config import SimulateConfig
+    from studio.runs.simulate import summarize
 
     def result(mistakes):
         curve = [{"step": s, "returns": [0.0], "mistakes": m} for s, m in zip((0, 10, 20), mistakes)]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from studio.config import ModelConfig
+from studio.core.config import ModelConfig
 from studio.model import Actor, Network
 
 
@@ -310,7 +310,7 @@ def test_bf16_and_fp32_losses_and_gradients_agree():
 
 def test_bf16_training_learns_the_next_frame_as_fp32_does():
     """Sixty iterations on a moving square: bf16 lowers the loss as much as fp32 (within 20 %)."""
-    from studio.config import WorldModelConfig
+    from studio.core.config import WorldModelConfig
     from studio.learners.world_model import WorldModelTrainer
 
     finals = {}

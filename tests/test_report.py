@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from studio.cli import main
-from studio.config import ImitationConfig, SimulateConfig, WorldModelConfig
-from studio.simulate import run, write_outputs
+from studio.core.config import ImitationConfig, SimulateConfig, WorldModelConfig
+from studio.runs.simulate import run, write_outputs
 
 TINY = dict(
     env="pendulum",
@@ -23,10 +23,10 @@ TINY = dict(
 
 
 def test_drawing_a_report_never_loads_torch():
-    """report and the sweep report read summary.json files: their import leaves torch and the learners out."""
+    """report and the sweep report read summary.json files: their import leaves torch and the learning rules out."""
     code = (
-        "import sys, studio.report, studio.sweep_report, studio.curves; "
-        "loaded = [m for m in ('torch', 'studio.simulate', 'studio.learners') if m in sys.modules]; "
+        "import sys, studio.results.report, studio.sweep.report, studio.results.curves; "
+        "loaded = [m for m in ('torch', 'studio.runs.simulate', 'studio.learners.base') if m in sys.modules]; "
         "assert not loaded, loaded"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

@@ -12,7 +12,7 @@ import torch
 from helpers import free_port, run_cli, wait_until
 from websockets.sync.client import connect
 
-from studio.config import serve_config_from_dict
+from studio.core.config import serve_config_from_dict
 from studio.model import files as checkpoint
 from studio.runtime.session import TeachingSession
 from studio.sessions.catalog import effective_status, read_episode_rows, read_events, read_metadata

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from studio.config import serve_config
-from studio.errors import StudioError
+from studio.core.config import serve_config
+from studio.core.errors import StudioError
 from studio.runtime.feedback import FeedbackChannel
 from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
@@ -133,14 +133,14 @@ def test_evaluation_episodes_teach_nothing(tmp_path):
 
 
 def test_bad_serve_config_is_refused():
-    from studio.errors import StudioError
+    from studio.core.errors import StudioError
 
     with pytest.raises(StudioError, match="DAgger"):
         serve_config(method="dagger")
 
 
 def test_the_learner_publishes_a_correction_before_its_replays_and_writes_checkpoints_beside(tmp_path):
-    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.core.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
     from studio.learners import PolicyStep
     from studio.model import Network
     from studio.model import files as checkpoint
@@ -177,7 +177,7 @@ def test_the_learner_publishes_a_correction_before_its_replays_and_writes_checkp
 
 
 def test_a_correction_sent_during_a_world_model_iteration_is_learned_between_its_passes(tmp_path):
-    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.core.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
     from studio.learners import PolicyStep
     from studio.model import Network
     from studio.runtime.learner_thread import Checkpoint, LearnerThread, StepMessage
@@ -246,7 +246,7 @@ def test_each_episode_reports_the_world_models_prediction_error_beside_copying_t
 
 
 def test_a_failed_checkpoint_is_reported_and_learning_goes_on(tmp_path):
-    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.core.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
     from studio.model import Network
     from studio.runtime.learner_thread import Checkpoint, LearnerThread
 
@@ -305,7 +305,7 @@ def test_the_control_loop_takes_a_realtime_priority_where_permitted_and_says_wha
 def test_a_snapshot_is_the_learners_weights_and_shares_the_parts_that_did_not_change():
     import torch
 
-    from studio.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
+    from studio.core.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
     from studio.learners import PolicyStep
     from studio.model import Network
     from studio.runtime.learner_thread import EpisodeStart, LearnerThread, StepMessage

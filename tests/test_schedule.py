@@ -7,9 +7,9 @@ import pytest
 import torch
 from helpers import filled_history, wait_until
 
-from studio.config import DCoachConfig, ImitationConfig, LearnerCosts, ModelConfig, WorldModelConfig
+from studio.core.config import DCoachConfig, ImitationConfig, ModelConfig, WorldModelConfig
 from studio.learners import PolicyStep, make_learner
-from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
+from studio.learners.schedule import POLICY, WORLD_MODEL, LearnerCosts, TimeSplit
 from studio.model import Network
 from studio.runtime.learner_thread import EpisodeStart, LearnerThread, StepMessage
 from studio.runtime.seed_run import LearnerBudget
@@ -268,7 +268,7 @@ def test_a_slower_machines_costs_buy_fewer_world_model_iterations_and_bad_files_
     import json
 
     from studio.commands.common import read_learner_costs
-    from studio.errors import StudioError
+    from studio.core.errors import StudioError
 
     default = LearnerCosts()
     path = tmp_path / "costs.json"

@@ -11,8 +11,8 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from studio.api.access import Doors, host_name
-from studio.config import serve_config
-from studio.serve import StudioServer
+from studio.core.config import serve_config
+from studio.runs.serve import StudioServer
 
 EVIL = "http://evil.example"
 
@@ -157,7 +157,7 @@ def test_bad_door_flags_get_a_clear_message(argv, message, capsys):
 
 def test_serve_takes_the_learning_rules_settings_as_simulate_does(monkeypatch, tmp_path):
     """--credit-steps and the other D-COACH / imitation flags reach a served session's config."""
-    import studio.serve as serve_module
+    import studio.runs.serve as serve_module
     from studio.cli import main
 
     captured = {}

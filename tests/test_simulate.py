@@ -11,8 +11,8 @@ import pytest
 import torch
 from helpers import run_cli
 
-from studio.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
-from studio.simulate import run, run_seed
+from studio.core.config import DCoachConfig, SimulateConfig, TeacherConfig, WorldModelConfig
+from studio.runs.simulate import run, run_seed
 
 TINY = dict(
     env="pendulum",
@@ -181,7 +181,7 @@ def test_help_explains():
 def test_every_architecture_and_schedule_runs_and_trains_what_it_should():
     import dataclasses
 
-    from studio.config import ModelConfig
+    from studio.core.config import ModelConfig
 
     for arch, schedule in (("mless", "continuous"), ("dpl", "continuous"), ("full", "episode_end")):
         world_model = WorldModelConfig(updates_per_step=0.5, min_transitions=20, schedule=schedule, episode_end_iterations=5)
@@ -251,7 +251,7 @@ def test_prediction_quality_is_measured_beside_its_two_baselines():
 
 
 def test_measuring_the_predictions_leaves_the_evaluation_returns_alone():
-    from studio.config import SimulateConfig
+    from studio.core.config import SimulateConfig
     from studio.envs import make_env
     from studio.learners.world_model import PredictionQuality
     from studio.model import Network

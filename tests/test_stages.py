@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from studio.cli import main
-from studio.config import (
+from studio.core.config import (
     CurriculumConfig,
     DCoachConfig,
     ImitationConfig,
@@ -19,15 +19,15 @@ from studio.config import (
     WorldModelConfig,
     serve_config,
 )
+from studio.core.errors import StudioError
 from studio.envs import make_env
 from studio.envs.stages import Curriculum, Stage, declared_stages, parse_stages
-from studio.errors import StudioError
 from studio.model import Network
 from studio.model.network import START_LIMIT
+from studio.runs.simulate import summarize
 from studio.runtime.seed_run import SeedRun
 from studio.runtime.session import TeachingSession
 from studio.sessions.recorder import read_steps
-from studio.simulate import summarize
 from studio.teachers import Correction, SimulatedTeacher, load_oracle
 
 ORANGE, PEAR = 24, 16  # steps of each stage in the tiny runs

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from helpers import filled_history, wait_until
 
-from studio.config import SimulateConfig, WorldModelConfig, serve_config
+from studio.core.config import SimulateConfig, WorldModelConfig, serve_config
+from studio.core.methods import REGISTRY, method
 from studio.learners.base import Correction
-from studio.methods import REGISTRY, method
 from studio.runtime import step as step_module
 from studio.runtime.learner_thread import StepMessage
 from studio.runtime.seed_run import SeedRun
@@ -108,7 +108,7 @@ def test_every_clock_hands_the_rule_the_same_step_number(driven, tmp_path):
 
 
 def test_the_learner_thread_counts_what_it_is_sent():
-    from studio.config import DCoachConfig, ImitationConfig, ModelConfig
+    from studio.core.config import DCoachConfig, ImitationConfig, ModelConfig
     from studio.learners.base import PolicyStep
     from studio.model import Network
     from studio.runtime.learner_thread import LearnerThread

@@ -8,7 +8,7 @@ import time
 import numpy as np
 from helpers import wait_until
 
-from studio.config import WorldModelConfig, serve_config
+from studio.core.config import WorldModelConfig, serve_config
 from studio.runtime.feedback import Feedback
 from studio.runtime.keys import Controls, interpret
 from studio.runtime.lockstep import LockstepSession

@@ -10,7 +10,7 @@ from itertools import permutations
 
 import pytest
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.study.config import StudyPlan, counterbalanced_orders, load_study, new_study, validate, write_study
 
 
@@ -141,8 +141,8 @@ def test_study_init_flags_are_the_study_plans_fields(tmp_path):
     import contextlib
     import io
 
-    from studio import flags
     from studio.cli import build_parser, main
+    from studio.core import flags
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.suppress(SystemExit):
@@ -218,7 +218,7 @@ def test_a_study_pins_the_credit_window_and_the_reaction_shift(tmp_path):
     import json
 
     from studio.cli import main
-    from studio.config import serve_config
+    from studio.core.config import serve_config
     from studio.study.config import load_study, study_path
 
     assert (

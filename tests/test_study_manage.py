@@ -10,8 +10,8 @@ import sys
 import pytest
 from study_fixtures import FORM, TLX, record_session, take_part
 
-from studio.config import serve_config
-from studio.errors import StudioError
+from studio.core.config import serve_config
+from studio.core.errors import StudioError
 from studio.study.config import StudyPlan, StudySettings, load_study, new_study, validate, write_study
 from studio.study.estimate import estimate
 from studio.study.protocol import Protocol, participants_progress

@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sessions.recorder import Recorder
 from studio.study.config import StudyPlan, new_study, write_study
 from studio.study.protocol import Protocol, phases

@@ -12,8 +12,8 @@ from helpers import free_port, wait_until
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from studio.config import WorldModelConfig, serve_config
-from studio.serve import StudioServer
+from studio.core.config import WorldModelConfig, serve_config
+from studio.runs.serve import StudioServer
 from studio.sessions.recorder import read_steps
 
 TOKEN = "teacher-token-0123456789abcdef"

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from studio.config import TeacherConfig
+from studio.core.config import TeacherConfig
+from studio.core.errors import StudioError
 from studio.envs import make_env
-from studio.errors import StudioError
 from studio.teachers import ORACLES, SimulatedTeacher, load_oracle
 
 

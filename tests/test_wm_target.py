@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from studio.config import ModelConfig
-from studio.errors import StudioError
+from studio.core.config import ModelConfig
+from studio.core.errors import StudioError
 from studio.learners.world_model import PredictionQuality
 from studio.model import Actor, Network
 

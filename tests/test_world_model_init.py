@@ -13,14 +13,14 @@ import pytest
 import torch
 
 from studio import cli
-from studio.config import ModelConfig, SimulateConfig, serve_config
+from studio.core.config import ModelConfig, SimulateConfig, serve_config
+from studio.core.errors import StudioError
 from studio.envs import make_env
-from studio.errors import StudioError
-from studio.learners.world_model_io import NOT_WORLD_MODEL, load_world_model
 from studio.model import Network, files
 from studio.model.files import NETWORK_FORMAT, save_network, world_model_names
-from studio.pretrain import PretrainConfig, held_out_quality, pretrain
+from studio.runs.pretrain import PretrainConfig, held_out_quality, pretrain
 from studio.runtime.seed_run import SeedRun
+from studio.runtime.world_model_io import NOT_WORLD_MODEL, load_world_model
 
 EPISODE = 30
 # the paper's network (its decoder outputs the frame: an untrained one is far off, so a tiny budget shows)

@@ -54,7 +54,7 @@ def references(path: Path) -> dict:
 
 def saved_network(path: Path):
     """The whole saved network, its own policy head included (``studio eval``'s loader, which checks it)."""
-    from studio.evaluate import load_policies
+    from studio.runs.evaluate import load_policies
 
     seed = path.stem.removeprefix("seed-")
     if not seed.isdigit():
@@ -67,7 +67,7 @@ def saved_network(path: Path):
 
 def drive_alone(network, head=None) -> list[float]:
     """Returns on simulate's evaluation tracks with ``head`` (or the network's own) as the policy."""
-    from studio.config import SimulateConfig
+    from studio.core.config import SimulateConfig
     from studio.envs import make_env
     from studio.runtime.evaluation import evaluate_policy
 
@@ -92,8 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     if min(args.drives) < 1 or args.iterations < 1:
         parser.error("--drives and --iterations must be >= 1")
     torch.set_num_threads(1)
-    from studio.curves import normalize
-    from studio.errors import StudioError
+    from studio.core.errors import StudioError
+    from studio.results.curves import normalize
 
     paths = [Path(p) for p in args.networks]
     refs = {p: references(p) for p in paths}

@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     torch.set_num_threads(1)
 
-    from studio.config import ModelConfig, WorldModelConfig, override
+    from studio.core.config import ModelConfig, WorldModelConfig, override
     from studio.learners import WorldModelTrainer
     from studio.model import Network
 

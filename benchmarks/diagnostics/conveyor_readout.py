@@ -44,9 +44,9 @@ EVAL_EPISODES = 5
 
 def load_network(path: str):
     """The file's world model in a fresh network of its architecture (checked by ``WorldModelInit.apply``)."""
-    from studio.config import ModelConfig
-    from studio.learners.world_model_io import load_world_model
+    from studio.core.config import ModelConfig
     from studio.model import Network
+    from studio.runtime.world_model_io import load_world_model
 
     init = load_world_model(path)
     network = Network(ModelConfig(**init.model), init.action_dim)
@@ -121,7 +121,7 @@ def rates(network, head, height=None) -> dict:
     """The info counters summed over simulate's first evaluation episodes, with the fitted heads
     acting as the network's policy (``evaluate_policy``, as simulate evaluates): on the first
     stage's belt (no pears) without a height head, with pears with one."""
-    from studio.config import ModelConfig, SimulateConfig
+    from studio.core.config import ModelConfig, SimulateConfig
     from studio.envs import make_env
     from studio.runtime.evaluation import evaluate_policy
 
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 < args.label_share <= 1:
         parser.error(f"--label-share must be in (0, 1], got {args.label_share}")
     torch.set_num_threads(1)
-    from studio.errors import StudioError
+    from studio.core.errors import StudioError
 
     probes = [] if args.no_ridge else [drive(k, EPISODE_STEPS) for k in range(8)]
     followed = [follow(k, EPISODE_STEPS, args.noise, pears=args.pears) for k in range(max(args.drives))]

@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("need --train-tracks >= 2, --test-tracks >= 1 and increasing --iterations >= 0")
     torch.set_num_threads(1)
 
-    from studio.config import ModelConfig, WorldModelConfig
+    from studio.core.config import ModelConfig, WorldModelConfig
     from studio.learners import WorldModelTrainer
     from studio.model import Network
 

@@ -35,9 +35,9 @@ PROBES = (  # name, optimiser, learning rate, iterations, batch
 
 
 def collect(steps: int) -> dict:
-    from studio import simulate
-    from studio.config import SimulateConfig, task_defaults
+    from studio.core.config import SimulateConfig, task_defaults
     from studio.learners.hg_dagger import HGDAgger
+    from studio.runs import simulate
     from studio.teachers.simulated import SimulatedTeacher
 
     defaults = task_defaults("pendulum")
@@ -111,8 +111,8 @@ def main() -> None:
     parser.add_argument("--reuse", action="store_true", help="load --dump instead of training")
     args = parser.parse_args()
 
-    from studio.buffers import _to_float
-    from studio.config import ModelConfig
+    from studio.core.config import ModelConfig
+    from studio.learners.buffers import _to_float
     from studio.model import Network
 
     torch.set_num_threads(1)

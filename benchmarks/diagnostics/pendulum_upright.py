@@ -26,7 +26,7 @@ UPRIGHT_RAD = 0.3
 def rollouts(policy, env, episodes: int) -> list[dict]:
     """The policy's evaluation episodes, run by simulate's own evaluation (``evaluate_policy``), with
     the true state read after each step and the executed action beside it."""
-    from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
+    from studio.core.config import ModelConfig, SimulateConfig, WorldModelConfig
     from studio.runtime.evaluation import evaluate_policy
 
     config = SimulateConfig(
@@ -82,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     import torch
 
+    from studio.core.errors import StudioError
     from studio.envs import make_env
-    from studio.errors import StudioError
-    from studio.evaluate import load_policies
+    from studio.runs.evaluate import load_policies
 
     torch.set_num_threads(1)
     try:

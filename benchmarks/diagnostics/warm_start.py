@@ -11,7 +11,7 @@ Per task (pendulum, and car racing with --carracing STEPS) it runs three command
     studio simulate ... --world-model OUT/T/networks/world-model.pt -> OUT/T/warm (the same seeds, the world model from the file)
 
 and reports, for cold and warm, the first evaluation step where the mean normalised return over
-the seeds reaches 0.8 (``studio.report.steps_to_reach``), the corrections (feedback steps, mean
+the seeds reaches 0.8 (``studio.results.report.steps_to_reach``), the corrections (feedback steps, mean
 over seeds) given by then, the same step per seed (curves.csv), the final normalised return and
 the curve's mean. A finished command whose outputs exist is not run again (OUT/T/commands.json
 holds what ran), so a cut-short run continues. Pretraining costs no teacher time, only CPU.
@@ -133,7 +133,7 @@ def per_seed_steps(run: Path, summary: dict, threshold: float = THRESHOLD) -> li
 
 def figures(run: Path) -> dict:
     """A simulate run's steps and corrections to reach the threshold, and its end figures."""
-    from studio.report import curve_mean, steps_to_reach
+    from studio.results.report import curve_mean, steps_to_reach
 
     summary = json.loads((run / "summary.json").read_text())
     reached = steps_to_reach(summary, THRESHOLD)

@@ -94,7 +94,7 @@ def train_target(args) -> list[dict]:
     """One target's curve: held-out losses every ``eval_every`` iterations."""
     import torch
 
-    from studio.config import ModelConfig, WorldModelConfig
+    from studio.core.config import ModelConfig, WorldModelConfig
     from studio.model import Network
 
     torch.set_num_threads(1)

@@ -23,7 +23,7 @@ import uvicorn
 from fastapi import FastAPI
 
 from studio.api.protocol import WS_MAX_BYTES
-from studio.threads import LOOP_RT_PRIORITY, realtime_thread_priority
+from studio.core.threads import LOOP_RT_PRIORITY, realtime_thread_priority
 
 API_RT_PRIORITY = LOOP_RT_PRIORITY - 1
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.responses import FileResponse
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sessions.catalog import (
     SessionNotFound,
     effective_status,

@@ -7,7 +7,7 @@ from fastapi import APIRouter, HTTPException, Request
 
 from studio.api import validation
 from studio.api.protocol import MAX_BODY
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 
 router = APIRouter()
 

@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from studio.api.protocol import CLIENT_ID, MAX_BROWSER_MESSAGE, MAX_TEACHER_MESSAGE
-from studio.methods import method as method_of
+from studio.core.methods import method as method_of
 
 TEACHER_KINDS = ("feedback", "action", "none")
 BROWSER_KINDS = ("press", "release", "undo")

@@ -1,12 +1,12 @@
-"""`studio check`: its flags and the run; the work itself is studio/check.py."""
+"""`studio check`: its flags and the run; the work itself is studio/runs/check.py."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from studio import flags
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 
 def add_parser(sub) -> None:
@@ -53,7 +53,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from studio.check import check
+    from studio.runs.check import check
 
     if args.episodes < 1:
         raise StudioError(f"--episodes must be >= 1, got {args.episodes}")

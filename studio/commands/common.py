@@ -5,8 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from studio import flags
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 WORLD_MODEL_HELP = (
     "start from a saved world model (encoder, LSTM, decoder; the policy starts fresh): a `studio pretrain` file, "
@@ -69,7 +69,7 @@ def read_world_model_init(path: Path | None, env: str, model, action_dim: int):
     """The --world-model to start from, read and checked against the run (None: start cold)."""
     if path is None:
         return None
-    from studio.learners.world_model_io import load_world_model
+    from studio.runtime.world_model_io import load_world_model
 
     init = load_world_model(path)
     init.check(env=env, model=model, action_dim=action_dim)
@@ -91,7 +91,7 @@ def read_learner_costs(path: Path | None):
     """The LearnerCosts in ``path`` (None: the built-in table), or a StudioError that says what is wrong."""
     import json
 
-    from studio.config import LearnerCosts, learner_costs_from
+    from studio.learners.schedule import LearnerCosts, learner_costs_from
 
     if path is None:
         return LearnerCosts()

@@ -1,4 +1,4 @@
-"""`studio eval`: a trained policy run alone again (studio/evaluate.py), optionally filmed."""
+"""`studio eval`: a trained policy run alone again (studio/runs/evaluate.py), optionally filmed."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import json
 import sys
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import add_sessions_flag
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 
 def add_parser(sub) -> None:
@@ -39,7 +39,7 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from studio.evaluate import evaluate, load_policies, report
+    from studio.runs.evaluate import evaluate, load_policies, report
 
     if args.episodes < 1:
         raise StudioError(f"--episodes must be >= 1, got {args.episodes}")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import add_sessions_flag, check_output_folder
+from studio.core import flags
 
 
 def add_parser(sub) -> None:

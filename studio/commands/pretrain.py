@@ -1,4 +1,4 @@
-"""`studio pretrain`: its flags (the configs' groups) and the run; the work itself is studio/pretrain.py."""
+"""`studio pretrain`: its flags (the configs' groups) and the run; the work itself is studio/runs/pretrain.py."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import dataclasses
 import json
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import check_output_folder
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 # not per task: every flag has its default, and the task's own values of the rest (its tau, its recall)
 # come from the base the config is built on
@@ -56,10 +56,10 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import re
 
-    from studio.config import PretrainConfig, task_defaults
+    from studio.core.config import PretrainConfig, task_defaults
     from studio.envs import make_env
     from studio.model.files import save_world_model as save
-    from studio.pretrain import describe, pretrain
+    from studio.runs.pretrain import describe, pretrain
 
     defaults = task_defaults(args.env)
     config = PretrainConfig(

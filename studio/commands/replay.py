@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from studio import flags
 from studio.commands.common import add_sessions_flag
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 
 def add_parser(sub) -> None:
@@ -31,7 +31,7 @@ def run(args) -> int:
     import threading
     import webbrowser
 
-    from studio.serve import check_port_free
+    from studio.runs.serve import check_port_free
     from studio.sessions.catalog import session_folder
     from studio.ui.replay import ReplayApp
 

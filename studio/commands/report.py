@@ -1,4 +1,4 @@
-"""`studio report`: simulate runs side by side, a sweep (studio/sweep_report.py) or a user study
+"""`studio report`: simulate runs side by side, a sweep (studio/sweep/report.py) or a user study
 (studio/study/report.py)."""
 
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import add_sessions_flag, add_studies_flag, check_output_folder
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 
 def add_parser(sub) -> None:
@@ -65,7 +65,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     if args.study is None and len(args.runs) == 1 and (args.runs[0] / "sweep.json").is_file():
         return _run_sweep_report(args)
-    from studio.report import load_runs, write_report
+    from studio.results.report import load_runs, write_report
 
     if args.out is None:
         raise StudioError("give the output folder: --out FOLDER")
@@ -83,7 +83,7 @@ def run(args) -> int:
 
 
 def _run_sweep_report(args) -> int:
-    from studio.sweep_report import write_sweep_report  # reads summary.json files: no torch
+    from studio.sweep.report import write_sweep_report  # reads summary.json files: no torch
 
     if args.normalize_to is not None or args.title is not None:
         raise StudioError(

@@ -1,5 +1,5 @@
 """`studio serve`: its flags, the checks before serving, and the two other ways in (--resume, --study);
-the server itself is studio/serve.py."""
+the server itself is studio/runs/serve.py."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import dataclasses
 import os
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import (
     WORLD_MODEL_HELP,
     add_stage_flags,
@@ -17,7 +16,8 @@ from studio.commands.common import (
     curriculum_config,
     read_world_model_init,
 )
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 SERVE_MODEL = flags.MODEL.only("arch", "wm_target", "precision")
 SERVE_WORLD_MODEL = flags.WORLD_MODEL.only("feature_refresh", "policy_share", "wm_floor", "batch_sequences", "targets_per_sequence")
@@ -129,9 +129,9 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import re
 
-    from studio.config import serve_config, task_defaults
+    from studio.core.config import serve_config, task_defaults
     from studio.envs import make_env
-    from studio.serve import is_loopback, serve
+    from studio.runs.serve import is_loopback, serve
 
     token = args.token if args.token is not None else os.environ.get("STUDIO_TOKEN") or None
     if token is not None and not re.fullmatch(r"[A-Za-z0-9_.~-]{16,256}", token):
@@ -228,8 +228,8 @@ def _changed(args, *dests: str) -> list[str]:
 
 
 def _study_serve(args, token: str | None) -> int:
-    from studio.config import serve_config
-    from studio.serve import serve
+    from studio.core.config import serve_config
+    from studio.runs.serve import serve
     from studio.study.config import data_folder, load_study, pilot_sessions
     from studio.study.withdraw import read_withdrawals
 
@@ -321,8 +321,8 @@ def _refuse_unpinned(args, study) -> None:
 
 
 def _resume_serve(args, token: str | None) -> int:
-    from studio.config import serve_config_from_dict
-    from studio.serve import serve
+    from studio.core.config import serve_config_from_dict
+    from studio.runs.serve import serve
     from studio.sessions.catalog import effective_status, read_metadata, session_folder
 
     chosen = _changed(

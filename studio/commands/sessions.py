@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 
-from studio import flags
 from studio.commands.common import add_sessions_flag
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 
 def add_parser(sub) -> None:

@@ -1,11 +1,10 @@
-"""`studio simulate`: its flags (the configs' groups) and the run; the work itself is studio/simulate.py."""
+"""`studio simulate`: its flags (the configs' groups) and the run; the work itself is studio/runs/simulate.py."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import (
     LEARNER_COSTS_HELP,
     WORLD_MODEL_HELP,
@@ -15,7 +14,8 @@ from studio.commands.common import (
     read_learner_costs,
     read_world_model_init,
 )
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 
 def add_parser(sub) -> None:
@@ -54,10 +54,10 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from studio.config import SimulateConfig, task_defaults
+    from studio.core.config import SimulateConfig, task_defaults
     from studio.envs import make_env
-    from studio.simulate import run as run_seeds
-    from studio.simulate import write_outputs
+    from studio.runs.simulate import run as run_seeds
+    from studio.runs.simulate import write_outputs
     from studio.teachers import check_oracle, load_oracle
 
     if args.seeds < 1:

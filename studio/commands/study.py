@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 import json
 
-from studio import flags
 from studio.commands.common import add_sessions_flag, add_studies_flag
-from studio.config import ARCHS
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.config import ARCHS
+from studio.core.errors import StudioError
 from studio.study.config import StudyPlan
 
 STUDY_INIT = flags.FlagGroup(

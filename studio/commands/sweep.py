@@ -6,8 +6,8 @@ import json
 import sys
 from pathlib import Path
 
-from studio import flags
 from studio.commands.common import check_output_folder
+from studio.core import flags
 
 
 def add_parser(sub) -> None:

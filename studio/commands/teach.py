@@ -1,11 +1,11 @@
-"""`studio teach`: its flags (the simulated teacher's group) and the run; the client is studio/teach.py."""
+"""`studio teach`: its flags (the simulated teacher's group) and the run; the client is studio/runs/teach.py."""
 
 from __future__ import annotations
 
 import os
 
-from studio import flags
-from studio.errors import StudioError
+from studio.core import flags
+from studio.core.errors import StudioError
 
 # every teacher flag but --exact-labels: a served D-COACH session reads h only (studio.runtime.keys.interpret)
 TEACH_TEACHER = flags.TEACHER.only(
@@ -47,8 +47,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from studio.config import TeacherConfig, override
-    from studio.teach import TeachOptions, teach
+    from studio.core.config import TeacherConfig, override
+    from studio.runs.teach import TeachOptions, teach
 
     if args.wait_seconds <= 0:
         raise StudioError(f"--wait-seconds must be > 0, got {args.wait_seconds}")

@@ -36,7 +36,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,7 +234,7 @@ def curriculum_for(env, plan: Sequence[tuple[str, int | None]]) -> Curriculum | 
 def all_stages(env: str, previous):
     """A new real-time session teaches all the stages its env declares (None for an env without),
     kept and carried over as the last session's were."""
-    from studio.config import CurriculumConfig
+    from studio.core.config import CurriculumConfig
     from studio.envs.tasks import make_env
 
     made = make_env(env)

@@ -22,12 +22,12 @@ import numpy as np
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
+from studio.core.errors import StudioError
 from studio.envs import lunarlander
 from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
 from studio.envs.conveyor import Conveyor, crop_camera_window
+from studio.envs.plugins import import_user_module
 from studio.envs.wrappers import ImageObservation
-from studio.errors import StudioError
-from studio.plugins import import_user_module
 
 EPISODE_STEPS = {
     "pendulum": 400,

@@ -20,7 +20,7 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 
 FrameTransform = Callable[[np.ndarray], np.ndarray]
 TrueState = Callable[[gym.Env], np.ndarray]

@@ -1,7 +1,7 @@
 """The Learner interface every learning rule implements (D-COACH, HG-DAgger, DAgger).
 
 Each control step the loop decides the executed action itself (``studio.runtime.step``: who drives
-is the method's, ``studio.methods``), then hands the learner the step (``update``). A public method does the bookkeeping and calls the rule's ``_update()``
+is the method's, ``studio.core.methods``), then hands the learner the step (``update``). A public method does the bookkeeping and calls the rule's ``_update()``
 (template method); ``end_episode()`` is where rules that train in bursts do so.
 
 In the key press -> learner update flow the learner is the end: what a key or an answer means
@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from studio.buffers import FeedbackBatch, FeedbackBuffer
+from studio.learners.buffers import FeedbackBatch, FeedbackBuffer
 from studio.model import Network
 
 

@@ -28,9 +28,9 @@ import collections
 import numpy as np
 import torch
 
-from studio.buffers import FeedbackBuffer
-from studio.config import DCoachConfig
+from studio.core.config import DCoachConfig
 from studio.learners.base import Learner, PolicyStep
+from studio.learners.buffers import FeedbackBuffer
 from studio.model import Network
 
 

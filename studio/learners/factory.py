@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from studio.config import DCoachConfig, ImitationConfig
+from studio.core.config import DCoachConfig, ImitationConfig
 from studio.learners.base import Learner
 from studio.learners.bdcoach import BDCoach
 from studio.learners.dagger import DAgger

@@ -12,9 +12,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from studio.buffers import FeedbackBuffer
-from studio.config import ImitationConfig
+from studio.core.config import ImitationConfig
 from studio.learners.base import Learner, PolicyStep
+from studio.learners.buffers import FeedbackBuffer
 from studio.model import Network
 
 LABEL_LIMIT = 0.95  # preactivation loss: a full-scale label becomes atanh(0.95) = 1.83, not infinity

@@ -12,8 +12,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from studio.buffers import SequenceBuffer
-from studio.config import WorldModelConfig
+from studio.core.config import WorldModelConfig
+from studio.learners.buffers import SequenceBuffer
 from studio.model import Network
 
 

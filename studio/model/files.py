@@ -36,8 +36,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from studio.config import ModelConfig
-from studio.errors import StudioError
+from studio.core.config import ModelConfig
+from studio.core.errors import StudioError
 from studio.model.network import Network
 
 NETWORK_FORMAT = "studio-network-1"

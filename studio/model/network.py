@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from studio.config import PRECISIONS, ModelConfig
+from studio.core.config import PRECISIONS, ModelConfig
 
 ENCODING = 4 * 8 * 8  # C3's 4 channels at 8x8
 ENCODE_CHUNK = 48  # frames per encoder call where no gradient is kept

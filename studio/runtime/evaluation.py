@@ -3,7 +3,7 @@
 No teacher and no learning: the actor acts from a fresh LSTM state at each episode, on the fixed
 evaluation env seeds ``EVAL_SEED_BASE + k`` (the same for every run, so curves compare). The oracle
 and a uniform-random policy on the same seeds give the normalisation's 1 and 0
-(``reference_returns``, ``studio.curves.normalize``).
+(``reference_returns``, ``studio.results.curves.normalize``).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from studio.config import SimulateConfig
+from studio.core.config import SimulateConfig
+from studio.core.errors import StudioError
 from studio.envs import ImageObservation, make_env, to_uint8
-from studio.errors import StudioError
 from studio.learners.world_model import PredictionQuality
 from studio.model import Actor, Network
 from studio.teachers import load_oracle

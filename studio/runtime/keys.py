@@ -22,9 +22,9 @@ import dataclasses
 
 import numpy as np
 
+from studio.core.methods import method as method_of
 from studio.envs.lunarlander import TASKS as LUNARLANDER_TASKS
 from studio.learners.base import Correction
-from studio.methods import method as method_of
 
 KEYS_PER_DIMENSION = (("ArrowLeft", "ArrowRight"), ("ArrowDown", "ArrowUp"), ("KeyS", "KeyW"))
 KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u2193", "ArrowUp": "\u2191", "KeyS": "S", "KeyW": "W"}

@@ -34,7 +34,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from studio.config import DCoachConfig, ImitationConfig, WorldModelConfig
+from studio.core.config import DCoachConfig, ImitationConfig, WorldModelConfig
+from studio.core.threads import learner_torch_threads, lower_thread_priority
 from studio.learners import PolicyStep, WorldModelTrainer, make_learner
 from studio.learners.base import has_feedback
 from studio.learners.schedule import OTHER, POLICY, WORLD_MODEL, TimeSplit
@@ -42,7 +43,6 @@ from studio.model import Network
 from studio.model import files as checkpoint
 from studio.model.files import CHECKPOINT_VERSION
 from studio.runtime.step import Driver
-from studio.threads import learner_torch_threads, lower_thread_priority
 
 # The learner runs at the same priority as the programs beside it: at nice 10 any other busy program
 # (a second simulation, a video call) took nine tenths of the CPU from it. The control loop sleeps

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.config import ServeConfig
-from studio.curves import QUALITY_FIELDS, normalize
+from studio.core.config import ServeConfig
+from studio.results.curves import QUALITY_FIELDS, normalize
 from studio.runtime.evaluation import reference_returns
 from studio.runtime.feedback import AnswerRefused, Feedback, FeedbackChannel
 from studio.runtime.keys import Controls, interpret

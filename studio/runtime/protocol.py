@@ -25,7 +25,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from studio.config import ServeConfig
+from studio.core.config import ServeConfig
 from studio.runtime.feedback import Feedback, FeedbackChannel
 from studio.runtime.keys import Controls
 from studio.runtime.milestones import MilestoneTracker

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from studio.config import ServeConfig
+from studio.core.config import ServeConfig
 from studio.envs import to_uint8
 from studio.learners.base import Correction
 from studio.runtime.feedback import Feedback

@@ -27,19 +27,19 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from studio.buffers import History
-from studio.config import SimulateConfig, WorldModelConfig
-from studio.curves import CONTROL_HZ
+from studio.core.config import SimulateConfig, WorldModelConfig
+from studio.core.threads import keep_freed_memory
 from studio.envs import ImageObservation, make_env
 from studio.envs.stages import Curriculum, curriculum_for, stage_heads
 from studio.learners import WorldModelTrainer, make_learner
 from studio.learners.base import Correction
+from studio.learners.buffers import History
 from studio.learners.schedule import POLICY, WORLD_MODEL, TimeSplit
-from studio.learners.world_model_io import WorldModelInit
 from studio.model import Network
+from studio.results.curves import CONTROL_HZ
 from studio.runtime.evaluation import evaluation_point, make_actor, preview_predictions
 from studio.runtime.step import Driver, decide
-from studio.threads import keep_freed_memory
+from studio.runtime.world_model_io import WorldModelInit
 
 CHUNK = 10  # steps between world-model weight hand-overs (0.5 s at 20 Hz)
 

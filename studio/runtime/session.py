@@ -20,10 +20,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from studio.buffers import History
-from studio.config import ServeConfig
+from studio.core.config import ServeConfig
+from studio.core.threads import realtime_thread_priority
 from studio.envs import make_env
 from studio.envs.stages import Curriculum, curriculum_for, stage_heads
+from studio.learners.buffers import History
 from studio.learners.world_model import PredictionQuality
 from studio.model import Actor, Network
 from studio.model import files as checkpoint
@@ -39,7 +40,6 @@ from studio.sessions import Recorder, new_session_id
 from studio.sessions.catalog import read_episode_rows, read_metadata
 from studio.sessions.folder import read_columns
 from studio.teachers.mirror import teacher_context
-from studio.threads import realtime_thread_priority
 
 UNDO_SECONDS = 3.0  # what the page's undo takes back
 MAX_UNDO_SECONDS = 10.0

@@ -3,7 +3,7 @@
 
     agent action, the teacher's answer (a Correction), the history, the stage's taught dims
       -> the answer masked to the dims this stage teaches (the others' keys do nothing)
-      -> the executed action: the method's Driver (studio.methods.Method.drives)
+      -> the executed action: the method's Driver (studio.core.methods.Method.drives)
       -> the learner's PolicyStep, and whether the step corrects
       = StepOutcome
 
@@ -18,10 +18,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from studio.buffers import History
+from studio.core.methods import method as method_of
 from studio.envs.stages import mask_feedback
 from studio.learners.base import Correction, PolicyStep, is_correction
-from studio.methods import method as method_of
+from studio.learners.buffers import History
 
 
 class StepOutcome(NamedTuple):

@@ -14,7 +14,7 @@ import re
 import socket
 from pathlib import Path
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sessions.folder import EPISODES, EVENTS, SESSION_JSON, count_steps, process_start_time
 
 SESSION_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")

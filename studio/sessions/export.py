@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sessions.catalog import read_metadata
 from studio.sessions.recorder import read_steps
 

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
+from studio.core.threads import lower_thread_priority
 from studio.sessions.folder import EPISODES, EVENTS, SESSION_JSON, STEPS, TERMINAL, count_steps, process_identity, step_chunks
-from studio.threads import lower_thread_priority
 
 FLUSH_SECONDS = 1.0
 RECORDER_NICE = 5  # compression must not delay the control loop

@@ -30,9 +30,9 @@ import math
 import re
 from pathlib import Path
 
-from studio.config import ARCHS, PRECISIONS, WorldModelConfig
-from studio.errors import StudioError
-from studio.methods import PERSON_METHODS
+from studio.core.config import ARCHS, PRECISIONS, WorldModelConfig
+from studio.core.errors import StudioError
+from studio.core.methods import PERSON_METHODS
 
 STUDY_VERSION = 2
 VERSIONS = (1, 2)  # 1: before the settings and the seeds were pinned (loads with StudySettings() and seed 0)

@@ -20,7 +20,7 @@ import math
 import time
 from pathlib import Path
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.study.config import Study, check_participant_id, data_folder
 
 MAX_TEXT = 1000

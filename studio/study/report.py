@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.runtime.milestones import BALANCE_ANGLE, BALANCE_SECONDS, GOAL_POSITION  # the page's sign reads the same
 from studio.sessions.catalog import SessionNotFound, read_episode_rows, read_metadata, session_folder
 from studio.sessions.folder import read_columns

@@ -22,9 +22,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from studio.config import ServeConfig
-from studio.errors import StudioError
-from studio.methods import method as method_of
+from studio.core.config import ServeConfig
+from studio.core.errors import StudioError
+from studio.core.methods import method as method_of
 from studio.study.config import Study
 from studio.study.protocol import Protocol
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sessions.catalog import read_metadata, session_folder
 from studio.sessions.folder import read_columns
 from studio.study.config import Study

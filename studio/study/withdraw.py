@@ -23,7 +23,7 @@ import shutil
 import time
 from pathlib import Path
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sessions.catalog import SESSION_ID, check_session_id, effective_status, read_metadata
 from studio.study.config import Study, data_folder
 from studio.study.protocol import progress_path

@@ -11,8 +11,8 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from studio.config import SimulateConfig
-from studio.errors import StudioError
+from studio.core.config import SimulateConfig
+from studio.core.errors import StudioError
 from studio.sweep.spec import PlannedRun
 
 BACKENDS = ("local", "ray")
@@ -25,8 +25,8 @@ def run_one(config: SimulateConfig) -> tuple[dict, list[dict]]:
     """
     import torch
 
+    from studio.runs.simulate import run_seed, summarize
     from studio.runtime.evaluation import reference_returns
-    from studio.simulate import run_seed, summarize
 
     torch.set_num_threads(1)
     started = time.perf_counter()

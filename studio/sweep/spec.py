@@ -16,8 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from studio.config import SimulateConfig, task_defaults
-from studio.errors import StudioError
+from studio.core.config import SimulateConfig, task_defaults
+from studio.core.errors import StudioError
 
 HASH_CHARS = 12
 ALIASES = {"arch": "model.arch"}  # the paper's third axis, short for its config field

@@ -12,7 +12,7 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 from studio.sweep.spec import PlannedRun, Spec
 
 SWEEP_FILE = "sweep.json"
@@ -29,7 +29,7 @@ def is_finished(out: Path, name: str) -> bool:
 
 def write_run(out: Path, run: PlannedRun, summary: dict, results: list[dict]) -> Path:
     """Write a finished run's outputs into a partial folder, then rename it into place."""
-    from studio.simulate import write_outputs
+    from studio.runs.simulate import write_outputs
 
     runs = out / RUNS
     final = runs / run.name

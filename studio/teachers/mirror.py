@@ -21,8 +21,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from studio.core.errors import StudioError
 from studio.envs import ImageObservation, make_env
-from studio.errors import StudioError
 
 
 def teacher_context(env: ImageObservation) -> dict | None:

@@ -12,10 +12,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from studio.core.errors import StudioError
 from studio.envs import conveyor, lunarlander
 from studio.envs.carracing import WHEELBASE
-from studio.errors import StudioError
-from studio.plugins import import_user_module
+from studio.envs.plugins import import_user_module
 
 Oracle = Callable[[object], np.ndarray]
 

@@ -45,10 +45,10 @@ import math
 
 import numpy as np
 
-from studio.config import TeacherConfig
+from studio.core.config import TeacherConfig
+from studio.core.methods import method as rule_of
 from studio.envs import ImageObservation
 from studio.learners.base import Correction
-from studio.methods import method as rule_of
 from studio.teachers.oracles import Oracle
 
 
@@ -92,7 +92,7 @@ class SimulatedTeacher:
         self.config = config
         self.rng = rng
         self.method = method
-        self.rule = rule_of(method)  # what its answers are and who drives (studio.methods)
+        self.rule = rule_of(method)  # what its answers are and who drives (studio.core.methods)
         self.errors = ErrorModel(config)
         self._seen: collections.deque = collections.deque()
 

@@ -34,11 +34,11 @@ import cv2
 import numpy as np
 
 from studio.api.access import Doors
-from studio.config import SERVE_METHODS, ServeConfig
+from studio.core.config import SERVE_METHODS, ServeConfig
+from studio.core.methods import REGISTRY as METHOD_REGISTRY
+from studio.core.methods import method as method_of
 from studio.envs import TASKS
 from studio.envs.stages import all_stages
-from studio.methods import REGISTRY as METHOD_REGISTRY
-from studio.methods import method as method_of
 from studio.runtime.evaluation import STOPPED, references_in_a_child
 from studio.runtime.milestones import describe
 from studio.runtime.protocol import Session
@@ -473,7 +473,7 @@ def _set(handle, attribute: str, value) -> None:
 
 
 def _replace_task(config: ServeConfig, env: str, method: str) -> ServeConfig:
-    from studio.config import serve_config
+    from studio.core.config import serve_config
 
     keep = {k: getattr(config, k) for k in ("seed", "hz", "sessions_dir", "participant", "record_predictions")}
     return serve_config(

@@ -24,8 +24,8 @@ import cv2
 import numpy as np
 
 from studio.api.access import Doors
+from studio.core.errors import StudioError
 from studio.envs import to_uint8
-from studio.errors import StudioError
 from studio.sessions.catalog import effective_status, read_episode_rows, read_events, read_metadata, withdrawn_steps
 from studio.sessions.recorder import read_steps
 from studio.ui.gate import viser_server

@@ -7,8 +7,8 @@ import tempfile
 import pytest
 from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port
 
-from studio.config import serve_config
-from studio.serve import StudioServer
+from studio.core.config import serve_config
+from studio.runs.serve import StudioServer
 
 
 @pytest.fixture(scope="session")

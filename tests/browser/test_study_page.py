@@ -11,8 +11,8 @@ import sys
 
 from helpers import free_port, wait_until
 
-from studio.config import serve_config
-from studio.serve import StudioServer
+from studio.core.config import serve_config
+from studio.runs.serve import StudioServer
 from studio.sessions.catalog import read_events, read_metadata, session_folder
 from studio.study.config import StudyPlan, new_study, write_study
 

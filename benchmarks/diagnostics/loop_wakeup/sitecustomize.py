@@ -26,8 +26,8 @@ ROWS: list = []
 
 
 def _instrument() -> None:
+    from studio.core.threads import realtime_thread_priority
     from studio.runtime import session as module
-    from studio.threads import realtime_thread_priority
 
     library = ctypes.CDLL(os.environ["LOOP_WAKEUP_LIB"])
     library.sleep_until.restype = ctypes.c_double

@@ -29,9 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from studio import paper
-from studio.curves import REACHED, normalize
-from studio.errors import StudioError
+from studio.core.errors import StudioError
+from studio.results import paper
+from studio.results.curves import REACHED, normalize
 from studio.sweep import RUN_FILE, RUNS, SWEEP_FILE
 
 RESAMPLES = 10_000

@@ -22,8 +22,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from studio.curves import REACHED, curve_mean, normalize, plot_curves, steps_to_reach
-from studio.errors import StudioError
+from studio.core.errors import StudioError
+from studio.results.curves import REACHED, curve_mean, normalize, plot_curves, steps_to_reach
 
 SUMMARY = "summary.json"
 CURVES = "curves.csv"

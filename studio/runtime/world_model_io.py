@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from studio.config import ModelConfig
-from studio.errors import StudioError
+from studio.core.config import ModelConfig
+from studio.core.errors import StudioError
 from studio.model import Network, files
 from studio.model.files import NETWORK_FORMAT, WORLD_MODEL_FORMAT, world_model_names
 from studio.sessions.catalog import read_metadata

@@ -2,7 +2,7 @@
 
 `studio simulate` computes its summary with these; `studio report` and the sweep report read
 summary.json files and draw them with the same code, so that drawing a plot never loads torch or
-the learners (tests/test_report.py checks that importing ``studio.report`` leaves torch out).
+the learners (tests/test_report.py checks that importing ``studio.results.report`` leaves torch out).
 
 A curve point (summary.json's ``curve``, one per evaluation step)::
 

@@ -23,14 +23,14 @@ import time
 
 import torch
 
-from studio.config import ServeConfig
-from studio.errors import StudioError
+from studio.core.config import ServeConfig
+from studio.core.errors import StudioError
 
 
 def make_session(config: ServeConfig, resume=None, metadata: dict | None = None, world_model_init=None):
     """A real-time TeachingSession (continuing the folder ``resume``, if given) or, with clock
     "lockstep", a LockstepSession; ``metadata`` goes into session.json; ``world_model_init``
-    (``studio.learners.world_model_io.WorldModelInit``) is the world model a new session starts from."""
+    (``studio.runtime.world_model_io.WorldModelInit``) is the world model a new session starts from."""
     if config.clock == "lockstep":
         if resume is not None:
             raise StudioError("a lockstep session reproduces a simulate run from its start: it cannot be resumed")
@@ -144,7 +144,7 @@ class StudioServer:
 
     def start(self) -> StudioServer:
         from studio.api import ApiServer, create_app
-        from studio.threads import keep_freed_memory, learner_torch_threads
+        from studio.core.threads import keep_freed_memory, learner_torch_threads
 
         torch.set_num_threads(learner_torch_threads())  # process-wide: 1 on 2 cores
         keep_freed_memory()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.errors import StudioError
+from studio.core.errors import StudioError
 
 VIDEO_FPS = 20.0
 
@@ -91,7 +91,7 @@ def _run_policies(folder: Path, seed: int | None) -> list[Policy]:
 
 
 def _session_policy(folder: Path) -> Policy:
-    from studio.config import serve_config_from_dict
+    from studio.core.config import serve_config_from_dict
     from studio.model import files
     from studio.sessions.catalog import read_metadata
     from studio.sessions.folder import CHECKPOINTS
@@ -148,7 +148,7 @@ class VideoWriter:
 def evaluate(policy: Policy, episodes: int, video: Path | None = None) -> tuple[list[float], int]:
     """The policy's returns on the first ``episodes`` evaluation seeds; the frames filmed.
     The env's success rates, where it declares some, go to ``policy.success_rates``."""
-    from studio.config import ModelConfig, SimulateConfig, WorldModelConfig
+    from studio.core.config import ModelConfig, SimulateConfig, WorldModelConfig
     from studio.envs import make_env
     from studio.envs.stages import curriculum_for
     from studio.runtime.evaluation import evaluate_policy, success_rates

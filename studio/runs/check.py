@@ -166,11 +166,11 @@ def fit_world_model(env_name: str, env: ImageObservation, random: Rollouts, seco
     copying the frame (``pretrain.held_out_quality``: simulate's evaluation seeds, uniform actions)."""
     import torch
 
-    from studio.config import PretrainConfig, task_defaults
+    from studio.core.config import PretrainConfig, task_defaults
+    from studio.core.threads import learner_torch_threads
     from studio.learners import WorldModelTrainer
     from studio.model import Network
-    from studio.pretrain import held_out_quality
-    from studio.threads import learner_torch_threads
+    from studio.runs.pretrain import held_out_quality
 
     defaults = task_defaults(env_name)
     torch.set_num_threads(learner_torch_threads())  # what a served session's learner gets here
@@ -395,8 +395,8 @@ def check(
     Raises:
         StudioError: a bad env id, or an oracle that cannot be loaded or fails.
     """
+    from studio.core.errors import StudioError
     from studio.envs import make_env
-    from studio.errors import StudioError
     from studio.runtime.keys import ACTION_NAMES, controls
     from studio.teachers import ORACLES, check_oracle, load_oracle
 

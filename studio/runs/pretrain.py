@@ -9,7 +9,7 @@
 
 The paper's world model starts from nothing while the teacher teaches; this is an extension, for
 a run that starts from one (``--world-model FILE`` on simulate and serve, see
-``studio.learners.world_model_io``). One torch thread, every random stream seeded from ``seed``:
+``studio.runtime.world_model_io``). One torch thread, every random stream seeded from ``seed``:
 the same command gives the same file.
 
 Output: one torch file that loads with ``weights_only=True``::
@@ -30,7 +30,7 @@ import sys
 import numpy as np
 import torch
 
-from studio.config import PretrainConfig  # the command's config lives with the others (no torch to build the CLI)
+from studio.core.config import PretrainConfig  # the command's config lives with the others (no torch to build the CLI)
 
 HELD_OUT_STREAM = 5  # the held-out episodes' exploration: np.random.default_rng([k, HELD_OUT_STREAM])
 PROGRESS_EVERY = 50
@@ -111,11 +111,11 @@ def pretrain(config: PretrainConfig, *, show_progress: bool = True) -> dict:
     from tqdm import tqdm
 
     from studio import __version__
+    from studio.core.threads import keep_freed_memory
     from studio.envs import make_env
     from studio.learners import WorldModelTrainer
     from studio.model import Network
     from studio.model.files import WORLD_MODEL_FORMAT, world_model_state
-    from studio.threads import keep_freed_memory
 
     torch.set_num_threads(1)  # one summation order: the same seed gives the same file
     keep_freed_memory()

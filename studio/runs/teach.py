@@ -23,8 +23,8 @@ import urllib.parse
 
 import numpy as np
 
-from studio.config import override, task_defaults
-from studio.errors import StudioError
+from studio.core.config import override, task_defaults
+from studio.core.errors import StudioError
 from studio.teachers import SimulatedTeacher, check_oracle, load_oracle
 from studio.teachers.mirror import MirrorEnv
 

@@ -8,7 +8,7 @@ defaults and help, and ``build`` turns the parsed values back into the config::
     config class + its field docstrings ---add_group---> argparse flags (help, type, default)
     parsed args ---build(args, group, base)---> base with the flags given (or defaulted) replaced
 
-Where a task has its own defaults (``studio.config.TASK_DEFAULTS``: the teacher, D-COACH and
+Where a task has its own defaults (``studio.core.config.TASK_DEFAULTS``: the teacher, D-COACH and
 imitation groups), a flag's value is None unless given, the task's config is the base, and the
 help lists the defaults: "(default: 1000; pendulum 5000, carracing 2000)", the first for any other
 env. ``given_only`` flags work the same way for a default decided later (simulate's --steps, from
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from studio.config import override
+from studio.core.config import override
 
 FIELD = object()  # Flag.default: the field's own default
 
@@ -144,7 +144,7 @@ def _converter(cls: type, name: str) -> Callable | None:
 def _default_text(group: FlagGroup, flag: Flag, default: Any) -> str:
     """' (default: X)', with each task's own value where it differs: '(default: X; pendulum Y)'."""
     if group.per_task is not None:
-        from studio.config import TASK_DEFAULTS
+        from studio.core.config import TASK_DEFAULTS
 
         tasks = [
             f"{env} {show(getattr(getattr(task, group.per_task), flag.field))}"
@@ -236,7 +236,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 # -- studio's flag groups: the model, world-model, learning-rule and teacher flags that simulate,
 # serve, pretrain and teach share (each command picks the ones it takes with FlagGroup.only)
 
-from studio.config import (  # noqa: E402
+from studio.core.config import (  # noqa: E402
     ACTOR_MEMORIES,
     ARCHS,
     CLOCKS,

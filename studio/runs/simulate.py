@@ -3,7 +3,7 @@
 Read straight down: the config (built from the flags by studio/commands/simulate.py) -> each seed's run
 (``run_seed``: a ``studio.runtime.seed_run.SeedRun`` answered by a ``SimulatedTeacher``, in
 ``config.workers`` processes) beside the oracle's and a random policy's returns -> ``summarize``
-(the curve pooled over seeds, ``studio.curves``) -> ``write_outputs``.
+(the curve pooled over seeds, ``studio.results.curves``) -> ``write_outputs``.
 
 Outputs (``write_outputs``)::
 
@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from studio.config import SimulateConfig
-from studio.curves import CONTROL_HZ, QUALITY_FIELDS, curve_points, normalize, plot_curves, stage_summaries
-from studio.learners.world_model_io import WorldModelInit
+from studio.core.config import SimulateConfig
 from studio.model.files import save_network
+from studio.results.curves import CONTROL_HZ, QUALITY_FIELDS, curve_points, normalize, plot_curves, stage_summaries
 from studio.runtime.evaluation import reference_returns
 from studio.runtime.seed_run import SeedRun
+from studio.runtime.world_model_io import WorldModelInit
 from studio.teachers import SimulatedTeacher, load_oracle
 
 PROGRESS_EVERY = 50
