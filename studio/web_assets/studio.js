@@ -244,7 +244,7 @@
     curves.appendChild(figure);
     curveSlots[title] = canvas;
   }
-  studio.results.curves = 0;
+  studio.curves = 0;
   function mirrorCurves() {
     for (const plot of document.querySelectorAll(".uplot")) {
       const title = plot.querySelector(".u-title");
@@ -258,7 +258,7 @@
       const context = target.getContext("2d");
       context.clearRect(0, 0, target.width, target.height);
       context.drawImage(source, 0, 0);
-      studio.results.curves += 1;
+      studio.curves += 1;
     }
   }
   setInterval(mirrorCurves, 500);
