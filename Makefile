@@ -41,11 +41,14 @@ test: $(STAMP) chromium
 docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site
 
+# SERVE_FLAGS and SIMULATE_FLAGS (empty by default) go after the written flags, and a later flag wins:
+# `make serve SERVE_FLAGS='--port 8090 --api-port 8091'`, or a tiny `make simulate SIMULATE_FLAGS='--steps 30
+# --seeds 1'` (what tests/test_newcomer.py runs).
 serve: $(STAMP)
-	$(BIN)/studio serve --open
+	$(BIN)/studio serve --open $(SERVE_FLAGS)
 
 simulate: $(STAMP)
-	$(BIN)/studio simulate --env pendulum --method dcoach --steps 7000 --seeds 5 --workers 2 --out runs/pendulum_dcoach
+	$(BIN)/studio simulate --env pendulum --method dcoach --steps 7000 --seeds 5 --workers 2 --out runs/pendulum_dcoach $(SIMULATE_FLAGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

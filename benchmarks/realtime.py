@@ -24,8 +24,12 @@ priorities, as on a user's desktop.
 benchmark's own priority, in the server's session unless --competitor-own-session); --server-arg (repeatable, write it as --server-arg=--wm-precision=fp32) is appended
 to the `studio serve` command line; --json prints one JSON object on stdout (NaN as null), everything else
 goes to stderr. Chromium's CPU is split by process (renderer, gpu-process, browser, ...) as ``chromium:KIND``.
---write-costs FILE works out this machine's learner cost table from the run (``LearnerCosts.measured``, the
-arithmetic of the built-in table) for `studio simulate --learner-costs FILE`.
+--write-costs FILE works out this machine's learner cost table from the run for `studio simulate
+--learner-costs FILE`, with `studio calibrate`'s own code (``studio.runs.calibrate``: the same readings, the
+same ``LearnerCosts.measured`` arithmetic, the same file). `studio calibrate` is the way users measure it: it
+needs no Playwright or Chromium, as it opens the page's connections itself without drawing the page; this
+benchmark's table has a real browser's drawing beside the server (about half a core on 2 cores), the case
+where the two differ.
 """
 
 from __future__ import annotations
@@ -324,16 +328,12 @@ def press_hops(events: list[dict], sent: list[dict], t0: float, t1: float) -> tu
 
 def timed_costs(start: dict, end: dict) -> tuple[float | None, float | None]:
     """From two /api/status readings, the learner's own timers: wall ms per policy update (features
-    excluded) and per recomputed feature row (None where the server does not time them, or none ran)."""
+    excluded) and per recomputed feature row (None where the server does not time them, or none ran);
+    ``studio.runs.calibrate.LearnerReading``'s."""
+    from studio.runs.calibrate import LearnerReading
 
-    def per(seconds: str, count: str) -> float | None:
-        value = ratio(
-            difference(dig(end, "learner", seconds), dig(start, "learner", seconds)),
-            difference(dig(end, "learner", count), dig(start, "learner", count)),
-        )
-        return None if value is None else value * 1000.0
-
-    return per("update_seconds", "policy_updates"), per("feature_seconds", "features_computed")
+    reading = LearnerReading.between(start, end, seconds=1.0, steps=1)
+    return reading.update_ms, reading.row_ms
 
 
 def clean(value):
@@ -386,36 +386,37 @@ def stop(process: subprocess.Popen | None, sig: int, timeout: float) -> None:
 
 
 def write_costs(
-    path: Path, split: dict, *, wm_per_step, updates_per_step, rows_per_step, update_ms, row_ms, log, command: str | None = None
+    path: Path,
+    split: dict,
+    *,
+    wm_per_step,
+    updates_per_step,
+    rows_per_step,
+    update_ms,
+    row_ms,
+    log,
+    command: str | None = None,
+    seconds: float | None = None,
+    steps: int | None = None,
 ) -> None:
-    """This run's learner cost table (``LearnerCosts.measured``, with the learner's timed updates and rows where
-    the server reports them), with where it was measured, as JSON."""
-    from studio.learners.schedule import LearnerCosts
+    """This run's learner cost table, written by `studio calibrate`'s code (``studio.runs.calibrate``:
+    ``LearnerCosts.measured`` on the learner's figures, with where it was measured, as JSON)."""
+    from studio.runs.calibrate import LearnerReading, costs_record
+    from studio.runs.calibrate import write_costs as write_file
 
-    costs = LearnerCosts.measured(
-        period_ms=1000.0 / HZ,
-        shares={k: v or 0.0 for k, v in split.items()},
-        wm_per_step=wm_per_step or 0.0,
-        updates_per_step=updates_per_step or 0.0,
-        rows_per_step=rows_per_step or 0.0,
+    reading = LearnerReading(
+        seconds=seconds,
+        steps=steps,
+        shares=dict(split),
+        wm_per_step=wm_per_step,
+        updates_per_step=updates_per_step,
+        rows_per_step=rows_per_step,
         update_ms=update_ms,
         row_ms=row_ms,
     )
-    record = {
-        **costs.to_dict(),
-        "measured": {
-            "command": command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:]),
-            "date": f"{datetime.now(UTC):%Y-%m-%d}",
-            "machine": machine(),
-            "learner_seconds": split,
-            "wm_updates_per_step": wm_per_step,
-            "policy_updates_per_step": updates_per_step,
-            "features_computed_per_step": rows_per_step,
-            "policy_update_ms": update_ms,
-            "feature_row_ms": row_ms,
-        },
-    }
-    path.write_text(json.dumps(clean(record), indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    costs = reading.costs(1000.0 / HZ)
+    command = command or "python benchmarks/realtime.py " + " ".join(sys.argv[1:])
+    write_file(path, costs_record(costs, reading, command=command, extra={"page": "headless Chromium (Playwright)"}))
     print(f"wrote {path}: " + ", ".join(f"{k} {v:.2f}" for k, v in costs.to_dict().items()), file=log)
 
 
@@ -461,8 +462,8 @@ def main() -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="work out this machine's learner cost table from the run (the arithmetic of the built-in "
-        "one) and write it to FILE, for `studio simulate --learner-costs FILE`",
+        help="work out this machine's learner cost table from the run and write it to FILE, for `studio simulate "
+        "--learner-costs FILE`: `studio calibrate`'s code and file, with a real browser beside the server",
     )
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args()
@@ -480,6 +481,14 @@ def main() -> None:
         parser.error(
             "--write-costs measures the default server (pendulum, D-COACH, no --server-arg, no --extra-load), as the built-in table was"
         )
+    if args.write_costs is not None:
+        from studio.core.errors import StudioError
+        from studio.runs.calibrate import check_costs_path
+
+        try:
+            check_costs_path(args.write_costs)
+        except StudioError as exc:
+            parser.error(str(exc).replace("--out", "--write-costs", 1))
     log = sys.stderr if args.json else sys.stdout
     floor = bare_loop_periods(args.floor_seconds) if args.floor_seconds > 0 else np.array([])
 
@@ -741,6 +750,8 @@ def main() -> None:
             update_ms=update_ms,
             row_ms=row_ms,
             log=log,
+            seconds=learner_seconds,
+            steps=step_count,
         )
     if not args.no_record:
         command = "python benchmarks/realtime.py " + " ".join(sys.argv[1:])

@@ -191,3 +191,59 @@ def test_simulate_and_lockstep_give_the_same_policy_steps_for_one_answer_stream(
         np.testing.assert_array_equal(ours.h, theirs.h)
         np.testing.assert_array_equal(ours.frames, theirs.frames)
         np.testing.assert_allclose(ours.agent_action, theirs.agent_action, rtol=0, atol=0)
+
+
+def test_real_time_pairs_the_same_answer_stream_with_the_same_steps(tmp_path, monkeypatch):
+    """The same answer stream through a real-time session (a teacher that answers each step as it is
+    announced, as /ws/teacher does) gives the learner the same (step, h) sequence as simulate's loop:
+    an answer lands on the step it names. The frames and actions differ by design (in real time the
+    policy changes when the learner thread publishes), so only the pairing is compared."""
+    from studio.runtime.learner_thread import LearnerThread
+
+    serve = serve_config(
+        sessions_dir=str(tmp_path),
+        allow_scripted_teacher=True,
+        steps=40,
+        episode_steps=25,
+        eval_every=10_000,
+        eval_episodes=1,
+        world_model=WorldModelConfig(updates_per_step=0.2, min_transitions=20),
+    )
+    simulate_steps = []
+    run = SeedRun(serve.simulate_config(), serve.seed)
+    _recorded(run.learner, simulate_steps)
+    try:
+        while not run.done:
+            run.begin_step()
+            h = _answer_for(run.step)
+            run.finish_step(Correction(h if h is not None else np.zeros(1, np.float32)))
+    finally:
+        run.close()
+
+    sent = []
+    send = LearnerThread.send
+
+    def record(self, message):
+        if isinstance(message, StepMessage) and message.policy_step is not None:
+            sent.append(message.policy_step)
+        send(self, message)
+
+    monkeypatch.setattr(LearnerThread, "send", record)
+    session = TeachingSession(serve, start_running=False)
+
+    def answer(message):
+        if message["type"] == "step":
+            h = _answer_for(message["step"])
+            session.answer(
+                message["step"], message, client="teacher:stream:1", source="scripted", h=h, action=None, t_client=1.0, erred=False
+            )
+
+    try:
+        session.teachers.join("teacher:stream:1", answer)
+        session.set_running(True)
+        assert wait_until(lambda: len(sent) >= 40, 60)
+    finally:
+        session.close()
+    assert [s.step for s in sent[:40]] == [s.step for s in simulate_steps] == list(range(1, 41))
+    for ours, theirs in zip(simulate_steps, sent):
+        np.testing.assert_array_equal(ours.h, theirs.h)

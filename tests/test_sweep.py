@@ -1,17 +1,20 @@
 """`studio sweep` and `studio report SWEEP_DIR`: the same runs as simulate, on either backend;
 resumable after a kill; bad specs refused at their TOML path; one sweep per folder."""
 
+import dataclasses
 import json
 import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from studio.cli import main
-from studio.sweep import LOCK_FILE, RUN_FILE, SweepLock, load_spec, plan
+from studio.core.config import CurriculumConfig
+from studio.sweep import LOCK_FILE, RUN_FILE, SweepLock, load_spec, parse_spec, plan
 
 # 120 steps in 40-step episodes: the world model trains (10 iterations), evaluations at 0, 60, 120
 BASE = """
@@ -339,3 +342,123 @@ def test_dry_run_lists_the_runs_and_runs_nothing(tmp_path, capsys):
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == 4 and all("  to run  seed " in line for line in lines)
     assert not out.exists()
+
+
+# -- stages (a curriculum, `studio simulate --stages`) ------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+# two 40-step stages in 40-step episodes: evaluations at 0, 40 (the switch) and 80
+STAGED_BASE = """
+[base]
+env = "conveyor"
+stages = "orange:40,pear:40"
+eval_every = 40
+eval_episodes = 1
+episode_steps = 40
+world_model.updates_per_step = 0.5
+"""
+
+
+def test_a_spec_with_stages_parses_and_the_stages_reach_the_config(tmp_path):
+    runs = plan(load_spec(write_spec(tmp_path, STAGED_BASE + '[grid]\ncurriculum.world_model = ["carry", "reset"]\nseeds = 1\n')))
+    assert [run.point for run in runs] == [{"curriculum.world_model": "carry"}, {"curriculum.world_model": "reset"}]
+    for run, world_model in zip(runs, ("carry", "reset")):
+        assert run.config.curriculum == CurriculumConfig(stages=(("orange", 40), ("pear", 40)), world_model=world_model)
+        assert run.config.steps == 80  # the stages' sum, as simulate takes it
+        assert run.config.to_dict()["curriculum"]["world_model"] == world_model  # in the hashed dict
+    assert len({run.name for run in runs}) == 2
+    # stages in [grid] (with the spaces simulate's --stages allows), their options in [base]
+    crossed = plan(
+        load_spec(
+            write_spec(
+                tmp_path,
+                STAGED_BASE.replace('stages = "orange:40,pear:40"', 'curriculum.world_model = "reset"\ncurriculum.keep = "learning"')
+                + '[grid]\nstages = ["orange:40, pear:40", "orange:80"]\nseeds = [2]\n',
+                "crossed.toml",
+            )
+        )
+    )
+    assert [run.config.curriculum.stages for run in crossed] == [(("orange", 40), ("pear", 40)), (("orange", 80),)]
+    assert {(run.config.curriculum.keep, run.config.curriculum.world_model, run.config.steps) for run in crossed} == {
+        ("learning", "reset", 80)
+    }
+    assert crossed[0].point == {"curriculum.stages": "orange:40,pear:40"}  # one spelling: one run, one name
+    same = plan(load_spec(write_spec(tmp_path, STAGED_BASE + '[grid]\ncurriculum.world_model = ["reset"]\nseeds = [2]\n', "same.toml")))
+    assert same[0].config == dataclasses.replace(
+        crossed[0].config, curriculum=dataclasses.replace(crossed[0].config.curriculum, keep="frozen")
+    )
+
+
+@pytest.mark.parametrize(
+    "base, grid, where, says",
+    [
+        ('stages = "orange:40,pear"', "seeds = 1", "base.stages", "'pear' in 'orange:40,pear' has no steps"),
+        ('stages = "orange:0"', "seeds = 1", "base.stages", "a whole number >= 1, got '0'"),
+        ('stages = "orange:40,orange:40"', "seeds = 1", "base.stages", "names the stage 'orange' twice"),
+        ('stages = ["orange:40"]', "seeds = 1", "base.stages", "expected the stages as a string"),
+        ("stages = 40", "seeds = 1", "base.stages", "expected the stages as a string"),
+        ('stages = "orange:40"', 'stages = ["orange:40", "apple:40"]\nseeds = 1', "grid.stages", "set it in one place"),
+        (
+            "",
+            'stages = ["orange:40", "apple:40"]\nseeds = 1',
+            "grid.stages[1]",
+            "unknown stage 'apple': conveyor's stages are orange, pear",
+        ),
+        ("", 'stages = ["orange:40", 40]\nseeds = 1', "grid.stages[1]", "expected the stages as a string"),
+        ('env = "pendulum"\nstages = "orange:40"', "seeds = 1", "base.stages", "pendulum declares no stages"),
+        ('stages = "orange:40,pear:40"\nsteps = 100', "seeds = 1", "base.steps", "add up to 80: leave steps out"),
+        (
+            "steps = 40",
+            'stages = ["orange:40", "orange:20,pear:20", "orange:60"]\nseeds = 1',
+            "base.steps",
+            "(grid.stages[2]) add up to 60",
+        ),
+        ('curriculum.world_model = "reset"', "seeds = 1", "base.curriculum.world_model", "give the stages too"),
+        ('stages = "orange:40"\ncurriculum.world_model = "keep"', "seeds = 1", "base.curriculum.world_model", "choose one of carry, reset"),
+        ('stages = "orange:40"', 'curriculum.keep = ["frozen", "thawed"]\nseeds = 1', "grid.curriculum.keep", "(item 2 of the list)"),
+        ('stages = "orange:40"\ncurriculum.stage = "x"', "seeds = 1", "base.curriculum.stage", "CurriculumConfig has head_start, keep"),
+    ],
+)
+def test_bad_stages_exit_2_naming_the_toml_path(tmp_path, capsys, base, grid, where, says):
+    text = "[base]\n" + ('env = "conveyor"\n' if "env =" not in base else "") + base + "\n[grid]\n" + grid + "\n"
+    spec, out = write_spec(tmp_path, text), tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert f"{spec}: {where}: " in err and says in err, err
+    assert not out.exists()
+
+
+def test_a_sweep_with_stages_runs_and_resumes(tmp_path, capsys):
+    spec = write_spec(tmp_path, STAGED_BASE + '[grid]\narch = ["full", "mless"]\nseeds = 1\n')
+    out = tmp_path / "out"
+    assert main(["sweep", str(spec), "--out", str(out), "--workers", "2", "--quiet"]) == 0
+    done = summaries(out)
+    assert len(done) == 2
+    for summary in done.values():
+        assert summary["config"]["curriculum"]["stages"] == [["orange", 40], ["pear", 40]] and summary["steps"] == 80
+        assert [(s["name"], s["start_step"], s["end"]["step"]) for s in summary["stages"]] == [("orange", 0, 40), ("pear", 40, 80)]
+        assert [p["stage"] for p in summary["curve"]] == ["orange", "orange", "pear"]
+    capsys.readouterr()
+    stamps = {name: (out / "runs" / name / RUN_FILE).stat().st_mtime_ns for name in done}
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0  # all finished: nothing redone
+    assert json.loads(capsys.readouterr().out.splitlines()[0])["already_finished"] == 2
+    mless = next(name for name in done if "-mless-" in name)
+    (out / "runs" / mless / RUN_FILE).unlink()  # cut off before it finished
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    line = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert (line["already_finished"], line["finished"]) == (1, 1)
+    assert sorted(_finished(out)) == sorted(done)
+    for name in done:
+        changed = (out / "runs" / name / RUN_FILE).stat().st_mtime_ns != stamps[name]
+        assert changed == (name == mless), name
+    assert summaries(out)[mless]["curve"] == done[mless]["curve"]  # redone from the start: the same run
+
+
+@pytest.mark.parametrize("sweep", ["table1", "bdcoach_pendulum", "late_pendulum"])
+def test_runs_without_stages_keep_their_recorded_names(sweep):
+    """The committed sweeps' run names, from their recorded specs: stages changed no hash."""
+    recorded = json.loads((ROOT / "benchmarks" / "results" / sweep / "sweep.json").read_text())
+    names = sorted(run["name"] for c in recorded["configurations"] for run in c["runs"])
+    spec = parse_spec(recorded["spec_text"], Path(recorded["spec"]))
+    assert sorted(run.name for run in plan(spec)) == names
+    assert all(run.config.curriculum is None and "curriculum" not in run.config.to_dict() for run in plan(spec))

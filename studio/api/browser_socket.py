@@ -15,6 +15,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from studio.api.access import open_websocket
 from studio.api.validation import BadMessage, BrowserMessage, browser_message, frame_text
 from studio.runtime.keys import Control
+from studio.runtime.protocol import Session
 
 router = APIRouter()
 
@@ -72,12 +73,12 @@ async def browser(websocket: WebSocket, client: str = "") -> None:
             session.recorder.event({"type": "disconnect", "client": client_id, "wall": time.time()})
 
 
-def _page_controls(session) -> dict:
+def _page_controls(session: Session | None) -> dict:
     """The ``controls`` message's content: the session's keys and buttons (none between a study's sessions)."""
     return session.controls.for_page() if session is not None else {"keys": {}, "buttons": {}, "method": None}
 
 
-def _apply(session, client_id: str, message: BrowserMessage, control: Control) -> None:
+def _apply(session: Session, client_id: str, message: BrowserMessage, control: Control) -> None:
     """Start or end a hold of ``control`` and record it."""
     if message.kind == "press":
         session.channel.press(

@@ -25,6 +25,7 @@ from studio.api.protocol import OUTBOX, SERVICE_RESTART
 from studio.api.validation import BadMessage, TeacherAnswer, frame_text, teacher_answer
 from studio.envs import to_uint8
 from studio.runtime.feedback import AnswerRefused
+from studio.runtime.protocol import Session
 
 router = APIRouter()
 
@@ -98,7 +99,7 @@ async def teacher(websocket: WebSocket, client: str = "teacher", obs: str = "") 
         session.recorder.event({"type": "disconnect", "client": client_id, "wall": time.time()})
 
 
-def _hello(session, client_id: str) -> dict:
+def _hello(session: Session, client_id: str) -> dict:
     config = session.config
     return {
         "type": "hello",
@@ -116,7 +117,7 @@ def _hello(session, client_id: str) -> dict:
     }
 
 
-def _apply(session, client_id: str, answer: TeacherAnswer) -> None:
+def _apply(session: Session, client_id: str, answer: TeacherAnswer) -> None:
     """Hand a well-formed answer to the session (``Session.answer``: it says whether the step may
     be answered now); BadMessage with its reason if not (and nothing changes)."""
     announced = session.teachers.last_step

@@ -5,4 +5,18 @@ holds the run function that turns the parsed flags into a call of the module tha
 the heavy imports sit inside the run functions.
 """
 
-COMMANDS = ("simulate", "pretrain", "sweep", "report", "serve", "teach", "sessions", "export", "study", "replay", "eval", "check")
+COMMANDS = (
+    "simulate",
+    "pretrain",
+    "sweep",
+    "report",
+    "serve",
+    "teach",
+    "sessions",
+    "export",
+    "study",
+    "replay",
+    "eval",
+    "check",
+    "calibrate",
+)

@@ -81,8 +81,8 @@ def read_world_model_init(path: Path | None, env: str, model, action_dim: int):
 
 
 LEARNER_COSTS_HELP = (
-    "a JSON file of the learner's costs on your machine, written by `python benchmarks/realtime.py "
-    "--write-costs FILE` (the page open, a key held): the run spends the learner budget that "
+    "a JSON file of the learner's costs on your machine, written by `studio calibrate --out FILE` "
+    "(a served session, a key held): the run spends the learner budget that "
     "`studio serve` gets there instead of the built-in table's (measured on a 2-core Intel machine)"
 )
 

@@ -96,7 +96,7 @@ class Learner:
         self.features_computed = 0  # stored samples whose s_t was (re)computed from the raw history
         self.replays_dropped = 0  # replay updates a scheduler declined (``may_replay``)
         # wall seconds in updates (features excluded) and in recomputing features: a served session's
-        # measured costs per update and per row (benchmarks/realtime.py --write-costs)
+        # measured costs per update and per row (studio calibrate)
         self.update_seconds = 0.0
         self.feature_seconds = 0.0
         self.may_replay: Callable[[], bool] = _always  # a scheduler's rule (not saved with the learner)

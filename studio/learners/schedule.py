@@ -88,8 +88,9 @@ class TimeSplit:
 # row is charged at its cost, and what is left buys world-model iterations. The defaults were measured
 # with `python benchmarks/realtime.py --json` (the learner's time split, its updates, recomputed features
 # and iterations per step while the page is open and a key is held a quarter of the time) on the 2-core
-# Intel machine; docs/history/learner-budget.md has the runs and the arithmetic. `realtime.py --write-costs FILE` does that
-# arithmetic for the machine it runs on, and `studio simulate --learner-costs FILE` spends that budget.
+# Intel machine; docs/history/learner-budget.md has the runs and the arithmetic. `studio calibrate --out FILE`
+# (studio/runs/calibrate.py) does that arithmetic for the machine it runs on, and `studio simulate --learner-costs FILE`
+# spends that budget.
 
 
 @dataclass(frozen=True)
@@ -233,7 +234,7 @@ def learner_costs_from(values) -> LearnerCosts:
         raise StudioError(f"learner costs must be a JSON object of {', '.join(COST_FIELDS)}, got {type(values).__name__}")
     missing = [name for name in COST_FIELDS if name not in values]
     if missing:
-        raise StudioError(f"learner costs lack {', '.join(missing)} (a file written by benchmarks/realtime.py --write-costs has them all)")
+        raise StudioError(f"learner costs lack {', '.join(missing)} (a file written by `studio calibrate` has them all)")
     return LearnerCosts(**{name: values[name] for name in COST_FIELDS})
 
 

@@ -256,10 +256,7 @@ def serve(
         allow_hosts=allow_hosts,
         allow_origins=allow_origins,
     ) as server:
-        if open_page and server.browser_ui:
-            import webbrowser
-
-            webbrowser.open(server.url)  # a machine without a browser: nothing happens; the address is printed below
+        opens = open_page and server.browser_ui
         if study is not None:
             runner = server.ui.study_runner
             where = f"open {server.url}" if server.browser_ui else f"the API on {server.api_url} (GET /api/study, POST /api/study/answer)"
@@ -273,6 +270,8 @@ def serve(
                 f"{where}; Ctrl-C stops",
                 flush=True,
             )
+            if opens:
+                _open_in_browser(server.url)
             while not stop.wait(0.2) and not runner.protocol.done:
                 pass
             if runner.protocol.done:
@@ -292,6 +291,8 @@ def serve(
             else f"recording to {server.session.folder}"
         )
         print(f"studio: serving {where}; {verb}; Ctrl-C stops)", flush=True)
+        if opens:
+            _open_in_browser(server.url)
         finished = server.session.finished  # a real-time session never finishes by itself
         while not stop.wait(0.2):
             if finished.is_set():
@@ -308,3 +309,12 @@ def check_port_free(host: str, port: int, flag: str) -> None:
             probe.bind((host, port))
         except OSError as exc:
             raise StudioError(f"{flag} {port}: cannot listen on {host}:{port} ({exc.strerror}); is another studio running?") from None
+
+
+def _open_in_browser(url: str) -> None:
+    """Open the page in the user's browser, after its address is printed and without waiting: on a
+    machine with only a console browser (w3m, lynx) Python's webbrowser runs it in the terminal and
+    waits for it to exit; with no browser at all nothing happens."""
+    import webbrowser
+
+    threading.Thread(target=webbrowser.open, args=(url,), name="open-page", daemon=True).start()

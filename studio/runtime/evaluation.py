@@ -8,8 +8,9 @@ and a uniform-random policy on the same seeds give the normalisation's 1 and 0
 
 from __future__ import annotations
 
-import multiprocessing
+import json
 import os
+import subprocess
 import sys
 import threading
 from collections.abc import Callable
@@ -170,43 +171,54 @@ def references_in_a_child(env: str, episode_steps: int | None, stop: threading.E
     They are worked out in a child process at nice 19: its thousands of rendered env steps would
     otherwise hold the server's GIL in short bursts for minutes, and a low-priority thread that the
     CPU scheduler pauses while it holds the GIL stalls the control loop (measured: GIL waits of
-    10-30 ms at the loop's wake-up, docs/history/real-time.md)."""
-    context = multiprocessing.get_context("spawn")  # no fork of a process with running threads
-    receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_reference_child, args=(env, episode_steps, sender), name="studio-references", daemon=True)
-    child.start()
-    sender.close()
+    10-30 ms at the loop's wake-up, docs/history/real-time.md). The child runs in its own process
+    group, so the Ctrl-C that stops `studio serve` in a terminal does not reach it (it would print a
+    KeyboardInterrupt traceback from wherever it was); the server ends it."""
+    command = [sys.executable, "-c", REFERENCE_CHILD, env, "" if episode_steps is None else str(episode_steps)]
+    try:
+        child = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, process_group=0)
+    except OSError as exc:
+        print(f"studio: the return curve has no reference lines: {exc}", file=sys.stderr)
+        return None
     try:
         while not stop.is_set():
-            if receiver.poll(REFERENCE_POLL):
-                kind, value = receiver.recv()
-                if kind == "error":
-                    print(f"studio: the return curve has no reference lines: {value}", file=sys.stderr)
-                    return None
-                return value
-            if not child.is_alive():
-                print(f"studio: the return curve has no reference lines: their process ended ({child.exitcode})", file=sys.stderr)
+            try:
+                out, err = child.communicate(timeout=REFERENCE_POLL)
+            except subprocess.TimeoutExpired:
+                continue
+            lines = out.strip().splitlines()
+            if child.returncode != 0 or not lines:
+                why = (err.strip().splitlines() or [f"their process ended ({child.returncode})"])[-1]
+                print(f"studio: the return curve has no reference lines: {why}", file=sys.stderr)
                 return None
+            kind, value = json.loads(lines[-1])
+            if kind == "error":
+                print(f"studio: the return curve has no reference lines: {value}", file=sys.stderr)
+                return None
+            return value
         return STOPPED
-    except (EOFError, OSError):
-        return None
     finally:
-        if child.is_alive():
+        if child.poll() is None:
             child.terminate()
-        child.join(timeout=5)
-        receiver.close()
+        try:
+            child.communicate(timeout=5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.communicate()
 
 
-def _reference_child(env: str, episode_steps: int | None, sender) -> None:
-    """The child process of ``references_in_a_child``: sends ("ok", dict or None) or ("error", text)."""
+REFERENCE_CHILD = "import studio.runtime.evaluation as e; e.reference_child()"
+
+
+def reference_child() -> None:
+    """The child process of ``references_in_a_child`` (``sys.argv``: the env and the episode steps,
+    empty for the env's own): prints one JSON line, ["ok", dict or null] or ["error", text]."""
     os.nice(REFERENCE_NICE)
+    env, episode_steps = sys.argv[1], int(sys.argv[2]) if sys.argv[2] else None
     try:
-        result = ("ok", reference_returns(SimulateConfig(env=env, episode_steps=episode_steps)))
+        result = ["ok", reference_returns(SimulateConfig(env=env, episode_steps=episode_steps))]
     except StudioError:  # no oracle for this env: no lines
-        result = ("ok", None)
+        result = ["ok", None]
     except Exception as exc:  # a custom oracle that fails: no lines, and the session goes on
-        result = ("error", f"{type(exc).__name__}: {exc}")
-    try:
-        sender.send(result)
-    except OSError:  # the server went first
-        pass
+        result = ["error", f"{type(exc).__name__}: {exc}"]
+    print(json.dumps(result), flush=True)

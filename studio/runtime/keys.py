@@ -24,7 +24,9 @@ import numpy as np
 
 from studio.core.methods import method as method_of
 from studio.envs.lunarlander import TASKS as LUNARLANDER_TASKS
+from studio.envs.pusht import TASKS as PUSHT_TASKS
 from studio.learners.base import Correction
+from studio.runtime.feedback import Feedback
 
 KEYS_PER_DIMENSION = (("ArrowLeft", "ArrowRight"), ("ArrowDown", "ArrowUp"), ("KeyS", "KeyW"))
 KEY_SYMBOLS = {"ArrowLeft": "\u2190", "ArrowRight": "\u2192", "ArrowDown": "\u2193", "ArrowUp": "\u2191", "KeyS": "S", "KeyW": "W"}
@@ -37,6 +39,8 @@ ACTION_NAMES = {
     # the lander's dims are (side engines, main engine), so the side engines get the left and right
     # arrows and the main engine the up and down ones (studio.envs.lunarlander)
     **dict.fromkeys(LUNARLANDER_TASKS, (("side engines", "main engine"), (("tilt left", "tilt right"), ("less thrust", "more thrust")))),
+    # Push-T's dims are (right, up) on the screen (studio.envs.pusht)
+    **dict.fromkeys(PUSHT_TASKS, (("across", "up-down"), (("move left", "move right"), ("move down", "move up")))),
 }
 
 # Car Racing (steer, gas, brake), docs/method.md: up = (0, +1, -1), down = (0, -1, +1),
@@ -127,7 +131,7 @@ class Controls:
         return {"keys": {c.key: c.label for c in self.all}, "buttons": {c.label: c.key for c in self.all}, "method": self.method}
 
 
-def interpret(feedback, *, method: str, action_dim: int) -> Correction:
+def interpret(feedback: Feedback | None, *, method: str, action_dim: int) -> Correction:
     """What the control loop took from the FeedbackChannel (a ``Feedback`` or None), as the learning
     rule's Correction: D-COACH reads h (its signs), HG-DAgger and DAgger an action (clipped to
     [-1, 1]); anything else, or the wrong size, is no correction. ``erred`` is carried over."""

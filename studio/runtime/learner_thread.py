@@ -100,6 +100,10 @@ class Checkpoint(NamedTuple):
     path: Path
 
 
+# What the control loop sends the learner thread (``LearnerThread.send``), in the order it happens.
+Message = StepMessage | EpisodeStart | EpisodeEnd | StageSwitch | Withdraw | Checkpoint
+
+
 class CheckpointError(RuntimeError):
     pass
 
@@ -182,7 +186,7 @@ class LearnerThread:
         self._thread.start()
         self._writer.start()
 
-    def send(self, message) -> None:
+    def send(self, message: Message) -> None:
         """Hand the thread a message (a step, an episode's start or end, a stage switch, a checkpoint):
         the control loop's one way in. A step to learn from moves ``sent_step``, and a correction is
         counted before it is queued, so the thread never sees fewer corrections sent than handled."""
@@ -370,13 +374,13 @@ class LearnerThread:
             handled = True
             self._handle_timed(message, "policy" if isinstance(message, (StepMessage, EpisodeEnd)) else "other")
 
-    def _handle_timed(self, message, kind: str) -> None:
+    def _handle_timed(self, message: Message, kind: str) -> None:
         """``_handle`` charged to ``kind``; a publish inside it (``_correction_fitted``) counts as publishing only."""
         started, published = _clock(), (self.seconds["publish"], self.cpu_seconds["publish"])
         self._handle(message)
         self._spent(kind, started, (self.seconds["publish"] - published[0], self.cpu_seconds["publish"] - published[1]))
 
-    def _handle(self, message) -> None:
+    def _handle(self, message: Message) -> None:
         if isinstance(message, Checkpoint):
             if self.error is None:  # never overwrite a good checkpoint with a broken learner
                 try:

@@ -36,6 +36,7 @@ from studio.runtime.protocol import EpisodeSummary, View
 from studio.runtime.record import SessionLog, session_metadata
 from studio.runtime.seed_run import SeedRun
 from studio.runtime.teacher_hub import TeacherHub, step_message
+from studio.runtime.world_model_io import WorldModelInit
 from studio.sessions import Recorder, new_session_id
 from studio.teachers.mirror import teacher_context
 
@@ -84,7 +85,7 @@ class LockstepSession:
         *,
         start_running: bool = True,
         metadata: dict | None = None,
-        world_model_init=None,
+        world_model_init: WorldModelInit | None = None,
     ) -> None:
         self.config = config
         self.channel = channel or FeedbackChannel()

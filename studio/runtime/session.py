@@ -36,6 +36,7 @@ from studio.runtime.protocol import EpisodeSummary, View
 from studio.runtime.record import SessionLog, session_metadata
 from studio.runtime.step import decide
 from studio.runtime.teacher_hub import TeacherHub, step_message
+from studio.runtime.world_model_io import WorldModelInit
 from studio.sessions import Recorder, new_session_id
 from studio.sessions.catalog import read_episode_rows, read_metadata
 from studio.sessions.folder import read_columns
@@ -67,7 +68,7 @@ class TeachingSession:
         start_running: bool = True,
         resume: Path | None = None,
         metadata: dict | None = None,
-        world_model_init=None,
+        world_model_init: WorldModelInit | None = None,
     ) -> None:
         if resume is not None and world_model_init is not None:
             raise ValueError("a resumed session goes on with its checkpoint's world model")

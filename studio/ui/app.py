@@ -28,6 +28,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from importlib import resources
 
 import cv2
@@ -92,7 +93,7 @@ class StudioApp:
     def __init__(
         self,
         *,
-        session_factory,
+        session_factory: Callable[..., Session],
         config: ServeConfig,
         host: str = "127.0.0.1",
         port: int = 8080,
@@ -243,7 +244,7 @@ class StudioApp:
         source = source.replace("__STUDIO_CSS__", json.dumps(web_asset("studio.css")))
         run_script_in_every_page(self.server, source)
 
-    def _use_session(self, session) -> None:
+    def _use_session(self, session: Session | None) -> None:
         """A study's next session (from the StudyRunner's thread)."""
         with self._switching:
             self.session = session
