@@ -20,7 +20,9 @@ SPEC is a TOML file::
     arch = ["full", "mless"]    # short for model.arch
     teacher.error_prob = [0, 0.2]
     seeds = 20                  # a count (0..19) or a list of seeds
-    stages = ["orange:6000,pear:3000"]   # an env with stages: its curriculum, as `simulate --stages`
+
+An env with stages (the conveyor) takes its curriculum as ``stages = "orange:6000,pear:3000"`` (as
+`studio simulate --stages` writes it), in [base] or as a [grid] list.
 
 Each configuration starts from its env's task defaults (``task_defaults``), as `studio simulate
 --env` does, then takes [base], then its grid point. A bad SPEC (unknown key, wrong type, empty
