@@ -439,7 +439,7 @@ TASK_DEFAULTS = {
     "lunarlander": TaskDefaults(dcoach=DCoachConfig(buffer_capacity=2000)),
 }
 # Tasks that are another task seen through a different frame, and share its settings
-SAME_SETTINGS = {"lunarlander-pad": "lunarlander", "lunarlander-full": "lunarlander"}
+SAME_SETTINGS = {"lunarlander-pad": "lunarlander", "lunarlander-full": "lunarlander", "pusht-full": "pusht"}
 
 
 def task_defaults(env: str) -> TaskDefaults:

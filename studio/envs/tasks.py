@@ -8,6 +8,8 @@
 | conveyor    | the orange selector, simulated (conveyor.py) | 600     | 420x240, rows :240       |
 | lunarlander | LunarLanderContinuous-v3, dims (side, main)  | 400     | 400x600, rows :320, a 320-col window on the lander |
 | lunarlander-pad, lunarlander-full | the same, other frames (lunarlander.py) | 400 | rows :320 cols 100:500; all of it |
+| pusht       | Push-T, studio's own on pymunk (pusht.py)    | 300     | 512x512, rows and cols 48:464 |
+| pusht-full  | the same, the whole table                    | 300     | 512x512                  |
 
 Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 """
@@ -23,7 +25,7 @@ from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_Mo
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
 from studio.core.errors import StudioError
-from studio.envs import lunarlander
+from studio.envs import lunarlander, pusht
 from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
 from studio.envs.conveyor import Conveyor, crop_camera_window
 from studio.envs.plugins import import_user_module
@@ -35,6 +37,7 @@ EPISODE_STEPS = {
     "carracing": 1000,
     "conveyor": 600,
     **dict.fromkeys(lunarlander.TASKS, lunarlander.EPISODE_STEPS),
+    **dict.fromkeys(pusht.TASKS, pusht.EPISODE_STEPS),
 }
 TASKS = tuple(EPISODE_STEPS)
 
@@ -147,6 +150,7 @@ gym.register("studio/BigCarMountainCar-v0", entry_point=BigCarMountainCar, max_e
 gym.register("studio/FixedZoomCarRacing-v0", entry_point=FixedZoomCarRacing, max_episode_steps=EPISODE_STEPS["carracing"])
 gym.register("studio/Conveyor-v0", entry_point=Conveyor, max_episode_steps=EPISODE_STEPS["conveyor"])
 gym.register("studio/LunarLander-v0", entry_point=lunarlander.SideFirstLunarLander, max_episode_steps=lunarlander.EPISODE_STEPS)
+gym.register("studio/PushT-v0", entry_point=pusht.PushT, max_episode_steps=pusht.EPISODE_STEPS)
 
 # task name -> (registered id, ImageObservation keywords)
 _VARIANTS = {
@@ -157,6 +161,8 @@ _VARIANTS = {
     "conveyor": ("studio/Conveyor-v0", {"frame_transform": crop_camera_window}),
     # the observation is the state vector (info["state"]); SideFirstLunarLander.set_state for the mirror
     **{task: ("studio/LunarLander-v0", {"frame_transform": lunarlander.frame_transform(task)}) for task in lunarlander.TASKS},
+    # the observation is the state vector (info["state"]); PushT.set_state for the mirror
+    **{task: ("studio/PushT-v0", {"frame_transform": pusht.frame_transform(task)}) for task in pusht.TASKS},
 }
 
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from studio.core.methods import method as method_of
 from studio.envs.lunarlander import TASKS as LUNARLANDER_TASKS
+from studio.envs.pusht import TASKS as PUSHT_TASKS
 from studio.learners.base import Correction
 from studio.runtime.feedback import Feedback
 
@@ -38,6 +39,8 @@ ACTION_NAMES = {
     # the lander's dims are (side engines, main engine), so the side engines get the left and right
     # arrows and the main engine the up and down ones (studio.envs.lunarlander)
     **dict.fromkeys(LUNARLANDER_TASKS, (("side engines", "main engine"), (("tilt left", "tilt right"), ("less thrust", "more thrust")))),
+    # Push-T's dims are (right, up) on the screen (studio.envs.pusht)
+    **dict.fromkeys(PUSHT_TASKS, (("across", "up-down"), (("move left", "move right"), ("move down", "move up")))),
 }
 
 # Car Racing (steer, gas, brake), docs/method.md: up = (0, +1, -1), down = (0, -1, +1),

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from studio.core.errors import StudioError
-from studio.envs import conveyor, lunarlander
+from studio.envs import conveyor, lunarlander, pusht
 from studio.envs.carracing import WHEELBASE
 from studio.envs.plugins import import_user_module
 
@@ -152,12 +152,20 @@ def lunarlander_oracle(env) -> np.ndarray:
     return np.array([side, main], dtype=np.float32)
 
 
+def pusht_oracle(env) -> np.ndarray:
+    """Push-T's scripted pusher (``studio.envs.pusht.pusher``) on the true state: it pushes the block
+    where a push brings it nearest its target fastest, going round the block to get there, and
+    pushes off-centre to turn it. Returns (right, up) in the env's units, [-1, 1]."""
+    return pusht.pusher(env.unwrapped.state)
+
+
 ORACLES: dict[str, Oracle] = {
     "pendulum": pendulum_oracle,
     "mountaincar": mountaincar_oracle,
     "carracing": carracing_oracle,
     "conveyor": conveyor_oracle,
     **dict.fromkeys(lunarlander.TASKS, lunarlander_oracle),
+    **dict.fromkeys(pusht.TASKS, pusht_oracle),
 }
 
 
