@@ -32,7 +32,7 @@ def add_parser(sub) -> None:
         "--env",
         required=True,
         help="a task (pendulum, mountaincar, carracing, conveyor, lunarlander, "
-        "lunarlander-pad, lunarlander-full) or any gymnasium id (module:EnvName-v0 too)",
+        "lunarlander-pad, lunarlander-full, pusht, pusht-full) or any gymnasium id (module:EnvName-v0 too)",
     )
     p.add_argument(
         "--oracle",

@@ -457,7 +457,7 @@ class SimulateConfig:
     """`studio simulate`: a simulated teacher trains several seeds headless."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), pusht (-full), or any gymnasium id (module:EnvName-v0 too)."""
     method: str = "dcoach"
     """The learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger
     (the teacher labels every step)."""
@@ -521,7 +521,7 @@ class PretrainConfig:
     """`studio pretrain`: the world model alone, on exploration with no teacher."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), pusht (-full), or any gymnasium id (module:EnvName-v0 too)."""
     steps: int = 7000
     """Exploration steps (each one a stored transition)."""
     seed: int = 0

@@ -429,6 +429,7 @@ GOOD = {
         "The car reaches the flag on the right. It is too weak to drive straight up: push it back and forth to rock it higher each time."
     ),
     "lunarlander": "The lander comes down slowly between the flags and settles on both legs.",
+    "pusht": "The round navy agent pushes the gray T onto the light green T and leaves it there, turned to match.",
     "carracing": "The car follows the road at speed. The bottom half of the agent's view is hidden: it must remember.",
     "conveyor": (
         "The blue end effector meets each orange on the dashed working line (a green ring; red is a miss) and, "
