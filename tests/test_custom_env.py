@@ -92,3 +92,17 @@ def test_the_mirror_refuses_an_env_whose_observation_is_not_its_state():
     mirror = MirrorEnv("MountainCarContinuous-v0")  # its observation is its state: mirrored as is
     mirror.set_state([-0.5, 0.01])
     np.testing.assert_allclose(mirror.env.unwrapped.state, [-0.5, 0.01])
+
+
+def test_a_plug_in_env_s_session_gets_an_id_the_catalog_reads(tmp_path):
+    """A session of ``module:EnvName-v0`` is named in a session id's characters, so `studio sessions`,
+    replay and export find it (the colon once made its folder invisible to the catalog)."""
+    from studio.sessions.catalog import SESSION_ID, list_sessions
+    from studio.sessions.recorder import new_session_id
+
+    session_id = new_session_id("dot_on_rail:DotOnRail-v0", "dcoach")
+    assert SESSION_ID.match(session_id) and "dot_on_rail_DotOnRail-v0-dcoach" in session_id
+    folder = tmp_path / session_id
+    folder.mkdir()
+    (folder / "session.json").write_text(json.dumps({"id": session_id, "env": "dot_on_rail:DotOnRail-v0", "method": "dcoach"}))
+    assert session_id in [row["id"] for row in list_sessions(tmp_path)]

@@ -11,6 +11,7 @@ import datetime
 import json
 import os
 import queue
+import re
 import secrets
 import subprocess
 import threading
@@ -30,8 +31,11 @@ EPISODE_FIELDS = ("episode", "eval", "return", "length", "feedback_steps", "firs
 
 
 def new_session_id(env: str, method: str) -> str:
+    """A new session's folder name: when, what and a random tail, in the characters a session id may
+    hold (``catalog.SESSION_ID``): a plug-in env's ``module:EnvName-v0`` becomes ``module_EnvName-v0``."""
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return f"{stamp}-{env}-{method}-{secrets.token_hex(2)}"
+    what = re.sub(r"[^A-Za-z0-9_.-]+", "_", f"{env}-{method}")[:96]
+    return f"{stamp}-{what}-{secrets.token_hex(2)}"
 
 
 def _git_sha() -> str | None:
