@@ -3,6 +3,7 @@ toy envs made to fail each check (a static frame, an oracle that acts at random,
 episodes)."""
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -245,3 +246,32 @@ def test_the_help_says_what_it_checks():
         "warns",
     ):
         assert what in text, what
+
+
+def test_a_crop_is_suggested_around_what_moves_and_the_cropped_frame_shows_it_larger(toy, tmp_path):
+    """The small dot moves along one band of the picture: check names the frame option that keeps that
+    band, and the env seen through it has more of its pixels moving each step."""
+    common = ("--episodes", "3", "--seconds", "20", "--world-model-seconds", "0")
+    _, report = check("--env", f"{TOY_MODULE}:SmallDot-v0", *common, json_out=tmp_path / "dot.json")
+    [warning] = report["warnings"]
+    suggested = re.search(r"--env '([^']+)'", warning)
+    assert suggested is not None and "@crop=" in suggested.group(1), warning
+    env = suggested.group(1)
+    left, top, right, bottom = (float(v) for v in env.split("@crop=")[1].split(","))
+    assert top <= 30 / 64 and bottom >= 32 / 64 and (bottom - top) < 0.5, env  # the dot's band, with a margin
+    _, cropped = check("--env", env, *common, json_out=tmp_path / "cropped.json")
+    assert cropped["env"] == env
+    assert cropped["random"]["moving_pixels"] > 2 * report["random"]["moving_pixels"]
+
+
+@pytest.mark.parametrize(
+    "env, message",
+    [
+        ("pendulum@zoom=2", "unknown frame option 'zoom=2'"),
+        ("pendulum@crop=0,0,1", "four numbers are needed"),
+        ("pendulum@crop=0.6,0,0.4,1", "the window must lie inside the picture"),
+    ],
+)
+def test_a_bad_frame_option_is_a_one_line_error(env, message):
+    done = run_cli("check", "--env", env, "--seconds", "1", "--world-model-seconds", "0")
+    assert done.returncode == 2 and message in done.stderr and "Traceback" not in done.stderr, done.stderr

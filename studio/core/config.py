@@ -442,9 +442,19 @@ TASK_DEFAULTS = {
 SAME_SETTINGS = {"lunarlander-pad": "lunarlander", "lunarlander-full": "lunarlander", "pusht-full": "pusht"}
 
 
+FRAME_MARK = "@"  # ENV@crop=...: the env's picture cut to a window (studio.envs.tasks.make_env)
+
+
+def task_of(env: str) -> str:
+    """The task or env id an env name is built from, without its frame option: ``pendulum@crop=0,0,1,0.5``
+    is the pendulum (its settings, its oracle, its keys) seen through another frame."""
+    return env.partition(FRAME_MARK)[0]
+
+
 def task_defaults(env: str) -> TaskDefaults:
     """The settings ``env`` starts from (a plain TaskDefaults for an env without its own)."""
-    return TASK_DEFAULTS.get(SAME_SETTINGS.get(env, env), TaskDefaults())
+    task = task_of(env)
+    return TASK_DEFAULTS.get(SAME_SETTINGS.get(task, task), TaskDefaults())
 
 
 def override(config, **values):
@@ -457,7 +467,7 @@ class SimulateConfig:
     """`studio simulate`: a simulated teacher trains several seeds headless."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), pusht (-full), or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), pusht (-full), or any gymnasium id (module:EnvName-v0 too); ENV@crop=LEFT,TOP,RIGHT,BOTTOM sees a window of its picture."""
     method: str = "dcoach"
     """The learning rule: dcoach (relative corrections), hg_dagger (the teacher takes over), dagger
     (the teacher labels every step)."""
@@ -521,7 +531,7 @@ class PretrainConfig:
     """`studio pretrain`: the world model alone, on exploration with no teacher."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), pusht (-full), or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full: its frames), pusht (-full), or any gymnasium id (module:EnvName-v0 too); ENV@crop=LEFT,TOP,RIGHT,BOTTOM sees a window of its picture."""
     steps: int = 7000
     """Exploration steps (each one a stored transition)."""
     seed: int = 0

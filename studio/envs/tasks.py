@@ -17,6 +17,8 @@ Anything else is passed to ``gymnasium.make`` (``module:EnvName-v0`` included).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import cv2
 import gymnasium as gym
@@ -24,6 +26,7 @@ import numpy as np
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
+from studio.core.config import FRAME_MARK, task_of
 from studio.core.errors import StudioError
 from studio.envs import lunarlander, pusht
 from studio.envs.carracing import FixedZoomCarRacing, car_state, occlude_bottom_half
@@ -166,13 +169,70 @@ _VARIANTS = {
 }
 
 
-def make_env(name: str, *, episode_steps: int | None = None, options: dict | None = None) -> ImageObservation:
-    """Build the image-observation env for a task name or any gymnasium id. ``options``: keywords
-    for the env's constructor (``gym.make``), e.g. a stage's ``env_options``.
+@dataclass(frozen=True)
+class Crop:
+    """A window of the picture, as fractions of its width and height (``left, top, right, bottom``),
+    cut after the task's own frame transform (``before``) and before the resize to 64x64."""
+
+    box: tuple[float, float, float, float]
+    before: Callable[[np.ndarray], np.ndarray] | None = None
+
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        if self.before is not None:
+            frame = self.before(frame)
+        height, width = frame.shape[:2]
+        left, top, right, bottom = self.box
+        x0, y0 = min(int(left * width), width - 1), min(int(top * height), height - 1)
+        x1, y1 = max(x0 + 1, round(right * width)), max(y0 + 1, round(bottom * height))
+        return frame[y0:y1, x0:x1]
+
+
+def frame_option(name: str) -> tuple[str, tuple[float, float, float, float] | None]:
+    """``ENV@crop=LEFT,TOP,RIGHT,BOTTOM`` -> (ENV, the window); a name without ``@`` -> (name, None).
+
+    The window is in fractions of the picture the env draws (0 the left or top edge, 1 the right or
+    bottom), so ``pendulum@crop=0.25,0,0.75,0.5`` is the middle half of the pendulum's top half.
 
     Raises:
-        StudioError: unknown id, no ``rgb_array`` rendering, or a non-Box action space.
+        StudioError: anything else after the ``@``, or a window that is not inside the picture.
     """
+    task = task_of(name)
+    if task == name:
+        return name, None
+    option = name[len(task) + len(FRAME_MARK) :]
+    usage = f"{task}{FRAME_MARK}crop=LEFT,TOP,RIGHT,BOTTOM (fractions of the picture, e.g. {task}{FRAME_MARK}crop=0.25,0.25,0.75,0.75)"
+    key, _, value = option.partition("=")
+    if key != "crop" or not value:
+        raise StudioError(f"unknown frame option {option!r} in env {name!r}: write {usage}")
+    try:
+        box = tuple(float(part) for part in value.split(","))
+    except ValueError:
+        raise StudioError(f"bad crop in env {name!r}: four numbers are needed, {usage}") from None
+    if len(box) != 4 or not all(math.isfinite(v) for v in box):
+        raise StudioError(f"bad crop in env {name!r}: four numbers are needed, {usage}")
+    left, top, right, bottom = box
+    if not (0 <= left < right <= 1 and 0 <= top < bottom <= 1):
+        raise StudioError(
+            f"bad crop in env {name!r}: the window must lie inside the picture with 0 <= LEFT < RIGHT <= 1 and "
+            f"0 <= TOP < BOTTOM <= 1, got {value}"
+        )
+    return task, box
+
+
+def make_env(name: str, *, episode_steps: int | None = None, options: dict | None = None) -> ImageObservation:
+    """Build the image-observation env for a task name or any gymnasium id, with an optional frame
+    option (``ENV@crop=...``, ``frame_option``). ``options``: keywords for the env's constructor
+    (``gym.make``), e.g. a stage's ``env_options``.
+
+    Raises:
+        StudioError: unknown id, no ``rgb_array`` rendering, a non-Box action space, or a bad frame option.
+    """
+    name, crop = frame_option(name)
+    if crop is not None:
+        made = make_env(name, episode_steps=episode_steps, options=options)
+        wrapped = made.env
+        kept = {"size": made.size, "frame_source": made.frame_source, "true_state": made.true_state}
+        return ImageObservation(wrapped, frame_transform=Crop(crop, made.frame_transform), **kept)
     if name in _VARIANTS:
         env_id, wrapper_options = _VARIANTS[name]
         env = gym.make(env_id, render_mode="rgb_array", max_episode_steps=episode_steps or EPISODE_STEPS[name], **(options or {}))

@@ -20,8 +20,11 @@ from collections.abc import Callable
 
 import numpy as np
 
+from studio.core.config import FRAME_MARK, task_of
 from studio.envs import ImageObservation
 
+CROP_MARGIN = 0.05  # the suggested crop keeps this share of the frame around what moved
+CROP_WORTH = 0.5  # a crop is suggested where it keeps at most this share of the picture
 CHANGED = 8 / 255  # a pixel changed between two frames by more than this (8 gray levels) counts as moving
 # The built-in tasks and examples/dot_on_rail.py, which teach (random and oracle episodes, the table in
 # docs/guides/tasks.md): a pixel changes by 0.0004-0.006 a step on average (car racing's random car, which
@@ -78,7 +81,21 @@ class FrameChange:
             "mean_change": self._mean_change / self.steps,
             "moving_pixels": self._moving / self.steps,
             "ever_changed": float(np.mean(self._high - self._low > CHANGED)),
+            "moving_box": self.moving_box(),
         }
+
+    def moving_box(self) -> tuple[float, float, float, float] | None:
+        """Where the pixels that ever changed lie, as a crop window (left, top, right, bottom in
+        fractions of the frame) with a margin of CROP_MARGIN of the frame around them; None if none did."""
+        if self._low is None:
+            return None
+        rows, cols = np.nonzero(self._high - self._low > CHANGED)
+        if not len(rows):
+            return None
+        height, width = self._low.shape
+        left, right = cols.min() / width - CROP_MARGIN, (cols.max() + 1) / width + CROP_MARGIN
+        top, bottom = rows.min() / height - CROP_MARGIN, (rows.max() + 1) / height + CROP_MARGIN
+        return (round(max(0.0, left), 2), round(max(0.0, top), 2), round(min(1.0, right), 2), round(min(1.0, bottom), 2))
 
 
 @dataclasses.dataclass
@@ -221,6 +238,20 @@ class Report:
     world_model: dict | None
     seconds: float
 
+    def _crop_hint(self, figures: list[dict]) -> str:
+        """The frame option that keeps what moved, where it would cut a good part of the picture away."""
+        boxes = [f["moving_box"] for f in figures if f.get("moving_box") is not None]
+        if not boxes or FRAME_MARK in self.env:
+            return " in render(): draw what moves larger, or draw less around it"
+        left, top = min(b[0] for b in boxes), min(b[1] for b in boxes)
+        right, bottom = max(b[2] for b in boxes), max(b[3] for b in boxes)
+        if (right - left) * (bottom - top) > CROP_WORTH:
+            return " in render(): draw what moves larger, or draw less around it"
+        return (
+            f" (everything that moved lies in {left:g}-{right:g} of the width and {top:g}-{bottom:g} of the height: "
+            f"--env '{self.env}{FRAME_MARK}crop={left:g},{top:g},{right:g},{bottom:g}' keeps only that), or draw it larger in render()"
+        )
+
     def warnings(self) -> list[str]:
         """What a user can act on, most important first."""
         found = []
@@ -252,8 +283,8 @@ class Report:
                 f"what moves covers under {SMALL_MOTION} pixels of 64x64: crop or zoom the frame"
                 + (
                     " (--env lunarlander: a window that follows the lander; lunarlander-pad: fixed around the pad)"
-                    if self.env.startswith("lunarlander")
-                    else " in render(): draw what moves larger, or draw less around it"
+                    if task_of(self.env).startswith("lunarlander")
+                    else self._crop_hint(figures)
                 )
                 + f"; at most {moving:.1f} pixels change a step"
             )
@@ -429,7 +460,7 @@ def check(
             oracle_rollouts = roll_out(env, act, policy="oracle", episodes=episodes, deadline=start + seconds)
         spent = time.perf_counter() - start
         world_model = fit_world_model(env_name, env, random, world_model_seconds) if world_model_seconds > 0 else None
-        names = ACTION_NAMES.get(env_name, DIM_NAMES.get(env_name, ([f"action {i}" for i in range(env.action_dim)],)))[0]
+        names = ACTION_NAMES.get(task_of(env_name), DIM_NAMES.get(task_of(env_name), ([f"action {i}" for i in range(env.action_dim)],)))[0]
         return Report(
             env=env_name,
             action_low=[float(v) for v in np.ravel(env.env.action_space.low)],

@@ -22,6 +22,7 @@ import dataclasses
 
 import numpy as np
 
+from studio.core.config import task_of
 from studio.core.methods import method as method_of
 from studio.envs.lunarlander import TASKS as LUNARLANDER_TASKS
 from studio.envs.pusht import TASKS as PUSHT_TASKS
@@ -85,6 +86,7 @@ def reads_action(method: str) -> bool:
 
 def controls(env: str, action_dim: int) -> list[Control]:
     """The controls of ``env`` (at most three action dimensions get keys)."""
+    env = task_of(env)
     if env == "carracing" and action_dim == 3:
         return [Control(k, label, np.array(h, np.float32), np.array(a, np.float32)) for k, label, h, a in CARRACING]
     names = ACTION_NAMES.get(env)

@@ -19,6 +19,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from studio.core.config import task_of
+
 BALANCE_ANGLE = 0.3  # radians from upright (about 17 degrees)
 BALANCE_SECONDS = 5.0
 GOAL_POSITION = 0.45
@@ -35,7 +37,7 @@ class MilestoneTracker:
     """Fed every step; ``best`` is the latest milestone on its own, else the latest with help."""
 
     def __init__(self, env: str, hz: float) -> None:
-        self.env = env
+        self.env = task_of(env)
         self.needed = max(1, int(round(BALANCE_SECONDS * hz)))
         self.best: Milestone | None = None
         self.count = 0  # milestones reached, alone or helped

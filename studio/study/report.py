@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from studio.core.config import task_of
 from studio.core.errors import StudioError
 from studio.runtime.milestones import BALANCE_ANGLE, BALANCE_SECONDS, GOAL_POSITION  # the page's sign reads the same
 from studio.sessions.catalog import SessionNotFound, read_episode_rows, read_metadata, session_folder
@@ -55,6 +56,7 @@ def episode_success(env: str, states: np.ndarray, hz: float) -> bool | None:
     """Whether one episode's recorded true states (T, S) solve the task (None: no definition for env)."""
     if not len(states):
         return False
+    env = task_of(env)
     if env == "pendulum":
         last = states[-max(1, int(round(BALANCE_SECONDS * hz))) :]
         angle = np.abs((last[:, 0] + math.pi) % (2 * math.pi) - math.pi)

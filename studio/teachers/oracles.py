@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from studio.core.config import task_of
 from studio.core.errors import StudioError
 from studio.envs import conveyor, lunarlander, pusht
 from studio.envs.carracing import WHEELBASE
@@ -171,7 +172,7 @@ ORACLES: dict[str, Oracle] = {
 
 def load_oracle(name: str | None, env_name: str) -> Oracle:
     """The oracle for ``env_name``, or the one named by ``name`` (a task name or module:function)."""
-    key = name or env_name
+    key = name or task_of(env_name)
     if key in ORACLES:
         return ORACLES[key]
     if name is None or ":" not in key:

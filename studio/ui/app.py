@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from studio.api.access import Doors
-from studio.core.config import SERVE_METHODS, ServeConfig
+from studio.core.config import SERVE_METHODS, ServeConfig, task_of
 from studio.core.methods import REGISTRY as METHOD_REGISTRY
 from studio.core.methods import method as method_of
 from studio.envs import TASKS
@@ -449,7 +449,7 @@ def first_time_guide(env: str, method: str) -> dict:
             "Left to right: the scene, the small gray picture the agent sees, and the world model's guess of the "
             "next picture. The guess starts as noise and sharpens as the agent learns how things move.",
             "The return curve below: higher is better. The dashed line is the expert, the dotted one random actions.",
-            GOOD.get(env, "Good looks like the task done without your help."),
+            GOOD.get(task_of(env), "Good looks like the task done without your help."),
         ],
         "good": "When the agent does the task on its own, the panel on the right says so.",
     }
