@@ -319,6 +319,28 @@ def test_a_late_correction_labels_the_step_it_judged():
         assert learner.buffer.steps[0] == 5  # stored under the step it came on: an undo of the last seconds takes it
 
 
+def test_a_press_that_says_how_late_it_is_labels_that_step_whatever_the_rule_s_setting():
+    """PolicyStep.late (a person's press): late 3 at step 5 labels step 2, under a rule whose own
+    reaction_steps is 0 (scripted answers) or 1; late 0 labels step 5; late None keeps the rule's."""
+    from studio.learners.buffers import History
+
+    for reaction, late, judged in ((0, 3, 2), (1, 3, 2), (1, 0, 5), (1, None, 4)):
+        net, learner, _ = _setup(replay_start=1000, error_magnitude=0.5, reaction_steps=reaction)
+        rng = np.random.default_rng(3)
+        history = History(4, 2)
+        history.reset(rng.random((64, 64)).astype(np.float32))
+        steps = []
+        for step in range(1, 6):
+            frames, actions, valid = history.snapshot()
+            agent = np.array([0.1 * step, 0.0], np.float32)
+            h = np.array([1.0, 0.0], np.float32) if step == 5 else np.zeros(2, np.float32)
+            steps.append(PolicyStep(frames, actions, valid, agent, h, step, late=late if step == 5 else None))
+            learner.update(steps[-1])
+            history.push(agent, rng.random((64, 64)).astype(np.float32))
+        np.testing.assert_allclose(learner.buffer.targets[0], [0.1 * judged + 0.5, 0.0], rtol=1e-6)
+        np.testing.assert_array_equal(learner.buffer.frames[0], steps[judged - 1].frames)
+
+
 def test_a_later_setting_at_its_old_behaviour_leaves_the_config_s_dict_as_it_was():
     from studio.core.config import DCoachConfig, SimulateConfig
 

@@ -247,3 +247,41 @@ def test_real_time_pairs_the_same_answer_stream_with_the_same_steps(tmp_path, mo
     assert [s.step for s in sent[:40]] == [s.step for s in simulate_steps] == list(range(1, 41))
     for ours, theirs in zip(simulate_steps, sent):
         np.testing.assert_array_equal(ours.h, theirs.h)
+
+
+def test_a_person_s_press_says_how_late_it_is_and_a_scripted_answer_does_not(tmp_path, monkeypatch):
+    """Real time: a key held in the page reaches the learner as PolicySteps that judge the step
+    press_reaction seconds before (round(0.25 x 20) = 5 steps); a scripted teacher's answer names its
+    own step (late None: the rule's reaction_steps)."""
+    from studio.runtime.learner_thread import LearnerThread
+
+    sent = []
+    send = LearnerThread.send
+
+    def record(self, message):
+        if isinstance(message, StepMessage) and message.policy_step is not None and np.any(message.policy_step.h != 0):
+            sent.append(message.policy_step)
+        send(self, message)
+
+    monkeypatch.setattr(LearnerThread, "send", record)
+    serve = serve_config(
+        sessions_dir=str(tmp_path), allow_scripted_teacher=True, press_reaction=0.25, world_model=WorldModelConfig(min_transitions=10_000)
+    )
+    session = TeachingSession(serve)
+
+    def answer(message):
+        if message["type"] == "step" and message["step"] % 2 == 0:
+            h = np.array([1.0], np.float32)
+            session.answer(message["step"], message, client="teacher:t:1", source="scripted", h=h, action=None, t_client=1.0, erred=False)
+
+    try:
+        session.channel.press(client="browser:tab", control="ArrowRight", source="keyboard", h=np.array([1.0], np.float32))
+        assert wait_until(lambda: len(sent) >= 3, 20)
+        session.channel.release(client="browser:tab", control="ArrowRight")
+        pressed = len(sent)
+        session.teachers.join("teacher:t:1", answer)
+        assert wait_until(lambda: len(sent) >= pressed + 3, 20)
+    finally:
+        session.close()
+    assert {s.late for s in sent[:3]} == {5}
+    assert {s.late for s in sent[pressed + 1 : pressed + 3]} == {None}

@@ -17,10 +17,11 @@ import numpy as np
 
 from studio.api.protocol import CLIENT_ID, MAX_BROWSER_MESSAGE, MAX_TEACHER_MESSAGE
 from studio.core.methods import method as method_of
+from studio.runtime.feedback import PRESS_SOURCES
 
 TEACHER_KINDS = ("feedback", "action", "none")
 BROWSER_KINDS = ("press", "release", "undo")
-SOURCES = ("keyboard", "button")
+SOURCES = PRESS_SOURCES
 
 
 class BadMessage(ValueError):

@@ -582,7 +582,8 @@ class ServeConfig:
     """`studio serve`: one teaching session at a time, driven from the browser."""
 
     env: str = "pendulum"
-    """pendulum, mountaincar, carracing, conveyor, or any gymnasium id (module:EnvName-v0 too)."""
+    """pendulum, mountaincar, carracing, conveyor, lunarlander (-pad, -full), pusht (-full), or any gymnasium
+    id (module:EnvName-v0 too); ENV@crop=LEFT,TOP,RIGHT,BOTTOM sees a window of its picture."""
     method: str = "dcoach"
     """dcoach: keys push the action; hg_dagger: keys take over and drive; dagger: a scripted teacher
     labels every step (--clock lockstep only)."""
@@ -590,6 +591,11 @@ class ServeConfig:
     """Seed of the network, the learners and the episodes."""
     hz: float = 20.0
     """Control-loop rate (the paper's 0.05 s steps)."""
+    press_reaction: float = 0.35
+    """How late a person's key press or button is, in seconds: a D-COACH or BD-COACH correction from
+    the page judges the step this long before the one it reaches (a person's reaction of about 0.3 s,
+    and the way from the page to the loop; 0: the step it reaches, the paper). Scripted answers
+    (`studio teach`) name their step and use --reaction-steps instead."""
     loop_priority: str = "realtime"
     """The control loop's scheduling: 'realtime' puts it under SCHED_FIFO where the OS permits (root,
     CAP_SYS_NICE, or an rtprio limit in /etc/security/limits.conf), so it gets a core the moment it
@@ -626,6 +632,10 @@ class ServeConfig:
 
     def __post_init__(self) -> None:
         _check_recall(self.model, self.world_model)
+        _check(
+            math.isfinite(self.press_reaction) and 0 <= self.press_reaction <= 1,
+            f"--press-reaction must be between 0 and 1 second, got {self.press_reaction}",
+        )
         if self.curriculum is not None:
             counted = self.curriculum.total_steps
             if self.clock == "lockstep":

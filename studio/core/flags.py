@@ -374,6 +374,7 @@ SERVE = FlagGroup(
         Flag("method", choices=METHODS),
         Flag("seed"),
         Flag("hz"),
+        Flag("press_reaction"),
         Flag("loop_priority", choices=LOOP_PRIORITIES),
         Flag("episode_steps"),
         Flag("sessions_dir", "--sessions", type=Path),

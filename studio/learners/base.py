@@ -32,6 +32,7 @@ class Correction(NamedTuple):
     h: np.ndarray
     action: np.ndarray | None = None
     erred: bool = False  # the simulated teacher made a mistake in this answer
+    late: int | None = None  # it judges the step this many before its own (a person's press); None: the rule's --reaction-steps
 
 
 class PolicyStep(NamedTuple):
@@ -40,7 +41,9 @@ class PolicyStep(NamedTuple):
     frames (T+1, 64, 64) uint8, actions (T, A), valid (T,): the raw history, current frame last.
     agent_action (A,): the policy's action in [-1, 1]. h (A,): the relative correction in {-1, 0, 1}
     (zeros when none). teacher_action (A,) or None: the teacher's action in [-1, 1] where it gave
-    one (HG-DAgger's intervention, DAgger's label). step: the step it is (from 1).
+    one (HG-DAgger's intervention, DAgger's label). step: the step it is (from 1). late: a correction
+    that judges the step this many before it (a person's press, ``Correction.late``); None: the rule's
+    own ``reaction_steps``.
     """
 
     frames: np.ndarray
@@ -50,6 +53,7 @@ class PolicyStep(NamedTuple):
     h: np.ndarray
     step: int
     teacher_action: np.ndarray | None = None
+    late: int | None = None
 
 
 UNDO_SNAPSHOT_STEPS = 20  # an undo copy of the weights at most once per 20 steps of corrections (1 s at 20 Hz)

@@ -92,8 +92,7 @@ class BDCoach(DCoach):
         self.teacher_optimizer.load_state_dict(state["teacher_optimizer"])
 
     def _update(self, step: PolicyStep) -> None:
-        if self.lookback.maxlen > 1:
-            self.lookback.append(step)
+        self.lookback.append(step)
         if np.any(step.h != 0):
             e = self.config.error_magnitude
             rows = []

@@ -40,6 +40,7 @@ def corrected_action(action: np.ndarray, feedback: np.ndarray, error_magnitude: 
 
 
 ADAPTIVE_FLOOR = 1.0 / 8.0  # adaptive_error: the smallest factor of e
+MAX_LATE = 20  # the most steps before its own that a correction may judge (1 s at 20 Hz)
 
 
 def _in_history(step: PolicyStep, earlier: int) -> bool:
@@ -66,8 +67,9 @@ class DCoach(Learner):
         self.scale = np.ones(network.action_dim, dtype=np.float32)  # adaptive_error: e's factor per dim
         self.signs = np.zeros(network.action_dim, dtype=np.float32)  # the last correction's sign per dim
         self.last_correction = -1  # its step
-        # reaction_steps d: the last d + 1 steps, the oldest of them the one a correction arriving now judges
-        self.lookback: collections.deque = collections.deque(maxlen=config.reaction_steps + 1)
+        # the last steps, back to the oldest one a correction arriving now may judge (reaction_steps, or a
+        # person's press, which says how late it is: PolicyStep.late)
+        self.lookback: collections.deque = collections.deque(maxlen=max(config.reaction_steps, MAX_LATE) + 1)
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng, feature_units=network.config.state_units)
         self.optimizer = self._make_optimizer(network.policy_parameters(self.trained_heads))
 
@@ -85,8 +87,8 @@ class DCoach(Learner):
             self.scale = np.ones(self.network.action_dim, dtype=np.float32)
             self.signs = np.zeros(self.network.action_dim, dtype=np.float32)
             self.last_correction = -1
-        if "lookback" not in state:  # a checkpoint from before reaction_steps
-            self.lookback = collections.deque(maxlen=getattr(self.config, "reaction_steps", 0) + 1)
+        if "lookback" not in state or self.lookback.maxlen <= MAX_LATE:  # a checkpoint from before presses said how late they are
+            self.lookback = collections.deque(maxlen=max(getattr(self.config, "reaction_steps", 0), MAX_LATE) + 1)
 
     def enter_stage(self, stage: int, *, keep: str = "frozen") -> None:
         super().enter_stage(stage, keep=keep)
@@ -101,9 +103,14 @@ class DCoach(Learner):
         self.signs[:] = 0.0
 
     def judged(self, step: PolicyStep) -> PolicyStep:
-        """The step a correction arriving at ``step`` judges: ``reaction_steps`` before it, or the
-        episode's first step where it began later (``lookback`` holds every recent step)."""
-        return next((s for s in self.lookback if _in_history(step, s.step)), step)
+        """The step a correction arriving at ``step`` judges: ``step.late`` before it where the
+        correction says (a person's press), else ``reaction_steps`` before it; the episode's first step
+        where it began later (``lookback`` holds the recent steps, ``step`` the newest)."""
+        late = self.config.reaction_steps if step.late is None else min(step.late, self.lookback.maxlen - 1)
+        if late <= 0:
+            return step
+        reach = list(self.lookback)[-(late + 1) :]
+        return next((s for s in reach if _in_history(step, s.step)), step)
 
     def credited(self, step: PolicyStep) -> list[PolicyStep]:
         """The steps a correction labels, ``step`` being the one it judges: the uncorrected ones of its
@@ -136,8 +143,7 @@ class DCoach(Learner):
         return target if exact is None else np.where(feedback != 0, exact, target).astype(np.float32)
 
     def _update(self, step: PolicyStep) -> None:
-        if self.lookback.maxlen > 1:
-            self.lookback.append(step)
+        self.lookback.append(step)
         if np.any(step.h != 0):
             e = self.error_magnitude(step)
             # each row is stored under the step the correction came on (what an undo of the last seconds takes back)

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 ANSWER_WINDOW = 3  # real time: a scripted answer may be for any of the last 3 steps announced
+PRESS_SOURCES = ("keyboard", "button")  # what a person in the page presses with (a key, or a button held with the mouse)
 
 
 class AnswerRefused(ValueError):

@@ -24,11 +24,12 @@ from studio.core.config import ServeConfig
 from studio.core.threads import realtime_thread_priority
 from studio.envs import make_env
 from studio.envs.stages import Curriculum, curriculum_for, stage_heads
+from studio.learners.base import Correction
 from studio.learners.buffers import History
 from studio.learners.world_model import PredictionQuality
 from studio.model import Actor, Network
 from studio.model import files as checkpoint
-from studio.runtime.feedback import ANSWER_WINDOW, AnswerRefused, FeedbackChannel
+from studio.runtime.feedback import ANSWER_WINDOW, PRESS_SOURCES, AnswerRefused, Feedback, FeedbackChannel
 from studio.runtime.keys import Controls, interpret
 from studio.runtime.learner_thread import Checkpoint, EpisodeEnd, EpisodeStart, LearnerThread, StageSwitch, StepMessage, Withdraw
 from studio.runtime.milestones import MilestoneTracker
@@ -365,6 +366,13 @@ class TeachingSession:
             }
         )
 
+    def _late(self, feedback: Feedback | None, correction: Correction) -> Correction:
+        """A person's press or button judges the step ``press_reaction`` seconds before the one it
+        reaches; a scripted answer names its step (the rule's own reaction_steps)."""
+        if feedback is None or feedback.source not in PRESS_SOURCES:
+            return correction
+        return correction._replace(late=int(round(self.config.press_reaction * self.config.hz)))
+
     def _load_snapshot(self) -> None:
         published = self.learner.snapshot(self._snapshot_version)
         if published is not None:
@@ -414,7 +422,7 @@ class TeachingSession:
             agent_action=agent_action,
             history=self.history,
             driver=self.learner.driver,
-            correction=interpret(feedback, method=self.config.method, action_dim=self.action_dim),
+            correction=self._late(feedback, interpret(feedback, method=self.config.method, action_dim=self.action_dim)),
             taught=taught,
         )
         correction, executed, gave = decided.correction, decided.executed, decided.corrects

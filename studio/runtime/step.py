@@ -92,5 +92,5 @@ def decide(
     correction = mask_to_taught(correction, taught, agent_action)
     executed = driver(agent_action, correction.action, step - 1)
     frames, actions, valid = history.snapshot()
-    policy_step = PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action)
+    policy_step = PolicyStep(frames, actions, valid, agent_action, correction.h, step, correction.action, correction.late)
     return StepOutcome(correction, executed, policy_step, is_correction(correction.h, correction.action))
