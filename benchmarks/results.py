@@ -83,7 +83,7 @@ class Table:
     title: str
     paper: str  # what the paper shows, in a line
     about: str  # what the rows measure and how they were made
-    history: str  # its page in docs/history/
+    history: str  # its page in docs/history/ ("" where there is none yet)
     plots: tuple[str, ...] = ()  # commands that draw its plots again
     sweep: str = ""  # a sweep folder whose finished and planned runs the table counts
 
@@ -308,6 +308,17 @@ TABLES = (
         ),
     ),
     Table(
+        "tasks-studio-did-not-write",
+        "Tasks studio did not write",
+        "Not in the paper: tasks from outside it, taught with every setting at its default.",
+        "gymnasium's lunar lander (its own heuristic as the oracle) and Push-T (a scripted pusher), 5000 steps, "
+        "D-COACH beside HG-DAgger; the target is 0.7 normalised by 5000 steps, and a world model that beats copying "
+        "the frame (a ratio under 1). The tasks, their oracles and frames: docs/guides/tasks.md.",
+        "",
+        ("studio report benchmarks/results/new_tasks",),
+        sweep=f"{R}/new_tasks",
+    ),
+    Table(
         "warm-start",
         "Warm start",
         "Not measured there: a world model pretrained on the env without a teacher, as a head start.",
@@ -324,10 +335,15 @@ TABLES = (
         "Fig. 5: 8 people taught the pendulum and mountain car with both methods; every D-COACH policy balanced the "
         "pendulum, half of the HG-DAgger ones did, and 7 of 8 preferred D-COACH.",
         "`studio study` runs such a study and `studio report --study` reports it; benchmarks/human_like.py teaches "
-        "through the page with a scripted person (reaction time, holds, mistakes). Nothing is recorded yet.",
+        "through the page with a scripted person: it sees the true state 300 ms late, decides 10 times a second, "
+        "holds each press at least 200 ms and attends less as time goes on; 7000 real-time steps (5 min 50 s) of "
+        "`studio serve` at its defaults, then the session's last policy evaluated alone. No people's study is recorded yet.",
         "real-time.md",
     ),
 )
+
+NEW_TASKS = "studio sweep benchmarks/results/new_tasks/spec.toml --out benchmarks/results/new_tasks --workers 2"
+TASK_NAMES = {"lunarlander": "Lunar lander", "pusht": "Push-T"}
 
 CLAIMS = (
     # Fig. 4
@@ -874,6 +890,22 @@ CLAIMS = (
         )
         for m in ("dcoach", "hg_dagger")
     ),
+    *(
+        Claim(
+            "tasks-studio-did-not-write",
+            f"{TASK_NAMES[env]}, {NAMES[m]} at 5000 steps"
+            if read == "final"
+            else f"{TASK_NAMES[env]}, {NAMES[m]}: world model over copying the frame",
+            "-",
+            (f"{R}/new_tasks/runs/{env}-{m}-full-*/summary.json",),
+            read,
+            NEW_TASKS,
+            where=(("env", env), ("method", m)),
+        )
+        for env in ("lunarlander", "pusht")
+        for m in ("dcoach", "hg_dagger")
+        for read in ("final", "wm_copy")
+    ),
 )
 
 
@@ -1201,10 +1233,9 @@ def page(site: bool) -> str:
                     if _present(ROOT / table.sweep / "runs" / r["name"] / "summary.json")
                 )
                 lines += ["", f"Of the {planned} runs planned, {finished} have finished (rerun `python benchmarks/results.py` as more do)."]
-        link = f"{history}{table.history}"
+        if table.history:
+            lines += ["", f"How it was worked out: [{table.history.removesuffix('.md')}]({history}{table.history})."]
         lines += [
-            "",
-            f"How it was worked out: [{table.history.removesuffix('.md')}]({link}).",
             "",
             "| claim | paper | ours | seeds | files | command | recorded |",
             "|---|---|---|---|---|---|---|",

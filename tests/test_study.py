@@ -69,6 +69,7 @@ def test_the_study_file_round_trips_and_holds_no_personal_data(tmp_path):
         "wm_floor": 0.3,
         "credit_steps": 1,
         "reaction_steps": 0,
+        "press_reaction": 0.35,
     }
     assert {p["seed"] for p in data["participants"]} == {0}  # everyone the same network and episodes by default
     assert [s["id"] for s in data["tlx"]] == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
@@ -222,15 +223,18 @@ def test_a_study_pins_the_credit_window_and_the_reaction_shift(tmp_path):
     from studio.study.config import load_study, study_path
 
     assert (
-        main(["study", "init", "late", "--studies", str(tmp_path), "--participants", "2", "--credit-steps", "7", "--reaction-steps", "6"])
+        main(
+            ["study", "init", "late", "--studies", str(tmp_path), "--participants", "2", "--credit-steps", "7", "--reaction-steps", "6"]
+            + ["--press-reaction", "0.3"]
+        )
         == 0
     )
     study = load_study(tmp_path, "late")
     config = study.session_config(serve_config(), "P01", "bdcoach" if "bdcoach" in study.conditions else study.conditions[0])
-    assert config.dcoach.credit_steps == 7 and config.dcoach.reaction_steps == 6
+    assert config.dcoach.credit_steps == 7 and config.dcoach.reaction_steps == 6 and config.press_reaction == 0.3
     path = study_path(tmp_path, "late")
     data = json.loads(path.read_text())
-    del data["settings"]["credit_steps"], data["settings"]["reaction_steps"]
+    del data["settings"]["credit_steps"], data["settings"]["reaction_steps"], data["settings"]["press_reaction"]
     path.write_text(json.dumps(data))
     older = load_study(tmp_path, "late").session_config(serve_config(), "P01", "dcoach")
-    assert older.dcoach.credit_steps == 1 and older.dcoach.reaction_steps == 0
+    assert older.dcoach.credit_steps == 1 and older.dcoach.reaction_steps == 0 and older.press_reaction == 0.0

@@ -25,6 +25,7 @@ STUDY_INIT = flags.FlagGroup(
         flags.Flag("seed"),
         flags.Flag("credit_steps"),
         flags.Flag("reaction_steps"),
+        flags.Flag("press_reaction"),
         flags.Flag("seed_per_participant"),
     ),
 )

@@ -4,7 +4,7 @@ checked on every load with messages that say which field is wrong and how to fix
     studies/NAME/study.json
       name, version, env, conditions (methods), time_limit_s, practice_s, episode_seconds,
       settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share, wm_floor, credit_steps,
-                reaction_steps},
+                reaction_steps, press_reaction},
       consent {version, text}, form [{id, label, type: choice|text, options}],
       tlx [the six NASA-TLX scales], participants [{id: P01, order: [condition, ...], seed: 0}]
 
@@ -30,7 +30,7 @@ import math
 import re
 from pathlib import Path
 
-from studio.core.config import ARCHS, PRECISIONS, WorldModelConfig
+from studio.core.config import ARCHS, PRECISIONS, ServeConfig, WorldModelConfig
 from studio.core.errors import StudioError
 from studio.core.methods import PERSON_METHODS
 
@@ -107,6 +107,7 @@ class StudySettings:
     wm_floor: float = 0.0  # the world model's floor came later: a file without it runs without one
     credit_steps: int = 1  # D-COACH's and BD-COACH's credit window and reaction shift came later too:
     reaction_steps: int = 0  # a file without them runs with the paper's pairing
+    press_reaction: float = 0.0  # how late a participant's press is taken to be: a file without it, on time
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,8 +138,11 @@ class StudyPlan:
     """D-COACH / BD-COACH: a correction also labels the uncorrected steps before it, this many in all (pinned;
     1: the paper's pairing)."""
     reaction_steps: int = 0
-    """D-COACH / BD-COACH: a correction labels the step this many steps before it, a person's reaction
-    time (pinned; 0: the step it arrives on, the paper's)."""
+    """D-COACH / BD-COACH: a scripted answer labels the step this many steps before it (pinned; 0: the
+    step it arrives on, the paper's)."""
+    press_reaction: float = ServeConfig.press_reaction
+    """D-COACH / BD-COACH: a participant's key press or button judges the step this many seconds before
+    the one it reaches, a person's reaction time (pinned; 0: the step it reaches, the paper's)."""
     seed_per_participant: bool = False
     """P01 gets --seed, P02 --seed + 1, ...; without it everyone gets the same seed, so the same network
     and episodes, and participants differ only in their teaching."""
@@ -161,9 +165,10 @@ PINNED_FLAGS = {
     "feature_refresh": "--feature-refresh",
     "policy_share": "--policy-share",
     "wm_floor": "--wm-floor",
+    "press_reaction": "--press-reaction",
 }
 # settings added to version-2 files later: a file that lacks one runs with the behaviour from before it
-LATER_SETTINGS = {"wm_floor": 0.0, "credit_steps": 1, "reaction_steps": 0}
+LATER_SETTINGS = {"wm_floor": 0.0, "credit_steps": 1, "reaction_steps": 0, "press_reaction": 0.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,6 +220,7 @@ class Study:
             participant=participant,
             seed=self.seed(participant),
             hz=s.hz,
+            press_reaction=s.press_reaction,
             episode_steps=self.episode_steps,
             model=dataclasses.replace(base.model, arch=s.arch, precision=s.precision),
             world_model=dataclasses.replace(
@@ -299,6 +305,7 @@ def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettin
         hz=float(plan.hz),
         credit_steps=plan.credit_steps,
         reaction_steps=plan.reaction_steps,
+        press_reaction=float(plan.press_reaction),
     )
     width = 2 if plan.participants < 100 else 3
     ids = [f"P{i:0{width}d}" for i in range(1, plan.participants + 1)]
@@ -475,6 +482,7 @@ def _settings(values, fail) -> StudySettings:
     number("wm_floor", 0, 1000)
     number("credit_steps", 1, 100, whole=True)
     number("reaction_steps", 0, 100, whole=True)
+    number("press_reaction", 0, 1)
     return StudySettings(
         values["arch"],
         values["precision"],
@@ -485,6 +493,7 @@ def _settings(values, fail) -> StudySettings:
         float(values["wm_floor"]),
         int(values["credit_steps"]),
         int(values["reaction_steps"]),
+        float(values["press_reaction"]),
     )
 
 
