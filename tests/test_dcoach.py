@@ -295,24 +295,31 @@ def test_exact_labels_fit_the_teachers_action_and_the_agent_still_drives():
         SimulateConfig(method="hg_dagger", teacher=TeacherConfig(exact_labels=True))
 
 
+def _five_steps_corrected_at_the_last(reaction: int, late: int | None = None):
+    """A D-COACH learner with ``reaction_steps`` fed five steps (action 0.1 x step), the fifth corrected
+    (+1 on dim 0, saying it is ``late``); returns the learner and the steps."""
+    from studio.learners.buffers import History
+
+    net, learner, _ = _setup(replay_start=1000, error_magnitude=0.5, reaction_steps=reaction)
+    rng = np.random.default_rng(3)
+    history = History(4, 2)
+    history.reset(rng.random((64, 64)).astype(np.float32))
+    steps = []
+    for step in range(1, 6):
+        frames, actions, valid = history.snapshot()
+        agent = np.array([0.1 * step, 0.0], np.float32)
+        h = np.array([1.0, 0.0], np.float32) if step == 5 else np.zeros(2, np.float32)
+        steps.append(PolicyStep(frames, actions, valid, agent, h, step, late=late if step == 5 else None))
+        learner.update(steps[-1])
+        history.push(agent, rng.random((64, 64)).astype(np.float32))
+    return learner, steps
+
+
 def test_a_late_correction_labels_the_step_it_judged():
     """reaction_steps 2: a correction arriving at step 5 labels step 3, in step 3's history, with step 3's
     action moved by e; without it, step 5 itself."""
-    from studio.learners.buffers import History
-
     for reaction, judged in ((0, 5), (2, 3)):
-        net, learner, _ = _setup(replay_start=1000, error_magnitude=0.5, reaction_steps=reaction)
-        rng = np.random.default_rng(3)
-        history = History(4, 2)
-        history.reset(rng.random((64, 64)).astype(np.float32))
-        steps = []
-        for step in range(1, 6):
-            frames, actions, valid = history.snapshot()
-            agent = np.array([0.1 * step, 0.0], np.float32)
-            h = np.array([1.0, 0.0], np.float32) if step == 5 else np.zeros(2, np.float32)
-            steps.append(PolicyStep(frames, actions, valid, agent, h, step))
-            learner.update(steps[-1])
-            history.push(agent, rng.random((64, 64)).astype(np.float32))
+        learner, steps = _five_steps_corrected_at_the_last(reaction)
         assert len(learner.buffer) == 1
         np.testing.assert_allclose(learner.buffer.targets[0], [0.1 * judged + 0.5, 0.0], rtol=1e-6)
         np.testing.assert_array_equal(learner.buffer.frames[0], steps[judged - 1].frames)
@@ -322,21 +329,8 @@ def test_a_late_correction_labels_the_step_it_judged():
 def test_a_press_that_says_how_late_it_is_labels_that_step_whatever_the_rule_s_setting():
     """PolicyStep.late (a person's press): late 3 at step 5 labels step 2, under a rule whose own
     reaction_steps is 0 (scripted answers) or 1; late 0 labels step 5; late None keeps the rule's."""
-    from studio.learners.buffers import History
-
     for reaction, late, judged in ((0, 3, 2), (1, 3, 2), (1, 0, 5), (1, None, 4)):
-        net, learner, _ = _setup(replay_start=1000, error_magnitude=0.5, reaction_steps=reaction)
-        rng = np.random.default_rng(3)
-        history = History(4, 2)
-        history.reset(rng.random((64, 64)).astype(np.float32))
-        steps = []
-        for step in range(1, 6):
-            frames, actions, valid = history.snapshot()
-            agent = np.array([0.1 * step, 0.0], np.float32)
-            h = np.array([1.0, 0.0], np.float32) if step == 5 else np.zeros(2, np.float32)
-            steps.append(PolicyStep(frames, actions, valid, agent, h, step, late=late if step == 5 else None))
-            learner.update(steps[-1])
-            history.push(agent, rng.random((64, 64)).astype(np.float32))
+        learner, steps = _five_steps_corrected_at_the_last(reaction, late)
         np.testing.assert_allclose(learner.buffer.targets[0], [0.1 * judged + 0.5, 0.0], rtol=1e-6)
         np.testing.assert_array_equal(learner.buffer.frames[0], steps[judged - 1].frames)
 

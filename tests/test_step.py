@@ -145,6 +145,21 @@ def _recorded(learner, into: list) -> None:
     learner.update = record
 
 
+def _simulated(serve) -> list:
+    """The PolicySteps simulate's loop hands the learner for ``serve``'s run, answered by ``_answer_for``."""
+    steps = []
+    run = SeedRun(serve.simulate_config(), serve.seed)
+    _recorded(run.learner, steps)
+    try:
+        while not run.done:
+            run.begin_step()
+            h = _answer_for(run.step)
+            run.finish_step(Correction(h if h is not None else np.zeros(1, np.float32)))
+    finally:
+        run.close()
+    return steps
+
+
 def test_simulate_and_lockstep_give_the_same_policy_steps_for_one_answer_stream(tmp_path):
     """The same answers, one per step, through `studio simulate`'s loop and through a lockstep
     session answered over its channel: the same PolicyStep sequence (history, agent action, h)."""
@@ -160,16 +175,7 @@ def test_simulate_and_lockstep_give_the_same_policy_steps_for_one_answer_stream(
         eval_episodes=1,
         world_model=WorldModelConfig(updates_per_step=0.2, min_transitions=20),
     )
-    simulate_steps, lockstep_steps = [], []
-    run = SeedRun(serve.simulate_config(), serve.seed)
-    _recorded(run.learner, simulate_steps)
-    try:
-        while not run.done:
-            run.begin_step()
-            h = _answer_for(run.step)
-            run.finish_step(Correction(h if h is not None else np.zeros(1, np.float32)))
-    finally:
-        run.close()
+    simulate_steps, lockstep_steps = _simulated(serve), []
     session = LockstepSession(serve)
     _recorded(session.run.learner, lockstep_steps)
 
@@ -209,16 +215,7 @@ def test_real_time_pairs_the_same_answer_stream_with_the_same_steps(tmp_path, mo
         eval_episodes=1,
         world_model=WorldModelConfig(updates_per_step=0.2, min_transitions=20),
     )
-    simulate_steps = []
-    run = SeedRun(serve.simulate_config(), serve.seed)
-    _recorded(run.learner, simulate_steps)
-    try:
-        while not run.done:
-            run.begin_step()
-            h = _answer_for(run.step)
-            run.finish_step(Correction(h if h is not None else np.zeros(1, np.float32)))
-    finally:
-        run.close()
+    simulate_steps = _simulated(serve)
 
     sent = []
     send = LearnerThread.send
