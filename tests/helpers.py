@@ -110,3 +110,39 @@ def run_cli(*args):
         except SystemExit as exc:
             code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
     return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
+
+
+def assert_the_mirror_gives_the_oracles_action(task: str, steps: int) -> None:
+    """A remote teacher's mirror of ``task``, set from each step's state, gets the oracle's action
+    exactly, over ``steps`` steps of the oracle driving."""
+    from studio.envs import make_env
+    from studio.teachers import ORACLES
+    from studio.teachers.mirror import MirrorEnv
+
+    env, mirror = make_env(task), MirrorEnv(task)
+    oracle = ORACLES[task]
+    _, info = env.reset(seed=4)
+    for _ in range(steps):
+        mirror.set_state(info["state"])
+        action = oracle(env.env)
+        np.testing.assert_array_equal(oracle(mirror.env), action)
+        _, _, _, _, info = env.step(env.normalize_action(action))
+
+
+def assert_the_checker_passes_and_the_spec_rebuilds(task: str) -> None:
+    """gymnasium's env checker passes on ``task``, and ``gym.make(env.spec)`` resets to the same frame."""
+    import warnings
+
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    from studio.envs import make_env
+
+    env = make_env(task)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env)
+    again = gym.make(env.spec)
+    first, _ = env.reset(seed=3)
+    second, _ = again.reset(seed=3)
+    np.testing.assert_array_equal(first, second)

@@ -1,11 +1,10 @@
 """The lunar lander from pixels (studio.envs.lunarlander): the frame after the step, the keys on the
 right engines, gymnasium's heuristic as the oracle, its frames and its mirror."""
 
-import warnings
-
 import gymnasium as gym
 import numpy as np
 import pytest
+from helpers import assert_the_checker_passes_and_the_spec_rebuilds, assert_the_mirror_gives_the_oracles_action
 
 from studio.envs import make_env, to_observation
 from studio.envs.lunarlander import PAD_COLUMNS, VIEW_ROWS, WINDOW, follow_window, lander_column
@@ -13,7 +12,6 @@ from studio.learners import corrected_action
 from studio.runtime.keys import controls
 from studio.study.report import episode_success
 from studio.teachers import ORACLES
-from studio.teachers.mirror import MirrorEnv
 
 SCALE = 30.0  # gymnasium's pixels per world unit
 
@@ -136,27 +134,11 @@ def test_follow_keeps_the_lander_in_the_middle_of_its_window():
 
 
 def test_the_mirror_gives_a_remote_teacher_the_oracles_action():
-    env, mirror = make_env("lunarlander"), MirrorEnv("lunarlander")
-    oracle = ORACLES["lunarlander"]
-    _, info = env.reset(seed=4)
-    for _ in range(30):
-        mirror.set_state(info["state"])
-        action = oracle(env.env)
-        np.testing.assert_array_equal(oracle(mirror.env), action)
-        _, _, _, _, info = env.step(env.normalize_action(action))
+    assert_the_mirror_gives_the_oracles_action("lunarlander", 30)
 
 
 def test_gymnasiums_checker_passes_and_the_spec_rebuilds_the_env():
-    from gymnasium.utils.env_checker import check_env
-
-    env = make_env("lunarlander")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        check_env(env)
-    again = gym.make(env.spec)
-    first, _ = env.reset(seed=3)
-    second, _ = again.reset(seed=3)
-    np.testing.assert_array_equal(first, second)
+    assert_the_checker_passes_and_the_spec_rebuilds("lunarlander")
 
 
 def test_each_frame_is_a_task_with_the_keys_the_oracle_and_the_settings():

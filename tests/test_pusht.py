@@ -4,12 +4,10 @@ mirror, and `studio check` on it."""
 
 import json
 import math
-import warnings
 
-import gymnasium as gym
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import assert_the_checker_passes_and_the_spec_rebuilds, assert_the_mirror_gives_the_oracles_action, run_cli
 
 from studio.envs import make_env, to_observation
 from studio.envs.pusht import (
@@ -26,7 +24,6 @@ from studio.envs.pusht import (
 from studio.learners import corrected_action
 from studio.runtime.keys import controls
 from studio.teachers import ORACLES
-from studio.teachers.mirror import MirrorEnv
 
 
 def agent_row_column(picture: np.ndarray) -> tuple[float, float]:
@@ -177,27 +174,11 @@ def test_the_pusher_stops_on_the_target_and_goes_round_the_block():
 
 
 def test_the_mirror_gives_a_remote_teacher_the_oracles_action():
-    env, mirror = make_env("pusht"), MirrorEnv("pusht")
-    oracle = ORACLES["pusht"]
-    _, info = env.reset(seed=4)
-    for _ in range(40):
-        mirror.set_state(info["state"])
-        action = oracle(env.env)
-        np.testing.assert_array_equal(oracle(mirror.env), action)
-        _, _, _, _, info = env.step(env.normalize_action(action))
+    assert_the_mirror_gives_the_oracles_action("pusht", 40)
 
 
 def test_gymnasiums_checker_passes_and_the_spec_rebuilds_the_env():
-    from gymnasium.utils.env_checker import check_env
-
-    env = make_env("pusht")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        check_env(env)
-    again = gym.make(env.spec)
-    first, _ = env.reset(seed=3)
-    second, _ = again.reset(seed=3)
-    np.testing.assert_array_equal(first, second)
+    assert_the_checker_passes_and_the_spec_rebuilds("pusht")
 
 
 def test_each_frame_is_a_task_with_the_keys_the_oracle_and_the_episodes():
