@@ -91,6 +91,7 @@ def sweep_spec(cells: list[Cell]) -> str:
         f"curriculum.world_model = {json.dumps(first.world_model)}  # --stage-world-model",
         f"eval_every = {first.eval_every}",
         f"eval_episodes = {first.eval_episodes}",
+        "world_model.rest_after = 0  # recorded before learning rested when the teacher is quiet",
         "",
         "[grid]",
         f"arch = {json.dumps([c.arch for c in cells])}",

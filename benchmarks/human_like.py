@@ -150,7 +150,7 @@ class HumanTeacher:
     Args:
         page: the studio's page, connected (window.__studio.connected).
         feed: the true states as announced (StateFeed).
-        env, method: the session's (dcoach or hg_dagger).
+        env, method: the session's (one of PERSON_METHODS: relative presses, or hg_dagger's take-overs).
         options: reaction, decision rate, hold, mistakes, attention.
         log: where each finished press is written as one JSON line (or None).
     """
@@ -162,8 +162,8 @@ class HumanTeacher:
 
         if env not in ENVS:
             raise SystemExit(f"--env {env!r}: the human-like teacher presses left/right only ({', '.join(ENVS)})")
-        if method not in ("dcoach", "hg_dagger"):
-            raise SystemExit(f"--method {method!r}: a person teaches dcoach or hg_dagger")
+        if method not in PERSON_METHODS:
+            raise SystemExit(f"--method {method!r}: a person teaches {', '.join(PERSON_METHODS)}")
         self.page, self.feed, self.method, self.options, self.log = page, feed, method, options, log
         self.mirror = MirrorEnv(env, feed.hello.get("episode_steps"))
         self.oracle = load_oracle(None, env)

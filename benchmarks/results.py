@@ -881,14 +881,20 @@ CLAIMS = (
     *(
         Claim(
             "human-study-fig-5",
-            f"A scripted person through the page, {NAMES[m]}, pendulum, normalised",
+            f"A scripted person through the page, {NAMES[m]}, pendulum, normalised" + (f", {what}" if what else ""),
             "-",
             (f"{R}/human_like/*/summary.json",),
             "final",
-            f"python benchmarks/human_like.py --method {m} --out benchmarks/results/human_like/{m}-seed-N",
-            where=(("method", m),),
+            f"python benchmarks/human_like.py --method {m}{flag} --seed N --out benchmarks/results/human_like/{m}{suffix}-seed-N",
+            where=(("method", m), ("options.reaction_ms", reaction), ("options.error_prob", wrong)),
         )
-        for m in ("dcoach", "hg_dagger")
+        for m, what, flag, suffix, reaction, wrong in (
+            ("dcoach", "", "", "", 300.0, 0.0),
+            ("hg_dagger", "", "", "", 300.0, 0.0),
+            ("dcoach", "500 ms late", " --reaction-ms 500", "-500ms", 500.0, 0.0),
+            ("dcoach", "20 % of presses the wrong way", " --error-prob 0.2", "-err20", 300.0, 0.2),
+            ("bdcoach", "20 % of presses the wrong way", " --error-prob 0.2", "-err20", 300.0, 0.2),
+        )
     ),
     *(
         Claim(

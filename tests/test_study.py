@@ -70,6 +70,7 @@ def test_the_study_file_round_trips_and_holds_no_personal_data(tmp_path):
         "credit_steps": 1,
         "reaction_steps": 0,
         "press_reaction": 0.35,
+        "rest_after": 600,
     }
     assert {p["seed"] for p in data["participants"]} == {0}  # everyone the same network and episodes by default
     assert [s["id"] for s in data["tlx"]] == ["mental", "physical", "temporal", "performance", "effort", "frustration"]
@@ -232,9 +233,12 @@ def test_a_study_pins_the_credit_window_and_the_reaction_shift(tmp_path):
     study = load_study(tmp_path, "late")
     config = study.session_config(serve_config(), "P01", "bdcoach" if "bdcoach" in study.conditions else study.conditions[0])
     assert config.dcoach.credit_steps == 7 and config.dcoach.reaction_steps == 6 and config.press_reaction == 0.3
+    assert config.world_model.rest_after == 600  # serve's default, pinned
     path = study_path(tmp_path, "late")
     data = json.loads(path.read_text())
-    del data["settings"]["credit_steps"], data["settings"]["reaction_steps"], data["settings"]["press_reaction"]
+    for name in ("credit_steps", "reaction_steps", "press_reaction", "rest_after"):
+        del data["settings"][name]
     path.write_text(json.dumps(data))
     older = load_study(tmp_path, "late").session_config(serve_config(), "P01", "dcoach")
     assert older.dcoach.credit_steps == 1 and older.dcoach.reaction_steps == 0 and older.press_reaction == 0.0
+    assert older.world_model.rest_after == 0  # a file from before the rest never rests

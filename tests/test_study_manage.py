@@ -225,6 +225,7 @@ def test_old_study_files_load_with_the_settings_serve_used_then(tmp_path):
         "credit_steps": 1,
         "reaction_steps": 0,
         "press_reaction": 0.0,
+        "rest_after": 0,
         "seed": 0,
         "episode_steps": 100,
     }

@@ -456,9 +456,10 @@ def test_a_sweep_with_stages_runs_and_resumes(tmp_path, capsys):
 
 @pytest.mark.parametrize("sweep", ["table1", "bdcoach_pendulum", "late_pendulum"])
 def test_runs_without_stages_keep_their_recorded_names(sweep):
-    """The committed sweeps' run names, from their recorded specs: stages changed no hash."""
+    """The committed sweeps' run names, from their committed specs: the settings added since (stages;
+    the rest, which the specs pin off) changed no hash, so a resumed sweep redoes no finished run."""
     recorded = json.loads((ROOT / "benchmarks" / "results" / sweep / "sweep.json").read_text())
     names = sorted(run["name"] for c in recorded["configurations"] for run in c["runs"])
-    spec = parse_spec(recorded["spec_text"], Path(recorded["spec"]))
+    spec = parse_spec((ROOT / recorded["spec"]).read_text(), Path(recorded["spec"]))
     assert sorted(run.name for run in plan(spec)) == names
     assert all(run.config.curriculum is None and "curriculum" not in run.config.to_dict() for run in plan(spec))

@@ -20,7 +20,9 @@ from studio.core import flags
 from studio.core.errors import StudioError
 
 SERVE_MODEL = flags.MODEL.only("arch", "wm_target", "precision")
-SERVE_WORLD_MODEL = flags.WORLD_MODEL.only("feature_refresh", "policy_share", "wm_floor", "batch_sequences", "targets_per_sequence")
+SERVE_WORLD_MODEL = flags.WORLD_MODEL.only(
+    "feature_refresh", "policy_share", "wm_floor", "rest_after", "batch_sequences", "targets_per_sequence"
+)
 SERVE_LOCKSTEP_WORLD_MODEL = flags.WORLD_MODEL.only(
     "updates_per_step",
     updates_per_step={"extra": "lockstep only: in real time the world model trains with whatever time the policy leaves"},
@@ -337,6 +339,7 @@ def _resume_serve(args, token: str | None) -> int:
         "feature_refresh",
         "policy_share",
         "wm_floor",
+        "rest_after",
         *RULE_SETTINGS,
     )
     if chosen:

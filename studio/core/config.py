@@ -91,7 +91,7 @@ class CurriculumConfig:
 
 # settings added later, at the value that behaves as before they existed: left out of a config's dict
 # there, so runs that do not use them keep the dicts (and the sweep hashes, summary.json) they had
-LATER_SETTINGS = {("dcoach", "reaction_steps"): 0}
+LATER_SETTINGS = {("dcoach", "reaction_steps"): 0, ("world_model", "rest_after"): 0}
 
 
 def _without_empty_curriculum(values: dict) -> dict:
@@ -199,6 +199,12 @@ class WorldModelConfig:
     step lately (about the last 10 s, counted once it has enough frames to train), so that a
     learner starved of CPU by other programs still trains the world model; 0: no floor. Where the
     learner has its core, the world model is above it and the floor changes nothing."""
+    rest_after: int = 600
+    """Learning rests once the teacher has been quiet this many steps since its last correction (600:
+    30 s at 20 Hz): no world-model iterations and no replays, so the policy stays exactly as taught;
+    the next correction wakes it. Never before the first correction (the world model learns from the
+    start). 0: never rests (the paper's learner, which keeps training and drifts once the teacher
+    goes quiet)."""
     schedule: str = "continuous"
     """'continuous': spread the budget over every step (as studio serve does); 'episode_end': the
     reference regime, a burst of `episode_end_iterations` after each training episode."""
@@ -224,6 +230,7 @@ class WorldModelConfig:
         _check(self.feature_refresh >= 0, f"--feature-refresh must be >= 0, got {self.feature_refresh}")
         _check(0 < self.policy_share <= 1, f"--policy-share must be in (0, 1], got {self.policy_share}")
         _check(math.isfinite(self.wm_floor) and self.wm_floor >= 0, f"--wm-floor must be a number >= 0, got {self.wm_floor}")
+        _check(self.rest_after >= 0, f"--rest-after must be >= 0 steps (0: never rest), got {self.rest_after}")
         _check(
             self.schedule in WM_SCHEDULES,
             f"unknown --wm-schedule {self.schedule!r}: choose one of {', '.join(WM_SCHEDULES)}",

@@ -288,6 +288,7 @@ WORLD_MODEL = FlagGroup(
         Flag("feature_refresh"),
         Flag("policy_share"),
         Flag("wm_floor"),
+        Flag("rest_after"),
         Flag("schedule", "--wm-schedule", choices=WM_SCHEDULES),
         Flag("episode_end_iterations", "--wm-episode-end-iterations"),
         Flag("loss_steps", "--wm-loss", choices=WM_LOSSES),

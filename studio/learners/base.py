@@ -91,9 +91,15 @@ class Learner:
     # fit with ``PolicyHead.sgd_step`` where the rule and optimiser allow it (``_sgd_rate``); False: autograd always
     fused = True
 
-    def __init__(self, *, network: Network, feature_refresh: int = 0) -> None:
+    def __init__(self, *, network: Network, feature_refresh: int = 0, rest_after: int = 0) -> None:
         self.network = network
         self.feature_refresh = feature_refresh
+        # rest: once the teacher has been quiet ``rest_after`` steps (0: never), nothing but a correction
+        # changes the policy, and whoever runs the world model stops training it too (``resting``)
+        self.rest_after = rest_after
+        self.newest_step = 0  # the newest step handed to ``update``
+        self.last_correction_step: int | None = None  # the newest step with feedback
+        self.rested_steps = 0  # steps handed over while resting, in all
         self.world_model_version = 0  # world-model iterations in network's weights; its trainer's owner sets it
         self.updates = 0
         self.feedback_steps = 0
@@ -138,6 +144,10 @@ class Learner:
             "stage": 0,
             "kept": (),
             "stage_buffers": [],
+            "rest_after": 0,
+            "newest_step": 0,
+            "last_correction_step": None,
+            "rested_steps": 0,
         }
         self.__dict__.update({**defaults, **state, "may_replay": _always, "on_correction_fitted": _nothing})
         if "_undo" not in state:
@@ -168,7 +178,24 @@ class Learner:
             buffer.features_at[:] = -1
         self.optimizer = self._make_optimizer(self.network.policy_parameters(self.trained_heads))
 
+    @property
+    def resting(self) -> bool:
+        """Whether learning rests: the teacher has given no correction for ``rest_after`` steps (and gave
+        one before). While it rests no replay or mini-batch fit runs, and the world model's owner
+        (simulate's budget, serve's learner thread) trains no world-model iteration, so the policy acts
+        exactly as it was taught; the next correction wakes it."""
+        return (
+            self.rest_after > 0
+            and self.last_correction_step is not None
+            and self.newest_step - self.last_correction_step >= self.rest_after
+        )
+
     def update(self, step: PolicyStep) -> None:
+        self.newest_step = step.step
+        if has_feedback(step):
+            self.last_correction_step = step.step
+        elif self.resting:
+            self.rested_steps += 1
         if has_feedback(step):
             self.feedback_steps += 1
             if self.undo_copies and (not self._undo or self._undo[-1][0] <= step.step - UNDO_SNAPSHOT_STEPS):
@@ -274,7 +301,9 @@ class Learner:
         return 0.5 * torch.mean((head(states) - targets) ** 2)
 
     def _replay(self, batch: int) -> None:
-        """One update on a mini-batch from the buffer, unless the scheduler declines it."""
+        """One update on a mini-batch from the buffer, unless learning rests or the scheduler declines it."""
+        if self.resting:
+            return
         if not self.may_replay():
             self.replays_dropped += 1
             return

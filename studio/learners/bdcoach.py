@@ -110,7 +110,7 @@ class BDCoach(DCoach):
             self.on_correction_fitted()
         elif self.recent.maxlen:
             self.recent.append(step)
-        if step.step % self.config.replay_every == 0 and len(self.buffer) >= self.config.replay_start:
+        if step.step % self.config.replay_every == 0 and len(self.buffer) >= self.config.replay_start and not self.resting:
             if not self.may_replay():
                 self.replays_dropped += 1
                 return

@@ -59,8 +59,17 @@ class DCoach(Learner):
         rng: samples replay mini-batches.
     """
 
-    def __init__(self, *, network: Network, config: DCoachConfig, history: int, rng: np.random.Generator, feature_refresh: int = 0) -> None:
-        super().__init__(network=network, feature_refresh=feature_refresh)
+    def __init__(
+        self,
+        *,
+        network: Network,
+        config: DCoachConfig,
+        history: int,
+        rng: np.random.Generator,
+        feature_refresh: int = 0,
+        rest_after: int = 0,
+    ) -> None:
+        super().__init__(network=network, feature_refresh=feature_refresh, rest_after=rest_after)
         self.config = config
         # the uncorrected steps a correction may label; within the tau steps that its history (``valid``) tells apart
         self.recent: collections.deque = collections.deque(maxlen=min(config.credit_steps - 1, history))

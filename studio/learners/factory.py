@@ -22,9 +22,10 @@ def make_learner(
     history: int,
     rng: np.random.Generator,
     feature_refresh: int = 0,
+    rest_after: int = 0,
 ) -> Learner:
     if method in ("dcoach", "bdcoach"):
         rule = BDCoach if method == "bdcoach" else DCoach
-        return rule(network=network, config=dcoach, history=history, rng=rng, feature_refresh=feature_refresh)
+        return rule(network=network, config=dcoach, history=history, rng=rng, feature_refresh=feature_refresh, rest_after=rest_after)
     rule = {"hg_dagger": HGDAgger, "dagger": DAgger}[method]
-    return rule(network=network, config=imitation, history=history, rng=rng, feature_refresh=feature_refresh)
+    return rule(network=network, config=imitation, history=history, rng=rng, feature_refresh=feature_refresh, rest_after=rest_after)

@@ -31,9 +31,16 @@ class HGDAgger(Learner):
     """
 
     def __init__(
-        self, *, network: Network, config: ImitationConfig, history: int, rng: np.random.Generator, feature_refresh: int = 0
+        self,
+        *,
+        network: Network,
+        config: ImitationConfig,
+        history: int,
+        rng: np.random.Generator,
+        feature_refresh: int = 0,
+        rest_after: int = 0,
     ) -> None:
-        super().__init__(network=network, feature_refresh=feature_refresh)
+        super().__init__(network=network, feature_refresh=feature_refresh, rest_after=rest_after)
         self.config = config
         self.rng = rng
         self.buffer = FeedbackBuffer(config.buffer_capacity, history, network.action_dim, rng=rng, feature_units=network.config.state_units)
@@ -63,8 +70,9 @@ class HGDAgger(Learner):
         return True, torch.atanh(targets.clamp(-LABEL_LIMIT, LABEL_LIMIT))
 
     def train(self, iterations: int) -> None:
-        """``iterations`` mini-batch updates on D (an episode-end fit is never declined)."""
-        if len(self.buffer) < self.config.replay_start:
+        """``iterations`` mini-batch updates on D (an episode-end fit is never declined, but none runs
+        while learning rests)."""
+        if len(self.buffer) < self.config.replay_start or self.resting:
             return
         for _ in range(iterations):
             self._fit(self.buffer.sample_indices(self.config.batch))

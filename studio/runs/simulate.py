@@ -155,6 +155,7 @@ def summarize(
         "success_rates": rate_names,  # each a field here (the last evaluation's) and in every curve point
         **{name: curve[-1][name] for name in rate_names},
         "wm_updates_per_step": float(sum(r["wm_updates"] for r in results) / total_steps),
+        "rested_share": float(sum(r.get("rested_steps", 0) for r in results) / total_steps),  # of the steps, learning rested
         "wall_seconds": wall_seconds,
         "steps_per_second": float(total_steps / seed_seconds),
         "eval_episodes": config.eval_episodes,

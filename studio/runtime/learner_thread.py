@@ -139,6 +139,7 @@ class LearnerThread:
             history=world_model.sequence_length,
             rng=np.random.default_rng([seed, 2]),
             feature_refresh=world_model.feature_refresh,
+            rest_after=world_model.rest_after,
         )
         self.method = method
         self.driver = Driver.of(method, self.learner)  # who drives: the control loop's, never the rule itself
@@ -293,6 +294,8 @@ class LearnerThread:
             "update_seconds": self.learner.update_seconds,
             "feature_seconds": self.learner.feature_seconds,
             "dropped_replays": self.learner.replays_dropped,
+            "resting": self.learner.resting,
+            "rested_steps": self.learner.rested_steps,
             "backlog_steps": self.backlog_steps,
             "recent_policy_share": self._policy_share(),
             "recent_wm_rate": self.split.wm_rate(),
@@ -354,7 +357,9 @@ class LearnerThread:
             traceback.print_exc()
 
     def _can_train(self) -> bool:
-        return self.error is None and self.learning.is_set() and self.trainer.ready()
+        """Whether the world model may train now: no error, learning on (not paused), enough frames, and
+        not resting (the teacher quiet for --rest-after steps: the thread waits for messages instead)."""
+        return self.error is None and self.learning.is_set() and self.trainer.ready() and not self.learner.resting
 
     def _drain(self, *, block: bool) -> bool:
         handled = False

@@ -144,11 +144,16 @@ class LearnerBudget:
         self._updates, self._features = count, self.learner.features_computed
         return self.costs.policy_ms(updates, features, steps, self._tau)
 
-    def chunk(self, steps: int, now: float, *, ready: bool = True) -> int:
+    def chunk(self, steps: int, now: float, *, ready: bool = True, resting: bool = False) -> int:
         """World-model iterations for the next ``steps`` steps; ``ready``: the world model has the
-        frames to train (its steps count towards the split's world-model floor)."""
+        frames to train (its steps count towards the split's world-model floor); ``resting``: learning
+        rests (``Learner.resting``), so none, and the idle time is not banked."""
         policy = self.policy_ms(self._steps)
         self._steps = steps
+        if resting:
+            self.split.charge(POLICY, policy / 1000.0, now)
+            self.ms = min(self.ms + steps * self.costs.ms_per_step - policy, 0.0)
+            return 0
         if self.fixed is not None:
             self.iterations += steps * self.fixed
             whole = int(self.iterations)
@@ -236,6 +241,7 @@ class SeedRun:
             history=wm_config.sequence_length,
             rng=np.random.default_rng([seed, 2]),
             feature_refresh=wm_config.feature_refresh,
+            rest_after=wm_config.rest_after,
         )
         self.driver = Driver.of(config.method, self.learner)  # who drives (studio.runtime.step)
         self.learner.undo_copies = False  # no undo here: a served session's learner keeps them
@@ -318,7 +324,9 @@ class SeedRun:
         self.step += 1
         if (self.step - 1) % CHUNK == 0:
             self._sync_world_model()
-            iterations = self.budget.chunk(CHUNK, now=(self.step - 1) / CONTROL_HZ, ready=self.world_model.trainer.ready())
+            iterations = self.budget.chunk(
+                CHUNK, now=(self.step - 1) / CONTROL_HZ, ready=self.world_model.trainer.ready(), resting=self.learner.resting
+            )
             if self.continuous:
                 self.world_model.submit(iterations, margin=2 * CHUNK)  # a chunk may also start an episode
         if self.config.actor_lag:
@@ -406,6 +414,7 @@ class SeedRun:
             "mistakes": self.mistakes,
             "policy_updates": self.learner.updates,
             "replays_dropped": self.learner.replays_dropped,
+            "rested_steps": self.learner.rested_steps,
             "features_computed": self.learner.features_computed,
             "wm_updates": self.world_model.trainer.iterations,
             "wm_last_loss": self.world_model.trainer.last_loss,

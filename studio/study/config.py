@@ -4,7 +4,7 @@ checked on every load with messages that say which field is wrong and how to fix
     studies/NAME/study.json
       name, version, env, conditions (methods), time_limit_s, practice_s, episode_seconds,
       settings {arch, precision, hz, wm_updates_per_step, feature_refresh, policy_share, wm_floor, credit_steps,
-                reaction_steps, press_reaction},
+                reaction_steps, press_reaction, rest_after},
       consent {version, text}, form [{id, label, type: choice|text, options}],
       tlx [the six NASA-TLX scales], participants [{id: P01, order: [condition, ...], seed: 0}]
 
@@ -108,6 +108,7 @@ class StudySettings:
     credit_steps: int = 1  # D-COACH's and BD-COACH's credit window and reaction shift came later too:
     reaction_steps: int = 0  # a file without them runs with the paper's pairing
     press_reaction: float = 0.0  # how late a participant's press is taken to be: a file without it, on time
+    rest_after: int = 0  # steps of quiet after which learning rests: a file without it never rests
 
 
 @dataclasses.dataclass(frozen=True)
@@ -166,9 +167,10 @@ PINNED_FLAGS = {
     "policy_share": "--policy-share",
     "wm_floor": "--wm-floor",
     "press_reaction": "--press-reaction",
+    "rest_after": "--rest-after",
 }
 # settings added to version-2 files later: a file that lacks one runs with the behaviour from before it
-LATER_SETTINGS = {"wm_floor": 0.0, "credit_steps": 1, "reaction_steps": 0, "press_reaction": 0.0}
+LATER_SETTINGS = {"wm_floor": 0.0, "credit_steps": 1, "reaction_steps": 0, "press_reaction": 0.0, "rest_after": 0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +231,7 @@ class Study:
                 feature_refresh=s.feature_refresh,
                 policy_share=s.policy_share,
                 wm_floor=s.wm_floor,
+                rest_after=s.rest_after,
             ),
             dcoach=dataclasses.replace(base.dcoach, credit_steps=s.credit_steps, reaction_steps=s.reaction_steps),
         )
@@ -282,7 +285,12 @@ def counterbalanced_orders(conditions: tuple[str, ...], participants: int) -> li
 def current_settings() -> StudySettings:
     """The settings a new study pins: serve's defaults today (``StudySettings()`` keeps version 1's)."""
     world_model = WorldModelConfig()
-    return StudySettings(feature_refresh=world_model.feature_refresh, policy_share=world_model.policy_share, wm_floor=world_model.wm_floor)
+    return StudySettings(
+        feature_refresh=world_model.feature_refresh,
+        policy_share=world_model.policy_share,
+        wm_floor=world_model.wm_floor,
+        rest_after=world_model.rest_after,
+    )
 
 
 def new_study(name: str, plan: StudyPlan = StudyPlan(), *, settings: StudySettings | None = None) -> Study:
@@ -483,6 +491,7 @@ def _settings(values, fail) -> StudySettings:
     number("credit_steps", 1, 100, whole=True)
     number("reaction_steps", 0, 100, whole=True)
     number("press_reaction", 0, 1)
+    number("rest_after", 0, 10**9, whole=True)
     return StudySettings(
         values["arch"],
         values["precision"],
@@ -494,6 +503,7 @@ def _settings(values, fail) -> StudySettings:
         int(values["credit_steps"]),
         int(values["reaction_steps"]),
         float(values["press_reaction"]),
+        int(values["rest_after"]),
     )
 
 

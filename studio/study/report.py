@@ -173,6 +173,7 @@ def settings_differences(study: Study, participant: str, config: dict) -> list[s
         "credit_steps": dcoach.get("credit_steps"),
         "reaction_steps": dcoach.get("reaction_steps", 0),  # a config's dict leaves it out at 0 (config.LATER_SETTINGS)
         "press_reaction": config.get("press_reaction"),
+        "rest_after": world.get("rest_after", 0),  # a config's dict leaves it out at 0 (config.LATER_SETTINGS)
     }
     present = {
         "arch": "arch" in model,
@@ -187,6 +188,7 @@ def settings_differences(study: Study, participant: str, config: dict) -> list[s
         "credit_steps": "credit_steps" in dcoach,
         "reaction_steps": bool(dcoach),
         "press_reaction": "press_reaction" in config,
+        "rest_after": bool(world),
     }
     pinned = study.pinned(participant)
     return [f"{key} {recorded[key]!r} (the study pins {pinned[key]!r})" for key in pinned if present[key] and recorded[key] != pinned[key]]

@@ -334,6 +334,9 @@ class StudioApp:
         taught = int(view.taught_seconds)
         mode = "evaluating (the policy alone)" if view.evaluating else ("teaching" if session.running else "paused")
         learner = session.learner
+        if session.running and not view.evaluating and learner.learner.resting:
+            quiet = learner.learner.rest_after / config.hz
+            mode += f" · learning rests (no correction for {quiet:g} s): what it was taught stays; correct it to go on"
         loss = f", loss {learner.loss_curve[-1][1]:.4f}" if learner.loss_curve else ""
         # The counters change with every step: they travel in the frames' packets and the page script
         # writes them as plain text under the frames. Sent through viser's markdown 4 times a second,
