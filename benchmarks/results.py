@@ -308,6 +308,16 @@ TABLES = (
         ),
     ),
     Table(
+        "what-is-taught-stays-taught",
+        "What is taught stays taught",
+        "Not measured there: the teacher's attention decays (0.6 exp(-3e-4 t)) and the sessions end at 7000 steps.",
+        "The pendulum, D-COACH, the paper's decaying teacher for 48000 steps (40 minutes at 20 Hz): the last "
+        "evaluation, and how far it lies below the run's best. Learning rests once the teacher has been quiet for "
+        "600 steps (`--rest-after`, the default); `--rest-after 0` is the paper's learner, which keeps training.",
+        "robustness.md",
+        ("studio report benchmarks/results/stays_taught/dcoach-rest-s0 --out /tmp/studio-plots/stays-taught",),
+    ),
+    Table(
         "tasks-studio-did-not-write",
         "Tasks studio did not write",
         "Not in the paper: tasks from outside it, taught with every setting at its default.",
@@ -898,6 +908,21 @@ CLAIMS = (
     ),
     *(
         Claim(
+            "what-is-taught-stays-taught",
+            f"Simulate, 48000 steps, learning rests when quiet: {what}",
+            "-",
+            (f"{R}/stays_taught/dcoach-rest-s*/summary.json",),
+            read,
+            "studio simulate --env pendulum --steps 48000 --seeds 1 --first-seed N --eval-every 4000 --eval-episodes 5 "
+            "--out benchmarks/results/stays_taught/dcoach-rest-sN",
+            date="2026-12-25",
+            machine=AMD,
+            commit="5663d39",
+        )
+        for what, read in (("the last evaluation", "final"), ("the best evaluation less the last", "drop"))
+    ),
+    *(
+        Claim(
             "tasks-studio-did-not-write",
             f"{TASK_NAMES[env]}, {NAMES[m]} at 5000 steps"
             if read == "final"
@@ -1018,6 +1043,8 @@ def read_figure(claim: Claim, summaries: list[tuple[Path, dict]]) -> Figure:
                     never += 1
                 else:
                     values.append(float(first))
+            elif kind == "drop":  # how far the last evaluation lies below the best one
+                values.append(max(normalized.values()) - normalized[steps[-1]])
             elif kind == "wm_copy":
                 row = points[steps[-1]]
                 values.append(float(row["wm_eval_loss"]) / float(row["copy_eval_loss"]))
