@@ -76,6 +76,34 @@ def evaluation_fields(evaluation: dict, step_count: int) -> dict:
     }
 
 
+EPISODE_WINDOW = 10  # training episodes per point of the session's own curve
+
+
+def episode_windows(folder: Path, oracle_return: float, random_return: float) -> list[dict]:
+    """The session's training episodes (episodes.csv) in windows of EPISODE_WINDOW: each window's last
+    step, mean return, normalised as simulate normalises, and corrected steps. A long session's own
+    curve: where it was best, and whether it stayed there once the teacher went quiet."""
+    import csv
+
+    with open(folder / "episodes.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["eval"] == "0"]
+    span = oracle_return - random_return if abs(oracle_return - random_return) > 1e-9 else 1.0
+    windows = []
+    for start in range(0, len(rows) - EPISODE_WINDOW + 1, EPISODE_WINDOW):
+        part = rows[start : start + EPISODE_WINDOW]
+        mean = sum(float(r["return"]) for r in part) / len(part)
+        windows.append(
+            {
+                "episodes": f"{part[0]['episode']}-{part[-1]['episode']}",
+                "last_step": int(part[-1]["first_step"]) + int(part[-1]["length"]) - 1,
+                "return_mean": mean,
+                "normalized": (mean - random_return) / span,
+                "feedback_steps": sum(int(r["feedback_steps"]) for r in part),
+            }
+        )
+    return windows
+
+
 def evaluate_checkpoint(folder: Path, env: str, method: str, eval_episodes: int) -> dict:
     """The final policy of a recorded session on simulate's evaluation seeds, normalised as simulate does."""
     from studio.core.config import SimulateConfig
@@ -256,6 +284,11 @@ def main() -> None:
         "browser": not args.no_browser,
         "session": str(folder),
     }
+    windows = episode_windows(folder, evaluation["oracle_return"], evaluation["random_return"])
+    if windows:
+        summary["episode_windows"] = windows
+        summary["best_window_normalized"] = max(w["normalized"] for w in windows)
+        summary["last_window_normalized"] = windows[-1]["normalized"]
     if args.write_costs is not None:
         from realtime import timed_costs, write_costs
 
