@@ -311,9 +311,10 @@ TABLES = (
         "what-is-taught-stays-taught",
         "What is taught stays taught",
         "Not measured there: the teacher's attention decays (0.6 exp(-3e-4 t)) and the sessions end at 7000 steps.",
-        "The pendulum, D-COACH, the paper's decaying teacher for 48000 steps (40 minutes at 20 Hz): the last "
-        "evaluation, and how far it lies below the run's best. Learning rests once the teacher has been quiet for "
-        "600 steps (`--rest-after`, the default); `--rest-after 0` is the paper's learner, which keeps training.",
+        "The pendulum, D-COACH, the paper's decaying teacher for 48000 steps (40 minutes at 20 Hz), in simulate and "
+        "in a real-time session: the last evaluation, and how far it lies below the run's best (real time: the "
+        "training episodes in tens, normalised). Learning rests once the teacher has been quiet for 600 steps "
+        "(`--rest-after`, the default); before it did, the same 40-minute session drifted from about 0.90 to 0.71.",
         "robustness.md",
         ("studio report benchmarks/results/stays_taught/dcoach-rest-s0 --out /tmp/studio-plots/stays-taught",),
     ),
@@ -920,6 +921,24 @@ CLAIMS = (
             commit="5663d39",
         )
         for what, read in (("the last evaluation", "final"), ("the best evaluation less the last", "drop"))
+    ),
+    *(
+        Claim(
+            "what-is-taught-stays-taught",
+            f"Real time, 40 minutes, the page open, `studio teach`: {what}",
+            "-",
+            (f"{R}/stays_taught/serve-rest-s*/summary.json",),
+            read,
+            "python benchmarks/realtime_learning.py --steps 48000 --no-simulate --seed N --out benchmarks/results/stays_taught/serve-rest-sN",
+            date="2026-12-25",
+            machine=AMD,
+            commit="5663d39",
+        )
+        for what, read in (
+            ("the final policy", "final"),
+            ("the best ten training episodes", "field:best_window_normalized"),
+            ("the last ten training episodes", "field:last_window_normalized"),
+        )
     ),
     *(
         Claim(
