@@ -205,7 +205,10 @@ TABLES = (
         "Table I (10 repetitions x 5 evaluations): final return normalised to DAgger-Full; Full ahead of M-less SRL "
         "and DPL for every method.",
         "The long sweep of benchmarks/table1.toml: 20000 steps a run, five tracks at every evaluation, 3 methods x "
-        "Full and M-less x 5 seeds. It is still being filled; each row counts the seeds finished of those planned.",
+        "Full and M-less x 5 seeds. It is still being filled; each row counts the seeds finished of those planned. "
+        "A run takes 20-45 minutes of a free core here (the D-COACH ones 70-107 beside other work), so the 30 runs "
+        "are 15-20 core-hours: on a Ray cluster of N two-core machines (`studio sweep ... --backend ray`) about "
+        "30 / 2N rounds of up to 45 minutes, some 2.5 hours on 5 machines.",
         "car-racing.md",
         ("studio report benchmarks/results/table1  # report/curves_carracing.png",),
         sweep=f"{R}/table1",
