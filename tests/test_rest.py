@@ -132,3 +132,18 @@ def test_serve_learner_thread_waits_while_resting():
     assert learner.stats()["resting"] and learner.stats()["rested_steps"] == 6  # steps 4-9
     learner._handle(step(10, -1.0))
     assert not learner.learner.resting and learner._can_train()
+
+
+def test_a_recorded_session_resumes_with_its_own_rest():
+    """A session recorded with --rest-after 0 (left out of its dict, as every setting at its old value is)
+    or before the setting existed resumes without resting; one recorded with a rest keeps it."""
+    import dataclasses
+
+    from studio.core.config import serve_config, serve_config_from_dict
+
+    base = serve_config()
+    assert base.world_model.rest_after == 600
+    never = dataclasses.replace(base, world_model=dataclasses.replace(base.world_model, rest_after=0))
+    assert "rest_after" not in never.to_dict()["world_model"]
+    assert serve_config_from_dict(never.to_dict()).world_model.rest_after == 0
+    assert serve_config_from_dict(base.to_dict()).world_model.rest_after == 600

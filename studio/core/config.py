@@ -709,6 +709,11 @@ def serve_config_from_dict(values: dict) -> ServeConfig:
         raise StudioError(
             f"the recorded config has fields this studio does not know ({extra}); resume it with the studio version that recorded it"
         )
+    # a setting the dict leaves out at its old value (LATER_SETTINGS) is that value, not today's default
+    values = {k: dict(v) if isinstance(v, dict) else v for k, v in values.items()}
+    for (section, name), old in LATER_SETTINGS.items():
+        if isinstance(values.get(section), dict):
+            values[section].setdefault(name, old)
     try:
         parts = {k: (nested[k](**v) if k in nested and v is not None else v) for k, v in values.items()}
         return ServeConfig(**parts)
