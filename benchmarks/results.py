@@ -436,6 +436,18 @@ CLAIMS = (
         [(m, a) for m in ("dcoach", "hg_dagger", "dagger") for a in ("full", "mless")],
         provenance=lambda m, a: {"command": TABLE1},
     ),
+    *(  # the curve's mean over its second half beside the last point: car racing's evaluations swing
+        Claim(
+            "table-i-occluded-car-racing",
+            f"{NAMES[m]}-{NAMES[a]}, mean of the evaluations 12000-20000 (normalised, not x DAgger-Full)",
+            "-",
+            (f"{R}/table1/runs/carracing-{m}-{a}-*/summary.json",),
+            "mean:12000-20000",
+            TABLE1,
+        )
+        for m in ("dcoach", "hg_dagger", "dagger")
+        for a in ("full", "mless")
+    ),
     *_table_i(
         "table-i-at-6000-steps",
         lambda m, a: f"{R}/carracing_full_mless/{FULL_MLESS[m]}{a}/summary.json",
