@@ -83,22 +83,21 @@ def episode_windows(folder: Path, oracle_return: float, random_return: float) ->
     """The session's training episodes (episodes.csv) in windows of EPISODE_WINDOW: each window's last
     step, mean return, normalised as simulate normalises, and corrected steps. A long session's own
     curve: where it was best, and whether it stayed there once the teacher went quiet."""
-    import csv
+    from studio.sessions.catalog import read_episode_rows
 
-    with open(folder / "episodes.csv", newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r["eval"] == "0"]
+    rows = [r for r in read_episode_rows(folder) if r["eval"] == 0]
     span = oracle_return - random_return if abs(oracle_return - random_return) > 1e-9 else 1.0
     windows = []
     for start in range(0, len(rows) - EPISODE_WINDOW + 1, EPISODE_WINDOW):
         part = rows[start : start + EPISODE_WINDOW]
-        mean = sum(float(r["return"]) for r in part) / len(part)
+        mean = sum(r["return"] for r in part) / len(part)
         windows.append(
             {
                 "episodes": f"{part[0]['episode']}-{part[-1]['episode']}",
-                "last_step": int(part[-1]["first_step"]) + int(part[-1]["length"]) - 1,
+                "last_step": part[-1]["first_step"] + part[-1]["length"] - 1,
                 "return_mean": mean,
                 "normalized": (mean - random_return) / span,
-                "feedback_steps": sum(int(r["feedback_steps"]) for r in part),
+                "feedback_steps": sum(r["feedback_steps"] for r in part),
             }
         )
     return windows

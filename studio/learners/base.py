@@ -194,12 +194,11 @@ class Learner:
         self.newest_step = step.step
         if has_feedback(step):
             self.last_correction_step = step.step
-        elif self.resting:
-            self.rested_steps += 1
-        if has_feedback(step):
             self.feedback_steps += 1
             if self.undo_copies and (not self._undo or self._undo[-1][0] <= step.step - UNDO_SNAPSHOT_STEPS):
                 self._undo.append((step.step, self._undo_state()))
+        elif self.resting:
+            self.rested_steps += 1
         self._update(step)
 
     # -- undo: a person takes back the corrections of the last few seconds -----------------------
@@ -300,14 +299,20 @@ class Learner:
         """0.5 * MSE(head(s_t), label); a rule may fit another loss."""
         return 0.5 * torch.mean((head(states) - targets) ** 2)
 
-    def _replay(self, batch: int) -> None:
-        """One update on a mini-batch from the buffer, unless learning rests or the scheduler declines it."""
+    def _replay_allowed(self) -> bool:
+        """Whether a replay may run now: not while learning rests, nor where the scheduler declines it
+        (counted in ``replays_dropped``)."""
         if self.resting:
-            return
+            return False
         if not self.may_replay():
             self.replays_dropped += 1
-            return
-        self._fit(self.buffer.sample_indices(batch))
+            return False
+        return True
+
+    def _replay(self, batch: int) -> None:
+        """One update on a mini-batch from the buffer, unless ``_replay_allowed`` says no."""
+        if self._replay_allowed():
+            self._fit(self.buffer.sample_indices(batch))
 
     def _sgd_target(self, targets: torch.Tensor) -> tuple[bool, torch.Tensor] | None:
         """How ``PolicyHead.sgd_step`` fits this rule's loss: (on the pre-tanh output?, the target it

@@ -110,10 +110,7 @@ class BDCoach(DCoach):
             self.on_correction_fitted()
         elif self.recent.maxlen:
             self.recent.append(step)
-        if step.step % self.config.replay_every == 0 and len(self.buffer) >= self.config.replay_start and not self.resting:
-            if not self.may_replay():
-                self.replays_dropped += 1
-                return
+        if step.step % self.config.replay_every == 0 and len(self.buffer) >= self.config.replay_start and self._replay_allowed():
             self._teacher_update(np.array([], dtype=np.int64))
             self._relabelled_fit(self.buffer.sample_indices(self.config.replay_batch))
 
