@@ -18,6 +18,7 @@ ARCHS = ("full", "mless", "dpl")
 WM_SCHEDULES = ("continuous", "episode_end")
 PRECISIONS = ("auto", "bf16", "fp32")
 WM_TARGETS = ("delta", "warp", "motion", "frame")
+ENCODERS = ("conv", "keypoints")
 ERROR_MODELS = ("step", "burst")
 ACTOR_MEMORIES = ("episode", "window")
 WM_LOSSES = ("last", "all")
@@ -91,7 +92,7 @@ class CurriculumConfig:
 
 # settings added later, at the value that behaves as before they existed: left out of a config's dict
 # there, so runs that do not use them keep the dicts (and the sweep hashes, summary.json) they had
-LATER_SETTINGS = {("dcoach", "reaction_steps"): 0, ("world_model", "rest_after"): 0}
+LATER_SETTINGS = {("dcoach", "reaction_steps"): 0, ("world_model", "rest_after"): 0, ("model", "encoder"): "conv"}
 
 
 def _without_empty_curriculum(values: dict) -> dict:
@@ -139,6 +140,12 @@ class ModelConfig:
     the current frame moved as a whole by a predicted affine motion (for a camera that moves with
     the agent, as car racing's does); 'frame', the next frame itself through a sigmoid (the paper's
     network). M-less reconstructs the current frame, so it ignores this."""
+    encoder: str = "conv"
+    """What the encoder gives the LSTM and the policy: 'conv', the paper's three convolutions (a
+    256-number code of the frame at 8x8); 'keypoints', that code plus 16 keypoints, each the place
+    (x, y) where one learned 16x16 feature map of the second convolution peaks (a spatial soft-argmax,
+    as in deep spatial autoencoders and deep visuomotor policies), so small things keep their
+    positions. The world-model loss trains both, as it trains the code."""
     precision: str = "auto"
     """Arithmetic of the learner's passes (world-model iterations, recomputed policy features):
     'bf16' autocasts matrix products and convolutions to bfloat16 (losses and the policy head stay
@@ -149,6 +156,7 @@ class ModelConfig:
         _check(self.precision in PRECISIONS, f"unknown --precision {self.precision!r}: choose one of {', '.join(PRECISIONS)}")
         _check(self.arch in ARCHS, f"unknown --arch {self.arch!r}: choose one of {', '.join(ARCHS)}")
         _check(self.actor_memory in ACTOR_MEMORIES, "--actor-memory must be 'episode' or 'window'")
+        _check(self.encoder in ENCODERS, f"unknown --encoder {self.encoder!r}: choose one of {', '.join(ENCODERS)}")
         _check(self.wm_target in WM_TARGETS, f"unknown --wm-target {self.wm_target!r}: choose one of {', '.join(WM_TARGETS)}")
         _check(self.recall_steps >= 0, f"--recall-steps must be >= 0, got {self.recall_steps}")
         _check(self.image_size == 64, "image_size must be 64 (the encoder's three stride-2 convs give 8x8)")

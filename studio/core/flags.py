@@ -240,6 +240,7 @@ from studio.core.config import (  # noqa: E402
     ACTOR_MEMORIES,
     ARCHS,
     CLOCKS,
+    ENCODERS,
     ERROR_MODELS,
     IMITATION_LOSSES,
     IMITATION_OPTIMIZERS,
@@ -269,6 +270,7 @@ MODEL = FlagGroup(
     (
         Flag("arch", choices=ARCHS),
         Flag("wm_target", choices=WM_TARGETS),
+        Flag("encoder", choices=ENCODERS),
         Flag("recall_steps"),
         Flag("actor_memory", choices=ACTOR_MEMORIES),
         Flag("lstm_actions", onoff=True),

@@ -15,6 +15,8 @@ and a policy head that reads its state representation.
 ``wm_target="motion"`` moves the current frame as a whole by a predicted affine motion (a camera
 that moves with the agent, as car racing's does).
 
+``encoder="keypoints"`` adds to z_t 16 keypoints, the (x, y) where learned feature maps peak.
+
 ``arch="mless"`` drops the recurrence: s_t = FC3(z_t) and the decoder reconstructs o_t.
 ``arch="dpl"`` keeps the Full network but never trains the transition model; the policy's loss
 then trains encoder, LSTM and FC3 (see ``Network.policy_parameters``).
@@ -77,6 +79,8 @@ class LSTMState(NamedTuple):
 class Encoder(nn.Module):
     """(B, 64, 64) in [0, 1] -> (B, 256): C1 16, C2 8 (ReLU + LayerNorm), C3 4 (sigmoid)."""
 
+    units = ENCODING
+
     def __init__(self) -> None:
         super().__init__()
         self.layers = nn.Sequential(
@@ -92,6 +96,44 @@ class Encoder(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.layers(obs.unsqueeze(1)).flatten(1)
+
+
+class KeypointEncoder(nn.Module):
+    """(B, 64, 64) -> (B, 256 + 2K): the paper's code (``Encoder``) and K keypoints beside it.
+
+    Each keypoint is one feature map, a 3x3 convolution over C2's 16x16 maps, turned into a
+    distribution over its cells by a softmax (sharpened by a learned temperature) and read as the
+    expected (x, y) in [-1, 1]: where that feature is strongest (a spatial soft-argmax, as in deep
+    spatial autoencoders). The code's three stride-2 convolutions blur a few-pixel object into a
+    cell of an 8x8 map; the soft-argmax keeps its position to a fraction of a cell.
+    """
+
+    KEYPOINTS = 16
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.code = Encoder()
+        self.points = nn.Conv2d(8, self.KEYPOINTS, 3, padding=1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        self.units = ENCODING + 2 * self.KEYPOINTS
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        layers = self.code.layers
+        c2 = layers[:6](obs.unsqueeze(1))
+        code = layers[6:](c2).flatten(1)
+        maps = self.points(c2).float()
+        batch, keypoints, rows, cols = maps.shape
+        weights = torch.softmax(maps.flatten(2) * self.log_temperature.exp(), dim=2).view(batch, keypoints, rows, cols)
+        xs = torch.linspace(-1.0, 1.0, cols, dtype=weights.dtype)
+        ys = torch.linspace(-1.0, 1.0, rows, dtype=weights.dtype)
+        x = (weights.sum(dim=2) * xs).sum(dim=2)
+        y = (weights.sum(dim=3) * ys).sum(dim=2)
+        return torch.cat([code.to(x.dtype), x, y], dim=1)
+
+
+def make_encoder(name: str) -> nn.Module:
+    """The encoder ``ModelConfig.encoder`` names; its ``units`` are the encoding's size."""
+    return KeypointEncoder() if name == "keypoints" else Encoder()
 
 
 class FloatTanh(nn.Module):
@@ -341,14 +383,15 @@ class Network(nn.Module):
         self.config = config
         self.action_dim = action_dim
         self.recurrent = config.arch != "mless"
-        self.encoder = Encoder()
+        self.encoder = make_encoder(getattr(config, "encoder", "conv"))
+        self.encoding = self.encoder.units
         if self.recurrent:
             self.fc_action = nn.Sequential(nn.Linear(action_dim, 256), nn.Tanh())  # FC1
-            self.fc_obs = nn.Sequential(nn.Linear(ENCODING, 256), nn.Tanh())  # FC2
+            self.fc_obs = nn.Sequential(nn.Linear(self.encoding, 256), nn.Tanh())  # FC2
             self.lstm = nn.LSTMCell(512, config.lstm_units)
-            self.fc_state = nn.Sequential(nn.Linear(config.lstm_units + ENCODING, config.state_units), nn.Tanh())  # FC3
+            self.fc_state = nn.Sequential(nn.Linear(config.lstm_units + self.encoding, config.state_units), nn.Tanh())  # FC3
         else:
-            self.fc_state = nn.Sequential(nn.Linear(ENCODING, config.state_units), nn.Tanh())
+            self.fc_state = nn.Sequential(nn.Linear(self.encoding, config.state_units), nn.Tanh())
         self.predicts_change = self.recurrent and config.wm_target != "frame"  # M-less reconstructs o_t
         if self.predicts_change and config.wm_target == "motion":
             self.decoder = MotionDecoder(config.state_units)
@@ -472,7 +515,7 @@ class Network(nn.Module):
         batch, steps = frames.shape[:2]
         flat = frames.reshape(batch * steps, *frames.shape[2:])
         z = self.encoder(flat) if chunk is None else torch.cat([self.encoder(part) for part in flat.split(chunk)])
-        return z.view(batch, steps, ENCODING)
+        return z.view(batch, steps, z.shape[-1])
 
     def _encode_truncated(self, frames: torch.Tensor, grad_steps: int) -> torch.Tensor:
         """``_encode_sequence``, with the encoder's gradient kept for the last ``grad_steps`` frames
@@ -519,7 +562,7 @@ class Network(nn.Module):
         z = self._encode_truncated(frames[:, :-1], encoder_grad_steps if loss_steps == "last" else 0)
         hs, _ = self._hidden_sequence(z, actions)
         supervised = targets if loss_steps == "last" else steps  # the last this many steps predict their next frame
-        s = self.represent(z[:, -supervised:].reshape(-1, ENCODING), hs[:, -supervised:].reshape(-1, hs.shape[2]))
+        s = self.represent(z[:, -supervised:].reshape(-1, z.shape[-1]), hs[:, -supervised:].reshape(-1, hs.shape[2]))
         current = frames[:, -supervised - 1 : -1].reshape(-1, *frames.shape[2:])
         target = frames[:, -supervised:].reshape(-1, *frames.shape[2:])
         loss = torch.mean((self.decoder(s, current) - target) ** 2)
