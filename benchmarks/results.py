@@ -971,6 +971,20 @@ CLAIMS = (
         for m in ("dcoach", "hg_dagger")
         for read in ("final", "wm_copy")
     ),
+    *(
+        Claim(
+            "tasks-studio-did-not-write",
+            f"{TASK_NAMES[env]}, D-COACH with keypoints (`--encoder keypoints{' --wm-target ' + target if target != 'frame' else ''}`)"
+            + (" at 5000 steps" if read == "final" else ": world model over copying the frame"),
+            "-",
+            (f"{R}/keypoints/{env}-dcoach-kp-{target}-s0/summary.json",),
+            read,
+            f"studio simulate --env {env} --steps 5000 --eval-every 1000 --seeds 1 --encoder keypoints --wm-target {target} "
+            f"--rest-after 0 --out {R}/keypoints/{env}-dcoach-kp-{target}-s0",
+        )
+        for env, target in (("pusht", "frame"), ("pusht", "warp"), ("lunarlander", "frame"))
+        for read in ("final", "wm_copy")
+    ),
 )
 
 
