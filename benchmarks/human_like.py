@@ -21,6 +21,9 @@ it person-like:
                 attention (TeacherConfig.alpha and .decay, the env's defaults: 0.6 and 3e-4 for the
                 pendulum); inattentive, it lets go
     mistakes    with probability --error-prob a new press goes the wrong way
+    undo        with probability --undo-prob a wrong press is noticed: --undo-ms after its release
+                the teacher presses Backspace, the page's undo, which takes back the corrections of
+                the last 3 s (the right ones among them too)
     expertise   the env's oracle (studio.teachers.oracles) on the judged state, compared with the
                 agent's action announced for that step: D-COACH holds the arrow of
                 sign(a_oracle - a_agent) where the gap exceeds the simulated teacher's dead band
@@ -79,6 +82,8 @@ class HumanOptions:
     decide_hz: float = 10.0
     hold_ms: float = 200.0
     error_prob: float = 0.0
+    undo_prob: float = 0.0
+    undo_ms: float = 700.0
     seed: int = 0
     alpha: float = 0.6  # TeacherConfig.alpha: attention at t = 0
     decay: float = 3e-4  # TeacherConfig.decay (lambda), per step
@@ -169,6 +174,9 @@ class HumanTeacher:
         self.oracle = load_oracle(None, env)
         self.keys = dict(zip((-1, 1), KEYS_PER_DIMENSION[0]))  # direction -> key
         self.rng = np.random.default_rng([options.seed, 4])  # two draws per decision, whatever happens
+        self.undo_rng = np.random.default_rng([options.seed, 5])  # one draw per wrong press
+        self.undo_at: float | None = None  # when (monotonic) the noticed mistake is taken back
+        self.undo_times: list[float] = []  # wall times of the Backspace presses
         self.held: dict | None = None  # the press being held
         self.presses = self.wrong_presses = self.decisions = self.attentive = 0
         self.held_seconds = 0.0
@@ -224,6 +232,9 @@ class HumanTeacher:
         self.page.keyboard.up(held["key"])
         held["released"] = time.time()
         self.held_seconds += held["released"] - held["pressed"]
+        if held["wrong"] and self.undo_rng.random() < self.options.undo_prob and self.undo_at is None:
+            self.undo_at = time.monotonic() + self.options.undo_ms / 1000.0
+            held["undo_planned"] = True
         if self.log is not None:
             self.log.write(json.dumps({k: v for k, v in held.items() if k != "down_at"}) + "\n")
             self.log.flush()
@@ -236,6 +247,11 @@ class HumanTeacher:
         self.held = wish
         self.presses += 1
         self.wrong_presses += wish["wrong"]
+
+    def _undo(self) -> None:
+        self.page.keyboard.press("Backspace")
+        self.undo_times.append(time.time())
+        self.undo_at = None
 
     def _apply(self, wish: dict | None) -> None:
         if self.held is not None:
@@ -269,6 +285,8 @@ class HumanTeacher:
                 if pending is not None and time.monotonic() - self.held["down_at"] >= hold:
                     self._apply(pending[0])
                     pending = None
+                if self.undo_at is not None and time.monotonic() >= self.undo_at:
+                    self._undo()
                 now = time.monotonic()
                 if progress is not None and now - last_progress >= PROGRESS_SECONDS:
                     last_progress = now
@@ -278,6 +296,8 @@ class HumanTeacher:
                     if not self.page.evaluate("window.__studio.connected"):
                         raise SystemExit("the page lost its /ws/browser connection")
                 wake = next_decision if pending is None else min(next_decision, self.held["down_at"] + hold)
+                if self.undo_at is not None:
+                    wake = min(wake, self.undo_at)
                 time.sleep(max(0.0, min(wake - time.monotonic(), 0.05)))
         finally:
             if self.held is not None:
@@ -361,6 +381,15 @@ def main() -> None:
     parser.add_argument("--hold-ms", type=float, default=200.0, help="the shortest a press is held, in ms (default: 200)")
     parser.add_argument("--error-prob", type=float, default=0.0, help="probability that a new press goes the wrong way (default: 0)")
     parser.add_argument(
+        "--undo-prob",
+        type=float,
+        default=0.0,
+        help="probability that a wrong press is noticed and taken back with the page's undo (default: 0)",
+    )
+    parser.add_argument(
+        "--undo-ms", type=float, default=700.0, help="how long after a noticed wrong press's release Backspace comes, in ms (default: 700)"
+    )
+    parser.add_argument(
         "--steps", type=int, default=7000, help="control steps to teach, from the step the page is ready at (7000 = 5 min 50 s at 20 Hz)"
     )
     parser.add_argument(
@@ -386,12 +415,21 @@ def main() -> None:
     args = parser.parse_args()
     if args.steps < 20:
         parser.error("--steps must be >= 20")
-    if not (0.0 <= args.error_prob <= 1.0):
-        parser.error("--error-prob must be in [0, 1]")
+    if not (0.0 <= args.error_prob <= 1.0) or not (0.0 <= args.undo_prob <= 1.0):
+        parser.error("--error-prob and --undo-prob must be in [0, 1]")
+    if args.undo_ms < 0:
+        parser.error("--undo-ms must be >= 0")
     if args.decide_hz <= 0 or args.reaction_ms < 0 or args.hold_ms < 0:
         parser.error("--decide-hz must be > 0, --reaction-ms and --hold-ms >= 0")
     options = HumanOptions.for_env(
-        args.env, reaction_ms=args.reaction_ms, decide_hz=args.decide_hz, hold_ms=args.hold_ms, error_prob=args.error_prob, seed=args.seed
+        args.env,
+        reaction_ms=args.reaction_ms,
+        decide_hz=args.decide_hz,
+        hold_ms=args.hold_ms,
+        error_prob=args.error_prob,
+        undo_prob=args.undo_prob,
+        undo_ms=args.undo_ms,
+        seed=args.seed,
     )
     out = args.out or Path(tempfile.mkdtemp(prefix="studio-humanlike-"))
     out.mkdir(parents=True, exist_ok=True)
@@ -399,7 +437,7 @@ def main() -> None:
 
     from helpers import CHROMIUM, CHROMIUM_FLAGS, free_port, served_page
 
-    from studio.sessions.catalog import read_metadata
+    from studio.sessions.catalog import read_events, read_metadata, withdrawn_steps
     from studio.sessions.folder import read_columns
 
     port, api_port = free_port(), free_port()
@@ -485,6 +523,7 @@ def main() -> None:
     corrected = int(by_keys.sum())
     steps_recorded = int(recorded["step"].max()) if len(recorded["step"]) else 0
     metadata = read_metadata(folder)
+    events = read_events(folder)
     step_count = max(1, before_stop.get("step", args.steps))
     # the learner's time over the taught steps, from its own timers (as realtime_learning.py reports it),
     # and how much of its busy time it had a core for (CPU seconds / wall seconds)
@@ -513,6 +552,9 @@ def main() -> None:
         "taught_steps": max(0, before_stop.get("step", 0) - teacher.first_step),
         "presses": teacher.presses,
         "wrong_presses": teacher.wrong_presses,
+        "undos": len(teacher.undo_times),
+        "undos_recorded": sum(1 for e in events if e.get("type") == "undo"),
+        "steps_withdrawn": len(withdrawn_steps(events)),
         "decisions": teacher.decisions,
         "attentive_decisions": teacher.attentive,
         "held_seconds": teacher.held_seconds,
@@ -545,7 +587,7 @@ def main() -> None:
     text = (
         f"{step_count} real-time steps, {summary['taught_steps']} of them taught ({taught_seconds:.0f} s), human-like teacher (reaction {options.reaction_ms:.0f} ms, "
         f"{options.decide_hz:g} decisions/s, holds >= {options.hold_ms:.0f} ms, error {options.error_prob:g}): "
-        f"{teacher.presses} presses ({teacher.wrong_presses} wrong), {corrected} corrected steps recorded"
+        f"{teacher.presses} presses ({teacher.wrong_presses} wrong, {len(teacher.undo_times)} undone), {corrected} corrected steps recorded"
         + (f", judged state -> corrected step median {summary['press_lag_ms']['median']:.0f} ms" if lags else "")
     )
     if not args.no_eval:
