@@ -66,5 +66,6 @@ nav:
       - history/real-time.md
       - history/learner-budget.md
       - history/world-model-target.md
+      - history/new-tasks.md
       - history/speed.md
       - history/warm-start.md

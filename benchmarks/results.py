@@ -985,6 +985,27 @@ CLAIMS = (
         for env, target in (("pusht", "frame"), ("pusht", "warp"), ("lunarlander", "frame"))
         for read in ("final", "wm_copy")
     ),
+    *(
+        Claim(
+            "tasks-studio-did-not-write",
+            f"{TASK_NAMES[env]}, {what} at 5000 steps",
+            "-",
+            (f"{R}/new_task_probes/{run}/summary.json",),
+            "final",
+            f"studio simulate --env {env} {flags} --steps 5000 --eval-every 1000 --seeds 1 --rest-after 0 --out {R}/new_task_probes/{run}",
+        )
+        for env, what, flags, run in (
+            ("lunarlander", "DAgger (the oracle labels every step)", "--method dagger", "lunarlander-dagger-s0"),
+            ("lunarlander", "DAgger, M-less", "--method dagger --arch mless", "lunarlander-dagger-mless-s0"),
+            ("pusht", "DAgger (the oracle labels every step)", "--method dagger", "pusht-dagger-s0"),
+            (
+                "pusht",
+                "D-COACH with e 0.2 and a dead band of 0.2 (the CLIC authors' Push-T)",
+                "--error-magnitude 0.2 --deadband 0.2",
+                "pusht-dcoach-e02-s0",
+            ),
+        )
+    ),
 )
 
 
