@@ -922,6 +922,16 @@ CLAIMS = (
             ("bdcoach", "20 % of presses the wrong way", " --error-prob 0.2", "-err20", 300.0, 0.2),
         )
     ),
+    Claim(
+        "human-study-fig-5",
+        "A scripted person through the page, D-COACH, pendulum, normalised, 20 % of presses the wrong way, "
+        "each taken back with Backspace 0.7 s after it",
+        "-",
+        (f"{R}/human_like_undo/dcoach-err20-undo-s*/summary.json",),
+        "final",
+        "python benchmarks/human_like.py --method dcoach --error-prob 0.2 --undo-prob 1 --seed N "
+        "--out benchmarks/results/human_like_undo/dcoach-err20-undo-sN",
+    ),
     *(
         Claim(
             "what-is-taught-stays-taught",
@@ -1005,6 +1015,15 @@ CLAIMS = (
                 "pusht-dcoach-e02-s0",
             ),
         )
+    ),
+    Claim(
+        "tasks-studio-did-not-write",
+        "The plug-in example (examples/dot_on_rail.py), D-COACH at 3000 steps, every default",
+        "-",
+        (f"{R}/new_task_probes/dot_on_rail-dcoach-s0/summary.json",),
+        "final",
+        "cd examples && studio simulate --env dot_on_rail:DotOnRail-v0 --oracle dot_on_rail:oracle --steps 3000 --eval-every 500 "
+        f"--seeds 1 --out ../{R}/new_task_probes/dot_on_rail-dcoach-s0",
     ),
 )
 
