@@ -1007,6 +1007,13 @@ CLAIMS = (
         for env, what, flags, run in (
             ("lunarlander", "DAgger (the oracle labels every step)", "--method dagger", "lunarlander-dagger-s0"),
             ("lunarlander", "DAgger, M-less", "--method dagger --arch mless", "lunarlander-dagger-mless-s0"),
+            (
+                "lunarlander",
+                "DAgger with a 5000-sample buffer",
+                "--method dagger --imitation-buffer 5000",
+                "lunarlander-dagger-imitationbuffer5000-s0",
+            ),
+            ("lunarlander", "DAgger with keypoints", "--method dagger --encoder keypoints", "lunarlander-dagger-encoderkeypoints-s0"),
             ("pusht", "DAgger (the oracle labels every step)", "--method dagger", "pusht-dagger-s0"),
             (
                 "pusht",
