@@ -1014,6 +1014,12 @@ CLAIMS = (
                 "lunarlander-dagger-imitationbuffer5000-s0",
             ),
             ("lunarlander", "DAgger with keypoints", "--method dagger --encoder keypoints", "lunarlander-dagger-encoderkeypoints-s0"),
+            (
+                "lunarlander",
+                "DAgger, DPL (the policy loss trains the whole network)",
+                "--method dagger --arch dpl",
+                "lunarlander-dagger-dpl-s0",
+            ),
             ("pusht", "DAgger (the oracle labels every step)", "--method dagger", "pusht-dagger-s0"),
             (
                 "pusht",
