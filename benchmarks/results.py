@@ -981,6 +981,15 @@ CLAIMS = (
         for m in ("dcoach", "hg_dagger")
         for read in ("final", "wm_copy")
     ),
+    Claim(
+        "tasks-studio-did-not-write",
+        "Lunar lander, DAgger (the oracle labels every step) at 15000 steps",
+        "-",
+        (f"{R}/new_task_probes/lunarlander-dagger-15000-s0/summary.json",),
+        "final",
+        "studio simulate --env lunarlander --method dagger --steps 15000 --eval-every 2500 --seeds 1 --rest-after 0 "
+        f"--out {R}/new_task_probes/lunarlander-dagger-15000-s0",
+    ),
     *(
         Claim(
             "tasks-studio-did-not-write",
@@ -1019,6 +1028,12 @@ CLAIMS = (
                 "DAgger, DPL (the policy loss trains the whole network)",
                 "--method dagger --arch dpl",
                 "lunarlander-dagger-dpl-s0",
+            ),
+            (
+                "lunarlander",
+                "DAgger, 2000 fits after each episode",
+                "--method dagger --imitation-iterations 2000",
+                "lunarlander-dagger-iterations2000-s0",
             ),
             ("pusht", "DAgger (the oracle labels every step)", "--method dagger", "pusht-dagger-s0"),
             (
