@@ -97,6 +97,11 @@ class Encoder(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.layers(obs.unsqueeze(1)).flatten(1)
 
+    def code_and_maps(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The code (B, 256) and C2's maps (B, 8, 16, 16) it was computed from."""
+        c2 = self.layers[:6](obs.unsqueeze(1))
+        return self.layers[6:](c2).flatten(1), c2
+
 
 class KeypointEncoder(nn.Module):
     """(B, 64, 64) -> (B, 256 + 2K): the paper's code (``Encoder``) and K keypoints beside it.
@@ -118,9 +123,7 @@ class KeypointEncoder(nn.Module):
         self.units = ENCODING + 2 * self.KEYPOINTS
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        layers = self.code.layers
-        c2 = layers[:6](obs.unsqueeze(1))
-        code = layers[6:](c2).flatten(1)
+        code, c2 = self.code.code_and_maps(obs)
         maps = self.points(c2).float()
         batch, keypoints, rows, cols = maps.shape
         weights = torch.softmax(maps.flatten(2) * self.log_temperature.exp(), dim=2).view(batch, keypoints, rows, cols)
@@ -383,7 +386,7 @@ class Network(nn.Module):
         self.config = config
         self.action_dim = action_dim
         self.recurrent = config.arch != "mless"
-        self.encoder = make_encoder(getattr(config, "encoder", "conv"))
+        self.encoder = make_encoder(config.encoder)
         self.encoding = self.encoder.units
         if self.recurrent:
             self.fc_action = nn.Sequential(nn.Linear(action_dim, 256), nn.Tanh())  # FC1
